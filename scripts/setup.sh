@@ -1,0 +1,66 @@
+#!/usr/bin/env bash
+# Idempotent set-up for a fresh machine of this project's kind (Debian 12, x86_64, no GPU).
+#
+# Installs what building and testing lps needs and nothing else:
+#   * Debian packages: patchelf (to make libtorch CPU-only), libhdf5-dev + pkg-config
+#     (robomimic datasets), python3-venv (the Python client's tests).
+#   * A CPU-only libtorch 2.13.0 (what tch 0.26 is built against), assembled from PyPI wheels
+#     into $LPS_DEPS/libtorch-2.13.0-cpu (default ~/.cache/lps). Only the CPU libraries are
+#     taken; libtorch.so's dependency on libtorch_cuda.so is removed, so torch-sys links CPU only.
+#   * protoc comes from the protoc-bin-vendored crate at build time; nothing to install.
+#
+# A second run finds everything in place and does nothing. Prints `export LIBTORCH=...` lines
+# for `eval`; see the Makefile.
+set -euo pipefail
+
+TORCH_VERSION=2.13.0
+DEPS="${LPS_DEPS:-$HOME/.cache/lps}"
+LIBTORCH_DIR="$DEPS/libtorch-${TORCH_VERSION}-cpu"
+
+log() { echo "[setup] $*" >&2; }
+
+need_apt=()
+command -v patchelf >/dev/null 2>&1 || need_apt+=(patchelf)
+pkg-config --exists hdf5 2>/dev/null || need_apt+=(libhdf5-dev pkg-config)
+command -v unzip >/dev/null 2>&1 || need_apt+=(unzip)
+python3 -c 'import ensurepip, venv' 2>/dev/null || need_apt+=(python3-venv)
+if [ ${#need_apt[@]} -gt 0 ]; then
+  log "installing Debian packages: ${need_apt[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -q >&2
+  apt-get install -y -q "${need_apt[@]}" >&2
+fi
+
+if [ ! -f "$LIBTORCH_DIR/.complete" ]; then
+  log "assembling CPU-only libtorch $TORCH_VERSION in $LIBTORCH_DIR"
+  wheels="$DEPS/wheels"
+  mkdir -p "$wheels"
+  pip download -q --no-deps -d "$wheels" "torch==$TORCH_VERSION" \
+    nvidia-cuda-runtime==13.0.96 nvidia-cuda-cupti==13.0.85 >&2
+  tmp="$(mktemp -d "$DEPS/libtorch.XXXXXX")"
+  trap 'rm -rf "$tmp"' EXIT
+  torch_whl="$(ls "$wheels"/torch-"$TORCH_VERSION"-*.whl | head -n1)"
+  unzip -q "$torch_whl" 'torch/include/*' 'torch/share/*' 'torch/lib/libc10.so' \
+    'torch/lib/libtorch_cpu.so' 'torch/lib/libtorch.so' 'torch/lib/libshm.so' \
+    'torch/lib/libgomp*' -d "$tmp/whl" >&2
+  mkdir -p "$tmp/libtorch/lib"
+  mv "$tmp/whl/torch/include" "$tmp/whl/torch/share" "$tmp/libtorch/"
+  mv "$tmp/whl/torch/lib/"* "$tmp/libtorch/lib/"
+  for w in "$wheels"/nvidia_cuda_runtime-*.whl "$wheels"/nvidia_cuda_cupti-*.whl; do
+    unzip -q -o "$w" -d "$tmp/nv" >&2
+  done
+  find "$tmp/nv" \( -name 'libcudart.so.13*' -o -name 'libcupti.so.13*' \) -exec cp {} "$tmp/libtorch/lib/" \;
+  # libgomp ships with a hashed name in the wheel; expose the soname the libraries ask for.
+  if [ ! -e "$tmp/libtorch/lib/libgomp.so.1" ]; then
+    gomp="$(ls "$tmp/libtorch/lib"/libgomp*.so* | head -n1)"
+    ln -s "$(basename "$gomp")" "$tmp/libtorch/lib/libgomp.so.1"
+  fi
+  patchelf --remove-needed libtorch_cuda.so "$tmp/libtorch/lib/libtorch.so"
+  rm -rf "$LIBTORCH_DIR"
+  mv "$tmp/libtorch" "$LIBTORCH_DIR"
+  touch "$LIBTORCH_DIR/.complete"
+  log "libtorch ready ($(du -sh "$LIBTORCH_DIR" | cut -f1))"
+fi
+
+echo "export LIBTORCH=$LIBTORCH_DIR"
+echo "export LD_LIBRARY_PATH=$LIBTORCH_DIR/lib\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"

@@ -1,0 +1,390 @@
+//! Model sizes, presets and the bundle config that travels with every set of weights.
+//!
+//! All sizes live in [`ModelConfig`]; nothing else in the crate hard-codes a width. The
+//! [`BundleConfig`] is the human-readable `config.json` of a model bundle (see `bundle.rs`).
+
+use serde::{Deserialize, Serialize};
+
+/// The bundle format this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Every size of the world model. The defaults of the `paper` preset follow the NM512
+/// dreamerv3-torch port (SPEC "World model": deter 512, hidden 512, stoch 32x32, units 512,
+/// CNN depth 32, kernel 4, min resolution 4).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// Side of the square image every camera is resized to (64 Dreamer default, 84 robomimic).
+    pub image_size: i64,
+    /// Channels of the first encoder stage; stage i has `cnn_depth * 2^i`.
+    pub cnn_depth: i64,
+    /// The encoder stops halving once the feature map is at most this wide.
+    pub min_resolution: i64,
+    /// Width of the GRU's deterministic state h.
+    pub deter: i64,
+    /// Width of the hidden layers inside the RSSM (prior and posterior MLPs).
+    pub hidden: i64,
+    /// Number of categorical variables in the stochastic state z.
+    pub stoch_groups: i64,
+    /// Classes per categorical variable.
+    pub stoch_classes: i64,
+    /// Width of the reward, continue and value MLPs.
+    pub mlp_units: i64,
+    /// Hidden layers of the reward, continue and value MLPs.
+    pub mlp_layers: i64,
+    /// Channels of the first flow-encoder stage.
+    pub flow_depth: i64,
+    /// Uniform mixture weight on the categorical probabilities (DreamerV3: 1%).
+    pub unimix: f64,
+    /// Bins of the two-hot reward and value distributions (DreamerV3: 255).
+    pub twohot_bins: i64,
+    /// The two-hot bins span `[-twohot_range, twohot_range]` in symlog space (DreamerV3: 20).
+    pub twohot_range: f64,
+    /// Epsilon of every LayerNorm (the NM512 port uses 1e-3).
+    pub layer_norm_eps: f64,
+}
+
+impl ModelConfig {
+    /// Flattened size of the stochastic state (groups x classes).
+    pub fn stoch_flat(&self) -> i64 {
+        self.stoch_groups * self.stoch_classes
+    }
+
+    /// Size of the model state feature `concat(h, flatten(z))` the heads read.
+    pub fn feat_size(&self) -> i64 {
+        self.deter + self.stoch_flat()
+    }
+
+    /// Spatial sizes of the encoder's feature maps, input first: each stride-2 stage halves
+    /// (kernel 4, padding 1: `floor(s / 2)`), for `floor(log2(image_size / min_resolution))`
+    /// stages, as in the NM512 port.
+    pub fn encoder_resolutions(&self) -> Vec<i64> {
+        let mut sizes = vec![self.image_size];
+        let mut ratio = self.image_size / self.min_resolution.max(1);
+        while ratio >= 2 {
+            let last = *sizes.last().unwrap_or(&self.image_size);
+            sizes.push(last / 2);
+            ratio /= 2;
+        }
+        sizes
+    }
+
+    /// Checks that the sizes describe a model that can be built.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("image_size", self.image_size),
+            ("cnn_depth", self.cnn_depth),
+            ("min_resolution", self.min_resolution),
+            ("deter", self.deter),
+            ("hidden", self.hidden),
+            ("stoch_groups", self.stoch_groups),
+            ("stoch_classes", self.stoch_classes),
+            ("mlp_units", self.mlp_units),
+            ("flow_depth", self.flow_depth),
+            ("twohot_bins", self.twohot_bins),
+        ];
+        for (name, value) in positive {
+            if value <= 0 {
+                return Err(format!("{name} must be positive, got {value}"));
+            }
+        }
+        if self.mlp_layers < 1 {
+            return Err(format!("mlp_layers must be at least 1, got {}", self.mlp_layers));
+        }
+        if self.encoder_resolutions().len() < 2 {
+            return Err(format!(
+                "image_size {} must be at least twice min_resolution {}",
+                self.image_size, self.min_resolution
+            ));
+        }
+        if !(0.0..1.0).contains(&self.unimix) {
+            return Err(format!("unimix must be in [0, 1), got {}", self.unimix));
+        }
+        if self.twohot_bins < 2 || !(self.twohot_range > 0.0) {
+            return Err("twohot needs at least 2 bins and a positive range".into());
+        }
+        Ok(())
+    }
+}
+
+/// Named model sizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// For tests: builds and runs in milliseconds; nothing learned with it means much.
+    Tiny,
+    /// Real-time on one CPU core: 400 plans x 16 steps well under 100 ms.
+    Small,
+    /// The paper's size (~33M parameters with two cameras; `lps inspect` prints the count).
+    Paper,
+}
+
+impl Preset {
+    /// The lower-case name used in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Tiny => "tiny",
+            Preset::Small => "small",
+            Preset::Paper => "paper",
+        }
+    }
+
+    /// The sizes of this preset.
+    pub fn config(self) -> ModelConfig {
+        let dreamer = ModelConfig {
+            image_size: 64,
+            cnn_depth: 32,
+            min_resolution: 4,
+            deter: 512,
+            hidden: 512,
+            stoch_groups: 32,
+            stoch_classes: 32,
+            mlp_units: 512,
+            mlp_layers: 2,
+            flow_depth: 32,
+            unimix: 0.01,
+            twohot_bins: 255,
+            twohot_range: 20.0,
+            layer_norm_eps: 1e-3,
+        };
+        match self {
+            Preset::Paper => dreamer,
+            Preset::Small => ModelConfig {
+                cnn_depth: 16,
+                deter: 128,
+                hidden: 128,
+                stoch_groups: 16,
+                stoch_classes: 16,
+                mlp_units: 128,
+                mlp_layers: 1,
+                flow_depth: 16,
+                ..dreamer
+            },
+            Preset::Tiny => ModelConfig {
+                image_size: 16,
+                cnn_depth: 4,
+                deter: 32,
+                hidden: 32,
+                stoch_groups: 4,
+                stoch_classes: 8,
+                mlp_units: 32,
+                mlp_layers: 1,
+                flow_depth: 4,
+                twohot_bins: 41,
+                ..dreamer
+            },
+        }
+    }
+}
+
+/// Affine map between the policy's raw action units and the model's normalized actions:
+/// `normalized = (raw - shift) / scale`, per action dimension.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActionNormalization {
+    /// How the statistics were made: `identity`, `minmax` (to [-1, 1]) or `meanstd`.
+    pub method: String,
+    /// Subtracted from each raw action dimension.
+    pub shift: Vec<f32>,
+    /// Each shifted dimension is divided by this (always > 0).
+    pub scale: Vec<f32>,
+}
+
+impl ActionNormalization {
+    /// The identity map for `dim` action dimensions (an untrained bundle's default).
+    pub fn identity(dim: usize) -> Self {
+        Self { method: "identity".into(), shift: vec![0.0; dim], scale: vec![1.0; dim] }
+    }
+
+    /// Min/max statistics mapping `[low, high]` onto `[-1, 1]` per dimension; a constant
+    /// dimension (high == low) gets scale 1 so it maps to 0 rather than dividing by zero.
+    pub fn min_max(low: &[f32], high: &[f32]) -> Self {
+        let shift = low.iter().zip(high).map(|(l, h)| 0.5 * (l + h)).collect();
+        let scale = low
+            .iter()
+            .zip(high)
+            .map(|(l, h)| if h > l { 0.5 * (h - l) } else { 1.0 })
+            .collect();
+        Self { method: "minmax".into(), shift, scale }
+    }
+
+    /// Number of action dimensions.
+    pub fn dim(&self) -> usize {
+        self.shift.len()
+    }
+
+    /// Raw action units -> model units, in place over rows of `dim()` values.
+    pub fn normalize(&self, raw: &mut [f32]) {
+        let dim = self.dim();
+        for (i, value) in raw.iter_mut().enumerate() {
+            let d = i % dim;
+            *value = (*value - self.shift[d]) / self.scale[d];
+        }
+    }
+
+    /// Model units -> raw action units, in place (the inverse of [`Self::normalize`]).
+    pub fn denormalize(&self, normalized: &mut [f32]) {
+        let dim = self.dim();
+        for (i, value) in normalized.iter_mut().enumerate() {
+            let d = i % dim;
+            *value = *value * self.scale[d] + self.shift[d];
+        }
+    }
+
+    fn validate(&self, action_dim: usize) -> Result<(), String> {
+        if self.shift.len() != action_dim || self.scale.len() != action_dim {
+            return Err(format!(
+                "normalization has {} shifts and {} scales, action_dim is {action_dim}",
+                self.shift.len(),
+                self.scale.len()
+            ));
+        }
+        if let Some(d) = self.shift.iter().position(|v| !v.is_finite()) {
+            return Err(format!("normalization shift[{d}] is not finite"));
+        }
+        if let Some(d) = self.scale.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(format!("normalization scale[{d}] = {} must be finite and > 0", self.scale[d]));
+        }
+        Ok(())
+    }
+}
+
+/// How a bundle's weights came to be.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "status", rename_all = "lowercase")]
+pub enum Training {
+    /// Random weights from `lps init`: scores are meaningless (for tests and benchmarks).
+    Untrained {
+        /// The seed the weights were drawn with.
+        seed: u64,
+    },
+    /// Weights produced by a training run.
+    Trained {
+        /// Free-form description of each phase that touched the weights (data, steps, flags).
+        phases: Vec<serde_json::Value>,
+    },
+}
+
+/// The human-readable `config.json` of a model bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BundleConfig {
+    /// Bundle format version; a reader refuses versions it does not know.
+    pub format_version: u32,
+    /// The preset the sizes came from (informational; `model` is authoritative).
+    pub preset: Preset,
+    /// Every size of the world model.
+    pub model: ModelConfig,
+    /// Camera names in the order the encoder sees them (e.g. `agentview_image`).
+    pub cameras: Vec<String>,
+    /// Dimensions of one action (and of the flow encoder's output).
+    pub action_dim: usize,
+    /// Raw policy actions -> model actions.
+    pub normalization: ActionNormalization,
+    /// The plan horizon the model was trained for (the paper: 16).
+    pub horizon: usize,
+    /// The longest plan a request may carry.
+    pub max_horizon: usize,
+    /// Plan value weights: `w_k = plan_discount^(H - k)` for imagined step k = 1..H, so later
+    /// states weigh more (paper, "Inference"); 1.0 is the plain mean.
+    pub plan_discount: f64,
+    /// Untrained, or what trained it.
+    pub training: Training,
+}
+
+impl BundleConfig {
+    /// A fresh config for an untrained bundle.
+    pub fn untrained(preset: Preset, model: ModelConfig, cameras: Vec<String>, action_dim: usize, seed: u64) -> Self {
+        Self {
+            format_version: FORMAT_VERSION,
+            preset,
+            model,
+            cameras,
+            action_dim,
+            normalization: ActionNormalization::identity(action_dim),
+            horizon: 16,
+            max_horizon: 64,
+            plan_discount: 0.9,
+            training: Training::Untrained { seed },
+        }
+    }
+
+    /// Whether the weights came out of a training run.
+    pub fn is_trained(&self) -> bool {
+        matches!(self.training, Training::Trained { .. })
+    }
+
+    /// Checks every field against the others; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.format_version != FORMAT_VERSION {
+            return Err(format!(
+                "format_version {} is not supported (this build reads {FORMAT_VERSION})",
+                self.format_version
+            ));
+        }
+        self.model.validate().map_err(|e| format!("model: {e}"))?;
+        if self.cameras.is_empty() {
+            return Err("cameras: at least one camera is required".into());
+        }
+        for (i, name) in self.cameras.iter().enumerate() {
+            if name.is_empty() || self.cameras[..i].contains(name) {
+                return Err(format!("cameras: name {name:?} is empty or repeated"));
+            }
+        }
+        if self.action_dim == 0 {
+            return Err("action_dim must be positive".into());
+        }
+        self.normalization.validate(self.action_dim)?;
+        if self.horizon == 0 || self.max_horizon < self.horizon {
+            return Err(format!(
+                "horizon {} must be >= 1 and <= max_horizon {}",
+                self.horizon, self.max_horizon
+            ));
+        }
+        if !(self.plan_discount > 0.0 && self.plan_discount <= 1.0) {
+            return Err(format!("plan_discount must be in (0, 1], got {}", self.plan_discount));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid() {
+        for preset in [Preset::Tiny, Preset::Small, Preset::Paper] {
+            preset.config().validate().expect(preset.name());
+        }
+    }
+
+    #[test]
+    fn encoder_resolutions_follow_the_halving_rule() {
+        let mut cfg = Preset::Paper.config();
+        assert_eq!(cfg.encoder_resolutions(), vec![64, 32, 16, 8, 4]);
+        cfg.image_size = 84;
+        assert_eq!(cfg.encoder_resolutions(), vec![84, 42, 21, 10, 5]);
+    }
+
+    #[test]
+    fn normalization_round_trips() {
+        let norm = ActionNormalization::min_max(&[-2.0, 0.0, 5.0], &[2.0, 10.0, 5.0]);
+        let raw = vec![-2.0, 0.0, 5.0, 1.5, 10.0, 5.0, 0.3, 7.25, 5.0];
+        let mut values = raw.clone();
+        norm.normalize(&mut values);
+        assert_eq!(&values[..3], &[-1.0, -1.0, 0.0]);
+        assert_eq!(&values[3..6], &[0.75, 1.0, 0.0]);
+        norm.denormalize(&mut values);
+        for (a, b) in raw.iter().zip(&values) {
+            assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn validate_names_the_bad_field() {
+        let mut cfg = BundleConfig::untrained(Preset::Tiny, Preset::Tiny.config(), vec!["a".into()], 3, 0);
+        cfg.validate().expect("valid");
+        cfg.normalization.scale[1] = 0.0;
+        assert!(cfg.validate().unwrap_err().contains("scale[1]"));
+        cfg.normalization = ActionNormalization::identity(2);
+        assert!(cfg.validate().unwrap_err().contains("action_dim is 3"));
+    }
+}

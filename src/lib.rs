@@ -1,0 +1,15 @@
+//! lps: Latent Policy Steering as a service.
+//!
+//! A base policy samples B candidate action plans; lps imagines each inside a learned
+//! DreamerV3-style world model, values every imagined state with a robust value function, and
+//! returns the best plan. This crate holds the model (`model`, tch only), bundles on disk
+//! (`bundle`), batched plan scoring (`steer`), and the benchmark (`bench`).
+
+pub mod bench;
+pub mod bundle;
+pub mod config;
+pub mod error;
+pub mod model;
+pub mod steer;
+
+pub use error::{Error, Result};

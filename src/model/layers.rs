@@ -1,0 +1,122 @@
+//! Building blocks shared by the world model's parts: Dreamer's bias-free Linear + LayerNorm +
+//! SiLU, an MLP of them, and the stride-2 convolution stack with channel LayerNorm.
+
+use crate::config::ModelConfig;
+use tch::nn::{self, Module};
+use tch::Tensor;
+
+/// `SiLU(LayerNorm(W x))`: the Linear has no bias since the LayerNorm brings its own.
+#[derive(Debug)]
+pub struct LinearNormAct {
+    linear: nn::Linear,
+    norm: nn::LayerNorm,
+}
+
+impl LinearNormAct {
+    /// A block mapping `inputs` -> `outputs` features under `path`.
+    pub fn new(path: &nn::Path, inputs: i64, outputs: i64, eps: f64) -> Self {
+        let linear = nn::linear(path / "linear", inputs, outputs, nn::LinearConfig { bias: false, ..Default::default() });
+        let norm = nn::layer_norm(path / "norm", vec![outputs], nn::LayerNormConfig { eps, ..Default::default() });
+        Self { linear, norm }
+    }
+}
+
+impl Module for LinearNormAct {
+    fn forward(&self, xs: &Tensor) -> Tensor {
+        self.norm.forward(&self.linear.forward(xs)).silu()
+    }
+}
+
+/// `layers` [`LinearNormAct`] blocks of `units` width, then a plain Linear output layer.
+#[derive(Debug)]
+pub struct Mlp {
+    blocks: Vec<LinearNormAct>,
+    out: nn::Linear,
+}
+
+impl Mlp {
+    /// An MLP from `inputs` to `outputs` sized by `cfg.mlp_units` and `cfg.mlp_layers`.
+    pub fn new(path: &nn::Path, inputs: i64, outputs: i64, cfg: &ModelConfig) -> Self {
+        let mut blocks = Vec::new();
+        let mut width = inputs;
+        for i in 0..cfg.mlp_layers {
+            blocks.push(LinearNormAct::new(&(path / format!("layer{i}")), width, cfg.mlp_units, cfg.layer_norm_eps));
+            width = cfg.mlp_units;
+        }
+        let out = nn::linear(path / "out", width, outputs, Default::default());
+        Self { blocks, out }
+    }
+
+    /// Sets the output layer's weights and bias to zero (DreamerV3 does this for the reward
+    /// and value heads so training starts from a prediction of 0).
+    pub fn zero_output(&mut self) {
+        tch::no_grad(|| {
+            let _ = self.out.ws.zero_();
+            if let Some(bias) = self.out.bs.as_mut() {
+                let _ = bias.zero_();
+            }
+        });
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, xs: &Tensor) -> Tensor {
+        let hidden = self.blocks.iter().fold(xs.shallow_clone(), |x, block| block.forward(&x));
+        self.out.forward(&hidden)
+    }
+}
+
+/// LayerNorm over the channel axis of an NCHW map.
+#[derive(Debug)]
+pub struct ChannelNorm(nn::LayerNorm);
+
+impl ChannelNorm {
+    /// A channel LayerNorm for `channels` channels.
+    pub fn new(path: &nn::Path, channels: i64, eps: f64) -> Self {
+        Self(nn::layer_norm(path, vec![channels], nn::LayerNormConfig { eps, ..Default::default() }))
+    }
+}
+
+impl Module for ChannelNorm {
+    fn forward(&self, xs: &Tensor) -> Tensor {
+        self.0.forward(&xs.permute([0, 2, 3, 1])).permute([0, 3, 1, 2])
+    }
+}
+
+/// Stride-2 convolutions (kernel 4, padding 1) with channel LayerNorm and SiLU, doubling the
+/// channels each stage (`depth, 2 depth, 4 depth, ...`) until `cfg.min_resolution`; the output
+/// is flattened. Used by the image encoder and the flow encoder.
+#[derive(Debug)]
+pub struct ConvStack {
+    stages: Vec<(nn::Conv2D, ChannelNorm)>,
+    /// Flattened output features.
+    pub out_features: i64,
+}
+
+impl ConvStack {
+    /// A stack reading `in_channels` channels of `cfg.image_size` squares.
+    pub fn new(path: &nn::Path, in_channels: i64, depth: i64, cfg: &ModelConfig) -> Self {
+        let sizes = cfg.encoder_resolutions();
+        let conv_cfg = nn::ConvConfig { stride: 2, padding: 1, bias: false, ..Default::default() };
+        let mut stages = Vec::new();
+        let mut channels = in_channels;
+        for i in 0..sizes.len() - 1 {
+            let out = depth << i;
+            let stage = path / format!("stage{i}");
+            stages.push((nn::conv2d(&stage / "conv", channels, out, 4, conv_cfg), ChannelNorm::new(&(&stage / "norm"), out, cfg.layer_norm_eps)));
+            channels = out;
+        }
+        let last = sizes.last().copied().unwrap_or(1);
+        Self { stages, out_features: channels * last * last }
+    }
+}
+
+impl Module for ConvStack {
+    fn forward(&self, xs: &Tensor) -> Tensor {
+        let mut x = xs.shallow_clone();
+        for (conv, norm) in &self.stages {
+            x = norm.forward(&conv.forward(&x)).silu();
+        }
+        x.flatten(1, -1)
+    }
+}

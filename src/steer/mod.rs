@@ -1,0 +1,216 @@
+//! Batched plan scoring (SPEC "Steering inference"), free of gRPC.
+//!
+//! For each observation: encode it once (posterior from the learned initial state with a zero
+//! action, the paper's choice), fan its state out to its plans, then roll *all* plans of all
+//! observations through the prior together, one batched tensor per step, with the most likely
+//! stochastic class at each step (deterministic, so the same request always gets the same
+//! scores). Every imagined state is valued by the value head (mean of its two-hot
+//! distribution, symexp'd); a plan's score is the weighted average of its H values with
+//! `w_k = plan_discount^(H - k)`. No gradients are recorded and no loop runs per plan.
+
+pub mod input;
+pub mod weights;
+
+pub use input::{CameraImage, Observation, Plans};
+
+use crate::bundle::Bundle;
+use crate::config::{BundleConfig, ModelConfig};
+use crate::error::{Error, Result};
+use crate::model::{inference, Draw};
+use tch::{Device, Kind, Tensor};
+
+/// One observation and its candidate plans.
+#[derive(Debug, Clone, Copy)]
+pub struct ScoreJob<'a> {
+    /// The current observation.
+    pub observation: &'a Observation,
+    /// The candidate plans for it.
+    pub plans: &'a Plans,
+}
+
+/// The scores of one job's plans.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScoreOutput {
+    /// One score per plan, in request order.
+    pub scores: Vec<f32>,
+    /// Index of the highest score (the first one on ties).
+    pub best_index: usize,
+    /// Per plan, the value of each imagined state, row-major `[B, H]`, when asked for.
+    pub step_values: Option<Vec<f32>>,
+}
+
+/// The number format scoring runs in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// fp32 weights and activations (bit-for-bit what training produced).
+    F32,
+    /// bfloat16 weights and activations; softmaxes and the plan average stay fp32. On CPUs
+    /// with AMX-BF16/AVX512-BF16 (and on GPUs) the GEMMs run several times faster.
+    Bf16,
+}
+
+impl Precision {
+    /// The libtorch kind of weights and activations.
+    pub fn kind(self) -> Kind {
+        match self {
+            Precision::F32 => Kind::Float,
+            Precision::Bf16 => Kind::BFloat16,
+        }
+    }
+
+    /// The lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Bf16 => "bf16",
+        }
+    }
+}
+
+/// The steering model: a bundle ready to score plans. It owns tensors, so it lives on one
+/// thread (`Send`, not `Sync`).
+#[derive(Debug)]
+pub struct Scorer {
+    bundle: Bundle,
+    device: Device,
+    precision: Precision,
+}
+
+impl Scorer {
+    /// Wraps a loaded bundle whose weights live on `device`, casting them to `precision`.
+    pub fn new(mut bundle: Bundle, device: Device, precision: Precision) -> Self {
+        bundle.vs.set_kind(precision.kind());
+        Self { bundle, device, precision }
+    }
+
+    /// The number format scoring runs in.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// The bundle's config.
+    pub fn config(&self) -> &BundleConfig {
+        &self.bundle.config
+    }
+
+    /// The underlying bundle.
+    pub fn bundle(&self) -> &Bundle {
+        &self.bundle
+    }
+
+    /// Scores one observation's plans.
+    pub fn score(&self, observation: &Observation, plans: &Plans, with_step_values: bool) -> Result<ScoreOutput> {
+        let mut outputs = self.score_many(&[ScoreJob { observation, plans }], with_step_values)?;
+        outputs.pop().ok_or_else(|| Error::invalid("jobs", "no output produced"))
+    }
+
+    /// Scores several observations' plan sets in one model call: each observation is encoded
+    /// once and all plans are rolled out together. Jobs may have different horizons (shorter
+    /// plans are padded and their padded steps get weight 0). Every job is validated before
+    /// anything is computed.
+    pub fn score_many(&self, jobs: &[ScoreJob<'_>], with_step_values: bool) -> Result<Vec<ScoreOutput>> {
+        let config = &self.bundle.config;
+        if jobs.is_empty() {
+            return Ok(Vec::new());
+        }
+        for job in jobs {
+            input::validate_observation(job.observation, config)?;
+            input::validate_plans(job.plans, config)?;
+        }
+        let values = inference(|| self.imagine_values(jobs))?;
+        let max_h = jobs.iter().map(|j| j.plans.horizon).max().unwrap_or(1);
+        let mut outputs = Vec::with_capacity(jobs.len());
+        let mut row = 0;
+        for job in jobs {
+            let (b, h) = (job.plans.count, job.plans.horizon);
+            let w = weights::plan_weights(h, config.plan_discount);
+            let mut scores = Vec::with_capacity(b);
+            let mut steps = with_step_values.then(|| Vec::with_capacity(b * h));
+            for plan in 0..b {
+                let plan_values = &values[(row + plan) * max_h..(row + plan) * max_h + h];
+                scores.push(weights::weighted_value(plan_values, &w));
+                if let Some(steps) = steps.as_mut() {
+                    steps.extend_from_slice(plan_values);
+                }
+            }
+            row += b;
+            if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
+                return Err(Error::Torch(tch::TchError::Kind(format!("the model produced a non-finite score for plan {i}"))));
+            }
+            outputs.push(ScoreOutput { best_index: argmax(&scores), scores, step_values: steps });
+        }
+        Ok(outputs)
+    }
+
+    /// The value of every imagined state, row-major `[total plans, max H]`.
+    fn imagine_values(&self, jobs: &[ScoreJob<'_>]) -> Result<Vec<f32>> {
+        let config = &self.bundle.config;
+        let model = &self.bundle.model;
+        let a = config.action_dim;
+        let max_h = jobs.iter().map(|j| j.plans.horizon).max().unwrap_or(1);
+        let total: usize = jobs.iter().map(|j| j.plans.count).sum();
+
+        // Observations: per camera, [J, 3, S, S].
+        let per_job: Vec<Vec<Tensor>> = jobs.iter().map(|j| input::observation_tensors(j.observation, config, self.device)).collect::<Result<_>>()?;
+        let kind = self.precision.kind();
+        let cameras: Vec<Tensor> = (0..config.cameras.len()).map(|c| Tensor::cat(&per_job.iter().map(|t| &t[c]).collect::<Vec<_>>(), 0).to_kind(kind)).collect();
+        let embed = model.encoder.forward(&cameras);
+        let start = model.rssm.initial(jobs.len() as i64);
+        let no_action = Tensor::zeros([jobs.len() as i64, a as i64], (kind, self.device));
+        let (posterior, _) = model.rssm.obs_step(&start, &no_action, &embed, Draw::Mode);
+
+        // Plans: normalized, padded to max_h, [N, max_h, A]; owner[i] = job of plan i.
+        let mut actions = vec![0f32; total * max_h * a];
+        let mut owner = Vec::with_capacity(total);
+        let mut row = 0;
+        for (j, job) in jobs.iter().enumerate() {
+            let p = job.plans;
+            for plan in 0..p.count {
+                let dst = &mut actions[(row + plan) * max_h * a..][..p.horizon * a];
+                dst.copy_from_slice(p.plan(plan));
+                config.normalization.normalize(dst);
+                owner.push(j as i64);
+            }
+            row += p.count;
+        }
+        let actions = Tensor::f_from_slice(&actions)?.f_reshape([total as i64, max_h as i64, a as i64])?.to_device(self.device).to_kind(kind);
+        let owner = Tensor::f_from_slice(&owner)?.to_device(self.device);
+
+        let mut state = posterior.index_select(&owner);
+        let mut feats = Vec::with_capacity(max_h);
+        for k in 0..max_h as i64 {
+            state = model.rssm.img_step(&state, &actions.select(1, k), Draw::Mode);
+            feats.push(state.feat());
+        }
+        // One value-head call over every imagined state: [N, max_h, feat] -> [N, max_h].
+        let values = model.value.mean(&Tensor::stack(&feats, 1)).to_kind(Kind::Float).to_device(Device::Cpu).contiguous();
+        let mut out = vec![0f32; total * max_h];
+        values.f_copy_data(&mut out, total * max_h)?;
+        Ok(out)
+    }
+}
+
+/// Index of the largest value (the first on ties).
+pub fn argmax(values: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, v) in values.iter().enumerate() {
+        if *v > values[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+/// Multiply-add FLOPs (2 per MAC) of imagining and valuing one plan step: the prior step
+/// (input layer, GRU, output layer, logits) and the value head. Norms and activations are
+/// left out; they are a few percent.
+pub fn rollout_flops_per_step(cfg: &ModelConfig, action_dim: usize) -> f64 {
+    let (s, a, h, d, u) = (cfg.stoch_flat() as f64, action_dim as f64, cfg.hidden as f64, cfg.deter as f64, cfg.mlp_units as f64);
+    let prior = (s + a) * h + (h + d) * 3.0 * d + d * h + h * s;
+    let value = (d + s) * u + (cfg.mlp_layers as f64 - 1.0) * u * u + u * cfg.twohot_bins as f64;
+    2.0 * (prior + value)
+}
+
+#[cfg(test)]
+mod tests;

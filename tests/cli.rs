@@ -1,0 +1,51 @@
+//! The real `lps` binary: `init` writes a bundle `inspect` can read; damaged bundles are refused
+//! with a message naming the file, and the exit status says so.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn lps(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lps")).args(args).output().expect("run lps")
+}
+
+fn init(dir: &Path) {
+    let out = lps(&["init", "--preset", "tiny", "--action-dim", "7", "--camera", "agentview_image", "--camera", "robot0_eye_in_hand_image", "--out", dir.to_str().expect("utf-8 path")]);
+    assert!(out.status.success(), "init failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("UNTRAINED"));
+}
+
+#[test]
+fn init_then_inspect_prints_config_counts_and_normalization() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    init(dir.path());
+    let out = lps(&["inspect", dir.path().to_str().expect("utf-8")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    for needle in ["UNTRAINED", "agentview_image, robot0_eye_in_hand_image", "action dim      7", "normalization   identity", "rssm", "value_target", "total"] {
+        assert!(text.contains(needle), "inspect output lacks {needle:?}:\n{text}");
+    }
+}
+
+#[test]
+fn inspect_refuses_a_truncated_bundle_and_names_the_file() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    init(dir.path());
+    let weights = dir.path().join("model.safetensors");
+    let bytes = std::fs::read(&weights).expect("read");
+    std::fs::write(&weights, &bytes[..bytes.len() / 2]).expect("truncate");
+    let out = lps(&["inspect", dir.path().to_str().expect("utf-8")]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("model.safetensors") && err.contains("truncated"), "{err}");
+}
+
+#[test]
+fn bench_prints_a_table_with_figures() {
+    let out = lps(&["bench", "--presets", "tiny", "--batches", "4", "--horizon", "3", "--threads", "1", "--precisions", "f32", "--iters", "2", "--warmup", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let row = text.lines().find(|l| l.starts_with("| tiny")).unwrap_or_else(|| panic!("no tiny row in:\n{text}"));
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    let p50: f64 = cells[7].parse().expect("p50 is a number");
+    assert!(p50 > 0.0);
+}
