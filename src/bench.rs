@@ -9,7 +9,7 @@
 use crate::bundle::Bundle;
 use crate::config::{BundleConfig, Preset};
 use crate::error::Result;
-use crate::steer::{rollout_flops_per_step, CameraImage, Observation, Plans, Precision, Scorer};
+use crate::steer::{rollout_flops_per_step, synthetic_inputs, Precision, Scorer};
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
 
@@ -80,20 +80,6 @@ pub fn matmul_peak_gflops(kind: Kind) -> f64 {
         best = best.min(t.elapsed().as_secs_f64());
     }
     2.0 * (n as f64).powi(3) / best / 1e9
-}
-
-fn synthetic_inputs(config: &BundleConfig, batch: usize, horizon: usize) -> (Observation, Plans) {
-    let size = config.model.image_size as usize;
-    let mut state = 0x9e3779b97f4a7c15u64;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 40) as f32 / (1u64 << 24) as f32
-    };
-    let cameras = config.cameras.iter().map(|name| CameraImage { name: name.clone(), height: size, width: size, pixels: (0..size * size * 3).map(|_| (next() * 255.0) as u8).collect() }).collect();
-    let plans = Plans { count: batch, horizon, action_dim: config.action_dim, values: (0..batch * horizon * config.action_dim).map(|_| next() * 2.0 - 1.0).collect() };
-    (Observation { cameras }, plans)
 }
 
 /// Runs the benchmark, calling `report` after each point.

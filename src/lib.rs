@@ -3,13 +3,15 @@
 //! A base policy samples B candidate action plans; lps imagines each inside a learned
 //! DreamerV3-style world model, values every imagined state with a robust value function, and
 //! returns the best plan. This crate holds the model (`model`, tch only), bundles on disk
-//! (`bundle`), batched plan scoring (`steer`), and the benchmark (`bench`).
+//! (`bundle`), batched plan scoring (`steer`), the gRPC service (`serve`, no tch), and the
+//! benchmark (`bench`).
 
 pub mod bench;
 pub mod bundle;
 pub mod config;
 pub mod error;
 pub mod model;
+pub mod serve;
 pub mod steer;
 
 pub use error::{Error, Result};

@@ -29,6 +29,67 @@ enum Command {
     },
     /// Measure Score latency and achieved GFLOP/s on this machine.
     Bench(BenchArgs),
+    /// Serve the gRPC steering service (lps.v1.Steering + health + reflection + /metrics).
+    Serve(ServeArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line.
+    Json,
+}
+
+#[derive(Debug, clap::Args)]
+struct ServeArgs {
+    /// The model bundle directory (config.json + model.safetensors).
+    #[arg(long, env = "LPS_MODEL")]
+    model: PathBuf,
+    /// gRPC listen address; port 0 picks a free port (see --ready-file).
+    #[arg(long, env = "LPS_ADDR", default_value = "127.0.0.1:50051")]
+    addr: String,
+    /// Prometheus listen address; `/metrics` is served there.
+    #[arg(long, env = "LPS_METRICS_ADDR", default_value = "127.0.0.1:9464")]
+    metrics_addr: String,
+    /// Where the model runs: cpu, cuda (fails without a GPU) or auto.
+    #[arg(long, env = "LPS_DEVICE", value_enum, default_value = "cpu")]
+    device: lps::steer::DeviceChoice,
+    /// Number format of the model: f32, or bf16 (faster on CPUs with AVX512-BF16/AMX and GPUs).
+    #[arg(long, env = "LPS_PRECISION", value_enum, default_value = "f32")]
+    precision: lps::steer::Precision,
+    /// libtorch intra-op threads of the model thread (0 = libtorch's default). On small VMs
+    /// OpenMP spinning makes more threads than free cores slower, not faster.
+    #[arg(long, env = "LPS_THREADS", default_value_t = 1)]
+    threads: i32,
+    /// Threads of the async runtime that runs gRPC and the batcher.
+    #[arg(long, env = "LPS_IO_THREADS", default_value_t = 1)]
+    io_threads: usize,
+    /// Most plans one request may carry (more: INVALID_ARGUMENT).
+    #[arg(long, env = "LPS_MAX_PLANS_PER_REQUEST", default_value_t = 1024)]
+    max_plans_per_request: usize,
+    /// Largest request message in bytes (more: RESOURCE_EXHAUSTED).
+    #[arg(long, env = "LPS_MAX_MESSAGE_BYTES", default_value_t = 32 << 20)]
+    max_message_bytes: usize,
+    /// Total plans in one model call, all requests together; a larger request runs alone.
+    #[arg(long, env = "LPS_MAX_BATCH_PLANS", default_value_t = 1024)]
+    max_batch_plans: usize,
+    /// How long, in milliseconds, the oldest queued request may wait for company before its
+    /// batch starts (0 = as soon as the model is free).
+    #[arg(long, env = "LPS_MAX_BATCH_DELAY_MS", default_value_t = 2.0)]
+    max_batch_delay_ms: f64,
+    /// Requests queued or running at once; more are refused at once with RESOURCE_EXHAUSTED.
+    #[arg(long, env = "LPS_MAX_QUEUED_REQUESTS", default_value_t = 256)]
+    max_queued_requests: usize,
+    /// Synthetic requests the model runs before health reports SERVING.
+    #[arg(long, env = "LPS_WARMUP_REQUESTS", default_value_t = 1)]
+    warmup_requests: usize,
+    /// Write {"grpc": ADDR, "metrics": ADDR} here once the listeners are bound.
+    #[arg(long, env = "LPS_READY_FILE")]
+    ready_file: Option<PathBuf>,
+    /// Log format.
+    #[arg(long, env = "LPS_LOG_FORMAT", value_enum, default_value = "text")]
+    log_format: LogFormat,
 }
 
 #[derive(Debug, clap::Args)]
@@ -154,11 +215,64 @@ fn run_bench(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
+fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    match format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().init(),
+    }
+}
+
+/// Resolves on SIGTERM or SIGINT.
+async fn termination() {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut term = match signal(SignalKind::terminate()) {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("cannot watch SIGTERM: {e}");
+            return std::future::pending().await;
+        }
+    };
+    tokio::select! {
+        _ = term.recv() => tracing::info!("SIGTERM"),
+        _ = tokio::signal::ctrl_c() => tracing::info!("SIGINT"),
+    }
+}
+
+fn serve(args: ServeArgs) -> Result<()> {
+    init_logging(args.log_format);
+    if !(args.max_batch_delay_ms.is_finite() && args.max_batch_delay_ms >= 0.0) {
+        anyhow::bail!("--max-batch-delay-ms must be a finite number >= 0, got {}", args.max_batch_delay_ms);
+    }
+    let options = lps::serve::ServeOptions {
+        engine: lps::serve::engine::EngineOptions {
+            model_dir: args.model,
+            device: args.device,
+            precision: args.precision,
+            threads: args.threads,
+            policy: lps::serve::batch::BatchPolicy { max_batch_plans: args.max_batch_plans.max(1), max_delay: std::time::Duration::from_secs_f64(args.max_batch_delay_ms / 1e3) },
+            max_queued_requests: args.max_queued_requests,
+            warmup_requests: args.warmup_requests,
+        },
+        max_plans_per_request: args.max_plans_per_request,
+        max_message_bytes: args.max_message_bytes,
+        ready_file: args.ready_file,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(args.io_threads.max(1)).enable_all().build()?;
+    runtime.block_on(async move {
+        let grpc = tokio::net::TcpListener::bind(&args.addr).await.with_context(|| format!("binding --addr {}", args.addr))?;
+        let metrics = tokio::net::TcpListener::bind(&args.metrics_addr).await.with_context(|| format!("binding --metrics-addr {}", args.metrics_addr))?;
+        lps::serve::run(options, grpc, metrics, termination()).await
+    })
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Init(args) => init(args),
         Command::Inspect { model } => inspect(model),
         Command::Bench(args) => run_bench(args),
+        Command::Serve(args) => serve(args),
     }
 }

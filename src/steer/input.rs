@@ -50,17 +50,23 @@ impl Plans {
     }
 }
 
-/// Checks `plans` against the model's action dim and horizon bound and for finite values.
-pub fn validate_plans(plans: &Plans, config: &BundleConfig) -> Result<()> {
-    if plans.count == 0 {
+/// Checks a `[count, horizon, action_dim]` plan shape against the model.
+pub fn validate_plan_shape(count: usize, horizon: usize, action_dim: usize, config: &BundleConfig) -> Result<()> {
+    if count == 0 {
         return Err(Error::invalid("plans.shape", "B (the number of plans) must be at least 1, got 0"));
     }
-    if plans.horizon == 0 || plans.horizon > config.max_horizon {
-        return Err(Error::invalid("plans.shape", format!("H must be in 1..={}, got {}", config.max_horizon, plans.horizon)));
+    if horizon == 0 || horizon > config.max_horizon {
+        return Err(Error::invalid("plans.shape", format!("H must be in 1..={}, got {horizon}", config.max_horizon)));
     }
-    if plans.action_dim != config.action_dim {
-        return Err(Error::invalid("plans.shape", format!("A must be the model's action dim {}, got {}", config.action_dim, plans.action_dim)));
+    if action_dim != config.action_dim {
+        return Err(Error::invalid("plans.shape", format!("A must be the model's action dim {}, got {action_dim}", config.action_dim)));
     }
+    Ok(())
+}
+
+/// Checks `plans` against the model's action dim and horizon bound and for finite values.
+pub fn validate_plans(plans: &Plans, config: &BundleConfig) -> Result<()> {
+    validate_plan_shape(plans.count, plans.horizon, plans.action_dim, config)?;
     let expected = plans.count * plans.horizon * plans.action_dim;
     if plans.values.len() != expected {
         return Err(Error::invalid("plans.values", format!("shape [{}, {}, {}] needs {expected} values, got {}", plans.count, plans.horizon, plans.action_dim, plans.values.len())));

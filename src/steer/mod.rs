@@ -191,6 +191,73 @@ impl Scorer {
     }
 }
 
+/// Where the model runs, as the user asks for it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DeviceChoice {
+    /// The CPU.
+    Cpu,
+    /// The first CUDA GPU; refused when none is visible.
+    Cuda,
+    /// A CUDA GPU when one is visible, else the CPU.
+    Auto,
+}
+
+/// What a server needs to know about the loaded model, in plain types.
+#[derive(Debug, Clone)]
+pub struct ModelSummary {
+    /// The bundle's config.
+    pub config: BundleConfig,
+    /// Parameter count of every module together.
+    pub parameters: i64,
+    /// The number format scoring runs in.
+    pub precision: Precision,
+    /// `cpu` or `cuda:N`.
+    pub device: String,
+}
+
+impl Scorer {
+    /// Loads the bundle in `dir` onto the chosen device, with `threads` libtorch threads on
+    /// the calling thread (the thread that will own the scorer).
+    pub fn load(dir: &std::path::Path, device: DeviceChoice, precision: Precision, threads: i32) -> Result<Self> {
+        let device = match device {
+            DeviceChoice::Cpu => Device::Cpu,
+            DeviceChoice::Auto => Device::cuda_if_available(),
+            DeviceChoice::Cuda if tch::Cuda::is_available() => Device::Cuda(0),
+            DeviceChoice::Cuda => return Err(Error::invalid("device", "cuda was asked for but no CUDA device is visible (is this a CPU build of libtorch?)")),
+        };
+        if threads > 0 {
+            tch::set_num_threads(threads);
+        }
+        Ok(Self::new(Bundle::load(dir, device)?, device, precision))
+    }
+
+    /// The plain-type summary a server reports.
+    pub fn summary(&self) -> ModelSummary {
+        let (_, parameters) = crate::model::parameter_counts(&self.bundle.vs);
+        let device = match self.device {
+            Device::Cuda(i) => format!("cuda:{i}"),
+            _ => "cpu".to_string(),
+        };
+        ModelSummary { config: self.bundle.config.clone(), parameters, precision: self.precision, device }
+    }
+}
+
+/// A deterministic observation (noise images of the model's size) and `batch` plans of
+/// `horizon` steps in [-1, 1], for benchmarks and warm-up.
+pub fn synthetic_inputs(config: &BundleConfig, batch: usize, horizon: usize) -> (Observation, Plans) {
+    let size = config.model.image_size as usize;
+    let mut state = 0x9e3779b97f4a7c15u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let cameras = config.cameras.iter().map(|name| CameraImage { name: name.clone(), height: size, width: size, pixels: (0..size * size * 3).map(|_| (next() * 255.0) as u8).collect() }).collect();
+    let plans = Plans { count: batch, horizon, action_dim: config.action_dim, values: (0..batch * horizon * config.action_dim).map(|_| next() * 2.0 - 1.0).collect() };
+    (Observation { cameras }, plans)
+}
+
 /// Index of the largest value (the first on ties).
 pub fn argmax(values: &[f32]) -> usize {
     let mut best = 0;

@@ -1,0 +1,305 @@
+//! The model behind a narrow, tch-free interface: one dedicated OS thread owns the
+//! [`Scorer`]; an async batcher task merges queued requests into model calls.
+//!
+//! ```text
+//! handlers --submit--> [admission semaphore] --> batcher task (BatchQueue) --batch--> model thread
+//!     ^                                                   ^                               |
+//!     +------------------- oneshot reply -----------------+------------ done -------------+
+//! ```
+//! Admission fails fast (`Overloaded`) when `max_queued_requests` are already waiting or
+//! running, so memory stays bounded under any load. While the model runs one batch, new
+//! requests queue up and form the next batch, which starts the moment the model is free.
+
+use super::batch::{BatchPolicy, BatchQueue, Queued};
+use crate::steer::{ModelSummary, Observation, Plans, Precision, ScoreJob, ScoreOutput, Scorer, DeviceChoice};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::{mpsc, oneshot, OwnedSemaphorePermit, Semaphore};
+use tokio::time::Instant;
+
+/// How to load and run the model.
+#[derive(Debug, Clone)]
+pub struct EngineOptions {
+    /// The bundle directory.
+    pub model_dir: PathBuf,
+    /// Where to run it.
+    pub device: DeviceChoice,
+    /// Number format.
+    pub precision: Precision,
+    /// libtorch intra-op threads (0 = libtorch's default).
+    pub threads: i32,
+    /// Batching bounds.
+    pub policy: BatchPolicy,
+    /// Requests waiting or running at once; more are refused at admission.
+    pub max_queued_requests: usize,
+    /// Synthetic requests run before the server reports SERVING (at least 1).
+    pub warmup_requests: usize,
+}
+
+/// One request's work, validated.
+#[derive(Debug)]
+pub struct Job {
+    /// The observation.
+    pub observation: Observation,
+    /// Its candidate plans.
+    pub plans: Plans,
+    /// Return per-step values too.
+    pub step_values: bool,
+}
+
+/// Where a request's time went inside the engine.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BatchTiming {
+    /// From admission to the start of its batch.
+    pub queue: Duration,
+    /// Model time of its batch.
+    pub model: Duration,
+    /// Plans in its batch.
+    pub batch_plans: usize,
+    /// Requests in its batch.
+    pub batch_requests: usize,
+}
+
+/// A finished request.
+#[derive(Debug)]
+pub struct JobDone {
+    /// Its scores.
+    pub output: ScoreOutput,
+    /// Its timing.
+    pub timing: BatchTiming,
+    /// The request's plans, handed back (Steer returns the best one).
+    pub plans: Plans,
+}
+
+/// Why the engine did not answer with scores.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    /// Admission refused: the queue is full.
+    #[error("server overloaded: {limit} requests already queued or running; retry later")]
+    Overloaded {
+        /// The admission bound.
+        limit: usize,
+    },
+    /// The client's deadline passed while the request was queued; it was not computed.
+    #[error("deadline exceeded after {queued_ms:.1} ms in the queue; the request was not computed")]
+    DeadlineExceeded {
+        /// Time it spent queued.
+        queued_ms: f64,
+    },
+    /// The server is shutting down.
+    #[error("server is shutting down")]
+    ShuttingDown,
+    /// The request broke a model rule found only at scoring time.
+    #[error("{0}")]
+    Invalid(String),
+    /// libtorch failed (the server keeps serving).
+    #[error("model failure: {0}")]
+    Internal(String),
+}
+
+struct Pending {
+    job: Job,
+    enqueued: Instant,
+    deadline: Option<Instant>,
+    reply: oneshot::Sender<Result<JobDone, EngineError>>,
+}
+
+impl Queued for Pending {
+    fn plans(&self) -> usize {
+        self.job.plans.count
+    }
+    fn enqueued(&self) -> Instant {
+        self.enqueued
+    }
+    fn deadline(&self) -> Option<Instant> {
+        self.deadline
+    }
+    fn abandoned(&self) -> bool {
+        self.reply.is_closed()
+    }
+}
+
+/// A cheap, cloneable handle to the model.
+#[derive(Clone)]
+pub struct Engine {
+    queue: mpsc::Sender<Pending>,
+    admission: Arc<Semaphore>,
+    limit: usize,
+    summary: Arc<ModelSummary>,
+}
+
+/// Joins the model thread once every [`Engine`] handle is gone and the queue is drained.
+pub struct EngineThread(std::thread::JoinHandle<()>);
+
+impl EngineThread {
+    /// Waits for the model thread to finish its last batch.
+    pub fn join(self) {
+        let _ = self.0.join();
+    }
+}
+
+impl Engine {
+    /// Loads the model on its own thread, runs one warm-up request, and starts the batcher.
+    /// Returns once the model is ready to serve.
+    pub async fn start(options: EngineOptions) -> Result<(Engine, EngineThread), String> {
+        let (ready_tx, ready_rx) = oneshot::channel();
+        let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<Pending>>(1);
+        let (done_tx, done_rx) = mpsc::unbounded_channel();
+        let thread_options = options.clone();
+        let thread = std::thread::Builder::new()
+            .name("lps-model".into())
+            .spawn(move || model_thread(thread_options, ready_tx, batch_rx, done_tx))
+            .map_err(|e| format!("cannot start the model thread: {e}"))?;
+        let summary = ready_rx.await.map_err(|_| "the model thread died while loading".to_string())??;
+        let limit = options.max_queued_requests.max(1);
+        let (queue_tx, queue_rx) = mpsc::channel(limit);
+        tokio::spawn(batcher(queue_rx, batch_tx, done_rx, options.policy));
+        let engine = Engine { queue: queue_tx, admission: Arc::new(Semaphore::new(limit)), limit, summary: Arc::new(summary) };
+        Ok((engine, EngineThread(thread)))
+    }
+
+    /// The loaded model's summary.
+    pub fn summary(&self) -> &ModelSummary {
+        &self.summary
+    }
+
+    /// Admits `job` (or refuses it at once when full) and waits for its scores. Dropping the
+    /// returned future abandons the request; the batcher then skips it.
+    pub async fn submit(&self, job: Job, deadline: Option<Instant>) -> Result<JobDone, EngineError> {
+        let permit: OwnedSemaphorePermit = self.admission.clone().try_acquire_owned().map_err(|_| EngineError::Overloaded { limit: self.limit })?;
+        let (reply, answer) = oneshot::channel();
+        let pending = Pending { job, enqueued: Instant::now(), deadline, reply };
+        self.queue.try_send(pending).map_err(|e| match e {
+            mpsc::error::TrySendError::Full(_) => EngineError::Overloaded { limit: self.limit },
+            mpsc::error::TrySendError::Closed(_) => EngineError::ShuttingDown,
+        })?;
+        let result = answer.await.map_err(|_| EngineError::Internal("the model thread stopped".into()))?;
+        drop(permit);
+        result
+    }
+}
+
+async fn batcher(mut incoming: mpsc::Receiver<Pending>, model: std::sync::mpsc::SyncSender<Vec<Pending>>, mut done: mpsc::UnboundedReceiver<()>, policy: BatchPolicy) {
+    let mut queue: BatchQueue<Pending> = BatchQueue::default();
+    let mut idle = true;
+    let mut open = true;
+    loop {
+        let wake = if idle { queue.ready_at(&policy) } else { None };
+        tokio::select! {
+            item = incoming.recv(), if open => match item {
+                Some(pending) => queue.push(pending),
+                None => open = false,
+            },
+            Some(()) = done.recv(), if !idle => idle = true,
+            _ = tokio::time::sleep_until(wake.unwrap_or_else(Instant::now)), if wake.is_some() => {}
+        }
+        // Take everything that already arrived before deciding on a batch.
+        while open {
+            match incoming.try_recv() {
+                Ok(pending) => queue.push(pending),
+                Err(mpsc::error::TryRecvError::Empty) => break,
+                Err(mpsc::error::TryRecvError::Disconnected) => open = false,
+            }
+        }
+        let now = Instant::now();
+        if idle && queue.ready_at(&policy).is_some_and(|t| t <= now) {
+            let taken = queue.take(now, &policy);
+            for pending in taken.expired {
+                metrics::counter!(super::metrics::DROPPED, "reason" => "deadline").increment(1);
+                let queued_ms = now.duration_since(pending.enqueued).as_secs_f64() * 1e3;
+                let _ = pending.reply.send(Err(EngineError::DeadlineExceeded { queued_ms }));
+            }
+            if !taken.abandoned.is_empty() {
+                metrics::counter!(super::metrics::DROPPED, "reason" => "cancelled").increment(taken.abandoned.len() as u64);
+            }
+            if !taken.batch.is_empty() {
+                if model.send(taken.batch).is_err() {
+                    break; // the model thread is gone; replies are dropped, handlers see Internal
+                }
+                idle = false;
+            }
+        }
+        metrics::gauge!(super::metrics::QUEUE_DEPTH).set(queue.len() as f64);
+        if !open && queue.is_empty() && idle {
+            break;
+        }
+    }
+}
+
+fn model_thread(
+    options: EngineOptions,
+    ready: oneshot::Sender<Result<ModelSummary, String>>,
+    batches: std::sync::mpsc::Receiver<Vec<Pending>>,
+    done: mpsc::UnboundedSender<()>,
+) {
+    let scorer = match Scorer::load(&options.model_dir, options.device, options.precision, options.threads) {
+        Ok(scorer) => scorer,
+        Err(e) => {
+            let _ = ready.send(Err(format!("cannot load the model bundle {}: {e}", options.model_dir.display())));
+            return;
+        }
+    };
+    let config = scorer.config().clone();
+    let (observation, plans) = crate::steer::synthetic_inputs(&config, 16.min(options.policy.max_batch_plans.max(1)), config.horizon);
+    for _ in 0..options.warmup_requests.max(1) {
+        if let Err(e) = guarded(|| scorer.score(&observation, &plans, false)) {
+            let _ = ready.send(Err(format!("warm-up request failed: {e}")));
+            return;
+        }
+    }
+    if ready.send(Ok(scorer.summary())).is_err() {
+        return;
+    }
+    while let Ok(batch) = batches.recv() {
+        run_batch(&scorer, batch);
+        if done.send(()).is_err() {
+            break;
+        }
+    }
+}
+
+/// Runs `f`, turning a libtorch panic into an error so the thread survives it.
+fn guarded<T>(f: impl FnOnce() -> crate::Result<T>) -> Result<T, EngineError> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(Ok(value)) => Ok(value),
+        Ok(Err(crate::Error::InvalidInput { field, reason })) => Err(EngineError::Invalid(format!("invalid {field}: {reason}"))),
+        Ok(Err(e)) => Err(EngineError::Internal(e.to_string())),
+        Err(panic) => {
+            let message = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_else(|| "libtorch panicked".into());
+            Err(EngineError::Internal(message))
+        }
+    }
+}
+
+fn run_batch(scorer: &Scorer, batch: Vec<Pending>) {
+    let started = Instant::now();
+    let batch_plans: usize = batch.iter().map(|p| p.job.plans.count).sum();
+    let batch_requests = batch.len();
+    let with_steps = batch.iter().any(|p| p.job.step_values);
+    let jobs: Vec<ScoreJob<'_>> = batch.iter().map(|p| ScoreJob { observation: &p.job.observation, plans: &p.job.plans }).collect();
+    let results: Vec<Result<ScoreOutput, EngineError>> = match guarded(|| scorer.score_many(&jobs, with_steps)) {
+        Ok(outputs) => outputs.into_iter().map(Ok).collect(),
+        // One bad request must not fail its neighbours: retry each alone.
+        Err(_) if jobs.len() > 1 => jobs.iter().map(|job| guarded(|| scorer.score(job.observation, job.plans, with_steps))).collect(),
+        Err(e) => vec![Err(e)],
+    };
+    let model = started.elapsed();
+    metrics::histogram!(super::metrics::INFERENCE_DURATION).record(model.as_secs_f64());
+    metrics::histogram!(super::metrics::BATCH_PLANS).record(batch_plans as f64);
+    metrics::histogram!(super::metrics::BATCH_REQUESTS).record(batch_requests as f64);
+    metrics::counter!(super::metrics::PLANS_SCORED).increment(batch_plans as u64);
+    for (pending, result) in batch.into_iter().zip(results) {
+        let queue = started.duration_since(pending.enqueued);
+        metrics::histogram!(super::metrics::QUEUE_DURATION).record(queue.as_secs_f64());
+        let timing = BatchTiming { queue, model, batch_plans, batch_requests };
+        let Pending { job, reply, .. } = pending;
+        let _ = reply.send(result.map(|mut output| {
+            if !job.step_values {
+                output.step_values = None;
+            }
+            JobDone { output, timing, plans: job.plans }
+        }));
+    }
+}

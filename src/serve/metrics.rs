@@ -1,0 +1,58 @@
+//! Prometheus metrics: names (prefixed, with units), descriptions, buckets, and the
+//! `/metrics` HTTP endpoint on its own listener.
+
+use metrics::{describe_counter, describe_gauge, describe_histogram, Unit};
+use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
+
+/// Requests answered, by `method` and gRPC `status`.
+pub const REQUESTS: &str = "lps_requests_total";
+/// Handler time, by `method`.
+pub const REQUEST_DURATION: &str = "lps_request_duration_seconds";
+/// Model time per batch.
+pub const INFERENCE_DURATION: &str = "lps_inference_duration_seconds";
+/// Time from admission to the start of the request's batch.
+pub const QUEUE_DURATION: &str = "lps_queue_duration_seconds";
+/// Plans per model call.
+pub const BATCH_PLANS: &str = "lps_batch_plans";
+/// Requests per model call.
+pub const BATCH_REQUESTS: &str = "lps_batch_requests";
+/// Requests waiting for the model.
+pub const QUEUE_DEPTH: &str = "lps_queue_depth";
+/// Requests dropped uncomputed, by `reason` (`deadline`, `cancelled`).
+pub const DROPPED: &str = "lps_requests_dropped_total";
+/// Plans scored.
+pub const PLANS_SCORED: &str = "lps_plans_scored_total";
+/// 1, labelled with the loaded model's preset, bundle version, trained flag, precision, device.
+pub const MODEL_INFO: &str = "lps_model_info";
+
+const SECONDS_BUCKETS: [f64; 16] = [0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.25, 0.5, 1.0, 2.5, 5.0];
+const PLANS_BUCKETS: [f64; 12] = [1.0, 4.0, 16.0, 32.0, 64.0, 128.0, 256.0, 400.0, 512.0, 1024.0, 2048.0, 4096.0];
+const REQUESTS_BUCKETS: [f64; 9] = [1.0, 2.0, 3.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0];
+
+/// Installs the global Prometheus recorder and describes every metric. Call once per process.
+pub fn install() -> Result<PrometheusHandle, String> {
+    let handle = PrometheusBuilder::new()
+        .set_buckets_for_metric(Matcher::Suffix("_seconds".into()), &SECONDS_BUCKETS)
+        .and_then(|b| b.set_buckets_for_metric(Matcher::Full(BATCH_PLANS.into()), &PLANS_BUCKETS))
+        .and_then(|b| b.set_buckets_for_metric(Matcher::Full(BATCH_REQUESTS.into()), &REQUESTS_BUCKETS))
+        .map_err(|e| e.to_string())?
+        .install_recorder()
+        .map_err(|e| e.to_string())?;
+    describe_counter!(REQUESTS, "gRPC requests answered, by method and status code");
+    describe_histogram!(REQUEST_DURATION, Unit::Seconds, "Server time per request, by method");
+    describe_histogram!(INFERENCE_DURATION, Unit::Seconds, "Model time per batch");
+    describe_histogram!(QUEUE_DURATION, Unit::Seconds, "Time from admission to the start of the request's batch");
+    describe_histogram!(BATCH_PLANS, Unit::Count, "Plans per model call");
+    describe_histogram!(BATCH_REQUESTS, Unit::Count, "Requests per model call");
+    describe_gauge!(QUEUE_DEPTH, Unit::Count, "Requests waiting for the model");
+    describe_counter!(DROPPED, "Requests dropped before computing, by reason");
+    describe_counter!(PLANS_SCORED, "Plans scored");
+    describe_gauge!(MODEL_INFO, "The loaded model (value 1; labels describe it)");
+    Ok(handle)
+}
+
+/// Serves `GET /metrics` on `listener` until `shutdown` resolves.
+pub async fn serve(listener: tokio::net::TcpListener, handle: PrometheusHandle, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
+    let app = axum::Router::new().route("/metrics", axum::routing::get(move || std::future::ready(handle.render())));
+    axum::serve(listener, app).with_graceful_shutdown(shutdown).await
+}

@@ -1,0 +1,169 @@
+//! The gRPC inference service (`lps serve`): tonic + health + reflection + Prometheus, with the
+//! model on its own thread behind [`engine::Engine`]. This module never touches tch.
+//!
+//! Life cycle: bind, report the bound addresses, serve health (NOT_SERVING) at once, load the
+//! model and run a warm-up request, flip to SERVING; on shutdown flip to NOT_SERVING, stop
+//! accepting, finish every request in flight, then let the model thread drain and exit.
+
+pub mod batch;
+pub mod engine;
+pub mod metrics;
+pub mod service;
+pub mod validate;
+
+/// Generated protobuf types and tonic stubs of `lps.v1`.
+pub mod proto {
+    #![allow(missing_docs, clippy::all)]
+    tonic::include_proto!("lps.v1");
+    /// Encoded descriptors of `lps.v1`, for server reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("lps_descriptor");
+}
+
+use engine::{Engine, EngineOptions};
+use proto::steering_server::SteeringServer;
+use service::{Ready, SteeringService};
+use std::future::Future;
+use std::path::PathBuf;
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::codegen::http;
+
+/// Everything `lps serve` needs.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    /// Model, device, batching.
+    pub engine: EngineOptions,
+    /// Most plans one request may carry.
+    pub max_plans_per_request: usize,
+    /// Largest request message accepted, bytes (larger: RESOURCE_EXHAUSTED).
+    pub max_message_bytes: usize,
+    /// Where to write `{"grpc": ADDR, "metrics": ADDR}` once bound (for tests and scripts).
+    pub ready_file: Option<PathBuf>,
+}
+
+/// tonic answers an oversized message with OUT_OF_RANGE; gRPC's convention (and our clients'
+/// retry logic) is RESOURCE_EXHAUSTED, so the status is rewritten on the way out.
+fn oversized_is_resource_exhausted<B>(mut response: http::Response<B>) -> http::Response<B> {
+    let headers = response.headers_mut();
+    let out_of_range = headers.get("grpc-status").is_some_and(|v| v.as_bytes() == b"11");
+    let too_large = headers.get("grpc-message").and_then(|m| m.to_str().ok()).is_some_and(|m| m.replace("%20", " ").contains("message length too large"));
+    if out_of_range && too_large {
+        headers.insert("grpc-status", http::HeaderValue::from_static("8"));
+    }
+    response
+}
+
+fn model_info(engine: &Engine, options: &ServeOptions) -> proto::ModelInfo {
+    let summary = engine.summary();
+    let c = &summary.config;
+    proto::ModelInfo {
+        action_dim: c.action_dim as u32,
+        horizon: c.horizon as u32,
+        max_horizon: c.max_horizon as u32,
+        cameras: c.cameras.clone(),
+        image_size: c.model.image_size as u32,
+        max_plans_per_request: options.max_plans_per_request as u32,
+        normalization: Some(proto::Normalization { method: c.normalization.method.clone(), shift: c.normalization.shift.clone(), scale: c.normalization.scale.clone() }),
+        preset: c.preset.name().to_string(),
+        parameter_count: summary.parameters as u64,
+        bundle_format_version: c.format_version,
+        trained: c.is_trained(),
+        training: match &c.training {
+            crate::config::Training::Trained { phases } => serde_json::to_string(phases).unwrap_or_default(),
+            crate::config::Training::Untrained { .. } => String::new(),
+        },
+        plan_discount: c.plan_discount,
+        precision: summary.precision.name().to_string(),
+        device: summary.device.clone(),
+        max_message_bytes: options.max_message_bytes as u64,
+    }
+}
+
+/// Serves on the already-bound listeners until `shutdown` resolves, then drains.
+pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: TcpListener, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+    let handle = metrics::install().map_err(|e| anyhow::anyhow!("metrics recorder: {e}"))?;
+    let grpc_addr = grpc.local_addr()?;
+    let metrics_addr = metrics_listener.local_addr()?;
+    tracing::info!(%grpc_addr, %metrics_addr, "lps listening");
+    if let Some(path) = &options.ready_file {
+        let text = serde_json::json!({ "grpc": grpc_addr.to_string(), "metrics": metrics_addr.to_string() }).to_string();
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, text).and_then(|_| std::fs::rename(&tmp, path)).map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+    }
+
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
+        let _ = rx.wait_for(|stop| *stop).await;
+    };
+    let metrics_task = tokio::spawn(metrics::serve(metrics_listener, handle, stopped(stop_rx.clone())));
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_not_serving::<SteeringServer<SteeringService>>().await;
+    health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let service = SteeringService::default();
+    let steering = SteeringServer::new(service.clone()).max_decoding_message_size(options.max_message_bytes).max_encoding_message_size(options.max_message_bytes.max(64 << 20));
+    let server = tonic::transport::Server::builder()
+        .layer(tower::util::MapResponseLayer::new(oversized_is_resource_exhausted))
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(steering)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(grpc), stopped(stop_rx.clone()));
+    let server_task = tokio::spawn(server);
+
+    // The shutdown signal is watched from the start, so a signal during loading is honoured.
+    tokio::pin!(shutdown);
+    let started = tokio::select! {
+        started = Engine::start(options.engine.clone()) => Some(started),
+        _ = &mut shutdown => None,
+    };
+    let (engine, model_thread) = match started {
+        Some(Ok(started)) => started,
+        other => {
+            let _ = stop_tx.send(true);
+            let _ = server_task.await;
+            let _ = metrics_task.await;
+            return match other {
+                Some(Err(e)) => Err(anyhow::anyhow!("{e}")),
+                _ => {
+                    tracing::info!("shutdown requested while loading the model");
+                    Ok(())
+                }
+            };
+        }
+    };
+    let summary = engine.summary().clone();
+    ::metrics::gauge!(
+        metrics::MODEL_INFO,
+        "preset" => summary.config.preset.name(),
+        "version" => summary.config.format_version.to_string(),
+        "trained" => summary.config.is_trained().to_string(),
+        "precision" => summary.precision.name(),
+        "device" => summary.device.clone()
+    )
+    .set(1.0);
+    if !summary.config.is_trained() {
+        tracing::warn!("the bundle is UNTRAINED (random weights): its scores are meaningless");
+    }
+    let info = model_info(&engine, &options);
+    service.set_ready(Ready { info, limits: validate::Limits { max_plans_per_request: options.max_plans_per_request }, engine });
+    health.set_serving::<SteeringServer<SteeringService>>().await;
+    health.set_service_status("", tonic_health::ServingStatus::Serving).await;
+    tracing::info!(preset = summary.config.preset.name(), parameters = summary.parameters, device = %summary.device, "model ready; SERVING");
+
+    shutdown.await;
+    tracing::info!("shutdown requested: NOT_SERVING, finishing requests in flight");
+    health.set_not_serving::<SteeringServer<SteeringService>>().await;
+    health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
+    let _ = stop_tx.send(true);
+    server_task.await??;
+    metrics_task.await??;
+    // The last engine handle goes with the service: the batcher drains, the model thread ends.
+    drop(service);
+    tokio::task::spawn_blocking(move || model_thread.join()).await?;
+    tracing::info!("drained; bye");
+    Ok(())
+}

@@ -1,0 +1,143 @@
+//! The `lps.v1.Steering` gRPC service: validation at the edge, the engine behind it, timing
+//! and metrics on every answer. Nothing here touches tch.
+
+use super::engine::{Engine, EngineError, JobDone};
+use super::metrics as m;
+use super::proto::{self, steering_server::Steering};
+use super::validate::{self, Limits};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+use tonic::{Code, Request, Response, Status};
+
+/// What the service needs once the model is loaded.
+pub struct Ready {
+    /// The model.
+    pub engine: Engine,
+    /// Request bounds.
+    pub limits: Limits,
+    /// The `GetModelInfo` answer.
+    pub info: proto::ModelInfo,
+}
+
+/// The service; UNAVAILABLE until [`SteeringService::set_ready`] is called.
+#[derive(Clone, Default)]
+pub struct SteeringService {
+    ready: Arc<OnceLock<Ready>>,
+}
+
+impl From<EngineError> for Status {
+    fn from(e: EngineError) -> Self {
+        let code = match e {
+            EngineError::Overloaded { .. } => Code::ResourceExhausted,
+            EngineError::DeadlineExceeded { .. } => Code::DeadlineExceeded,
+            EngineError::ShuttingDown => Code::Unavailable,
+            EngineError::Invalid(_) => Code::InvalidArgument,
+            EngineError::Internal(_) => Code::Internal,
+        };
+        Status::new(code, e.to_string())
+    }
+}
+
+/// The client's deadline from the `grpc-timeout` header (`<digits><H|M|S|m|u|n>`).
+pub fn deadline_of<T>(request: &Request<T>) -> Option<tokio::time::Instant> {
+    let value = request.metadata().get("grpc-timeout")?.to_str().ok()?;
+    let (digits, unit) = value.split_at(value.len().checked_sub(1)?);
+    let amount: u64 = digits.parse().ok()?;
+    let timeout = match unit {
+        "H" => Duration::from_secs(amount.saturating_mul(3600)),
+        "M" => Duration::from_secs(amount.saturating_mul(60)),
+        "S" => Duration::from_secs(amount),
+        "m" => Duration::from_millis(amount),
+        "u" => Duration::from_micros(amount),
+        "n" => Duration::from_nanos(amount),
+        _ => return None,
+    };
+    tokio::time::Instant::now().checked_add(timeout)
+}
+
+fn timing(done: &JobDone, started: Instant) -> proto::Timing {
+    proto::Timing {
+        queue_seconds: done.timing.queue.as_secs_f64(),
+        model_seconds: done.timing.model.as_secs_f64(),
+        total_seconds: started.elapsed().as_secs_f64(),
+        batch_plans: done.timing.batch_plans as u32,
+        batch_requests: done.timing.batch_requests as u32,
+    }
+}
+
+fn record<T>(method: &'static str, started: Instant, result: &Result<T, Status>) {
+    let code = match result {
+        Ok(_) => Code::Ok,
+        Err(status) => status.code(),
+    };
+    let elapsed = started.elapsed();
+    metrics::counter!(m::REQUESTS, "method" => method, "status" => format!("{code:?}")).increment(1);
+    metrics::histogram!(m::REQUEST_DURATION, "method" => method).record(elapsed.as_secs_f64());
+    match result {
+        Ok(_) => tracing::debug!(method, status = ?code, ms = elapsed.as_secs_f64() * 1e3, "request"),
+        Err(status) => tracing::warn!(method, status = ?code, reason = status.message(), "request failed"),
+    }
+}
+
+impl SteeringService {
+    /// Makes the service answer with `ready`'s model.
+    pub fn set_ready(&self, ready: Ready) {
+        let _ = self.ready.set(ready);
+    }
+
+    fn ready(&self) -> Result<&Ready, Status> {
+        self.ready.get().ok_or_else(|| Status::unavailable("the model is still loading or warming up; retry shortly"))
+    }
+
+    async fn run(&self, observation: Option<&proto::Observation>, plans: Option<&proto::Tensor>, step_values: bool, deadline: Option<tokio::time::Instant>) -> Result<JobDone, Status> {
+        let ready = self.ready()?;
+        let job = validate::job(observation, plans, step_values, &ready.engine.summary().config, &ready.limits)?;
+        Ok(ready.engine.submit(job, deadline).await?)
+    }
+
+    async fn score_inner(&self, request: Request<proto::ScoreRequest>, started: Instant) -> Result<Response<proto::ScoreResponse>, Status> {
+        let deadline = deadline_of(&request);
+        let body = request.into_inner();
+        let done = self.run(body.observation.as_ref(), body.plans.as_ref(), body.return_step_values, deadline).await?;
+        let step_values = done.output.step_values.as_ref().map(|v| validate::pack(&[done.plans.count, done.plans.horizon], v));
+        Ok(Response::new(proto::ScoreResponse { best_index: done.output.best_index as u32, timing: Some(timing(&done, started)), step_values, scores: done.output.scores }))
+    }
+
+    async fn steer_inner(&self, request: Request<proto::SteerRequest>, started: Instant) -> Result<Response<proto::SteerResponse>, Status> {
+        let deadline = deadline_of(&request);
+        let body = request.into_inner();
+        let done = self.run(body.observation.as_ref(), body.plans.as_ref(), false, deadline).await?;
+        let best = done.output.best_index;
+        Ok(Response::new(proto::SteerResponse {
+            best_index: best as u32,
+            best_plan: Some(validate::pack(&[done.plans.horizon, done.plans.action_dim], done.plans.plan(best))),
+            best_score: done.output.scores[best],
+            timing: Some(timing(&done, started)),
+            scores: done.output.scores,
+        }))
+    }
+}
+
+#[tonic::async_trait]
+impl Steering for SteeringService {
+    async fn score(&self, request: Request<proto::ScoreRequest>) -> Result<Response<proto::ScoreResponse>, Status> {
+        let started = Instant::now();
+        let result = self.score_inner(request, started).await;
+        record("Score", started, &result);
+        result
+    }
+
+    async fn steer(&self, request: Request<proto::SteerRequest>) -> Result<Response<proto::SteerResponse>, Status> {
+        let started = Instant::now();
+        let result = self.steer_inner(request, started).await;
+        record("Steer", started, &result);
+        result
+    }
+
+    async fn get_model_info(&self, _request: Request<proto::GetModelInfoRequest>) -> Result<Response<proto::ModelInfo>, Status> {
+        let started = Instant::now();
+        let result = self.ready().map(|ready| Response::new(ready.info.clone()));
+        record("GetModelInfo", started, &result);
+        result
+    }
+}

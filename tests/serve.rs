@@ -1,0 +1,202 @@
+//! The real server over a real channel: every RPC, every bad input, health, metrics, SIGTERM.
+
+mod common;
+
+use common::{observation, plans, unpack, Server, CAMERAS};
+use lps::serve::proto;
+use std::time::Duration;
+use tonic::Code;
+
+fn score_request(obs: &proto::Observation, tensor: &proto::Tensor) -> proto::ScoreRequest {
+    proto::ScoreRequest { observation: Some(obs.clone()), plans: Some(tensor.clone()), return_step_values: true }
+}
+
+#[tokio::test]
+async fn every_rpc_answers_and_steer_agrees_with_score() {
+    let server = Server::start(&[]);
+    server.wait_serving().await;
+    let mut client = server.client().await;
+
+    let info = client.get_model_info(proto::GetModelInfoRequest {}).await.expect("info").into_inner();
+    assert_eq!(info.action_dim, 7);
+    assert_eq!(info.cameras, CAMERAS.to_vec());
+    assert_eq!((info.horizon, info.max_horizon), (16, 64));
+    assert_eq!(info.preset, "tiny");
+    assert!(!info.trained);
+    assert!(info.parameter_count > 0);
+    assert_eq!(info.normalization.as_ref().map(|n| n.scale.len()), Some(7));
+    assert_eq!(info.image_size, 16);
+
+    let obs = observation(1, 24);
+    let (tensor, values) = plans(1, 40, 16);
+    let score = client.score(score_request(&obs, &tensor)).await.expect("score").into_inner();
+    assert_eq!(score.scores.len(), 40);
+    let steps = score.step_values.as_ref().expect("step values");
+    assert_eq!(steps.shape, vec![40, 16]);
+    let timing = score.timing.expect("timing");
+    assert!(timing.batch_plans >= 40 && timing.batch_requests >= 1);
+    assert!(timing.total_seconds >= timing.model_seconds && timing.model_seconds > 0.0);
+
+    let steer = client.steer(proto::SteerRequest { observation: Some(obs.clone()), plans: Some(tensor.clone()) }).await.expect("steer").into_inner();
+    let argmax = score.scores.iter().enumerate().fold(0, |best, (i, s)| if *s > score.scores[best] { i } else { best });
+    assert_eq!(steer.best_index as usize, argmax);
+    assert_eq!(steer.best_index, score.best_index);
+    assert_eq!(steer.scores, score.scores, "deterministic imagination: same input, same scores");
+    assert_eq!(steer.best_score, score.scores[argmax]);
+    let best_plan = steer.best_plan.expect("best plan");
+    assert_eq!(best_plan.shape, vec![16, 7]);
+    assert_eq!(unpack(&best_plan), values[argmax * 16 * 7..(argmax + 1) * 16 * 7].to_vec());
+
+    // The same pixels as PNG bytes score exactly like the raw pixels.
+    let png_obs = proto::Observation {
+        images: obs
+            .images
+            .iter()
+            .map(|image| {
+                let Some(proto::camera_image::Image::Raw(raw)) = &image.image else { panic!("raw expected") };
+                let buffer = image::RgbImage::from_raw(raw.width, raw.height, raw.pixels.clone()).expect("rgb");
+                let mut png = Vec::new();
+                buffer.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).expect("png");
+                proto::CameraImage { camera: image.camera.clone(), image: Some(proto::camera_image::Image::Encoded(png)) }
+            })
+            .collect(),
+    };
+    let png_score = client.score(score_request(&png_obs, &tensor)).await.expect("png score").into_inner();
+    assert_eq!(png_score.scores, score.scores);
+
+    // Metrics moved by exactly these calls.
+    let text = server.scrape();
+    for line in [
+        "lps_requests_total{method=\"Score\",status=\"Ok\"} 2",
+        "lps_requests_total{method=\"Steer\",status=\"Ok\"} 1",
+        "lps_requests_total{method=\"GetModelInfo\",status=\"Ok\"} 1",
+        "lps_plans_scored_total",
+        "lps_request_duration_seconds_bucket{method=\"Score\"",
+        "lps_inference_duration_seconds_count",
+        "lps_batch_plans_bucket",
+        "lps_queue_depth",
+        "# HELP lps_request_duration_seconds",
+    ] {
+        assert!(text.contains(line), "/metrics lacks {line:?}:\n{text}");
+    }
+    let model_info = text.lines().find(|l| l.starts_with("lps_model_info{")).expect("model info gauge");
+    assert!(model_info.contains("preset=\"tiny\"") && model_info.contains("trained=\"false\"") && model_info.ends_with(" 1"), "{model_info}");
+    // 40 plans x 3 scoring calls (warm-up is not counted: it runs before metrics matter? it is
+    // counted by the engine only for real batches).
+    let scored: f64 = text.lines().find(|l| l.starts_with("lps_plans_scored_total ")).and_then(|l| l.split(' ').nth(1)).and_then(|v| v.parse().ok()).expect("plans scored");
+    assert_eq!(scored, 120.0);
+}
+
+#[tokio::test]
+async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
+    let server = Server::start(&["--max-plans-per-request", "64"]);
+    server.wait_serving().await;
+    let mut client = server.client().await;
+    let obs = observation(2, 16);
+    let (good, _) = plans(2, 4, 8);
+
+    let with_plans = |mutate: &dyn Fn(&mut proto::Tensor)| {
+        let mut tensor = good.clone();
+        mutate(&mut tensor);
+        score_request(&obs, &tensor)
+    };
+    let with_obs = |mutate: &dyn Fn(&mut proto::Observation)| {
+        let mut observation = obs.clone();
+        mutate(&mut observation);
+        score_request(&observation, &good)
+    };
+    let nan_at = |index: usize, value: f32| {
+        move |t: &mut proto::Tensor| t.data[index * 4..index * 4 + 4].copy_from_slice(&value.to_le_bytes())
+    };
+    let cases: Vec<(&str, proto::ScoreRequest, &str)> = vec![
+        ("empty plans", with_plans(&|t| { t.shape = vec![0, 8, 7]; t.data.clear(); }), "B (the number of plans) must be at least 1, got 0"),
+        ("too many plans", score_request(&obs, &plans(3, 65, 2).0), "B = 65 exceeds the maximum of 64"),
+        ("wrong action dim", score_request(&obs, &lps::serve::validate::pack(&[2, 4, 6], &[0.0; 48])), "A must be the model's action dim 7, got 6"),
+        ("unsupported horizon", score_request(&obs, &plans(4, 1, 65).0), "H must be in 1..=64, got 65"),
+        ("NaN", with_plans(&nan_at(9, f32::NAN)), "plan 0, step 1, dim 2 is not finite"),
+        ("Inf", with_plans(&nan_at(200, f32::INFINITY)), "plan 3, step 4, dim 4 is not finite"),
+        ("wrong dtype", with_plans(&|t| t.dtype = proto::DType::DtypeUnspecified as i32), "must be DTYPE_FLOAT32, got DTYPE_UNSPECIFIED"),
+        ("wrong byte length", with_plans(&|t| { t.data.pop(); }), "needs 896 bytes, got 895"),
+        ("wrong rank", with_plans(&|t| t.shape = vec![4, 56]), "must be [B, H, A], got [4, 56]"),
+        ("no plans", proto::ScoreRequest { observation: Some(obs.clone()), plans: None, return_step_values: false }, "invalid plans: missing"),
+        ("unknown camera", with_obs(&|o| o.images[1].camera = "sideview".into()), "observation.sideview: unknown camera"),
+        ("missing camera", with_obs(&|o| { o.images.pop(); }), "observation.robot0_eye_in_hand_image: camera missing"),
+        ("corrupt image", with_obs(&|o| o.images[0].image = Some(proto::camera_image::Image::Encoded(b"\x89PNG\r\n\x1a\nnot really".to_vec()))), "observation.agentview_image: corrupt or unsupported image bytes"),
+        ("wrong raw shape", with_obs(&|o| if let Some(proto::camera_image::Image::Raw(raw)) = o.images[0].image.as_mut() { raw.height = 17 }), "raw image 17x16x3 needs 816 bytes, got 768"),
+        ("no observation", proto::ScoreRequest { observation: None, plans: Some(good.clone()), return_step_values: false }, "invalid observation: missing"),
+    ];
+    for (name, request, needle) in cases {
+        let status = client.score(request).await.expect_err(name);
+        assert_eq!(status.code(), Code::InvalidArgument, "{name}: {status:?}");
+        assert!(status.message().contains(needle), "{name}: {:?} should contain {needle:?}", status.message());
+        // The server keeps serving: a good request right after succeeds.
+        let ok = client.score(score_request(&obs, &good)).await.unwrap_or_else(|e| panic!("good request after {name}: {e:?}"));
+        assert_eq!(ok.into_inner().scores.len(), 4);
+    }
+    let text = server.scrape();
+    assert!(text.contains("lps_requests_total{method=\"Score\",status=\"InvalidArgument\"} 15"), "{text}");
+}
+
+#[tokio::test]
+async fn an_oversized_message_is_resource_exhausted() {
+    let server = Server::start(&["--max-message-bytes", "100000"]);
+    server.wait_serving().await;
+    let mut client = server.client().await;
+    let (tensor, _) = plans(5, 2, 4);
+    let status = client.score(score_request(&observation(5, 200), &tensor)).await.expect_err("oversized");
+    assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+    assert!(status.message().contains("100000"), "the message names the bound: {status:?}");
+    client.score(score_request(&observation(5, 16), &tensor)).await.expect("a normal request still works");
+}
+
+#[tokio::test]
+async fn health_goes_from_not_serving_to_serving() {
+    // Many warm-up requests keep the model busy long enough to observe NOT_SERVING.
+    let server = Server::start(&["--warmup-requests", "400"]);
+    let mut health = tonic_health::pb::health_client::HealthClient::new(server.channel().await);
+    let request = tonic_health::pb::HealthCheckRequest { service: "lps.v1.Steering".into() };
+    let first = health.check(request.clone()).await.expect("health answers at once").into_inner().status;
+    assert_eq!(first, tonic_health::pb::health_check_response::ServingStatus::NotServing as i32, "log:\n{}", server.log());
+    let mut client = server.client().await;
+    let early = client.get_model_info(proto::GetModelInfoRequest {}).await.expect_err("not ready yet");
+    assert_eq!(early.code(), Code::Unavailable);
+    server.wait_serving().await;
+    let overall = health.check(tonic_health::pb::HealthCheckRequest { service: String::new() }).await.expect("overall").into_inner().status;
+    assert_eq!(overall, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    client.get_model_info(proto::GetModelInfoRequest {}).await.expect("ready now");
+}
+
+#[tokio::test]
+async fn sigterm_finishes_every_request_in_flight_and_exits_zero() {
+    let mut server = Server::start(&["--max-batch-delay-ms", "0", "--max-batch-plans", "1024"]);
+    server.wait_serving().await;
+    let obs = observation(6, 16);
+    let (tensor, _) = plans(6, 1024, 64);
+    let mut tasks = Vec::new();
+    for _ in 0..6 {
+        let mut client = server.client().await;
+        let request = score_request(&obs, &tensor);
+        tasks.push(tokio::spawn(async move {
+            let reply = client.score(request).await;
+            (reply, std::time::Instant::now())
+        }));
+    }
+    // Let the requests reach the queue, then ask the server to stop.
+    tokio::time::sleep(Duration::from_millis(150)).await;
+    server.terminate();
+    let signalled = std::time::Instant::now();
+    let mut after_signal = 0;
+    for task in tasks {
+        let (reply, finished) = task.await.expect("join");
+        let reply = reply.expect("every accepted request completes");
+        assert_eq!(reply.into_inner().scores.len(), 1024);
+        after_signal += usize::from(finished > signalled);
+    }
+    // Each request takes tens of ms and they run one after another: several were still in
+    // flight when SIGTERM arrived, or this test proves nothing.
+    assert!(after_signal >= 2, "only {after_signal} requests finished after SIGTERM");
+    let status = server.wait_exit(Duration::from_secs(60));
+    assert!(status.success(), "exit status {status:?}; log:\n{}", server.log());
+    let log = server.log();
+    assert!(log.contains("SIGTERM") && log.contains("drained"), "{log}");
+}
