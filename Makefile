@@ -12,13 +12,10 @@ setup:
 build:
 	@$(ENV) && cargo build --release --locked
 
-# The main job on the bundled default: an untrained `small` bundle with robomimic's two
-# cameras, inspected, then scored by the benchmark.
+# The main job on the bundled default: serve an (untrained, until training lands) `small`
+# bundle and steer with it from a client loop; see scripts/run-demo.sh.
 run: build
-	@$(ENV) && ./target/release/lps init --preset $(PRESET) --action-dim 7 \
-	    --camera agentview_image --camera robot0_eye_in_hand_image --out $(BUNDLE)
-	@$(ENV) && ./target/release/lps inspect $(BUNDLE)
-	@$(ENV) && ./target/release/lps bench --presets $(PRESET) --batches 16,64,400 --threads 1 --iters 10
+	@$(ENV) && bash scripts/run-demo.sh
 
 test:
 	@$(ENV) && cargo test --release --locked

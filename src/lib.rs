@@ -10,6 +10,7 @@ pub mod bench;
 pub mod bundle;
 pub mod config;
 pub mod error;
+pub mod loadgen;
 pub mod model;
 pub mod serve;
 pub mod steer;

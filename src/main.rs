@@ -31,6 +31,37 @@ enum Command {
     Bench(BenchArgs),
     /// Serve the gRPC steering service (lps.v1.Steering + health + reflection + /metrics).
     Serve(ServeArgs),
+    /// Drive a running server with Steer calls from C concurrent clients and report latency
+    /// and throughput (the main job's demo loop and the load generator of the benchmarks).
+    Client(ClientArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct ClientArgs {
+    /// Server address.
+    #[arg(long, env = "LPS_CLIENT_ADDR", default_value = "http://127.0.0.1:50051")]
+    addr: String,
+    /// Plans per request (B).
+    #[arg(long, default_value_t = 400)]
+    plans: usize,
+    /// Steps per plan (H); 0 = the model's horizon.
+    #[arg(long, default_value_t = 0)]
+    horizon: usize,
+    /// Requests per client.
+    #[arg(long, default_value_t = 20)]
+    requests: usize,
+    /// Concurrent clients, each with its own connection.
+    #[arg(long, default_value_t = 1)]
+    concurrency: usize,
+    /// Print each step's chosen plan, score and latency (client 0).
+    #[arg(long)]
+    print_steps: bool,
+    /// Per-call deadline in milliseconds.
+    #[arg(long, default_value_t = 30000)]
+    timeout_ms: u64,
+    /// Also print the summary as one JSON object.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -76,7 +107,7 @@ struct ServeArgs {
     max_batch_plans: usize,
     /// How long, in milliseconds, the oldest queued request may wait for company before its
     /// batch starts (0 = as soon as the model is free).
-    #[arg(long, env = "LPS_MAX_BATCH_DELAY_MS", default_value_t = 2.0)]
+    #[arg(long, env = "LPS_MAX_BATCH_DELAY_MS", default_value_t = 0.0)]
     max_batch_delay_ms: f64,
     /// Requests queued or running at once; more are refused at once with RESOURCE_EXHAUSTED.
     #[arg(long, env = "LPS_MAX_QUEUED_REQUESTS", default_value_t = 256)]
@@ -267,6 +298,38 @@ fn serve(args: ServeArgs) -> Result<()> {
     })
 }
 
+fn client(args: ClientArgs) -> Result<()> {
+    let options = lps::loadgen::LoadOptions {
+        addr: args.addr,
+        plans: args.plans,
+        horizon: args.horizon,
+        requests: args.requests,
+        concurrency: args.concurrency,
+        print_steps: args.print_steps,
+        timeout: std::time::Duration::from_millis(args.timeout_ms),
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+    let report = runtime.block_on(lps::loadgen::run(&options)).map_err(anyhow::Error::msg)?;
+    println!("C={} B={}: {}", options.concurrency, options.plans, report.summary());
+    if args.json {
+        let q = |v: &[f64], p| lps::loadgen::quantile(v, p);
+        println!(
+            "{}",
+            serde_json::json!({
+                "concurrency": options.concurrency, "plans": options.plans, "ok": report.ok, "errors": report.errors,
+                "requests_per_second": report.requests_per_second(), "plans_per_second": report.plans_per_second(),
+                "p50_ms": q(&report.latencies_ms, 0.5), "p95_ms": q(&report.latencies_ms, 0.95), "p99_ms": q(&report.latencies_ms, 0.99),
+                "model_p50_ms": q(&report.model_ms, 0.5), "queue_p50_ms": q(&report.queue_ms, 0.5),
+                "mean_batch_requests": report.mean_batch_requests, "overhead_share": report.overhead_share(),
+            })
+        );
+    }
+    if report.ok == 0 {
+        anyhow::bail!("no request succeeded: {:?}", report.errors);
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
@@ -274,5 +337,6 @@ fn main() -> Result<()> {
         Command::Inspect { model } => inspect(model),
         Command::Bench(args) => run_bench(args),
         Command::Serve(args) => serve(args),
+        Command::Client(args) => client(args),
     }
 }

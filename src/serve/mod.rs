@@ -26,6 +26,7 @@ use std::future::Future;
 use std::path::PathBuf;
 use tokio::net::TcpListener;
 use tokio_stream::wrappers::TcpListenerStream;
+use tokio_stream::StreamExt;
 use tonic::codegen::http;
 
 /// Everything `lps serve` needs.
@@ -106,12 +107,23 @@ pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: Tcp
         .build_v1()?;
     let service = SteeringService::default();
     let steering = SteeringServer::new(service.clone()).max_decoding_message_size(options.max_message_bytes).max_encoding_message_size(options.max_message_bytes.max(64 << 20));
+    // Plans of a few hundred KB per request: large HTTP/2 windows avoid flow-control round
+    // trips, and no Nagle delay on the accepted sockets (tonic cannot set it on an incoming
+    // stream we bind ourselves).
+    let incoming = TcpListenerStream::new(grpc).map(|stream| {
+        stream.and_then(|s| {
+            s.set_nodelay(true)?;
+            Ok(s)
+        })
+    });
     let server = tonic::transport::Server::builder()
+        .initial_stream_window_size(Some(4 << 20))
+        .initial_connection_window_size(Some(8 << 20))
         .layer(tower::util::MapResponseLayer::new(oversized_is_resource_exhausted))
         .add_service(health_service)
         .add_service(reflection)
         .add_service(steering)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(grpc), stopped(stop_rx.clone()));
+        .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));
     let server_task = tokio::spawn(server);
 
     // The shutdown signal is watched from the start, so a signal during loading is honoured.

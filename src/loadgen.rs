@@ -1,0 +1,222 @@
+//! `lps client`: a gRPC client that drives a running server with Steer calls, from C
+//! concurrent clients, and reports what a robot would see: per-step choices (optional),
+//! throughput, client-side latency percentiles, and how much of it is the model.
+//!
+//! It is both the main job's demo loop and the load generator of the benchmarks. It sends
+//! synthetic observations (noise images of the model's size) and plans uniform over the
+//! model's normalized range mapped back to raw units.
+
+use crate::serve::proto::{self, steering_client::SteeringClient};
+use crate::serve::validate::pack;
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+use tonic::transport::Channel;
+
+/// What to send.
+#[derive(Debug, Clone)]
+pub struct LoadOptions {
+    /// `http://host:port` of the server.
+    pub addr: String,
+    /// Plans per request (B).
+    pub plans: usize,
+    /// Steps per plan (H); 0 = the model's horizon.
+    pub horizon: usize,
+    /// Requests per client.
+    pub requests: usize,
+    /// Concurrent clients, each with its own connection.
+    pub concurrency: usize,
+    /// Print one line per request of client 0.
+    pub print_steps: bool,
+    /// Per-call deadline.
+    pub timeout: Duration,
+}
+
+/// What came back.
+#[derive(Debug, Clone)]
+pub struct LoadReport {
+    /// Requests answered with scores.
+    pub ok: usize,
+    /// Failed requests by gRPC code.
+    pub errors: BTreeMap<String, usize>,
+    /// Wall time of the whole run.
+    pub wall: Duration,
+    /// Client-side latency of each successful request, ms, sorted.
+    pub latencies_ms: Vec<f64>,
+    /// Server-reported model time of each successful request's batch, ms, sorted.
+    pub model_ms: Vec<f64>,
+    /// Server-reported queue time, ms, sorted.
+    pub queue_ms: Vec<f64>,
+    /// Mean requests per batch seen by the successful requests.
+    pub mean_batch_requests: f64,
+    /// Plans per request.
+    pub plans: usize,
+}
+
+/// The `q` quantile of sorted values (nearest rank).
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[(((sorted.len() - 1) as f64) * q).round() as usize]
+}
+
+impl LoadReport {
+    /// Successful requests per second.
+    pub fn requests_per_second(&self) -> f64 {
+        self.ok as f64 / self.wall.as_secs_f64()
+    }
+
+    /// Plans scored per second.
+    pub fn plans_per_second(&self) -> f64 {
+        self.requests_per_second() * self.plans as f64
+    }
+
+    /// Share of the client's median latency not spent in the model (gRPC, decoding,
+    /// validation, queueing), relative to the median model time.
+    pub fn overhead_share(&self) -> f64 {
+        let total = quantile(&self.latencies_ms, 0.5);
+        let model = quantile(&self.model_ms, 0.5);
+        (total - model) / model
+    }
+
+    /// One human-readable summary line.
+    pub fn summary(&self) -> String {
+        format!(
+            "{} ok, errors {:?}; {:.1} req/s, {:.0} plans/s; latency p50 {:.1} / p95 {:.1} / p99 {:.1} ms; model p50 {:.1} ms, queue p50 {:.2} ms; mean batch {:.2} requests; non-model share of p50 {:.0}%",
+            self.ok,
+            self.errors,
+            self.requests_per_second(),
+            self.plans_per_second(),
+            quantile(&self.latencies_ms, 0.5),
+            quantile(&self.latencies_ms, 0.95),
+            quantile(&self.latencies_ms, 0.99),
+            quantile(&self.model_ms, 0.5),
+            quantile(&self.queue_ms, 0.5),
+            self.mean_batch_requests,
+            100.0 * self.overhead_share()
+        )
+    }
+}
+
+struct Sample {
+    latency_ms: f64,
+    model_ms: f64,
+    queue_ms: f64,
+    batch_requests: f64,
+}
+
+fn noise(seed: u64) -> impl FnMut() -> f32 {
+    let mut state = seed.wrapping_mul(0x9e3779b97f4a7c15) | 1;
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+/// A synthetic request for `info`'s model.
+pub fn synthetic_request(info: &proto::ModelInfo, plans: usize, horizon: usize, seed: u64) -> proto::SteerRequest {
+    let mut next = noise(seed);
+    let size = info.image_size;
+    let images = info
+        .cameras
+        .iter()
+        .map(|camera| proto::CameraImage {
+            camera: camera.clone(),
+            image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: size, width: size, pixels: (0..size * size * 3).map(|_| (next() * 255.0) as u8).collect() })),
+        })
+        .collect();
+    let a = info.action_dim as usize;
+    let (shift, scale) = info.normalization.as_ref().map(|n| (n.shift.clone(), n.scale.clone())).unwrap_or_else(|| (vec![0.0; a], vec![1.0; a]));
+    let values: Vec<f32> = (0..plans * horizon * a).map(|i| (next() * 2.0 - 1.0) * scale[i % a] + shift[i % a]).collect();
+    proto::SteerRequest { observation: Some(proto::Observation { images }), plans: Some(pack(&[plans, horizon, a], &values)) }
+}
+
+async fn connect(addr: &str) -> Result<SteeringClient<Channel>, String> {
+    let channel = Channel::from_shared(addr.to_string())
+        .map_err(|e| format!("bad --addr {addr}: {e}"))?
+        .tcp_nodelay(true)
+        .initial_stream_window_size(Some(4 << 20))
+        .initial_connection_window_size(Some(8 << 20))
+        .connect().await.map_err(|e| format!("cannot connect to {addr}: {e}"))?;
+    Ok(SteeringClient::new(channel).max_decoding_message_size(256 << 20).max_encoding_message_size(256 << 20))
+}
+
+/// Runs the load and gathers the report.
+pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
+    let mut probe = connect(&options.addr).await?;
+    // A server still warming up answers UNAVAILABLE: wait for it (at most a minute).
+    let waiting = Instant::now();
+    let info = loop {
+        match probe.get_model_info(proto::GetModelInfoRequest {}).await {
+            Ok(reply) => break reply.into_inner(),
+            Err(s) if s.code() == tonic::Code::Unavailable && waiting.elapsed() < Duration::from_secs(60) => tokio::time::sleep(Duration::from_millis(50)).await,
+            Err(s) => return Err(format!("GetModelInfo: {s}")),
+        }
+    };
+    if !info.trained {
+        eprintln!("note: the server's model is UNTRAINED (random weights): the chosen plans mean nothing");
+    }
+    let horizon = if options.horizon == 0 { info.horizon as usize } else { options.horizon };
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for worker in 0..options.concurrency.max(1) {
+        let mut client = connect(&options.addr).await?;
+        let request = synthetic_request(&info, options.plans, horizon, worker as u64 + 1);
+        let options = options.clone();
+        let info = info.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut samples = Vec::new();
+            let mut errors: BTreeMap<String, usize> = BTreeMap::new();
+            for step in 0..options.requests {
+                // The demo loop shows a new observation each step; the load test resends one.
+                let body = if options.print_steps && worker == 0 { synthetic_request(&info, options.plans, horizon, 1000 + step as u64) } else { request.clone() };
+                let mut call = tonic::Request::new(body);
+                call.set_timeout(options.timeout);
+                let t = Instant::now();
+                match client.steer(call).await {
+                    Ok(reply) => {
+                        let latency_ms = t.elapsed().as_secs_f64() * 1e3;
+                        let reply = reply.into_inner();
+                        let timing = reply.timing.unwrap_or_default();
+                        if options.print_steps && worker == 0 {
+                            println!(
+                                "step {step:>3}: chose plan {:>4} of {} (score {:+.5}) in {latency_ms:.1} ms (model {:.1} ms, queued {:.2} ms, batch {} plans / {} requests)",
+                                reply.best_index, options.plans, reply.best_score, timing.model_seconds * 1e3, timing.queue_seconds * 1e3, timing.batch_plans, timing.batch_requests
+                            );
+                        }
+                        samples.push(Sample { latency_ms, model_ms: timing.model_seconds * 1e3, queue_ms: timing.queue_seconds * 1e3, batch_requests: timing.batch_requests as f64 });
+                    }
+                    Err(status) => *errors.entry(format!("{:?}", status.code())).or_default() += 1,
+                }
+            }
+            (samples, errors)
+        }));
+    }
+    let mut samples = Vec::new();
+    let mut errors: BTreeMap<String, usize> = BTreeMap::new();
+    for task in tasks {
+        let (s, e) = task.await.map_err(|e| format!("client task: {e}"))?;
+        samples.extend(s);
+        for (code, n) in e {
+            *errors.entry(code).or_default() += n;
+        }
+    }
+    let wall = started.elapsed();
+    let sorted = |f: fn(&Sample) -> f64| {
+        let mut v: Vec<f64> = samples.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        v
+    };
+    Ok(LoadReport {
+        ok: samples.len(),
+        errors,
+        wall,
+        latencies_ms: sorted(|s| s.latency_ms),
+        model_ms: sorted(|s| s.model_ms),
+        queue_ms: sorted(|s| s.queue_ms),
+        mean_batch_requests: samples.iter().map(|s| s.batch_requests).sum::<f64>() / samples.len().max(1) as f64,
+        plans: options.plans,
+    })
+}
