@@ -200,3 +200,23 @@ async fn sigterm_finishes_every_request_in_flight_and_exits_zero() {
     let log = server.log();
     assert!(log.contains("SIGTERM") && log.contains("drained"), "{log}");
 }
+
+#[tokio::test]
+async fn reflection_lists_the_services_without_the_proto_file() {
+    use tonic_reflection::pb::v1::{server_reflection_client::ServerReflectionClient, server_reflection_request::MessageRequest, server_reflection_response::MessageResponse, ServerReflectionRequest};
+    let server = Server::start(&[]);
+    let mut client = ServerReflectionClient::new(server.channel().await);
+    let request = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
+    let mut stream = client.server_reflection_info(tokio_stream::iter(vec![request])).await.expect("reflection").into_inner();
+    let reply = stream.message().await.expect("stream").expect("one reply");
+    let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else { panic!("unexpected {reply:?}") };
+    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    for name in ["lps.v1.Steering", "grpc.health.v1.Health"] {
+        assert!(names.iter().any(|n| n == name), "{name} missing from {names:?}");
+    }
+    // The descriptor of the Steering service is served too (what grpcurl uses to call it).
+    let request = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::FileContainingSymbol("lps.v1.Steering".into())) };
+    let mut stream = client.server_reflection_info(tokio_stream::iter(vec![request])).await.expect("reflection").into_inner();
+    let reply = stream.message().await.expect("stream").expect("one reply");
+    assert!(matches!(reply.message_response, Some(MessageResponse::FileDescriptorResponse(ref f)) if !f.file_descriptor_proto.is_empty()), "{reply:?}");
+}

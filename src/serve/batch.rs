@@ -99,10 +99,12 @@ impl<T: Queued> BatchQueue<T> {
         let mut taken = Taken { batch: Vec::new(), expired: Vec::new(), abandoned: Vec::new() };
         let mut kept = VecDeque::with_capacity(self.items.len());
         for item in self.items.drain(..) {
-            if item.abandoned() {
-                taken.abandoned.push(item);
-            } else if item.deadline().is_some_and(|d| d <= now) {
+            // Expiry first: a request whose handler gave up at its deadline is both expired
+            // and abandoned, and counts as expired.
+            if item.deadline().is_some_and(|d| d <= now) {
                 taken.expired.push(item);
+            } else if item.abandoned() {
+                taken.abandoned.push(item);
             } else {
                 kept.push_back(item);
             }

@@ -83,11 +83,8 @@ pub enum EngineError {
         limit: usize,
     },
     /// The client's deadline passed while the request was queued; it was not computed.
-    #[error("deadline exceeded after {queued_ms:.1} ms in the queue; the request was not computed")]
-    DeadlineExceeded {
-        /// Time it spent queued.
-        queued_ms: f64,
-    },
+    #[error("deadline exceeded while queued; the request was not computed")]
+    DeadlineExceeded,
     /// The server is shutting down.
     #[error("server is shutting down")]
     ShuttingDown,
@@ -208,8 +205,7 @@ async fn batcher(mut incoming: mpsc::Receiver<Pending>, model: std::sync::mpsc::
             let taken = queue.take(now, &policy);
             for pending in taken.expired {
                 metrics::counter!(super::metrics::DROPPED, "reason" => "deadline").increment(1);
-                let queued_ms = now.duration_since(pending.enqueued).as_secs_f64() * 1e3;
-                let _ = pending.reply.send(Err(EngineError::DeadlineExceeded { queued_ms }));
+                let _ = pending.reply.send(Err(EngineError::DeadlineExceeded));
             }
             if !taken.abandoned.is_empty() {
                 metrics::counter!(super::metrics::DROPPED, "reason" => "cancelled").increment(taken.abandoned.len() as u64);

@@ -119,6 +119,7 @@ pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: Tcp
     let server = tonic::transport::Server::builder()
         .initial_stream_window_size(Some(4 << 20))
         .initial_connection_window_size(Some(8 << 20))
+        .layer(tower::util::MapRequestLayer::new(service::stamp_arrival))
         .layer(tower::util::MapResponseLayer::new(oversized_is_resource_exhausted))
         .add_service(health_service)
         .add_service(reflection)

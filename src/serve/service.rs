@@ -29,7 +29,7 @@ impl From<EngineError> for Status {
     fn from(e: EngineError) -> Self {
         let code = match e {
             EngineError::Overloaded { .. } => Code::ResourceExhausted,
-            EngineError::DeadlineExceeded { .. } => Code::DeadlineExceeded,
+            EngineError::DeadlineExceeded => Code::DeadlineExceeded,
             EngineError::ShuttingDown => Code::Unavailable,
             EngineError::Invalid(_) => Code::InvalidArgument,
             EngineError::Internal(_) => Code::Internal,
@@ -38,7 +38,24 @@ impl From<EngineError> for Status {
     }
 }
 
-/// The client's deadline from the `grpc-timeout` header (`<digits><H|M|S|m|u|n>`).
+/// How much earlier than the client's deadline the handler answers DEADLINE_EXCEEDED itself.
+/// tonic's own timeout layer answers CANCELLED at the exact deadline (and it polls the handler
+/// first), so answering a little earlier gives the client the right status code.
+pub const DEADLINE_MARGIN: Duration = Duration::from_millis(2);
+
+/// When the request's headers reached the server (set by a layer in front of the service), so
+/// a deadline counts from the same moment tonic's own timer does, not from the end of decoding.
+#[derive(Debug, Clone, Copy)]
+pub struct Arrival(pub tokio::time::Instant);
+
+/// Stamps every HTTP request with its [`Arrival`].
+pub fn stamp_arrival<B>(mut request: tonic::codegen::http::Request<B>) -> tonic::codegen::http::Request<B> {
+    request.extensions_mut().insert(Arrival(tokio::time::Instant::now()));
+    request
+}
+
+/// The handler's deadline: arrival + the `grpc-timeout` header (`<digits><H|M|S|m|u|n>`),
+/// less [`DEADLINE_MARGIN`].
 pub fn deadline_of<T>(request: &Request<T>) -> Option<tokio::time::Instant> {
     let value = request.metadata().get("grpc-timeout")?.to_str().ok()?;
     let (digits, unit) = value.split_at(value.len().checked_sub(1)?);
@@ -52,7 +69,8 @@ pub fn deadline_of<T>(request: &Request<T>) -> Option<tokio::time::Instant> {
         "n" => Duration::from_nanos(amount),
         _ => return None,
     };
-    tokio::time::Instant::now().checked_add(timeout)
+    let arrival = request.extensions().get::<Arrival>().map(|a| a.0).unwrap_or_else(tokio::time::Instant::now);
+    arrival.checked_add(timeout.saturating_sub(DEADLINE_MARGIN))
 }
 
 fn timing(done: &JobDone, started: Instant) -> proto::Timing {
@@ -92,7 +110,15 @@ impl SteeringService {
     async fn run(&self, observation: Option<&proto::Observation>, plans: Option<&proto::Tensor>, step_values: bool, deadline: Option<tokio::time::Instant>) -> Result<JobDone, Status> {
         let ready = self.ready()?;
         let job = validate::job(observation, plans, step_values, &ready.engine.summary().config, &ready.limits)?;
-        Ok(ready.engine.submit(job, deadline).await?)
+        let submitted = ready.engine.submit(job, deadline);
+        match deadline {
+            // Giving up drops the request's reply channel: the batcher then skips it uncomputed.
+            Some(deadline) => match tokio::time::timeout_at(deadline, submitted).await {
+                Ok(result) => Ok(result?),
+                Err(_) => Err(EngineError::DeadlineExceeded.into()),
+            },
+            None => Ok(submitted.await?),
+        }
     }
 
     async fn score_inner(&self, request: Request<proto::ScoreRequest>, started: Instant) -> Result<Response<proto::ScoreResponse>, Status> {
