@@ -8,6 +8,10 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use tonic::Code;
 
+/// Load tests measure the server under a load they make themselves; run them one at a time
+/// so they do not load each other's servers too (the VM has 2 cores).
+static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 fn steer(obs: &proto::Observation, tensor: &proto::Tensor) -> proto::SteerRequest {
     proto::SteerRequest { observation: Some(obs.clone()), plans: Some(tensor.clone()) }
 }
@@ -30,6 +34,7 @@ fn rss_kib(pid: u32) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn concurrent_clients_are_batched_and_get_the_scores_they_get_alone() {
+    let _serial = SERIAL.lock().await;
     // A generous delay makes the concurrent requests meet in one batch.
     let server = Server::start(&["--max-batch-plans", "4096", "--max-batch-delay-ms", "50"]);
     server.wait_serving().await;
@@ -62,6 +67,7 @@ async fn concurrent_clients_are_batched_and_get_the_scores_they_get_alone() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sixteen_clients_times_fifty_requests_none_lost_all_correct() {
+    let _serial = SERIAL.lock().await;
     let server = Server::start(&["--max-batch-plans", "1024"]);
     server.wait_serving().await;
     let mut expected = Vec::new();
@@ -93,6 +99,7 @@ async fn sixteen_clients_times_fifty_requests_none_lost_all_correct() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn overload_is_answered_fast_memory_stays_bounded_and_service_recovers() {
+    let _serial = SERIAL.lock().await;
     let server = Server::start(&["--max-queued-requests", "4", "--max-batch-plans", "512"]);
     server.wait_serving().await;
     let pid = server.child.id();
@@ -146,36 +153,44 @@ async fn overload_is_answered_fast_memory_stays_bounded_and_service_recovers() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn expired_and_cancelled_requests_are_dropped_uncomputed() {
-    let server = Server::start(&["--max-batch-plans", "1024"]);
+    let _serial = SERIAL.lock().await;
+    // The `small` preset: one 1024 x 32 call keeps its model busy for a few hundred ms while
+    // the request itself is under 1 MB (quick to send, so it surely runs first).
+    let server = Server::start_preset("small", &["--max-batch-plans", "1024"]);
     server.wait_serving().await;
     let before = metric(&server.scrape(), "lps_plans_scored_total ");
-    // Occupy the model for a while (tiny, 1024 x 64: tens of ms per call; three calls).
-    let (busy, _) = plans(400, 1024, 64);
-    let obs = observation(400, 16);
+    let (busy, _) = plans(400, 1024, 32);
+    let obs = observation(400, 64);
     let mut blockers = Vec::new();
-    for _ in 0..3 {
+    for _ in 0..1 {
         let mut client = server.client().await;
         let request = steer(&obs, &busy);
         blockers.push(tokio::spawn(async move { client.steer(request).await }));
     }
-    tokio::time::sleep(Duration::from_millis(20)).await;
+    tokio::time::sleep(Duration::from_millis(60)).await;
     let (small, _) = plans(401, 7, 16);
-    // Five requests with a 40 ms deadline, five whose client goes away (no
-    // deadline) after 10 ms. The model stays busy with the blockers for ~200 ms. (A deadline
-    // shorter than the time to decode the request is answered by tonic itself, as CANCELLED.)
+    // Five requests with a 60 ms deadline, five whose client goes away (no deadline) while
+    // queued. (A deadline shorter than the time to decode the request is answered by tonic
+    // itself, as CANCELLED.)
     let mut expiring = Vec::new();
     let mut leaving = Vec::new();
     for i in 0..10 {
         let mut client = server.client().await;
         let mut request = tonic::Request::new(steer(&obs, &small));
         if i < 5 {
-            request.metadata_mut().insert("grpc-timeout", "40m".parse().expect("header"));
+            request.metadata_mut().insert("grpc-timeout", "60m".parse().expect("header"));
             expiring.push(tokio::spawn(async move { client.steer(request).await.map(|_| ()).map_err(|s| s.code()) }));
         } else {
             leaving.push(tokio::spawn(async move { client.steer(request).await.map(|_| ()) }));
         }
     }
-    tokio::time::sleep(Duration::from_millis(10)).await;
+    // Wait until all ten are queued behind the blockers (on a loaded machine sending them
+    // takes a while), then let five clients go away.
+    let waiting = Instant::now();
+    while metric(&server.scrape(), "lps_queue_depth ") < 10.0 {
+        assert!(waiting.elapsed() < Duration::from_secs(10), "the requests never queued");
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
     for task in &leaving {
         task.abort();
     }
@@ -193,9 +208,12 @@ async fn expired_and_cancelled_requests_are_dropped_uncomputed() {
     let mut client = server.client().await;
     client.steer(steer(&obs, &plans(402, 1, 16).0)).await.expect("after");
     let text = server.scrape();
-    assert_eq!(metric(&text, "lps_requests_total{method=\"Steer\",status=\"DeadlineExceeded\"}"), 5.0, "{text}");
+    // The server answers DEADLINE_EXCEEDED 2 ms before the deadline, but a client cancels at
+    // its deadline too: on a loaded machine the cancel can reach the server first, and then no
+    // status is recorded for that request. Dropping it uncomputed is what must always hold.
+    assert!(metric(&text, "lps_requests_total{method=\"Steer\",status=\"DeadlineExceeded\"}") <= 5.0, "{text}");
     assert_eq!(metric(&text, "lps_requests_dropped_total{reason=\"deadline\"}"), 5.0, "{text}");
     assert_eq!(metric(&text, "lps_requests_dropped_total{reason=\"cancelled\"}"), 5.0, "{text}");
     let scored = metric(&text, "lps_plans_scored_total ") - before;
-    assert_eq!(scored, 3.0 * 1024.0 + 1.0, "only the blockers and the last request were computed");
+    assert_eq!(scored, 1024.0 + 1.0, "only the blocker and the last request were computed");
 }

@@ -299,3 +299,67 @@ fn run_batch(scorer: &Scorer, batch: Vec<Pending>) {
         }));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bundle::Bundle;
+    use crate::config::{BundleConfig, Preset};
+    use crate::steer::synthetic_inputs;
+
+    async fn engine(max_queued_requests: usize) -> (Engine, EngineThread, tempfile::TempDir, BundleConfig) {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let config = BundleConfig::untrained(Preset::Tiny, Preset::Tiny.config(), vec!["cam".into()], 3, 1);
+        Bundle::untrained(config.clone(), 1, tch::Device::Cpu).expect("bundle").save(dir.path()).expect("save");
+        let options = EngineOptions {
+            model_dir: dir.path().to_path_buf(),
+            device: DeviceChoice::Cpu,
+            precision: Precision::F32,
+            threads: 1,
+            policy: BatchPolicy { max_batch_plans: 4096, max_delay: Duration::ZERO },
+            max_queued_requests,
+            warmup_requests: 1,
+        };
+        let (engine, thread) = Engine::start(options).await.expect("engine");
+        (engine, thread, dir, config)
+    }
+
+    fn job(config: &BundleConfig, plans: usize, horizon: usize) -> Job {
+        let (observation, plans) = synthetic_inputs(config, plans, horizon);
+        Job { observation, plans, step_values: false }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_request_whose_deadline_passes_in_the_queue_is_deadline_exceeded_and_not_computed() {
+        let (engine, thread, _dir, config) = engine(16).await;
+        let busy = engine.clone();
+        let blocker_job = job(&config, 2048, 64);
+        let blocker = tokio::spawn(async move { busy.submit(blocker_job, None).await });
+        tokio::time::sleep(Duration::from_millis(5)).await;
+        let late = engine.submit(job(&config, 2, 4), Some(Instant::now() + Duration::from_millis(1))).await;
+        assert!(matches!(late, Err(EngineError::DeadlineExceeded)), "{late:?}");
+        assert_eq!(tonic::Status::from(EngineError::DeadlineExceeded).code(), tonic::Code::DeadlineExceeded);
+        let done = blocker.await.expect("join").expect("blocker");
+        assert_eq!(done.timing.batch_requests, 1, "the late request was not batched with it");
+        drop(engine);
+        thread.join();
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn admission_beyond_the_bound_is_overloaded_at_once() {
+        let (engine, thread, _dir, config) = engine(1).await;
+        let busy = engine.clone();
+        let blocker_job = job(&config, 2048, 64);
+        let blocker = tokio::spawn(async move { busy.submit(blocker_job, None).await });
+        tokio::time::sleep(Duration::from_millis(5)).await;
+        let started = Instant::now();
+        let refused = engine.submit(job(&config, 1, 1), None).await;
+        assert!(matches!(refused, Err(EngineError::Overloaded { limit: 1 })), "{refused:?}");
+        assert!(started.elapsed() < Duration::from_millis(50));
+        assert_eq!(tonic::Status::from(EngineError::Overloaded { limit: 1 }).code(), tonic::Code::ResourceExhausted);
+        blocker.await.expect("join").expect("blocker");
+        engine.submit(job(&config, 1, 1), None).await.expect("admitted again once the slot is free");
+        drop(engine);
+        thread.join();
+    }
+}
