@@ -220,3 +220,31 @@ async fn reflection_lists_the_services_without_the_proto_file() {
     let reply = stream.message().await.expect("stream").expect("one reply");
     assert!(matches!(reply.message_response, Some(MessageResponse::FileDescriptorResponse(ref f)) if !f.file_descriptor_proto.is_empty()), "{reply:?}");
 }
+
+#[tokio::test]
+async fn a_model_failure_is_internal_spares_its_batch_neighbours_and_the_server_keeps_serving() {
+    // Finite but absurd actions (3e38) overflow inside the model: the scores come out NaN,
+    // which the scorer refuses as a model failure.
+    let server = Server::start(&["--max-batch-delay-ms", "100", "--max-batch-plans", "4096"]);
+    server.wait_serving().await;
+    let obs = observation(9, 16);
+    let absurd = lps::serve::validate::pack(&[3, 4, 7], &[3.0e38; 84]);
+    let (good, _) = plans(9, 5, 4);
+    // Both arrive within the 100 ms delay and share one batch.
+    let mut bad_client = server.client().await;
+    let mut good_client = server.client().await;
+    let bad_request = score_request(&obs, &absurd);
+    let good_request = score_request(&obs, &good);
+    let (bad, fine) = tokio::join!(bad_client.score(bad_request), good_client.score(good_request));
+    let status = bad.expect_err("overflowing plans");
+    assert_eq!(status.code(), Code::Internal, "{status:?}");
+    assert!(status.message().contains("non-finite"), "{status:?}");
+    let fine = fine.expect("the neighbour in the same batch is answered").into_inner();
+    assert_eq!(fine.scores.len(), 5);
+    assert_eq!(fine.timing.as_ref().map(|t| t.batch_requests), Some(2), "they shared a batch");
+    assert!(fine.scores.iter().all(|s| s.is_finite()));
+    let mut client = server.client().await;
+    client.score(score_request(&obs, &good)).await.expect("still serving");
+    let text = server.scrape();
+    assert!(text.contains("lps_requests_total{method=\"Score\",status=\"Internal\"} 1"), "{text}");
+}
