@@ -97,25 +97,46 @@ impl View for RawTensor {
     }
 }
 
-fn write_weights(path: &Path, vs: &nn::VarStore) -> Result<()> {
+/// Writes named tensors (any float kind, any device; stored as fp32) to a safetensors file,
+/// atomically.
+pub fn write_tensors(path: &Path, named: &BTreeMap<String, Tensor>) -> Result<()> {
     let mut tensors = BTreeMap::new();
-    for (name, tensor) in vs.variables() {
+    for (name, tensor) in named {
         let cpu = tensor.to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
         let numel = cpu.numel();
         let mut values = vec![0f32; numel];
         cpu.f_copy_data(&mut values, numel)?;
         let bytes = values.iter().flat_map(|v| v.to_le_bytes()).collect();
         let shape = cpu.size().iter().map(|&d| d as usize).collect();
-        tensors.insert(name, RawTensor { shape, bytes });
+        tensors.insert(name.clone(), RawTensor { shape, bytes });
     }
     let metadata = HashMap::from([("format".to_string(), format!("lps-{}", crate::config::FORMAT_VERSION))]);
     let bytes = safetensors::serialize(tensors, Some(metadata)).map_err(|e| Error::Weights { path: path.to_path_buf(), reason: e.to_string() })?;
     write_atomic(path, &bytes)
 }
 
+/// Reads every fp32 tensor of a safetensors file (CPU), refusing truncated files.
+pub fn read_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>> {
+    let bytes = fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    let file = SafeTensors::deserialize(&bytes).map_err(|e| Error::Weights { path: path.to_path_buf(), reason: format!("not a complete safetensors file ({e}); truncated or corrupt?") })?;
+    let mut out = BTreeMap::new();
+    for (name, view) in file.tensors() {
+        if view.dtype() != Dtype::F32 {
+            return Err(Error::Weights { path: path.to_path_buf(), reason: format!("tensor {name:?} is {:?}, expected F32", view.dtype()) });
+        }
+        let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
+        out.insert(name, Tensor::f_from_data_size(view.data(), &shape, Kind::Float)?);
+    }
+    Ok(out)
+}
+
+fn write_weights(path: &Path, vs: &nn::VarStore) -> Result<()> {
+    write_tensors(path, &vs.variables().into_iter().collect())
+}
+
 /// Fills every variable of `vs` from the safetensors file at `path`, after checking that the
 /// file holds exactly those tensors with the same shapes, as finite fp32.
-fn load_weights(path: &Path, vs: &nn::VarStore) -> Result<()> {
+pub fn load_weights(path: &Path, vs: &nn::VarStore) -> Result<()> {
     let weights_error = |reason: String| Error::Weights { path: path.to_path_buf(), reason };
     let bytes = fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
     let file = SafeTensors::deserialize(&bytes).map_err(|e| weights_error(format!("not a complete safetensors file ({e}); truncated or corrupt?")))?;

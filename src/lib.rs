@@ -9,10 +9,13 @@
 pub mod bench;
 pub mod bundle;
 pub mod config;
+pub mod data;
 pub mod error;
+pub mod flow;
 pub mod loadgen;
 pub mod model;
 pub mod serve;
 pub mod steer;
+pub mod train;
 
 pub use error::{Error, Result};

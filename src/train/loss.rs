@@ -1,0 +1,104 @@
+//! The DreamerV3 world-model objective (SPEC "World model"): reconstruction (MSE summed over
+//! pixels), reward (two-hot, symlog) and continue (Bernoulli) where the source has them, and
+//! KL balancing with free bits: `0.5 max(1, KL(sg(post) || prior)) + 0.1 max(1, KL(post ||
+//! sg(prior)))`.
+
+use crate::config::ActionNormalization;
+use crate::data::sampler::Batch;
+use crate::model::dist::categorical_kl;
+use crate::model::{Draw, State, WorldModel};
+use tch::{Kind, Tensor};
+
+/// What drives the transitions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transition {
+    /// Pretraining: the flow encoder's output on the flow between frames.
+    Flow,
+    /// Finetuning: the robot's normalized actions.
+    Actions,
+}
+
+/// The loss and its parts.
+#[derive(Debug)]
+pub struct Losses {
+    /// The total to minimise.
+    pub total: Tensor,
+    /// Named scalar parts (for logs).
+    pub parts: Vec<(&'static str, f64)>,
+}
+
+/// Per-step transition inputs `[B, L - 1, A]`: input t drives the step from frame t to t + 1.
+pub fn transition_inputs(model: &WorldModel, batch: &Batch, transition: Transition, normalization: &ActionNormalization) -> Tensor {
+    match transition {
+        Transition::Flow => {
+            let flow = batch.flow.as_ref().expect("pretraining batches carry flow (checked when loading)");
+            let (b, steps) = (flow.size()[0], flow.size()[1]);
+            let flat = flow.flatten(0, 1);
+            model.flow_encoder.forward(&flat).reshape([b, steps, -1])
+        }
+        Transition::Actions => {
+            let actions = batch.actions.as_ref().expect("finetuning batches carry actions (checked when loading)");
+            let (b, l) = (actions.size()[0], actions.size()[1]);
+            let shift = Tensor::from_slice(&normalization.shift).to_device(actions.device());
+            let scale = Tensor::from_slice(&normalization.scale).to_device(actions.device());
+            ((actions - shift) / scale).narrow(1, 0, l - 1).reshape([b, l - 1, -1])
+        }
+    }
+}
+
+/// Embeddings `[B, L, E]` of every frame of the batch.
+pub fn embed(model: &WorldModel, batch: &Batch) -> Tensor {
+    let (b, l) = (batch.images[0].size()[0], batch.images[0].size()[1]);
+    let flat: Vec<Tensor> = batch.images.iter().map(|i| i.flatten(0, 1)).collect();
+    model.encoder.forward(&flat).reshape([b, l, -1])
+}
+
+/// Runs the posterior over `steps` frames: `(posteriors, priors)` per step.
+pub fn observe(model: &WorldModel, embed: &Tensor, inputs: &Tensor, steps: i64, draw: Draw) -> (Vec<State>, Vec<State>) {
+    let b = embed.size()[0];
+    let mut state = model.rssm.initial(b);
+    let zero = Tensor::zeros([b, inputs.size()[2]], (Kind::Float, embed.device()));
+    let (mut posts, mut priors) = (Vec::new(), Vec::new());
+    for t in 0..steps {
+        let action = if t == 0 { zero.shallow_clone() } else { inputs.select(1, t - 1) };
+        let (post, prior) = model.rssm.obs_step(&state, &action, &embed.select(1, t), draw);
+        state = State { deter: post.deter.shallow_clone(), stoch: post.stoch.shallow_clone(), logits: post.logits.shallow_clone() };
+        posts.push(post);
+        priors.push(prior);
+    }
+    (posts, priors)
+}
+
+/// The world-model loss on one batch.
+pub fn world_model_loss(model: &WorldModel, batch: &Batch, transition: Transition, normalization: &ActionNormalization) -> Losses {
+    let (b, l) = (batch.images[0].size()[0], batch.images[0].size()[1]);
+    let inputs = transition_inputs(model, batch, transition, normalization);
+    let embedded = embed(model, batch);
+    let (posts, priors) = observe(model, &embedded, &inputs, l, Draw::Sample);
+    let feat = Tensor::stack(&posts.iter().map(State::feat).collect::<Vec<_>>(), 1);
+    let flat = feat.flatten(0, 1);
+
+    let recon = model.decoder.forward(&flat);
+    let rec = recon
+        .iter()
+        .zip(&batch.images)
+        .map(|(pred, target)| (pred - target.flatten(0, 1)).square().sum_dim_intlist([1, 2, 3].as_slice(), false, Kind::Float).mean(Kind::Float))
+        .fold(Tensor::zeros([], (Kind::Float, feat.device())), |acc, x| acc + x);
+
+    let mask = batch.labelled.flatten(0, 1);
+    let labelled = mask.sum(Kind::Float).clamp_min(1.0);
+    let reward = (model.reward.twohot.loss(&model.reward.logits(&flat), &batch.rewards.flatten(0, 1)) * &mask).sum(Kind::Float) / &labelled;
+    let cont = (model.cont.logits(&flat).binary_cross_entropy_with_logits::<Tensor>(&batch.continues.flatten(0, 1), None, None, tch::Reduction::None) * &mask).sum(Kind::Float) / &labelled;
+
+    let probs = |states: &[State]| Tensor::stack(&states.iter().map(|s| model.rssm.probs(s)).collect::<Vec<_>>(), 1);
+    let (post, prior) = (probs(&posts), probs(&priors));
+    let dyn_kl = categorical_kl(&post.detach(), &prior).clamp_min(1.0).mean(Kind::Float);
+    let rep_kl = categorical_kl(&post, &prior.detach()).clamp_min(1.0).mean(Kind::Float);
+    let total = &rec + &reward + &cont + &dyn_kl * 0.5 + &rep_kl * 0.1;
+    let _ = b;
+    let value = |t: &Tensor| t.double_value(&[]);
+    Losses {
+        parts: vec![("loss", value(&total)), ("rec", value(&rec)), ("reward", value(&reward)), ("cont", value(&cont)), ("kl_dyn", value(&dyn_kl)), ("kl_rep", value(&rep_kl))],
+        total,
+    }
+}

@@ -1,0 +1,8 @@
+//! Training: the world-model objective (`loss`), our checkpointable Adam (`optim`), the
+//! open-loop diagnostic (`openloop`), and the resumable loop behind `lps pretrain` and
+//! `lps finetune` (`run`).
+
+pub mod loss;
+pub mod openloop;
+pub mod optim;
+pub mod run;

@@ -1,0 +1,317 @@
+//! The resumable world-model training loop of `lps pretrain` and `lps finetune`.
+//!
+//! Layout of `--out DIR`:
+//! * `checkpoint/config.json`, `checkpoint/model-STEP.safetensors`,
+//!   `checkpoint/optimizer-STEP.safetensors`, `checkpoint/state.json` (written last, atomically:
+//!   it names the step whose files are complete);
+//! * `losses.jsonl`: one line of losses per `--log-every` steps;
+//! * `openloop-STEP.png`: the open-loop prediction picture at each checkpoint;
+//! * `config.json` + `model.safetensors`: the final bundle, loadable by `lps serve`.
+//!
+//! Resuming (`--resume`) restores weights, optimizer moments and the step; the data of step k
+//! and the RNG of step k are functions of (seed, k), so a resumed run continues exactly where an
+//! uninterrupted one would be. SIGINT/SIGTERM save a checkpoint and stop.
+
+use super::loss::{world_model_loss, Transition};
+use super::openloop::{open_loop, save_picture, OpenLoop};
+use super::optim::Adam;
+use crate::bundle::{self, Bundle};
+use crate::config::{ActionNormalization, BundleConfig, Training};
+use crate::data::sampler::Sampler;
+use crate::data::source::{self, LoadOptions, Source, SourceSpec};
+use crate::model::{Init, WorldModel};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+use tch::{nn, Device};
+
+/// Which phase.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// Embodiment-agnostic: flow in place of actions, no actions read.
+    Pretrain,
+    /// Target robot: normalized actions; all world-model weights trained.
+    Finetune,
+}
+
+/// Where the weights start.
+#[derive(Debug, Clone)]
+pub enum Start {
+    /// Fresh weights with this config (pretraining, or `finetune --from-scratch`).
+    Fresh(BundleConfig),
+    /// A bundle's weights (`finetune --from DIR`).
+    From(PathBuf),
+}
+
+/// Everything a run needs.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// Pretrain or finetune.
+    pub phase: Phase,
+    /// Data sources with weights.
+    pub sources: Vec<SourceSpec>,
+    /// Initial weights.
+    pub start: Start,
+    /// Output directory.
+    pub out: PathBuf,
+    /// Total steps of the run.
+    pub steps: u64,
+    /// Windows per batch.
+    pub batch: usize,
+    /// Steps per window.
+    pub seq_len: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Grad-norm clip.
+    pub clip: f64,
+    /// Data and RNG seed.
+    pub seed: u64,
+    /// Steps between checkpoints.
+    pub checkpoint_every: u64,
+    /// Steps between log lines.
+    pub log_every: u64,
+    /// Continue from `out/checkpoint`.
+    pub resume: bool,
+    /// Flow cache folder.
+    pub flow_cache: PathBuf,
+    /// Training device.
+    pub device: Device,
+    /// Draw a progress bar.
+    pub progress: bool,
+}
+
+/// How a run ended.
+#[derive(Debug)]
+pub struct TrainReport {
+    /// Steps completed.
+    pub step: u64,
+    /// Whether a signal stopped it early (a checkpoint was saved).
+    pub interrupted: bool,
+    /// Mean losses over the first and the last logged window of steps.
+    pub first_losses: BTreeMap<String, f64>,
+    /// See `first_losses`.
+    pub last_losses: BTreeMap<String, f64>,
+    /// The last open-loop diagnostic.
+    pub open_loop: Option<OpenLoop>,
+}
+
+fn io<T>(path: &Path, r: std::io::Result<T>) -> anyhow::Result<T> {
+    r.map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+fn checkpoint_dir(out: &Path) -> PathBuf {
+    out.join("checkpoint")
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct CheckpointState {
+    step: u64,
+    phase: String,
+}
+
+fn save_checkpoint(out: &Path, step: u64, vs: &nn::VarStore, adam: &Adam, phase: Phase) -> anyhow::Result<()> {
+    let dir = checkpoint_dir(out);
+    io(&dir, std::fs::create_dir_all(&dir))?;
+    bundle::write_tensors(&dir.join(format!("model-{step:08}.safetensors")), &vs.variables().into_iter().collect())?;
+    bundle::write_tensors(&dir.join(format!("optimizer-{step:08}.safetensors")), &adam.state())?;
+    let state = serde_json::to_vec(&CheckpointState { step, phase: format!("{phase:?}") })?;
+    let tmp = dir.join("state.json.tmp");
+    io(&tmp, std::fs::write(&tmp, state))?;
+    io(&dir, std::fs::rename(&tmp, dir.join("state.json")))?;
+    for entry in io(&dir, std::fs::read_dir(&dir))?.flatten() {
+        let name = entry.file_name().to_string_lossy().to_string();
+        let stale = (name.starts_with("model-") || name.starts_with("optimizer-")) && !name.contains(&format!("{step:08}"));
+        if stale {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+    Ok(())
+}
+
+fn load_sources(options: &TrainOptions, config: &BundleConfig) -> anyhow::Result<Vec<Source>> {
+    let load = LoadOptions {
+        cameras: config.cameras.clone(),
+        image_size: config.model.image_size,
+        with_actions: options.phase == Phase::Finetune,
+        with_flow: options.phase == Phase::Pretrain,
+        flow_cache: options.flow_cache.clone(),
+    };
+    let mut sources = Vec::new();
+    for spec in &options.sources {
+        let (source, computed) = source::load(spec, &load)?;
+        if computed > 0 {
+            eprintln!("computed optical flow for {computed} episodes of {} (cached in {})", spec.path.display(), options.flow_cache.display());
+        }
+        if options.phase == Phase::Finetune {
+            for episode in &source.episodes {
+                let dim = episode.actions.as_ref().map(|a| a.size()[1] as usize).unwrap_or(0);
+                if dim != config.action_dim {
+                    anyhow::bail!("{}: actions have {dim} dims, the model's action dim is {}", episode.name, config.action_dim);
+                }
+            }
+        }
+        sources.push(source);
+    }
+    Ok(sources)
+}
+
+/// Min/max normalization statistics of every action in the finetuning data.
+fn action_statistics(sources: &[Source], dim: usize) -> ActionNormalization {
+    let mut low = vec![f32::INFINITY; dim];
+    let mut high = vec![f32::NEG_INFINITY; dim];
+    for episode in sources.iter().flat_map(|s| &s.episodes) {
+        if let Some(actions) = &episode.actions {
+            let lo: Vec<f32> = actions.amin(0, false).try_into().unwrap_or_default();
+            let hi: Vec<f32> = actions.amax(0, false).try_into().unwrap_or_default();
+            for d in 0..dim.min(lo.len()) {
+                low[d] = low[d].min(lo[d]);
+                high[d] = high[d].max(hi[d]);
+            }
+        }
+    }
+    ActionNormalization::min_max(&low, &high)
+}
+
+/// Runs (or resumes) a training run.
+pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
+    let ckpt = checkpoint_dir(&options.out);
+    let resume_state: Option<CheckpointState> = if options.resume && ckpt.join("state.json").exists() {
+        Some(serde_json::from_slice(&io(&ckpt, std::fs::read(ckpt.join("state.json")))?)?)
+    } else {
+        if options.resume {
+            eprintln!("--resume: no checkpoint in {}; starting fresh", ckpt.display());
+        }
+        None
+    };
+    let (mut config, initial_weights) = match (&resume_state, &options.start) {
+        (Some(_), _) => (bundle::read_config(&ckpt)?, None),
+        (None, Start::Fresh(config)) => (config.clone(), None),
+        (None, Start::From(dir)) => (bundle::read_config(dir)?, Some(dir.join(bundle::WEIGHTS_FILE))),
+    };
+    let sources = load_sources(options, &config)?;
+    if resume_state.is_none() {
+        if options.phase == Phase::Finetune {
+            config.normalization = action_statistics(&sources, config.action_dim);
+        }
+        io(&ckpt, std::fs::create_dir_all(&ckpt))?;
+        let text = serde_json::to_vec_pretty(&config)?;
+        io(&ckpt, std::fs::write(ckpt.join(bundle::CONFIG_FILE), text))?;
+    }
+
+    tch::manual_seed(options.seed as i64);
+    let vs = nn::VarStore::new(options.device);
+    let model = WorldModel::new(&vs.root(), &config, Init::Dreamer);
+    let mut adam = Adam::new(options.lr, options.clip);
+    let start_step = match &resume_state {
+        Some(state) => {
+            bundle::load_weights(&ckpt.join(format!("model-{:08}.safetensors", state.step)), &vs)?;
+            adam.restore(bundle::read_tensors(&ckpt.join(format!("optimizer-{:08}.safetensors", state.step)))?, state.step, options.device);
+            eprintln!("resuming at step {}", state.step);
+            state.step
+        }
+        None => {
+            if let Some(weights) = &initial_weights {
+                bundle::load_weights(weights, &vs)?;
+            }
+            crate::model::sync_value_target(&vs);
+            0
+        }
+    };
+    let params: BTreeMap<String, tch::Tensor> = vs.variables().into_iter().filter(|(name, _)| !name.starts_with("value")).collect();
+    let sampler = Sampler::new(&sources, options.seq_len, options.seed).map_err(anyhow::Error::msg)?;
+    let transition = match options.phase {
+        Phase::Pretrain => Transition::Flow,
+        Phase::Finetune => Transition::Actions,
+    };
+
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, stop.clone())?;
+    }
+    let log_path = options.out.join("losses.jsonl");
+    let kept: Vec<String> = std::fs::read_to_string(&log_path)
+        .unwrap_or_default()
+        .lines()
+        .filter(|line| serde_json::from_str::<serde_json::Value>(line).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s < start_step))
+        .map(str::to_string)
+        .collect();
+    let mut log = io(&log_path, std::fs::File::create(&log_path))?;
+    for line in kept {
+        io(&log_path, writeln!(log, "{line}"))?;
+    }
+
+    let bar = if options.progress { indicatif::ProgressBar::new(options.steps) } else { indicatif::ProgressBar::hidden() };
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} [{elapsed_precise}<{eta_precise}] {per_sec} {msg}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    bar.set_position(start_step);
+    let mut report = TrainReport { step: start_step, interrupted: false, first_losses: BTreeMap::new(), last_losses: BTreeMap::new(), open_loop: None };
+    let mut window: BTreeMap<String, f64> = BTreeMap::new();
+    let mut window_steps = 0u64;
+    let mut tick = Instant::now();
+    for step in start_step..options.steps {
+        tch::manual_seed((options.seed ^ step.wrapping_mul(0x9e37_79b9)) as i64);
+        let batch = sampler.batch(step, options.batch, options.device);
+        let losses = world_model_loss(&model, &batch, transition, &config.normalization);
+        losses.total.backward();
+        let grad_norm = adam.step(&params);
+        for (name, value) in &losses.parts {
+            *window.entry(name.to_string()).or_default() += value;
+        }
+        *window.entry("grad_norm".into()).or_default() += grad_norm;
+        window_steps += 1;
+        report.step = step + 1;
+        bar.inc(1);
+        if report.step % options.log_every.max(1) == 0 || report.step == options.steps {
+            let means: BTreeMap<String, f64> = window.iter().map(|(k, v)| (k.clone(), v / window_steps as f64)).collect();
+            let per_second = window_steps as f64 / tick.elapsed().as_secs_f64();
+            let mut line = serde_json::json!({ "step": report.step, "steps_per_second": per_second });
+            for (k, v) in &means {
+                line[k] = serde_json::json!(v);
+            }
+            io(&log_path, writeln!(log, "{line}"))?;
+            bar.set_message(format!("loss {:.2} rec {:.2} kl {:.2}", means["loss"], means["rec"], means["kl_dyn"]));
+            if report.first_losses.is_empty() {
+                report.first_losses = means.clone();
+            }
+            report.last_losses = means;
+            window.clear();
+            window_steps = 0;
+            tick = Instant::now();
+        }
+        let interrupted = stop.load(Ordering::Relaxed);
+        if report.step % options.checkpoint_every.max(1) == 0 || report.step == options.steps || interrupted {
+            save_checkpoint(&options.out, report.step, &vs, &adam, options.phase)?;
+            let probe = sampler.batch(u64::MAX - 1, 4.min(options.batch), options.device);
+            let context = (options.seq_len as i64 / 2).max(1);
+            let (errors, predicted) = open_loop(&model, &probe, context, transition, &config.normalization);
+            save_picture(&options.out.join(format!("openloop-{:08}.png", report.step)), &probe.images[0], &predicted[0], context).map_err(anyhow::Error::msg)?;
+            report.open_loop = Some(errors);
+        }
+        if interrupted {
+            report.interrupted = true;
+            bar.abandon_with_message(format!("interrupted at step {}; checkpoint saved, continue with --resume", report.step));
+            return Ok(report);
+        }
+    }
+    bar.finish();
+
+    let phase = serde_json::json!({
+        "phase": match options.phase { Phase::Pretrain => "pretrain", Phase::Finetune => "finetune" },
+        "data": options.sources.iter().map(|s| format!("{}:{}", s.path.display(), s.weight)).collect::<Vec<_>>(),
+        "from": match &options.start { Start::From(dir) => dir.display().to_string(), Start::Fresh(_) => "scratch".to_string() },
+        "steps": report.step, "batch": options.batch, "seq_len": options.seq_len, "lr": options.lr, "seed": options.seed,
+        "final_losses": report.last_losses,
+        "open_loop": report.open_loop.map(|o| serde_json::json!({ "model_mse": o.model_mse, "copy_last_mse": o.copy_last_mse })),
+    });
+    let mut phases = match &config.training {
+        Training::Trained { phases } => phases.clone(),
+        Training::Untrained { .. } => Vec::new(),
+    };
+    phases.push(phase);
+    config.training = Training::Trained { phases };
+    let bundle = Bundle { config, vs, model };
+    bundle.save(&options.out)?;
+    Ok(report)
+}
