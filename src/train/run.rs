@@ -235,7 +235,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
     let kept: Vec<String> = std::fs::read_to_string(&log_path)
         .unwrap_or_default()
         .lines()
-        .filter(|line| serde_json::from_str::<serde_json::Value>(line).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s < start_step))
+        .filter(|line| serde_json::from_str::<serde_json::Value>(line).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s <= start_step))
         .map(str::to_string)
         .collect();
     let mut log = io(&log_path, std::fs::File::create(&log_path))?;

@@ -1,5 +1,8 @@
-//! Test harness: the real `lps` binary on 127.0.0.1 with port 0, a real tonic channel to it.
+//! Test harness: the real `lps` binary on 127.0.0.1 with port 0, a real tonic channel to it,
+//! and synthetic datasets (`scenes`).
 #![allow(dead_code)]
+
+pub mod scenes;
 
 use lps::serve::proto::{self, steering_client::SteeringClient};
 use std::path::{Path, PathBuf};
