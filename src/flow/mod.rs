@@ -5,13 +5,13 @@
 //! pyramidal Lucas-Kanade on libtorch tensors (so on the GPU when the frames are there): for
 //! each pyramid level, warp frame t+1 by the current flow, solve the 2x2 least-squares system
 //! of brightness constancy over a window at every pixel, and add the update; a few iterations
-//! per level, the flow doubled on the way up. `flow(x) = (dx, dy)` in pixels means the content
+//! per level, the flow box-smoothed after each update and doubled on the way up. `flow(x) = (dx, dy)` in pixels means the content
 //! at `x` in frame t is at `x + flow(x)` in frame t+1.
 
 use tch::{Kind, Tensor};
 
 /// Bumped whenever the estimator's output changes, so cached flow is recomputed.
-pub const ESTIMATOR_VERSION: u32 = 1;
+pub const ESTIMATOR_VERSION: u32 = 2;
 
 /// Knobs of the estimator.
 #[derive(Debug, Clone, Copy)]
@@ -24,11 +24,16 @@ pub struct LucasKanade {
     pub window: i64,
     /// Tikhonov term on the structure tensor's diagonal: keeps flat regions at ~0 flow.
     pub regularization: f64,
+    /// Side of the box filter applied to the flow after every update. Per-pixel solutions
+    /// are otherwise free to develop a high-frequency oscillation through the warp (measured:
+    /// the spread of a uniform shift's estimate grows 10x in 12 iterations without it, and
+    /// stays at 0.05 px with a 5x5 box); it also blurs motion boundaries by that much.
+    pub smoothing: i64,
 }
 
 impl Default for LucasKanade {
     fn default() -> Self {
-        Self { levels: 3, iterations: 5, window: 7, regularization: 1e-4 }
+        Self { levels: 3, iterations: 5, window: 7, regularization: 1e-4, smoothing: 5 }
     }
 }
 
@@ -101,7 +106,7 @@ impl LucasKanade {
                     let det = &a11 * &a22 - &a12 * &a12;
                     let du = ((&a22 * &b1 - &a12 * &b2) / &det).clamp(-1.0, 1.0);
                     let dv = ((&a11 * &b2 - &a12 * &b1) / &det).clamp(-1.0, 1.0);
-                    flow = flow + Tensor::cat(&[du, dv], 1);
+                    flow = box_mean(&(flow + Tensor::cat(&[du, dv], 1)), self.smoothing);
                 }
             }
             flow
@@ -166,6 +171,7 @@ mod tests {
         let next = warp(&prev, &(-&truth));
         let flow = LucasKanade::default().estimate(&prev, &next);
         let error = endpoint_error(&flow, &truth);
+        eprintln!("mean endpoint error {error:.3} px");
         assert!(error < 0.1, "mean endpoint error {error} px for a (1.5, -0.75) px shift");
     }
 
@@ -188,6 +194,7 @@ mod tests {
         let next = warp(&prev, &Tensor::stack(&[inv_x, inv_y], 0).unsqueeze(0));
         let flow = LucasKanade::default().estimate(&prev, &next);
         let error = endpoint_error(&flow, &truth);
+        eprintln!("mean endpoint error {error:.3} px");
         assert!(error < 0.25, "mean endpoint error {error} px for a 3 degree rotation (up to 1.7 px)");
     }
 
