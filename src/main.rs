@@ -37,6 +37,9 @@ enum Command {
     /// Finetune on the target robot's demos with normalized actions (from a pretrained bundle,
     /// or --from-scratch: the paper's no-pretrain ablation).
     Finetune(FinetuneArgs),
+    /// Train the robust value function (Alg. 1) on imagined rollouts of dataset actions and of
+    /// the user's policy's plans; writes a bundle `lps serve` steers with.
+    TrainValue(TrainValueArgs),
     /// Compute and cache optical flow for datasets (training then never recomputes it).
     Flow(FlowArgs),
     /// Drive a running server with Steer calls from C concurrent clients and report latency
@@ -150,6 +153,100 @@ struct FinetuneArgs {
     action_dim: usize,
     #[command(flatten)]
     run: LoopArgs,
+}
+
+#[derive(Debug, clap::Args)]
+struct TrainValueArgs {
+    /// The finetuned world-model bundle.
+    #[arg(long)]
+    model: PathBuf,
+    /// The target data E (robomimic .hdf5 with actions, rewards, dones).
+    #[arg(long)]
+    data: lps::data::source::SourceSpec,
+    /// The policy-samples file (samples/demo_N: [T, K, h, A] in raw action units).
+    #[arg(long)]
+    samples: PathBuf,
+    /// Output bundle directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Updates.
+    #[arg(long, default_value_t = 2000)]
+    steps: u64,
+    /// Windows per update.
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    /// Imagination horizon h (the paper: 16).
+    #[arg(long, default_value_t = 16)]
+    horizon: usize,
+    /// Discount (DreamerV3: 0.997).
+    #[arg(long, default_value_t = 0.997)]
+    gamma: f64,
+    /// Lambda of the lambda-returns (DreamerV3: 0.95).
+    #[arg(long, default_value_t = 0.95)]
+    lambda: f64,
+    /// EMA rate of the slow target per update (DreamerV3: 0.02).
+    #[arg(long, default_value_t = 0.02)]
+    ema: f64,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 3e-4)]
+    lr: f64,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Ablation: train V on the dataset's imagined states and returns only.
+    #[arg(long)]
+    no_robust: bool,
+    /// Ablation: r' = r (no penalty for drifting from the data).
+    #[arg(long)]
+    no_shift_penalty: bool,
+    /// Steps between checkpoints.
+    #[arg(long, default_value_t = 500)]
+    checkpoint_every: u64,
+    /// Steps between log lines of value_losses.jsonl.
+    #[arg(long, default_value_t = 20)]
+    log_every: u64,
+    /// Continue from OUT/checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// libtorch threads.
+    #[arg(long, env = "LPS_THREADS", default_value_t = 1)]
+    threads: i32,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    device: lps::steer::DeviceChoice,
+}
+
+fn train_value(args: TrainValueArgs) -> Result<()> {
+    tch::set_num_threads(args.threads.max(1));
+    let options = lps::train::value::ValueOptions {
+        model: args.model,
+        data: args.data,
+        samples: args.samples,
+        out: args.out.clone(),
+        steps: args.steps,
+        batch: args.batch.max(1),
+        horizon: args.horizon,
+        gamma: args.gamma,
+        lambda: args.lambda,
+        ema: args.ema,
+        lr: args.lr,
+        seed: args.seed,
+        robust: !args.no_robust,
+        shift_penalty: !args.no_shift_penalty,
+        checkpoint_every: args.checkpoint_every,
+        log_every: args.log_every,
+        resume: args.resume,
+        device: device_of(args.device)?,
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    };
+    let report = lps::train::value::train_value(&options)?;
+    println!("value loss {:.4} -> {:.4} over {} updates", report.first_loss, report.last_loss, report.step);
+    if report.interrupted {
+        println!("interrupted: checkpoint saved in {}/checkpoint; continue with --resume", args.out.display());
+    } else {
+        println!("wrote the bundle {}", args.out.display());
+    }
+    Ok(())
 }
 
 #[derive(Debug, clap::Args)]
@@ -561,5 +658,6 @@ fn main() -> Result<()> {
         Command::Pretrain(args) => pretrain(args),
         Command::Finetune(args) => finetune(args),
         Command::Flow(args) => flow(args),
+        Command::TrainValue(args) => train_value(args),
     }
 }

@@ -5,6 +5,7 @@
 pub mod frames;
 pub mod robomimic;
 pub mod sampler;
+pub mod samples;
 pub mod source;
 
 use tch::{Kind, Tensor};

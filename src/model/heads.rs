@@ -25,6 +25,12 @@ impl TwoHotHead {
         self.mlp.zero_output();
     }
 
+    /// [`Self::zero_output`] through a shared reference (the weights are tensors shared with
+    /// the var store; this zeroes them in place).
+    pub fn zero_output_in_place(&self) {
+        self.mlp.zero_output_shared();
+    }
+
     /// Features `[.., feat]` -> logits `[.., bins]`.
     pub fn logits(&self, feat: &Tensor) -> Tensor {
         self.mlp.forward(feat)

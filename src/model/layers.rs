@@ -59,6 +59,18 @@ impl Mlp {
     }
 }
 
+impl Mlp {
+    /// Zeroes the output layer in place through shared tensor handles.
+    pub fn zero_output_shared(&self) {
+        tch::no_grad(|| {
+            let _ = self.out.ws.shallow_clone().zero_();
+            if let Some(bias) = &self.out.bs {
+                let _ = bias.shallow_clone().zero_();
+            }
+        });
+    }
+}
+
 impl Module for Mlp {
     fn forward(&self, xs: &Tensor) -> Tensor {
         let hidden = self.blocks.iter().fold(xs.shallow_clone(), |x, block| block.forward(&x));

@@ -6,3 +6,4 @@ pub mod loss;
 pub mod openloop;
 pub mod optim;
 pub mod run;
+pub mod value;

@@ -102,22 +102,22 @@ fn io<T>(path: &Path, r: std::io::Result<T>) -> anyhow::Result<T> {
     r.map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
-fn checkpoint_dir(out: &Path) -> PathBuf {
+pub(crate) fn checkpoint_dir(out: &Path) -> PathBuf {
     out.join("checkpoint")
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
-struct CheckpointState {
-    step: u64,
-    phase: String,
+pub(crate) struct CheckpointState {
+    pub(crate) step: u64,
+    pub(crate) phase: String,
 }
 
-fn save_checkpoint(out: &Path, step: u64, vs: &nn::VarStore, adam: &Adam, phase: Phase) -> anyhow::Result<()> {
+pub(crate) fn save_checkpoint(out: &Path, step: u64, vs: &nn::VarStore, adam: &Adam, phase: &str) -> anyhow::Result<()> {
     let dir = checkpoint_dir(out);
     io(&dir, std::fs::create_dir_all(&dir))?;
     bundle::write_tensors(&dir.join(format!("model-{step:08}.safetensors")), &vs.variables().into_iter().collect())?;
     bundle::write_tensors(&dir.join(format!("optimizer-{step:08}.safetensors")), &adam.state())?;
-    let state = serde_json::to_vec(&CheckpointState { step, phase: format!("{phase:?}") })?;
+    let state = serde_json::to_vec(&CheckpointState { step, phase: phase.to_string() })?;
     let tmp = dir.join("state.json.tmp");
     io(&tmp, std::fs::write(&tmp, state))?;
     io(&dir, std::fs::rename(&tmp, dir.join("state.json")))?;
@@ -282,7 +282,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
         }
         let interrupted = stop.load(Ordering::Relaxed);
         if report.step % options.checkpoint_every.max(1) == 0 || report.step == options.steps || interrupted {
-            save_checkpoint(&options.out, report.step, &vs, &adam, options.phase)?;
+            save_checkpoint(&options.out, report.step, &vs, &adam, &format!("{:?}", options.phase))?;
             let probe = sampler.batch(u64::MAX - 1, 4.min(options.batch), options.device);
             let context = (options.seq_len as i64 / 2).max(1);
             let (errors, predicted) = open_loop(&model, &probe, context, transition, &config.normalization);

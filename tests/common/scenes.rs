@@ -142,3 +142,28 @@ pub fn write_target(path: &Path, episodes: usize, steps: usize, seed: u64) {
     let scenes: Vec<Scene> = (0..episodes).map(|e| scene(TARGET_LOOK, steps, seed * 7919 + e as u64, true)).collect();
     write_robomimic(path, &scenes);
 }
+
+/// An expert episode of the target robot: it moves right towards the goal (the right third)
+/// with small noise, `action = (vx, vy)`, position clamped to the canvas.
+pub fn expert_scene(steps: usize, seed: u64) -> Scene {
+    let mut rng = Rng(seed.wrapping_mul(6364136223846793005).wrapping_add(99) | 1);
+    let (mut x, mut y) = (2.0 + rng.unit() * 3.0, 3.0 + rng.unit() * 10.0);
+    let mut frames = Vec::with_capacity(steps * SIZE * SIZE * 3);
+    let mut actions = Vec::new();
+    for _ in 0..steps {
+        render(TARGET_LOOK, x, y, &mut frames);
+        let vx = 0.7 + 0.2 * (rng.unit() * 2.0 - 1.0);
+        let vy = 0.3 * (rng.unit() * 2.0 - 1.0);
+        actions.push(vx as f64);
+        actions.push(vy as f64);
+        x = (x + 1.2 * vx).clamp(2.0, 13.0);
+        y = (y + 1.2 * vy).clamp(2.0, 13.0);
+    }
+    Scene { frames, actions: Some(actions), steps }
+}
+
+/// Deterministic noise in [-1, 1) for tests.
+pub fn noise(seed: u64) -> impl FnMut() -> f32 {
+    let mut rng = Rng(seed.wrapping_mul(0x9e3779b97f4a7c15) | 1);
+    move || rng.unit() * 2.0 - 1.0
+}

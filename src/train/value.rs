@@ -1,0 +1,282 @@
+//! The robust value function of LPS (paper Alg. 1), trained on imagined rollouts with the
+//! world model frozen.
+//!
+//! Per update, for windows `x_{t:t+h}, a_{t:t+h}, r_{t:t+h}` of the target data E and a plan
+//! `a'_{t:t+h}` the user's policy sampled at `x_t`: `s_t` = posterior of `x_t` (from the learned
+//! initial state, as at inference); imagine `s` with the dataset actions and `s'` with the
+//! plan, both from `s_t`, without gradient into the world model; `r' = r + (cos(s, s') - 1)/2`
+//! per step (cosine over the model state features); lambda-returns `R` from `(r, V_target(s))`
+//! and `R'` from `(r', V_target(s'))`; two-hot loss of `V` on both state sets towards both
+//! returns; `V_target` follows `V` by EMA. `--no-robust` keeps only `(s, R)`;
+//! `--no-shift-penalty` sets `r' = r`.
+
+use super::optim::Adam;
+use super::run::{checkpoint_dir, save_checkpoint, CheckpointState};
+use crate::bundle::{self, Bundle};
+use crate::config::Training;
+use crate::data::sampler::{Sampler, SplitMix};
+use crate::data::samples::{self, PolicySamples};
+use crate::data::source::{self, LoadOptions, Source, SourceSpec};
+use crate::data::to_model_pixels;
+use crate::model::{Draw, Init, State, WorldModel};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use tch::{nn, Device, Kind, Tensor};
+
+/// Everything a value-training run needs.
+#[derive(Debug, Clone)]
+pub struct ValueOptions {
+    /// The finetuned world-model bundle.
+    pub model: PathBuf,
+    /// The target data E.
+    pub data: SourceSpec,
+    /// The policy-samples file.
+    pub samples: PathBuf,
+    /// Output bundle directory.
+    pub out: PathBuf,
+    /// Updates.
+    pub steps: u64,
+    /// Windows per update.
+    pub batch: usize,
+    /// Imagination horizon h (at most the samples' horizon).
+    pub horizon: usize,
+    /// Discount.
+    pub gamma: f64,
+    /// Lambda of the lambda-returns.
+    pub lambda: f64,
+    /// EMA rate of V_target towards V per update.
+    pub ema: f64,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Seed.
+    pub seed: u64,
+    /// Train on the policy's states too (Alg. 1); false = the no-robust ablation.
+    pub robust: bool,
+    /// Penalise drift from the data (`r'`); false = the no-shift-penalty ablation.
+    pub shift_penalty: bool,
+    /// Steps between checkpoints.
+    pub checkpoint_every: u64,
+    /// Steps between log lines.
+    pub log_every: u64,
+    /// Continue from `out/checkpoint`.
+    pub resume: bool,
+    /// Device.
+    pub device: Device,
+    /// Draw a progress bar.
+    pub progress: bool,
+}
+
+/// How a run ended.
+#[derive(Debug)]
+pub struct ValueReport {
+    /// Updates done.
+    pub step: u64,
+    /// Mean loss of the first and the last logged window.
+    pub first_loss: f64,
+    /// See `first_loss`.
+    pub last_loss: f64,
+    /// Whether a signal stopped it (checkpoint saved).
+    pub interrupted: bool,
+}
+
+/// `R_k = r_k + gamma ((1 - lambda) v_{k+1} + lambda R_{k+1})`, `R_{h-1} = v_{h-1}`; returns the
+/// targets of states `0..h-1`, `[B, h - 1]`.
+pub fn lambda_returns(rewards: &Tensor, values: &Tensor, gamma: f64, lambda: f64) -> Tensor {
+    let h = rewards.size()[1];
+    let mut next = values.select(1, h - 1);
+    let mut out = Vec::with_capacity(h as usize - 1);
+    for k in (0..h - 1).rev() {
+        let r = rewards.select(1, k) + (values.select(1, k + 1) * (1.0 - lambda) + &next * lambda) * gamma;
+        out.push(r.shallow_clone());
+        next = r;
+    }
+    out.reverse();
+    Tensor::stack(&out, 1)
+}
+
+/// Rolls `state` through `actions` `[B, h, A]` (normalized) with the prior; features `[B, h, F]`.
+pub fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> Tensor {
+    let mut state = State { deter: start.deter.shallow_clone(), stoch: start.stoch.shallow_clone(), logits: start.logits.shallow_clone() };
+    let mut feats = Vec::new();
+    for k in 0..actions.size()[1] {
+        state = model.rssm.img_step(&state, &actions.select(1, k), Draw::Mode);
+        feats.push(state.feat());
+    }
+    Tensor::stack(&feats, 1)
+}
+
+struct Windows {
+    images: Vec<Tensor>,
+    actions: Tensor,
+    plans: Tensor,
+    rewards: Tensor,
+}
+
+fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &PolicySamples, step: u64, options: &ValueOptions, normalize: &dyn Fn(&Tensor) -> Tensor) -> Windows {
+    let h = options.horizon as i64;
+    let (mut images, mut actions, mut plans, mut rewards): (Vec<Vec<Tensor>>, Vec<Tensor>, Vec<Tensor>, Vec<Tensor>) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for i in 0..options.batch {
+        let (s, e, start) = sampler.window(step, i);
+        let episode = &sources[s].episodes[e];
+        let frame = episode.frames.get(start as i64);
+        if images.is_empty() {
+            images = (0..frame.size()[0]).map(|_| Vec::new()).collect();
+        }
+        for (c, list) in images.iter_mut().enumerate() {
+            list.push(frame.get(c as i64));
+        }
+        let ep_actions = episode.actions.as_ref().expect("checked at load: E has actions");
+        actions.push(ep_actions.narrow(0, start as i64, h));
+        rewards.push(episode.rewards.as_ref().expect("checked at load: E has rewards").narrow(0, start as i64, h));
+        let k = SplitMix::new(options.seed ^ 0x5eed, step.wrapping_mul(1 << 20) + i as u64).below(policy.per_step);
+        plans.push(policy.plans[e].get(start as i64).get(k as i64).narrow(0, 0, h));
+    }
+    let stack = |v: &[Tensor]| Tensor::stack(v, 0).to_device(options.device);
+    Windows {
+        images: images.iter().map(|list| to_model_pixels(&stack(list))).collect(),
+        actions: normalize(&stack(&actions)),
+        plans: normalize(&stack(&plans)),
+        rewards: stack(&rewards),
+    }
+}
+
+fn ema(vs: &nn::VarStore, rate: f64) {
+    let vars = vs.variables();
+    tch::no_grad(|| {
+        for (name, source) in &vars {
+            if let Some(rest) = name.strip_prefix("value.") {
+                if let Some(target) = vars.get(&format!("value_target.{rest}")) {
+                    let mut target = target.shallow_clone();
+                    let mixed = &target * (1.0 - rate) + source * rate;
+                    target.copy_(&mixed);
+                }
+            }
+        }
+    });
+}
+
+/// Trains the value head of `options.model` and writes the bundle to `options.out`.
+pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
+    let ckpt = checkpoint_dir(&options.out);
+    let resume: Option<CheckpointState> = if options.resume && ckpt.join("state.json").exists() { Some(serde_json::from_slice(&std::fs::read(ckpt.join("state.json"))?)?) } else { None };
+    let mut config = bundle::read_config(&options.model)?;
+    let load = LoadOptions { cameras: config.cameras.clone(), image_size: config.model.image_size, with_actions: true, with_flow: false, flow_cache: PathBuf::new() };
+    let (source, _) = source::load(&options.data, &load)?;
+    let policy = samples::read(&options.samples, &source.episodes, config.action_dim)?;
+    if options.horizon < 2 || options.horizon > policy.horizon {
+        anyhow::bail!("--horizon {} must be in 2..={} (the samples' plan horizon)", options.horizon, policy.horizon);
+    }
+    let sources = vec![source];
+    let sampler = Sampler::new(&sources, options.horizon, options.seed).map_err(anyhow::Error::msg)?;
+
+    tch::manual_seed(options.seed as i64);
+    let vs = nn::VarStore::new(options.device);
+    let model = WorldModel::new(&vs.root(), &config, Init::Dreamer);
+    let mut adam = Adam::new(options.lr, 100.0);
+    let start_step = match &resume {
+        Some(state) => {
+            bundle::load_weights(&ckpt.join(format!("model-{:08}.safetensors", state.step)), &vs)?;
+            adam.restore(bundle::read_tensors(&ckpt.join(format!("optimizer-{:08}.safetensors", state.step)))?, state.step, options.device);
+            state.step
+        }
+        None => {
+            bundle::load_weights(&options.model.join(bundle::WEIGHTS_FILE), &vs)?;
+            // A fresh value function (Dreamer init: zero output), its target a copy.
+            model.value.zero_output_in_place();
+            crate::model::sync_value_target(&vs);
+            0
+        }
+    };
+    let params: BTreeMap<String, Tensor> = vs.variables().into_iter().filter(|(name, _)| name.starts_with("value.")).collect();
+    let shift = Tensor::from_slice(&config.normalization.shift).to_device(options.device);
+    let scale = Tensor::from_slice(&config.normalization.scale).to_device(options.device);
+    let normalize = |raw: &Tensor| (raw - &shift) / &scale;
+
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, stop.clone())?;
+    }
+    std::fs::create_dir_all(&options.out)?;
+    let log_path = options.out.join("value_losses.jsonl");
+    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path)?;
+    let bar = if options.progress { indicatif::ProgressBar::new(options.steps) } else { indicatif::ProgressBar::hidden() };
+    bar.set_position(start_step);
+    let mut report = ValueReport { step: start_step, first_loss: f64::NAN, last_loss: f64::NAN, interrupted: false };
+    let (mut window_loss, mut window_steps) = (0.0, 0u64);
+    for step in start_step..options.steps {
+        tch::manual_seed((options.seed ^ step.wrapping_mul(0x9e37_79b9)) as i64);
+        let w = windows(&sampler, &sources, &policy, step, options, &normalize);
+        let (states, targets) = tch::no_grad(|| {
+            let embed = model.encoder.forward(&w.images);
+            let b = embed.size()[0];
+            let zero = Tensor::zeros([b, config.action_dim as i64], (Kind::Float, options.device));
+            let (start, _) = model.rssm.obs_step(&model.rssm.initial(b), &zero, &embed, Draw::Mode);
+            let data_feat = imagine(&model, &start, &w.actions);
+            let policy_feat = imagine(&model, &start, &w.plans);
+            let shifted = if options.shift_penalty {
+                &w.rewards + (Tensor::cosine_similarity(&data_feat, &policy_feat, -1, 1e-8) - 1.0) / 2.0
+            } else {
+                w.rewards.shallow_clone()
+            };
+            let returns = lambda_returns(&w.rewards, &model.value_target.mean(&data_feat), options.gamma, options.lambda);
+            let h = options.horizon as i64;
+            if options.robust {
+                let policy_returns = lambda_returns(&shifted, &model.value_target.mean(&policy_feat), options.gamma, options.lambda);
+                (Tensor::cat(&[data_feat.narrow(1, 0, h - 1), policy_feat.narrow(1, 0, h - 1)], 0), Tensor::cat(&[returns, policy_returns], 0))
+            } else {
+                (data_feat.narrow(1, 0, h - 1), returns)
+            }
+        });
+        let loss = model.value.twohot.loss(&model.value.logits(&states), &targets).mean(Kind::Float);
+        loss.backward();
+        adam.step(&params);
+        ema(&vs, options.ema);
+        window_loss += loss.double_value(&[]);
+        window_steps += 1;
+        report.step = step + 1;
+        bar.inc(1);
+        if report.step % options.log_every.max(1) == 0 || report.step == options.steps {
+            let mean = window_loss / window_steps as f64;
+            writeln!(log, "{}", serde_json::json!({ "step": report.step, "value_loss": mean }))?;
+            if report.first_loss.is_nan() {
+                report.first_loss = mean;
+            }
+            report.last_loss = mean;
+            (window_loss, window_steps) = (0.0, 0);
+        }
+        let interrupted = stop.load(Ordering::Relaxed);
+        if report.step % options.checkpoint_every.max(1) == 0 || report.step == options.steps || interrupted {
+            if resume.is_none() && !ckpt.join(bundle::CONFIG_FILE).exists() {
+                std::fs::create_dir_all(&ckpt)?;
+                std::fs::write(ckpt.join(bundle::CONFIG_FILE), serde_json::to_vec_pretty(&config)?)?;
+            }
+            save_checkpoint(&options.out, report.step, &vs, &adam, "value")?;
+        }
+        if interrupted {
+            report.interrupted = true;
+            return Ok(report);
+        }
+    }
+    bar.finish_and_clear();
+    let phase = serde_json::json!({
+        "phase": "value",
+        "data": format!("{}", options.data.path.display()),
+        "samples": format!("file:{}", options.samples.display()),
+        "flags": { "horizon": options.horizon, "gamma": options.gamma, "lambda": options.lambda, "ema": options.ema, "lr": options.lr,
+                   "robust": options.robust, "shift_penalty": options.shift_penalty, "batch": options.batch, "seed": options.seed },
+        "steps": report.step,
+        "final_loss": report.last_loss,
+    });
+    let mut phases = match &config.training {
+        Training::Trained { phases } => phases.clone(),
+        Training::Untrained { .. } => Vec::new(),
+    };
+    phases.push(phase);
+    config.training = Training::Trained { phases };
+    config.horizon = options.horizon;
+    Bundle { config, vs, model }.save(&options.out)?;
+    Ok(report)
+}
