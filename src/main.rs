@@ -164,8 +164,11 @@ struct TrainValueArgs {
     #[arg(long)]
     data: lps::data::source::SourceSpec,
     /// The policy-samples file (samples/demo_N: [T, K, h, A] in raw action units).
+    #[arg(long, conflicts_with = "policy", required_unless_present = "policy")]
+    samples: Option<PathBuf>,
+    /// Or a live policy: the URL of an lps.v1.PolicySampler server (http://host:port).
     #[arg(long)]
-    samples: PathBuf,
+    policy: Option<String>,
     /// Output bundle directory.
     #[arg(long)]
     out: PathBuf,
@@ -221,7 +224,11 @@ fn train_value(args: TrainValueArgs) -> Result<()> {
     let options = lps::train::value::ValueOptions {
         model: args.model,
         data: args.data,
-        samples: args.samples,
+        policy: match (args.samples, args.policy) {
+            (Some(path), _) => lps::train::value::PolicySource::File(path),
+            (None, Some(addr)) => lps::train::value::PolicySource::Live(addr),
+            (None, None) => anyhow::bail!("give --samples FILE or --policy ADDR"),
+        },
         out: args.out.clone(),
         steps: args.steps,
         batch: args.batch.max(1),

@@ -84,7 +84,7 @@ fn trained() -> Trained {
     train(&wm).expect("world model");
     let value = |out: PathBuf, shift_penalty: bool| {
         let options = ValueOptions {
-            model: world_model.clone(), data: spec.clone(), samples: samples.clone(), out: out.clone(), steps: 300, batch: 16, horizon: H, gamma: 0.97, lambda: 0.95, ema: 0.02,
+            model: world_model.clone(), data: spec.clone(), policy: lps::train::value::PolicySource::File(samples.clone()), out: out.clone(), steps: 300, batch: 16, horizon: H, gamma: 0.97, lambda: 0.95, ema: 0.02,
             lr: 1e-3, seed: 4, robust: true, shift_penalty, checkpoint_every: 300, log_every: 50, resume: false, device: tch::Device::Cpu, progress: false,
         };
         let report = train_value(&options).expect("value");
@@ -228,4 +228,59 @@ fn samples_that_disagree_with_the_dataset_are_refused_by_name() {
     assert!(msg.contains("samples/demo_1") && msg.contains("missing"), "{msg}");
     let msg = lps::data::samples::read(&good, &source.episodes[..1], 3).expect_err("wrong A").to_string();
     assert!(msg.contains("the model's action dim"), "{msg}");
+}
+
+/// A policy server the test runs: every call gets one plan moving right, and is counted.
+struct RightwardPolicy {
+    calls: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+#[tonic::async_trait]
+impl proto::policy_sampler_server::PolicySampler for RightwardPolicy {
+    async fn sample(&self, request: tonic::Request<proto::SampleRequest>) -> Result<tonic::Response<proto::SampleResponse>, tonic::Status> {
+        self.calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        let r = request.into_inner();
+        let images = r.observation.map(|o| o.images.len()).unwrap_or(0);
+        if images != 1 {
+            return Err(tonic::Status::invalid_argument(format!("expected one camera image, got {images}")));
+        }
+        let (k, h) = (r.num_plans as usize, r.horizon as usize);
+        let values: Vec<f32> = (0..k * h).flat_map(|_| [0.7f32, 0.0]).collect();
+        Ok(tonic::Response::new(proto::SampleResponse { plans: Some(lps::serve::validate::pack(&[k, h, 2], &values)) }))
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn value_training_can_query_a_live_policy_server() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("expert.hdf5");
+    write_expert(&data, 4, 5);
+    let mut sizes = Preset::Tiny.config();
+    sizes.image_size = SIZE as i64;
+    let config = BundleConfig::untrained(Preset::Tiny, sizes, vec!["cam".into()], 2, 0);
+    let spec = SourceSpec { path: data, weight: 1.0 };
+    let wm = dir.path().join("wm");
+    let options = TrainOptions {
+        phase: Phase::Finetune, sources: vec![spec.clone()], start: Start::Fresh(config), out: wm.clone(), steps: 20, batch: 4, seq_len: 8, lr: 1e-3, clip: 1000.0,
+        seed: 2, checkpoint_every: 20, log_every: 10, resume: false, flow_cache: dir.path().join("flow"), device: tch::Device::Cpu, progress: false,
+    };
+    tokio::task::spawn_blocking(move || train(&options).map(|_| ())).await.expect("join").expect("world model");
+
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let addr = listener.local_addr().expect("addr");
+    let calls = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let service = proto::policy_sampler_server::PolicySamplerServer::new(RightwardPolicy { calls: calls.clone() });
+    let server = tokio::spawn(tonic::transport::Server::builder().add_service(service).serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)));
+    let out = dir.path().join("value");
+    let options = ValueOptions {
+        model: wm, data: spec, policy: lps::train::value::PolicySource::Live(format!("http://{addr}")), out: out.clone(), steps: 10, batch: 4, horizon: H, gamma: 0.97,
+        lambda: 0.95, ema: 0.02, lr: 1e-3, seed: 1, robust: true, shift_penalty: true, checkpoint_every: 10, log_every: 5, resume: false, device: tch::Device::Cpu, progress: false,
+    };
+    let report = tokio::task::spawn_blocking(move || train_value(&options)).await.expect("join").expect("value training with a live policy");
+    assert_eq!(report.step, 10);
+    assert_eq!(calls.load(std::sync::atomic::Ordering::SeqCst), 40, "one plan per window: 10 updates x 4 windows");
+    let config = lps::bundle::read_config(&out).expect("config");
+    let lps::config::Training::Trained { phases } = &config.training else { panic!("trained") };
+    assert_eq!(phases.last().map(|p| p["samples"].as_str().unwrap_or("").starts_with("policy:http://127.0.0.1:")), Some(true));
+    server.abort();
 }

@@ -8,7 +8,8 @@
 //! per step (cosine over the model state features); lambda-returns `R` from `(r, V_target(s))`
 //! and `R'` from `(r', V_target(s'))`; two-hot loss of `V` on both state sets towards both
 //! returns; `V_target` follows `V` by EMA. `--no-robust` keeps only `(s, R)`;
-//! `--no-shift-penalty` sets `r' = r`.
+//! `--no-shift-penalty` sets `r' = r`. The policy's plans come from a samples file or from a
+//! live `PolicySampler` server (`PolicySource`).
 
 use super::optim::Adam;
 use super::run::{checkpoint_dir, save_checkpoint, CheckpointState};
@@ -33,8 +34,8 @@ pub struct ValueOptions {
     pub model: PathBuf,
     /// The target data E.
     pub data: SourceSpec,
-    /// The policy-samples file.
-    pub samples: PathBuf,
+    /// Where the policy's plans come from.
+    pub policy: PolicySource,
     /// Output bundle directory.
     pub out: PathBuf,
     /// Updates.
@@ -67,6 +68,79 @@ pub struct ValueOptions {
     pub device: Device,
     /// Draw a progress bar.
     pub progress: bool,
+}
+
+/// Where value training gets the policy's plans.
+#[derive(Debug, Clone)]
+pub enum PolicySource {
+    /// A policy-samples file (`data::samples`).
+    File(PathBuf),
+    /// A live `lps.v1.PolicySampler` server at this URL (`http://host:port`); it receives each
+    /// window's first observation at the model's image size and returns plans.
+    Live(String),
+}
+
+impl PolicySource {
+    fn describe(&self) -> String {
+        match self {
+            PolicySource::File(path) => format!("file:{}", path.display()),
+            PolicySource::Live(addr) => format!("policy:{addr}"),
+        }
+    }
+}
+
+/// A connected live policy.
+struct LivePolicy {
+    runtime: tokio::runtime::Runtime,
+    client: crate::serve::proto::policy_sampler_client::PolicySamplerClient<tonic::transport::Channel>,
+    addr: String,
+}
+
+impl LivePolicy {
+    fn connect(addr: &str) -> anyhow::Result<Self> {
+        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+        let client = runtime
+            .block_on(crate::serve::proto::policy_sampler_client::PolicySamplerClient::connect(addr.to_string()))
+            .map_err(|e| anyhow::anyhow!("cannot reach the policy sampler at {addr}: {e}"))?;
+        Ok(Self { runtime, client, addr: addr.to_string() })
+    }
+
+    /// One plan `[h, A]` for a frame `[cameras, 3, S, S]` uint8.
+    fn sample(&mut self, frame: &Tensor, cameras: &[String], horizon: usize, action_dim: usize) -> anyhow::Result<Tensor> {
+        use crate::serve::proto;
+        let s = frame.size()[2];
+        let images = cameras
+            .iter()
+            .enumerate()
+            .map(|(c, name)| {
+                let hwc = frame.get(c as i64).permute([1, 2, 0]).contiguous();
+                let mut pixels = vec![0u8; hwc.numel()];
+                hwc.copy_data(&mut pixels, hwc.numel());
+                proto::CameraImage { camera: name.clone(), image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: s as u32, width: s as u32, pixels })) }
+            })
+            .collect();
+        let request = proto::SampleRequest { observation: Some(proto::Observation { images }), num_plans: 1, horizon: horizon as u32 };
+        let reply = self.runtime.block_on(self.client.sample(request)).map_err(|status| anyhow::anyhow!("policy sampler {}: {status}", self.addr))?.into_inner();
+        let plans = reply.plans.ok_or_else(|| anyhow::anyhow!("policy sampler {}: reply without plans", self.addr))?;
+        let want = [1, horizon as i64, action_dim as i64];
+        if plans.shape.len() != 3 || plans.shape[0] < 1 || plans.shape[1] != want[1] || plans.shape[2] != want[2] || plans.dtype != proto::DType::DtypeFloat32 as i32 {
+            anyhow::bail!("policy sampler {}: expected float32 plans [K >= 1, {horizon}, {action_dim}], got shape {:?} dtype {}", self.addr, plans.shape, plans.dtype);
+        }
+        let expected = (plans.shape[0] * want[1] * want[2]) as usize * 4;
+        if plans.data.len() != expected {
+            anyhow::bail!("policy sampler {}: shape {:?} needs {expected} bytes, got {}", self.addr, plans.shape, plans.data.len());
+        }
+        let values: Vec<f32> = plans.data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        if values.iter().any(|v| !v.is_finite()) {
+            anyhow::bail!("policy sampler {}: plans hold NaN or infinite values", self.addr);
+        }
+        Ok(Tensor::from_slice(&values).reshape([plans.shape[0], want[1], want[2]]).get(0))
+    }
+}
+
+enum Plans {
+    File(PolicySamples),
+    Live(LivePolicy),
 }
 
 /// How a run ended.
@@ -115,7 +189,7 @@ struct Windows {
     rewards: Tensor,
 }
 
-fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &PolicySamples, step: u64, options: &ValueOptions, normalize: &dyn Fn(&Tensor) -> Tensor) -> Windows {
+fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &mut Plans, step: u64, options: &ValueOptions, cameras: &[String], action_dim: usize, normalize: &dyn Fn(&Tensor) -> Tensor) -> anyhow::Result<Windows> {
     let h = options.horizon as i64;
     let (mut images, mut actions, mut plans, mut rewards): (Vec<Vec<Tensor>>, Vec<Tensor>, Vec<Tensor>, Vec<Tensor>) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..options.batch {
@@ -128,19 +202,24 @@ fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &PolicySamples, st
         for (c, list) in images.iter_mut().enumerate() {
             list.push(frame.get(c as i64));
         }
-        let ep_actions = episode.actions.as_ref().expect("checked at load: E has actions");
+        let ep_actions = episode.actions.as_ref().ok_or_else(|| anyhow::anyhow!("{}: no actions", episode.name))?;
         actions.push(ep_actions.narrow(0, start as i64, h));
-        rewards.push(episode.rewards.as_ref().expect("checked at load: E has rewards").narrow(0, start as i64, h));
-        let k = SplitMix::new(options.seed ^ 0x5eed, step.wrapping_mul(1 << 20) + i as u64).below(policy.per_step);
-        plans.push(policy.plans[e].get(start as i64).get(k as i64).narrow(0, 0, h));
+        rewards.push(episode.rewards.as_ref().ok_or_else(|| anyhow::anyhow!("{}: no rewards", episode.name))?.narrow(0, start as i64, h));
+        plans.push(match policy {
+            Plans::File(file) => {
+                let k = SplitMix::new(options.seed ^ 0x5eed, step.wrapping_mul(1 << 20) + i as u64).below(file.per_step);
+                file.plans[e].get(start as i64).get(k as i64).narrow(0, 0, h)
+            }
+            Plans::Live(live) => live.sample(&frame, cameras, options.horizon, action_dim)?,
+        });
     }
     let stack = |v: &[Tensor]| Tensor::stack(v, 0).to_device(options.device);
-    Windows {
+    Ok(Windows {
         images: images.iter().map(|list| to_model_pixels(&stack(list))).collect(),
         actions: normalize(&stack(&actions)),
         plans: normalize(&stack(&plans)),
         rewards: stack(&rewards),
-    }
+    })
 }
 
 fn ema(vs: &nn::VarStore, rate: f64) {
@@ -165,10 +244,21 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     let mut config = bundle::read_config(&options.model)?;
     let load = LoadOptions { cameras: config.cameras.clone(), image_size: config.model.image_size, with_actions: true, with_flow: false, flow_cache: PathBuf::new() };
     let (source, _) = source::load(&options.data, &load)?;
-    let policy = samples::read(&options.samples, &source.episodes, config.action_dim)?;
-    if options.horizon < 2 || options.horizon > policy.horizon {
-        anyhow::bail!("--horizon {} must be in 2..={} (the samples' plan horizon)", options.horizon, policy.horizon);
-    }
+    let mut policy = match &options.policy {
+        PolicySource::File(path) => {
+            let file = samples::read(path, &source.episodes, config.action_dim)?;
+            if options.horizon < 2 || options.horizon > file.horizon {
+                anyhow::bail!("--horizon {} must be in 2..={} (the samples' plan horizon)", options.horizon, file.horizon);
+            }
+            Plans::File(file)
+        }
+        PolicySource::Live(addr) => {
+            if options.horizon < 2 {
+                anyhow::bail!("--horizon {} must be at least 2", options.horizon);
+            }
+            Plans::Live(LivePolicy::connect(addr)?)
+        }
+    };
     let sources = vec![source];
     let sampler = Sampler::new(&sources, options.horizon, options.seed).map_err(anyhow::Error::msg)?;
 
@@ -208,7 +298,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     let (mut window_loss, mut window_steps) = (0.0, 0u64);
     for step in start_step..options.steps {
         tch::manual_seed((options.seed ^ step.wrapping_mul(0x9e37_79b9)) as i64);
-        let w = windows(&sampler, &sources, &policy, step, options, &normalize);
+        let w = windows(&sampler, &sources, &mut policy, step, options, &config.cameras, config.action_dim, &normalize)?;
         let (states, targets) = tch::no_grad(|| {
             let embed = model.encoder.forward(&w.images);
             let b = embed.size()[0];
@@ -264,7 +354,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     let phase = serde_json::json!({
         "phase": "value",
         "data": format!("{}", options.data.path.display()),
-        "samples": format!("file:{}", options.samples.display()),
+        "samples": options.policy.describe(),
         "flags": { "horizon": options.horizon, "gamma": options.gamma, "lambda": options.lambda, "ema": options.ema, "lr": options.lr,
                    "robust": options.robust, "shift_penalty": options.shift_penalty, "batch": options.batch, "seed": options.seed },
         "steps": report.step,
