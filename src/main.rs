@@ -40,6 +40,9 @@ enum Command {
     /// Train the robust value function (Alg. 1) on imagined rollouts of dataset actions and of
     /// the user's policy's plans; writes a bundle `lps serve` steers with.
     TrainValue(TrainValueArgs),
+    /// Draw how a value head sees the data: V along demos vs perturbed rollouts, and a
+    /// histogram of plan scores (one PNG).
+    ValuePreview(ValuePreviewArgs),
     /// Compute and cache optical flow for datasets (training then never recomputes it).
     Flow(FlowArgs),
     /// Drive a running server with Steer calls from C concurrent clients and report latency
@@ -253,6 +256,36 @@ fn train_value(args: TrainValueArgs) -> Result<()> {
     } else {
         println!("wrote the bundle {}", args.out.display());
     }
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+struct ValuePreviewArgs {
+    /// The bundle.
+    #[arg(long)]
+    model: PathBuf,
+    /// Demos to look along (robomimic .hdf5 with actions).
+    #[arg(long)]
+    data: lps::data::source::SourceSpec,
+    /// Policy samples for the score histogram (else perturbed copies of the recorded plans).
+    #[arg(long)]
+    samples: Option<PathBuf>,
+    /// Half-width of the uniform action noise (normalized units) of the perturbed rollouts.
+    #[arg(long, default_value_t = 0.5)]
+    perturb: f32,
+    /// The PNG to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn value_preview(args: ValuePreviewArgs) -> Result<()> {
+    tch::set_num_threads(1);
+    let summary = lps::train::preview::preview(&args.model, &args.data, args.samples.as_deref(), &args.out, args.perturb)?;
+    let (lo, hi) = summary.scores.iter().fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+    println!(
+        "mean V along the demos {:.4}, along perturbed rollouts {:.4}; {} plan scores in [{lo:.4}, {hi:.4}]; wrote {}",
+        summary.mean_value_demos, summary.mean_value_perturbed, summary.scores.len(), args.out.display()
+    );
     Ok(())
 }
 
@@ -666,5 +699,6 @@ fn main() -> Result<()> {
         Command::Finetune(args) => finetune(args),
         Command::Flow(args) => flow(args),
         Command::TrainValue(args) => train_value(args),
+        Command::ValuePreview(args) => value_preview(args),
     }
 }

@@ -131,6 +131,14 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
     assert!(share >= untrained_share + 0.5, "clearly above the untrained head ({untrained_share})");
     assert!(gap_no_penalty < gap, "without the shift penalty drifting plans must score relatively higher: gap {gap_no_penalty} vs {gap}");
 
+    // The diagnostic picture: V along held-out demos vs perturbed rollouts, score histogram.
+    let picture = held_out_dir.path().join("preview.png");
+    let data = SourceSpec { path: held_out_dir.path().join("held_out.hdf5"), weight: 1.0 };
+    let summary = lps::train::preview::preview(&trained.robust, &data, None, &picture, 0.5).expect("preview");
+    eprintln!("preview: mean V demos {:.4}, perturbed {:.4}, {} scores", summary.mean_value_demos, summary.mean_value_perturbed, summary.scores.len());
+    assert!(image::open(&picture).expect("a PNG").width() == 800);
+    assert!(!summary.scores.is_empty() && summary.mean_value_demos.is_finite() && summary.mean_value_perturbed.is_finite());
+
     // The bundle records what trained its value head, and the server reports it.
     let config = lps::bundle::read_config(&trained.robust).expect("config");
     let lps::config::Training::Trained { phases } = &config.training else { panic!("trained") };

@@ -5,5 +5,6 @@
 pub mod loss;
 pub mod openloop;
 pub mod optim;
+pub mod preview;
 pub mod run;
 pub mod value;
