@@ -19,6 +19,7 @@ run: build
 
 test:
 	@$(ENV) && cargo test --release --locked
+	@$(ENV) && "$$LPS_PYTHON" -m pytest -q clients/python/tests
 
 # The full benchmark table of BENCHMARKS.md.
 bench: build

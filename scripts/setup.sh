@@ -7,7 +7,8 @@
 #   * A CPU-only libtorch 2.13.0 (what tch 0.26 is built against), assembled from PyPI wheels
 #     into $LPS_DEPS/libtorch-2.13.0-cpu (default ~/.cache/lps). Only the CPU libraries are
 #     taken; libtorch.so's dependency on libtorch_cuda.so is removed, so torch-sys links CPU only.
-#   * A Python venv in $LPS_DEPS/venv with pinned grpcio/grpcio-tools/numpy, for the tests
+#   * A Python venv in $LPS_DEPS/venv with pinned grpcio/grpcio-tools/numpy/h5py/pytest, for
+#     the tests (they put clients/python/src on PYTHONPATH)
 #     that drive the server from Python.
 #   * protoc comes from the protoc-bin-vendored crate at build time; nothing to install.
 #
@@ -66,7 +67,7 @@ fi
 
 # Python for the client tests: grpcio (the real Python client stack) in a venv of our own.
 VENV="$DEPS/venv"
-PY_REQUIREMENTS="grpcio==1.86.0 grpcio-tools==1.86.0 numpy==2.4.6"
+PY_REQUIREMENTS="grpcio==1.86.0 grpcio-tools==1.86.0 numpy==2.4.6 h5py==3.16.0 pytest==9.2.0"
 if [ "$(cat "$VENV/.requirements" 2>/dev/null)" != "$PY_REQUIREMENTS" ]; then
   log "creating the Python venv $VENV ($PY_REQUIREMENTS)"
   rm -rf "$VENV"
@@ -74,7 +75,6 @@ if [ "$(cat "$VENV/.requirements" 2>/dev/null)" != "$PY_REQUIREMENTS" ]; then
   "$VENV/bin/pip" install -q $PY_REQUIREMENTS >&2
   echo "$PY_REQUIREMENTS" > "$VENV/.requirements"
 fi
-
 echo "export LIBTORCH=$LIBTORCH_DIR"
 echo "export LPS_PYTHON=$VENV/bin/python"
 echo "export LD_LIBRARY_PATH=$LIBTORCH_DIR/lib\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"

@@ -1,0 +1,132 @@
+"""Synchronous and asyncio clients of the lps Steering service."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Mapping, Optional
+
+import grpc
+import numpy as np
+
+from lps_client._proto.lps.v1 import lps_pb2 as pb
+from lps_client._proto.lps.v1 import lps_pb2_grpc as pb_grpc
+from lps_client.convert import Image, Timing, observation, plans_tensor, unpack
+from lps_client.errors import Unavailable, from_rpc_error
+
+#: Plans of 1024 x 16 x 7 float32 are ~460 KB; allow large messages both ways.
+CHANNEL_OPTIONS = [("grpc.max_send_message_length", 256 << 20), ("grpc.max_receive_message_length", 256 << 20)]
+
+
+@dataclass(frozen=True)
+class SteerResult:
+    """The plan lps chose."""
+
+    best_index: int
+    best_plan: np.ndarray
+    scores: np.ndarray
+    timing: Timing
+
+
+@dataclass(frozen=True)
+class ScoreResult:
+    """A score per plan (and per-step values when asked for)."""
+
+    scores: np.ndarray
+    best_index: int
+    step_values: Optional[np.ndarray]
+    timing: Timing
+
+
+def _steer_result(reply: pb.SteerResponse) -> SteerResult:
+    return SteerResult(reply.best_index, unpack(reply.best_plan), np.asarray(reply.scores, dtype=np.float32), Timing.of(reply.timing))
+
+
+def _score_result(reply: pb.ScoreResponse) -> ScoreResult:
+    steps = unpack(reply.step_values) if reply.HasField("step_values") else None
+    return ScoreResult(np.asarray(reply.scores, dtype=np.float32), reply.best_index, steps, Timing.of(reply.timing))
+
+
+class Client:
+    """A blocking client. ``timeout`` is the default per-call deadline in seconds; calls that
+    fail with UNAVAILABLE (server starting, draining, unreachable) are retried ``retries``
+    times with exponential backoff; nothing else is retried."""
+
+    def __init__(self, address: str, timeout: float = 10.0, retries: int = 3, backoff: float = 0.1) -> None:
+        self.channel = grpc.insecure_channel(address, options=CHANNEL_OPTIONS)
+        self.stub = pb_grpc.SteeringStub(self.channel)
+        self.timeout, self.retries, self.backoff = timeout, retries, backoff
+
+    def _call(self, method, request, timeout: Optional[float]):
+        delay = self.backoff
+        for attempt in range(self.retries + 1):
+            try:
+                return method(request, timeout=self.timeout if timeout is None else timeout)
+            except grpc.RpcError as error:
+                typed = from_rpc_error(error)
+                if not isinstance(typed, Unavailable) or attempt == self.retries:
+                    raise typed from None
+                time.sleep(delay)
+                delay *= 2
+        raise AssertionError("unreachable")
+
+    def model_info(self, timeout: Optional[float] = None) -> pb.ModelInfo:
+        """Everything needed to build a valid request (cameras, action dim, horizons...)."""
+        return self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout)
+
+    def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None) -> SteerResult:
+        """The best of ``plans`` ``[B, H, A]`` (raw action units) for this observation."""
+        request = pb.SteerRequest(observation=observation(images), plans=plans_tensor(plans))
+        return _steer_result(self._call(self.stub.Steer, request, timeout))
+
+    def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None) -> ScoreResult:
+        """A score per plan, in order."""
+        request = pb.ScoreRequest(observation=observation(images), plans=plans_tensor(plans), return_step_values=step_values)
+        return _score_result(self._call(self.stub.Score, request, timeout))
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class AsyncClient:
+    """The asyncio twin of :class:`Client`."""
+
+    def __init__(self, address: str, timeout: float = 10.0, retries: int = 3, backoff: float = 0.1) -> None:
+        self.channel = grpc.aio.insecure_channel(address, options=CHANNEL_OPTIONS)
+        self.stub = pb_grpc.SteeringStub(self.channel)
+        self.timeout, self.retries, self.backoff = timeout, retries, backoff
+
+    async def _call(self, method, request, timeout: Optional[float]):
+        import asyncio
+
+        delay = self.backoff
+        for attempt in range(self.retries + 1):
+            try:
+                return await method(request, timeout=self.timeout if timeout is None else timeout)
+            except grpc.RpcError as error:
+                typed = from_rpc_error(error)
+                if not isinstance(typed, Unavailable) or attempt == self.retries:
+                    raise typed from None
+                await asyncio.sleep(delay)
+                delay *= 2
+        raise AssertionError("unreachable")
+
+    async def model_info(self, timeout: Optional[float] = None) -> pb.ModelInfo:
+        return await self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout)
+
+    async def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None) -> SteerResult:
+        request = pb.SteerRequest(observation=observation(images), plans=plans_tensor(plans))
+        return _steer_result(await self._call(self.stub.Steer, request, timeout))
+
+    async def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None) -> ScoreResult:
+        request = pb.ScoreRequest(observation=observation(images), plans=plans_tensor(plans), return_step_values=step_values)
+        return _score_result(await self._call(self.stub.Score, request, timeout))
+
+    async def close(self) -> None:
+        await self.channel.close()

@@ -1,0 +1,66 @@
+"""numpy <-> lps.v1 messages: packed float32 tensors and camera images."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Union
+
+import numpy as np
+
+from lps_client._proto.lps.v1 import lps_pb2 as pb
+
+Image = Union[np.ndarray, bytes]
+"""An HxWx3 uint8 array, or PNG/JPEG file bytes."""
+
+
+def pack(array: np.ndarray) -> pb.Tensor:
+    """Any float array -> a float32 little-endian tensor message (converted once)."""
+    values = np.ascontiguousarray(array, dtype="<f4")
+    return pb.Tensor(shape=list(values.shape), dtype=pb.DTYPE_FLOAT32, data=values.tobytes())
+
+
+def unpack(tensor: pb.Tensor) -> np.ndarray:
+    """A float32 tensor message -> a numpy array of its shape."""
+    if tensor.dtype != pb.DTYPE_FLOAT32:
+        raise ValueError(f"expected DTYPE_FLOAT32, got {pb.DType.Name(tensor.dtype)}")
+    return np.frombuffer(tensor.data, dtype="<f4").reshape(tuple(tensor.shape))
+
+
+def observation(images: Mapping[str, Image]) -> pb.Observation:
+    """``{camera: image}`` -> an observation message."""
+    out = pb.Observation()
+    for camera, image in images.items():
+        if isinstance(image, (bytes, bytearray, memoryview)):
+            out.images.append(pb.CameraImage(camera=camera, encoded=bytes(image)))
+            continue
+        array = np.asarray(image)
+        if array.ndim != 3 or array.shape[2] != 3:
+            raise ValueError(f"camera {camera!r}: expected an HxWx3 image, got shape {array.shape}")
+        if array.dtype != np.uint8:
+            raise ValueError(f"camera {camera!r}: expected uint8 pixels, got {array.dtype}")
+        h, w, _ = array.shape
+        out.images.append(pb.CameraImage(camera=camera, raw=pb.RawImage(height=h, width=w, pixels=np.ascontiguousarray(array).tobytes())))
+    return out
+
+
+def plans_tensor(plans: np.ndarray) -> pb.Tensor:
+    """``[B, H, A]`` plans of any float dtype -> a packed tensor (shape checked here)."""
+    array = np.asarray(plans)
+    if array.ndim != 3:
+        raise ValueError(f"plans must be [B, H, A], got shape {array.shape}")
+    return pack(array)
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Where the server's time went."""
+
+    queue_seconds: float
+    model_seconds: float
+    total_seconds: float
+    batch_plans: int
+    batch_requests: int
+
+    @staticmethod
+    def of(message: pb.Timing) -> "Timing":
+        return Timing(message.queue_seconds, message.model_seconds, message.total_seconds, message.batch_plans, message.batch_requests)

@@ -1,0 +1,143 @@
+"""The real Python client against the real lps binary."""
+
+import asyncio
+import pathlib
+import tempfile
+
+import numpy as np
+import pytest
+
+from conftest import CAMERAS, ROOT, lps
+import lps_client
+from lps_client import AsyncClient, Client, InvalidRequest, SteeredPolicy, Unavailable
+
+
+def images(seed=0, size=20):
+    rng = np.random.default_rng(seed)
+    return {c: rng.integers(0, 256, size=(size, size, 3), dtype=np.uint8) for c in CAMERAS}
+
+
+def plans(seed=0, b=24, h=16, dtype=np.float64):
+    return np.random.default_rng(seed).uniform(-1, 1, size=(b, h, 7)).astype(dtype)
+
+
+def test_steer_picks_the_argmax_of_score_and_returns_that_plan(server):
+    with Client(server) as client:
+        info = client.model_info()
+        assert list(info.cameras) == CAMERAS and info.action_dim == 7
+        candidates = plans()
+        scored = client.score(images(), candidates, step_values=True)
+        steered = client.steer(images(), candidates)
+        assert steered.best_index == int(np.argmax(scored.scores))
+        np.testing.assert_array_equal(steered.scores, scored.scores)
+        np.testing.assert_array_equal(steered.best_plan, candidates[steered.best_index].astype(np.float32))
+        assert scored.step_values.shape == (24, 16)
+        assert steered.timing.batch_plans >= 24 and steered.timing.model_seconds > 0
+
+
+def test_float32_and_float64_plans_score_the_same(server):
+    with Client(server) as client:
+        a = client.score(images(1), plans(1, dtype=np.float64)).scores
+        b = client.score(images(1), plans(1, dtype=np.float32)).scores
+        np.testing.assert_array_equal(a, b)
+
+
+def test_errors_are_typed_and_carry_the_server_message(server):
+    with Client(server) as client:
+        with pytest.raises(InvalidRequest) as wrong_dim:
+            client.steer(images(), np.zeros((2, 4, 6)))
+        assert "action dim 7, got 6" in wrong_dim.value.message
+        with pytest.raises(InvalidRequest) as missing:
+            client.steer({CAMERAS[0]: images()[CAMERAS[0]]}, plans(b=2))
+        assert "camera missing" in missing.value.message
+    with pytest.raises(ValueError):
+        Client(server).steer(images(), np.zeros((4, 7)))
+    with pytest.raises(Unavailable):
+        Client("127.0.0.1:1", timeout=1.0, retries=1, backoff=0.01).model_info()
+
+
+def test_the_asyncio_client_matches_the_sync_one(server):
+    async def run():
+        client = AsyncClient(server)
+        try:
+            results = await asyncio.gather(*(client.steer(images(i), plans(i)) for i in range(4)))
+        finally:
+            await client.close()
+        return results
+
+    async_results = asyncio.run(run())
+    with Client(server) as client:
+        for i, result in enumerate(async_results):
+            # Concurrent calls share batches: equal to the lone call within lps's batching
+            # tolerance (GEMM summation order), see src/steer/tests.rs.
+            np.testing.assert_allclose(result.scores, client.steer(images(i), plans(i)).scores, rtol=1e-4, atol=1e-5)
+
+
+def test_steered_policy_returns_the_plan_lps_chooses(server):
+    rng = np.random.default_rng(3)
+    drawn = []
+
+    def sample_fn(observation):
+        plan = rng.uniform(-1, 1, size=(16, 7))
+        drawn.append(plan)
+        return plan
+
+    with Client(server) as client:
+        policy = SteeredPolicy(sample_fn, client, images_fn=lambda obs: obs, num_samples=8)
+        chosen = policy(images(5))
+        assert len(drawn) == 8
+        np.testing.assert_array_equal(chosen, drawn[policy.last.best_index].astype(np.float32))
+
+
+def _tiny_target(path, demos=2, steps=10):
+    import h5py
+
+    rng = np.random.default_rng(0)
+    with h5py.File(path, "w") as f:
+        for d in range(demos):
+            g = f.create_group(f"data/demo_{d}")
+            g.create_dataset("obs/cam", data=rng.integers(0, 256, size=(steps, 16, 16, 3), dtype=np.uint8))
+            g.create_dataset("actions", data=rng.uniform(-1, 1, size=(steps, 2)))
+            g.create_dataset("rewards", data=np.zeros(steps))
+            g.create_dataset("dones", data=np.eye(steps)[-1])
+
+
+def test_policy_samples_file_and_live_sampler_feed_lps_train_value(tmp_path):
+    target = tmp_path / "target.hdf5"
+    _tiny_target(target)
+    bundle = tmp_path / "wm"
+    lps("init", "--preset", "tiny", "--action-dim", "2", "--camera", "cam", "--image-size", "16", "--out", str(bundle))
+    samples = tmp_path / "samples.hdf5"
+    lps_client.write_policy_samples(str(target), str(samples), lambda images: np.full((3, 6, 2), 0.5), cameras=["cam"], per_step=3, horizon=4, progress=False)
+    import h5py
+
+    with h5py.File(samples) as f:
+        assert f["samples/demo_0"].shape == (10, 3, 4, 2)
+    common = ["--model", str(bundle), "--data", str(target), "--steps", "3", "--batch", "2", "--horizon", "4", "--checkpoint-every", "3"]
+    out = lps("train-value", *common, "--samples", str(samples), "--out", str(tmp_path / "v1"))
+    assert "wrote the bundle" in out
+
+    calls = []
+
+    def sample_fn(images, k, h):
+        calls.append(images["cam"].shape)
+        return np.zeros((k, h, 2))
+
+    server, port = lps_client.serve_policy(sample_fn)
+    try:
+        lps("train-value", *common, "--policy", f"http://127.0.0.1:{port}", "--out", str(tmp_path / "v2"))
+    finally:
+        server.stop(0)
+    assert len(calls) == 6 and calls[0] == (16, 16, 3)
+
+
+def test_committed_stubs_match_the_proto():
+    generated = ROOT / "clients" / "python" / "src" / "lps_client" / "_proto" / "lps" / "v1"
+    with tempfile.TemporaryDirectory() as tmp:
+        from grpc_tools import protoc
+
+        assert protoc.main(["protoc", f"-I{ROOT / 'proto'}", f"--python_out={tmp}", f"--grpc_python_out={tmp}", "lps/v1/lps.proto"]) == 0
+        fresh = pathlib.Path(tmp) / "lps" / "v1"
+        assert (fresh / "lps_pb2.py").read_text() == (generated / "lps_pb2.py").read_text(), "run clients/python/gen_stubs.sh"
+        grpc_text = (fresh / "lps_pb2_grpc.py").read_text().replace("from lps.v1 import lps_pb2", "from lps_client._proto.lps.v1 import lps_pb2")
+        assert grpc_text == (generated / "lps_pb2_grpc.py").read_text(), "run clients/python/gen_stubs.sh"
