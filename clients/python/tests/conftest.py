@@ -1,5 +1,6 @@
 """Fixtures: the real lps binary serving a fresh tiny bundle on 127.0.0.1 (port 0)."""
 
+import contextlib
 import json
 import os
 import pathlib
@@ -28,18 +29,25 @@ def bundle(tmp_path_factory):
     return out
 
 
-@pytest.fixture(scope="session")
-def server(bundle, tmp_path_factory):
-    work = tmp_path_factory.mktemp("server")
+@contextlib.contextmanager
+def start_server(bundle, work, *flags):
+    """Runs `lps serve` on `bundle` with `flags`; yields its gRPC address; SIGTERMs it after."""
     ready = work / "ready.json"
     log = open(work / "server.log", "w")
-    proc = subprocess.Popen([LPS, "serve", "--model", str(bundle), "--addr", "127.0.0.1:0", "--metrics-addr", "127.0.0.1:0", "--ready-file", str(ready)], stderr=log)
+    proc = subprocess.Popen([LPS, "serve", "--model", str(bundle), "--addr", "127.0.0.1:0", "--metrics-addr", "127.0.0.1:0", "--ready-file", str(ready), *flags], stderr=log)
     deadline = time.time() + 30
     while not ready.exists():
         assert proc.poll() is None, "lps serve died"
         assert time.time() < deadline, "lps serve did not bind"
         time.sleep(0.02)
-    address = json.loads(ready.read_text())["grpc"]
-    yield address
-    proc.terminate()
-    assert proc.wait(timeout=30) == 0
+    try:
+        yield json.loads(ready.read_text())["grpc"]
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=30) == 0
+
+
+@pytest.fixture(scope="session")
+def server(bundle, tmp_path_factory):
+    with start_server(bundle, tmp_path_factory.mktemp("server")) as address:
+        yield address

@@ -7,9 +7,9 @@ import tempfile
 import numpy as np
 import pytest
 
-from conftest import CAMERAS, ROOT, lps
+from conftest import CAMERAS, ROOT, lps, start_server
 import lps_client
-from lps_client import AsyncClient, Client, InvalidRequest, SteeredPolicy, Unavailable
+from lps_client import AsyncClient, Client, DeadlineExceeded, InvalidRequest, Overloaded, SteeredPolicy, Unavailable
 
 
 def images(seed=0, size=20):
@@ -141,3 +141,36 @@ def test_committed_stubs_match_the_proto():
         assert (fresh / "lps_pb2.py").read_text() == (generated / "lps_pb2.py").read_text(), "run clients/python/gen_stubs.sh"
         grpc_text = (fresh / "lps_pb2_grpc.py").read_text().replace("from lps.v1 import lps_pb2", "from lps_client._proto.lps.v1 import lps_pb2")
         assert grpc_text == (generated / "lps_pb2_grpc.py").read_text(), "run clients/python/gen_stubs.sh"
+
+
+def test_the_diffusion_policy_example_runs_against_a_server(server):
+    import os
+    import subprocess
+    import sys
+
+    script = ROOT / "clients" / "python" / "examples" / "steer_diffusion_policy.py"
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "clients" / "python" / "src"))
+    done = subprocess.run([sys.executable, str(script), server], capture_output=True, text=True, env=env, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "step 4: chose plan" in done.stdout and "UNTRAINED" in done.stdout
+
+
+def test_deadlines_and_overload_raise_their_types(bundle, tmp_path):
+    heavy = plans(7, b=1024, h=64)
+    with start_server(bundle, tmp_path, "--max-queued-requests", "1", "--max-batch-plans", "1024") as address:
+        with Client(address) as client:
+            with pytest.raises(DeadlineExceeded):
+                client.score(images(), heavy, timeout=0.002)
+
+        async def flood():
+            client = AsyncClient(address, timeout=30.0)
+            try:
+                return await asyncio.gather(*(client.score(images(), heavy) for _ in range(6)), return_exceptions=True)
+            finally:
+                await client.close()
+
+        outcomes = asyncio.run(flood())
+        refused = [o for o in outcomes if isinstance(o, Overloaded)]
+        answered = [o for o in outcomes if not isinstance(o, Exception)]
+        assert refused and answered, outcomes
+        assert "retry later" in refused[0].message
