@@ -22,10 +22,7 @@ def main(address: str) -> None:
     def sample_fn(observation):
         return nominal + 0.3 * rng.standard_normal(nominal.shape).astype(np.float32)
 
-    def images_fn(observation):
-        return observation
-
-    policy = SteeredPolicy(sample_fn, client, images_fn, num_samples=64)
+    policy = SteeredPolicy(sample_fn, client, num_samples=64)
     for step in range(5):
         observation = {camera: rng.integers(0, 256, (info.image_size, info.image_size, 3), dtype=np.uint8) for camera in info.cameras}
         chunk = policy(observation)

@@ -83,7 +83,7 @@ def test_steered_policy_returns_the_plan_lps_chooses(server):
         return plan
 
     with Client(server) as client:
-        policy = SteeredPolicy(sample_fn, client, images_fn=lambda obs: obs, num_samples=8)
+        policy = SteeredPolicy(sample_fn, client, num_samples=8)
         chosen = policy(images(5))
         assert len(drawn) == 8
         np.testing.assert_array_equal(chosen, drawn[policy.last.best_index].astype(np.float32))
@@ -174,3 +174,22 @@ def test_deadlines_and_overload_raise_their_types(bundle, tmp_path):
         answered = [o for o in outcomes if not isinstance(o, Exception)]
         assert refused and answered, outcomes
         assert "retry later" in refused[0].message
+
+
+def test_encoded_png_images_score_like_raw_pixels(server):
+    import struct
+    import zlib
+
+    def png(array):
+        h, w, _ = array.shape
+        raw = b"".join(b"\x00" + array[y].tobytes() for y in range(h))
+        chunk = lambda kind, data: struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+        return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+
+    raw = images(4)
+    encoded = {camera: png(image) for camera, image in raw.items()}
+    with Client(server) as client:
+        np.testing.assert_array_equal(client.score(encoded, plans(4)).scores, client.score(raw, plans(4)).scores)
+        with pytest.raises(InvalidRequest) as corrupt:
+            client.score({c: b"\x89PNG broken" for c in CAMERAS}, plans(4))
+        assert "corrupt or unsupported image bytes" in corrupt.value.message

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable, Mapping
+from typing import Callable, Mapping, Optional
 
 import numpy as np
 
@@ -13,11 +13,13 @@ from lps_client.convert import Image
 class SteeredPolicy:
     """``sample_fn(observation) -> plan [H, A]`` (one per call) or ``-> plans [B, H, A]``
     (``batched=True``), called until ``num_samples`` plans are collected; ``images_fn`` maps the
-    observation to ``{camera: HxWx3 uint8}``. Calling the steered policy returns the chosen plan.
-    The last :class:`SteerResult` is kept in ``last``."""
+    observation to ``{camera: HxWx3 uint8 or PNG/JPEG bytes}`` (default: the observation already
+    is that mapping). Calling the steered policy returns the chosen plan. The last
+    :class:`SteerResult` is kept in ``last``."""
 
-    def __init__(self, sample_fn: Callable, client: Client, images_fn: Callable[[object], Mapping[str, Image]], num_samples: int = 16, batched: bool = False) -> None:
-        self.sample_fn, self.client, self.images_fn = sample_fn, client, images_fn
+    def __init__(self, sample_fn: Callable, client: Client, num_samples: int = 16, images_fn: Optional[Callable[[object], Mapping[str, Image]]] = None, batched: bool = False) -> None:
+        self.sample_fn, self.client = sample_fn, client
+        self.images_fn = images_fn if images_fn is not None else (lambda observation: observation)
         self.num_samples, self.batched = num_samples, batched
         self.last: SteerResult | None = None
 
