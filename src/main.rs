@@ -309,12 +309,7 @@ struct FlowArgs {
 }
 
 fn device_of(choice: lps::steer::DeviceChoice) -> Result<Device> {
-    Ok(match choice {
-        lps::steer::DeviceChoice::Cpu => Device::Cpu,
-        lps::steer::DeviceChoice::Auto => Device::cuda_if_available(),
-        lps::steer::DeviceChoice::Cuda if tch::Cuda::is_available() => Device::Cuda(0),
-        lps::steer::DeviceChoice::Cuda => anyhow::bail!("--device cuda: no CUDA device is visible"),
-    })
+    Ok(choice.resolve()?)
 }
 
 fn train_options(phase: lps::train::run::Phase, data: Vec<lps::data::source::SourceSpec>, start: lps::train::run::Start, run: &LoopArgs) -> Result<lps::train::run::TrainOptions> {

@@ -60,3 +60,18 @@ pub fn resize_frames(frames: &Tensor, size: i64) -> Tensor {
 pub fn to_model_pixels(frames: &Tensor) -> Tensor {
     frames.to_kind(Kind::Float) / 255.0 - 0.5
 }
+
+/// One stored frame `[cameras, 3, S, S]` uint8 -> an observation's camera images (HxWx3).
+pub fn frame_images(frame: &Tensor, cameras: &[String]) -> Vec<crate::steer::CameraImage> {
+    let size = frame.size()[2] as usize;
+    cameras
+        .iter()
+        .enumerate()
+        .map(|(c, name)| {
+            let hwc = frame.get(c as i64).permute([1, 2, 0]).contiguous();
+            let mut pixels = vec![0u8; hwc.numel()];
+            hwc.copy_data(&mut pixels, hwc.numel());
+            crate::steer::CameraImage { name: name.clone(), height: size, width: size, pixels }
+        })
+        .collect()
+}

@@ -93,19 +93,25 @@ pub fn parameter_counts(vs: &nn::VarStore) -> (BTreeMap<String, i64>, i64) {
     (counts, total)
 }
 
-/// Copies every `value` weight into `value_target` (the start of the EMA).
-pub fn sync_value_target(vs: &nn::VarStore) {
+/// Moves every `value_target` weight towards its `value` twin: `target = (1 - rate) target +
+/// rate value` (the slow target's EMA; `rate = 1` copies).
+pub fn blend_value_target(vs: &nn::VarStore, rate: f64) {
     let vars = vs.variables();
     tch::no_grad(|| {
         for (name, source) in &vars {
             if let Some(rest) = name.strip_prefix("value.") {
                 if let Some(target) = vars.get(&format!("value_target.{rest}")) {
-                    let mut target = target.shallow_clone();
-                    target.copy_(source);
+                    let mixed = target * (1.0 - rate) + source * rate;
+                    target.shallow_clone().copy_(&mixed);
                 }
             }
         }
     });
+}
+
+/// Copies every `value` weight into `value_target` (the start of the EMA).
+pub fn sync_value_target(vs: &nn::VarStore) {
+    blend_value_target(vs, 1.0);
 }
 
 /// Runs `f` with gradients off; a thin alias that makes call sites read as intent.

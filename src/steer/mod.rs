@@ -247,16 +247,23 @@ pub struct ModelSummary {
     pub device: String,
 }
 
+impl DeviceChoice {
+    /// The libtorch device this choice means on this machine.
+    pub fn resolve(self) -> Result<Device> {
+        match self {
+            DeviceChoice::Cpu => Ok(Device::Cpu),
+            DeviceChoice::Auto => Ok(Device::cuda_if_available()),
+            DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
+            DeviceChoice::Cuda => Err(Error::invalid("device", "cuda was asked for but no CUDA device is visible (is this a CPU build of libtorch?)")),
+        }
+    }
+}
+
 impl Scorer {
     /// Loads the bundle in `dir` onto the chosen device, with `threads` libtorch threads on
     /// the calling thread (the thread that will own the scorer).
     pub fn load(dir: &std::path::Path, device: DeviceChoice, precision: Precision, threads: i32) -> Result<Self> {
-        let device = match device {
-            DeviceChoice::Cpu => Device::Cpu,
-            DeviceChoice::Auto => Device::cuda_if_available(),
-            DeviceChoice::Cuda if tch::Cuda::is_available() => Device::Cuda(0),
-            DeviceChoice::Cuda => return Err(Error::invalid("device", "cuda was asked for but no CUDA device is visible (is this a CPU build of libtorch?)")),
-        };
+        let device = device.resolve()?;
         if threads > 0 {
             tch::set_num_threads(threads);
         }

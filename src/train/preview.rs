@@ -10,7 +10,7 @@
 use crate::bundle::Bundle;
 use crate::data::source::{self, LoadOptions, SourceSpec};
 use crate::model::{Draw, State};
-use crate::steer::{CameraImage, Observation, Plans, Precision, Scorer};
+use crate::steer::{Observation, Plans, Precision, Scorer};
 use std::path::Path;
 use tch::{Device, Kind, Tensor};
 
@@ -26,19 +26,7 @@ pub struct PreviewSummary {
 }
 
 fn observation(frame: &Tensor, cameras: &[String]) -> Observation {
-    let size = frame.size()[2] as usize;
-    Observation {
-        cameras: cameras
-            .iter()
-            .enumerate()
-            .map(|(c, name)| {
-                let hwc = frame.get(c as i64).permute([1, 2, 0]).contiguous();
-                let mut pixels = vec![0u8; hwc.numel()];
-                hwc.copy_data(&mut pixels, hwc.numel());
-                CameraImage { name: name.clone(), height: size, width: size, pixels }
-            })
-            .collect(),
-    }
+    Observation { cameras: crate::data::frame_images(frame, cameras) }
 }
 
 fn line(canvas: &mut image::RgbImage, points: &[(f32, f32)], color: [u8; 3]) {

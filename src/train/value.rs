@@ -108,16 +108,9 @@ impl LivePolicy {
     /// One plan `[h, A]` for a frame `[cameras, 3, S, S]` uint8.
     fn sample(&mut self, frame: &Tensor, cameras: &[String], horizon: usize, action_dim: usize) -> anyhow::Result<Tensor> {
         use crate::serve::proto;
-        let s = frame.size()[2];
-        let images = cameras
-            .iter()
-            .enumerate()
-            .map(|(c, name)| {
-                let hwc = frame.get(c as i64).permute([1, 2, 0]).contiguous();
-                let mut pixels = vec![0u8; hwc.numel()];
-                hwc.copy_data(&mut pixels, hwc.numel());
-                proto::CameraImage { camera: name.clone(), image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: s as u32, width: s as u32, pixels })) }
-            })
+        let images = crate::data::frame_images(frame, cameras)
+            .into_iter()
+            .map(|image| proto::CameraImage { camera: image.name, image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: image.height as u32, width: image.width as u32, pixels: image.pixels })) })
             .collect();
         let request = proto::SampleRequest { observation: Some(proto::Observation { images }), num_plans: 1, horizon: horizon as u32 };
         let reply = self.runtime.block_on(self.client.sample(request)).map_err(|status| anyhow::anyhow!("policy sampler {}: {status}", self.addr))?.into_inner();
@@ -222,21 +215,6 @@ fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &mut Plans, step: 
     })
 }
 
-fn ema(vs: &nn::VarStore, rate: f64) {
-    let vars = vs.variables();
-    tch::no_grad(|| {
-        for (name, source) in &vars {
-            if let Some(rest) = name.strip_prefix("value.") {
-                if let Some(target) = vars.get(&format!("value_target.{rest}")) {
-                    let mut target = target.shallow_clone();
-                    let mixed = &target * (1.0 - rate) + source * rate;
-                    target.copy_(&mixed);
-                }
-            }
-        }
-    });
-}
-
 /// Trains the value head of `options.model` and writes the bundle to `options.out`.
 pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     let ckpt = checkpoint_dir(&options.out);
@@ -323,7 +301,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         let loss = model.value.twohot.loss(&model.value.logits(&states), &targets).mean(Kind::Float);
         loss.backward();
         adam.step(&params);
-        ema(&vs, options.ema);
+        crate::model::blend_value_target(&vs, options.ema);
         window_loss += loss.double_value(&[]);
         window_steps += 1;
         report.step = step + 1;
