@@ -12,7 +12,17 @@ import numpy as np
 from lps_client._proto.lps.v1 import lps_pb2 as pb
 from lps_client._proto.lps.v1 import lps_pb2_grpc as pb_grpc
 from lps_client.convert import Image, Timing, observation, plans_tensor, unpack
-from lps_client.errors import Unavailable, from_rpc_error
+from lps_client.errors import DeadlineExceeded, Unavailable, from_rpc_error
+
+
+def _typed(error: grpc.RpcError, started: float, deadline: float):
+    """The typed error; a call cut off at its deadline is DeadlineExceeded whatever the code
+    (tonic servers answer a deadline that passes while the request is still being read with
+    CANCELLED "Timeout expired")."""
+    typed = from_rpc_error(error)
+    if typed.code == grpc.StatusCode.CANCELLED and time.monotonic() - started >= deadline * 0.9:
+        return DeadlineExceeded(grpc.StatusCode.DEADLINE_EXCEEDED, f"deadline of {deadline:.3f} s passed ({typed.message})")
+    return typed
 
 #: Plans of 1024 x 16 x 7 float32 are ~460 KB; allow large messages both ways.
 CHANNEL_OPTIONS = [("grpc.max_send_message_length", 256 << 20), ("grpc.max_receive_message_length", 256 << 20)]
@@ -59,11 +69,13 @@ class Client:
 
     def _call(self, method, request, timeout: Optional[float]):
         delay = self.backoff
+        deadline = self.timeout if timeout is None else timeout
         for attempt in range(self.retries + 1):
+            started = time.monotonic()
             try:
-                return method(request, timeout=self.timeout if timeout is None else timeout)
+                return method(request, timeout=deadline)
             except grpc.RpcError as error:
-                typed = from_rpc_error(error)
+                typed = _typed(error, started, deadline)
                 if not isinstance(typed, Unavailable) or attempt == self.retries:
                     raise typed from None
                 time.sleep(delay)
@@ -106,11 +118,13 @@ class AsyncClient:
         import asyncio
 
         delay = self.backoff
+        deadline = self.timeout if timeout is None else timeout
         for attempt in range(self.retries + 1):
+            started = time.monotonic()
             try:
-                return await method(request, timeout=self.timeout if timeout is None else timeout)
+                return await method(request, timeout=deadline)
             except grpc.RpcError as error:
-                typed = from_rpc_error(error)
+                typed = _typed(error, started, deadline)
                 if not isinstance(typed, Unavailable) or attempt == self.retries:
                     raise typed from None
                 await asyncio.sleep(delay)
