@@ -170,3 +170,53 @@ fn flops_per_step_count_the_prior_and_the_value_head() {
     // i.e. 52 GFLOP for 400 plans x 16 steps (issue 10 quotes ~52).
     assert!((7.0e6..9.0e6).contains(&per_step), "{per_step}");
 }
+
+/// Spearman rank correlation of two score vectors (no ties expected).
+fn spearman(a: &[f32], b: &[f32]) -> f64 {
+    let ranks = |v: &[f32]| {
+        let mut idx: Vec<usize> = (0..v.len()).collect();
+        idx.sort_by(|&i, &j| v[i].total_cmp(&v[j]));
+        let mut r = vec![0.0; v.len()];
+        for (rank, i) in idx.into_iter().enumerate() {
+            r[i] = rank as f64;
+        }
+        r
+    };
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = a.len() as f64;
+    let d2: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - y).powi(2)).sum();
+    1.0 - 6.0 * d2 / (n * (n * n - 1.0))
+}
+
+/// A measurement, not a gate (run it with `cargo test --release --lib measure_bf16 -- --ignored
+/// --nocapture`): how bf16 scoring ranks plans against f32 on an untrained `small` model. The
+/// bounds are what bf16 serving should meet before it becomes a default; on 2026-12-13 it did
+/// not (mean Spearman 0.48; the bf16 pick within 1% of the f32 best in 1 of 12 requests), so
+/// serving defaults to f32 and there is no automatic bf16.
+#[test]
+#[ignore = "measurement; see BENCHMARKS.md"]
+fn measure_bf16_agreement_with_f32() {
+    let config = BundleConfig::untrained(Preset::Small, Preset::Small.config(), CAMERAS.iter().map(|c| c.to_string()).collect(), 7, 21);
+    let f32_scorer = Scorer::new(Bundle::untrained(config.clone(), 21, Device::Cpu).expect("bundle"), Device::Cpu, Precision::F32);
+    let mut bf16_bundle = Bundle::untrained(config, 21, Device::Cpu).expect("bundle");
+    for (name, tensor) in bf16_bundle.vs.variables() {
+        tch::no_grad(|| tensor.shallow_clone().copy_(&f32_scorer.bundle().vs.variables()[&name]));
+    }
+    bf16_bundle.vs.set_kind(tch::Kind::Float);
+    let bf16_scorer = Scorer::new(bf16_bundle, Device::Cpu, Precision::Bf16);
+    let (mut rho, mut good) = (0.0, 0);
+    let requests = 12;
+    for r in 0..requests {
+        let obs = observation(100 + r, 64);
+        let candidates = plans(100 + r, 64, 16);
+        let a = f32_scorer.score(&obs, &candidates, false).expect("f32").scores;
+        let b = bf16_scorer.score(&obs, &candidates, false).expect("bf16");
+        rho += spearman(&a, &b.scores);
+        let (lo, hi) = a.iter().fold((f32::MAX, f32::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
+        good += usize::from(hi - a[b.best_index] <= 0.01 * (hi - lo));
+    }
+    let rho = rho / requests as f64;
+    eprintln!("bf16 vs f32 over {requests} requests x 64 plans: mean Spearman {rho:.4}, chosen plan within 1% of the f32 best in {good}/{requests}");
+    assert!(rho >= 0.9, "mean Spearman {rho}");
+    assert!(good as f64 >= 0.9 * requests as f64, "{good} of {requests}");
+}
