@@ -4,7 +4,7 @@ ENV := eval "$$(bash scripts/setup.sh)"
 BUNDLE ?= target/default-bundle
 PRESET ?= small
 
-.PHONY: setup build run test bench
+.PHONY: setup build run test bench image
 
 setup:
 	@bash scripts/setup.sh >/dev/null
@@ -19,7 +19,11 @@ run: build
 
 test:
 	@$(ENV) && cargo test --release --locked
-	@$(ENV) && "$$LPS_PYTHON" -m pytest -q clients/python/tests
+	@$(ENV) && "$$LPS_PYTHON" -m pytest -q clients/python/tests tests/deploy
+
+# The container image, built and checked with podman (see deploy/build-image.sh).
+image:
+	@bash deploy/build-image.sh
 
 # The full benchmark table of BENCHMARKS.md.
 bench: build

@@ -18,8 +18,8 @@ COPY --from=build /out/lps /opt/lps/bin/lps
 ENV LD_LIBRARY_PATH=/opt/lps/lib
 USER lps
 EXPOSE 50051 9464
-# grpc.health.v1 via the bundled client: a GetModelInfo answers only once SERVING.
-HEALTHCHECK --interval=10s --timeout=3s --start-period=30s CMD ["/opt/lps/bin/lps", "client", "--addr", "http://127.0.0.1:50051", "--plans", "1", "--requests", "1"]
+# grpc.health.v1 through the binary itself (`lps health` exits 0 only when SERVING).
+HEALTHCHECK --interval=10s --timeout=3s --start-period=30s CMD ["/opt/lps/bin/lps", "health", "--addr", "http://127.0.0.1:50051"]
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["/opt/lps/bin/lps"]
 CMD ["serve", "--model", "/models/bundle", "--addr", "0.0.0.0:50051", "--metrics-addr", "0.0.0.0:9464"]

@@ -69,7 +69,7 @@ fi
 
 # Python for the client tests: grpcio (the real Python client stack) in a venv of our own.
 VENV="$DEPS/venv"
-PY_REQUIREMENTS="grpcio==1.86.0 grpcio-tools==1.86.0 numpy==2.4.6 h5py==3.16.0 pytest==9.2.0 websockets==17.4 msgpack==1.2.4"
+PY_REQUIREMENTS="grpcio==1.86.0 grpcio-tools==1.86.0 numpy==2.4.6 h5py==3.16.0 pytest==9.2.0 websockets==17.4 msgpack==1.2.4 kubernetes-validate==1.37.0"
 if [ "$(cat "$VENV/.requirements" 2>/dev/null)" != "$PY_REQUIREMENTS" ]; then
   log "creating the Python venv $VENV ($PY_REQUIREMENTS)"
   rm -rf "$VENV"

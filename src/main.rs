@@ -45,6 +45,15 @@ enum Command {
     ValuePreview(ValuePreviewArgs),
     /// Compute and cache optical flow for datasets (training then never recomputes it).
     Flow(FlowArgs),
+    /// Ask a server's grpc.health.v1 service; exit 0 when SERVING (container health checks).
+    Health {
+        /// Server address.
+        #[arg(long, env = "LPS_CLIENT_ADDR", default_value = "http://127.0.0.1:50051")]
+        addr: String,
+        /// Service name to check ("" = the whole server).
+        #[arg(long, default_value = "lps.v1.Steering")]
+        service: String,
+    },
     /// Drive a running server with Steer calls from C concurrent clients and report latency
     /// and throughput (the main job's demo loop and the load generator of the benchmarks).
     Client(ClientArgs),
@@ -682,6 +691,22 @@ fn client(args: ClientArgs) -> Result<()> {
     Ok(())
 }
 
+fn health(addr: String, service: String) -> Result<()> {
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let status = runtime.block_on(async {
+        let channel = tonic::transport::Channel::from_shared(addr.clone())?.connect_timeout(std::time::Duration::from_secs(2)).connect().await?;
+        let mut client = tonic_health::pb::health_client::HealthClient::new(channel);
+        let reply = client.check(tonic_health::pb::HealthCheckRequest { service: service.clone() }).await?;
+        anyhow::Ok(reply.into_inner().status)
+    })?;
+    let name = tonic_health::pb::health_check_response::ServingStatus::try_from(status).map(|s| s.as_str_name()).unwrap_or("UNKNOWN");
+    println!("{addr} {service:?}: {name}");
+    if status != tonic_health::pb::health_check_response::ServingStatus::Serving as i32 {
+        anyhow::bail!("not serving");
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
@@ -690,6 +715,7 @@ fn main() -> Result<()> {
         Command::Bench(args) => run_bench(args),
         Command::Serve(args) => serve(args),
         Command::Client(args) => client(args),
+        Command::Health { addr, service } => health(addr, service),
         Command::Pretrain(args) => pretrain(args),
         Command::Finetune(args) => finetune(args),
         Command::Flow(args) => flow(args),
