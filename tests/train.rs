@@ -71,6 +71,7 @@ fn pretraining_on_flow_then_finetuning_on_actions_learns_the_dynamics() {
     eprintln!("pretraining: loss {first:.1} -> {last:.1} in 300 steps ({:.1} s)", started.elapsed().as_secs_f64());
     assert!(last < first / 3.0, "pretraining loss must fall by 3x: {first} -> {last}");
     assert!(data.dir.path().join("pretrained/openloop-00000300.png").exists());
+    assert!(image::open(data.dir.path().join("pretrained/losses.png")).is_ok(), "the loss plot is a PNG");
     assert!(data.dir.path().join("pretrained/config.json").exists());
 
     let cache = data.dir.path().join("flow");

@@ -144,6 +144,7 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
     let lps::config::Training::Trained { phases } = &config.training else { panic!("trained") };
     let last = phases.last().expect("phases");
     assert_eq!(last["phase"], "value");
+    assert!(image::open(trained.robust.join("value_losses.png")).is_ok(), "the value loss plot is a PNG");
     assert_eq!(last["flags"]["shift_penalty"], true);
     assert!(last["samples"].as_str().unwrap_or("").starts_with("file:"));
 

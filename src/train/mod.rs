@@ -5,6 +5,7 @@
 pub mod loss;
 pub mod openloop;
 pub mod optim;
+pub mod plot;
 pub mod preview;
 pub mod run;
 pub mod value;

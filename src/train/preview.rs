@@ -11,6 +11,7 @@ use crate::bundle::Bundle;
 use crate::data::source::{self, LoadOptions, SourceSpec};
 use crate::model::{Draw, State};
 use crate::steer::{Observation, Plans, Precision, Scorer};
+use super::plot::line;
 use std::path::Path;
 use tch::{Device, Kind, Tensor};
 
@@ -27,20 +28,6 @@ pub struct PreviewSummary {
 
 fn observation(frame: &Tensor, cameras: &[String]) -> Observation {
     Observation { cameras: crate::data::frame_images(frame, cameras) }
-}
-
-fn line(canvas: &mut image::RgbImage, points: &[(f32, f32)], color: [u8; 3]) {
-    for pair in points.windows(2) {
-        let ((x0, y0), (x1, y1)) = (pair[0], pair[1]);
-        let steps = ((x1 - x0).abs().max((y1 - y0).abs()) as usize).max(1);
-        for s in 0..=steps {
-            let f = s as f32 / steps as f32;
-            let (x, y) = (x0 + f * (x1 - x0), y0 + f * (y1 - y0));
-            if x >= 0.0 && y >= 0.0 && (x as u32) < canvas.width() && (y as u32) < canvas.height() {
-                canvas.put_pixel(x as u32, y as u32, image::Rgb(color));
-            }
-        }
-    }
 }
 
 /// Builds the preview of `model` on `data` and writes it to `out`.

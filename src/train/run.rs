@@ -288,6 +288,12 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
             let (errors, predicted) = open_loop(&model, &probe, context, transition, &config.normalization);
             save_picture(&options.out.join(format!("openloop-{:08}.png", report.step)), &probe.images[0], &predicted[0], context).map_err(anyhow::Error::msg)?;
             report.open_loop = Some(errors);
+            // Loss curves so far: total (black), reconstruction (blue), KL dyn (red), reward (green).
+            let curves: Vec<(Vec<f64>, [u8; 3])> = [("loss", [0, 0, 0]), ("rec", [40, 80, 200]), ("kl_dyn", [220, 40, 40]), ("reward", [30, 160, 60])]
+                .into_iter()
+                .map(|(key, color)| (super::plot::series_from_log(&log_path, key), color))
+                .collect();
+            super::plot::save_curves(&options.out.join("losses.png"), &curves).map_err(anyhow::Error::msg)?;
         }
         if interrupted {
             report.interrupted = true;

@@ -322,6 +322,8 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
                 std::fs::write(ckpt.join(bundle::CONFIG_FILE), serde_json::to_vec_pretty(&config)?)?;
             }
             save_checkpoint(&options.out, report.step, &vs, &adam, "value")?;
+            let curve = super::plot::series_from_log(&log_path, "value_loss");
+            super::plot::save_curves(&options.out.join("value_losses.png"), &[(curve, [40, 80, 200])]).map_err(anyhow::Error::msg)?;
         }
         if interrupted {
             report.interrupted = true;
