@@ -9,6 +9,7 @@
 use crate::bundle::Bundle;
 use crate::config::{BundleConfig, Preset};
 use crate::error::Result;
+use crate::loadgen::quantile;
 use crate::steer::{rollout_flops_per_step, synthetic_inputs, Precision, Scorer};
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
@@ -61,11 +62,6 @@ pub struct BenchRow {
     pub peak_gflops: f64,
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let idx = ((sorted.len() as f64 - 1.0) * q).round() as usize;
-    sorted[idx.min(sorted.len() - 1)]
-}
-
 /// Best-of-10 GFLOP/s of a 1024^3 matmul in `kind` with the current thread setting.
 pub fn matmul_peak_gflops(kind: Kind) -> f64 {
     let n = 1024;
@@ -107,7 +103,7 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
                         times.push(t.elapsed().as_secs_f64() * 1e3);
                     }
                     times.sort_by(f64::total_cmp);
-                    let p50_ms = percentile(&times, 0.5);
+                    let p50_ms = quantile(&times, 0.5);
                     let flops = rollout_flops_per_step(&config.model, config.action_dim) * (batch * options.horizon) as f64;
                     let row = BenchRow {
                         preset,
@@ -117,7 +113,7 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
                         batch,
                         horizon: options.horizon,
                         p50_ms,
-                        p95_ms: percentile(&times, 0.95),
+                        p95_ms: quantile(&times, 0.95),
                         gflops: flops / (p50_ms / 1e3) / 1e9,
                         peak_gflops,
                     };

@@ -27,6 +27,14 @@ pub struct Losses {
     pub parts: Vec<(&'static str, f64)>,
 }
 
+/// Raw actions `[.., A]` -> model units, `(raw - shift) / scale` on the actions' device (the
+/// tensor twin of `ActionNormalization::normalize`).
+pub fn normalize_actions(normalization: &ActionNormalization, actions: &Tensor) -> Tensor {
+    let shift = Tensor::from_slice(&normalization.shift).to_device(actions.device());
+    let scale = Tensor::from_slice(&normalization.scale).to_device(actions.device());
+    (actions - shift) / scale
+}
+
 /// Per-step transition inputs `[B, L - 1, A]`: input t drives the step from frame t to t + 1.
 pub fn transition_inputs(model: &WorldModel, batch: &Batch, transition: Transition, normalization: &ActionNormalization) -> Tensor {
     match transition {
@@ -39,9 +47,7 @@ pub fn transition_inputs(model: &WorldModel, batch: &Batch, transition: Transiti
         Transition::Actions => {
             let actions = batch.actions.as_ref().expect("finetuning batches carry actions (checked when loading)");
             let (b, l) = (actions.size()[0], actions.size()[1]);
-            let shift = Tensor::from_slice(&normalization.shift).to_device(actions.device());
-            let scale = Tensor::from_slice(&normalization.scale).to_device(actions.device());
-            ((actions - shift) / scale).narrow(1, 0, l - 1).reshape([b, l - 1, -1])
+            normalize_actions(normalization, actions).narrow(1, 0, l - 1).reshape([b, l - 1, -1])
         }
     }
 }

@@ -37,7 +37,6 @@ pub fn preview(model: &Path, data: &SourceSpec, samples: Option<&Path>, out: &Pa
     let load = LoadOptions { cameras: config.cameras.clone(), image_size: config.model.image_size, with_actions: true, with_flow: false, flow_cache: Default::default() };
     let (source, _) = source::load(data, &load)?;
     let policy = samples.map(|p| crate::data::samples::read(p, &source.episodes, config.action_dim)).transpose()?;
-    let shift = Tensor::from_slice(&config.normalization.shift);
     let scale = Tensor::from_slice(&config.normalization.scale);
     tch::manual_seed(0);
     let (mut demo_curves, mut perturbed_curves) = (Vec::new(), Vec::new());
@@ -45,7 +44,7 @@ pub fn preview(model: &Path, data: &SourceSpec, samples: Option<&Path>, out: &Pa
         let m = &bundle.model;
         for episode in source.episodes.iter().take(8) {
             let Some(actions) = episode.actions.as_ref() else { continue };
-            let normalized = (actions - &shift) / &scale;
+            let normalized = super::loss::normalize_actions(&config.normalization, actions);
             let t = episode.len() as i64;
             let images: Vec<Tensor> = (0..config.cameras.len() as i64).map(|c| crate::data::to_model_pixels(&episode.frames.select(1, c))).collect();
             let embed = m.encoder.forward(&images);

@@ -131,6 +131,14 @@ pub(crate) fn save_checkpoint(out: &Path, step: u64, vs: &nn::VarStore, adam: &A
     Ok(())
 }
 
+/// Restores the weights and optimizer state that `save_checkpoint` wrote for `step`.
+pub(crate) fn restore_checkpoint(out: &Path, step: u64, vs: &nn::VarStore, adam: &mut Adam, device: Device) -> anyhow::Result<()> {
+    let dir = checkpoint_dir(out);
+    bundle::load_weights(&dir.join(format!("model-{step:08}.safetensors")), vs)?;
+    adam.restore(bundle::read_tensors(&dir.join(format!("optimizer-{step:08}.safetensors")))?, step, device);
+    Ok(())
+}
+
 fn load_sources(options: &TrainOptions, config: &BundleConfig) -> anyhow::Result<Vec<Source>> {
     let load = LoadOptions {
         cameras: config.cameras.clone(),
@@ -207,8 +215,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
     let mut adam = Adam::new(options.lr, options.clip);
     let start_step = match &resume_state {
         Some(state) => {
-            bundle::load_weights(&ckpt.join(format!("model-{:08}.safetensors", state.step)), &vs)?;
-            adam.restore(bundle::read_tensors(&ckpt.join(format!("optimizer-{:08}.safetensors", state.step)))?, state.step, options.device);
+            restore_checkpoint(&options.out, state.step, &vs, &mut adam, options.device)?;
             eprintln!("resuming at step {}", state.step);
             state.step
         }

@@ -12,7 +12,7 @@
 //! live `PolicySampler` server (`PolicySource`).
 
 use super::optim::Adam;
-use super::run::{checkpoint_dir, save_checkpoint, CheckpointState};
+use super::run::{checkpoint_dir, restore_checkpoint, save_checkpoint, CheckpointState};
 use crate::bundle::{self, Bundle};
 use crate::config::Training;
 use crate::data::sampler::{Sampler, SplitMix};
@@ -246,8 +246,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     let mut adam = Adam::new(options.lr, 100.0);
     let start_step = match &resume {
         Some(state) => {
-            bundle::load_weights(&ckpt.join(format!("model-{:08}.safetensors", state.step)), &vs)?;
-            adam.restore(bundle::read_tensors(&ckpt.join(format!("optimizer-{:08}.safetensors", state.step)))?, state.step, options.device);
+            restore_checkpoint(&options.out, state.step, &vs, &mut adam, options.device)?;
             state.step
         }
         None => {
@@ -259,9 +258,8 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         }
     };
     let params: BTreeMap<String, Tensor> = vs.variables().into_iter().filter(|(name, _)| name.starts_with("value.")).collect();
-    let shift = Tensor::from_slice(&config.normalization.shift).to_device(options.device);
-    let scale = Tensor::from_slice(&config.normalization.scale).to_device(options.device);
-    let normalize = |raw: &Tensor| (raw - &shift) / &scale;
+    let normalization = config.normalization.clone();
+    let normalize = |raw: &Tensor| super::loss::normalize_actions(&normalization, raw);
 
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
