@@ -64,6 +64,7 @@ fn pretrain(data: &Data, steps: u64) -> TrainReport {
 
 #[test]
 fn pretraining_on_flow_then_finetuning_on_actions_learns_the_dynamics() {
+    let _serial = common::training_lock();
     let data = data();
     let started = Instant::now();
     let report = pretrain(&data, 300);
@@ -237,6 +238,7 @@ fn each_kind_of_bad_data_is_named() {
 
 #[test]
 fn frame_folders_and_weighted_sources_pretrain_together() {
+    let _serial = common::training_lock();
     let dir = tempfile::tempdir().expect("tempdir");
     let video = dir.path().join("video");
     for e in 0..2 {
@@ -265,6 +267,7 @@ fn frame_folders_and_weighted_sources_pretrain_together() {
 
 #[test]
 fn the_shared_robosuite_datasets_read_flow_and_train() {
+    let _serial = common::training_lock();
     let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/robosuite");
     let panda = shared.join("lift_panda_5.hdf5");
     assert!(panda.exists(), "the shared fixtures are expected beside the clone at {}", shared.display());

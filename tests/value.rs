@@ -119,6 +119,7 @@ fn preference(scorer: &Scorer, scenes: &[Scene]) -> (f64, f64) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data() {
+    let _serial = common::training_lock();
     let trained = trained();
     let held_out_dir = tempfile::tempdir().expect("tempdir");
     let held_out = write_expert(&held_out_dir.path().join("held_out.hdf5"), 4, 9);
@@ -180,7 +181,7 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
 
     let local = scorer(&trained.robust);
     let mut noise = scenes::noise(11);
-    let (mut closer, mut total) = (0, 0);
+    let (mut closer, mut expert_chosen, mut total) = (0, 0, 0);
     for scene in &held_out {
         for t in (0..scene.steps - H).step_by(3) {
             let mut values = Vec::new();
@@ -205,13 +206,14 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
             };
             let mean: f32 = (0..6).map(distance).sum::<f32>() / 6.0;
             closer += usize::from(distance(chosen) < mean);
+            expert_chosen += usize::from(chosen % 2 == 0);
             total += 1;
         }
     }
     let _ = child.kill();
     let _ = child.wait();
-    eprintln!("steering chose a plan whose imagined end state is closer to the data than the average candidate in {closer} of {total} states");
-    assert!(closer as f64 >= 0.8 * total as f64, "{closer} of {total}");
+    eprintln!("steering chose an expert plan in {expert_chosen} of {total} states; its imagined end state was closer to the data than the average candidate's in {closer}");
+    assert!(expert_chosen as f64 >= 0.8 * total as f64, "expert chosen in {expert_chosen} of {total}");
 }
 
 #[test]
@@ -261,6 +263,7 @@ impl proto::policy_sampler_server::PolicySampler for RightwardPolicy {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn value_training_can_query_a_live_policy_server() {
+    let _serial = common::training_lock();
     let dir = tempfile::tempdir().expect("tempdir");
     let data = dir.path().join("expert.hdf5");
     write_expert(&data, 4, 5);

@@ -188,3 +188,11 @@ pub fn unpack(tensor: &proto::Tensor) -> Vec<f32> {
 pub fn path_in(dir: &Path, name: &str) -> PathBuf {
     dir.join(name)
 }
+
+/// libtorch's random generator and thread count are process-wide, so tests that train in-process
+/// hold this lock: their seeded runs then give the same numbers however the harness schedules them.
+#[allow(dead_code)]
+pub fn training_lock() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
