@@ -6,6 +6,7 @@
 //! (`bundle`), batched plan scoring (`steer`), the gRPC service (`serve`, no tch), and the
 //! benchmark (`bench`).
 
+pub mod access;
 pub mod bench;
 pub mod bundle;
 pub mod config;

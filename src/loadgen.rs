@@ -29,6 +29,8 @@ pub struct LoadOptions {
     pub print_steps: bool,
     /// Per-call deadline.
     pub timeout: Duration,
+    /// TLS and token.
+    pub access: crate::access::ClientAccess,
 }
 
 /// What came back.
@@ -133,9 +135,9 @@ pub fn synthetic_request(info: &proto::ModelInfo, plans: usize, horizon: usize, 
     proto::SteerRequest { observation: Some(proto::Observation { images }), plans: Some(pack(&[plans, horizon, a], &values)) }
 }
 
-async fn connect(addr: &str) -> Result<SteeringClient<Channel>, String> {
-    let channel = Channel::from_shared(addr.to_string())
-        .map_err(|e| format!("bad --addr {addr}: {e}"))?
+async fn connect(addr: &str, access: &crate::access::ClientAccess) -> Result<SteeringClient<Channel>, String> {
+    let channel = access
+        .endpoint(addr)?
         .tcp_nodelay(true)
         .initial_stream_window_size(Some(4 << 20))
         .initial_connection_window_size(Some(8 << 20))
@@ -145,11 +147,13 @@ async fn connect(addr: &str) -> Result<SteeringClient<Channel>, String> {
 
 /// Runs the load and gathers the report.
 pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
-    let mut probe = connect(&options.addr).await?;
+    let mut probe = connect(&options.addr, &options.access).await?;
     // A server still warming up answers UNAVAILABLE: wait for it (at most a minute).
     let waiting = Instant::now();
     let info = loop {
-        match probe.get_model_info(proto::GetModelInfoRequest {}).await {
+        let mut ask = tonic::Request::new(proto::GetModelInfoRequest {});
+        options.access.authorize(&mut ask)?;
+        match probe.get_model_info(ask).await {
             Ok(reply) => break reply.into_inner(),
             Err(s) if s.code() == tonic::Code::Unavailable && waiting.elapsed() < Duration::from_secs(60) => tokio::time::sleep(Duration::from_millis(50)).await,
             Err(s) => return Err(format!("GetModelInfo: {s}")),
@@ -162,7 +166,7 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
     let started = Instant::now();
     let mut tasks = Vec::new();
     for worker in 0..options.concurrency.max(1) {
-        let mut client = connect(&options.addr).await?;
+        let mut client = connect(&options.addr, &options.access).await?;
         let request = synthetic_request(&info, options.plans, horizon, worker as u64 + 1);
         let options = options.clone();
         let info = info.clone();
@@ -173,6 +177,10 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
                 // The demo loop shows a new observation each step; the load test resends one.
                 let body = if options.print_steps && worker == 0 { synthetic_request(&info, options.plans, horizon, 1000 + step as u64) } else { request.clone() };
                 let mut call = tonic::Request::new(body);
+                if let Err(e) = options.access.authorize(&mut call) {
+                    *errors.entry(e).or_default() += 1;
+                    continue;
+                }
                 call.set_timeout(options.timeout);
                 let t = Instant::now();
                 match client.steer(call).await {

@@ -53,6 +53,9 @@ enum Command {
         /// Service name to check ("" = the whole server).
         #[arg(long, default_value = "lps.v1.Steering")]
         service: String,
+        /// TLS (health needs no token).
+        #[command(flatten)]
+        access: AccessArgs,
     },
     /// Drive a running server with Steer calls from C concurrent clients and report latency
     /// and throughput (the main job's demo loop and the load generator of the benchmarks).
@@ -397,6 +400,39 @@ fn flow(args: FlowArgs) -> Result<()> {
     Ok(())
 }
 
+
+/// How a client reaches a server: TLS and the bearer token.
+#[derive(Debug, Clone, clap::Args)]
+struct AccessArgs {
+    /// PEM root CA of the server's certificate (turns TLS on; use an https:// address).
+    #[arg(long, env = "LPS_TLS_CA")]
+    tls_ca: Option<PathBuf>,
+    /// Server name to verify, when it differs from the address's host.
+    #[arg(long, env = "LPS_TLS_DOMAIN")]
+    tls_domain: Option<String>,
+    /// PEM client certificate, for servers that require mutual TLS (with --tls-client-key).
+    #[arg(long, env = "LPS_TLS_CLIENT_CERT", requires = "tls_client_key")]
+    tls_client_cert: Option<PathBuf>,
+    /// PEM client key.
+    #[arg(long, env = "LPS_TLS_CLIENT_KEY", requires = "tls_client_cert")]
+    tls_client_key: Option<PathBuf>,
+    /// Bearer token: read from this environment variable only (not a flag, so it never shows
+    /// in process lists).
+    #[arg(skip = std::env::var("LPS_TOKEN").ok())]
+    token: Option<String>,
+}
+
+impl AccessArgs {
+    fn access(&self) -> lps::access::ClientAccess {
+        lps::access::ClientAccess {
+            tls_ca: self.tls_ca.clone(),
+            tls_domain: self.tls_domain.clone(),
+            tls_client_cert: self.tls_client_cert.clone().zip(self.tls_client_key.clone()),
+            token: self.token.clone(),
+        }
+    }
+}
+
 #[derive(Debug, clap::Args)]
 struct ClientArgs {
     /// Server address.
@@ -423,6 +459,9 @@ struct ClientArgs {
     /// Also print the summary as one JSON object.
     #[arg(long)]
     json: bool,
+    /// TLS and token.
+    #[command(flatten)]
+    access: AccessArgs,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -482,6 +521,36 @@ struct ServeArgs {
     /// Log format.
     #[arg(long, env = "LPS_LOG_FORMAT", value_enum, default_value = "text")]
     log_format: LogFormat,
+    /// PEM certificate chain: serve gRPC over TLS (with --tls-key).
+    #[arg(long, env = "LPS_TLS_CERT", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, env = "LPS_TLS_KEY", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// PEM CA: require client certificates signed by it (mutual TLS).
+    #[arg(long, env = "LPS_TLS_CLIENT_CA", requires = "tls_cert")]
+    tls_client_ca: Option<PathBuf>,
+    /// File of accepted bearer tokens, one per line (also: comma-separated in LPS_TOKENS).
+    /// With any token, every RPC except health needs `authorization: Bearer <token>`.
+    #[arg(long, env = "LPS_TOKEN_FILE")]
+    token_file: Option<PathBuf>,
+    /// Require a bearer token on /metrics as well (by default it is open but bound to loopback).
+    #[arg(long, env = "LPS_METRICS_REQUIRE_TOKEN")]
+    metrics_require_token: bool,
+    /// Most client connections open at once; more are closed at accept.
+    #[arg(long, env = "LPS_MAX_CONNECTIONS", default_value_t = 256)]
+    max_connections: usize,
+    /// Close a connection that sends no byte for this many seconds (keep-alive pings every
+    /// 20 s keep healthy idle clients talking).
+    #[arg(long, env = "LPS_IDLE_TIMEOUT_S", default_value_t = 60.0)]
+    idle_timeout_s: f64,
+    /// Longest one RPC may take, its upload included; a stalled upload ends CANCELLED.
+    #[arg(long, env = "LPS_REQUEST_TIMEOUT_S", default_value_t = 30.0)]
+    request_timeout_s: f64,
+    /// Fault drills only: honour `lps-inject-fault` request metadata (the request's model call
+    /// fails with a libtorch error). Never enable in production.
+    #[arg(long, hide = true)]
+    allow_fault_injection: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -632,6 +701,14 @@ async fn termination() {
     }
 }
 
+/// A positive, finite number of seconds from a flag.
+fn seconds(flag: &str, value: f64) -> Result<std::time::Duration> {
+    if !(value.is_finite() && value > 0.0) {
+        anyhow::bail!("{flag} must be a finite number of seconds > 0, got {value}");
+    }
+    Ok(std::time::Duration::from_secs_f64(value))
+}
+
 fn serve(args: ServeArgs) -> Result<()> {
     init_logging(args.log_format);
     if !(args.max_batch_delay_ms.is_finite() && args.max_batch_delay_ms >= 0.0) {
@@ -650,7 +727,16 @@ fn serve(args: ServeArgs) -> Result<()> {
         max_plans_per_request: args.max_plans_per_request,
         max_message_bytes: args.max_message_bytes,
         ready_file: args.ready_file,
+        tls: args.tls_cert.clone().zip(args.tls_key.clone()).map(|(cert, key)| lps::serve::security::TlsFiles { cert, key, client_ca: args.tls_client_ca.clone() }),
+        tokens: lps::serve::security::Tokens::load(args.token_file.as_deref(), std::env::var("LPS_TOKENS").ok().as_deref())?,
+        metrics_require_token: args.metrics_require_token,
+        connections: lps::serve::connections::ConnectionLimits { max_connections: args.max_connections.max(1), idle_timeout: seconds("--idle-timeout-s", args.idle_timeout_s)? },
+        request_timeout: seconds("--request-timeout-s", args.request_timeout_s)?,
+        allow_fault_injection: args.allow_fault_injection,
     };
+    if options.allow_fault_injection {
+        tracing::warn!("--allow-fault-injection is on: requests may ask for model failures (fault drills only)");
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(args.io_threads.max(1)).enable_all().build()?;
     runtime.block_on(async move {
         let grpc = tokio::net::TcpListener::bind(&args.addr).await.with_context(|| format!("binding --addr {}", args.addr))?;
@@ -668,6 +754,7 @@ fn client(args: ClientArgs) -> Result<()> {
         concurrency: args.concurrency,
         print_steps: args.print_steps,
         timeout: std::time::Duration::from_millis(args.timeout_ms),
+        access: args.access.access(),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
     let report = runtime.block_on(lps::loadgen::run(&options)).map_err(anyhow::Error::msg)?;
@@ -691,10 +778,10 @@ fn client(args: ClientArgs) -> Result<()> {
     Ok(())
 }
 
-fn health(addr: String, service: String) -> Result<()> {
+fn health(addr: String, service: String, access: lps::access::ClientAccess) -> Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let status = runtime.block_on(async {
-        let channel = tonic::transport::Channel::from_shared(addr.clone())?.connect_timeout(std::time::Duration::from_secs(2)).connect().await?;
+        let channel = access.endpoint(&addr).map_err(anyhow::Error::msg)?.connect_timeout(std::time::Duration::from_secs(2)).connect().await?;
         let mut client = tonic_health::pb::health_client::HealthClient::new(channel);
         let reply = client.check(tonic_health::pb::HealthCheckRequest { service: service.clone() }).await?;
         anyhow::Ok(reply.into_inner().status)
@@ -715,7 +802,7 @@ fn main() -> Result<()> {
         Command::Bench(args) => run_bench(args),
         Command::Serve(args) => serve(args),
         Command::Client(args) => client(args),
-        Command::Health { addr, service } => health(addr, service),
+        Command::Health { addr, service, access } => health(addr, service, access.access()),
         Command::Pretrain(args) => pretrain(args),
         Command::Finetune(args) => finetune(args),
         Command::Flow(args) => flow(args),

@@ -47,6 +47,18 @@ pub struct Job {
     pub plans: Plans,
     /// Return per-step values too.
     pub step_values: bool,
+    /// Fault drill only (`lps serve --allow-fault-injection` and the request's
+    /// `lps-inject-fault` metadata): the model call that contains this job fails with a real
+    /// libtorch error, as a corrupted input or a device fault would.
+    pub inject_fault: bool,
+}
+
+/// Scores `jobs` in one call, failing first if any of them asks for an injected fault.
+fn score_jobs(scorer: &Scorer, jobs: &[ScoreJob<'_>], faulty: bool, with_steps: bool) -> crate::Result<Vec<ScoreOutput>> {
+    if faulty {
+        crate::steer::provoke_libtorch_error()?;
+    }
+    scorer.score_many(jobs, with_steps)
 }
 
 /// Where a request's time went inside the engine.
@@ -275,11 +287,27 @@ fn run_batch(scorer: &Scorer, batch: Vec<Pending>) {
     let batch_requests = batch.len();
     let with_steps = batch.iter().any(|p| p.job.step_values);
     let jobs: Vec<ScoreJob<'_>> = batch.iter().map(|p| ScoreJob { observation: &p.job.observation, plans: &p.job.plans }).collect();
-    let results: Vec<Result<ScoreOutput, EngineError>> = match guarded(|| scorer.score_many(&jobs, with_steps)) {
+    let any_fault = batch.iter().any(|p| p.job.inject_fault);
+    let results: Vec<Result<ScoreOutput, EngineError>> = match guarded(|| score_jobs(scorer, &jobs, any_fault, with_steps)) {
         Ok(outputs) => outputs.into_iter().map(Ok).collect(),
         // One bad request must not fail its neighbours: retry each alone.
-        Err(_) if jobs.len() > 1 => jobs.iter().map(|job| guarded(|| scorer.score(job.observation, job.plans, with_steps))).collect(),
-        Err(e) => vec![Err(e)],
+        Err(e) if jobs.len() > 1 => {
+            metrics::counter!(super::metrics::MODEL_FAILURES, "scope" => "batch").increment(1);
+            tracing::warn!(requests = jobs.len(), error = %e, "batched model call failed; retrying each request alone");
+            jobs.iter()
+                .zip(&batch)
+                .map(|(job, pending)| guarded(|| score_jobs(scorer, std::slice::from_ref(job), pending.job.inject_fault, with_steps).map(|mut o| o.remove(0))))
+                .inspect(|result| {
+                    if result.is_err() {
+                        metrics::counter!(super::metrics::MODEL_FAILURES, "scope" => "request").increment(1);
+                    }
+                })
+                .collect()
+        }
+        Err(e) => {
+            metrics::counter!(super::metrics::MODEL_FAILURES, "scope" => "request").increment(1);
+            vec![Err(e)]
+        }
     };
     let model = started.elapsed();
     metrics::histogram!(super::metrics::INFERENCE_DURATION).record(model.as_secs_f64());
@@ -326,7 +354,7 @@ mod tests {
 
     fn job(config: &BundleConfig, plans: usize, horizon: usize) -> Job {
         let (observation, plans) = synthetic_inputs(config, plans, horizon);
-        Job { observation, plans, step_values: false }
+        Job { observation, plans, step_values: false, inject_fault: false }
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

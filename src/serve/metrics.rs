@@ -22,6 +22,15 @@ pub const QUEUE_DEPTH: &str = "lps_queue_depth";
 pub const DROPPED: &str = "lps_requests_dropped_total";
 /// Plans scored.
 pub const PLANS_SCORED: &str = "lps_plans_scored_total";
+/// Failed model calls, by `scope` (`batch`: a merged call, whose requests are then retried
+/// alone; `request`: a request answered INTERNAL).
+pub const MODEL_FAILURES: &str = "lps_model_failures_total";
+/// RPCs refused for a missing or wrong bearer token.
+pub const UNAUTHENTICATED: &str = "lps_unauthenticated_total";
+/// Client connections open now.
+pub const OPEN_CONNECTIONS: &str = "lps_open_connections";
+/// Client connections closed by the server's bounds, by `reason` (`max_connections`, `idle`).
+pub const CONNECTIONS_CLOSED: &str = "lps_connections_closed_total";
 /// 1, labelled with the loaded model's preset, bundle version, trained flag, precision, device.
 pub const MODEL_INFO: &str = "lps_model_info";
 
@@ -47,12 +56,25 @@ pub fn install() -> Result<PrometheusHandle, String> {
     describe_gauge!(QUEUE_DEPTH, Unit::Count, "Requests waiting for the model");
     describe_counter!(DROPPED, "Requests dropped before computing, by reason");
     describe_counter!(PLANS_SCORED, "Plans scored");
+    describe_counter!(MODEL_FAILURES, "Failed model calls, by scope (batch: retried alone; request: answered INTERNAL)");
+    describe_counter!(UNAUTHENTICATED, "RPCs refused for a missing or wrong bearer token");
+    describe_gauge!(OPEN_CONNECTIONS, Unit::Count, "Client connections open now");
+    describe_counter!(CONNECTIONS_CLOSED, "Client connections closed by the server's bounds, by reason");
     describe_gauge!(MODEL_INFO, "The loaded model (value 1; labels describe it)");
     Ok(handle)
 }
 
-/// Serves `GET /metrics` on `listener` until `shutdown` resolves.
-pub async fn serve(listener: tokio::net::TcpListener, handle: PrometheusHandle, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
-    let app = axum::Router::new().route("/metrics", axum::routing::get(move || std::future::ready(handle.render())));
+/// Serves `GET /metrics` on `listener` until `shutdown` resolves; with `tokens`, only to
+/// requests that carry `authorization: Bearer <token>` (401 otherwise).
+pub async fn serve(listener: tokio::net::TcpListener, handle: PrometheusHandle, tokens: Option<super::security::Tokens>, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
+    use axum::response::IntoResponse;
+    let render = move |headers: axum::http::HeaderMap| {
+        let allowed = tokens.as_ref().map_or(Ok(()), |t| t.check_header(headers.get("authorization").map(|v| v.as_bytes())));
+        std::future::ready(match allowed {
+            Ok(()) => handle.render().into_response(),
+            Err(reason) => (axum::http::StatusCode::UNAUTHORIZED, reason).into_response(),
+        })
+    };
+    let app = axum::Router::new().route("/metrics", axum::routing::get(render));
     axum::serve(listener, app).with_graceful_shutdown(shutdown).await
 }

@@ -6,8 +6,10 @@
 //! accepting, finish every request in flight, then let the model thread drain and exit.
 
 pub mod batch;
+pub mod connections;
 pub mod engine;
 pub mod metrics;
+pub mod security;
 pub mod service;
 pub mod validate;
 
@@ -40,7 +42,27 @@ pub struct ServeOptions {
     pub max_message_bytes: usize,
     /// Where to write `{"grpc": ADDR, "metrics": ADDR}` once bound (for tests and scripts).
     pub ready_file: Option<PathBuf>,
+    /// TLS for the gRPC listener (plaintext when `None`).
+    pub tls: Option<security::TlsFiles>,
+    /// Accepted bearer tokens (none: no authentication).
+    pub tokens: security::Tokens,
+    /// Require a bearer token on `/metrics` too.
+    pub metrics_require_token: bool,
+    /// Connection bounds.
+    pub connections: connections::ConnectionLimits,
+    /// Longest any one RPC may take, body upload included (a stalled upload ends CANCELLED).
+    pub request_timeout: std::time::Duration,
+    /// Honour `lps-inject-fault` request metadata (fault drills only; never in production).
+    pub allow_fault_injection: bool,
 }
+
+/// Server-side HTTP/2 keep-alive: healthy idle clients answer these pings, so they stay well
+/// inside the idle timeout; dead peers are detected.
+pub const KEEPALIVE_INTERVAL: std::time::Duration = std::time::Duration::from_secs(20);
+/// How long a keep-alive ping may go unanswered.
+pub const KEEPALIVE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+/// Concurrent RPCs on one connection.
+pub const MAX_STREAMS_PER_CONNECTION: u32 = 64;
 
 /// tonic answers an oversized message with OUT_OF_RANGE; gRPC's convention (and our clients'
 /// retry logic) is RESOURCE_EXHAUSTED, so the status is rewritten on the way out.
@@ -85,7 +107,7 @@ pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: Tcp
     let handle = metrics::install().map_err(|e| anyhow::anyhow!("metrics recorder: {e}"))?;
     let grpc_addr = grpc.local_addr()?;
     let metrics_addr = metrics_listener.local_addr()?;
-    tracing::info!(%grpc_addr, %metrics_addr, "lps listening");
+    tracing::info!(%grpc_addr, %metrics_addr, tls = options.tls.is_some(), mutual_tls = options.tls.as_ref().is_some_and(|t| t.client_ca.is_some()), tokens = options.tokens.enabled(), "lps listening");
     if let Some(path) = &options.ready_file {
         let text = serde_json::json!({ "grpc": grpc_addr.to_string(), "metrics": metrics_addr.to_string() }).to_string();
         let tmp = path.with_extension("tmp");
@@ -96,7 +118,12 @@ pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: Tcp
     let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|stop| *stop).await;
     };
-    let metrics_task = tokio::spawn(metrics::serve(metrics_listener, handle, stopped(stop_rx.clone())));
+    let metrics_tokens = options.metrics_require_token.then(|| options.tokens.clone());
+    if options.metrics_require_token && !options.tokens.enabled() {
+        anyhow::bail!("--metrics-require-token needs tokens (--token-file or LPS_TOKENS)");
+    }
+    let tls = options.tls.as_ref().map(security::TlsFiles::server_config).transpose()?;
+    let metrics_task = tokio::spawn(metrics::serve(metrics_listener, handle, metrics_tokens, stopped(stop_rx.clone())));
 
     let (health, health_service) = tonic_health::server::health_reporter();
     health.set_not_serving::<SteeringServer<SteeringService>>().await;
@@ -107,18 +134,34 @@ pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: Tcp
         .build_v1()?;
     let service = SteeringService::default();
     let steering = SteeringServer::new(service.clone()).max_decoding_message_size(options.max_message_bytes).max_encoding_message_size(options.max_message_bytes.max(64 << 20));
+    // Every RPC but health needs a token (when tokens are configured), reflection included.
+    let auth = security::RequireToken(options.tokens.clone());
+    let steering = tonic::service::interceptor::InterceptedService::new(steering, auth.clone());
+    let reflection = tonic::service::interceptor::InterceptedService::new(reflection, auth);
     // Plans of a few hundred KB per request: large HTTP/2 windows avoid flow-control round
     // trips, and no Nagle delay on the accepted sockets (tonic cannot set it on an incoming
-    // stream we bind ourselves).
-    let incoming = TcpListenerStream::new(grpc).map(|stream| {
-        stream.and_then(|s| {
-            s.set_nodelay(true)?;
-            Ok(s)
-        })
+    // stream we bind ourselves). Each socket is admitted under the connection bounds.
+    let admission = connections::Admission::new(options.connections);
+    let incoming = TcpListenerStream::new(grpc).filter_map(move |stream| match stream {
+        Ok(s) => {
+            if let Err(e) = s.set_nodelay(true) {
+                return Some(Err(e));
+            }
+            admission.admit(s).map(Ok)
+        }
+        Err(e) => Some(Err(e)),
     });
-    let server = tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls).map_err(|e| anyhow::anyhow!("TLS configuration (--tls-cert/--tls-key/--tls-client-ca): {e}"))?;
+    }
+    let server = builder
         .initial_stream_window_size(Some(4 << 20))
         .initial_connection_window_size(Some(8 << 20))
+        .http2_keepalive_interval(Some(KEEPALIVE_INTERVAL))
+        .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
+        .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION))
+        .timeout(options.request_timeout)
         .layer(tower::util::MapRequestLayer::new(service::stamp_arrival))
         .layer(tower::util::MapResponseLayer::new(oversized_is_resource_exhausted))
         .add_service(health_service)
@@ -162,7 +205,7 @@ pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: Tcp
         tracing::warn!("the bundle is UNTRAINED (random weights): its scores are meaningless");
     }
     let info = model_info(&engine, &options);
-    service.set_ready(Ready { info, limits: validate::Limits { max_plans_per_request: options.max_plans_per_request }, engine });
+    service.set_ready(Ready { info, limits: validate::Limits { max_plans_per_request: options.max_plans_per_request, allow_fault_injection: options.allow_fault_injection }, engine });
     health.set_serving::<SteeringServer<SteeringService>>().await;
     health.set_service_status("", tonic_health::ServingStatus::Serving).await;
     tracing::info!(preset = summary.config.preset.name(), parameters = summary.parameters, device = %summary.device, "model ready; SERVING");

@@ -73,6 +73,11 @@ pub fn deadline_of<T>(request: &Request<T>) -> Option<tokio::time::Instant> {
     arrival.checked_add(timeout.saturating_sub(DEADLINE_MARGIN))
 }
 
+/// Whether the request carries the fault-drill metadata (honoured only when the server allows it).
+fn wants_fault<T>(request: &Request<T>) -> bool {
+    request.metadata().contains_key("lps-inject-fault")
+}
+
 fn timing(done: &JobDone, started: Instant) -> proto::Timing {
     proto::Timing {
         queue_seconds: done.timing.queue.as_secs_f64(),
@@ -107,9 +112,10 @@ impl SteeringService {
         self.ready.get().ok_or_else(|| Status::unavailable("the model is still loading or warming up; retry shortly"))
     }
 
-    async fn run(&self, observation: Option<&proto::Observation>, plans: Option<&proto::Tensor>, step_values: bool, deadline: Option<tokio::time::Instant>) -> Result<JobDone, Status> {
+    async fn run(&self, observation: Option<&proto::Observation>, plans: Option<&proto::Tensor>, step_values: bool, deadline: Option<tokio::time::Instant>, inject_fault: bool) -> Result<JobDone, Status> {
         let ready = self.ready()?;
-        let job = validate::job(observation, plans, step_values, &ready.engine.summary().config, &ready.limits)?;
+        let mut job = validate::job(observation, plans, step_values, &ready.engine.summary().config, &ready.limits)?;
+        job.inject_fault = inject_fault && ready.limits.allow_fault_injection;
         let submitted = ready.engine.submit(job, deadline);
         match deadline {
             // Giving up drops the request's reply channel: the batcher then skips it uncomputed.
@@ -123,16 +129,18 @@ impl SteeringService {
 
     async fn score_inner(&self, request: Request<proto::ScoreRequest>, started: Instant) -> Result<Response<proto::ScoreResponse>, Status> {
         let deadline = deadline_of(&request);
+        let inject_fault = wants_fault(&request);
         let body = request.into_inner();
-        let done = self.run(body.observation.as_ref(), body.plans.as_ref(), body.return_step_values, deadline).await?;
+        let done = self.run(body.observation.as_ref(), body.plans.as_ref(), body.return_step_values, deadline, inject_fault).await?;
         let step_values = done.output.step_values.as_ref().map(|v| validate::pack(&[done.plans.count, done.plans.horizon], v));
         Ok(Response::new(proto::ScoreResponse { best_index: done.output.best_index as u32, timing: Some(timing(&done, started)), step_values, scores: done.output.scores }))
     }
 
     async fn steer_inner(&self, request: Request<proto::SteerRequest>, started: Instant) -> Result<Response<proto::SteerResponse>, Status> {
         let deadline = deadline_of(&request);
+        let inject_fault = wants_fault(&request);
         let body = request.into_inner();
-        let done = self.run(body.observation.as_ref(), body.plans.as_ref(), false, deadline).await?;
+        let done = self.run(body.observation.as_ref(), body.plans.as_ref(), false, deadline, inject_fault).await?;
         let best = done.output.best_index;
         Ok(Response::new(proto::SteerResponse {
             best_index: best as u32,

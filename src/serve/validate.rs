@@ -15,7 +15,12 @@ use tonic::Status;
 pub struct Limits {
     /// Most plans one request may carry.
     pub max_plans_per_request: usize,
+    /// Honour the `lps-inject-fault` request metadata (fault drills only).
+    pub allow_fault_injection: bool,
 }
+
+/// Largest side of an image, raw or encoded (the same bound as the library's).
+pub const MAX_IMAGE_SIDE: u32 = 4096;
 
 fn invalid(field: &str, reason: impl std::fmt::Display) -> Status {
     Status::invalid_argument(format!("invalid {field}: {reason}"))
@@ -56,11 +61,13 @@ fn image(message: &proto::CameraImage) -> Result<CameraImage, Status> {
     match &message.image {
         None => Err(invalid(&field, "no image: set `encoded` (PNG/JPEG bytes) or `raw`")),
         Some(proto::camera_image::Image::Encoded(bytes)) => {
-            let decoded = image::load_from_memory(bytes).map_err(|e| invalid(&field, format!("corrupt or unsupported image bytes ({} bytes): {e}", bytes.len())))?;
-            let rgb = decoded.to_rgb8();
+            let rgb = decode_bounded(bytes).map_err(|reason| invalid(&field, reason))?;
             Ok(CameraImage { name: message.camera.clone(), height: rgb.height() as usize, width: rgb.width() as usize, pixels: rgb.into_raw() })
         }
         Some(proto::camera_image::Image::Raw(raw)) => {
+            if raw.height == 0 || raw.width == 0 || raw.height > MAX_IMAGE_SIDE || raw.width > MAX_IMAGE_SIDE {
+                return Err(invalid(&field, format!("raw image {}x{} is outside 1..={MAX_IMAGE_SIDE} per side", raw.height, raw.width)));
+            }
             let (h, w) = (raw.height as usize, raw.width as usize);
             if raw.pixels.len() != h * w * 3 {
                 return Err(invalid(&field, format!("raw image {h}x{w}x3 needs {} bytes, got {}", h * w * 3, raw.pixels.len())));
@@ -68,6 +75,26 @@ fn image(message: &proto::CameraImage) -> Result<CameraImage, Status> {
             Ok(CameraImage { name: message.camera.clone(), height: h, width: w, pixels: raw.pixels.clone() })
         }
     }
+}
+
+/// Decodes PNG/JPEG bytes to RGB, reading the declared size from the header first: an image
+/// that declares more than [`MAX_IMAGE_SIDE`] per side is refused before any pixel buffer is
+/// allocated (a few hundred bytes can declare gigapixels), and the decoder itself runs under
+/// allocation limits too.
+pub fn decode_bounded(bytes: &[u8]) -> Result<image::RgbImage, String> {
+    let corrupt = |e: image::ImageError| format!("corrupt or unsupported image bytes ({} bytes): {e}", bytes.len());
+    let reader = || image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| format!("unreadable image bytes: {e}"));
+    let (w, h) = reader()?.into_dimensions().map_err(corrupt)?;
+    if w == 0 || h == 0 || w > MAX_IMAGE_SIDE || h > MAX_IMAGE_SIDE {
+        return Err(format!("the image declares {w}x{h} pixels; each side must be in 1..={MAX_IMAGE_SIDE}"));
+    }
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    limits.max_alloc = Some(u64::from(MAX_IMAGE_SIDE) * u64::from(MAX_IMAGE_SIDE) * 8);
+    let mut decoder = reader()?;
+    decoder.limits(limits);
+    Ok(decoder.decode().map_err(corrupt)?.to_rgb8())
 }
 
 /// An observation message -> validated images for every model camera.
@@ -89,7 +116,7 @@ pub fn observation(message: Option<&proto::Observation>, config: &BundleConfig) 
 pub fn job(observation_msg: Option<&proto::Observation>, plans_msg: Option<&proto::Tensor>, step_values: bool, config: &BundleConfig, limits: &Limits) -> Result<Job, Status> {
     let plans = plans(plans_msg, config, limits)?;
     let observation = observation(observation_msg, config)?;
-    Ok(Job { observation, plans, step_values })
+    Ok(Job { observation, plans, step_values, inject_fault: false })
 }
 
 /// Packs `values` as a float32 tensor message of `shape`.
@@ -98,5 +125,73 @@ pub fn pack(shape: &[usize], values: &[f32]) -> proto::Tensor {
         shape: shape.iter().map(|&d| d as i64).collect(),
         dtype: proto::DType::DtypeFloat32 as i32,
         data: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Preset;
+    use proptest::prelude::*;
+
+    fn config() -> BundleConfig {
+        BundleConfig::untrained(Preset::Tiny, Preset::Tiny.config(), vec!["cam".into()], 2, 0)
+    }
+
+    const LIMITS: Limits = Limits { max_plans_per_request: 32, allow_fault_injection: false };
+
+    fn raw_request(shape: Vec<i64>, data_len: usize, height: u32, width: u32, pixels: usize) -> proto::SteerRequest {
+        let image = proto::CameraImage { camera: "cam".into(), image: Some(proto::camera_image::Image::Raw(proto::RawImage { height, width, pixels: vec![7; pixels] })) };
+        proto::SteerRequest {
+            observation: Some(proto::Observation { images: vec![image] }),
+            plans: Some(proto::Tensor { shape, dtype: proto::DType::DtypeFloat32 as i32, data: vec![0; data_len] }),
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(512))]
+
+        /// Any bytes that decode as a request are validated without a panic.
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
+            if let Ok(request) = <proto::SteerRequest as prost::Message>::decode(bytes.as_slice()) {
+                let _ = job(request.observation.as_ref(), request.plans.as_ref(), false, &config(), &LIMITS);
+            }
+        }
+
+        /// A request is accepted exactly when its shapes and byte lengths agree with the model.
+        #[test]
+        fn requests_are_accepted_exactly_when_consistent(
+            shape in proptest::collection::vec(prop_oneof![-2i64..70, Just(1i64 << 40), Just(i64::MAX)], 0..5),
+            byte_delta in prop_oneof![Just(0i64), -9i64..9],
+            side in prop_oneof![0u32..40, Just(4097u32), Just(u32::MAX)],
+            pixel_delta in prop_oneof![Just(0i64), -4i64..4],
+        ) {
+            let config = config();
+            let product = shape.iter().try_fold(1usize, |acc, &d| usize::try_from(d).ok().and_then(|d| acc.checked_mul(d)));
+            let data_len = product.filter(|&p| p <= 1 << 16).map(|p| (p as i64 * 4 + byte_delta).max(0) as usize).unwrap_or(8);
+            let pixels = if side <= 64 { ((side * side * 3) as i64 + pixel_delta).max(0) as usize } else { 12 };
+            let request = raw_request(shape.clone(), data_len, side, side, pixels);
+            let result = job(request.observation.as_ref(), request.plans.as_ref(), false, &config, &LIMITS);
+            let shape_ok = matches!(shape.as_slice(), [b, h, a] if (1..=32).contains(b) && *h >= 1 && *h as usize <= config.max_horizon && *a as usize == config.action_dim);
+            let consistent = shape_ok && product.is_some_and(|p| data_len == p * 4) && (1..=64).contains(&side) && pixels == (side * side * 3) as usize;
+            prop_assert_eq!(result.is_ok(), consistent, "shape {:?} bytes {} side {} pixels {}: {:?}", shape, data_len, side, pixels, result.as_ref().err());
+            if let Err(status) = result {
+                prop_assert_eq!(status.code(), tonic::Code::InvalidArgument);
+                prop_assert!(status.message().starts_with("invalid "), "{}", status.message());
+            }
+        }
+    }
+
+    #[test]
+    fn an_encoded_image_declaring_huge_sides_is_refused_from_its_header() {
+        let mut png = Vec::new();
+        image::RgbImage::new(8, 8).write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).expect("encode");
+        assert_eq!(decode_bounded(&png).expect("a small PNG decodes").dimensions(), (8, 8));
+        // Patch the IHDR width to 50000 (the decoder reads it before any CRC check matters).
+        png[16..20].copy_from_slice(&50_000u32.to_be_bytes());
+        let error = decode_bounded(&png).expect_err("refused");
+        assert!(error.contains("50000") || error.contains("corrupt"), "{error}");
+        assert!(decode_bounded(b"not an image").expect_err("refused").contains("corrupt or unsupported"));
     }
 }

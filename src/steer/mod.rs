@@ -320,3 +320,10 @@ pub fn rollout_flops_per_step(cfg: &ModelConfig, action_dim: usize) -> f64 {
 
 #[cfg(test)]
 mod tests;
+
+/// Fails with a genuine libtorch error (a view to an impossible shape): the server's fault
+/// drills use it to exercise the model-failure path exactly as a device or kernel error would.
+pub fn provoke_libtorch_error() -> Result<()> {
+    let _view = Tensor::zeros([2], (Kind::Float, Device::Cpu)).f_view([3])?;
+    Ok(())
+}
