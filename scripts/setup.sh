@@ -4,7 +4,8 @@
 # Installs what building and testing lps needs and nothing else:
 #   * Debian packages: patchelf (to make libtorch CPU-only), libhdf5-dev + pkg-config
 #     (robomimic datasets), python3-venv (the Python client's tests), prometheus (+ promtool:
-#     the dashboard and rules tests run a real Prometheus).
+#     the dashboard and rules tests run a real Prometheus), openssl (the Python TLS test makes
+#     its certificates with it).
 #   * A CPU-only libtorch 2.13.0 (what tch 0.26 is built against), assembled from PyPI wheels
 #     into $LPS_DEPS/libtorch-2.13.0-cpu (default ~/.cache/lps). Only the CPU libraries are
 #     taken; libtorch.so's dependency on libtorch_cuda.so is removed, so torch-sys links CPU only.
@@ -29,6 +30,7 @@ pkg-config --exists hdf5 2>/dev/null || need_apt+=(libhdf5-dev pkg-config)
 command -v unzip >/dev/null 2>&1 || need_apt+=(unzip)
 python3 -c 'import ensurepip, venv' 2>/dev/null || need_apt+=(python3-venv)
 command -v prometheus >/dev/null 2>&1 || need_apt+=(prometheus)
+command -v openssl >/dev/null 2>&1 || need_apt+=(openssl)
 if [ ${#need_apt[@]} -gt 0 ]; then
   log "installing Debian packages: ${need_apt[*]}"
   export DEBIAN_FRONTEND=noninteractive

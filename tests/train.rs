@@ -164,6 +164,53 @@ fn a_killed_run_resumes_to_the_same_step_weights_and_optimizer_state() {
     assert_eq!(steps(&killed).last(), Some(&60));
 }
 
+#[test]
+fn kill_9_during_checkpoint_writes_never_loses_the_last_good_checkpoint() {
+    let data = data();
+    let target = data.target.to_str().expect("utf-8");
+    let cache = data.dir.path().join("flow");
+    let cache = cache.to_str().expect("utf-8");
+    let out = data.dir.path().join("drill");
+    let out_str = out.to_str().expect("utf-8");
+    // A checkpoint every step: most moments of the run are inside or near a checkpoint write.
+    let args = |resume: bool| {
+        let mut args = finetune_args(target, out_str, cache, resume);
+        let at = args.iter().position(|a| *a == "--checkpoint-every").expect("flag") + 1;
+        args[at] = "1";
+        args
+    };
+    let state_step = || std::fs::read_to_string(out.join("checkpoint/state.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).and_then(|v| v["step"].as_u64());
+    let mut seed = 0x2545_f491_4f6c_dd1du64;
+    let (mut last, mut kills) = (0u64, Vec::new());
+    for round in 0..6 {
+        let mut child = lps_train(&args(round > 0));
+        let started = Instant::now();
+        while state_step().is_none_or(|s| s <= last) {
+            assert!(started.elapsed() < Duration::from_secs(60), "no new checkpoint in round {round}");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        std::thread::sleep(Duration::from_micros(seed % 20_000));
+        child.kill().expect("kill -9");
+        let _ = child.wait();
+        // What state.json names is complete: both tensor files read in full.
+        let step = state_step().expect("state.json survives");
+        assert!(step >= last, "the checkpoint never goes back: {step} after {last}");
+        assert!(!read_tensors(&out, "model").is_empty() && !read_tensors(&out, "optimizer").is_empty(), "checkpoint {step} reads in full after kill -9");
+        kills.push(step);
+        last = step;
+        if step >= 55 {
+            break;
+        }
+    }
+    let status = lps_train(&args(true)).wait().expect("wait");
+    assert!(status.success(), "the run resumes after {} kills", kills.len());
+    eprintln!("kill -9 drill: killed at checkpoints {kills:?}; each time the last checkpoint read in full and the run resumed to the end");
+    lps::bundle::Bundle::load(&out, tch::Device::Cpu).expect("the final bundle loads");
+}
+
 fn load_error(path: &Path, with_actions: bool) -> String {
     let options = lps::data::source::LoadOptions { cameras: vec!["cam".into()], image_size: 16, with_actions, with_flow: !with_actions, flow_cache: path.with_extension("flowcache") };
     match lps::data::source::load(&spec(path), &options) {

@@ -29,6 +29,44 @@ CHANNEL_OPTIONS = [("grpc.max_send_message_length", 256 << 20), ("grpc.max_recei
 
 
 @dataclass(frozen=True)
+class Security:
+    """How to reach a server that uses TLS and/or bearer tokens.
+
+    ``root_certificates``: PEM of the CA that signed the server certificate (TLS on when this
+    or a client certificate is given). ``client_certificate`` / ``client_key``: PEM, for servers
+    that require mutual TLS. ``server_name``: the name to verify when it differs from the
+    address's host. ``token``: sent as ``authorization: Bearer <token>`` on every call."""
+
+    root_certificates: Optional[bytes] = None
+    client_certificate: Optional[bytes] = None
+    client_key: Optional[bytes] = None
+    server_name: Optional[str] = None
+    token: Optional[str] = None
+
+    @property
+    def uses_tls(self) -> bool:
+        return self.root_certificates is not None or self.client_certificate is not None
+
+    def options(self):
+        extra = [("grpc.ssl_target_name_override", self.server_name)] if self.server_name else []
+        return CHANNEL_OPTIONS + extra
+
+    def credentials(self) -> grpc.ChannelCredentials:
+        if (self.client_certificate is None) != (self.client_key is None):
+            raise ValueError("client_certificate and client_key go together")
+        return grpc.ssl_channel_credentials(root_certificates=self.root_certificates, private_key=self.client_key, certificate_chain=self.client_certificate)
+
+    def metadata(self):
+        return (("authorization", f"Bearer {self.token}"),) if self.token else None
+
+
+def _channel(module, address: str, security: Optional[Security]):
+    if security is not None and security.uses_tls:
+        return module.secure_channel(address, security.credentials(), options=security.options())
+    return module.insecure_channel(address, options=CHANNEL_OPTIONS if security is None else security.options())
+
+
+@dataclass(frozen=True)
 class SteerResult:
     """The plan lps chose."""
 
@@ -60,12 +98,14 @@ def _score_result(reply: pb.ScoreResponse) -> ScoreResult:
 class Client:
     """A blocking client. ``timeout`` is the default per-call deadline in seconds; calls that
     fail with UNAVAILABLE (server starting, draining, unreachable) are retried ``retries``
-    times with exponential backoff; nothing else is retried."""
+    times with exponential backoff; nothing else is retried. ``security``: TLS and token
+    (:class:`Security`); plaintext without."""
 
-    def __init__(self, address: str, timeout: float = 10.0, retries: int = 3, backoff: float = 0.1) -> None:
-        self.channel = grpc.insecure_channel(address, options=CHANNEL_OPTIONS)
+    def __init__(self, address: str, timeout: float = 10.0, retries: int = 3, backoff: float = 0.1, security: Optional[Security] = None) -> None:
+        self.channel = _channel(grpc, address, security)
         self.stub = pb_grpc.SteeringStub(self.channel)
         self.timeout, self.retries, self.backoff = timeout, retries, backoff
+        self.metadata = security.metadata() if security else None
 
     def _call(self, method, request, timeout: Optional[float]):
         delay = self.backoff
@@ -73,7 +113,7 @@ class Client:
         for attempt in range(self.retries + 1):
             started = time.monotonic()
             try:
-                return method(request, timeout=deadline)
+                return method(request, timeout=deadline, metadata=self.metadata)
             except grpc.RpcError as error:
                 typed = _typed(error, started, deadline)
                 if not isinstance(typed, Unavailable) or attempt == self.retries:
@@ -109,10 +149,11 @@ class Client:
 class AsyncClient:
     """The asyncio twin of :class:`Client`."""
 
-    def __init__(self, address: str, timeout: float = 10.0, retries: int = 3, backoff: float = 0.1) -> None:
-        self.channel = grpc.aio.insecure_channel(address, options=CHANNEL_OPTIONS)
+    def __init__(self, address: str, timeout: float = 10.0, retries: int = 3, backoff: float = 0.1, security: Optional[Security] = None) -> None:
+        self.channel = _channel(grpc.aio, address, security)
         self.stub = pb_grpc.SteeringStub(self.channel)
         self.timeout, self.retries, self.backoff = timeout, retries, backoff
+        self.metadata = security.metadata() if security else None
 
     async def _call(self, method, request, timeout: Optional[float]):
         import asyncio
@@ -122,7 +163,7 @@ class AsyncClient:
         for attempt in range(self.retries + 1):
             started = time.monotonic()
             try:
-                return await method(request, timeout=deadline)
+                return await method(request, timeout=deadline, metadata=self.metadata)
             except grpc.RpcError as error:
                 typed = _typed(error, started, deadline)
                 if not isinstance(typed, Unavailable) or attempt == self.retries:

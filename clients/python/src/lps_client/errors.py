@@ -30,6 +30,10 @@ class Unavailable(LpsError):
     """UNAVAILABLE: the server is unreachable, warming up or draining."""
 
 
+class Unauthenticated(LpsError):
+    """UNAUTHENTICATED: the server requires a bearer token and got none or a wrong one."""
+
+
 class ServerError(LpsError):
     """INTERNAL or any other code: the model failed; the server keeps serving."""
 
@@ -39,6 +43,7 @@ _BY_CODE = {
     grpc.StatusCode.RESOURCE_EXHAUSTED: Overloaded,
     grpc.StatusCode.DEADLINE_EXCEEDED: DeadlineExceeded,
     grpc.StatusCode.UNAVAILABLE: Unavailable,
+    grpc.StatusCode.UNAUTHENTICATED: Unauthenticated,
 }
 
 
