@@ -64,9 +64,15 @@ impl Bundle {
 /// Reads and validates `dir/config.json`.
 pub fn read_config(dir: &Path) -> Result<BundleConfig> {
     let path = dir.join(CONFIG_FILE);
-    let text = fs::read_to_string(&path).map_err(|source| Error::Io { path: path.clone(), source })?;
-    let config: BundleConfig = serde_json::from_str(&text).map_err(|e| Error::Config { path: path.clone(), reason: e.to_string() })?;
-    config.validate().map_err(|reason| Error::Config { path, reason })?;
+    let text = fs::read(&path).map_err(|source| Error::Io { path: path.clone(), source })?;
+    parse_config(&text, &path)
+}
+
+/// Parses and validates config.json bytes (`path` only names them in errors). The fuzz
+/// target `bundle_config` drives this with arbitrary bytes.
+pub fn parse_config(bytes: &[u8], path: &Path) -> Result<BundleConfig> {
+    let config: BundleConfig = serde_json::from_slice(bytes).map_err(|e| Error::Config { path: path.to_path_buf(), reason: e.to_string() })?;
+    config.validate().map_err(|reason| Error::Config { path: path.to_path_buf(), reason })?;
     Ok(config)
 }
 

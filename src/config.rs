@@ -5,6 +5,11 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Largest width, depth, image size or bin count a config may declare.
+pub const MAX_SIZE: i64 = 1 << 14;
+/// Most MLP layers a config may declare.
+pub const MAX_MLP_LAYERS: i64 = 16;
+
 /// The bundle format this build writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
 
@@ -68,7 +73,7 @@ impl ModelConfig {
         sizes
     }
 
-    /// Checks that the sizes describe a model that can be built.
+    /// Checks that the sizes describe a model that can be built, within [`MAX_SIZE`].
     pub fn validate(&self) -> Result<(), String> {
         let positive = [
             ("image_size", self.image_size),
@@ -86,9 +91,17 @@ impl ModelConfig {
             if value <= 0 {
                 return Err(format!("{name} must be positive, got {value}"));
             }
+            // Far above any real model (the paper preset is 512-1024 wide), low enough that a
+            // hostile config.json cannot make loading allocate without bound.
+            if value > MAX_SIZE {
+                return Err(format!("{name} = {value} is above the limit of {MAX_SIZE}"));
+            }
         }
-        if self.mlp_layers < 1 {
-            return Err(format!("mlp_layers must be at least 1, got {}", self.mlp_layers));
+        if !(1..=MAX_MLP_LAYERS).contains(&self.mlp_layers) {
+            return Err(format!("mlp_layers must be in 1..={MAX_MLP_LAYERS}, got {}", self.mlp_layers));
+        }
+        if self.stoch_groups * self.stoch_classes > MAX_SIZE {
+            return Err(format!("stoch_groups x stoch_classes = {} is above the limit of {MAX_SIZE}", self.stoch_groups * self.stoch_classes));
         }
         if self.encoder_resolutions().len() < 2 {
             return Err(format!(

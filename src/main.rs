@@ -486,9 +486,11 @@ struct ServeArgs {
     /// Where the model runs: cpu, cuda (fails without a GPU) or auto.
     #[arg(long, env = "LPS_DEVICE", value_enum, default_value = "cpu")]
     device: lps::steer::DeviceChoice,
-    /// Number format of the model: f32, or bf16 (faster on CPUs with AVX512-BF16/AMX and GPUs).
-    #[arg(long, env = "LPS_PRECISION", value_enum, default_value = "f32")]
-    precision: lps::steer::Precision,
+    /// Number format: f32, bf16 (faster on CPUs with AVX512-BF16/AMX and on GPUs), or auto
+    /// (bf16 where the device has native bf16, else f32; the reason is logged). Default f32:
+    /// bf16 reorders close plan scores (BENCHMARKS.md, "bf16 accuracy").
+    #[arg(long = "dtype", visible_alias = "precision", env = "LPS_DTYPE", value_enum, default_value = "f32")]
+    dtype: lps::steer::dtype::DtypeChoice,
     /// libtorch intra-op threads of the model thread (0 = libtorch's default). On small VMs
     /// OpenMP spinning makes more threads than free cores slower, not faster.
     #[arg(long, env = "LPS_THREADS", default_value_t = 1)]
@@ -718,7 +720,7 @@ fn serve(args: ServeArgs) -> Result<()> {
         engine: lps::serve::engine::EngineOptions {
             model_dir: args.model,
             device: args.device,
-            precision: args.precision,
+            dtype: args.dtype,
             threads: args.threads,
             policy: lps::serve::batch::BatchPolicy { max_batch_plans: args.max_batch_plans.max(1), max_delay: std::time::Duration::from_secs_f64(args.max_batch_delay_ms / 1e3) },
             max_queued_requests: args.max_queued_requests,

@@ -15,6 +15,10 @@ use std::path::{Path, PathBuf};
 
 const H: usize = 8;
 const T: usize = 24;
+/// The bf16 accuracy guard on a trained bundle (BENCHMARKS.md, "bf16 accuracy").
+const BF16_MIN_SPEARMAN: f64 = 0.75;
+/// Share of requests whose bf16 choice is within 10% of the f32 score spread of the f32 best.
+const BF16_MIN_WITHIN_TOLERANCE: f64 = 0.95;
 
 fn write_expert(path: &Path, episodes: usize, seed: u64) -> Vec<Scene> {
     let scenes: Vec<Scene> = (0..episodes).map(|e| scenes::expert_scene(T, seed * 1000 + e as u64)).collect();
@@ -131,6 +135,28 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
     assert!(share >= 0.8, "the trained value must prefer expert plans in >= 80% of states, got {share}");
     assert!(share >= untrained_share + 0.5, "clearly above the untrained head ({untrained_share})");
     assert!(gap_no_penalty < gap, "without the shift penalty drifting plans must score relatively higher: gap {gap_no_penalty} vs {gap}");
+
+    // bf16 vs f32 on the trained value bundle, same requests (16 mixed plans per held-out state).
+    let (reference, cheap) = (scorer(&trained.robust), Scorer::new(Bundle::load(&trained.robust, tch::Device::Cpu).expect("bundle"), tch::Device::Cpu, Precision::Bf16));
+    let mut noise = scenes::noise(21);
+    let (mut f32_scores, mut bf16_scores) = (Vec::new(), Vec::new());
+    for scene in &held_out {
+        for t in 0..scene.steps - H {
+            let mut values = Vec::new();
+            for k in 0..16 {
+                values.extend(if k % 2 == 0 { expert_plan(scene, t, 0.3, &mut noise) } else { drift_plan(&mut noise) });
+            }
+            let plans = Plans { count: 16, horizon: H, action_dim: 2, values };
+            f32_scores.push(reference.score(&observation(scene, t), &plans, false).expect("f32").scores);
+            bf16_scores.push(cheap.score(&observation(scene, t), &plans, false).expect("bf16").scores);
+        }
+    }
+    let agreement = lps::steer::agreement::agreement(&f32_scores, &bf16_scores, 0.1);
+    eprintln!(
+        "bf16 vs f32 on the trained bundle, {} requests x 16 plans: mean Spearman {:.3}, same choice {:.0}%, choice within 10% of the f32 spread of the f32 best {:.0}%",
+        agreement.requests, agreement.mean_spearman, 100.0 * agreement.same_choice, 100.0 * agreement.within_tolerance
+    );
+    assert!(agreement.mean_spearman >= BF16_MIN_SPEARMAN && agreement.within_tolerance >= BF16_MIN_WITHIN_TOLERANCE, "bf16 accuracy guard: {agreement:?}");
 
     // The diagnostic picture: V along held-out demos vs perturbed rollouts, score histogram.
     let picture = held_out_dir.path().join("preview.png");

@@ -11,7 +11,7 @@
 //! requests queue up and form the next batch, which starts the moment the model is free.
 
 use super::batch::{BatchPolicy, BatchQueue, Queued};
-use crate::steer::{ModelSummary, Observation, Plans, Precision, ScoreJob, ScoreOutput, Scorer, DeviceChoice};
+use crate::steer::{ModelSummary, Observation, Plans, ScoreJob, ScoreOutput, Scorer, DeviceChoice};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -26,8 +26,8 @@ pub struct EngineOptions {
     pub model_dir: PathBuf,
     /// Where to run it.
     pub device: DeviceChoice,
-    /// Number format.
-    pub precision: Precision,
+    /// Number format (auto: bf16 where the device computes it natively).
+    pub dtype: crate::steer::dtype::DtypeChoice,
     /// libtorch intra-op threads (0 = libtorch's default).
     pub threads: i32,
     /// Batching bounds.
@@ -242,8 +242,11 @@ fn model_thread(
     batches: std::sync::mpsc::Receiver<Vec<Pending>>,
     done: mpsc::UnboundedSender<()>,
 ) {
-    let scorer = match Scorer::load(&options.model_dir, options.device, options.precision, options.threads) {
-        Ok(scorer) => scorer,
+    let scorer = match Scorer::load_with_dtype(&options.model_dir, options.device, options.dtype, options.threads) {
+        Ok((scorer, reason)) => {
+            tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");
+            scorer
+        }
         Err(e) => {
             let _ = ready.send(Err(format!("cannot load the model bundle {}: {e}", options.model_dir.display())));
             return;
@@ -342,7 +345,7 @@ mod tests {
         let options = EngineOptions {
             model_dir: dir.path().to_path_buf(),
             device: DeviceChoice::Cpu,
-            precision: Precision::F32,
+            dtype: crate::steer::dtype::DtypeChoice::F32,
             threads: 1,
             policy: BatchPolicy { max_batch_plans: 4096, max_delay: Duration::ZERO },
             max_queued_requests,

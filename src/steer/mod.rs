@@ -8,6 +8,8 @@
 //! distribution, symexp'd); a plan's score is the weighted average of its H values with
 //! `w_k = plan_discount^(H - k)`. No gradients are recorded and no loop runs per plan.
 
+pub mod agreement;
+pub mod dtype;
 pub mod input;
 pub mod weights;
 
@@ -268,6 +270,14 @@ impl Scorer {
             tch::set_num_threads(threads);
         }
         Ok(Self::new(Bundle::load(dir, device)?, device, precision))
+    }
+
+    /// Like [`Scorer::load`], with the precision chosen for the resolved device by `dtype`;
+    /// also returns the reason for the choice.
+    pub fn load_with_dtype(dir: &std::path::Path, device: DeviceChoice, dtype: dtype::DtypeChoice, threads: i32) -> Result<(Self, String)> {
+        let resolved = device.resolve()?;
+        let (precision, reason) = dtype.resolve(resolved);
+        Ok((Self::load(dir, device, precision, threads)?, reason))
     }
 
     /// The plain-type summary a server reports.

@@ -171,22 +171,7 @@ fn flops_per_step_count_the_prior_and_the_value_head() {
     assert!((7.0e6..9.0e6).contains(&per_step), "{per_step}");
 }
 
-/// Spearman rank correlation of two score vectors (no ties expected).
-fn spearman(a: &[f32], b: &[f32]) -> f64 {
-    let ranks = |v: &[f32]| {
-        let mut idx: Vec<usize> = (0..v.len()).collect();
-        idx.sort_by(|&i, &j| v[i].total_cmp(&v[j]));
-        let mut r = vec![0.0; v.len()];
-        for (rank, i) in idx.into_iter().enumerate() {
-            r[i] = rank as f64;
-        }
-        r
-    };
-    let (ra, rb) = (ranks(a), ranks(b));
-    let n = a.len() as f64;
-    let d2: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - y).powi(2)).sum();
-    1.0 - 6.0 * d2 / (n * (n * n - 1.0))
-}
+use super::agreement::spearman;
 
 /// A measurement, not a gate (run it with `cargo test --release --lib measure_bf16 -- --ignored
 /// --nocapture`): how bf16 scoring ranks plans against f32 on an untrained `small` model. The
