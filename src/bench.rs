@@ -21,8 +21,8 @@ pub struct BenchOptions {
     pub presets: Vec<Preset>,
     /// Plan counts B.
     pub batches: Vec<usize>,
-    /// Plan horizon H.
-    pub horizon: usize,
+    /// Plan horizons H.
+    pub horizons: Vec<usize>,
     /// libtorch intra-op thread counts.
     pub threads: Vec<i32>,
     /// Number formats.
@@ -91,8 +91,8 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
             for &threads in &options.threads {
                 tch::set_num_threads(threads);
                 let peak_gflops = matmul_peak_gflops(precision.kind());
-                for &batch in &options.batches {
-                    let (observation, plans) = synthetic_inputs(&config, batch, options.horizon);
+                for (&batch, &horizon) in options.batches.iter().flat_map(|b| options.horizons.iter().map(move |h| (b, h))) {
+                    let (observation, plans) = synthetic_inputs(&config, batch, horizon);
                     for _ in 0..options.warmup {
                         scorer.score(&observation, &plans, false)?;
                     }
@@ -104,14 +104,14 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
                     }
                     times.sort_by(f64::total_cmp);
                     let p50_ms = quantile(&times, 0.5);
-                    let flops = rollout_flops_per_step(&config.model, config.action_dim) * (batch * options.horizon) as f64;
+                    let flops = rollout_flops_per_step(&config.model, config.action_dim) * (batch * horizon) as f64;
                     let row = BenchRow {
                         preset,
                         parameters,
                         threads,
                         precision,
                         batch,
-                        horizon: options.horizon,
+                        horizon,
                         p50_ms,
                         p95_ms: quantile(&times, 0.95),
                         gflops: flops / (p50_ms / 1e3) / 1e9,
@@ -136,4 +136,63 @@ pub fn markdown(rows: &[BenchRow]) -> String {
         ));
     }
     out
+}
+
+/// Least-squares line `y = intercept + slope * x`: (intercept, slope, R^2).
+pub fn linear_fit(xs: &[f64], ys: &[f64]) -> (f64, f64, f64) {
+    let n = xs.len().min(ys.len()) as f64;
+    let (mx, my) = (xs.iter().sum::<f64>() / n, ys.iter().sum::<f64>() / n);
+    let sxy: f64 = xs.iter().zip(ys).map(|(x, y)| (x - mx) * (y - my)).sum();
+    let sxx: f64 = xs.iter().map(|x| (x - mx).powi(2)).sum();
+    let slope = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+    let intercept = my - slope * mx;
+    let ss_res: f64 = xs.iter().zip(ys).map(|(x, y)| (y - intercept - slope * x).powi(2)).sum();
+    let ss_tot: f64 = ys.iter().map(|y| (y - my).powi(2)).sum();
+    (intercept, slope, if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { 1.0 })
+}
+
+/// Scaling fits as a Markdown table: for each preset, precision and thread count, p50 vs B
+/// at each H with >= 3 batch sizes, and p50 vs H at each B with >= 3 horizons.
+pub fn scaling_markdown(rows: &[BenchRow]) -> String {
+    let mut out = String::from("| preset | precision | threads | fit | points | intercept ms | slope | R^2 |\n|---|---|---|---|---|---|---|---|\n");
+    let mut groups: Vec<(Preset, Precision, i32)> = rows.iter().map(|r| (r.preset, r.precision, r.threads)).collect();
+    groups.dedup();
+    for (preset, precision, threads) in groups {
+        let group: Vec<&BenchRow> = rows.iter().filter(|r| r.preset == preset && r.precision == precision && r.threads == threads).collect();
+        let mut horizons: Vec<usize> = group.iter().map(|r| r.horizon).collect();
+        horizons.sort_unstable();
+        horizons.dedup();
+        let mut batches: Vec<usize> = group.iter().map(|r| r.batch).collect();
+        batches.sort_unstable();
+        batches.dedup();
+        let mut line = |fit: String, points: &[&&BenchRow], x: &dyn Fn(&BenchRow) -> f64, unit: &str| {
+            let (xs, ys): (Vec<f64>, Vec<f64>) = points.iter().map(|r| (x(r), r.p50_ms)).unzip();
+            let (intercept, slope, r2) = linear_fit(&xs, &ys);
+            out.push_str(&format!("| {} | {} | {threads} | {fit} | {} | {intercept:.2} | {:.3} {unit} | {r2:.4} |\n", preset.name(), precision.name(), points.len(), slope));
+        };
+        for &h in &horizons {
+            let points: Vec<&&BenchRow> = group.iter().filter(|r| r.horizon == h).collect();
+            if points.len() >= 3 {
+                line(format!("vs B ({}..{}), H = {h}", batches[0], batches[batches.len() - 1]), &points, &|r| r.batch as f64, "ms per plan");
+            }
+        }
+        for &b in &batches {
+            let points: Vec<&&BenchRow> = group.iter().filter(|r| r.batch == b).collect();
+            if points.len() >= 3 {
+                line(format!("vs H ({}..{}), B = {b}", horizons[0], horizons[horizons.len() - 1]), &points, &|r| r.horizon as f64, "ms per step");
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_line_is_fitted_exactly() {
+        let (a, b, r2) = linear_fit(&[16.0, 64.0, 400.0], &[2.0 + 0.1 * 16.0, 2.0 + 0.1 * 64.0, 2.0 + 0.1 * 400.0]);
+        assert!((a - 2.0).abs() < 1e-9 && (b - 0.1).abs() < 1e-12 && (r2 - 1.0).abs() < 1e-12);
+    }
 }

@@ -591,9 +591,9 @@ struct BenchArgs {
     /// Plan counts B, comma separated.
     #[arg(long, value_delimiter = ',', default_value = "16,64,400")]
     batches: Vec<usize>,
-    /// Plan horizon H.
-    #[arg(long, default_value_t = 16)]
-    horizon: usize,
+    /// Plan horizons H, comma separated (every B is measured at every H).
+    #[arg(long = "horizons", visible_alias = "horizon", value_delimiter = ',', default_value = "16")]
+    horizons: Vec<usize>,
     /// libtorch thread counts, comma separated.
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     threads: Vec<i32>,
@@ -662,7 +662,7 @@ fn run_bench(args: BenchArgs) -> Result<()> {
     let options = BenchOptions {
         presets: args.presets,
         batches: args.batches,
-        horizon: args.horizon,
+        horizons: args.horizons,
         threads: args.threads,
         precisions: args.precisions,
         iters: args.iters,
@@ -675,6 +675,11 @@ fn run_bench(args: BenchArgs) -> Result<()> {
         eprintln!("  {} {} threads={} B={} H={}: p50 {:.1} ms, p95 {:.1} ms", row.preset.name(), row.precision.name(), row.threads, row.batch, row.horizon, row.p50_ms, row.p95_ms)
     })?;
     print!("{}", bench::markdown(&rows));
+    let fits = bench::scaling_markdown(&rows);
+    if fits.lines().count() > 2 {
+        println!();
+        print!("{fits}");
+    }
     Ok(())
 }
 
