@@ -37,22 +37,6 @@ impl TwoHotHead {
     }
 
     /// Features `[.., feat]` -> expected value `[..]` in raw units.
-    /// The expected value of states given as `deter` `[M, D]` and the flat one-hot indices
-    /// `[M, G]` (`g * classes + class`) of their stochastic part, without building the one-hot
-    /// features: the first layer's product with the one-hot part is a sum of G weight rows
-    /// (`embedding_bag`), G*C/G = C times fewer multiply-adds than the dense product. Equal to
-    /// `mean(cat([deter, one_hot]))` up to float summation order.
-    pub fn mean_one_hot(&self, deter: &Tensor, flat_index: &Tensor) -> Tensor {
-        let (m, groups) = (flat_index.size()[0], flat_index.size()[1]);
-        let d = deter.size()[1];
-        let w = self.mlp.first_weight();
-        let stoch_rows = w.narrow(1, d, w.size()[1] - d).transpose(0, 1).contiguous();
-        let offsets = Tensor::arange_start_step(0, m * groups, groups, (tch::Kind::Int64, deter.device()));
-        let (gathered, _, _, _) = Tensor::embedding_bag::<Tensor>(&stoch_rows, &flat_index.reshape([-1]), &offsets, false, 0, false, None, false);
-        let pre = deter.matmul(&w.narrow(1, 0, d).transpose(0, 1)) + gathered;
-        self.twohot.mean(&self.mlp.forward_from_first_linear(&pre))
-    }
-
     pub fn mean(&self, feat: &Tensor) -> Tensor {
         self.twohot.mean(&self.logits(feat))
     }

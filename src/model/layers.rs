@@ -21,19 +21,6 @@ impl LinearNormAct {
     }
 }
 
-impl LinearNormAct {
-    /// The linear weight `[outputs, inputs]`.
-    pub fn weight(&self) -> &Tensor {
-        &self.linear.ws
-    }
-
-    /// LayerNorm and SiLU of an already computed linear output (for callers that compute the
-    /// product their own way, e.g. as row gathers for one-hot inputs).
-    pub fn norm_act(&self, pre: &Tensor) -> Tensor {
-        self.norm.forward(pre).silu()
-    }
-}
-
 impl Module for LinearNormAct {
     fn forward(&self, xs: &Tensor) -> Tensor {
         self.norm.forward(&self.linear.forward(xs)).silu()
@@ -81,20 +68,6 @@ impl Mlp {
                 let _ = bias.shallow_clone().zero_();
             }
         });
-    }
-}
-
-impl Mlp {
-    /// The first block's linear weight `[units, inputs]`.
-    pub fn first_weight(&self) -> &Tensor {
-        self.blocks[0].weight()
-    }
-
-    /// The MLP from the first block's linear output on (norm, act, the remaining blocks, out).
-    pub fn forward_from_first_linear(&self, pre: &Tensor) -> Tensor {
-        let first = self.blocks[0].norm_act(pre);
-        let hidden = self.blocks[1..].iter().fold(first, |x, block| block.forward(&x));
-        self.out.forward(&hidden)
     }
 }
 

@@ -137,36 +137,6 @@ impl Rssm {
         State { deter, stoch, logits }
     }
 
-    /// The prior rollout in mode (what scoring does) from `start` under `actions` `[N, H, A]`,
-    /// shaped for big products: the action part of the input layer for all H steps in one GEMM
-    /// before the recurrence, and the one-hot part as a sum of G weight rows per state
-    /// (`embedding_bag`) instead of a dense `[N, G*C] x [G*C, hidden]` product. Returns the
-    /// deterministic states `[N, H, D]` and the flat one-hot indices `[N, H, G]`
-    /// (`g * classes + class`). Equal to H `img_step`s with `Draw::Mode` up to float order.
-    pub fn imagine_mode(&self, start: &State, actions: &Tensor) -> (Tensor, Tensor) {
-        let (n, h, a) = actions.size3().unwrap_or((0, 0, 0));
-        let device = actions.device();
-        let stoch_flat = self.groups * self.classes;
-        let w = self.img_in.weight();
-        let stoch_rows = w.narrow(1, 0, stoch_flat).transpose(0, 1).contiguous();
-        let action_part = actions.to_kind(w.kind()).matmul(&w.narrow(1, stoch_flat, a).transpose(0, 1));
-        let group_offsets = Tensor::arange(self.groups, (tch::Kind::Int64, device)) * self.classes;
-        let bag_offsets = Tensor::arange_start_step(0, n * self.groups, self.groups, (tch::Kind::Int64, device));
-        let mut index = start.logits.reshape([n, self.groups, self.classes]).argmax(-1, false) + &group_offsets;
-        let mut deter = start.deter.shallow_clone();
-        let (mut deters, mut indices) = (Vec::with_capacity(h as usize), Vec::with_capacity(h as usize));
-        for k in 0..h {
-            let (gathered, _, _, _) = Tensor::embedding_bag::<Tensor>(&stoch_rows, &index.reshape([-1]), &bag_offsets, false, 0, false, None, false);
-            let x = self.img_in.norm_act(&(gathered + action_part.select(1, k)));
-            deter = self.gru.forward(&x, &deter);
-            let logits = self.img_logits.forward(&self.img_out.forward(&deter)).reshape([n, self.groups, self.classes]);
-            index = logits.argmax(-1, false) + &group_offsets;
-            deters.push(deter.shallow_clone());
-            indices.push(index.shallow_clone());
-        }
-        (Tensor::stack(&deters, 1), Tensor::stack(&indices, 1))
-    }
-
     /// Posterior step: the prior from `prev` and `action`, then z corrected by the observation
     /// `embed`. Returns `(posterior, prior)`; both share h.
     pub fn obs_step(&self, prev: &State, action: &Tensor, embed: &Tensor, how: Draw) -> (State, State) {

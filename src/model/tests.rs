@@ -91,32 +91,3 @@ fn parameter_counts_cover_every_module() {
     assert_eq!(counts.len(), MODULES.len());
     assert_eq!(total, vs.variables().values().map(|t| t.numel() as i64).sum::<i64>());
 }
-
-#[test]
-fn the_gemm_shaped_mode_rollout_equals_step_by_step_imagination() {
-    let (_vs, model, config) = tiny(16);
-    let cfg = config.model;
-    let (n, h) = (5, 6);
-    let embed = model.encoder.forward(&images(n, 16));
-    let (start, _) = model.rssm.obs_step(&model.rssm.initial(n), &Tensor::zeros([n, 7], (Kind::Float, Device::Cpu)), &embed, Draw::Mode);
-    let actions = Tensor::rand([n, h, 7], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
-    tch::no_grad(|| {
-        let mut state = start.index_select(&Tensor::arange(n, (Kind::Int64, Device::Cpu)));
-        let mut feats = Vec::new();
-        for k in 0..h {
-            state = model.rssm.img_step(&state, &actions.select(1, k), Draw::Mode);
-            feats.push(state.feat());
-        }
-        let reference = model.value.mean(&Tensor::stack(&feats, 1));
-        let (deters, indices) = model.rssm.imagine_mode(&start, &actions);
-        assert_eq!(deters.size(), vec![n, h, cfg.deter]);
-        assert_eq!(indices.size(), vec![n, h, cfg.stoch_groups]);
-        // The indices are those of the one-hot states.
-        let one_hot = Tensor::stack(&feats, 1).narrow(-1, cfg.deter, cfg.stoch_flat());
-        let from_indices = indices.reshape([n * h, cfg.stoch_groups]).one_hot(cfg.stoch_flat()).sum_dim_intlist(1, false, Kind::Float).reshape([n, h, cfg.stoch_flat()]);
-        assert!((one_hot - from_indices).abs().max().double_value(&[]) == 0.0);
-        let values = model.value.mean_one_hot(&deters.reshape([n * h, -1]), &indices.reshape([n * h, -1])).reshape([n, h]);
-        let diff = (values - reference).abs().max().double_value(&[]);
-        assert!(diff < 1e-4, "max difference {diff}");
-    });
-}

@@ -211,13 +211,14 @@ impl Scorer {
         let actions = Tensor::f_from_slice(&actions)?.f_reshape([total as i64, max_h as i64, a as i64])?.to_device(self.device).to_kind(kind);
         let owner = Tensor::f_from_slice(&owner)?.to_device(self.device);
 
-        // The rollout in GEMM shape (see `Rssm::imagine_mode`), then one value-head call over
-        // every imagined state: [N * max_h] states -> [N, max_h] values.
-        let start = posterior.index_select(&owner);
-        let (deters, indices) = model.rssm.imagine_mode(&start, &actions);
-        let states = (total * max_h) as i64;
-        let values = model.value.mean_one_hot(&deters.reshape([states, -1]), &indices.reshape([states, -1]));
-        let values = values.reshape([total as i64, max_h as i64]).to_kind(Kind::Float).to_device(Device::Cpu).contiguous();
+        let mut state = posterior.index_select(&owner);
+        let mut feats = Vec::with_capacity(max_h);
+        for k in 0..max_h as i64 {
+            state = model.rssm.img_step(&state, &actions.select(1, k), Draw::Mode);
+            feats.push(state.feat());
+        }
+        // One value-head call over every imagined state: [N, max_h, feat] -> [N, max_h].
+        let values = model.value.mean(&Tensor::stack(&feats, 1)).to_kind(Kind::Float).to_device(Device::Cpu).contiguous();
         let mut out = vec![0f32; total * max_h];
         values.f_copy_data(&mut out, total * max_h)?;
         Ok(out)
