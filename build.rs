@@ -5,7 +5,8 @@
 //! * tch's binaries get no rpath to libtorch by default; torch-sys exports its library folder as
 //!   `DEP_TCH_LIBTORCH_LIB`, so we add an rpath to it, plus `--no-as-needed -ltorch`, which keeps
 //!   `libtorch.so` (and with it `libtorch_cuda.so` in a CUDA build) a real dependency so CUDA
-//!   initialises in GPU builds.
+//!   initialises in GPU builds; with a CUDA libtorch also `-ltorch_cuda`. `LPS_NO_RPATH=1`
+//!   (the GPU build) leaves the rpath out.
 
 use std::env;
 use std::path::PathBuf;
@@ -22,10 +23,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .file_descriptor_set_path(out_dir.join("lps_descriptor.bin"))
         .compile_protos(&["proto/lps/v1/lps.proto"], &["proto"])?;
 
+    println!("cargo:rerun-if-env-changed=LPS_NO_RPATH");
     if let Ok(lib_dir) = env::var("DEP_TCH_LIBTORCH_LIB") {
-        println!("cargo:rustc-link-arg=-Wl,-rpath,{lib_dir}");
+        // The GPU build (scripts/build-gpu.sh) links against a link-only libtorch that is not
+        // on the GPU machine; its run script sets the library path there instead.
+        if env::var_os("LPS_NO_RPATH").is_none() {
+            println!("cargo:rustc-link-arg=-Wl,-rpath,{lib_dir}");
+        }
         println!("cargo:rustc-link-arg=-Wl,--no-as-needed");
         println!("cargo:rustc-link-arg=-ltorch");
+        // A CUDA libtorch: keep libtorch_cuda.so a real dependency too, or CUDA never
+        // initialises (nothing references its symbols directly).
+        if std::path::Path::new(&lib_dir).join("libtorch_cuda.so").exists() {
+            println!("cargo:rustc-link-arg=-ltorch_cuda");
+        }
     }
     Ok(())
 }

@@ -35,6 +35,8 @@ pub struct BenchOptions {
     pub cameras: usize,
     /// Action dimensions.
     pub action_dim: usize,
+    /// Where the model runs.
+    pub device: Device,
 }
 
 /// One measured point.
@@ -62,11 +64,12 @@ pub struct BenchRow {
     pub peak_gflops: f64,
 }
 
-/// Best-of-10 GFLOP/s of a 1024^3 matmul in `kind` with the current thread setting.
-pub fn matmul_peak_gflops(kind: Kind) -> f64 {
-    let n = 1024;
-    let a = Tensor::randn([n, n], (Kind::Float, Device::Cpu)).to_kind(kind);
-    let b = Tensor::randn([n, n], (Kind::Float, Device::Cpu)).to_kind(kind);
+/// Best-of-10 GFLOP/s of a matmul in `kind` on `device` (1024^3 on the CPU, 4096^3 on a GPU)
+/// with the current thread setting.
+pub fn matmul_peak_gflops(kind: Kind, device: Device) -> f64 {
+    let n = if device.is_cuda() { 4096 } else { 1024 };
+    let a = Tensor::randn([n, n], (Kind::Float, device)).to_kind(kind);
+    let b = Tensor::randn([n, n], (Kind::Float, device)).to_kind(kind);
     let _ = a.matmul(&b);
     let mut best = f64::MAX;
     for _ in 0..10 {
@@ -85,12 +88,12 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
         let cameras = (0..options.cameras).map(|i| format!("camera{i}")).collect();
         let config = BundleConfig::untrained(preset, preset.config(), cameras, options.action_dim, 0);
         for &precision in &options.precisions {
-            let bundle = Bundle::untrained(config.clone(), 0, Device::Cpu)?;
+            let bundle = Bundle::untrained(config.clone(), 0, options.device)?;
             let (_, parameters) = crate::model::parameter_counts(&bundle.vs);
-            let scorer = Scorer::new(bundle, Device::Cpu, precision);
+            let scorer = Scorer::new(bundle, options.device, precision);
             for &threads in &options.threads {
                 tch::set_num_threads(threads);
-                let peak_gflops = matmul_peak_gflops(precision.kind());
+                let peak_gflops = matmul_peak_gflops(precision.kind(), options.device);
                 for (&batch, &horizon) in options.batches.iter().flat_map(|b| options.horizons.iter().map(move |h| (b, h))) {
                     let (observation, plans) = synthetic_inputs(&config, batch, horizon);
                     for _ in 0..options.warmup {
@@ -136,6 +139,30 @@ pub fn markdown(rows: &[BenchRow]) -> String {
         ));
     }
     out
+}
+
+/// The same bundle scored on the CPU in f32 and on `device` in `precision`, on synthetic
+/// inputs of `batch` plans: the device smoke test of a GPU build.
+#[derive(Debug, Clone, Copy)]
+pub struct DeviceCheck {
+    /// Largest |device score - CPU f32 score|.
+    pub max_abs_diff: f64,
+    /// The CPU scores' spread (max - min), the scale the difference is judged against.
+    pub spread: f64,
+    /// Whether both pick the same plan.
+    pub same_argmax: bool,
+}
+
+/// Runs [`DeviceCheck`] for the bundle in `dir`.
+pub fn device_check(dir: &std::path::Path, device: Device, precision: Precision, batch: usize) -> Result<DeviceCheck> {
+    let reference = Scorer::new(Bundle::load(dir, Device::Cpu)?, Device::Cpu, Precision::F32);
+    let candidate = Scorer::new(Bundle::load(dir, device)?, device, precision);
+    let (observation, plans) = synthetic_inputs(reference.config(), batch, reference.config().horizon);
+    let a = reference.score(&observation, &plans, false)?;
+    let b = candidate.score(&observation, &plans, false)?;
+    let max_abs_diff = a.scores.iter().zip(&b.scores).map(|(x, y)| f64::from((x - y).abs())).fold(0.0, f64::max);
+    let (lo, hi) = a.scores.iter().fold((f32::MAX, f32::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
+    Ok(DeviceCheck { max_abs_diff, spread: f64::from(hi - lo), same_argmax: a.best_index == b.best_index })
 }
 
 /// Least-squares line `y = intercept + slope * x`: (intercept, slope, R^2).

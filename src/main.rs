@@ -612,6 +612,18 @@ struct BenchArgs {
     /// Action dimensions.
     #[arg(long, default_value_t = 7)]
     action_dim: usize,
+    /// Where the model runs: cpu, cuda or auto.
+    #[arg(long, value_enum, default_value = "cpu")]
+    device: lps::steer::DeviceChoice,
+    /// Instead of timing: score this bundle on the CPU (f32) and on --device in each of
+    /// --precisions, print the largest score difference, and fail beyond --tolerance of the
+    /// score spread (the GPU smoke test).
+    #[arg(long)]
+    check_bundle: Option<PathBuf>,
+    /// Largest accepted |device - CPU| f32 score difference for --check-bundle, as a fraction
+    /// of the CPU scores' spread (bf16 differences are reported, not gated).
+    #[arg(long, default_value_t = 1e-3)]
+    tolerance: f64,
 }
 
 fn init(args: InitArgs) -> Result<()> {
@@ -659,7 +671,37 @@ fn inspect(dir: PathBuf) -> Result<()> {
 }
 
 fn run_bench(args: BenchArgs) -> Result<()> {
+    let device = args.device.resolve()?;
+    if let Some(bundle) = &args.check_bundle {
+        let mut failed = Vec::new();
+        for &precision in &args.precisions {
+            for &batch in &args.batches {
+                let check = bench::device_check(bundle, device, precision, batch)?;
+                let relative = check.max_abs_diff / check.spread.max(1e-12);
+                // Only f32 is gated: bf16 reorders near-ties of untrained models by design
+                // (BENCHMARKS.md, "bf16 accuracy"); its difference is reported.
+                let gated = precision == lps::steer::Precision::F32;
+                let verdict = match (gated, relative <= args.tolerance) {
+                    (false, _) => "reported, not gated",
+                    (true, true) => "ok",
+                    (true, false) => "FAIL",
+                };
+                println!(
+                    "check {device:?} {} B={batch}: max |device - cpu f32| = {:.3e} ({relative:.2e} of the spread {:.3e}), same argmax: {}, bound {:.1e}: {verdict}",
+                    precision.name(), check.max_abs_diff, check.spread, check.same_argmax, args.tolerance
+                );
+                if gated && relative > args.tolerance {
+                    failed.push(format!("{} B={batch}", precision.name()));
+                }
+            }
+        }
+        if !failed.is_empty() {
+            anyhow::bail!("device scores differ from the CPU's beyond the bound for {failed:?}");
+        }
+        return Ok(());
+    }
     let options = BenchOptions {
+        device,
         presets: args.presets,
         batches: args.batches,
         horizons: args.horizons,
@@ -670,7 +712,7 @@ fn run_bench(args: BenchArgs) -> Result<()> {
         cameras: args.cameras,
         action_dim: args.action_dim,
     };
-    eprintln!("lps bench: untrained models on the CPU; {} timed calls per point", options.iters);
+    eprintln!("lps bench: untrained models on {:?}; {} timed calls per point", options.device, options.iters);
     let rows = bench::run(&options, |row| {
         eprintln!("  {} {} threads={} B={} H={}: p50 {:.1} ms, p95 {:.1} ms", row.preset.name(), row.precision.name(), row.threads, row.batch, row.horizon, row.p50_ms, row.p95_ms)
     })?;

@@ -49,3 +49,23 @@ fn bench_prints_a_table_with_figures() {
     let p50: f64 = cells[7].parse().expect("p50 is a number");
     assert!(p50 > 0.0);
 }
+
+#[test]
+fn bench_fits_scaling_lines_and_checks_a_bundle_across_devices() {
+    let out = lps(&["bench", "--presets", "tiny", "--batches", "2,4,8", "--horizons", "2,3,4", "--threads", "1", "--precisions", "f32", "--iters", "2", "--warmup", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(text.lines().filter(|l| l.starts_with("| tiny | 0.")).count(), 9, "a 3 x 3 grid:\n{text}");
+    assert!(text.contains("vs B (2..8), H = 3") && text.contains("vs H (2..4), B = 8") && text.contains("ms per plan"), "{text}");
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let bundle = dir.path().join("b");
+    let init = lps(&["init", "--preset", "tiny", "--action-dim", "7", "--camera", "cam", "--out", bundle.to_str().expect("utf-8")]);
+    assert!(init.status.success());
+    let check = lps(&["bench", "--check-bundle", bundle.to_str().expect("utf-8"), "--batches", "8", "--precisions", "f32,bf16"]);
+    assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
+    let text = String::from_utf8_lossy(&check.stdout);
+    assert!(text.contains("check Cpu f32 B=8") && text.contains(": ok") && text.contains("reported, not gated"), "{text}");
+    let missing = lps(&["bench", "--check-bundle", dir.path().join("absent").to_str().expect("utf-8")]);
+    assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("absent"));
+}

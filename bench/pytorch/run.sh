@@ -12,9 +12,9 @@ iters=${3:-10}
 eval "$(bash scripts/setup.sh)"
 cargo build --release --locked -q
 venv="${LPS_DEPS:-$HOME/.cache/lps}/torch-venv"
-if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c 'import torch, safetensors.torch, grpc' 2>/dev/null; then
+if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c 'import torch, grpc' 2>/dev/null; then
   python3 -m venv "$venv"
-  "$venv/bin/pip" install -q torch==2.13.0 safetensors==0.7.0 packaging numpy==2.4.6 grpcio==1.86.0 protobuf
+  "$venv/bin/pip" install -q torch==2.13.0 numpy==2.4.6 grpcio==1.86.0 protobuf
 fi
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT

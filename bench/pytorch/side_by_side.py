@@ -27,26 +27,44 @@ import time
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors.torch import load_file
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "clients" / "python" / "src"))
 
 
+_DTYPES = {"F32": torch.float32, "F16": torch.float16, "BF16": torch.bfloat16, "F64": torch.float64}
+
+
+def load_file(path: str) -> dict[str, torch.Tensor]:
+    """Reads a safetensors file (8-byte header length, JSON header, raw little-endian data)
+    without the safetensors package, which the GPU machines do not have."""
+    raw = pathlib.Path(path).read_bytes()
+    n = int.from_bytes(raw[:8], "little")
+    header = json.loads(raw[8 : 8 + n])
+    data = memoryview(raw)[8 + n :]
+    out = {}
+    for name, entry in header.items():
+        if name == "__metadata__":
+            continue
+        start, end = entry["data_offsets"]
+        out[name] = torch.frombuffer(bytearray(data[start:end]), dtype=_DTYPES[entry["dtype"]]).reshape(entry["shape"])
+    return out
+
+
 class Network:
     """The scoring path of an lps bundle, as plain tensor functions over its weights."""
 
-    def __init__(self, bundle: pathlib.Path, dtype: torch.dtype = torch.float32) -> None:
+    def __init__(self, bundle: pathlib.Path, dtype: torch.dtype = torch.float32, device: str = "cpu") -> None:
         self.config = json.loads((bundle / "config.json").read_text())
         self.m = self.config["model"]
-        self.w = {k: v.to(dtype) for k, v in load_file(str(bundle / "model.safetensors")).items()}
-        self.dtype = dtype
+        self.w = {k: v.to(device=device, dtype=dtype) for k, v in load_file(str(bundle / "model.safetensors")).items()}
+        self.dtype, self.device = dtype, device
         self.eps = self.m["layer_norm_eps"]
         self.groups, self.classes = self.m["stoch_groups"], self.m["stoch_classes"]
         norm = self.config["normalization"]
-        self.shift = torch.tensor(norm["shift"], dtype=torch.float32)
-        self.scale = torch.tensor(norm["scale"], dtype=torch.float32)
-        self.bins = torch.linspace(-self.m["twohot_range"], self.m["twohot_range"], self.m["twohot_bins"])
+        self.shift = torch.tensor(norm["shift"], dtype=torch.float32, device=device)
+        self.scale = torch.tensor(norm["scale"], dtype=torch.float32, device=device)
+        self.bins = torch.linspace(-self.m["twohot_range"], self.m["twohot_range"], self.m["twohot_bins"], device=device)
 
     def lna(self, name: str, x: torch.Tensor) -> torch.Tensor:
         """Linear (no bias) -> LayerNorm -> SiLU."""
@@ -91,7 +109,7 @@ class Network:
         n = images[0].shape[0]
         deter = torch.tanh(self.w["rssm.initial_deter"]).expand(n, -1)
         stoch = self.mode(self.linear("rssm.img_logits", self.lna("rssm.img_out", deter)))
-        deter, _ = self.img_step(deter, stoch, torch.zeros(n, self.config["action_dim"], dtype=self.dtype))
+        deter, _ = self.img_step(deter, stoch, torch.zeros(n, self.config["action_dim"], dtype=self.dtype, device=self.device))
         embed = self.encode(images)
         stoch = self.mode(self.linear("rssm.obs_logits", self.lna("rssm.obs_out", torch.cat([deter, embed], -1))))
         return deter, stoch
@@ -115,13 +133,19 @@ class Network:
 
     def scores(self, images_u8: list[np.ndarray], plans: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
-            images = [(torch.from_numpy(im).permute(2, 0, 1)[None].float() / 255.0 - 0.5).to(self.dtype) for im in images_u8]
+            images = [self.image(im) for im in images_u8]
             deter, stoch = self.posterior(images)
-            actions = ((torch.from_numpy(plans) - self.shift) / self.scale).to(self.dtype)
+            actions = self.actions(plans)
             b, h = plans.shape[:2]
             values = self.imagine(deter.expand(b, -1), stoch.expand(b, -1), actions)
-            weights = torch.tensor([self.config["plan_discount"] ** (h - k) for k in range(1, h + 1)], dtype=torch.float32)
-            return ((values * weights).sum(-1) / weights.sum()).numpy()
+            weights = torch.tensor([self.config["plan_discount"] ** (h - k) for k in range(1, h + 1)], dtype=torch.float32, device=self.device)
+            return ((values * weights).sum(-1) / weights.sum()).cpu().numpy()
+
+    def image(self, im: np.ndarray) -> torch.Tensor:
+        return (torch.from_numpy(im).to(self.device).permute(2, 0, 1)[None].float() / 255.0 - 0.5).to(self.dtype)
+
+    def actions(self, plans: np.ndarray) -> torch.Tensor:
+        return ((torch.from_numpy(plans).to(self.device) - self.shift) / self.scale).to(self.dtype)
 
 
 @contextlib.contextmanager
@@ -140,13 +164,16 @@ def lps_server(lps_bin: str, bundle: pathlib.Path, work: pathlib.Path):
         proc.wait(timeout=30)
 
 
-def timed(fn, iters: int, warmup: int) -> tuple[float, float]:
+def timed(fn, iters: int, warmup: int, device: str) -> tuple[float, float]:
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     for _ in range(warmup):
         fn()
+    sync()
     times = []
     for _ in range(iters):
         t = time.perf_counter()
         fn()
+        sync()
         times.append((time.perf_counter() - t) * 1e3)
     return float(np.median(times)), float(np.percentile(times, 95))
 
@@ -161,9 +188,9 @@ def main() -> None:
     parser.add_argument("--threads", default="1,2")
     parser.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True)
     parser.add_argument("--tolerance", type=float, default=1e-4, help="max |lps - torch| f32 score difference, relative to the score spread")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.add_argument("--check", action=argparse.BooleanOptionalAction, default=True, help="compare f32 scores with a real lps serve (needs grpcio)")
     args = parser.parse_args()
-
-    from lps_client import Client
 
     reference = Network(args.bundle)
     rng = np.random.default_rng(0)
@@ -173,33 +200,35 @@ def main() -> None:
     plans = rng.uniform(-1, 1, size=(args.batch, args.horizon, reference.config["action_dim"])).astype(np.float32)
 
     torch.set_num_threads(1)
-    torch_scores = reference.scores(images, plans)
-    with tempfile.TemporaryDirectory() as work, lps_server(args.lps_bin, args.bundle, pathlib.Path(work)) as address:
-        with Client(address, timeout=60.0) as client:
-            lps_scores = client.score(dict(zip(cameras, images)), plans).scores
-    spread = float(lps_scores.max() - lps_scores.min()) or 1.0
-    worst = float(np.abs(lps_scores - torch_scores).max())
-    same = int(np.argmax(lps_scores)) == int(np.argmax(torch_scores))
-    print(f"check: {args.batch} plans, max |lps - torch| = {worst:.3e} ({worst / spread:.2e} of the score spread {spread:.3e}), same argmax: {same}")
-    if worst / spread > args.tolerance:
-        raise SystemExit(f"the PyTorch rebuild disagrees with lps beyond {args.tolerance} of the spread")
+    if args.check:
+        from lps_client import Client
 
-    print(f"\n| variant | threads | p50 ms | p95 ms |  (imagination + value, B = {args.batch}, H = {args.horizon}, torch {torch.__version__})")
+        torch_scores = reference.scores(images, plans)
+        with tempfile.TemporaryDirectory() as work, lps_server(args.lps_bin, args.bundle, pathlib.Path(work)) as address:
+            with Client(address, timeout=60.0) as client:
+                lps_scores = client.score(dict(zip(cameras, images)), plans).scores
+        spread = float(lps_scores.max() - lps_scores.min()) or 1.0
+        worst = float(np.abs(lps_scores - torch_scores).max())
+        same = int(np.argmax(lps_scores)) == int(np.argmax(torch_scores))
+        print(f"check: {args.batch} plans, max |lps - torch| = {worst:.3e} ({worst / spread:.2e} of the score spread {spread:.3e}), same argmax: {same}")
+        if worst / spread > args.tolerance:
+            raise SystemExit(f"the PyTorch rebuild disagrees with lps beyond {args.tolerance} of the spread")
+
+    print(f"\n| variant | threads | p50 ms | p95 ms |  (imagination + value, B = {args.batch}, H = {args.horizon}, torch {torch.__version__}, {args.device})")
     print("|---|---|---|---|")
     for threads in [int(t) for t in args.threads.split(",")]:
         torch.set_num_threads(threads)
         for dtype, name in ((torch.float32, "fp32"), (torch.bfloat16, "bf16")):
-            net = Network(args.bundle, dtype)
+            net = Network(args.bundle, dtype, args.device)
             with torch.inference_mode():
-                ims = [(torch.from_numpy(im).permute(2, 0, 1)[None].float() / 255.0 - 0.5).to(dtype) for im in images]
-                deter, stoch = net.posterior(ims)
+                deter, stoch = net.posterior([net.image(im) for im in images])
                 deter, stoch = deter.expand(args.batch, -1).contiguous(), stoch.expand(args.batch, -1).contiguous()
-                actions = ((torch.from_numpy(plans) - net.shift) / net.scale).to(dtype)
+                actions = net.actions(plans)
                 variants = [("eager", net.imagine)]
                 if args.compile:
                     variants.append(("torch.compile", torch.compile(net.imagine, dynamic=False)))
                 for label, fn in variants:
-                    p50, p95 = timed(lambda: fn(deter, stoch, actions), args.iters, 3)
+                    p50, p95 = timed(lambda: fn(deter, stoch, actions), args.iters, 3, args.device)
                     print(f"| {name} {label} | {threads} | {p50:.1f} | {p95:.1f} |", flush=True)
 
 

@@ -185,10 +185,11 @@ impl Scorer {
         let max_h = jobs.iter().map(|j| j.plans.horizon).max().unwrap_or(1);
         let total: usize = jobs.iter().map(|j| j.plans.count).sum();
 
-        // Observations: per camera, [J, 3, S, S].
-        let per_job: Vec<Vec<Tensor>> = jobs.iter().map(|j| input::observation_tensors(j.observation, config, self.device)).collect::<Result<_>>()?;
+        // Observations: per camera, [J, 3, S, S], converted on the host and copied to the
+        // device once per batch and camera (pinned memory on a GPU, so the copy is DMA).
+        let per_job: Vec<Vec<Tensor>> = jobs.iter().map(|j| input::observation_tensors(j.observation, config, Device::Cpu)).collect::<Result<_>>()?;
         let kind = self.precision.kind();
-        let cameras: Vec<Tensor> = (0..config.cameras.len()).map(|c| Tensor::cat(&per_job.iter().map(|t| &t[c]).collect::<Vec<_>>(), 0).to_kind(kind)).collect();
+        let cameras: Vec<Tensor> = (0..config.cameras.len()).map(|c| to_device_once(Tensor::cat(&per_job.iter().map(|t| &t[c]).collect::<Vec<_>>(), 0), self.device).to_kind(kind)).collect();
         let embed = model.encoder.forward(&cameras);
         let start = model.rssm.initial(jobs.len() as i64);
         let no_action = Tensor::zeros([jobs.len() as i64, a as i64], (kind, self.device));
@@ -208,8 +209,8 @@ impl Scorer {
             }
             row += p.count;
         }
-        let actions = Tensor::f_from_slice(&actions)?.f_reshape([total as i64, max_h as i64, a as i64])?.to_device(self.device).to_kind(kind);
-        let owner = Tensor::f_from_slice(&owner)?.to_device(self.device);
+        let actions = to_device_once(Tensor::f_from_slice(&actions)?.f_reshape([total as i64, max_h as i64, a as i64])?, self.device).to_kind(kind);
+        let owner = to_device_once(Tensor::f_from_slice(&owner)?, self.device);
 
         let mut state = posterior.index_select(&owner);
         let mut feats = Vec::with_capacity(max_h);
@@ -330,6 +331,20 @@ pub fn rollout_flops_per_step(cfg: &ModelConfig, action_dim: usize) -> f64 {
 
 #[cfg(test)]
 mod tests;
+
+/// A host tensor on `device`: unchanged on the CPU; on a GPU staged in pinned memory and
+/// copied without blocking (the next kernel on the stream waits for it).
+fn to_device_once(host: Tensor, device: Device) -> Tensor {
+    if device.is_cuda() {
+        let kind = host.kind();
+        match host.f_pin_memory(device) {
+            Ok(pinned) => pinned.to_device_(device, kind, true, false),
+            Err(_) => host.to_device(device),
+        }
+    } else {
+        host
+    }
+}
 
 /// Fails with a genuine libtorch error (a view to an impossible shape): the server's fault
 /// drills use it to exercise the model-failure path exactly as a device or kernel error would.
