@@ -4,7 +4,7 @@ ENV := eval "$$(bash scripts/setup.sh)"
 BUNDLE ?= target/default-bundle
 PRESET ?= small
 
-.PHONY: setup build run test bench image
+.PHONY: setup build run test bench image smoke
 
 setup:
 	@bash scripts/setup.sh >/dev/null
@@ -28,3 +28,7 @@ image:
 # The full benchmark table of BENCHMARKS.md.
 bench: build
 	@$(ENV) && ./target/release/lps bench --presets small,paper --batches 16,64,400 --threads 1,2 --precisions f32,bf16 --iters 30
+
+# The robosuite benchmark at smoke scale (CI runs it after `make test`); --scale cpu|full too.
+smoke:
+	@bash bench/robosuite/run.sh --scale smoke

@@ -1,0 +1,86 @@
+"""Closed-loop evaluation in robosuite: at every replanning step the Diffusion Policy samples B
+plans for the current observation; with `--lps ADDR` the real lps server's Steer (through the
+Python client) picks one, without it the first sample runs (the DP baseline); the chosen plan's
+first `--execute` actions run open loop; repeat until success or the horizon.
+
+Prints one JSON line: variant, episodes, successes, success rate, steering latency p50/p99 as the
+client saw it, wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import numpy as np
+import torch
+
+import dp
+import sim
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "clients" / "python" / "src"))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", choices=sim.TASKS, default="Lift")
+    parser.add_argument("--robot", choices=sim.ROBOTS, default="Panda")
+    parser.add_argument("--policy", required=True)
+    parser.add_argument("--lps", help="lps server address; none = the DP alone")
+    parser.add_argument("--variant", default="DP")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--plans", type=int, default=32, help="B, plans sampled per replanning step")
+    parser.add_argument("--execute", type=int, default=8, help="actions run open loop per plan")
+    parser.add_argument("--horizon", type=int, default=200)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    from lps_client import Client
+
+    policy = dp.load(args.policy)
+    client = Client(args.lps, timeout=30.0) if args.lps else None
+    env, _ = sim.make(args.task, args.robot, horizon=args.horizon, seed=args.seed)
+    generator = torch.Generator().manual_seed(args.seed)
+    successes, latencies = 0, []
+    started = time.time()
+    for episode in range(args.episodes):
+        obs = env.reset()
+        success, t = False, 0
+        while t < args.horizon and not success:
+            images = sim.images(obs)
+            plans = policy.sample(images, dp.low_dim(obs), args.plans if client else 1, generator=generator)
+            if client:
+                t0 = time.perf_counter()
+                result = client.steer(images, plans)
+                latencies.append((time.perf_counter() - t0) * 1e3)
+                plan = result.best_plan
+            else:
+                plan = plans[0]
+            for action in plan[: args.execute]:
+                obs, _, done, _ = env.step(np.asarray(action, dtype=np.float64))
+                t += 1
+                if env._check_success():
+                    success = True
+                    break
+                if done:
+                    t = args.horizon
+                    break
+        successes += int(success)
+        print(f"{args.variant} episode {episode}: {'success' if success else 'failure'} after {t} steps", file=sys.stderr)
+    if client:
+        client.close()
+    q = lambda p: float(np.percentile(latencies, p)) if latencies else None  # noqa: E731
+    print(json.dumps({
+        "variant": args.variant, "task": args.task, "robot": args.robot, "episodes": args.episodes, "successes": successes,
+        "success_rate": successes / max(args.episodes, 1), "plans": args.plans, "execute": args.execute, "seed": args.seed,
+        "steer_p50_ms": q(50), "steer_p99_ms": q(99), "wall_s": round(time.time() - started, 1),
+    }))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,145 @@
+#!/usr/bin/env bash
+# The cross-embodiment benchmark on a real simulator (issue 9), one command per scale:
+#   bench/robosuite/run.sh --scale smoke|cpu|full [--out DIR]
+# 1. scripted experts (+ play episodes) on IIWA, UR5e, Kinova3 for pretraining and Panda demos
+#    for the target, robomimic HDF5 (expert.py);
+# 2. lps flow + pretrain on the non-Panda video (no actions), finetune on the Panda demos, and
+#    finetune --from-scratch;
+# 3. the base policy: a small Diffusion Policy on the same Panda demos (dp.py, diffusers);
+# 4. DP samples at the demo observations, then lps train-value: LPS, scratch, no-robust,
+#    no-shift-penalty;
+# 5. closed-loop evaluation in robosuite through the real server and the Python client
+#    (evaluate.py): DP alone vs each steered variant, success % over seeds, Steer latency.
+# Results: $OUT/results.jsonl and $OUT/results.md. `smoke` asserts the pipeline runs end to end
+# (minutes; CI), not a success rate. `cpu` is sized for this 2-core machine (hours); `full` is
+# the paper's scale for a GPU machine (add --device cuda to the lps training commands there).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+root=$(pwd)
+scale=smoke
+out=""
+only_tasks=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --scale) scale="$2"; shift 2 ;;
+    --out) out="$2"; shift 2 ;;
+    --tasks) only_tasks="$2"; shift 2 ;;
+    *) echo "unknown argument $1" >&2; exit 2 ;;
+  esac
+done
+out="${out:-$root/target/robosuite-$scale}"
+case "$scale" in
+  smoke) tasks="Lift"; pre_demos=2; play=1; target_demos=3; preset=tiny; image=32; pre_steps=20; wm_steps=20; wm_batch=4; seq=16
+         dp_steps=30; dp_batch=16; per_step=2; value_steps=20; episodes=1; seeds="0"; plans=8; eval_horizon=40 ;;
+  cpu)   tasks="Lift PickPlaceCan"; pre_demos=20; play=5; target_demos=50; preset=tiny; image=64; pre_steps=600; wm_steps=400; wm_batch=8; seq=32
+         dp_steps=1500; dp_batch=32; per_step=4; value_steps=300; episodes=10; seeds="0"; plans=32; eval_horizon=0 ;;
+  full)  tasks="Lift PickPlaceCan"; pre_demos=100; play=20; target_demos=50; preset=small; image=64; pre_steps=100000; wm_steps=50000; wm_batch=16; seq=64
+         dp_steps=100000; dp_batch=256; per_step=16; value_steps=20000; episodes=50; seeds="0 1 2"; plans=400; eval_horizon=0 ;;
+  *) echo "--scale must be smoke, cpu or full" >&2; exit 2 ;;
+esac
+[ -n "$only_tasks" ] && tasks="$only_tasks"
+started=$(date +%s)
+eval "$(bash scripts/setup.sh)"
+# Offscreen rendering on the CPU through EGL (Mesa): Debian's libegl1 + libopengl0.
+if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.so.0'; }; then
+  echo "installing Debian packages: libegl1 libopengl0 libgl1-mesa-dri" >&2
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -q >&2 && apt-get install -y -q libegl1 libopengl0 libgl1-mesa-dri >&2
+fi
+cargo build --release --locked -q
+lps="$root/target/release/lps"
+
+# The simulator + DP venv (torch, robosuite, mujoco 3.3.7, diffusers), pinned.
+# LPS_BENCH_VENV points at an existing venv with these packages instead (no install).
+venv="${LPS_BENCH_VENV:-${LPS_DEPS:-$HOME/.cache/lps}/bench-venv}"
+pins="torch==2.13.0 robosuite==1.5.2 mujoco==3.3.7 diffusers==0.43.0 h5py==3.16.0 numpy==1.26.4 grpcio==1.86.0 protobuf==7.37.0"
+if [ -z "${LPS_BENCH_VENV:-}" ] && { [ ! -f "$venv/.pins" ] || [ "$(cat "$venv/.pins")" != "$pins" ]; }; then
+  rm -rf "$venv"
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install -q $pins
+  echo "$pins" > "$venv/.pins"
+fi
+py="$venv/bin/python"
+export MUJOCO_GL="${MUJOCO_GL:-egl}" PYTHONWARNINGS=ignore
+here="$root/bench/robosuite"
+cams=(--camera agentview_image --camera robot0_eye_in_hand_image)
+mkdir -p "$out"
+: > "$out/results.jsonl"
+
+for task in $tasks; do
+  d="$out/$task"
+  mkdir -p "$d"
+  task_horizon=$([ "$task" = Lift ] && echo 200 || echo 400)   # episode length (robomimic's)
+  horizon=$([ "$eval_horizon" -gt 0 ] && echo "$eval_horizon" || echo "$task_horizon")
+  echo "== $task: data ($(date +%T))"
+  pre=()
+  for robot in IIWA UR5e Kinova3; do
+    [ -f "$d/$robot.hdf5" ] || "$py" "$here/expert.py" --task "$task" --robot "$robot" --episodes "$pre_demos" --seed 11 --horizon "$task_horizon" --out "$d/$robot.hdf5"
+    [ -f "$d/$robot-play.hdf5" ] || "$py" "$here/expert.py" --task "$task" --robot "$robot" --episodes "$play" --seed 12 --play --horizon 80 --out "$d/$robot-play.hdf5"
+    pre+=(--data "$d/$robot.hdf5" --data "$d/$robot-play.hdf5")
+  done
+  [ -f "$d/panda.hdf5" ] || "$py" "$here/expert.py" --task "$task" --robot Panda --episodes "$target_demos" --seed 13 --horizon "$task_horizon" --out "$d/panda.hdf5"
+
+  echo "== $task: world models ($(date +%T))"
+  train=(--batch "$wm_batch" --seq-len "$seq" --flow-cache "$d/flow")
+  "$lps" flow "${cams[@]}" --image-size "$image" --flow-cache "$d/flow" "$d"/IIWA.hdf5 "$d"/UR5e.hdf5 "$d"/Kinova3.hdf5 "$d"/*-play.hdf5
+  [ -f "$d/pre/config.json" ] || "$lps" pretrain "${pre[@]}" --preset "$preset" "${cams[@]}" --image-size "$image" --action-dim 7 --out "$d/pre" --steps "$pre_steps" "${train[@]}"
+  [ -f "$d/fine/config.json" ] || "$lps" finetune --from "$d/pre" --data "$d/panda.hdf5" --out "$d/fine" --steps "$wm_steps" "${train[@]}"
+  [ -f "$d/scratch/config.json" ] || "$lps" finetune --from-scratch --preset "$preset" "${cams[@]}" --image-size "$image" --action-dim 7 --data "$d/panda.hdf5" --out "$d/scratch" --steps "$wm_steps" "${train[@]}"
+
+  echo "== $task: Diffusion Policy ($(date +%T))"
+  [ -f "$d/dp.pt" ] || "$py" "$here/dp.py" train --data "$d/panda.hdf5" --out "$d/dp.pt" --steps "$dp_steps" --batch "$dp_batch"
+  [ -f "$d/samples.hdf5" ] || "$py" "$here/dp.py" samples --policy "$d/dp.pt" --data "$d/panda.hdf5" --out "$d/samples.hdf5" --per-step "$per_step"
+
+  echo "== $task: value functions ($(date +%T))"
+  value=(--data "$d/panda.hdf5" --samples "$d/samples.hdf5" --steps "$value_steps" --horizon 16)
+  [ -f "$d/v-lps/config.json" ] || "$lps" train-value --model "$d/fine" --out "$d/v-lps" "${value[@]}"
+  [ -f "$d/v-scratch/config.json" ] || "$lps" train-value --model "$d/scratch" --out "$d/v-scratch" "${value[@]}"
+  [ -f "$d/v-no-robust/config.json" ] || "$lps" train-value --model "$d/fine" --out "$d/v-no-robust" --no-robust "${value[@]}"
+  [ -f "$d/v-no-shift/config.json" ] || "$lps" train-value --model "$d/fine" --out "$d/v-no-shift" --no-shift-penalty "${value[@]}"
+
+  echo "== $task: closed-loop evaluation ($(date +%T))"
+  eval_args=(--task "$task" --robot Panda --policy "$d/dp.pt" --episodes "$episodes" --plans "$plans" --horizon "$horizon")
+  for seed in $seeds; do
+    "$py" "$here/evaluate.py" "${eval_args[@]}" --variant DP --seed $((1000 + seed)) >> "$out/results.jsonl"
+    for variant in lps:LPS-DP scratch:LPS-DP-scratch no-robust:no-robust no-shift:no-shift-penalty; do
+      bundle="$d/v-${variant%%:*}"
+      LPS="$lps" bash scripts/with-server.sh "$bundle" -- bash -c '"$0" "$1" --lps "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
+        "$py" "$here/evaluate.py" "${eval_args[@]}" --variant "${variant##*:}" --seed $((1000 + seed)) >> "$out/results.jsonl"
+    done
+  done
+done
+
+wall=$(( $(date +%s) - started ))
+"$py" - "$out/results.jsonl" "$scale" "$wall" "$preset" "$plans" > "$out/results.md" <<'PY'
+import collections, json, sys
+rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
+scale, wall, preset, plans = sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5]
+by = collections.defaultdict(list)
+for r in rows:
+    by[(r["task"], r["variant"])].append(r)
+tasks = sorted({r["task"] for r in rows})
+variants = ["DP", "LPS-DP-scratch", "LPS-DP", "no-robust", "no-shift-penalty"]
+print(f"scale {scale}: preset {preset}, B = {plans}, h = 16, {wall} s wall in all\n")
+print("| task | " + " | ".join(variants) + " |")
+print("|---|" + "---|" * len(variants))
+for t in tasks:
+    cells = []
+    for v in variants:
+        rs = by.get((t, v), [])
+        if not rs:
+            cells.append("-")
+            continue
+        rates = [100 * r["success_rate"] for r in rs]
+        mean = sum(rates) / len(rates)
+        std = (sum((x - mean) ** 2 for x in rates) / len(rates)) ** 0.5
+        cells.append(f"{mean:.0f} ± {std:.0f} ({sum(r['episodes'] for r in rs)} ep, {len(rs)} seeds)")
+    print(f"| {t} | " + " | ".join(cells) + " |")
+lat = [r for r in rows if r.get("steer_p50_ms") is not None]
+if lat:
+    print(f"\nSteer latency seen by the client: p50 {sorted(r['steer_p50_ms'] for r in lat)[len(lat)//2]:.1f} ms (median over runs), p99 max {max(r['steer_p99_ms'] for r in lat):.1f} ms")
+PY
+cat "$out/results.md"
+n=$(wc -l < "$out/results.jsonl")
+expected=$(( $(echo $tasks | wc -w) * $(echo $seeds | wc -w) * 5 ))
+[ "$n" -eq "$expected" ] || { echo "expected $expected result lines, got $n" >&2; exit 1; }
