@@ -123,6 +123,7 @@ fn read_tensors(dir: &Path, prefix: &str) -> std::collections::BTreeMap<String, 
 
 #[test]
 fn a_killed_run_resumes_to_the_same_step_weights_and_optimizer_state() {
+    let _serial = common::training_lock();
     let data = data();
     let target = data.target.to_str().expect("utf-8");
     let cache = data.dir.path().join("flow");
@@ -166,6 +167,7 @@ fn a_killed_run_resumes_to_the_same_step_weights_and_optimizer_state() {
 
 #[test]
 fn kill_9_during_checkpoint_writes_never_loses_the_last_good_checkpoint() {
+    let _serial = common::training_lock();
     let data = data();
     let target = data.target.to_str().expect("utf-8");
     let cache = data.dir.path().join("flow");
@@ -221,6 +223,7 @@ fn load_error(path: &Path, with_actions: bool) -> String {
 
 #[test]
 fn each_kind_of_bad_data_is_named() {
+    let _serial = common::training_lock();
     let dir = tempfile::tempdir().expect("tempdir");
     let write = |name: &str, build: &dyn Fn(&hdf5::Group)| {
         let path = dir.path().join(name);

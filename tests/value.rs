@@ -244,6 +244,7 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
 
 #[test]
 fn samples_that_disagree_with_the_dataset_are_refused_by_name() {
+    let _serial = common::training_lock();
     let dir = tempfile::tempdir().expect("tempdir");
     let data = dir.path().join("e.hdf5");
     let scenes = write_expert(&data, 2, 3);

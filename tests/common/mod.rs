@@ -189,8 +189,11 @@ pub fn path_in(dir: &Path, name: &str) -> PathBuf {
     dir.join(name)
 }
 
-/// libtorch's random generator and thread count are process-wide, so tests that train in-process
-/// hold this lock: their seeded runs then give the same numbers however the harness schedules them.
+/// Held by every test of a binary that trains in-process, writes HDF5 files or spawns `lps`:
+/// libtorch's random generator and thread count are process-wide (seeded runs then give the same
+/// numbers however the harness schedules them), and HDF5 opens files without close-on-exec, so
+/// a child spawned while another test thread has a file open for writing inherits that file's
+/// lock and later opens of it fail with EAGAIN ("unable to lock file").
 #[allow(dead_code)]
 pub fn training_lock() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
