@@ -32,7 +32,8 @@ if [ ! -f "$link_dir/.complete" ]; then
   touch "$link_dir/.complete"
 fi
 
-cp Cargo.lock "$root/target/Cargo.lock.cpu" 2>/dev/null || { mkdir -p target && cp Cargo.lock target/Cargo.lock.cpu; }
+mkdir -p "$root/target"
+cp Cargo.lock "$root/target/Cargo.lock.cpu"
 restore() { cp "$root/target/Cargo.lock.cpu" "$root/Cargo.lock"; }
 trap restore EXIT
 cargo update -q -p tch --precise 0.24.0   # torch-sys follows (both declare links = "tch")

@@ -25,7 +25,6 @@ from diffusers import DDIMScheduler, DDPMScheduler
 import sim
 
 CHUNK, ACTION_DIM = 16, 7
-LOW_DIM = ("robot0_eef_pos", "robot0_gripper_qpos")
 
 
 class ImageEncoder(nn.Module):
@@ -126,7 +125,10 @@ def to_tensor(images_u8: np.ndarray) -> torch.Tensor:
 
 
 def low_dim(obs) -> np.ndarray:
-    return np.concatenate([np.asarray(obs[k], dtype=np.float32).reshape(-1)[: (3 if k == "robot0_eef_pos" else 2)] for k in LOW_DIM])
+    """eef position (3) + the first two gripper joints (2), float32; `obs` holds one step
+    (`[3]`, `[2+]`) or a demo's steps (`[T, 3]`, `[T, 2+]`)."""
+    eef, grip = np.asarray(obs["robot0_eef_pos"]), np.asarray(obs["robot0_gripper_qpos"])
+    return np.concatenate([eef, grip[..., :2]], -1).astype(np.float32)
 
 
 def load_windows(path: str):
@@ -138,7 +140,7 @@ def load_windows(path: str):
         for demo in f["data"].values():
             actions = np.asarray(demo["actions"], dtype=np.float32)
             obs = demo["obs"]
-            low = np.concatenate([np.asarray(obs["robot0_eef_pos"]), np.asarray(obs["robot0_gripper_qpos"])[:, :2]], -1).astype(np.float32)
+            low = low_dim(obs)
             for k in sim.IMAGE_KEYS:
                 images[k].append(np.asarray(obs[k]))
             for t in range(len(actions)):
@@ -209,10 +211,10 @@ def write_samples(policy_path: str, data: str, out: str, per_step: int) -> None:
         for name, demo in f["data"].items():
             obs = demo["obs"]
             steps = obs[sim.IMAGE_KEYS[0]].shape[0]
+            lows = low_dim(obs)
             plans = []
             for t in range(steps):
-                low = np.concatenate([np.asarray(obs["robot0_eef_pos"][t]), np.asarray(obs["robot0_gripper_qpos"][t])[:2]]).astype(np.float32)
-                plans.append(policy.sample({k: np.asarray(obs[k][t]) for k in sim.IMAGE_KEYS}, low, per_step, generator=gen))
+                plans.append(policy.sample({k: np.asarray(obs[k][t]) for k in sim.IMAGE_KEYS}, lows[t], per_step, generator=gen))
             group.create_dataset(name, data=np.stack(plans))
     print(f"dp samples: {out}", file=sys.stderr)
 

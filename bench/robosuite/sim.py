@@ -54,7 +54,7 @@ def make(task: str, robot: str, horizon: int = 200, seed: int = 0):
     model = env.sim.model._model
     model.vis.quality.offsamples = 0
     model.mat_reflectance[:] = 0.0
-    env_args = {"env_name": name, "env_version": "1.5.2", "type": 1, "env_kwargs": {k: v for k, v in kwargs.items() if k != "controller_configs"} | {"controller_configs": kwargs["controller_configs"]}}
+    env_args = {"env_name": name, "env_version": "1.5.2", "type": 1, "env_kwargs": kwargs}
     return env, json.dumps(env_args, default=str)
 
 
