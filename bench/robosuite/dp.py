@@ -1,11 +1,18 @@
 """A small Diffusion Policy (Chi et al. 2023 style) for the benchmark's base policy.
 
-Noise-prediction 1D conv U-Net over action chunks [16, 7], FiLM-conditioned on a per-camera CNN
-encoding of both 84x84 images plus eef position and gripper state, trained with diffusers'
-DDPMScheduler (100 steps, squared-cosine betas) and sampled with its DDIMScheduler (10 steps).
-`Policy.sample(obs, B)` draws B plans for one observation in one batched call.
+Noise-prediction 1D conv U-Net over action chunks [16, 7], trained with diffusers' DDPMScheduler
+(100 steps, squared-cosine betas) and sampled with its DDIMScheduler (10 steps). Two observation
+modes (`--obs`), as in Diffusion Policy's image and low-dim variants:
 
-  python dp.py train --data panda_lift.hdf5 --out dp.pt --steps 3000
+- `image`: FiLM-conditioned on a per-camera CNN encoding of both 84x84 images plus eef position
+  and gripper state (the paper's visuomotor DP; needs hundreds of epochs, i.e. a GPU);
+- `state`: on eef position, gripper state and robosuite's object state (`obs/object`), no
+  images; it trains to a real success rate in minutes on a CPU.
+
+Low-dim inputs are standardized with the training set's mean and std (kept in the checkpoint).
+`Policy.sample(images, low, B)` draws B plans for one observation in one batched call.
+
+  python dp.py train --data panda_lift.hdf5 --out dp.pt --steps 3000 --obs state
 """
 
 from __future__ import annotations
@@ -87,18 +94,26 @@ class NoiseNet(nn.Module):
         return self.out(u).transpose(1, 2)
 
 
+OBS_MODES = ("image", "state")
+
+
 class Policy(nn.Module):
-    def __init__(self) -> None:
+    def __init__(self, obs_mode: str = "image", low_dim_size: int = 5) -> None:
         super().__init__()
-        self.encoders = nn.ModuleList([ImageEncoder() for _ in sim.IMAGE_KEYS])
-        self.low_dim = 5
-        self.noise = NoiseNet(64 * len(sim.IMAGE_KEYS) + self.low_dim)
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs mode must be one of {OBS_MODES}, got {obs_mode!r}")
+        self.obs_mode, self.low_dim_size = obs_mode, low_dim_size
+        cameras = sim.IMAGE_KEYS if obs_mode == "image" else ()
+        self.encoders = nn.ModuleList([ImageEncoder() for _ in cameras])
+        self.register_buffer("low_mean", torch.zeros(low_dim_size))
+        self.register_buffer("low_std", torch.ones(low_dim_size))
+        self.noise = NoiseNet(64 * len(cameras) + low_dim_size)
         self.train_scheduler = DDPMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True, prediction_type="epsilon")
         self.sample_scheduler = DDIMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True, prediction_type="epsilon")
 
     def condition(self, images: list[torch.Tensor], low: torch.Tensor) -> torch.Tensor:
         feats = [enc(im) for enc, im in zip(self.encoders, images)]
-        return torch.cat(feats + [low], -1)
+        return torch.cat(feats + [(low - self.low_mean) / self.low_std], -1)
 
     def loss(self, images, low, actions) -> torch.Tensor:
         cond = self.condition(images, low)
@@ -110,7 +125,7 @@ class Policy(nn.Module):
     @torch.inference_mode()
     def sample(self, obs_images: dict[str, np.ndarray], low: np.ndarray, count: int, steps: int = 10, generator: torch.Generator | None = None) -> np.ndarray:
         """`count` plans [count, 16, 7] for one observation, in one batched call."""
-        images = [to_tensor(obs_images[k][None]) for k in sim.IMAGE_KEYS]
+        images = [to_tensor(obs_images[k][None]) for k in sim.IMAGE_KEYS] if self.encoders else []
         cond = self.condition(images, torch.as_tensor(low, dtype=torch.float32)[None]).expand(count, -1)
         x = torch.randn(count, CHUNK, ACTION_DIM, generator=generator)
         self.sample_scheduler.set_timesteps(steps)
@@ -124,24 +139,31 @@ def to_tensor(images_u8: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(images_u8).permute(0, 3, 1, 2).float() / 255.0 - 0.5
 
 
-def low_dim(obs) -> np.ndarray:
-    """eef position (3) + the first two gripper joints (2), float32; `obs` holds one step
-    (`[3]`, `[2+]`) or a demo's steps (`[T, 3]`, `[T, 2+]`)."""
-    eef, grip = np.asarray(obs["robot0_eef_pos"]), np.asarray(obs["robot0_gripper_qpos"])
-    return np.concatenate([eef, grip[..., :2]], -1).astype(np.float32)
+def low_dim(obs, mode: str) -> np.ndarray:
+    """eef position (3) + the first two gripper joints (2), and in `state` mode the object state
+    too (a dataset's `object`, a live observation's `object-state`), float32; `obs` holds one
+    step (`[3]`, `[2+]`, ...) or a demo's steps (`[T, 3]`, `[T, 2+]`, ...)."""
+    parts = [np.asarray(obs["robot0_eef_pos"]), np.asarray(obs["robot0_gripper_qpos"])[..., :2]]
+    if mode == "state":
+        key = "object" if "object" in obs else "object-state"
+        if key not in obs:
+            raise KeyError("state mode needs the object state: obs/object in a dataset (re-record it with expert.py), object-state live")
+        parts.append(np.asarray(obs[key]))
+    return np.concatenate(parts, -1).astype(np.float32)
 
 
-def load_windows(path: str):
-    """(images per camera [N, H, W, 3], low-dim [N, 5], action chunks [N, 16, 7]) over every
-    step of every demo, chunks padded with the last action."""
-    images = {k: [] for k in sim.IMAGE_KEYS}
+def load_windows(path: str, mode: str):
+    """(images per camera [N, H, W, 3] (none in `state` mode), low-dim [N, D], action chunks
+    [N, 16, 7]) over every step of every demo, chunks padded with the last action."""
+    cameras = sim.IMAGE_KEYS if mode == "image" else ()
+    images = {k: [] for k in cameras}
     lows, chunks = [], []
     with h5py.File(path, "r") as f:
         for demo in f["data"].values():
             actions = np.asarray(demo["actions"], dtype=np.float32)
             obs = demo["obs"]
-            low = low_dim(obs)
-            for k in sim.IMAGE_KEYS:
+            low = low_dim(obs, mode)
+            for k in cameras:
                 images[k].append(np.asarray(obs[k]))
             for t in range(len(actions)):
                 idx = np.minimum(np.arange(t, t + CHUNK), len(actions) - 1)
@@ -150,31 +172,34 @@ def load_windows(path: str):
     return {k: np.concatenate(v) for k, v in images.items()}, np.concatenate(lows), np.stack(chunks)
 
 
-def train(data: str, out: str, steps: int, batch: int, seed: int, lr: float) -> None:
+def train(data: str, out: str, steps: int, batch: int, seed: int, lr: float, mode: str) -> None:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    images, lows, chunks = load_windows(data)
-    policy = Policy()
+    images, lows, chunks = load_windows(data, mode)
+    policy = Policy(mode, lows.shape[1])
+    policy.low_mean.copy_(torch.as_tensor(lows.mean(0)))
+    policy.low_std.copy_(torch.as_tensor(lows.std(0) + 1e-3))
     params = sum(p.numel() for p in policy.parameters())
     opt = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=1e-6)
     started = time.time()
     for step in range(1, steps + 1):
         i = rng.integers(0, len(chunks), size=batch)
         # Random-shift augmentation (as Diffusion Policy does for images).
-        ims = [to_tensor(np.roll(images[k][i], shift=tuple(rng.integers(-4, 5, size=2)), axis=(1, 2))) for k in sim.IMAGE_KEYS]
+        ims = [to_tensor(np.roll(images[k][i], shift=tuple(rng.integers(-4, 5, size=2)), axis=(1, 2))) for k in images]
         loss = policy.loss(ims, torch.as_tensor(lows[i]), torch.as_tensor(chunks[i]))
         opt.zero_grad()
         loss.backward()
         opt.step()
         if step % max(1, steps // 10) == 0 or step == 1:
             print(f"dp step {step}/{steps}: loss {loss.item():.4f} ({time.time() - started:.0f} s)", file=sys.stderr)
-    torch.save({"state": policy.state_dict(), "params": params}, out)
-    print(f"dp: {params / 1e6:.2f}M parameters, {len(chunks)} windows, {steps} steps in {time.time() - started:.0f} s -> {out}", file=sys.stderr)
+    torch.save({"state": policy.state_dict(), "params": params, "obs_mode": mode, "low_dim": lows.shape[1]}, out)
+    print(f"dp ({mode}): {params / 1e6:.2f}M parameters, {len(chunks)} windows, {steps} steps in {time.time() - started:.0f} s -> {out}", file=sys.stderr)
 
 
 def load(path: str) -> Policy:
-    policy = Policy()
-    policy.load_state_dict(torch.load(path, weights_only=True)["state"])
+    saved = torch.load(path, weights_only=True)
+    policy = Policy(saved.get("obs_mode", "image"), saved.get("low_dim", 5))
+    policy.load_state_dict(saved["state"])
     policy.eval()
     return policy
 
@@ -189,6 +214,7 @@ def main() -> None:
     t.add_argument("--batch", type=int, default=64)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--lr", type=float, default=1e-4)
+    t.add_argument("--obs", choices=OBS_MODES, default="image", help="image: cameras + eef/gripper; state: eef/gripper + object state")
     s = sub.add_parser("samples", help="policy samples for lps train-value")
     s.add_argument("--policy", required=True)
     s.add_argument("--data", required=True)
@@ -197,7 +223,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.command == "train":
-        train(args.data, args.out, args.steps, args.batch, args.seed, args.lr)
+        train(args.data, args.out, args.steps, args.batch, args.seed, args.lr, args.obs)
     else:
         write_samples(args.policy, args.data, args.out, args.per_step)
 
@@ -211,7 +237,7 @@ def write_samples(policy_path: str, data: str, out: str, per_step: int) -> None:
         for name, demo in f["data"].items():
             obs = demo["obs"]
             steps = obs[sim.IMAGE_KEYS[0]].shape[0]
-            lows = low_dim(obs)
+            lows = low_dim(obs, policy.obs_mode)
             plans = []
             for t in range(steps):
                 plans.append(policy.sample({k: np.asarray(obs[k][t]) for k in sim.IMAGE_KEYS}, lows[t], per_step, generator=gen))

@@ -53,7 +53,7 @@ def main() -> None:
         success, t = False, 0
         while t < args.horizon and not success:
             images = sim.images(obs)
-            plans = policy.sample(images, dp.low_dim(obs), args.plans if client else 1, generator=generator)
+            plans = policy.sample(images, dp.low_dim(obs, policy.obs_mode), args.plans if client else 1, generator=generator)
             if client:
                 t0 = time.perf_counter()
                 result = client.steer(images, plans)

@@ -21,6 +21,9 @@ import numpy as np
 import sim
 
 OBS_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
+# robosuite's "object-state" observable (Lift: cube position, quaternion, gripper-to-cube; 10),
+# stored under robomimic's name for it.
+OBJECT_KEY, OBJECT_OBSERVABLE = "object", "object-state"
 
 
 class Waypoints:
@@ -102,12 +105,12 @@ def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool
             obs = env.reset()
             bin_xy = env.target_bin_placements[env.object_to_id["can"]] if task == "PickPlaceCan" else None
             expert = Waypoints(rng, task, obs, play, bin_xy)
-            frames = {k: [] for k in sim.IMAGE_KEYS + OBS_KEYS}
+            frames = {k: [] for k in sim.IMAGE_KEYS + OBS_KEYS + (OBJECT_KEY,)}
             actions, rewards = [], []
             success_at = None
             for t in range(horizon):
                 for k in frames:
-                    frames[k].append(np.asarray(obs[k]))
+                    frames[k].append(np.asarray(obs[OBJECT_OBSERVABLE if k == OBJECT_KEY else k]))
                 action = expert.act(obs)
                 obs, reward, done, _ = env.step(action)
                 steps_run += 1

@@ -10,7 +10,8 @@
 #    no-shift-penalty;
 # 5. closed-loop evaluation in robosuite through the real server and the Python client
 #    (evaluate.py): DP alone vs each steered variant, success % over seeds, Steer latency.
-# Results: $OUT/results.jsonl and $OUT/results.md. `smoke` asserts the pipeline runs end to end
+# Independent stages run side by side in $LPS_BENCH_LANES lanes (default 2, one per core here;
+# every stage uses one thread). Results: $OUT/results.jsonl and $OUT/results.md. `smoke` asserts the pipeline runs end to end
 # (minutes; CI), not a success rate. `cpu` is sized for this 2-core machine (hours); `full` is
 # the paper's scale for a GPU machine (add --device cuda to the lps training commands there).
 set -euo pipefail
@@ -30,11 +31,11 @@ done
 out="${out:-$root/target/robosuite-$scale}"
 case "$scale" in
   smoke) tasks="Lift"; pre_demos=2; play=1; target_demos=3; preset=tiny; image=32; pre_steps=20; wm_steps=20; wm_batch=4; seq=16
-         dp_steps=30; dp_batch=16; per_step=2; value_steps=20; episodes=1; seeds="0"; plans=8; eval_horizon=40 ;;
-  cpu)   tasks="Lift PickPlaceCan"; pre_demos=20; play=5; target_demos=50; preset=tiny; image=64; pre_steps=600; wm_steps=400; wm_batch=8; seq=32
-         dp_steps=1500; dp_batch=32; per_step=4; value_steps=300; episodes=10; seeds="0"; plans=32; eval_horizon=0 ;;
+         dp_obs=image; dp_steps=30; dp_batch=16; dp_lr=1e-4; per_step=2; value_steps=20; episodes=1; seeds="0"; plans=8; eval_horizon=40 ;;
+  cpu)   tasks="Lift PickPlaceCan"; pre_demos=20; play=5; target_demos=50; preset=tiny; image=64; pre_steps=1000; wm_steps=1000; wm_batch=8; seq=32
+         dp_obs=state; dp_steps=6000; dp_batch=128; dp_lr=3e-4; per_step=4; value_steps=500; episodes=20; seeds="0 1"; plans=32; eval_horizon=0 ;;
   full)  tasks="Lift PickPlaceCan"; pre_demos=100; play=20; target_demos=50; preset=small; image=64; pre_steps=100000; wm_steps=50000; wm_batch=16; seq=64
-         dp_steps=100000; dp_batch=256; per_step=16; value_steps=20000; episodes=50; seeds="0 1 2"; plans=400; eval_horizon=0 ;;
+         dp_obs=image; dp_steps=100000; dp_batch=256; dp_lr=1e-4; per_step=16; value_steps=20000; episodes=50; seeds="0 1 2"; plans=400; eval_horizon=0 ;;
   *) echo "--scale must be smoke, cpu or full" >&2; exit 2 ;;
 esac
 [ -n "$only_tasks" ] && tasks="$only_tasks"
@@ -66,6 +67,40 @@ cams=(--camera agentview_image --camera robot0_eye_in_hand_image)
 mkdir -p "$out"
 : > "$out/results.jsonl"
 
+# Lanes: `spawn CMD...` runs CMD in the background once fewer than $lanes stages run; `join`
+# waits for all of them and fails if any failed.
+lanes="${LPS_BENCH_LANES:-2}"
+pids=()
+spawn() {
+  while [ "$(jobs -rp | wc -l)" -ge "$lanes" ]; do sleep 1; done
+  "$@" &
+  pids+=($!)
+}
+join() {
+  local failed=0 pid
+  for pid in "${pids[@]}"; do wait "$pid" || failed=1; done
+  pids=()
+  [ "$failed" -eq 0 ] || { echo "a stage run in a lane failed (its error is above)" >&2; exit 1; }
+}
+
+# The LPS world model: pretrain on the other robots' flow (unless done), then finetune on Panda.
+pretrain_then_finetune() {
+  [ -f "$d/pre/config.json" ] || "$lps" pretrain "${pre[@]}" --preset "$preset" "${cams[@]}" --image-size "$image" --action-dim 7 --out "$d/pre" --steps "$pre_steps" "${train[@]}"
+  "$lps" finetune --from "$d/pre" --data "$d/panda.hdf5" --out "$d/fine" --steps "$wm_steps" "${train[@]}"
+}
+
+# One closed-loop evaluation: variant name, bundle ("" = the DP alone), seed; one JSON line.
+evaluate() {
+  local line
+  if [ -z "$2" ]; then
+    line=$("$py" "$here/evaluate.py" "${eval_args[@]}" --variant "$1" --seed "$3")
+  else
+    line=$(LPS="$lps" bash scripts/with-server.sh "$2" -- bash -c '"$0" "$1" --lps "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
+      "$py" "$here/evaluate.py" "${eval_args[@]}" --variant "$1" --seed "$3")
+  fi
+  echo "$line" >> "$out/results.jsonl"
+}
+
 for task in $tasks; do
   d="$out/$task"
   mkdir -p "$d"
@@ -74,53 +109,52 @@ for task in $tasks; do
   echo "== $task: data ($(date +%T))"
   pre=()
   for robot in IIWA UR5e Kinova3; do
-    [ -f "$d/$robot.hdf5" ] || "$py" "$here/expert.py" --task "$task" --robot "$robot" --episodes "$pre_demos" --seed 11 --horizon "$task_horizon" --out "$d/$robot.hdf5"
-    [ -f "$d/$robot-play.hdf5" ] || "$py" "$here/expert.py" --task "$task" --robot "$robot" --episodes "$play" --seed 12 --play --horizon 80 --out "$d/$robot-play.hdf5"
+    [ -f "$d/$robot.hdf5" ] || spawn "$py" "$here/expert.py" --task "$task" --robot "$robot" --episodes "$pre_demos" --seed 11 --horizon "$task_horizon" --out "$d/$robot.hdf5"
+    [ -f "$d/$robot-play.hdf5" ] || spawn "$py" "$here/expert.py" --task "$task" --robot "$robot" --episodes "$play" --seed 12 --play --horizon 80 --out "$d/$robot-play.hdf5"
     pre+=(--data "$d/$robot.hdf5" --data "$d/$robot-play.hdf5")
   done
-  [ -f "$d/panda.hdf5" ] || "$py" "$here/expert.py" --task "$task" --robot Panda --episodes "$target_demos" --seed 13 --horizon "$task_horizon" --out "$d/panda.hdf5"
+  [ -f "$d/panda.hdf5" ] || spawn "$py" "$here/expert.py" --task "$task" --robot Panda --episodes "$target_demos" --seed 13 --horizon "$task_horizon" --out "$d/panda.hdf5"
+  join
 
-  echo "== $task: world models ($(date +%T))"
+  echo "== $task: world models and the Diffusion Policy ($(date +%T))"
+  [ -f "$d/dp.pt" ] || spawn "$py" "$here/dp.py" train --data "$d/panda.hdf5" --out "$d/dp.pt" --obs "$dp_obs" --steps "$dp_steps" --batch "$dp_batch" --lr "$dp_lr"
   train=(--batch "$wm_batch" --seq-len "$seq" --flow-cache "$d/flow")
   "$lps" flow "${cams[@]}" --image-size "$image" --flow-cache "$d/flow" "$d"/IIWA.hdf5 "$d"/UR5e.hdf5 "$d"/Kinova3.hdf5 "$d"/*-play.hdf5
-  [ -f "$d/pre/config.json" ] || "$lps" pretrain "${pre[@]}" --preset "$preset" "${cams[@]}" --image-size "$image" --action-dim 7 --out "$d/pre" --steps "$pre_steps" "${train[@]}"
-  [ -f "$d/fine/config.json" ] || "$lps" finetune --from "$d/pre" --data "$d/panda.hdf5" --out "$d/fine" --steps "$wm_steps" "${train[@]}"
-  [ -f "$d/scratch/config.json" ] || "$lps" finetune --from-scratch --preset "$preset" "${cams[@]}" --image-size "$image" --action-dim 7 --data "$d/panda.hdf5" --out "$d/scratch" --steps "$wm_steps" "${train[@]}"
-
-  echo "== $task: Diffusion Policy ($(date +%T))"
-  [ -f "$d/dp.pt" ] || "$py" "$here/dp.py" train --data "$d/panda.hdf5" --out "$d/dp.pt" --steps "$dp_steps" --batch "$dp_batch"
+  [ -f "$d/fine/config.json" ] || spawn pretrain_then_finetune
+  [ -f "$d/scratch/config.json" ] || spawn "$lps" finetune --from-scratch --preset "$preset" "${cams[@]}" --image-size "$image" --action-dim 7 --data "$d/panda.hdf5" --out "$d/scratch" --steps "$wm_steps" "${train[@]}"
+  join
   [ -f "$d/samples.hdf5" ] || "$py" "$here/dp.py" samples --policy "$d/dp.pt" --data "$d/panda.hdf5" --out "$d/samples.hdf5" --per-step "$per_step"
 
   echo "== $task: value functions ($(date +%T))"
   value=(--data "$d/panda.hdf5" --samples "$d/samples.hdf5" --steps "$value_steps" --horizon 16)
-  [ -f "$d/v-lps/config.json" ] || "$lps" train-value --model "$d/fine" --out "$d/v-lps" "${value[@]}"
-  [ -f "$d/v-scratch/config.json" ] || "$lps" train-value --model "$d/scratch" --out "$d/v-scratch" "${value[@]}"
-  [ -f "$d/v-no-robust/config.json" ] || "$lps" train-value --model "$d/fine" --out "$d/v-no-robust" --no-robust "${value[@]}"
-  [ -f "$d/v-no-shift/config.json" ] || "$lps" train-value --model "$d/fine" --out "$d/v-no-shift" --no-shift-penalty "${value[@]}"
+  [ -f "$d/v-lps/config.json" ] || spawn "$lps" train-value --model "$d/fine" --out "$d/v-lps" "${value[@]}"
+  [ -f "$d/v-scratch/config.json" ] || spawn "$lps" train-value --model "$d/scratch" --out "$d/v-scratch" "${value[@]}"
+  [ -f "$d/v-no-robust/config.json" ] || spawn "$lps" train-value --model "$d/fine" --out "$d/v-no-robust" --no-robust "${value[@]}"
+  [ -f "$d/v-no-shift/config.json" ] || spawn "$lps" train-value --model "$d/fine" --out "$d/v-no-shift" --no-shift-penalty "${value[@]}"
+  join
 
   echo "== $task: closed-loop evaluation ($(date +%T))"
   eval_args=(--task "$task" --robot Panda --policy "$d/dp.pt" --episodes "$episodes" --plans "$plans" --horizon "$horizon")
   for seed in $seeds; do
-    "$py" "$here/evaluate.py" "${eval_args[@]}" --variant DP --seed $((1000 + seed)) >> "$out/results.jsonl"
+    spawn evaluate DP "" $((1000 + seed))
     for variant in lps:LPS-DP scratch:LPS-DP-scratch no-robust:no-robust no-shift:no-shift-penalty; do
-      bundle="$d/v-${variant%%:*}"
-      LPS="$lps" bash scripts/with-server.sh "$bundle" -- bash -c '"$0" "$1" --lps "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
-        "$py" "$here/evaluate.py" "${eval_args[@]}" --variant "${variant##*:}" --seed $((1000 + seed)) >> "$out/results.jsonl"
+      spawn evaluate "${variant##*:}" "$d/v-${variant%%:*}" $((1000 + seed))
     done
   done
+  join
 done
 
 wall=$(( $(date +%s) - started ))
-"$py" - "$out/results.jsonl" "$scale" "$wall" "$preset" "$plans" > "$out/results.md" <<'PY'
+"$py" - "$out/results.jsonl" "$scale" "$wall" "$preset" "$plans" "$lanes" "$dp_obs" > "$out/results.md" <<'PY'
 import collections, json, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-scale, wall, preset, plans = sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5]
+scale, wall, preset, plans, lanes, dp_obs = sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5], sys.argv[6], sys.argv[7]
 by = collections.defaultdict(list)
 for r in rows:
     by[(r["task"], r["variant"])].append(r)
 tasks = sorted({r["task"] for r in rows})
 variants = ["DP", "LPS-DP-scratch", "LPS-DP", "no-robust", "no-shift-penalty"]
-print(f"scale {scale}: preset {preset}, B = {plans}, h = 16, {wall} s wall in all\n")
+print(f"scale {scale}: preset {preset}, DP on {dp_obs} observations, B = {plans}, h = 16, {lanes} lanes, {wall} s wall in all\n")
 print("| task | " + " | ".join(variants) + " |")
 print("|---|" + "---|" * len(variants))
 for t in tasks:
@@ -133,7 +167,7 @@ for t in tasks:
         rates = [100 * r["success_rate"] for r in rs]
         mean = sum(rates) / len(rates)
         std = (sum((x - mean) ** 2 for x in rates) / len(rates)) ** 0.5
-        cells.append(f"{mean:.0f} ± {std:.0f} ({sum(r['episodes'] for r in rs)} ep, {len(rs)} seeds)")
+        cells.append(f"{mean:.0f} ± {std:.0f} ({sum(r['successes'] for r in rs)}/{sum(r['episodes'] for r in rs)}, {len(rs)} seeds)")
     print(f"| {t} | " + " | ".join(cells) + " |")
 lat = [r for r in rows if r.get("steer_p50_ms") is not None]
 if lat:
