@@ -15,6 +15,7 @@ pub mod error;
 pub mod flow;
 pub mod loadgen;
 pub mod model;
+pub mod replay;
 pub mod serve;
 pub mod steer;
 pub mod train;

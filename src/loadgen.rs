@@ -4,11 +4,17 @@
 //!
 //! It is both the main job's demo loop and the load generator of the benchmarks. It sends
 //! synthetic observations (noise images of the model's size) and plans uniform over the
-//! model's normalized range mapped back to raw units.
+//! model's normalized range mapped back to raw units, or, with `--observations FILE.hdf5`,
+//! real observations from a robomimic dataset with the demonstrated action chunk among
+//! perturbed copies of it (`replay`), and then reports where the model ranked the
+//! demonstrated chunk.
 
 use crate::serve::proto::{self, steering_client::SteeringClient};
 use crate::serve::validate::pack;
+use crate::replay::{rank_of, DemoObservations};
 use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tonic::transport::Channel;
 
@@ -31,6 +37,32 @@ pub struct LoadOptions {
     pub timeout: Duration,
     /// TLS and token.
     pub access: crate::access::ClientAccess,
+    /// A robomimic dataset to take observations and demonstrated plans from (none = synthetic).
+    pub observations: Option<PathBuf>,
+}
+
+/// Where the model ranked the demonstrated chunk, over the requests made from a dataset.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayTally {
+    /// Requests answered.
+    pub requests: usize,
+    /// How often the demonstrated chunk was the chosen plan.
+    pub chosen: usize,
+    /// How often it ranked in the best tenth of the plans.
+    pub top_tenth: usize,
+    /// Sum of its rank as a share of B (0 = best, 1 = worst), for the mean.
+    pub rank_share_sum: f64,
+}
+
+impl ReplayTally {
+    /// One human-readable line.
+    pub fn summary(&self, plans: usize) -> String {
+        let n = self.requests.max(1) as f64;
+        format!(
+            "the demonstrated chunk was chosen in {} of {} requests (chance {:.1}), ranked in the best tenth in {} (chance {:.1}); mean rank {:.0}% of B (chance ~50%)",
+            self.chosen, self.requests, self.requests as f64 / plans.max(1) as f64, self.top_tenth, self.requests as f64 * 0.1, 100.0 * self.rank_share_sum / n
+        )
+    }
 }
 
 /// What came back.
@@ -52,6 +84,8 @@ pub struct LoadReport {
     pub mean_batch_requests: f64,
     /// Plans per request.
     pub plans: usize,
+    /// With `observations`: where the demonstrated chunks ranked.
+    pub replay: Option<ReplayTally>,
 }
 
 /// The `q` quantile of sorted values (nearest rank).
@@ -107,7 +141,8 @@ struct Sample {
     batch_requests: f64,
 }
 
-fn noise(seed: u64) -> impl FnMut() -> f32 {
+/// A small deterministic uniform [0, 1) generator (xorshift), seeded.
+pub(crate) fn noise(seed: u64) -> impl FnMut() -> f32 {
     let mut state = seed.wrapping_mul(0x9e3779b97f4a7c15) | 1;
     move || {
         state ^= state << 13;
@@ -163,6 +198,17 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
         eprintln!("note: the server's model is UNTRAINED (random weights): the chosen plans mean nothing");
     }
     let horizon = if options.horizon == 0 { info.horizon as usize } else { options.horizon };
+    let replay = match &options.observations {
+        Some(path) => {
+            let demos = DemoObservations::load(path, &info)?;
+            if demos.is_empty() {
+                return Err(format!("{}: no demos", path.display()));
+            }
+            eprintln!("observations: {} demos of {}; each request holds the demonstrated chunk among {} perturbed copies", demos.len(), path.display(), options.plans.saturating_sub(1));
+            Some(Arc::new(demos))
+        }
+        None => None,
+    };
     let started = Instant::now();
     let mut tasks = Vec::new();
     for worker in 0..options.concurrency.max(1) {
@@ -170,12 +216,19 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
         let request = synthetic_request(&info, options.plans, horizon, worker as u64 + 1);
         let options = options.clone();
         let info = info.clone();
+        let replay = replay.clone();
         tasks.push(tokio::spawn(async move {
             let mut samples = Vec::new();
             let mut errors: BTreeMap<String, usize> = BTreeMap::new();
+            let mut tally = ReplayTally::default();
             for step in 0..options.requests {
                 // The demo loop shows a new observation each step; the load test resends one.
-                let body = if options.print_steps && worker == 0 { synthetic_request(&info, options.plans, horizon, 1000 + step as u64) } else { request.clone() };
+                let replayed = replay.as_ref().map(|demos| demos.request(worker * options.requests + step, options.plans, horizon));
+                let body = match &replayed {
+                    Some(r) => r.request.clone(),
+                    None if options.print_steps && worker == 0 => synthetic_request(&info, options.plans, horizon, 1000 + step as u64),
+                    None => request.clone(),
+                };
                 let mut call = tonic::Request::new(body);
                 if let Err(e) = options.access.authorize(&mut call) {
                     *errors.entry(e).or_default() += 1;
@@ -194,19 +247,37 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
                                 reply.best_index, options.plans, reply.best_score, timing.model_seconds * 1e3, timing.queue_seconds * 1e3, timing.batch_plans, timing.batch_requests
                             );
                         }
+                        if let Some(r) = &replayed {
+                            let Some(rank) = rank_of(&reply.scores, r.demonstrated) else {
+                                *errors.entry("reply without a score per plan".into()).or_default() += 1;
+                                continue;
+                            };
+                            tally.requests += 1;
+                            tally.chosen += usize::from(reply.best_index as usize == r.demonstrated);
+                            tally.top_tenth += usize::from(rank * 10 < options.plans);
+                            tally.rank_share_sum += rank as f64 / options.plans.max(2).saturating_sub(1) as f64;
+                            if options.print_steps && worker == 0 {
+                                println!("        {}: the demonstrated chunk (plan {}) ranked {} of {}", r.label, r.demonstrated, rank + 1, options.plans);
+                            }
+                        }
                         samples.push(Sample { latency_ms, model_ms: timing.model_seconds * 1e3, queue_ms: timing.queue_seconds * 1e3, batch_requests: timing.batch_requests as f64 });
                     }
                     Err(status) => *errors.entry(format!("{:?}", status.code())).or_default() += 1,
                 }
             }
-            (samples, errors)
+            (samples, errors, tally)
         }));
     }
     let mut samples = Vec::new();
     let mut errors: BTreeMap<String, usize> = BTreeMap::new();
+    let mut tally = ReplayTally::default();
     for task in tasks {
-        let (s, e) = task.await.map_err(|e| format!("client task: {e}"))?;
+        let (s, e, t) = task.await.map_err(|e| format!("client task: {e}"))?;
         samples.extend(s);
+        tally.requests += t.requests;
+        tally.chosen += t.chosen;
+        tally.top_tenth += t.top_tenth;
+        tally.rank_share_sum += t.rank_share_sum;
         for (code, n) in e {
             *errors.entry(code).or_default() += n;
         }
@@ -226,5 +297,6 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
         queue_ms: sorted(|s| s.queue_ms),
         mean_batch_requests: samples.iter().map(|s| s.batch_requests).sum::<f64>() / samples.len().max(1) as f64,
         plans: options.plans,
+        replay: replay.map(|_| tally),
     })
 }

@@ -459,6 +459,11 @@ struct ClientArgs {
     /// Also print the summary as one JSON object.
     #[arg(long)]
     json: bool,
+    /// A robomimic HDF5 dataset: send its real observations, each with the demonstrated action
+    /// chunk among B - 1 perturbed copies, and report where the model ranked the demonstrated
+    /// one (default: synthetic noise observations and uniform plans).
+    #[arg(long, env = "LPS_CLIENT_OBSERVATIONS")]
+    observations: Option<PathBuf>,
     /// TLS and token.
     #[command(flatten)]
     access: AccessArgs,
@@ -804,10 +809,14 @@ fn client(args: ClientArgs) -> Result<()> {
         print_steps: args.print_steps,
         timeout: std::time::Duration::from_millis(args.timeout_ms),
         access: args.access.access(),
+        observations: args.observations,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
     let report = runtime.block_on(lps::loadgen::run(&options)).map_err(anyhow::Error::msg)?;
     println!("C={} B={}: {}", options.concurrency, options.plans, report.summary());
+    if let Some(tally) = &report.replay {
+        println!("{}", tally.summary(options.plans));
+    }
     if args.json {
         let q = |v: &[f64], p| lps::loadgen::quantile(v, p);
         println!(
@@ -818,6 +827,7 @@ fn client(args: ClientArgs) -> Result<()> {
                 "p50_ms": q(&report.latencies_ms, 0.5), "p95_ms": q(&report.latencies_ms, 0.95), "p99_ms": q(&report.latencies_ms, 0.99),
                 "model_p50_ms": q(&report.model_ms, 0.5), "queue_p50_ms": q(&report.queue_ms, 0.5),
                 "mean_batch_requests": report.mean_batch_requests, "overhead_share": report.overhead_share(),
+                "replay": report.replay.as_ref().map(|t| serde_json::json!({"requests": t.requests, "chosen": t.chosen, "top_tenth": t.top_tenth, "mean_rank_share": t.rank_share_sum / t.requests.max(1) as f64})),
             })
         );
     }

@@ -248,3 +248,36 @@ async fn a_model_failure_is_internal_spares_its_batch_neighbours_and_the_server_
     let text = server.scrape();
     assert!(text.contains("lps_requests_total{method=\"Score\",status=\"Internal\"} 1"), "{text}");
 }
+
+/// The main job's demo loop on real observations: `lps client --observations` sends frames of
+/// the shared robosuite Panda demos with the demonstrated chunk among perturbed copies and
+/// reports where the server ranked it; a file that is not a dataset is refused by name.
+#[tokio::test]
+async fn the_demo_loop_replays_a_robomimic_dataset_and_reports_the_demonstrated_rank() {
+    let server = Server::start(&[]);
+    server.wait_serving().await;
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/robosuite/lift_panda_5.hdf5");
+    let run = |path: &std::path::Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
+            .args(["client", "--addr", &server.grpc, "--plans", "16", "--requests", "7", "--print-steps", "--json", "--observations"])
+            .arg(path)
+            .output()
+            .expect("run lps client")
+    };
+    let out = run(&data);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "lps client failed: {}{stdout}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(stdout.matches("the demonstrated chunk (plan").count(), 7, "{stdout}");
+    // Seven steps over five demos: demo_0 comes round again at a later time step.
+    assert!(stdout.contains("demo_4 t=") && stdout.contains("demo_0 t=0") && stdout.contains("demo_1 t="), "{stdout}");
+    let json: serde_json::Value = serde_json::from_str(stdout.lines().last().expect("a JSON line")).expect("JSON");
+    assert_eq!(json["replay"]["requests"], 7);
+    let share = json["replay"]["mean_rank_share"].as_f64().expect("share");
+    assert!((0.0..=1.0).contains(&share), "{share}");
+
+    let not_a_dataset = server.dir.path().join("notes.hdf5");
+    std::fs::write(&not_a_dataset, b"not hdf5").expect("write");
+    let out = run(&not_a_dataset);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("notes.hdf5") && stderr.contains("cannot open as HDF5"), "{stderr}");
+}

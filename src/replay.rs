@@ -1,0 +1,149 @@
+//! Steer requests made from a recorded robomimic dataset, for the main job's demo loop: each
+//! request carries a real observation (the model's cameras at step t of a demo) and B plans of
+//! which one is the action chunk the demonstrator actually executed from t, and the others are
+//! that chunk perturbed by growing amounts. A model trained on such demos should rank the
+//! demonstrated chunk near the top; an untrained one ranks it anywhere.
+
+use crate::data::robomimic::{self, ReadOptions};
+use crate::serve::proto;
+use crate::serve::validate::pack;
+use std::path::Path;
+
+/// One demo, ready to serve observations from.
+struct Demo {
+    name: String,
+    /// Per step, per camera: `S x S x 3` uint8 pixels.
+    frames: Vec<Vec<Vec<u8>>>,
+    /// `[T, A]` raw actions, row-major.
+    actions: Vec<f32>,
+}
+
+/// The demos of one dataset, resized to a model's image size.
+pub struct DemoObservations {
+    demos: Vec<Demo>,
+    cameras: Vec<String>,
+    image_size: u32,
+    action_dim: usize,
+    shift: Vec<f32>,
+    scale: Vec<f32>,
+}
+
+/// A request and what is known about it.
+pub struct DemoRequest {
+    /// The request to send.
+    pub request: proto::SteerRequest,
+    /// Index of the demonstrated chunk among the plans.
+    pub demonstrated: usize,
+    /// `demo_N t=K`, for printing.
+    pub label: String,
+}
+
+fn tensor_error(path: &Path, what: &str, e: tch::TchError) -> String {
+    format!("{}: {what}: {e}", path.display())
+}
+
+impl DemoObservations {
+    /// Reads every demo of `path` with `info`'s cameras, image size and action dim.
+    pub fn load(path: &Path, info: &proto::ModelInfo) -> Result<Self, String> {
+        let options = ReadOptions { cameras: info.cameras.clone(), image_size: info.image_size as i64, with_actions: true };
+        let episodes = robomimic::read(path, &options).map_err(|e| e.to_string())?;
+        let action_dim = info.action_dim as usize;
+        let mut demos = Vec::with_capacity(episodes.len());
+        for episode in episodes {
+            let Some(actions) = &episode.actions else { return Err(format!("{}: no actions", episode.name)) };
+            let dims = actions.size();
+            if dims.len() != 2 || dims[1] as usize != action_dim {
+                return Err(format!("{}: actions have shape {dims:?}, the model wants [T, {action_dim}]", episode.name));
+            }
+            let actions = Vec::<f32>::try_from(actions.to_kind(tch::Kind::Float).contiguous().view([-1])).map_err(|e| tensor_error(path, "actions", e))?;
+            // [T, cameras, 3, S, S] -> per step, per camera, S x S x 3.
+            let hwc = episode.frames.permute([0, 1, 3, 4, 2]).contiguous();
+            let (steps, cameras) = (hwc.size()[0], hwc.size()[1]);
+            let mut frames = Vec::with_capacity(steps as usize);
+            for t in 0..steps {
+                let mut per_camera = Vec::with_capacity(cameras as usize);
+                for c in 0..cameras {
+                    per_camera.push(Vec::<u8>::try_from(hwc.get(t).get(c).view([-1])).map_err(|e| tensor_error(path, "frames", e))?);
+                }
+                frames.push(per_camera);
+            }
+            demos.push(Demo { name: episode.name.clone(), frames, actions });
+        }
+        let (shift, scale) = info.normalization.as_ref().map(|n| (n.shift.clone(), n.scale.clone())).unwrap_or_else(|| (vec![0.0; action_dim], vec![1.0; action_dim]));
+        Ok(Self { demos, cameras: info.cameras.clone(), image_size: info.image_size, action_dim, shift, scale })
+    }
+
+    /// Number of demos read.
+    pub fn len(&self) -> usize {
+        self.demos.len()
+    }
+
+    /// Whether no demo was read.
+    pub fn is_empty(&self) -> bool {
+        self.demos.is_empty()
+    }
+
+    /// The request for demo loop step `step`: demo `step % demos`, a time step that moves
+    /// through the demo, `plans` plans of `horizon` steps. Plan `demonstrated` is the recorded
+    /// chunk (padded with its last action past the demo's end); plan j of the others is that
+    /// chunk plus uniform noise of amplitude growing from 5% to 100% of the model's
+    /// normalization range, clamped to it.
+    pub fn request(&self, step: usize, plans: usize, horizon: usize) -> DemoRequest {
+        let demo = &self.demos[step % self.demos.len()];
+        let steps = demo.frames.len();
+        let t = (step / self.demos.len() * 7 + step * 3) % steps;
+        let a = self.action_dim;
+        let chunk: Vec<f32> = (0..horizon).flat_map(|k| {
+            let row = (t + k).min(steps - 1);
+            demo.actions[row * a..(row + 1) * a].to_vec()
+        }).collect();
+        let mut next = crate::loadgen::noise(step as u64 + 17);
+        let demonstrated = (step * 37 + 5) % plans.max(1);
+        let mut values = Vec::with_capacity(plans * horizon * a);
+        for j in 0..plans {
+            if j == demonstrated {
+                values.extend_from_slice(&chunk);
+                continue;
+            }
+            let amplitude = 0.05 + 0.95 * j as f32 / plans.max(2) as f32;
+            for (i, v) in chunk.iter().enumerate() {
+                let (shift, scale) = (self.shift[i % a], self.scale[i % a]);
+                let perturbed = v + (next() * 2.0 - 1.0) * amplitude * scale;
+                values.push(perturbed.clamp(shift - scale, shift + scale));
+            }
+        }
+        let images = self
+            .cameras
+            .iter()
+            .zip(&demo.frames[t])
+            .map(|(camera, pixels)| proto::CameraImage {
+                camera: camera.clone(),
+                image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: self.image_size, width: self.image_size, pixels: pixels.clone() })),
+            })
+            .collect();
+        DemoRequest {
+            request: proto::SteerRequest { observation: Some(proto::Observation { images }), plans: Some(pack(&[plans, horizon, a], &values)) },
+            demonstrated,
+            label: format!("{} t={t}", demo.name.rsplit(':').next().unwrap_or(&demo.name)),
+        }
+    }
+}
+
+/// Rank (0 = best) of plan `index` among `scores`, ties counted in its favour; `None` when
+/// the reply holds no score for it.
+pub fn rank_of(scores: &[f32], index: usize) -> Option<usize> {
+    let own = *scores.get(index)?;
+    Some(scores.iter().filter(|s| **s > own).count())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rank_of;
+
+    #[test]
+    fn ranks_count_strictly_better_scores() {
+        assert_eq!(rank_of(&[0.1, 0.5, 0.3], 2), Some(1));
+        assert_eq!(rank_of(&[0.5, 0.5, 0.3], 1), Some(0));
+        assert_eq!(rank_of(&[0.1], 3), None);
+    }
+}
