@@ -1,8 +1,6 @@
 # Entry points; each one runs the idempotent set-up first, so a fresh machine needs nothing else.
 SHELL := /bin/bash
 ENV := eval "$$(bash scripts/setup.sh)"
-BUNDLE ?= target/default-bundle
-PRESET ?= small
 
 .PHONY: setup build run test bench image smoke
 
@@ -12,8 +10,9 @@ setup:
 build:
 	@$(ENV) && cargo build --release --locked
 
-# The main job on the bundled default: serve an (untrained, until training lands) `small`
-# bundle and steer with it from a client loop; see scripts/run-demo.sh.
+# The main job on the bundled default: serve the trained `tiny` Panda Lift bundle
+# (bundles/lift-panda-tiny) and steer with it from a client loop on the shared Panda demos'
+# frames; see scripts/run-demo.sh.
 run: build
 	@$(ENV) && bash scripts/run-demo.sh
 

@@ -254,10 +254,10 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
                             };
                             tally.requests += 1;
                             tally.chosen += usize::from(reply.best_index as usize == r.demonstrated);
-                            tally.top_tenth += usize::from(rank * 10 < options.plans);
-                            tally.rank_share_sum += rank as f64 / options.plans.max(2).saturating_sub(1) as f64;
+                            tally.top_tenth += usize::from(rank * 10.0 < options.plans as f64);
+                            tally.rank_share_sum += rank / options.plans.max(2).saturating_sub(1) as f64;
                             if options.print_steps && worker == 0 {
-                                println!("        {}: the demonstrated chunk (plan {}) ranked {} of {}", r.label, r.demonstrated, rank + 1, options.plans);
+                                println!("        {}: the demonstrated chunk (plan {}) ranked {} of {}", r.label, r.demonstrated, rank + 1.0, options.plans);
                             }
                         }
                         samples.push(Sample { latency_ms, model_ms: timing.model_seconds * 1e3, queue_ms: timing.queue_seconds * 1e3, batch_requests: timing.batch_requests as f64 });

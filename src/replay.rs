@@ -129,11 +129,14 @@ impl DemoObservations {
     }
 }
 
-/// Rank (0 = best) of plan `index` among `scores`, ties counted in its favour; `None` when
-/// the reply holds no score for it.
-pub fn rank_of(scores: &[f32], index: usize) -> Option<usize> {
+/// Rank (0 = best) of plan `index` among `scores`, ties sharing the mean of their ranks (so a
+/// model that scores every plan alike ranks it in the middle, not first); `None` when the reply
+/// holds no score for it.
+pub fn rank_of(scores: &[f32], index: usize) -> Option<f64> {
     let own = *scores.get(index)?;
-    Some(scores.iter().filter(|s| **s > own).count())
+    let better = scores.iter().filter(|s| **s > own).count();
+    let tied_others = scores.iter().filter(|s| **s == own).count() - 1;
+    Some(better as f64 + tied_others as f64 / 2.0)
 }
 
 #[cfg(test)]
@@ -142,8 +145,9 @@ mod tests {
 
     #[test]
     fn ranks_count_strictly_better_scores() {
-        assert_eq!(rank_of(&[0.1, 0.5, 0.3], 2), Some(1));
-        assert_eq!(rank_of(&[0.5, 0.5, 0.3], 1), Some(0));
+        assert_eq!(rank_of(&[0.1, 0.5, 0.3], 2), Some(1.0));
+        assert_eq!(rank_of(&[0.5, 0.5, 0.3], 1), Some(0.5));
+        assert_eq!(rank_of(&[0.2; 5], 4), Some(2.0));
         assert_eq!(rank_of(&[0.1], 3), None);
     }
 }

@@ -69,3 +69,18 @@ fn bench_fits_scaling_lines_and_checks_a_bundle_across_devices() {
     let missing = lps(&["bench", "--check-bundle", dir.path().join("absent").to_str().expect("utf-8")]);
     assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("absent"));
 }
+
+/// The main job's default bundle (bundles/lift-panda-tiny) is a real, trained bundle: it loads
+/// strictly, and its training record holds the pretrain, finetune and value phases.
+#[test]
+fn the_shipped_default_bundle_is_trained_and_loads() {
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("bundles/lift-panda-tiny");
+    let out = lps(&["inspect", bundle.to_str().expect("utf-8 path")]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "inspect failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(!stdout.contains("UNTRAINED"), "{stdout}");
+    for phase in ["\"phase\":\"pretrain\"", "\"phase\":\"finetune\"", "\"phase\":\"value\""] {
+        assert!(stdout.contains(phase), "no {phase} in {stdout}");
+    }
+    assert!(stdout.contains("agentview_image, robot0_eye_in_hand_image") && stdout.contains("action dim      7"), "{stdout}");
+}

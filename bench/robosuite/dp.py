@@ -152,14 +152,17 @@ def low_dim(obs, mode: str) -> np.ndarray:
     return np.concatenate(parts, -1).astype(np.float32)
 
 
-def load_windows(path: str, mode: str):
+def load_windows(path: str, mode: str, demos: int = 0):
     """(images per camera [N, H, W, 3] (none in `state` mode), low-dim [N, D], action chunks
-    [N, 16, 7]) over every step of every demo, chunks padded with the last action."""
+    [N, 16, 7]) over every step of the first `demos` demos (0 = all, in demo-number order),
+    chunks padded with the last action."""
     cameras = sim.IMAGE_KEYS if mode == "image" else ()
     images = {k: [] for k in cameras}
     lows, chunks = [], []
     with h5py.File(path, "r") as f:
-        for demo in f["data"].values():
+        names = sorted(f["data"], key=lambda n: int(n.split("_")[-1]))
+        for name in names[:demos] if demos > 0 else names:
+            demo = f["data"][name]
             actions = np.asarray(demo["actions"], dtype=np.float32)
             obs = demo["obs"]
             low = low_dim(obs, mode)
@@ -172,10 +175,10 @@ def load_windows(path: str, mode: str):
     return {k: np.concatenate(v) for k, v in images.items()}, np.concatenate(lows), np.stack(chunks)
 
 
-def train(data: str, out: str, steps: int, batch: int, seed: int, lr: float, mode: str) -> None:
+def train(data: str, out: str, steps: int, batch: int, seed: int, lr: float, mode: str, demos: int) -> None:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    images, lows, chunks = load_windows(data, mode)
+    images, lows, chunks = load_windows(data, mode, demos)
     policy = Policy(mode, lows.shape[1])
     policy.low_mean.copy_(torch.as_tensor(lows.mean(0)))
     policy.low_std.copy_(torch.as_tensor(lows.std(0) + 1e-3))
@@ -193,7 +196,7 @@ def train(data: str, out: str, steps: int, batch: int, seed: int, lr: float, mod
         if step % max(1, steps // 10) == 0 or step == 1:
             print(f"dp step {step}/{steps}: loss {loss.item():.4f} ({time.time() - started:.0f} s)", file=sys.stderr)
     torch.save({"state": policy.state_dict(), "params": params, "obs_mode": mode, "low_dim": lows.shape[1]}, out)
-    print(f"dp ({mode}): {params / 1e6:.2f}M parameters, {len(chunks)} windows, {steps} steps in {time.time() - started:.0f} s -> {out}", file=sys.stderr)
+    print(f"dp ({mode}, {demos or 'all'} demos): {params / 1e6:.2f}M parameters, {len(chunks)} windows, {steps} steps in {time.time() - started:.0f} s -> {out}", file=sys.stderr)
 
 
 def load(path: str) -> Policy:
@@ -214,6 +217,7 @@ def main() -> None:
     t.add_argument("--batch", type=int, default=64)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--lr", type=float, default=1e-4)
+    t.add_argument("--demos", type=int, default=0, help="train on the first N demos only (0 = all)")
     t.add_argument("--obs", choices=OBS_MODES, default="image", help="image: cameras + eef/gripper; state: eef/gripper + object state")
     s = sub.add_parser("samples", help="policy samples for lps train-value")
     s.add_argument("--policy", required=True)
@@ -223,7 +227,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.command == "train":
-        train(args.data, args.out, args.steps, args.batch, args.seed, args.lr, args.obs)
+        train(args.data, args.out, args.steps, args.batch, args.seed, args.lr, args.obs, args.demos)
     else:
         write_samples(args.policy, args.data, args.out, args.per_step)
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The cross-embodiment benchmark on a real simulator (issue 9), one command per scale:
-#   bench/robosuite/run.sh --scale smoke|cpu|full [--out DIR]
+#   bench/robosuite/run.sh --scale smoke|cpu|full [--out DIR] [--tasks "Lift PickPlaceCan"] [--dp-demos N]
+#                          [--episodes N] [--seeds "0 1"]   (override the scale's evaluation size)
 # 1. scripted experts (+ play episodes) on IIWA, UR5e, Kinova3 for pretraining and Panda demos
 #    for the target, robomimic HDF5 (expert.py);
 # 2. lps flow + pretrain on the non-Panda video (no actions), finetune on the Panda demos, and
@@ -20,11 +21,17 @@ root=$(pwd)
 scale=smoke
 out=""
 only_tasks=""
+dp_demos=0   # the DP trains on the first N Panda demos (0 = all); the world models use all
+only_episodes=""
+only_seeds=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --scale) scale="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
     --tasks) only_tasks="$2"; shift 2 ;;
+    --dp-demos) dp_demos="$2"; shift 2 ;;
+    --episodes) only_episodes="$2"; shift 2 ;;
+    --seeds) only_seeds="$2"; shift 2 ;;
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -39,6 +46,8 @@ case "$scale" in
   *) echo "--scale must be smoke, cpu or full" >&2; exit 2 ;;
 esac
 [ -n "$only_tasks" ] && tasks="$only_tasks"
+[ -n "$only_episodes" ] && episodes="$only_episodes"
+[ -n "$only_seeds" ] && seeds="$only_seeds"
 started=$(date +%s)
 eval "$(bash scripts/setup.sh)"
 # Offscreen rendering on the CPU through EGL (Mesa): Debian's libegl1 + libopengl0.
@@ -117,7 +126,7 @@ for task in $tasks; do
   join
 
   echo "== $task: world models and the Diffusion Policy ($(date +%T))"
-  [ -f "$d/dp.pt" ] || spawn "$py" "$here/dp.py" train --data "$d/panda.hdf5" --out "$d/dp.pt" --obs "$dp_obs" --steps "$dp_steps" --batch "$dp_batch" --lr "$dp_lr"
+  [ -f "$d/dp.pt" ] || spawn "$py" "$here/dp.py" train --data "$d/panda.hdf5" --out "$d/dp.pt" --obs "$dp_obs" --demos "$dp_demos" --steps "$dp_steps" --batch "$dp_batch" --lr "$dp_lr"
   train=(--batch "$wm_batch" --seq-len "$seq" --flow-cache "$d/flow")
   "$lps" flow "${cams[@]}" --image-size "$image" --flow-cache "$d/flow" "$d"/IIWA.hdf5 "$d"/UR5e.hdf5 "$d"/Kinova3.hdf5 "$d"/*-play.hdf5
   [ -f "$d/fine/config.json" ] || spawn pretrain_then_finetune
@@ -145,16 +154,17 @@ for task in $tasks; do
 done
 
 wall=$(( $(date +%s) - started ))
-"$py" - "$out/results.jsonl" "$scale" "$wall" "$preset" "$plans" "$lanes" "$dp_obs" > "$out/results.md" <<'PY'
+"$py" - "$out/results.jsonl" "$scale" "$wall" "$preset" "$plans" "$lanes" "$dp_obs" "$dp_demos" > "$out/results.md" <<'PY'
 import collections, json, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
 scale, wall, preset, plans, lanes, dp_obs = sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5], sys.argv[6], sys.argv[7]
+dp_demos = "all" if sys.argv[8] == "0" else f"the first {sys.argv[8]}"
 by = collections.defaultdict(list)
 for r in rows:
     by[(r["task"], r["variant"])].append(r)
 tasks = sorted({r["task"] for r in rows})
 variants = ["DP", "LPS-DP-scratch", "LPS-DP", "no-robust", "no-shift-penalty"]
-print(f"scale {scale}: preset {preset}, DP on {dp_obs} observations, B = {plans}, h = 16, {lanes} lanes, {wall} s wall in all\n")
+print(f"scale {scale}: preset {preset}, DP on {dp_obs} observations trained on {dp_demos} target demos, B = {plans}, h = 16, {lanes} lanes, {wall} s wall in all\n")
 print("| task | " + " | ".join(variants) + " |")
 print("|---|" + "---|" * len(variants))
 for t in tasks:
