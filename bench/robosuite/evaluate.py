@@ -3,8 +3,9 @@ plans for the current observation; with `--lps ADDR` the real lps server's Steer
 Python client) picks one, without it the first sample runs (the DP baseline); the chosen plan's
 first `--execute` actions run open loop; repeat until success or the horizon.
 
-Prints one JSON line: variant, episodes, successes, success rate, steering latency p50/p99 as the
-client saw it, wall time.
+Prints one JSON line: variant, episodes, successes, success rate, each episode's outcome (the
+same seed gives every variant the same initial states, so outcomes pair up across variants),
+steering latency p50/p99 as the client saw it, wall time.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ def main() -> None:
     client = Client(args.lps, timeout=30.0) if args.lps else None
     env, _ = sim.make(args.task, args.robot, horizon=args.horizon, seed=args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    successes, latencies = 0, []
+    successes, latencies, outcomes = 0, [], []
     started = time.time()
     for episode in range(args.episodes):
         obs = env.reset()
@@ -71,13 +72,14 @@ def main() -> None:
                     t = args.horizon
                     break
         successes += int(success)
+        outcomes.append(int(success))
         print(f"{args.variant} episode {episode}: {'success' if success else 'failure'} after {t} steps", file=sys.stderr)
     if client:
         client.close()
     q = lambda p: float(np.percentile(latencies, p)) if latencies else None  # noqa: E731
     print(json.dumps({
         "variant": args.variant, "task": args.task, "robot": args.robot, "episodes": args.episodes, "successes": successes,
-        "success_rate": successes / max(args.episodes, 1), "plans": args.plans, "execute": args.execute, "seed": args.seed,
+        "success_rate": successes / max(args.episodes, 1), "outcomes": outcomes, "plans": args.plans, "execute": args.execute, "seed": args.seed,
         "steer_p50_ms": q(50), "steer_p99_ms": q(99), "wall_s": round(time.time() - started, 1),
     }))
 

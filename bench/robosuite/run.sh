@@ -179,6 +179,26 @@ for t in tasks:
         std = (sum((x - mean) ** 2 for x in rates) / len(rates)) ** 0.5
         cells.append(f"{mean:.0f} ± {std:.0f} ({sum(r['successes'] for r in rs)}/{sum(r['episodes'] for r in rs)}, {len(rs)} seeds)")
     print(f"| {t} | " + " | ".join(cells) + " |")
+# Paired with the DP on the same initial states (same seed, same episode index): episodes the
+# variant won and the DP lost, and the reverse, with the exact two-sided McNemar p-value.
+from math import comb
+paired = []
+for t in tasks:
+    base = {(r["seed"], i): o for r in by.get((t, "DP"), []) for i, o in enumerate(r.get("outcomes", []))}
+    for v in variants[1:]:
+        mine = {(r["seed"], i): o for r in by.get((t, v), []) for i, o in enumerate(r.get("outcomes", []))}
+        keys = base.keys() & mine.keys()
+        if not keys:
+            continue
+        wins = sum(1 for k in keys if mine[k] and not base[k])
+        losses = sum(1 for k in keys if base[k] and not mine[k])
+        n = wins + losses
+        p = min(1.0, 2 * sum(comb(n, i) for i in range(min(wins, losses) + 1)) / 2 ** n) if n else 1.0
+        paired.append(f"| {t} | {v} | {len(keys)} | {wins} | {losses} | {p:.2f} |")
+if paired:
+    print("\nPaired with the DP (same initial states): episodes won / lost against it, exact McNemar p\n")
+    print("| task | variant | pairs | won | lost | p |\n|---|---|---|---|---|---|")
+    print("\n".join(paired))
 lat = [r for r in rows if r.get("steer_p50_ms") is not None]
 if lat:
     print(f"\nSteer latency seen by the client: p50 {sorted(r['steer_p50_ms'] for r in lat)[len(lat)//2]:.1f} ms (median over runs), p99 max {max(r['steer_p99_ms'] for r in lat):.1f} ms")
