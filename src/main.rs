@@ -853,8 +853,22 @@ fn health(addr: String, service: String, access: lps::access::ClientAccess) -> R
     Ok(())
 }
 
+/// Short-lived printing commands end quietly when their stdout pipe closes (`lps inspect |
+/// head`), as Unix tools do, instead of panicking inside `println!`. `serve` and the training
+/// commands keep Rust's default (SIGPIPE ignored, the write fails): a closed pipe must not kill
+/// a server or a run before it has drained or saved its checkpoint.
+fn end_quietly_on_closed_pipe() {
+    // SAFETY: changes one signal's disposition at start-up, before any other thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
+    if matches!(cli.command, Command::Init(_) | Command::Inspect { .. } | Command::Bench(_) | Command::Client(_) | Command::Health { .. } | Command::Flow(_) | Command::ValuePreview(_)) {
+        end_quietly_on_closed_pipe();
+    }
     match cli.command {
         Command::Init(args) => init(args),
         Command::Inspect { model } => inspect(model),
