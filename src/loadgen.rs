@@ -10,8 +10,9 @@
 //! demonstrated chunk.
 
 use crate::serve::proto::{self, steering_client::SteeringClient};
-use crate::serve::validate::pack;
-use crate::replay::{rank_of, DemoObservations};
+use crate::replay::{rank_of, DemoObservations, DemoRequest};
+use crate::serve::validate::{pack, raw_image};
+use crate::steer::CameraImage;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -55,12 +56,24 @@ pub struct ReplayTally {
 }
 
 impl ReplayTally {
+    /// Adds another client's tally to this one.
+    pub fn merge(&mut self, other: &ReplayTally) {
+        self.requests += other.requests;
+        self.chosen += other.chosen;
+        self.top_tenth += other.top_tenth;
+        self.rank_share_sum += other.rank_share_sum;
+    }
+
+    /// The demonstrated chunk's mean rank as a share of B (0 = best, 1 = worst).
+    pub fn mean_rank_share(&self) -> f64 {
+        self.rank_share_sum / self.requests.max(1) as f64
+    }
+
     /// One human-readable line.
     pub fn summary(&self, plans: usize) -> String {
-        let n = self.requests.max(1) as f64;
         format!(
             "the demonstrated chunk was chosen in {} of {} requests (chance {:.1}), ranked in the best tenth in {} (chance {:.1}); mean rank {:.0}% of B (chance ~50%)",
-            self.chosen, self.requests, self.requests as f64 / plans.max(1) as f64, self.top_tenth, self.requests as f64 * 0.1, 100.0 * self.rank_share_sum / n
+            self.chosen, self.requests, self.requests as f64 / plans.max(1) as f64, self.top_tenth, self.requests as f64 * 0.1, 100.0 * self.mean_rank_share()
         )
     }
 }
@@ -152,20 +165,24 @@ pub(crate) fn noise(seed: u64) -> impl FnMut() -> f32 {
     }
 }
 
+/// `info`'s action normalization `(shift, scale)` (normalized = (raw - shift) / scale), or the
+/// identity when the server reports none.
+pub(crate) fn normalization(info: &proto::ModelInfo) -> (Vec<f32>, Vec<f32>) {
+    let a = info.action_dim as usize;
+    info.normalization.as_ref().map(|n| (n.shift.clone(), n.scale.clone())).unwrap_or_else(|| (vec![0.0; a], vec![1.0; a]))
+}
+
 /// A synthetic request for `info`'s model.
 pub fn synthetic_request(info: &proto::ModelInfo, plans: usize, horizon: usize, seed: u64) -> proto::SteerRequest {
     let mut next = noise(seed);
-    let size = info.image_size;
+    let size = info.image_size as usize;
     let images = info
         .cameras
         .iter()
-        .map(|camera| proto::CameraImage {
-            camera: camera.clone(),
-            image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: size, width: size, pixels: (0..size * size * 3).map(|_| (next() * 255.0) as u8).collect() })),
-        })
+        .map(|camera| raw_image(CameraImage { name: camera.clone(), height: size, width: size, pixels: (0..size * size * 3).map(|_| (next() * 255.0) as u8).collect() }))
         .collect();
     let a = info.action_dim as usize;
-    let (shift, scale) = info.normalization.as_ref().map(|n| (n.shift.clone(), n.scale.clone())).unwrap_or_else(|| (vec![0.0; a], vec![1.0; a]));
+    let (shift, scale) = normalization(info);
     let values: Vec<f32> = (0..plans * horizon * a).map(|i| (next() * 2.0 - 1.0) * scale[i % a] + shift[i % a]).collect();
     proto::SteerRequest { observation: Some(proto::Observation { images }), plans: Some(pack(&[plans, horizon, a], &values)) }
 }
@@ -223,11 +240,11 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
             let mut tally = ReplayTally::default();
             for step in 0..options.requests {
                 // The demo loop shows a new observation each step; the load test resends one.
-                let replayed = replay.as_ref().map(|demos| demos.request(worker * options.requests + step, options.plans, horizon));
-                let body = match &replayed {
-                    Some(r) => r.request.clone(),
-                    None if options.print_steps && worker == 0 => synthetic_request(&info, options.plans, horizon, 1000 + step as u64),
-                    None => request.clone(),
+                // With a dataset, the request is sent as built; its demonstrated index and label stay.
+                let (body, replayed) = match replay.as_ref().map(|demos| demos.request(worker * options.requests + step, options.plans, horizon)) {
+                    Some(DemoRequest { request, demonstrated, label }) => (request, Some((demonstrated, label))),
+                    None if options.print_steps && worker == 0 => (synthetic_request(&info, options.plans, horizon, 1000 + step as u64), None),
+                    None => (request.clone(), None),
                 };
                 let mut call = tonic::Request::new(body);
                 if let Err(e) = options.access.authorize(&mut call) {
@@ -247,17 +264,18 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
                                 reply.best_index, options.plans, reply.best_score, timing.model_seconds * 1e3, timing.queue_seconds * 1e3, timing.batch_plans, timing.batch_requests
                             );
                         }
-                        if let Some(r) = &replayed {
-                            let Some(rank) = rank_of(&reply.scores, r.demonstrated) else {
+                        if let Some((demonstrated, label)) = &replayed {
+                            let demonstrated = *demonstrated;
+                            let Some(rank) = rank_of(&reply.scores, demonstrated) else {
                                 *errors.entry("reply without a score per plan".into()).or_default() += 1;
                                 continue;
                             };
                             tally.requests += 1;
-                            tally.chosen += usize::from(reply.best_index as usize == r.demonstrated);
+                            tally.chosen += usize::from(reply.best_index as usize == demonstrated);
                             tally.top_tenth += usize::from(rank * 10.0 < options.plans as f64);
                             tally.rank_share_sum += rank / options.plans.max(2).saturating_sub(1) as f64;
                             if options.print_steps && worker == 0 {
-                                println!("        {}: the demonstrated chunk (plan {}) ranked {} of {}", r.label, r.demonstrated, rank + 1.0, options.plans);
+                                println!("        {}: the demonstrated chunk (plan {demonstrated}) ranked {} of {}", label, rank + 1.0, options.plans);
                             }
                         }
                         samples.push(Sample { latency_ms, model_ms: timing.model_seconds * 1e3, queue_ms: timing.queue_seconds * 1e3, batch_requests: timing.batch_requests as f64 });
@@ -274,10 +292,7 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
     for task in tasks {
         let (s, e, t) = task.await.map_err(|e| format!("client task: {e}"))?;
         samples.extend(s);
-        tally.requests += t.requests;
-        tally.chosen += t.chosen;
-        tally.top_tenth += t.top_tenth;
-        tally.rank_share_sum += t.rank_share_sum;
+        tally.merge(&t);
         for (code, n) in e {
             *errors.entry(code).or_default() += n;
         }

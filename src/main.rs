@@ -827,7 +827,7 @@ fn client(args: ClientArgs) -> Result<()> {
                 "p50_ms": q(&report.latencies_ms, 0.5), "p95_ms": q(&report.latencies_ms, 0.95), "p99_ms": q(&report.latencies_ms, 0.99),
                 "model_p50_ms": q(&report.model_ms, 0.5), "queue_p50_ms": q(&report.queue_ms, 0.5),
                 "mean_batch_requests": report.mean_batch_requests, "overhead_share": report.overhead_share(),
-                "replay": report.replay.as_ref().map(|t| serde_json::json!({"requests": t.requests, "chosen": t.chosen, "top_tenth": t.top_tenth, "mean_rank_share": t.rank_share_sum / t.requests.max(1) as f64})),
+                "replay": report.replay.as_ref().map(|t| serde_json::json!({"requests": t.requests, "chosen": t.chosen, "top_tenth": t.top_tenth, "mean_rank_share": t.mean_rank_share()})),
             })
         );
     }

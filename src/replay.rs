@@ -6,14 +6,15 @@
 
 use crate::data::robomimic::{self, ReadOptions};
 use crate::serve::proto;
-use crate::serve::validate::pack;
+use crate::serve::validate::{pack, raw_image};
+use crate::steer::CameraImage;
 use std::path::Path;
 
 /// One demo, ready to serve observations from.
 struct Demo {
     name: String,
-    /// Per step, per camera: `S x S x 3` uint8 pixels.
-    frames: Vec<Vec<Vec<u8>>>,
+    /// Per step, the model's cameras at its image size (HxWx3).
+    frames: Vec<Vec<CameraImage>>,
     /// `[T, A]` raw actions, row-major.
     actions: Vec<f32>,
 }
@@ -21,8 +22,6 @@ struct Demo {
 /// The demos of one dataset, resized to a model's image size.
 pub struct DemoObservations {
     demos: Vec<Demo>,
-    cameras: Vec<String>,
-    image_size: u32,
     action_dim: usize,
     shift: Vec<f32>,
     scale: Vec<f32>,
@@ -38,10 +37,6 @@ pub struct DemoRequest {
     pub label: String,
 }
 
-fn tensor_error(path: &Path, what: &str, e: tch::TchError) -> String {
-    format!("{}: {what}: {e}", path.display())
-}
-
 impl DemoObservations {
     /// Reads every demo of `path` with `info`'s cameras, image size and action dim.
     pub fn load(path: &Path, info: &proto::ModelInfo) -> Result<Self, String> {
@@ -55,22 +50,12 @@ impl DemoObservations {
             if dims.len() != 2 || dims[1] as usize != action_dim {
                 return Err(format!("{}: actions have shape {dims:?}, the model wants [T, {action_dim}]", episode.name));
             }
-            let actions = Vec::<f32>::try_from(actions.to_kind(tch::Kind::Float).contiguous().view([-1])).map_err(|e| tensor_error(path, "actions", e))?;
-            // [T, cameras, 3, S, S] -> per step, per camera, S x S x 3.
-            let hwc = episode.frames.permute([0, 1, 3, 4, 2]).contiguous();
-            let (steps, cameras) = (hwc.size()[0], hwc.size()[1]);
-            let mut frames = Vec::with_capacity(steps as usize);
-            for t in 0..steps {
-                let mut per_camera = Vec::with_capacity(cameras as usize);
-                for c in 0..cameras {
-                    per_camera.push(Vec::<u8>::try_from(hwc.get(t).get(c).view([-1])).map_err(|e| tensor_error(path, "frames", e))?);
-                }
-                frames.push(per_camera);
-            }
+            let actions = Vec::<f32>::try_from(actions.to_kind(tch::Kind::Float).contiguous().view([-1])).map_err(|e| format!("{}: {}: actions: {e}", path.display(), episode.name))?;
+            let frames = (0..episode.len() as i64).map(|t| crate::data::frame_images(&episode.frames.get(t), &info.cameras)).collect();
             demos.push(Demo { name: episode.name.clone(), frames, actions });
         }
-        let (shift, scale) = info.normalization.as_ref().map(|n| (n.shift.clone(), n.scale.clone())).unwrap_or_else(|| (vec![0.0; action_dim], vec![1.0; action_dim]));
-        Ok(Self { demos, cameras: info.cameras.clone(), image_size: info.image_size, action_dim, shift, scale })
+        let (shift, scale) = crate::loadgen::normalization(info);
+        Ok(Self { demos, action_dim, shift, scale })
     }
 
     /// Number of demos read.
@@ -112,15 +97,7 @@ impl DemoObservations {
                 values.push(perturbed.clamp(shift - scale, shift + scale));
             }
         }
-        let images = self
-            .cameras
-            .iter()
-            .zip(&demo.frames[t])
-            .map(|(camera, pixels)| proto::CameraImage {
-                camera: camera.clone(),
-                image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: self.image_size, width: self.image_size, pixels: pixels.clone() })),
-            })
-            .collect();
+        let images = demo.frames[t].iter().cloned().map(raw_image).collect();
         DemoRequest {
             request: proto::SteerRequest { observation: Some(proto::Observation { images }), plans: Some(pack(&[plans, horizon, a], &values)) },
             demonstrated,

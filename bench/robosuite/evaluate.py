@@ -47,7 +47,7 @@ def main() -> None:
     client = Client(args.lps, timeout=30.0) if args.lps else None
     env, _ = sim.make(args.task, args.robot, horizon=args.horizon, seed=args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    successes, latencies, outcomes = 0, [], []
+    latencies, outcomes = [], []
     started = time.time()
     for episode in range(args.episodes):
         obs = env.reset()
@@ -71,11 +71,11 @@ def main() -> None:
                 if done:
                     t = args.horizon
                     break
-        successes += int(success)
         outcomes.append(int(success))
         print(f"{args.variant} episode {episode}: {'success' if success else 'failure'} after {t} steps", file=sys.stderr)
     if client:
         client.close()
+    successes = sum(outcomes)
     q = lambda p: float(np.percentile(latencies, p)) if latencies else None  # noqa: E731
     print(json.dumps({
         "variant": args.variant, "task": args.task, "robot": args.robot, "episodes": args.episodes, "successes": successes,

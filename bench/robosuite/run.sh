@@ -182,11 +182,13 @@ for t in tasks:
 # Paired with the DP on the same initial states (same seed, same episode index): episodes the
 # variant won and the DP lost, and the reverse, with the exact two-sided McNemar p-value.
 from math import comb
+def outcomes(task, variant):
+    return {(r["seed"], i): o for r in by.get((task, variant), []) for i, o in enumerate(r.get("outcomes", []))}
 paired = []
 for t in tasks:
-    base = {(r["seed"], i): o for r in by.get((t, "DP"), []) for i, o in enumerate(r.get("outcomes", []))}
+    base = outcomes(t, "DP")
     for v in variants[1:]:
-        mine = {(r["seed"], i): o for r in by.get((t, v), []) for i, o in enumerate(r.get("outcomes", []))}
+        mine = outcomes(t, v)
         keys = base.keys() & mine.keys()
         if not keys:
             continue

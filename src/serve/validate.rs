@@ -119,6 +119,14 @@ pub fn job(observation_msg: Option<&proto::Observation>, plans_msg: Option<&prot
     Ok(Job { observation, plans, step_values, inject_fault: false })
 }
 
+/// A camera image as the raw `HxWx3` message a client sends (the reverse of decoding one).
+pub fn raw_image(image: CameraImage) -> proto::CameraImage {
+    proto::CameraImage {
+        camera: image.name,
+        image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: image.height as u32, width: image.width as u32, pixels: image.pixels })),
+    }
+}
+
 /// Packs `values` as a float32 tensor message of `shape`.
 pub fn pack(shape: &[usize], values: &[f32]) -> proto::Tensor {
     proto::Tensor {

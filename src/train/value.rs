@@ -108,10 +108,7 @@ impl LivePolicy {
     /// One plan `[h, A]` for a frame `[cameras, 3, S, S]` uint8.
     fn sample(&mut self, frame: &Tensor, cameras: &[String], horizon: usize, action_dim: usize) -> anyhow::Result<Tensor> {
         use crate::serve::proto;
-        let images = crate::data::frame_images(frame, cameras)
-            .into_iter()
-            .map(|image| proto::CameraImage { camera: image.name, image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: image.height as u32, width: image.width as u32, pixels: image.pixels })) })
-            .collect();
+        let images = crate::data::frame_images(frame, cameras).into_iter().map(crate::serve::validate::raw_image).collect();
         let request = proto::SampleRequest { observation: Some(proto::Observation { images }), num_plans: 1, horizon: horizon as u32 };
         let reply = self.runtime.block_on(self.client.sample(request)).map_err(|status| anyhow::anyhow!("policy sampler {}: {status}", self.addr))?.into_inner();
         let plans = reply.plans.ok_or_else(|| anyhow::anyhow!("policy sampler {}: reply without plans", self.addr))?;
