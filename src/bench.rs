@@ -37,6 +37,17 @@ pub struct BenchOptions {
     pub action_dim: usize,
     /// Where the model runs.
     pub device: Device,
+    /// Which rollouts to time (the fused one is the CPU default).
+    pub rollouts: Vec<Rollout>,
+}
+
+/// A rollout implementation of [`Scorer`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Rollout {
+    /// The fused CPU rollout (`steer::rollout`), plans split over the threads.
+    Fused,
+    /// The op-by-op rollout (one libtorch op per tensor; the only one on a GPU).
+    Reference,
 }
 
 /// One measured point.
@@ -48,6 +59,8 @@ pub struct BenchRow {
     pub parameters: i64,
     /// libtorch threads.
     pub threads: i32,
+    /// `fused` or `reference` (what ran: a GPU always runs the reference one).
+    pub rollout: &'static str,
     /// Number format.
     pub precision: Precision,
     /// Plans per call.
@@ -90,38 +103,47 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
         for &precision in &options.precisions {
             let bundle = Bundle::untrained(config.clone(), 0, options.device)?;
             let (_, parameters) = crate::model::parameter_counts(&bundle.vs);
-            let scorer = Scorer::new(bundle, options.device, precision);
-            for &threads in &options.threads {
-                tch::set_num_threads(threads);
-                let peak_gflops = matmul_peak_gflops(precision.kind(), options.device);
-                for (&batch, &horizon) in options.batches.iter().flat_map(|b| options.horizons.iter().map(move |h| (b, h))) {
-                    let (observation, plans) = synthetic_inputs(&config, batch, horizon);
-                    for _ in 0..options.warmup {
-                        scorer.score(&observation, &plans, false)?;
+            let mut scorer = Scorer::new(bundle, options.device, precision);
+            for &rollout in &options.rollouts {
+                if rollout == Rollout::Reference {
+                    scorer.use_reference_rollout();
+                } else if scorer.rollout_name() == "reference" && options.device == Device::Cpu {
+                    scorer = Scorer::new(Bundle::untrained(config.clone(), 0, options.device)?, options.device, precision);
+                }
+                for &threads in &options.threads {
+                    tch::set_num_threads(threads);
+                    scorer.set_rollout_threads(threads.max(1) as usize);
+                    let peak_gflops = matmul_peak_gflops(precision.kind(), options.device);
+                    for (&batch, &horizon) in options.batches.iter().flat_map(|b| options.horizons.iter().map(move |h| (b, h))) {
+                        let (observation, plans) = synthetic_inputs(&config, batch, horizon);
+                        for _ in 0..options.warmup {
+                            scorer.score(&observation, &plans, false)?;
+                        }
+                        let mut times = Vec::with_capacity(options.iters);
+                        for _ in 0..options.iters.max(1) {
+                            let t = Instant::now();
+                            scorer.score(&observation, &plans, false)?;
+                            times.push(t.elapsed().as_secs_f64() * 1e3);
+                        }
+                        times.sort_by(f64::total_cmp);
+                        let p50_ms = quantile(&times, 0.5);
+                        let flops = rollout_flops_per_step(&config.model, config.action_dim) * (batch * horizon) as f64;
+                        let row = BenchRow {
+                            preset,
+                            parameters,
+                            threads,
+                            rollout: scorer.rollout_name(),
+                            precision,
+                            batch,
+                            horizon,
+                            p50_ms,
+                            p95_ms: quantile(&times, 0.95),
+                            gflops: flops / (p50_ms / 1e3) / 1e9,
+                            peak_gflops,
+                        };
+                        report(&row);
+                        rows.push(row);
                     }
-                    let mut times = Vec::with_capacity(options.iters);
-                    for _ in 0..options.iters.max(1) {
-                        let t = Instant::now();
-                        scorer.score(&observation, &plans, false)?;
-                        times.push(t.elapsed().as_secs_f64() * 1e3);
-                    }
-                    times.sort_by(f64::total_cmp);
-                    let p50_ms = quantile(&times, 0.5);
-                    let flops = rollout_flops_per_step(&config.model, config.action_dim) * (batch * horizon) as f64;
-                    let row = BenchRow {
-                        preset,
-                        parameters,
-                        threads,
-                        precision,
-                        batch,
-                        horizon,
-                        p50_ms,
-                        p95_ms: quantile(&times, 0.95),
-                        gflops: flops / (p50_ms / 1e3) / 1e9,
-                        peak_gflops,
-                    };
-                    report(&row);
-                    rows.push(row);
                 }
             }
         }
@@ -131,11 +153,11 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
 
 /// The rows as a Markdown table.
 pub fn markdown(rows: &[BenchRow]) -> String {
-    let mut out = String::from("| preset | params | precision | threads | B | H | p50 ms | p95 ms | rollout GFLOP/s | matmul peak GFLOP/s | % of peak |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
+    let mut out = String::from("| preset | params | rollout | precision | threads | B | H | p50 ms | p95 ms | rollout GFLOP/s | matmul peak GFLOP/s | % of peak |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in rows {
         out.push_str(&format!(
-            "| {} | {:.2}M | {} | {} | {} | {} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0}% |\n",
-            r.preset.name(), r.parameters as f64 / 1e6, r.precision.name(), r.threads, r.batch, r.horizon, r.p50_ms, r.p95_ms, r.gflops, r.peak_gflops, 100.0 * r.gflops / r.peak_gflops
+            "| {} | {:.2}M | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0}% |\n",
+            r.preset.name(), r.parameters as f64 / 1e6, r.rollout, r.precision.name(), r.threads, r.batch, r.horizon, r.p50_ms, r.p95_ms, r.gflops, r.peak_gflops, 100.0 * r.gflops / r.peak_gflops
         ));
     }
     out

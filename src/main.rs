@@ -605,6 +605,9 @@ struct BenchArgs {
     /// Number formats, comma separated.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "f32,bf16")]
     precisions: Vec<lps::steer::Precision>,
+    /// Rollouts to time: fused (the CPU default) and/or reference (op by op, as on a GPU).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "fused")]
+    rollouts: Vec<lps::bench::Rollout>,
     /// Timed calls per point.
     #[arg(long, default_value_t = 30)]
     iters: usize,
@@ -716,10 +719,11 @@ fn run_bench(args: BenchArgs) -> Result<()> {
         warmup: args.warmup,
         cameras: args.cameras,
         action_dim: args.action_dim,
+        rollouts: args.rollouts,
     };
     eprintln!("lps bench: untrained models on {:?}; {} timed calls per point", options.device, options.iters);
     let rows = bench::run(&options, |row| {
-        eprintln!("  {} {} threads={} B={} H={}: p50 {:.1} ms, p95 {:.1} ms", row.preset.name(), row.precision.name(), row.threads, row.batch, row.horizon, row.p50_ms, row.p95_ms)
+        eprintln!("  {} {} {} threads={} B={} H={}: p50 {:.1} ms, p95 {:.1} ms", row.preset.name(), row.rollout, row.precision.name(), row.threads, row.batch, row.horizon, row.p50_ms, row.p95_ms)
     })?;
     print!("{}", bench::markdown(&rows));
     let fits = bench::scaling_markdown(&rows);

@@ -11,6 +11,8 @@
 pub mod agreement;
 pub mod dtype;
 pub mod input;
+pub mod kernels;
+pub mod rollout;
 pub mod weights;
 
 pub use input::{CameraImage, Observation, Plans};
@@ -77,13 +79,45 @@ pub struct Scorer {
     bundle: Bundle,
     device: Device,
     precision: Precision,
+    /// The fused CPU rollout ([`rollout`]); `None` on a GPU or when asked for the op-by-op one.
+    fused: Option<rollout::FastRollout>,
+    /// Threads the fused rollout splits the plans over (each runs its GEMMs on one thread).
+    rollout_threads: usize,
 }
 
 impl Scorer {
     /// Wraps a loaded bundle whose weights live on `device`, casting them to `precision`.
+    /// On the CPU the fused rollout is used, on one thread; see [`Scorer::use_reference_rollout`]
+    /// and [`Scorer::set_rollout_threads`].
     pub fn new(mut bundle: Bundle, device: Device, precision: Precision) -> Self {
         bundle.vs.set_kind(precision.kind());
-        Self { bundle, device, precision }
+        let fused = (device == Device::Cpu)
+            .then(|| match rollout::FastRollout::new(&bundle.vs.variables(), &bundle.config.model, bundle.config.action_dim, precision.kind()) {
+                Ok(fused) => Some(fused),
+                Err(e) => {
+                    tracing::warn!(error = %e, "the fused CPU rollout is unavailable for this bundle; using the op-by-op one");
+                    None
+                }
+            })
+            .flatten();
+        Self { bundle, device, precision, fused, rollout_threads: 1 }
+    }
+
+    /// Switches to the op-by-op rollout (one libtorch op per tensor, the model code as
+    /// written); tests and `lps bench --rollout` compare the two.
+    pub fn use_reference_rollout(&mut self) {
+        self.fused = None;
+    }
+
+    /// `fused` or `reference`: which rollout [`Scorer::score_many`] runs.
+    pub fn rollout_name(&self) -> &'static str {
+        if self.fused.is_some() { "fused" } else { "reference" }
+    }
+
+    /// Splits the fused rollout's plans over `threads` threads, each running its own GEMMs
+    /// single-threaded (so no OpenMP team spins between the small per-step GEMMs).
+    pub fn set_rollout_threads(&mut self, threads: usize) {
+        self.rollout_threads = threads.max(1);
     }
 
     /// The number format scoring runs in.
@@ -209,9 +243,20 @@ impl Scorer {
             }
             row += p.count;
         }
-        let actions = to_device_once(Tensor::f_from_slice(&actions)?.f_reshape([total as i64, max_h as i64, a as i64])?, self.device).to_kind(kind);
-        let owner = to_device_once(Tensor::f_from_slice(&owner)?, self.device);
+        let actions = to_device_once(Tensor::f_from_slice(&actions)?.f_reshape([total as i64, max_h as i64, a as i64])?, self.device);
+        let owner_index = owner;
+        let owner = to_device_once(Tensor::f_from_slice(&owner_index)?, self.device);
 
+        if let Some(fused) = &self.fused {
+            // Start states as the fused rollout wants them: h per plan, z as class indices.
+            let (groups, classes) = (config.model.stoch_groups, config.model.stoch_classes);
+            let classes_of_job = posterior.stoch.view([jobs.len() as i64, groups, classes]).argmax(-1, false) + Tensor::arange(groups, (Kind::Int64, self.device)) * classes;
+            let per_job: Vec<i64> = Vec::try_from(classes_of_job.to_kind(Kind::Int64).flatten(0, -1))?;
+            let g = groups as usize;
+            let index: Vec<i32> = owner_index.iter().flat_map(|&j| per_job[j as usize * g..(j as usize + 1) * g].iter().map(|&c| c as i32)).collect();
+            return fused.imagine(&posterior.deter.index_select(0, &owner), &index, &actions, self.rollout_threads);
+        }
+        let actions = actions.to_kind(kind);
         let mut state = posterior.index_select(&owner);
         let mut feats = Vec::with_capacity(max_h);
         for k in 0..max_h as i64 {
@@ -270,7 +315,9 @@ impl Scorer {
         if threads > 0 {
             tch::set_num_threads(threads);
         }
-        Ok(Self::new(Bundle::load(dir, device)?, device, precision))
+        let mut scorer = Self::new(Bundle::load(dir, device)?, device, precision);
+        scorer.set_rollout_threads(threads.max(1) as usize);
+        Ok(scorer)
     }
 
     /// Like [`Scorer::load`], with the precision chosen for the resolved device by `dtype`;

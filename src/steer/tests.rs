@@ -205,3 +205,58 @@ fn measure_bf16_agreement_with_f32() {
     assert!(rho >= 0.9, "mean Spearman {rho}");
     assert!(good as f64 >= 0.9 * requests as f64, "{good} of {requests}");
 }
+
+/// The fused CPU rollout computes what the op-by-op model code computes: every imagined
+/// state's value, for two observations with different horizons in one call, within the
+/// tolerance above (f32; only summation order differs).
+#[test]
+fn the_fused_rollout_matches_the_op_by_op_one() {
+    for preset in [Preset::Tiny, Preset::Small] {
+        let config = BundleConfig::untrained(
+            preset,
+            preset.config(),
+            CAMERAS.iter().map(|c| c.to_string()).collect(),
+            7,
+            5,
+        );
+        let size = config.model.image_size as usize;
+        // One scorer for both (weight init draws from libtorch's global RNG, which tests running
+        // beside this one also draw from).
+        let mut scorer = Scorer::new(
+            Bundle::untrained(config, 5, Device::Cpu).expect("bundle"),
+            Device::Cpu,
+            Precision::F32,
+        );
+        let (obs_a, obs_b) = (observation(3, size), observation(4, size));
+        let (plans_a, plans_b) = (plans(3, 48, 16), plans(4, 17, 5));
+        let jobs = [
+            ScoreJob {
+                observation: &obs_a,
+                plans: &plans_a,
+            },
+            ScoreJob {
+                observation: &obs_b,
+                plans: &plans_b,
+            },
+        ];
+        assert_eq!(scorer.rollout_name(), "fused");
+        let got = scorer.score_many(&jobs, true).expect("fused");
+        // Split over 3 threads (65 plans: blocks of 22, 22, 21): the same values.
+        scorer.set_rollout_threads(3);
+        let split = scorer.score_many(&jobs, true).expect("fused on 3 threads");
+        for (a, b) in got.iter().zip(&split) {
+            assert_close(a.step_values.as_deref().expect("steps"), b.step_values.as_deref().expect("steps"));
+        }
+        scorer.use_reference_rollout();
+        assert_eq!(scorer.rollout_name(), "reference");
+        let want = scorer.score_many(&jobs, true).expect("reference");
+        for (g, w) in got.iter().zip(&want) {
+            assert_close(
+                g.step_values.as_deref().expect("steps"),
+                w.step_values.as_deref().expect("steps"),
+            );
+            assert_close(&g.scores, &w.scores);
+            assert_eq!(g.best_index, w.best_index, "{}", preset.name());
+        }
+    }
+}

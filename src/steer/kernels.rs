@@ -1,0 +1,538 @@
+//! Fused row kernels for the CPU rollout (issue 10): the elementwise work between the GEMMs of
+//! one imagination step, done in one pass per row instead of one libtorch op per tensor.
+//!
+//! libtorch runs every elementwise op as its own pass over memory, and in bf16 each pass also
+//! converts to f32 and back; for the `paper` preset that was about half of a bf16 Score on an
+//! AMX CPU (PyTorch profiler, BENCHMARKS.md "Fused rollout"). Here each kernel reads a row once
+//! into an f32 scratch row, does all of its work there (LayerNorm, SiLU, the GRU gates, a
+//! one-hot product as a sum of table rows, the argmax of every categorical, the two-hot mean)
+//! and writes the result once, in f32 or bf16.
+//!
+//! The transcendental functions use one exponential, [`exp`]: Cody-Waite range reduction to
+//! `r` in `[-ln2/2, ln2/2]` and a degree-6 polynomial (the classic `expf` scheme of the Cephes
+//! library), written branch-free so the compiler vectorizes it. Its relative error is about
+//! 2e-7 (tested against `f32::exp`). Every kernel is compiled three times, plain, for AVX2+FMA
+//! and for AVX-512, and the widest the CPU has is picked at run time.
+
+/// An element type the kernels read and write: f32, or bf16 stored as its 16 bits.
+pub trait Element: Copy + Send + Sync + 'static {
+    /// The value as f32.
+    fn load(self) -> f32;
+    /// The nearest representable value (round to nearest, ties to even; NaN stays NaN).
+    fn store(value: f32) -> Self;
+}
+
+impl Element for f32 {
+    #[inline(always)]
+    fn load(self) -> f32 {
+        self
+    }
+    #[inline(always)]
+    fn store(value: f32) -> Self {
+        value
+    }
+}
+
+/// A bfloat16 value: the upper 16 bits of an f32 (libtorch's `BFloat16` layout).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(transparent)]
+pub struct Bf16(pub u16);
+
+impl Element for Bf16 {
+    #[inline(always)]
+    fn load(self) -> f32 {
+        f32::from_bits((self.0 as u32) << 16)
+    }
+    #[inline(always)]
+    fn store(value: f32) -> Self {
+        // Integer-only, so it vectorizes: round to nearest even, quiet NaNs stay NaN.
+        let bits = value.to_bits();
+        let rounded = bits.wrapping_add(0x7fff + ((bits >> 16) & 1)) >> 16;
+        let is_nan = (bits & 0x7fff_ffff) > 0x7f80_0000;
+        Bf16(if is_nan {
+            (bits >> 16) | 0x0040
+        } else {
+            rounded
+        } as u16)
+    }
+}
+
+/// `e^x` for f32, branch-free (see the module docs). Below -87.3 it flushes towards 0, above
+/// 88.3 it saturates at about 2.4e38; NaN stays NaN.
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23: adding and subtracting rounds to an integer
+    let x = if x < -87.3 {
+        -87.3
+    } else if x > 88.3 {
+        88.3
+    } else {
+        x
+    };
+    let shifted = x * LOG2E + ROUND;
+    let n = shifted - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.987_569_1e-4f32;
+    let p = p * r + 1.398_199_9e-3;
+    let p = p * r + 8.333_452e-3;
+    let p = p * r + 4.166_579_6e-2;
+    let p = p * r + 0.166_666_65;
+    let p = p * r + 0.5;
+    let e = p * r * r + r + 1.0;
+    // 2^n from the integer sitting in the low mantissa bits of `shifted` (no float->int
+    // conversion, which would not vectorize).
+    e * f32::from_bits(
+        shifted
+            .to_bits()
+            .wrapping_sub(0x4b40_0000)
+            .wrapping_add(127)
+            << 23,
+    )
+}
+
+/// The logistic function `1 / (1 + e^-x)`.
+#[inline(always)]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp(-x))
+}
+
+/// `tanh(x) = 2 sigmoid(2x) - 1` (absolute error ~1e-7, which is what the GRU needs).
+#[inline(always)]
+fn tanh(x: f32) -> f32 {
+    2.0 / (1.0 + exp(-2.0 * x)) - 1.0
+}
+
+/// Sum of a slice in 16 independent lanes (vectorizable without reordering licence).
+#[inline(always)]
+fn sum(values: &[f32]) -> f32 {
+    let mut lanes = [0f32; 16];
+    let chunks = values.chunks_exact(16);
+    let tail: f32 = chunks.remainder().iter().sum();
+    for chunk in chunks {
+        for (lane, v) in lanes.iter_mut().zip(chunk) {
+            *lane += v;
+        }
+    }
+    lanes.iter().sum::<f32>() + tail
+}
+
+/// The largest value of a slice in 16 lanes (NaNs are skipped; they reach the result anyway
+/// through the values computed from them).
+#[inline(always)]
+fn max(values: &[f32]) -> f32 {
+    let mut lanes = [f32::NEG_INFINITY; 16];
+    let chunks = values.chunks_exact(16);
+    let tail = chunks
+        .remainder()
+        .iter()
+        .fold(f32::NEG_INFINITY, |m, v| m.max(*v));
+    for chunk in chunks {
+        for (lane, v) in lanes.iter_mut().zip(chunk) {
+            *lane = lane.max(*v);
+        }
+    }
+    lanes.iter().fold(tail, |m, v| m.max(*v))
+}
+
+/// LayerNorm of `row` in place: `(x - mean) / sqrt(var + eps) * gamma + beta`, two passes.
+#[inline(always)]
+fn layer_norm(row: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32) {
+    let n = row.len() as f32;
+    let mean = sum(row) / n;
+    for x in row.iter_mut() {
+        *x -= mean;
+    }
+    let mut lanes = [0f32; 16];
+    let chunks = row.chunks_exact(16);
+    let tail: f32 = chunks.remainder().iter().map(|x| x * x).sum();
+    for chunk in chunks {
+        for (lane, v) in lanes.iter_mut().zip(chunk) {
+            *lane += v * v;
+        }
+    }
+    let inv = 1.0 / ((lanes.iter().sum::<f32>() + tail) / n + eps).sqrt();
+    for ((x, g), b) in row.iter_mut().zip(gamma).zip(beta) {
+        *x = *x * inv * g + b;
+    }
+}
+
+/// `x * sigmoid(x)` over a row, in place.
+#[inline(always)]
+fn silu(row: &mut [f32]) {
+    for x in row.iter_mut() {
+        *x *= sigmoid(*x);
+    }
+}
+
+#[inline(always)]
+fn load_row<T: Element>(dst: &mut [f32], src: &[T]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = s.load();
+    }
+}
+
+#[inline(always)]
+fn store_row<T: Element>(dst: &mut [T], src: &[f32]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = T::store(*s);
+    }
+}
+
+/// The parameters of one LayerNorm.
+#[derive(Debug, Clone)]
+pub struct Norm {
+    /// Per-feature scale.
+    pub gamma: Vec<f32>,
+    /// Per-feature shift.
+    pub beta: Vec<f32>,
+    /// The epsilon under the square root.
+    pub eps: f32,
+}
+
+/// Row `r` of a row-major matrix with row stride `stride` and `width` columns from `offset`.
+#[inline(always)]
+fn row<T>(data: &[T], r: usize, stride: usize, offset: usize, width: usize) -> &[T] {
+    &data[r * stride + offset..][..width]
+}
+
+#[inline(always)]
+fn row_mut<T>(data: &mut [T], r: usize, stride: usize, offset: usize, width: usize) -> &mut [T] {
+    &mut data[r * stride + offset..][..width]
+}
+
+/// A strided block of rows: `width` columns from `offset` in rows `stride` apart.
+#[derive(Debug, Clone, Copy)]
+pub struct Rows {
+    /// Distance between two rows, in elements.
+    pub stride: usize,
+    /// First column.
+    pub offset: usize,
+    /// Columns per row.
+    pub width: usize,
+}
+
+impl Rows {
+    /// A dense `[rows, width]` block.
+    pub fn dense(width: usize) -> Self {
+        Self {
+            stride: width,
+            offset: 0,
+            width,
+        }
+    }
+}
+
+/// Generates a public kernel that picks, once per call, the widest compiled variant of `body`.
+macro_rules! dispatched {
+    ($(#[$doc:meta])* pub fn $name:ident<$($g:ident: Element),*>($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
+        $(#[$doc])*
+        #[allow(clippy::too_many_arguments)]
+        pub fn $name<$($g: Element),*>($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn wide<$($g: Element),*>($($arg: $ty),*) { $body::<$($g),*>($($arg),*) }
+                #[target_feature(enable = "avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn avx2<$($g: Element),*>($($arg: $ty),*) { $body::<$($g),*>($($arg),*) }
+                if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") && std::arch::is_x86_feature_detected!("avx512vl") {
+                    // SAFETY: the CPU has every feature `wide` was compiled for.
+                    return unsafe { wide::<$($g),*>($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU has every feature `avx2` was compiled for.
+                    return unsafe { avx2::<$($g),*>($($arg),*) };
+                }
+            }
+            $body::<$($g),*>($($arg),*)
+        }
+    };
+}
+
+dispatched! {
+    /// For each of `rows` rows: `base[r] + sum_g table[index[r, g]]` (a one-hot product as a
+    /// sum of table rows; `table` is `[classes, width]`, `index` holds `groups` flat class
+    /// indices per row), then LayerNorm and SiLU, written to `out[r]`.
+    pub fn embed_norm_silu<B: Element, T: Element>(rows: usize, base: &[B], base_rows: Rows, table: &[T], index: &[i32], groups: usize, norm: &Norm, out: &mut [T], out_rows: Rows) => embed_norm_silu_body
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn embed_norm_silu_body<B: Element, T: Element>(
+    rows: usize,
+    base: &[B],
+    base_rows: Rows,
+    table: &[T],
+    index: &[i32],
+    groups: usize,
+    norm: &Norm,
+    out: &mut [T],
+    out_rows: Rows,
+) {
+    let width = out_rows.width;
+    let mut scratch = vec![0f32; width];
+    for r in 0..rows {
+        load_row(
+            &mut scratch,
+            row(base, r, base_rows.stride, base_rows.offset, width),
+        );
+        for &class in &index[r * groups..(r + 1) * groups] {
+            let entry = &table[class as usize * width..][..width];
+            for (s, t) in scratch.iter_mut().zip(entry) {
+                *s += t.load();
+            }
+        }
+        layer_norm(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
+        silu(&mut scratch);
+        store_row(
+            row_mut(out, r, out_rows.stride, out_rows.offset, width),
+            &scratch,
+        );
+    }
+}
+
+dispatched! {
+    /// LayerNorm then SiLU of each row of `data` (`[rows, width]`) in place.
+    pub fn norm_silu<T: Element>(rows: usize, data: &mut [T], width: usize, norm: &Norm) => norm_silu_body
+}
+
+#[inline(always)]
+fn norm_silu_body<T: Element>(rows: usize, data: &mut [T], width: usize, norm: &Norm) {
+    let mut scratch = vec![0f32; width];
+    for r in 0..rows {
+        let target = &mut data[r * width..][..width];
+        load_row(&mut scratch, target);
+        layer_norm(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
+        silu(&mut scratch);
+        store_row(target, &scratch);
+    }
+}
+
+dispatched! {
+    /// The GRU update of DreamerV3 from the gate pre-activations `parts` (`[rows, 3 D]`, the
+    /// product of `[x, h]` with the GRU weight): LayerNorm over all `3 D`, split into reset,
+    /// candidate and update, `h' = h + sigmoid(update - 1) (tanh(sigmoid(reset) candidate) - h)`.
+    /// Reads `h` from `state` and writes `h'` back there, to `dense` (`[rows, D]`) and to
+    /// `history` (another strided block).
+    pub fn gru_update<T: Element>(rows: usize, parts: &[T], deter: usize, norm: &Norm, state: &mut [T], state_rows: Rows, dense: &mut [T], history: &mut [T], history_rows: Rows) => gru_update_body
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn gru_update_body<T: Element>(
+    rows: usize,
+    parts: &[T],
+    deter: usize,
+    norm: &Norm,
+    state: &mut [T],
+    state_rows: Rows,
+    dense: &mut [T],
+    history: &mut [T],
+    history_rows: Rows,
+) {
+    let mut gates = vec![0f32; 3 * deter];
+    let mut h = vec![0f32; deter];
+    for r in 0..rows {
+        load_row(&mut gates, &parts[r * 3 * deter..][..3 * deter]);
+        layer_norm(&mut gates, &norm.gamma, &norm.beta, norm.eps);
+        let state_row = row_mut(state, r, state_rows.stride, state_rows.offset, deter);
+        load_row(&mut h, state_row);
+        let (reset, rest) = gates.split_at(deter);
+        let (candidate, update) = rest.split_at(deter);
+        for (((h, reset), candidate), update) in h.iter_mut().zip(reset).zip(candidate).zip(update)
+        {
+            let c = tanh(sigmoid(*reset) * candidate);
+            *h += sigmoid(update - 1.0) * (c - *h);
+        }
+        store_row(state_row, &h);
+        let stored = &mut dense[r * deter..][..deter];
+        store_row(stored, &h);
+        row_mut(history, r, history_rows.stride, history_rows.offset, deter)
+            .copy_from_slice(stored);
+    }
+}
+
+/// The most likely class of each of `groups` categoricals of `classes` classes per row of
+/// `logits` (`[rows, groups * classes]`), as flat indices `g * classes + class` (the first on
+/// ties), written to `index` (`[rows, groups]`) and to `history` (rows `stride` apart).
+#[allow(clippy::too_many_arguments)]
+pub fn argmax_groups<T: Element>(rows: usize, logits: &[T], groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) {
+    #[cfg(target_arch = "x86_64")]
+    if classes % 16 == 0 && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") && std::arch::is_x86_feature_detected!("avx512vl") {
+        // SAFETY: the CPU has every feature the function was compiled for.
+        return unsafe { argmax_groups_avx512(rows, logits, groups, classes, index, history, history_rows) };
+    }
+    argmax_groups_portable(rows, logits, groups, classes, index, history, history_rows)
+}
+
+/// [`argmax_groups`] for `classes` a multiple of 16: per group, the maximum of 16-wide vector
+/// maxima, then the first lane equal to it from a comparison mask (no per-class branch).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn argmax_groups_avx512<T: Element>(rows: usize, logits: &[T], groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) {
+    use std::arch::x86_64::{_mm512_cmpeq_ps_mask, _mm512_loadu_ps, _mm512_max_ps, _mm512_reduce_max_ps, _mm512_set1_ps};
+    let width = groups * classes;
+    let mut scratch = vec![0f32; width];
+    for r in 0..rows {
+        load_row(&mut scratch, &logits[r * width..][..width]);
+        let out = &mut index[r * groups..][..groups];
+        for (g, (slot, group)) in out.iter_mut().zip(scratch.chunks_exact(classes)).enumerate() {
+            let chunks = group.chunks_exact(16);
+            // SAFETY (all loads): every chunk is 16 f32s long.
+            let mut vector_max = unsafe { _mm512_loadu_ps(group.as_ptr()) };
+            for chunk in chunks.clone().skip(1) {
+                vector_max = _mm512_max_ps(vector_max, unsafe { _mm512_loadu_ps(chunk.as_ptr()) });
+            }
+            let target = _mm512_set1_ps(_mm512_reduce_max_ps(vector_max));
+            let mut best = 0;
+            for (c, chunk) in chunks.enumerate() {
+                let mask = _mm512_cmpeq_ps_mask(unsafe { _mm512_loadu_ps(chunk.as_ptr()) }, target);
+                if mask != 0 {
+                    best = c * 16 + mask.trailing_zeros() as usize;
+                    break;
+                }
+            }
+            *slot = (g * classes + best) as i32;
+        }
+        row_mut(history, r, history_rows.stride, history_rows.offset, groups).copy_from_slice(out);
+    }
+}
+
+dispatched! {
+    /// The most likely class of each of `groups` categoricals of `classes` classes per row of
+    /// `logits` (`[rows, groups * classes]`), as flat indices `g * classes + class` (the first
+    /// on ties), written to `index` (`[rows, groups]`) and to `history` (rows `stride` apart).
+    /// Portable version; [`argmax_groups`] picks the AVX-512 one where it can.
+    pub fn argmax_groups_portable<T: Element>(rows: usize, logits: &[T], groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) => argmax_groups_body
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn argmax_groups_body<T: Element>(
+    rows: usize,
+    logits: &[T],
+    groups: usize,
+    classes: usize,
+    index: &mut [i32],
+    history: &mut [i32],
+    history_rows: Rows,
+) {
+    let mut scratch = vec![0f32; groups * classes];
+    for r in 0..rows {
+        load_row(
+            &mut scratch,
+            &logits[r * groups * classes..][..groups * classes],
+        );
+        let out = &mut index[r * groups..][..groups];
+        for (g, (slot, group)) in out
+            .iter_mut()
+            .zip(scratch.chunks_exact(classes))
+            .enumerate()
+        {
+            // The maximum in 16 lanes, then its first position: one unpredictable branch per
+            // group instead of one per class.
+            let best_value = max(group);
+            let best = group.iter().position(|v| *v == best_value).unwrap_or(0);
+            *slot = (g * classes + best) as i32;
+        }
+        row_mut(history, r, history_rows.stride, history_rows.offset, groups).copy_from_slice(out);
+    }
+}
+
+dispatched! {
+    /// The expected value of each row's two-hot distribution: `symexp(sum softmax(logits) bins)`
+    /// for `logits` `[rows, bins]`, written to `out` (`[rows]`).
+    pub fn twohot_mean<T: Element>(rows: usize, logits: &[T], bins: &[f32], out: &mut [f32]) => twohot_mean_body
+}
+
+#[inline(always)]
+fn twohot_mean_body<T: Element>(rows: usize, logits: &[T], bins: &[f32], out: &mut [f32]) {
+    let width = bins.len();
+    let mut scratch = vec![0f32; width];
+    for (r, slot) in out.iter_mut().enumerate().take(rows) {
+        load_row(&mut scratch, &logits[r * width..][..width]);
+        let max = max(&scratch);
+        for x in scratch.iter_mut() {
+            *x = exp(*x - max);
+        }
+        let total = sum(&scratch);
+        for (x, b) in scratch.iter_mut().zip(bins) {
+            *x *= b;
+        }
+        let y = sum(&scratch) / total;
+        *slot = y.signum() * (y.abs().exp() - 1.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_matches_the_standard_library() {
+        let mut worst = 0f32;
+        let mut x = -80.0f32;
+        while x < 80.0 {
+            let rel = ((exp(x) - x.exp()) / x.exp()).abs();
+            worst = worst.max(rel);
+            x += 0.0137;
+        }
+        assert!(worst < 5e-7, "worst relative error {worst}");
+        assert!(exp(f32::NAN).is_nan());
+        assert!(exp(-1000.0) < 1e-37 && exp(1000.0) > 1e38 && exp(1000.0).is_finite());
+    }
+
+    #[test]
+    fn bf16_round_trips_like_libtorch() {
+        let values = [
+            0.0f32,
+            1.0,
+            -2.5,
+            1.0 + 1.0 / 256.0,
+            3.1415926,
+            1e-20,
+            -7.7e30,
+        ];
+        let host = tch::Tensor::from_slice(&values).to_kind(tch::Kind::BFloat16);
+        let bits: Vec<i16> = Vec::try_from(host.view_dtype(tch::Kind::Int16)).expect("bits");
+        for (v, b) in values.iter().zip(bits) {
+            assert_eq!(Bf16::store(*v).0, b as u16, "{v}");
+            assert_eq!(
+                Bf16(b as u16).load(),
+                tch::Tensor::from_slice(&[*v])
+                    .to_kind(tch::Kind::BFloat16)
+                    .double_value(&[0]) as f32
+            );
+        }
+        assert!(Bf16::store(f32::NAN).load().is_nan());
+    }
+
+    #[test]
+    fn argmax_takes_the_first_maximum_of_each_group() {
+        let logits = [
+            1.0f32, 3.0, 3.0, 0.0, /* row 0 group 1 */ -1.0, -2.0, -0.5, -0.5,
+        ];
+        let mut index = [0i32; 2];
+        let mut history = [0i32; 6];
+        argmax_groups(
+            1,
+            &logits,
+            2,
+            4,
+            &mut index,
+            &mut history,
+            Rows {
+                stride: 6,
+                offset: 2,
+                width: 2,
+            },
+        );
+        assert_eq!(index, [1, 6]);
+        assert_eq!(history, [0, 0, 1, 6, 0, 0]);
+    }
+}

@@ -1,0 +1,274 @@
+//! The CPU rollout shaped for big matrix products (issue 10): the same imagination and value
+//! head as [`crate::model::Rssm::img_step`] in mode plus [`crate::model::TwoHotHead::mean`],
+//! arranged so that libtorch runs only GEMMs and [`super::kernels`] does everything between
+//! them in one pass per row.
+//!
+//! What differs from the op-by-op path, all exact rewrites of the same maths:
+//! * the stochastic state is kept as its `groups` class indices, so its one-hot products (the
+//!   prior's input layer and the value head's first layer) are sums of `groups` weight rows
+//!   instead of `[N, groups * classes]` GEMMs (a quarter of the `paper` preset's FLOPs);
+//! * the action part of the prior's input layer is one GEMM for all H steps before the loop;
+//! * `[x, h]`, the GRU input, lives in one preallocated buffer the kernels write into, so no
+//!   step concatenates or allocates; every step's `h` and indices go straight into `[N, H, ..]`
+//!   histories;
+//! * the value head runs once over all `N x H` states after the recurrence;
+//! * with several threads, the plans are split into one contiguous block per thread and each
+//!   thread runs the whole rollout of its block with single-threaded GEMMs: no OpenMP team,
+//!   hence no spin-waiting between the many small per-step GEMMs, and no synchronisation
+//!   until the end.
+//!
+//! GEMMs and the one-hot tables are in the serving precision (the tables hold the same values
+//! as the weights they come from); the action projection and every sum inside the kernels are
+//! f32. Only for CPU tensors: on a GPU the op-by-op path is used.
+
+use super::kernels::{self, Bf16, Element, Norm, Rows};
+use crate::config::ModelConfig;
+use crate::error::{Error, Result};
+use std::collections::HashMap;
+use tch::{Device, Kind, Tensor};
+
+/// Sizes and the plain (thread-shareable) parameters.
+#[derive(Debug)]
+struct Plain {
+    kind: Kind,
+    groups: usize,
+    classes: usize,
+    hidden: usize,
+    deter: usize,
+    units: usize,
+    action_dim: usize,
+    in_norm: Norm,
+    gru_norm: Norm,
+    out_norm: Norm,
+    /// The value head's first layer norm, then one per further hidden layer.
+    value_norms: Vec<Norm>,
+    bins: Vec<f32>,
+}
+
+/// The tensors of the rollout (libtorch tensors are `Send`, not `Sync`: each worker thread
+/// gets its own shallow copy).
+#[derive(Debug)]
+struct Weights {
+    /// `img_in`'s columns for the one-hot stochastic state, transposed: `[S, hidden]`.
+    in_table: Tensor,
+    /// `img_in`'s columns for the action, transposed: `[A, hidden]` f32.
+    in_action_t: Tensor,
+    /// The GRU weight transposed: `[hidden + deter, 3 deter]`.
+    gru_t: Tensor,
+    out_t: Tensor,
+    logits_t: Tensor,
+    logits_bias: Tensor,
+    /// The value head's first layer split: deter columns `[deter, units]` (a GEMM) and the
+    /// one-hot columns as a table `[S, units]`.
+    value_deter_t: Tensor,
+    value_table: Tensor,
+    /// The value head's further hidden layers, transposed `[units, units]`.
+    value_layers_t: Vec<Tensor>,
+    value_out_t: Tensor,
+    value_out_bias: Tensor,
+}
+
+impl Weights {
+    fn shallow_clone(&self) -> Self {
+        Self {
+            in_table: self.in_table.shallow_clone(),
+            in_action_t: self.in_action_t.shallow_clone(),
+            gru_t: self.gru_t.shallow_clone(),
+            out_t: self.out_t.shallow_clone(),
+            logits_t: self.logits_t.shallow_clone(),
+            logits_bias: self.logits_bias.shallow_clone(),
+            value_deter_t: self.value_deter_t.shallow_clone(),
+            value_table: self.value_table.shallow_clone(),
+            value_layers_t: self.value_layers_t.iter().map(Tensor::shallow_clone).collect(),
+            value_out_t: self.value_out_t.shallow_clone(),
+            value_out_bias: self.value_out_bias.shallow_clone(),
+        }
+    }
+}
+
+/// The weights of the rollout, rearranged once when a bundle is loaded for serving.
+#[derive(Debug)]
+pub struct FastRollout {
+    plain: Plain,
+    weights: Weights,
+}
+
+fn weight(vars: &HashMap<String, Tensor>, name: &str) -> Result<Tensor> {
+    vars.get(name).map(|t| t.detach()).ok_or_else(|| Error::invalid("bundle", format!("the rollout needs tensor {name}, which the model does not have")))
+}
+
+fn to_f32_vec(t: &Tensor) -> Result<Vec<f32>> {
+    let t = t.to_kind(Kind::Float).to_device(Device::Cpu).contiguous();
+    let mut out = vec![0f32; t.numel()];
+    t.f_copy_data(&mut out, t.numel())?;
+    Ok(out)
+}
+
+fn norm(vars: &HashMap<String, Tensor>, prefix: &str, eps: f64) -> Result<Norm> {
+    Ok(Norm { gamma: to_f32_vec(&weight(vars, &format!("{prefix}.norm.weight"))?)?, beta: to_f32_vec(&weight(vars, &format!("{prefix}.norm.bias"))?)?, eps: eps as f32 })
+}
+
+/// A contiguous CPU tensor's elements, as `T` (which must match its kind).
+fn elements<T: Element>(t: &Tensor) -> &[T] {
+    debug_assert!(t.is_contiguous() && t.device() == Device::Cpu && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>());
+    // SAFETY: every tensor passed here is contiguous on the CPU with T's element size (made so
+    // by this module), and it outlives the returned borrow.
+    unsafe { std::slice::from_raw_parts(t.data_ptr() as *const T, t.numel()) }
+}
+
+/// Like [`elements`], for writing.
+#[allow(clippy::mut_from_ref)]
+fn elements_mut<T: Element>(t: &Tensor) -> &mut [T] {
+    debug_assert!(t.is_contiguous() && t.device() == Device::Cpu && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>());
+    // SAFETY: as in `elements`; only scratch buffers private to one `imagine_block` call are
+    // written through this, and no other borrow of them is alive while the slice is.
+    unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut T, t.numel()) }
+}
+
+impl FastRollout {
+    /// Rearranges the weights of a loaded model (already cast to `kind`, on the CPU).
+    pub fn new(vars: &HashMap<String, Tensor>, cfg: &ModelConfig, action_dim: usize, kind: Kind) -> Result<Self> {
+        if !matches!(kind, Kind::Float | Kind::BFloat16) {
+            return Err(Error::invalid("dtype", format!("the CPU rollout runs in f32 or bf16, not {kind:?}")));
+        }
+        let (groups, classes, deter) = (cfg.stoch_groups as usize, cfg.stoch_classes as usize, cfg.deter);
+        let stoch = cfg.stoch_flat();
+        let eps = cfg.layer_norm_eps;
+        let transposed = |t: &Tensor| t.to_kind(kind).tr().contiguous();
+        let img_in = weight(vars, "rssm.img_in.linear.weight")?; // [hidden, S + A]
+        let value0 = weight(vars, "value.layer0.linear.weight")?; // [units, deter + S]
+        let mut value_norms = vec![norm(vars, "value.layer0", eps)?];
+        let mut value_layers_t = Vec::new();
+        for i in 1..cfg.mlp_layers {
+            value_layers_t.push(transposed(&weight(vars, &format!("value.layer{i}.linear.weight"))?));
+            value_norms.push(norm(vars, &format!("value.layer{i}"), eps)?);
+        }
+        let (range, count) = (cfg.twohot_range as f32, cfg.twohot_bins as usize);
+        let plain = Plain {
+            kind,
+            groups,
+            classes,
+            hidden: cfg.hidden as usize,
+            deter: deter as usize,
+            units: cfg.mlp_units as usize,
+            action_dim,
+            in_norm: norm(vars, "rssm.img_in", eps)?,
+            gru_norm: norm(vars, "rssm.gru", eps)?,
+            out_norm: norm(vars, "rssm.img_out", eps)?,
+            value_norms,
+            bins: (0..count).map(|i| -range + 2.0 * range * i as f32 / (count - 1) as f32).collect(),
+        };
+        let weights = Weights {
+            in_table: transposed(&img_in.narrow(1, 0, stoch)),
+            in_action_t: img_in.narrow(1, stoch, action_dim as i64).tr().to_kind(Kind::Float).contiguous(),
+            gru_t: transposed(&weight(vars, "rssm.gru.linear.weight")?),
+            out_t: transposed(&weight(vars, "rssm.img_out.linear.weight")?),
+            logits_t: transposed(&weight(vars, "rssm.img_logits.weight")?),
+            logits_bias: weight(vars, "rssm.img_logits.bias")?.to_kind(kind).contiguous(),
+            value_deter_t: transposed(&value0.narrow(1, 0, deter)),
+            value_table: transposed(&value0.narrow(1, deter, stoch)),
+            value_layers_t,
+            value_out_t: transposed(&weight(vars, "value.out.weight")?),
+            value_out_bias: weight(vars, "value.out.bias")?.to_kind(kind).contiguous(),
+        };
+        Ok(Self { plain, weights })
+    }
+
+    /// The value of every imagined state, row-major `[N, H]`, for `N` plans starting from
+    /// `deter` (`[N, deter]`) and the stochastic classes `index` (`[N, groups]` flat indices)
+    /// under `actions` (normalized, `[N, H, A]` f32), split over `threads` threads.
+    pub fn imagine(&self, deter: &Tensor, index: &[i32], actions: &Tensor, threads: usize) -> Result<Vec<f32>> {
+        let p = &self.plain;
+        let (n, h) = match actions.size().as_slice() {
+            [n, h, a] if *a as usize == p.action_dim => (*n as usize, *h as usize),
+            other => return Err(Error::invalid("plans", format!("the rollout wants actions [N, H, {}], got {other:?}", p.action_dim))),
+        };
+        if index.len() != n * p.groups || deter.size() != [n as i64, p.deter as i64] {
+            return Err(Error::invalid("plans", format!("the rollout wants {n} start states, got deter {:?} and {} indices", deter.size(), index.len())));
+        }
+        let deter = deter.to_kind(p.kind);
+        let actions = actions.to_kind(Kind::Float);
+        let threads = threads.clamp(1, n.max(1));
+        if threads == 1 {
+            return imagine_block(p, &self.weights, &deter.contiguous(), index, &actions.contiguous());
+        }
+        let block = n.div_ceil(threads);
+        let blocks: Vec<(usize, usize)> = (0..n).step_by(block).map(|start| (start, block.min(n - start))).collect();
+        // Each worker's inputs and weight handles are made here and moved into it.
+        let work: Vec<_> = blocks.iter().map(|&(start, len)| (self.weights.shallow_clone(), deter.narrow(0, start as i64, len as i64).contiguous(), &index[start * p.groups..(start + len) * p.groups], actions.narrow(0, start as i64, len as i64).contiguous())).collect();
+        let results: Vec<Result<Vec<f32>>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = work
+                .into_iter()
+                .map(|(weights, deter, index, actions)| {
+                    scope.spawn(move || {
+                        // OpenMP's thread count is per thread: this one runs its GEMMs alone.
+                        tch::set_num_threads(1);
+                        tch::no_grad(|| imagine_block(p, &weights, &deter, index, &actions))
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|handle| handle.join().unwrap_or_else(|_| Err(Error::invalid("rollout", "a rollout thread panicked")))).collect()
+        });
+        let mut values = Vec::with_capacity(n * h);
+        for result in results {
+            values.extend(result?);
+        }
+        Ok(values)
+    }
+}
+
+fn imagine_block(p: &Plain, w: &Weights, deter: &Tensor, index: &[i32], actions: &Tensor) -> Result<Vec<f32>> {
+    match p.kind {
+        Kind::BFloat16 => imagine_as::<Bf16>(p, w, deter, index, actions),
+        _ => imagine_as::<f32>(p, w, deter, index, actions),
+    }
+}
+
+/// The rollout of one block of `N` plans (inputs as [`FastRollout::imagine`], contiguous).
+fn imagine_as<T: Element>(p: &Plain, w: &Weights, deter: &Tensor, index: &[i32], actions: &Tensor) -> Result<Vec<f32>> {
+    let (n, h) = (actions.size()[0] as usize, actions.size()[1] as usize);
+    let (g, hid, d, u) = (p.groups, p.hidden, p.deter, p.units);
+    let options = (p.kind, Device::Cpu);
+    // The action part of img_in for every step at once: [N * H, hidden] f32.
+    let action_in = actions.reshape([(n * h) as i64, p.action_dim as i64]).f_mm(&w.in_action_t)?.contiguous();
+    // [x, h], the GRU input, and h alone (dense) for the img_out GEMM.
+    let gru_in = Tensor::f_empty([n as i64, (hid + d) as i64], options)?;
+    let state = Tensor::f_empty([n as i64, d as i64], options)?;
+    let deter_history = Tensor::f_empty([(n * h) as i64, d as i64], options)?;
+    let parts = Tensor::f_empty([n as i64, 3 * d as i64], options)?;
+    let out = Tensor::f_empty([n as i64, hid as i64], options)?;
+    let logits = Tensor::f_empty([n as i64, (g * p.classes) as i64], options)?;
+    let mut index = index.to_vec();
+    let mut index_history = vec![0i32; n * h * g];
+    let gru_h = Rows { stride: hid + d, offset: hid, width: d };
+    {
+        let (src, dst) = (elements::<T>(deter), elements_mut::<T>(&gru_in));
+        for r in 0..n {
+            dst[r * gru_h.stride + gru_h.offset..][..d].copy_from_slice(&src[r * d..][..d]);
+        }
+    }
+    let in_table = elements::<T>(&w.in_table);
+    for k in 0..h {
+        kernels::embed_norm_silu::<f32, T>(n, elements(&action_in), Rows { stride: h * hid, offset: k * hid, width: hid }, in_table, &index, g, &p.in_norm, elements_mut(&gru_in), Rows { stride: hid + d, offset: 0, width: hid });
+        let _ = gru_in.f_mm_out(&parts, &w.gru_t)?;
+        kernels::gru_update::<T>(n, elements(&parts), d, &p.gru_norm, elements_mut(&gru_in), gru_h, elements_mut(&state), elements_mut(&deter_history), Rows { stride: h * d, offset: k * d, width: d });
+        let _ = state.f_mm_out(&out, &w.out_t)?;
+        kernels::norm_silu::<T>(n, elements_mut(&out), hid, &p.out_norm);
+        let _ = w.logits_bias.f_addmm_out(&logits, &out, &w.logits_t)?;
+        kernels::argmax_groups::<T>(n, elements(&logits), g, p.classes, &mut index, &mut index_history, Rows { stride: h * g, offset: k * g, width: g });
+    }
+    // The value head over all N x H states.
+    let rows = n * h;
+    let deter_part = deter_history.f_mm(&w.value_deter_t)?.contiguous();
+    let mut hidden = Tensor::f_empty([rows as i64, u as i64], options)?;
+    kernels::embed_norm_silu::<T, T>(rows, elements(&deter_part), Rows::dense(u), elements(&w.value_table), &index_history, g, &p.value_norms[0], elements_mut(&hidden), Rows::dense(u));
+    for (layer, norm) in w.value_layers_t.iter().zip(&p.value_norms[1..]) {
+        let next = hidden.f_mm(layer)?.contiguous();
+        kernels::norm_silu::<T>(rows, elements_mut(&next), u, norm);
+        hidden = next;
+    }
+    let value_logits = w.value_out_bias.f_addmm(&hidden, &w.value_out_t)?.contiguous();
+    let mut values = vec![0f32; rows];
+    kernels::twohot_mean::<T>(rows, elements(&value_logits), &p.bins, &mut values);
+    Ok(values)
+}
