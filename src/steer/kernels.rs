@@ -99,10 +99,16 @@ pub fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + exp(-x))
 }
 
-/// `tanh(x) = 2 sigmoid(2x) - 1` (absolute error ~1e-7, which is what the GRU needs).
+/// `x` limited to `[-limit, limit]` (NaN stays NaN).
 #[inline(always)]
-fn tanh(x: f32) -> f32 {
-    2.0 / (1.0 + exp(-2.0 * x)) - 1.0
+fn clamp(x: f32, limit: f32) -> f32 {
+    if x < -limit {
+        -limit
+    } else if x > limit {
+        limit
+    } else {
+        x
+    }
 }
 
 /// Sum of a slice in 16 independent lanes (vectorizable without reordering licence).
@@ -163,7 +169,7 @@ fn layer_norm(row: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32) {
 #[inline(always)]
 fn silu(row: &mut [f32]) {
     for x in row.iter_mut() {
-        *x *= sigmoid(*x);
+        *x /= 1.0 + exp(-*x);
     }
 }
 
@@ -260,38 +266,40 @@ dispatched! {
     pub fn embed_norm_silu<B: Element, T: Element>(rows: usize, base: &[B], base_rows: Rows, table: &[T], index: &[i32], groups: usize, norm: &Norm, out: &mut [T], out_rows: Rows) => embed_norm_silu_body
 }
 
+/// Columns summed in registers at once by [`embed_norm_silu`].
+const BLOCK: usize = 64;
+
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn embed_norm_silu_body<B: Element, T: Element>(
-    rows: usize,
-    base: &[B],
-    base_rows: Rows,
-    table: &[T],
-    index: &[i32],
-    groups: usize,
-    norm: &Norm,
-    out: &mut [T],
-    out_rows: Rows,
-) {
+fn embed_norm_silu_body<B: Element, T: Element>(rows: usize, base: &[B], base_rows: Rows, table: &[T], index: &[i32], groups: usize, norm: &Norm, out: &mut [T], out_rows: Rows) {
     let width = out_rows.width;
     let mut scratch = vec![0f32; width];
     for r in 0..rows {
-        load_row(
-            &mut scratch,
-            row(base, r, base_rows.stride, base_rows.offset, width),
-        );
-        for &class in &index[r * groups..(r + 1) * groups] {
-            let entry = &table[class as usize * width..][..width];
-            for (s, t) in scratch.iter_mut().zip(entry) {
+        load_row(&mut scratch, row(base, r, base_rows.stride, base_rows.offset, width));
+        let classes = &index[r * groups..(r + 1) * groups];
+        // BLOCK columns at a time, summed over all groups in registers and stored once.
+        let mut blocks = scratch.chunks_exact_mut(BLOCK);
+        for (b, block) in (&mut blocks).enumerate() {
+            let mut acc = [0f32; BLOCK];
+            acc.copy_from_slice(block);
+            for &class in classes {
+                let entry = &table[class as usize * width + b * BLOCK..][..BLOCK];
+                for (a, t) in acc.iter_mut().zip(entry) {
+                    *a += t.load();
+                }
+            }
+            block.copy_from_slice(&acc);
+        }
+        let done = width - blocks.into_remainder().len();
+        for &class in classes {
+            let entry = &table[class as usize * width..][done..width];
+            for (s, t) in scratch[done..].iter_mut().zip(entry) {
                 *s += t.load();
             }
         }
         layer_norm(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
         silu(&mut scratch);
-        store_row(
-            row_mut(out, r, out_rows.stride, out_rows.offset, width),
-            &scratch,
-        );
+        store_row(row_mut(out, r, out_rows.stride, out_rows.offset, width), &scratch);
     }
 }
 
@@ -343,10 +351,17 @@ fn gru_update_body<T: Element>(
         load_row(&mut h, state_row);
         let (reset, rest) = gates.split_at(deter);
         let (candidate, update) = rest.split_at(deter);
-        for (((h, reset), candidate), update) in h.iter_mut().zip(reset).zip(candidate).zip(update)
-        {
-            let c = tanh(sigmoid(*reset) * candidate);
-            *h += sigmoid(update - 1.0) * (c - *h);
+        for (((h, reset), candidate), update) in h.iter_mut().zip(reset).zip(candidate).zip(update) {
+            // h' = h + sigmoid(u - 1) (tanh(y) - h), y = sigmoid(reset) candidate, with two
+            // divisions instead of three (divisions bound this loop): tanh(y) = (1 - e)/(1 + e)
+            // with e = exp(-2y), sigmoid(u - 1) = 1/(1 + f) with f = exp(1 - u), so
+            // h' = h + (1 - e - h (1 + e)) / ((1 + e)(1 + f)). Both exponents are clamped to
+            // +-30, where tanh and sigmoid are already +-1 or 0 to f32 precision, so the
+            // product of the denominators cannot overflow.
+            let y = candidate / (1.0 + exp(-reset));
+            let e = exp(clamp(-2.0 * y, 30.0));
+            let f = exp(clamp(1.0 - update, 30.0));
+            *h += (1.0 - e - *h * (1.0 + e)) / ((1.0 + e) * (1.0 + f));
         }
         store_row(state_row, &h);
         let stored = &mut dense[r * deter..][..deter];

@@ -248,14 +248,25 @@ fn imagine_as<T: Element>(p: &Plain, w: &Weights, deter: &Tensor, index: &[i32],
         }
     }
     let in_table = elements::<T>(&w.in_table);
+    let mut tm = [0f64; 8];
+    let mut t0 = std::time::Instant::now();
+    let mut lap = |i: usize, tm: &mut [f64; 8]| { let now = std::time::Instant::now(); tm[i] += (now - t0).as_secs_f64() * 1e3; t0 = now; };
+    lap(7, &mut tm);
     for k in 0..h {
         kernels::embed_norm_silu::<f32, T>(n, elements(&action_in), Rows { stride: h * hid, offset: k * hid, width: hid }, in_table, &index, g, &p.in_norm, elements_mut(&gru_in), Rows { stride: hid + d, offset: 0, width: hid });
+        lap(0, &mut tm);
         let _ = gru_in.f_mm_out(&parts, &w.gru_t)?;
+        lap(1, &mut tm);
         kernels::gru_update::<T>(n, elements(&parts), d, &p.gru_norm, elements_mut(&gru_in), gru_h, elements_mut(&state), elements_mut(&deter_history), Rows { stride: h * d, offset: k * d, width: d });
+        lap(2, &mut tm);
         let _ = state.f_mm_out(&out, &w.out_t)?;
+        lap(1, &mut tm);
         kernels::norm_silu::<T>(n, elements_mut(&out), hid, &p.out_norm);
+        lap(3, &mut tm);
         let _ = w.logits_bias.f_addmm_out(&logits, &out, &w.logits_t)?;
+        lap(1, &mut tm);
         kernels::argmax_groups::<T>(n, elements(&logits), g, p.classes, &mut index, &mut index_history, Rows { stride: h * g, offset: k * g, width: g });
+        lap(4, &mut tm);
     }
     // The value head over all N x H states.
     let rows = n * h;
@@ -268,7 +279,10 @@ fn imagine_as<T: Element>(p: &Plain, w: &Weights, deter: &Tensor, index: &[i32],
         hidden = next;
     }
     let value_logits = w.value_out_bias.f_addmm(&hidden, &w.value_out_t)?.contiguous();
+    lap(5, &mut tm);
     let mut values = vec![0f32; rows];
     kernels::twohot_mean::<T>(rows, elements(&value_logits), &p.bins, &mut values);
+    lap(6, &mut tm);
+    if std::env::var_os("LPS_PROFILE").is_some() { eprintln!("embed {:.1} gemm {:.1} gru {:.1} norm {:.1} argmax {:.1} value {:.1} twohot {:.1} setup {:.1}", tm[0], tm[1], tm[2], tm[3], tm[4], tm[5], tm[6], tm[7]); }
     Ok(values)
 }
