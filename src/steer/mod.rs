@@ -116,8 +116,14 @@ impl Scorer {
 
     /// Splits the fused rollout's plans over `threads` threads, each running its own GEMMs
     /// single-threaded (so no OpenMP team spins between the small per-step GEMMs).
+    /// With the fused rollout this also sets the calling thread's libtorch to one thread: the
+    /// encoder then runs there alone, and no OpenMP team is left spin-waiting on a core the
+    /// rollout threads need (measured: the slower of two rollout threads lost ~30%).
     pub fn set_rollout_threads(&mut self, threads: usize) {
         self.rollout_threads = threads.max(1);
+        if self.fused.is_some() {
+            tch::set_num_threads(1);
+        }
     }
 
     /// The number format scoring runs in.

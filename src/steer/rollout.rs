@@ -24,7 +24,9 @@
 use super::kernels::{self, Bf16, Element, Norm, Rows};
 use crate::config::ModelConfig;
 use crate::error::{Error, Result};
+use std::cell::RefCell;
 use std::collections::HashMap;
+use std::sync::{mpsc, Arc};
 use tch::{Device, Kind, Tensor};
 
 /// Sizes and the plain (thread-shareable) parameters.
@@ -86,11 +88,45 @@ impl Weights {
     }
 }
 
-/// The weights of the rollout, rearranged once when a bundle is loaded for serving.
+/// A unit of work for a rollout thread.
+type Task = Box<dyn FnOnce() + Send>;
+
+/// Persistent rollout threads, each with libtorch set to one intra-op thread once (setting it
+/// per call, on fresh threads, cost more than the work for small models).
+#[derive(Debug)]
+struct Pool {
+    senders: Vec<mpsc::Sender<Task>>,
+}
+
+impl Pool {
+    fn new(threads: usize) -> Result<Self> {
+        let mut senders = Vec::with_capacity(threads);
+        for i in 0..threads {
+            let (sender, receiver) = mpsc::channel::<Task>();
+            std::thread::Builder::new()
+                .name(format!("lps-rollout-{i}"))
+                .spawn(move || {
+                    // OpenMP's thread count is per thread: this one runs its GEMMs alone.
+                    tch::set_num_threads(1);
+                    while let Ok(task) = receiver.recv() {
+                        task();
+                    }
+                })
+                .map_err(|e| Error::invalid("rollout", format!("cannot start a rollout thread: {e}")))?;
+            senders.push(sender);
+        }
+        Ok(Self { senders })
+    }
+}
+
+/// The weights of the rollout, rearranged once when a bundle is loaded for serving, and the
+/// threads it runs on when asked for more than one.
 #[derive(Debug)]
 pub struct FastRollout {
-    plain: Plain,
+    plain: Arc<Plain>,
     weights: Weights,
+    /// Started on the first call with several threads; dropped (threads end) with the rollout.
+    pool: RefCell<Option<Pool>>,
 }
 
 fn weight(vars: &HashMap<String, Tensor>, name: &str) -> Result<Tensor> {
@@ -171,7 +207,7 @@ impl FastRollout {
             value_out_t: transposed(&weight(vars, "value.out.weight")?),
             value_out_bias: weight(vars, "value.out.bias")?.to_kind(kind).contiguous(),
         };
-        Ok(Self { plain, weights })
+        Ok(Self { plain: Arc::new(plain), weights, pool: RefCell::new(None) })
     }
 
     /// The value of every imagined state, row-major `[N, H]`, for `N` plans starting from
@@ -179,7 +215,7 @@ impl FastRollout {
     /// under `actions` (normalized, `[N, H, A]` f32), split over `threads` threads.
     pub fn imagine(&self, deter: &Tensor, index: &[i32], actions: &Tensor, threads: usize) -> Result<Vec<f32>> {
         let p = &self.plain;
-        let (n, h) = match actions.size().as_slice() {
+        let (n, _) = match actions.size().as_slice() {
             [n, h, a] if *a as usize == p.action_dim => (*n as usize, *h as usize),
             other => return Err(Error::invalid("plans", format!("the rollout wants actions [N, H, {}], got {other:?}", p.action_dim))),
         };
@@ -193,27 +229,41 @@ impl FastRollout {
             return imagine_block(p, &self.weights, &deter.contiguous(), index, &actions.contiguous());
         }
         let block = n.div_ceil(threads);
-        let blocks: Vec<(usize, usize)> = (0..n).step_by(block).map(|start| (start, block.min(n - start))).collect();
-        // Each worker's inputs and weight handles are made here and moved into it.
-        let work: Vec<_> = blocks.iter().map(|&(start, len)| (self.weights.shallow_clone(), deter.narrow(0, start as i64, len as i64).contiguous(), &index[start * p.groups..(start + len) * p.groups], actions.narrow(0, start as i64, len as i64).contiguous())).collect();
-        let results: Vec<Result<Vec<f32>>> = std::thread::scope(|scope| {
-            let handles: Vec<_> = work
-                .into_iter()
-                .map(|(weights, deter, index, actions)| {
-                    scope.spawn(move || {
-                        // OpenMP's thread count is per thread: this one runs its GEMMs alone.
-                        tch::set_num_threads(1);
-                        tch::no_grad(|| imagine_block(p, &weights, &deter, index, &actions))
-                    })
-                })
-                .collect();
-            handles.into_iter().map(|handle| handle.join().unwrap_or_else(|_| Err(Error::invalid("rollout", "a rollout thread panicked")))).collect()
-        });
-        let mut values = Vec::with_capacity(n * h);
-        for result in results {
-            values.extend(result?);
+        let starts: Vec<usize> = (0..n).step_by(block).collect();
+        let mut pool = self.pool.borrow_mut();
+        if pool.as_ref().is_none_or(|p| p.senders.len() < starts.len()) {
+            *pool = Some(Pool::new(starts.len())?);
         }
-        Ok(values)
+        let senders = pool.as_ref().map(|p| p.senders.clone()).unwrap_or_default();
+        let (done, results) = mpsc::channel::<(usize, Result<Vec<f32>>)>();
+        for (i, (&start, sender)) in starts.iter().zip(&senders).enumerate() {
+            let len = block.min(n - start);
+            // Each task owns its inputs and weight handles (tensors are Send, not Sync).
+            let (plain, weights, done) = (Arc::clone(&self.plain), self.weights.shallow_clone(), done.clone());
+            let deter = deter.narrow(0, start as i64, len as i64).contiguous();
+            let actions = actions.narrow(0, start as i64, len as i64).contiguous();
+            let index = index[start * p.groups..(start + len) * p.groups].to_vec();
+            let task: Task = Box::new(move || {
+                let result = tch::no_grad(|| imagine_block(&plain, &weights, &deter, &index, &actions));
+                let _ = done.send((i, result));
+            });
+            if sender.send(task).is_err() {
+                *pool = None;
+                return Err(Error::invalid("rollout", "a rollout thread has stopped; it is restarted on the next call"));
+            }
+        }
+        drop(done);
+        let mut blocks: Vec<Option<Vec<f32>>> = vec![None; starts.len()];
+        for _ in 0..starts.len() {
+            match results.recv() {
+                Ok((i, result)) => blocks[i] = Some(result?),
+                Err(_) => {
+                    *pool = None;
+                    return Err(Error::invalid("rollout", "a rollout thread stopped mid-call; it is restarted on the next call"));
+                }
+            }
+        }
+        Ok(blocks.into_iter().flatten().flatten().collect())
     }
 }
 
@@ -248,25 +298,14 @@ fn imagine_as<T: Element>(p: &Plain, w: &Weights, deter: &Tensor, index: &[i32],
         }
     }
     let in_table = elements::<T>(&w.in_table);
-    let mut tm = [0f64; 8];
-    let mut t0 = std::time::Instant::now();
-    let mut lap = |i: usize, tm: &mut [f64; 8]| { let now = std::time::Instant::now(); tm[i] += (now - t0).as_secs_f64() * 1e3; t0 = now; };
-    lap(7, &mut tm);
     for k in 0..h {
         kernels::embed_norm_silu::<f32, T>(n, elements(&action_in), Rows { stride: h * hid, offset: k * hid, width: hid }, in_table, &index, g, &p.in_norm, elements_mut(&gru_in), Rows { stride: hid + d, offset: 0, width: hid });
-        lap(0, &mut tm);
         let _ = gru_in.f_mm_out(&parts, &w.gru_t)?;
-        lap(1, &mut tm);
         kernels::gru_update::<T>(n, elements(&parts), d, &p.gru_norm, elements_mut(&gru_in), gru_h, elements_mut(&state), elements_mut(&deter_history), Rows { stride: h * d, offset: k * d, width: d });
-        lap(2, &mut tm);
         let _ = state.f_mm_out(&out, &w.out_t)?;
-        lap(1, &mut tm);
         kernels::norm_silu::<T>(n, elements_mut(&out), hid, &p.out_norm);
-        lap(3, &mut tm);
         let _ = w.logits_bias.f_addmm_out(&logits, &out, &w.logits_t)?;
-        lap(1, &mut tm);
         kernels::argmax_groups::<T>(n, elements(&logits), g, p.classes, &mut index, &mut index_history, Rows { stride: h * g, offset: k * g, width: g });
-        lap(4, &mut tm);
     }
     // The value head over all N x H states.
     let rows = n * h;
@@ -279,10 +318,7 @@ fn imagine_as<T: Element>(p: &Plain, w: &Weights, deter: &Tensor, index: &[i32],
         hidden = next;
     }
     let value_logits = w.value_out_bias.f_addmm(&hidden, &w.value_out_t)?.contiguous();
-    lap(5, &mut tm);
     let mut values = vec![0f32; rows];
     kernels::twohot_mean::<T>(rows, elements(&value_logits), &p.bins, &mut values);
-    lap(6, &mut tm);
-    if std::env::var_os("LPS_PROFILE").is_some() { eprintln!("embed {:.1} gemm {:.1} gru {:.1} norm {:.1} argmax {:.1} value {:.1} twohot {:.1} setup {:.1}", tm[0], tm[1], tm[2], tm[3], tm[4], tm[5], tm[6], tm[7]); }
     Ok(values)
 }
