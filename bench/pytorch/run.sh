@@ -22,7 +22,7 @@ trap 'rm -rf "$work"' EXIT
 echo "## PyTorch (same network, same machine)"
 "$venv/bin/python" bench/pytorch/side_by_side.py --bundle "$work/bundle" --batch "$batch" --iters "$iters"
 echo "## lps in-process Score (includes encoder + posterior step)"
-./target/release/lps bench --presets "$preset" --batches "$batch" --horizons 16 --threads 1,2 --precisions f32,bf16 --iters "$iters"
+./target/release/lps bench --presets "$preset" --batches "$batch" --horizons 16 --threads 1,2 --precisions f32,bf16 --rollouts fused,reference --iters "$iters"
 echo "## lps end-to-end gRPC Steer on loopback"
 for dtype in f32 bf16; do
   for threads in 1 2; do
