@@ -141,8 +141,14 @@ impl Rssm {
     /// `embed`. Returns `(posterior, prior)`; both share h.
     pub fn obs_step(&self, prev: &State, action: &Tensor, embed: &Tensor, how: Draw) -> (State, State) {
         let prior = self.img_step(prev, action, how);
+        (self.posterior(&prior, embed, how), prior)
+    }
+
+    /// The posterior given the prior of the same step (whose h it shares) and the observation
+    /// `embed`: the second half of [`Rssm::obs_step`].
+    pub fn posterior(&self, prior: &State, embed: &Tensor, how: Draw) -> State {
         let x = self.obs_out.forward(&Tensor::cat(&[&prior.deter, embed], -1));
         let (stoch, logits) = self.draw(&self.obs_logits.forward(&x), how);
-        (State { deter: prior.deter.shallow_clone(), stoch, logits }, prior)
+        State { deter: prior.deter.shallow_clone(), stoch, logits }
     }
 }

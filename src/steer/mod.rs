@@ -20,7 +20,7 @@ pub use input::{CameraImage, Observation, Plans};
 use crate::bundle::Bundle;
 use crate::config::{BundleConfig, ModelConfig};
 use crate::error::{Error, Result};
-use crate::model::{inference, Draw};
+use crate::model::{inference, Draw, State};
 use tch::{Device, Kind, Tensor};
 
 /// One observation and its candidate plans.
@@ -83,6 +83,9 @@ pub struct Scorer {
     fused: Option<rollout::FastRollout>,
     /// Threads the fused rollout splits the plans over (each runs its GEMMs on one thread).
     rollout_threads: usize,
+    /// The prior of the first step (from the learned initial state with a zero action, one
+    /// row): the same for every observation, so it is computed once.
+    first_prior: State,
 }
 
 impl Scorer {
@@ -100,7 +103,11 @@ impl Scorer {
                 }
             })
             .flatten();
-        Self { bundle, device, precision, fused, rollout_threads: 1 }
+        let first_prior = tch::no_grad(|| {
+            let zero = Tensor::zeros([1, bundle.config.action_dim as i64], (precision.kind(), device));
+            bundle.model.rssm.img_step(&bundle.model.rssm.initial(1), &zero, Draw::Mode)
+        });
+        Self { bundle, device, precision, fused, rollout_threads: 1, first_prior }
     }
 
     /// Switches to the op-by-op rollout (one libtorch op per tensor, the model code as
@@ -231,9 +238,10 @@ impl Scorer {
         let kind = self.precision.kind();
         let cameras: Vec<Tensor> = (0..config.cameras.len()).map(|c| to_device_once(Tensor::cat(&per_job.iter().map(|t| &t[c]).collect::<Vec<_>>(), 0), self.device).to_kind(kind)).collect();
         let embed = model.encoder.forward(&cameras);
-        let start = model.rssm.initial(jobs.len() as i64);
-        let no_action = Tensor::zeros([jobs.len() as i64, a as i64], (kind, self.device));
-        let (posterior, _) = model.rssm.obs_step(&start, &no_action, &embed, Draw::Mode);
+        let j = jobs.len() as i64;
+        let first = &self.first_prior;
+        let prior = State { deter: first.deter.expand([j, -1], false), stoch: first.stoch.expand([j, -1], false), logits: first.logits.expand([j, -1, -1], false) };
+        let posterior = model.rssm.posterior(&prior, &embed, Draw::Mode);
 
         // Plans: normalized, padded to max_h, [N, max_h, A]; owner[i] = job of plan i.
         let mut actions = vec![0f32; total * max_h * a];
