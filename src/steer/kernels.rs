@@ -57,10 +57,40 @@ impl Element for Bf16 {
     }
 }
 
+/// How `a * b + c` is computed: one fused instruction where the CPU has FMA (the AVX2 and
+/// AVX-512 variants), a multiply and an add elsewhere (where `f32::mul_add` would be a slow
+/// software call).
+pub trait MulAdd {
+    /// `a * b + c`.
+    fn mul_add(a: f32, b: f32, c: f32) -> f32;
+}
+
+/// [`MulAdd`] as one fused multiply-add.
+#[derive(Debug, Clone, Copy)]
+pub struct Fused;
+
+impl MulAdd for Fused {
+    #[inline(always)]
+    fn mul_add(a: f32, b: f32, c: f32) -> f32 {
+        a.mul_add(b, c)
+    }
+}
+
+/// [`MulAdd`] as a multiply then an add.
+#[derive(Debug, Clone, Copy)]
+pub struct Separate;
+
+impl MulAdd for Separate {
+    #[inline(always)]
+    fn mul_add(a: f32, b: f32, c: f32) -> f32 {
+        a * b + c
+    }
+}
+
 /// `e^x` for f32, branch-free (see the module docs). Below -87.3 it flushes towards 0, above
 /// 88.3 it saturates at about 2.4e38; NaN stays NaN.
 #[inline(always)]
-pub fn exp(x: f32) -> f32 {
+pub fn exp<M: MulAdd>(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
@@ -74,14 +104,13 @@ pub fn exp(x: f32) -> f32 {
     };
     let shifted = x * LOG2E + ROUND;
     let n = shifted - ROUND;
-    let r = x - n * LN2_HI - n * LN2_LO;
-    let p = 1.987_569_1e-4f32;
-    let p = p * r + 1.398_199_9e-3;
-    let p = p * r + 8.333_452e-3;
-    let p = p * r + 4.166_579_6e-2;
-    let p = p * r + 0.166_666_65;
-    let p = p * r + 0.5;
-    let e = p * r * r + r + 1.0;
+    let r = M::mul_add(-n, LN2_LO, M::mul_add(-n, LN2_HI, x));
+    let p = M::mul_add(1.987_569_1e-4f32, r, 1.398_199_9e-3);
+    let p = M::mul_add(p, r, 8.333_452e-3);
+    let p = M::mul_add(p, r, 4.166_579_6e-2);
+    let p = M::mul_add(p, r, 0.166_666_65);
+    let p = M::mul_add(p, r, 0.5);
+    let e = M::mul_add(p * r, r, r) + 1.0;
     // 2^n from the integer sitting in the low mantissa bits of `shifted` (no float->int
     // conversion, which would not vectorize).
     e * f32::from_bits(
@@ -95,8 +124,8 @@ pub fn exp(x: f32) -> f32 {
 
 /// The logistic function `1 / (1 + e^-x)`.
 #[inline(always)]
-pub fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + exp(-x))
+pub fn sigmoid<M: MulAdd>(x: f32) -> f32 {
+    1.0 / (1.0 + exp::<M>(-x))
 }
 
 /// `x` limited to `[-limit, limit]` (NaN stays NaN).
@@ -143,9 +172,11 @@ fn max(values: &[f32]) -> f32 {
     lanes.iter().fold(tail, |m, v| m.max(*v))
 }
 
-/// LayerNorm of `row` in place: `(x - mean) / sqrt(var + eps) * gamma + beta`, two passes.
+/// LayerNorm of `row` in place: `(x - mean) / sqrt(var + eps) * gamma + beta`, with the
+/// variance from the centred values (a one-pass `E[x^2] - E[x]^2` with two accumulators was
+/// measured 2x slower here: it did not vectorize as well).
 #[inline(always)]
-fn layer_norm(row: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32) {
+fn layer_norm<M: MulAdd>(row: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32) {
     let n = row.len() as f32;
     let mean = sum(row) / n;
     for x in row.iter_mut() {
@@ -156,20 +187,20 @@ fn layer_norm(row: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32) {
     let tail: f32 = chunks.remainder().iter().map(|x| x * x).sum();
     for chunk in chunks {
         for (lane, v) in lanes.iter_mut().zip(chunk) {
-            *lane += v * v;
+            *lane = M::mul_add(*v, *v, *lane);
         }
     }
     let inv = 1.0 / ((lanes.iter().sum::<f32>() + tail) / n + eps).sqrt();
     for ((x, g), b) in row.iter_mut().zip(gamma).zip(beta) {
-        *x = *x * inv * g + b;
+        *x = M::mul_add(*x * inv, *g, *b);
     }
 }
 
 /// `x * sigmoid(x)` over a row, in place.
 #[inline(always)]
-fn silu(row: &mut [f32]) {
+fn silu<M: MulAdd>(row: &mut [f32]) {
     for x in row.iter_mut() {
-        *x /= 1.0 + exp(-*x);
+        *x /= 1.0 + exp::<M>(-*x);
     }
 }
 
@@ -241,10 +272,10 @@ macro_rules! dispatched {
             {
                 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
                 #[allow(clippy::too_many_arguments)]
-                unsafe fn wide<$($g: Element),*>($($arg: $ty),*) { $body::<$($g),*>($($arg),*) }
+                unsafe fn wide<$($g: Element),*>($($arg: $ty),*) { $body::<$($g,)* Fused>($($arg),*) }
                 #[target_feature(enable = "avx2,fma")]
                 #[allow(clippy::too_many_arguments)]
-                unsafe fn avx2<$($g: Element),*>($($arg: $ty),*) { $body::<$($g),*>($($arg),*) }
+                unsafe fn avx2<$($g: Element),*>($($arg: $ty),*) { $body::<$($g,)* Fused>($($arg),*) }
                 if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") && std::arch::is_x86_feature_detected!("avx512vl") {
                     // SAFETY: the CPU has every feature `wide` was compiled for.
                     return unsafe { wide::<$($g),*>($($arg),*) };
@@ -254,7 +285,7 @@ macro_rules! dispatched {
                     return unsafe { avx2::<$($g),*>($($arg),*) };
                 }
             }
-            $body::<$($g),*>($($arg),*)
+            $body::<$($g,)* Separate>($($arg),*)
         }
     };
 }
@@ -271,7 +302,7 @@ const BLOCK: usize = 64;
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn embed_norm_silu_body<B: Element, T: Element>(rows: usize, base: &[B], base_rows: Rows, table: &[T], index: &[i32], groups: usize, norm: &Norm, out: &mut [T], out_rows: Rows) {
+fn embed_norm_silu_body<B: Element, T: Element, M: MulAdd>(rows: usize, base: &[B], base_rows: Rows, table: &[T], index: &[i32], groups: usize, norm: &Norm, out: &mut [T], out_rows: Rows) {
     let width = out_rows.width;
     let mut scratch = vec![0f32; width];
     for r in 0..rows {
@@ -297,8 +328,8 @@ fn embed_norm_silu_body<B: Element, T: Element>(rows: usize, base: &[B], base_ro
                 *s += t.load();
             }
         }
-        layer_norm(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
-        silu(&mut scratch);
+        layer_norm::<M>(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
+        silu::<M>(&mut scratch);
         store_row(row_mut(out, r, out_rows.stride, out_rows.offset, width), &scratch);
     }
 }
@@ -309,13 +340,13 @@ dispatched! {
 }
 
 #[inline(always)]
-fn norm_silu_body<T: Element>(rows: usize, data: &mut [T], width: usize, norm: &Norm) {
+fn norm_silu_body<T: Element, M: MulAdd>(rows: usize, data: &mut [T], width: usize, norm: &Norm) {
     let mut scratch = vec![0f32; width];
     for r in 0..rows {
         let target = &mut data[r * width..][..width];
         load_row(&mut scratch, target);
-        layer_norm(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
-        silu(&mut scratch);
+        layer_norm::<M>(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
+        silu::<M>(&mut scratch);
         store_row(target, &scratch);
     }
 }
@@ -331,7 +362,7 @@ dispatched! {
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn gru_update_body<T: Element>(
+fn gru_update_body<T: Element, M: MulAdd>(
     rows: usize,
     parts: &[T],
     deter: usize,
@@ -346,7 +377,7 @@ fn gru_update_body<T: Element>(
     let mut h = vec![0f32; deter];
     for r in 0..rows {
         load_row(&mut gates, &parts[r * 3 * deter..][..3 * deter]);
-        layer_norm(&mut gates, &norm.gamma, &norm.beta, norm.eps);
+        layer_norm::<M>(&mut gates, &norm.gamma, &norm.beta, norm.eps);
         let state_row = row_mut(state, r, state_rows.stride, state_rows.offset, deter);
         load_row(&mut h, state_row);
         let (reset, rest) = gates.split_at(deter);
@@ -358,9 +389,9 @@ fn gru_update_body<T: Element>(
             // h' = h + (1 - e - h (1 + e)) / ((1 + e)(1 + f)). Both exponents are clamped to
             // +-30, where tanh and sigmoid are already +-1 or 0 to f32 precision, so the
             // product of the denominators cannot overflow.
-            let y = candidate / (1.0 + exp(-reset));
-            let e = exp(clamp(-2.0 * y, 30.0));
-            let f = exp(clamp(1.0 - update, 30.0));
+            let y = candidate / (1.0 + exp::<M>(-reset));
+            let e = exp::<M>(clamp(-2.0 * y, 30.0));
+            let f = exp::<M>(clamp(1.0 - update, 30.0));
             *h += (1.0 - e - *h * (1.0 + e)) / ((1.0 + e) * (1.0 + f));
         }
         store_row(state_row, &h);
@@ -377,15 +408,15 @@ fn gru_update_body<T: Element>(
 #[allow(clippy::too_many_arguments)]
 pub fn argmax_groups<T: Element>(rows: usize, logits: &[T], groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) {
     #[cfg(target_arch = "x86_64")]
-    if classes % 16 == 0 && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") && std::arch::is_x86_feature_detected!("avx512vl") {
+    if classes % 16 == 0 && classes <= 64 && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") && std::arch::is_x86_feature_detected!("avx512vl") {
         // SAFETY: the CPU has every feature the function was compiled for.
         return unsafe { argmax_groups_avx512(rows, logits, groups, classes, index, history, history_rows) };
     }
     argmax_groups_portable(rows, logits, groups, classes, index, history, history_rows)
 }
 
-/// [`argmax_groups`] for `classes` a multiple of 16: per group, the maximum of 16-wide vector
-/// maxima, then the first lane equal to it from a comparison mask (no per-class branch).
+/// [`argmax_groups`] for `classes` a multiple of 16 up to 64: per group, the maximum of 16-wide
+/// vector maxima, then the first lane equal to it from the comparison masks (no branch).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
 #[allow(clippy::too_many_arguments)]
@@ -404,14 +435,12 @@ unsafe fn argmax_groups_avx512<T: Element>(rows: usize, logits: &[T], groups: us
                 vector_max = _mm512_max_ps(vector_max, unsafe { _mm512_loadu_ps(chunk.as_ptr()) });
             }
             let target = _mm512_set1_ps(_mm512_reduce_max_ps(vector_max));
-            let mut best = 0;
+            // All chunks' equality masks in one word; its lowest set bit is the first maximum.
+            let mut mask = 0u64;
             for (c, chunk) in chunks.enumerate() {
-                let mask = _mm512_cmpeq_ps_mask(unsafe { _mm512_loadu_ps(chunk.as_ptr()) }, target);
-                if mask != 0 {
-                    best = c * 16 + mask.trailing_zeros() as usize;
-                    break;
-                }
+                mask |= u64::from(_mm512_cmpeq_ps_mask(unsafe { _mm512_loadu_ps(chunk.as_ptr()) }, target)) << (16 * c);
             }
+            let best = if mask == 0 { 0 } else { mask.trailing_zeros() as usize };
             *slot = (g * classes + best) as i32;
         }
         row_mut(history, r, history_rows.stride, history_rows.offset, groups).copy_from_slice(out);
@@ -428,7 +457,7 @@ dispatched! {
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn argmax_groups_body<T: Element>(
+fn argmax_groups_body<T: Element, M: MulAdd>(
     rows: usize,
     logits: &[T],
     groups: usize,
@@ -466,14 +495,14 @@ dispatched! {
 }
 
 #[inline(always)]
-fn twohot_mean_body<T: Element>(rows: usize, logits: &[T], bins: &[f32], out: &mut [f32]) {
+fn twohot_mean_body<T: Element, M: MulAdd>(rows: usize, logits: &[T], bins: &[f32], out: &mut [f32]) {
     let width = bins.len();
     let mut scratch = vec![0f32; width];
     for (r, slot) in out.iter_mut().enumerate().take(rows) {
         load_row(&mut scratch, &logits[r * width..][..width]);
         let max = max(&scratch);
         for x in scratch.iter_mut() {
-            *x = exp(*x - max);
+            *x = exp::<M>(*x - max);
         }
         let total = sum(&scratch);
         for (x, b) in scratch.iter_mut().zip(bins) {
@@ -493,13 +522,14 @@ mod tests {
         let mut worst = 0f32;
         let mut x = -80.0f32;
         while x < 80.0 {
-            let rel = ((exp(x) - x.exp()) / x.exp()).abs();
-            worst = worst.max(rel);
+            for approx in [exp::<Separate>(x), exp::<Fused>(x)] {
+                worst = worst.max(((approx - x.exp()) / x.exp()).abs());
+            }
             x += 0.0137;
         }
         assert!(worst < 5e-7, "worst relative error {worst}");
-        assert!(exp(f32::NAN).is_nan());
-        assert!(exp(-1000.0) < 1e-37 && exp(1000.0) > 1e38 && exp(1000.0).is_finite());
+        assert!(exp::<Separate>(f32::NAN).is_nan());
+        assert!(exp::<Separate>(-1000.0) < 1e-37 && exp::<Separate>(1000.0) > 1e38 && exp::<Separate>(1000.0).is_finite());
     }
 
     #[test]
@@ -549,5 +579,82 @@ mod tests {
         );
         assert_eq!(index, [1, 6]);
         assert_eq!(history, [0, 0, 1, 6, 0, 0]);
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    /// `cargo test --release --lib kernel_timing -- --ignored --nocapture`: each kernel on
+    /// `paper`-sized rows, for tuning.
+    #[test]
+    #[ignore]
+    fn kernel_timing() {
+        let (rows, width, groups, classes) = (6400usize, 512usize, 32usize, 32usize);
+        let mut noise = 0x9e3779b97f4a7c15u64;
+        let mut next = move || {
+            noise ^= noise << 13;
+            noise ^= noise >> 7;
+            noise ^= noise << 17;
+            (noise >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let table: Vec<Bf16> = (0..groups * classes * width).map(|_| Bf16::store(next() - 0.5)).collect();
+        let base: Vec<Bf16> = (0..rows * width).map(|_| Bf16::store(next() - 0.5)).collect();
+        let index: Vec<i32> = (0..rows * groups).map(|i| ((i % groups) * classes) as i32 + (next() * classes as f32) as i32 % classes as i32).collect();
+        let norm = Norm { gamma: vec![1.0; 3 * width], beta: vec![0.0; 3 * width], eps: 1e-3 };
+        let mut out = vec![Bf16::default(); rows * width];
+        let time = |label: &str, f: &mut dyn FnMut()| {
+            f();
+            let t = std::time::Instant::now();
+            for _ in 0..5 {
+                f();
+            }
+            eprintln!("{label}: {:.2} ms", t.elapsed().as_secs_f64() * 1e3 / 5.0);
+        };
+        time("embed_norm_silu 6400x512, 32 groups", &mut || embed_norm_silu::<Bf16, Bf16>(rows, &base, Rows::dense(width), &table, &index, groups, &norm, &mut out, Rows::dense(width)));
+        time("norm_silu 6400x512", &mut || norm_silu::<Bf16>(rows, &mut out, width, &norm));
+        let parts: Vec<Bf16> = (0..rows * 3 * width).map(|_| Bf16::store(next() * 4.0 - 2.0)).collect();
+        let (mut state, mut dense, mut history) = (vec![Bf16::default(); rows * width], vec![Bf16::default(); rows * width], vec![Bf16::default(); rows * width]);
+        time("gru_update 6400x512", &mut || gru_update::<Bf16>(rows, &parts, width, &norm, &mut state, Rows::dense(width), &mut dense, &mut history, Rows::dense(width)));
+        let logits: Vec<Bf16> = (0..rows * groups * classes).map(|_| Bf16::store(next())).collect();
+        let (mut idx, mut hist) = (vec![0i32; rows * groups], vec![0i32; rows * groups]);
+        time("argmax_groups 6400x32x32", &mut || argmax_groups::<Bf16>(rows, &logits, groups, classes, &mut idx, &mut hist, Rows::dense(groups)));
+        let bins: Vec<f32> = (0..255).map(|i| -20.0 + 40.0 * i as f32 / 254.0).collect();
+        let value_logits: Vec<Bf16> = (0..rows * 255).map(|_| Bf16::store(next())).collect();
+        let mut values = vec![0f32; rows];
+        time("twohot_mean 6400x255", &mut || twohot_mean::<Bf16>(rows, &value_logits, &bins, &mut values));
+        let mut xs: Vec<f32> = (0..rows * width).map(|_| next() * 4.0 - 2.0).collect();
+        time("exp 3.3M (dispatched)", &mut || exp_slice::<f32>(&mut xs));
+        time("div 3.3M (dispatched)", &mut || div_slice::<f32>(&mut xs));
+        time("layer_norm 6400x512 (dispatched)", &mut || ln_rows::<f32>(&mut xs, width, &norm));
+    }
+
+    dispatched! {
+        pub fn exp_slice<T: Element>(xs: &mut [f32]) => exp_slice_body
+    }
+    #[inline(always)]
+    fn exp_slice_body<T: Element, M: MulAdd>(xs: &mut [f32]) {
+        for x in xs.iter_mut() {
+            *x = exp::<M>(*x) * 0.5;
+        }
+    }
+    dispatched! {
+        pub fn div_slice<T: Element>(xs: &mut [f32]) => div_slice_body
+    }
+    #[inline(always)]
+    fn div_slice_body<T: Element, M: MulAdd>(xs: &mut [f32]) {
+        for x in xs.iter_mut() {
+            *x = 1.0 / (1.0 + *x);
+        }
+    }
+    dispatched! {
+        pub fn ln_rows<T: Element>(xs: &mut [f32], width: usize, norm: &Norm) => ln_rows_body
+    }
+    #[inline(always)]
+    fn ln_rows_body<T: Element, M: MulAdd>(xs: &mut [f32], width: usize, norm: &Norm) {
+        for row in xs.chunks_exact_mut(width) {
+            layer_norm::<M>(row, &norm.gamma[..width], &norm.beta[..width], norm.eps);
+        }
     }
 }
