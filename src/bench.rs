@@ -112,8 +112,9 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
                 }
                 for &threads in &options.threads {
                     tch::set_num_threads(threads);
-                    scorer.set_rollout_threads(threads.max(1) as usize);
                     let peak_gflops = matmul_peak_gflops(precision.kind(), options.device);
+                    // After the peak: with the fused rollout this puts the caller on one thread.
+                    scorer.set_rollout_threads(threads.max(1) as usize);
                     for (&batch, &horizon) in options.batches.iter().flat_map(|b| options.horizons.iter().map(move |h| (b, h))) {
                         let (observation, plans) = synthetic_inputs(&config, batch, horizon);
                         for _ in 0..options.warmup {
