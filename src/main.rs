@@ -496,8 +496,10 @@ struct ServeArgs {
     /// bf16 reorders close plan scores (BENCHMARKS.md, "bf16 accuracy").
     #[arg(long = "dtype", visible_alias = "precision", env = "LPS_DTYPE", value_enum, default_value = "f32")]
     dtype: lps::steer::dtype::DtypeChoice,
-    /// libtorch intra-op threads of the model thread (0 = libtorch's default). On small VMs
-    /// OpenMP spinning makes more threads than free cores slower, not faster.
+    /// Compute threads of the model. On the CPU (the fused rollout) the plans of a batch are
+    /// split over this many rollout threads, each running its GEMMs on one libtorch thread, so
+    /// no OpenMP team spins between them; set it to the cores given to lps. On a GPU: libtorch
+    /// intra-op threads. 0 = every core.
     #[arg(long, env = "LPS_THREADS", default_value_t = 1)]
     threads: i32,
     /// Threads of the async runtime that runs gRPC and the batcher.

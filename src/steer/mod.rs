@@ -116,6 +116,11 @@ impl Scorer {
         self.fused = None;
     }
 
+    /// Threads the fused rollout splits the plans over.
+    pub fn rollout_threads(&self) -> usize {
+        self.rollout_threads
+    }
+
     /// `fused` or `reference`: which rollout [`Scorer::score_many`] runs.
     pub fn rollout_name(&self) -> &'static str {
         if self.fused.is_some() { "fused" } else { "reference" }
@@ -330,7 +335,8 @@ impl Scorer {
             tch::set_num_threads(threads);
         }
         let mut scorer = Self::new(Bundle::load(dir, device)?, device, precision);
-        scorer.set_rollout_threads(threads.max(1) as usize);
+        let rollout_threads = if threads > 0 { threads as usize } else { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) };
+        scorer.set_rollout_threads(rollout_threads);
         Ok(scorer)
     }
 
