@@ -26,6 +26,7 @@ use crate::config::ModelConfig;
 use crate::error::{Error, Result};
 use std::cell::RefCell;
 use std::collections::HashMap;
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{mpsc, Arc};
 use tch::{Device, Kind, Tensor};
 
@@ -108,8 +109,10 @@ impl Pool {
                 .spawn(move || {
                     // OpenMP's thread count is per thread: this one runs its GEMMs alone.
                     tch::set_num_threads(1);
+                    // A panicking task must not end the thread (its caller sees the lost
+                    // result as an error and the next call finds the thread alive).
                     while let Ok(task) = receiver.recv() {
-                        task();
+                        let _ = catch_unwind(AssertUnwindSafe(task));
                     }
                 })
                 .map_err(|e| Error::invalid("rollout", format!("cannot start a rollout thread: {e}")))?;
