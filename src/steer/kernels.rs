@@ -95,13 +95,7 @@ pub fn exp<M: MulAdd>(x: f32) -> f32 {
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
     const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23: adding and subtracting rounds to an integer
-    let x = if x < -87.3 {
-        -87.3
-    } else if x > 88.3 {
-        88.3
-    } else {
-        x
-    };
+    let x = x.clamp(-87.3, 88.3); // NaN stays NaN
     let shifted = x * LOG2E + ROUND;
     let n = shifted - ROUND;
     let r = M::mul_add(-n, LN2_LO, M::mul_add(-n, LN2_HI, x));
@@ -131,13 +125,7 @@ pub fn sigmoid<M: MulAdd>(x: f32) -> f32 {
 /// `x` limited to `[-limit, limit]` (NaN stays NaN).
 #[inline(always)]
 fn clamp(x: f32, limit: f32) -> f32 {
-    if x < -limit {
-        -limit
-    } else if x > limit {
-        limit
-    } else {
-        x
-    }
+    x.clamp(-limit, limit)
 }
 
 /// Sum of a slice in 16 independent lanes (vectorizable without reordering licence).
@@ -408,7 +396,7 @@ fn gru_update_body<T: Element, M: MulAdd>(
 #[allow(clippy::too_many_arguments)]
 pub fn argmax_groups<T: Element>(rows: usize, logits: &[T], groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) {
     #[cfg(target_arch = "x86_64")]
-    if classes % 16 == 0 && classes <= 64 && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") && std::arch::is_x86_feature_detected!("avx512vl") {
+    if classes.is_multiple_of(16) && classes <= 64 && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") && std::arch::is_x86_feature_detected!("avx512vl") {
         // SAFETY: the CPU has every feature the function was compiled for.
         return unsafe { argmax_groups_avx512(rows, logits, groups, classes, index, history, history_rows) };
     }
@@ -456,7 +444,7 @@ dispatched! {
 }
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments, clippy::extra_unused_type_parameters)]
 fn argmax_groups_body<T: Element, M: MulAdd>(
     rows: usize,
     logits: &[T],
