@@ -2,8 +2,9 @@
 //! one imagination step, done in one pass per row instead of one libtorch op per tensor.
 //!
 //! libtorch runs every elementwise op as its own pass over memory, and in bf16 each pass also
-//! converts to f32 and back; for the `paper` preset that was about half of a bf16 Score on an
-//! AMX CPU (PyTorch profiler, BENCHMARKS.md "Fused rollout"). Here each kernel reads a row once
+//! converts to f32 and back: in a one-off `torch.profiler` run of this rollout in PyTorch
+//! (`paper`, bf16, B = 400, H = 16, one thread, AMX CPU) the ops between the GEMMs took 87 of
+//! 141 ms (BENCHMARKS.md "Issue 10, second pass" has the end-to-end effect). Here each kernel reads a row once
 //! into an f32 scratch row, does all of its work there (LayerNorm, SiLU, the GRU gates, a
 //! one-hot product as a sum of table rows, the argmax of every categorical, the two-hot mean)
 //! and writes the result once, in f32 or bf16.
