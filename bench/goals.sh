@@ -38,6 +38,7 @@ sort "$work/rows" | awk '{key=$1" "$2" "$3" "$4; v[key]=v[key]" "$5} END {for (k
   sorted=$(echo "$values" | tr ' ' '\n' | grep -v '^$' | sort -g)
   count=$(echo "$sorted" | wc -l)
   min=$(echo "$sorted" | head -1)
-  median=$(echo "$sorted" | sed -n "$(( (count + 1) / 2 ))p")
+  # The median (the mean of the two middle values for an even count).
+  median=$(echo "$sorted" | awk -v n="$count" '{v[NR]=$1} END {if (n % 2) printf "%.1f", v[(n+1)/2]; else printf "%.1f", (v[n/2]+v[n/2+1])/2}')
   echo "| $call | $preset | $dtype | ${threads#threads=} | $count | $min | $median |"
 done
