@@ -105,10 +105,9 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
             let (_, parameters) = crate::model::parameter_counts(&bundle.vs);
             let mut scorer = Scorer::new(bundle, options.device, precision);
             for &rollout in &options.rollouts {
-                if rollout == Rollout::Reference {
-                    scorer.use_reference_rollout();
-                } else if scorer.rollout_name() == "reference" && options.device == Device::Cpu {
-                    scorer = Scorer::new(Bundle::untrained(config.clone(), 0, options.device)?, options.device, precision);
+                match rollout {
+                    Rollout::Fused => scorer.use_fused_rollout(),
+                    Rollout::Reference => scorer.use_reference_rollout(),
                 }
                 for &threads in &options.threads {
                     tch::set_num_threads(threads);

@@ -117,12 +117,6 @@ pub fn exp<M: MulAdd>(x: f32) -> f32 {
     )
 }
 
-/// The logistic function `1 / (1 + e^-x)`.
-#[inline(always)]
-pub fn sigmoid<M: MulAdd>(x: f32) -> f32 {
-    1.0 / (1.0 + exp::<M>(-x))
-}
-
 /// `x` limited to `[-limit, limit]` (NaN stays NaN).
 #[inline(always)]
 fn clamp(x: f32, limit: f32) -> f32 {
@@ -581,13 +575,7 @@ mod timing {
     #[ignore]
     fn kernel_timing() {
         let (rows, width, groups, classes) = (6400usize, 512usize, 32usize, 32usize);
-        let mut noise = 0x9e3779b97f4a7c15u64;
-        let mut next = move || {
-            noise ^= noise << 13;
-            noise ^= noise >> 7;
-            noise ^= noise << 17;
-            (noise >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut next = crate::loadgen::noise(1);
         let table: Vec<Bf16> = (0..groups * classes * width).map(|_| Bf16::store(next() - 0.5)).collect();
         let base: Vec<Bf16> = (0..rows * width).map(|_| Bf16::store(next() - 0.5)).collect();
         let index: Vec<i32> = (0..rows * groups).map(|i| ((i % groups) * classes) as i32 + (next() * classes as f32) as i32 % classes as i32).collect();

@@ -94,15 +94,7 @@ impl Scorer {
     /// and [`Scorer::set_rollout_threads`].
     pub fn new(mut bundle: Bundle, device: Device, precision: Precision) -> Self {
         bundle.vs.set_kind(precision.kind());
-        let fused = (device == Device::Cpu)
-            .then(|| match rollout::FastRollout::new(&bundle.vs.variables(), &bundle.config.model, bundle.config.action_dim, precision.kind()) {
-                Ok(fused) => Some(fused),
-                Err(e) => {
-                    tracing::warn!(error = %e, "the fused CPU rollout is unavailable for this bundle; using the op-by-op one");
-                    None
-                }
-            })
-            .flatten();
+        let fused = fused_rollout(&bundle, device, precision);
         let first_prior = tch::no_grad(|| {
             let zero = Tensor::zeros([1, bundle.config.action_dim as i64], (precision.kind(), device));
             bundle.model.rssm.img_step(&bundle.model.rssm.initial(1), &zero, Draw::Mode)
@@ -114,6 +106,13 @@ impl Scorer {
     /// written); tests and `lps bench --rollout` compare the two.
     pub fn use_reference_rollout(&mut self) {
         self.fused = None;
+    }
+
+    /// Switches (back) to the fused rollout where there is one (on the CPU).
+    pub fn use_fused_rollout(&mut self) {
+        if self.fused.is_none() {
+            self.fused = fused_rollout(&self.bundle, self.device, self.precision);
+        }
     }
 
     /// Threads the fused rollout splits the plans over.
@@ -208,8 +207,7 @@ impl Scorer {
         inference(|| {
             let cameras: Vec<Tensor> = input::observation_tensors(observation, config, self.device)?.into_iter().map(|t| t.to_kind(kind)).collect();
             let embed = model.encoder.forward(&cameras);
-            let zero = Tensor::zeros([1, config.action_dim as i64], (kind, self.device));
-            let (post, _) = model.rssm.obs_step(&model.rssm.initial(1), &zero, &embed, Draw::Mode);
+            let post = model.rssm.posterior(&self.first_prior, &embed, Draw::Mode);
             let mut raw = plans.values.clone();
             config.normalization.normalize(&mut raw);
             let actions = Tensor::f_from_slice(&raw)?.f_reshape([plans.count as i64, plans.horizon as i64, plans.action_dim as i64])?.to_device(self.device).to_kind(kind);
@@ -288,6 +286,17 @@ impl Scorer {
         values.f_copy_data(&mut out, total * max_h)?;
         Ok(out)
     }
+}
+
+/// The fused rollout for a bundle already cast to `precision`: on the CPU only, and `None`
+/// (with a warning; the op-by-op rollout then runs) if its weights cannot be arranged.
+fn fused_rollout(bundle: &Bundle, device: Device, precision: Precision) -> Option<rollout::FastRollout> {
+    if device != Device::Cpu {
+        return None;
+    }
+    rollout::FastRollout::new(&bundle.vs.variables(), &bundle.config.model, bundle.config.action_dim, precision.kind())
+        .map_err(|e| tracing::warn!(error = %e, "the fused CPU rollout is unavailable for this bundle; using the op-by-op one"))
+        .ok()
 }
 
 /// Where the model runs, as the user asks for it.

@@ -249,6 +249,9 @@ fn the_fused_rollout_matches_the_op_by_op_one() {
         }
         scorer.use_reference_rollout();
         assert_eq!(scorer.rollout_name(), "reference");
+        scorer.use_fused_rollout();
+        assert_eq!(scorer.rollout_name(), "fused");
+        scorer.use_reference_rollout();
         let want = scorer.score_many(&jobs, true).expect("reference");
         for (g, w) in got.iter().zip(&want) {
             assert_close(
