@@ -563,6 +563,30 @@ mod tests {
         assert_eq!(index, [1, 6]);
         assert_eq!(history, [0, 0, 1, 6, 0, 0]);
     }
+
+    /// 16-, 32- and 64-class groups take the AVX-512 path where the CPU has it, 80 the portable
+    /// one: both agree with a plain scan, ties (few distinct values) included.
+    #[test]
+    fn both_argmax_paths_agree_with_a_plain_scan() {
+        let mut next = crate::loadgen::noise(7);
+        for classes in [16usize, 32, 64, 80] {
+            let groups = 3;
+            let logits: Vec<f32> = (0..2 * groups * classes).map(|_| (next() * 7.0).floor()).collect();
+            let (mut dispatched, mut portable, mut sink) = (vec![0i32; 2 * groups], vec![0i32; 2 * groups], vec![0i32; 2 * groups]);
+            argmax_groups(2, &logits, groups, classes, &mut dispatched, &mut sink, Rows::dense(groups));
+            argmax_groups_portable(2, &logits, groups, classes, &mut portable, &mut sink, Rows::dense(groups));
+            let scan: Vec<i32> = logits
+                .chunks(classes)
+                .enumerate()
+                .map(|(i, group)| {
+                    let best = group.iter().cloned().fold(f32::MIN, f32::max);
+                    ((i % groups) * classes + group.iter().position(|v| *v == best).unwrap_or(0)) as i32
+                })
+                .collect();
+            assert_eq!(dispatched, scan, "{classes} classes");
+            assert_eq!(portable, scan, "{classes} classes");
+        }
+    }
 }
 
 #[cfg(test)]
