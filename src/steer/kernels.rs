@@ -17,9 +17,6 @@
 
 /// An element type the kernels read and write: f32, or bf16 stored as its 16 bits.
 pub trait Element: Copy + Send + Sync + 'static {
-    /// Whether this is [`Bf16`] (else f32): lets the vector kernels pick their loads and
-    /// stores at compile time.
-    const BF16: bool;
     /// The value as f32.
     fn load(self) -> f32;
     /// The nearest representable value (round to nearest, ties to even; NaN stays NaN).
@@ -27,7 +24,6 @@ pub trait Element: Copy + Send + Sync + 'static {
 }
 
 impl Element for f32 {
-    const BF16: bool = false;
     #[inline(always)]
     fn load(self) -> f32 {
         self
@@ -44,7 +40,6 @@ impl Element for f32 {
 pub struct Bf16(pub u16);
 
 impl Element for Bf16 {
-    const BF16: bool = true;
     #[inline(always)]
     fn load(self) -> f32 {
         f32::from_bits((self.0 as u32) << 16)
@@ -282,21 +277,7 @@ dispatched! {
     /// For each of `rows` rows: `base[r] + sum_g table[index[r, g]]` (a one-hot product as a
     /// sum of table rows; `table` is `[classes, width]`, `index` holds `groups` flat class
     /// indices per row), then LayerNorm and SiLU, written to `out[r]`.
-    pub fn embed_norm_silu_portable<B: Element, T: Element>(rows: usize, base: &[B], base_rows: Rows, table: &[T], index: &[i32], groups: usize, norm: &Norm, out: &mut [T], out_rows: Rows) => embed_norm_silu_body
-}
-
-/// For each of `rows` rows: `base[r] + sum_g table[index[r, g]]` (a one-hot product as a sum
-/// of table rows; `table` is `[classes, width]`, `index` holds `groups` flat class indices per
-/// row), then LayerNorm and SiLU, written to `out[r]`. The AVX-512 kernel of
-/// [`super::simd`] where the CPU and the width allow, else [`embed_norm_silu_portable`].
-#[allow(clippy::too_many_arguments)]
-pub fn embed_norm_silu<B: Element, T: Element>(rows: usize, base: &[B], base_rows: Rows, table: &[T], index: &[i32], groups: usize, norm: &Norm, out: &mut [T], out_rows: Rows) {
-    #[cfg(target_arch = "x86_64")]
-    if super::simd::usable(out_rows.width) {
-        // SAFETY: `usable` checked the CPU features and the width.
-        return unsafe { super::simd::embed_norm_silu(rows, base, base_rows, table, index, groups, norm, out, out_rows) };
-    }
-    embed_norm_silu_portable(rows, base, base_rows, table, index, groups, norm, out, out_rows)
+    pub fn embed_norm_silu<B: Element, T: Element>(rows: usize, base: &[B], base_rows: Rows, table: &[T], index: &[i32], groups: usize, norm: &Norm, out: &mut [T], out_rows: Rows) => embed_norm_silu_body
 }
 
 /// Columns summed in registers at once by [`embed_norm_silu`].
@@ -337,19 +318,8 @@ fn embed_norm_silu_body<B: Element, T: Element, M: MulAdd>(rows: usize, base: &[
 }
 
 dispatched! {
-    /// LayerNorm then SiLU of each row of `data` (`[rows, width]`) in place (portable).
-    pub fn norm_silu_portable<T: Element>(rows: usize, data: &mut [T], width: usize, norm: &Norm) => norm_silu_body
-}
-
-/// LayerNorm then SiLU of each row of `data` (`[rows, width]`) in place: AVX-512 where it
-/// can, else [`norm_silu_portable`].
-pub fn norm_silu<T: Element>(rows: usize, data: &mut [T], width: usize, norm: &Norm) {
-    #[cfg(target_arch = "x86_64")]
-    if super::simd::usable(width) {
-        // SAFETY: `usable` checked the CPU features and the width.
-        return unsafe { super::simd::norm_silu(rows, data, width, norm) };
-    }
-    norm_silu_portable(rows, data, width, norm)
+    /// LayerNorm then SiLU of each row of `data` (`[rows, width]`) in place.
+    pub fn norm_silu<T: Element>(rows: usize, data: &mut [T], width: usize, norm: &Norm) => norm_silu_body
 }
 
 #[inline(always)]
@@ -369,20 +339,8 @@ dispatched! {
     /// product of `[x, h]` with the GRU weight): LayerNorm over all `3 D`, split into reset,
     /// candidate and update, `h' = h + sigmoid(update - 1) (tanh(sigmoid(reset) candidate) - h)`.
     /// Reads `h` from `state` and writes `h'` back there, to `dense` (`[rows, D]`) and to
-    /// `history` (another strided block). Portable; [`gru_update`] picks AVX-512 where it can.
-    pub fn gru_update_portable<T: Element>(rows: usize, parts: &[T], deter: usize, norm: &Norm, state: &mut [T], state_rows: Rows, dense: &mut [T], history: &mut [T], history_rows: Rows) => gru_update_body
-}
-
-/// The GRU update (see [`gru_update_portable`], same arguments): AVX-512 where the CPU and
-/// the width allow.
-#[allow(clippy::too_many_arguments)]
-pub fn gru_update<T: Element>(rows: usize, parts: &[T], deter: usize, norm: &Norm, state: &mut [T], state_rows: Rows, dense: &mut [T], history: &mut [T], history_rows: Rows) {
-    #[cfg(target_arch = "x86_64")]
-    if super::simd::usable(deter) {
-        // SAFETY: `usable` checked the CPU features and the width.
-        return unsafe { super::simd::gru_update(rows, parts, deter, norm, state, state_rows, dense, history, history_rows) };
-    }
-    gru_update_portable(rows, parts, deter, norm, state, state_rows, dense, history, history_rows)
+    /// `history` (another strided block).
+    pub fn gru_update<T: Element>(rows: usize, parts: &[T], deter: usize, norm: &Norm, state: &mut [T], state_rows: Rows, dense: &mut [T], history: &mut [T], history_rows: Rows) => gru_update_body
 }
 
 #[inline(always)]
@@ -606,53 +564,6 @@ mod tests {
         assert_eq!(history, [0, 0, 1, 6, 0, 0]);
     }
 
-    /// The dispatched kernels (AVX-512 intrinsics on such a CPU) agree with the portable ones
-    /// on the same rows, in f32 to float noise and in bf16 to one rounding step, for widths
-    /// that take the 128-column blocks, the 16-column tail, or both.
-    #[test]
-    fn vector_kernels_agree_with_the_portable_ones() {
-        fn check<T: Element>(tolerance: f32) {
-            let mut next = crate::loadgen::noise(11);
-            for (width, groups, classes) in [(32usize, 4usize, 8usize), (144, 16, 16), (512, 32, 32)] {
-                let rows = 9;
-                let table: Vec<T> = (0..groups * classes * width).map(|_| T::store(next() - 0.5)).collect();
-                let base: Vec<f32> = (0..rows * width).map(|_| 4.0 * next() - 2.0).collect();
-                let index: Vec<i32> = (0..rows * groups).map(|i| ((i % groups) * classes) as i32 + (next() * classes as f32) as i32 % classes as i32).collect();
-                let norm = Norm { gamma: (0..3 * width).map(|_| 0.5 + next()).collect(), beta: (0..3 * width).map(|_| next() - 0.5).collect(), eps: 1e-3 };
-                let close = |a: &[T], b: &[T], what: &str| {
-                    for (i, (x, y)) in a.iter().zip(b).enumerate() {
-                        let (x, y) = (x.load(), y.load());
-                        assert!((x - y).abs() <= tolerance * (1.0 + y.abs()), "{what} width {width}, element {i}: {x} vs {y}");
-                    }
-                };
-                let (mut fast, mut plain) = (vec![T::store(0.0); rows * width], vec![T::store(0.0); rows * width]);
-                embed_norm_silu::<f32, T>(rows, &base, Rows::dense(width), &table, &index, groups, &norm, &mut fast, Rows::dense(width));
-                embed_norm_silu_portable::<f32, T>(rows, &base, Rows::dense(width), &table, &index, groups, &norm, &mut plain, Rows::dense(width));
-                close(&fast, &plain, "embed_norm_silu");
-                let mut data: Vec<T> = base.iter().map(|v| T::store(*v)).collect();
-                let mut data_plain = data.clone();
-                norm_silu::<T>(rows, &mut data, width, &norm);
-                norm_silu_portable::<T>(rows, &mut data_plain, width, &norm);
-                close(&data, &data_plain, "norm_silu");
-                // Gate pre-activations wide enough to reach the clamped exponents.
-                let parts: Vec<T> = (0..rows * 3 * width).map(|_| T::store(80.0 * next() - 40.0)).collect();
-                let start: Vec<T> = (0..rows * width).map(|_| T::store(2.0 * next() - 1.0)).collect();
-                let run = |gru: fn(usize, &[T], usize, &Norm, &mut [T], Rows, &mut [T], &mut [T], Rows)| {
-                    let (mut state, mut dense, mut history) = (start.clone(), vec![T::store(0.0); rows * width], vec![T::store(0.0); rows * 2 * width]);
-                    gru(rows, &parts, width, &norm, &mut state, Rows::dense(width), &mut dense, &mut history, Rows { stride: 2 * width, offset: width, width });
-                    (state, dense, history)
-                };
-                let (fast, plain) = (run(gru_update::<T>), run(gru_update_portable::<T>));
-                close(&fast.0, &plain.0, "gru state");
-                close(&fast.1, &plain.1, "gru dense");
-                close(&fast.2, &plain.2, "gru history");
-            }
-        }
-        check::<f32>(2e-6);
-        // bf16 results may round to neighbouring values (one step is 2^-8 relative).
-        check::<Bf16>(8e-3);
-    }
-
     /// 16-, 32- and 64-class groups take the AVX-512 path where the CPU has it, 80 the portable
     /// one: both agree with a plain scan, ties (few distinct values) included.
     #[test]
@@ -703,13 +614,10 @@ mod timing {
             eprintln!("{label}: {:.2} ms", t.elapsed().as_secs_f64() * 1e3 / 5.0);
         };
         time("embed_norm_silu 6400x512, 32 groups", &mut || embed_norm_silu::<Bf16, Bf16>(rows, &base, Rows::dense(width), &table, &index, groups, &norm, &mut out, Rows::dense(width)));
-        time("  portable", &mut || embed_norm_silu_portable::<Bf16, Bf16>(rows, &base, Rows::dense(width), &table, &index, groups, &norm, &mut out, Rows::dense(width)));
         time("norm_silu 6400x512", &mut || norm_silu::<Bf16>(rows, &mut out, width, &norm));
-        time("  portable", &mut || norm_silu_portable::<Bf16>(rows, &mut out, width, &norm));
         let parts: Vec<Bf16> = (0..rows * 3 * width).map(|_| Bf16::store(next() * 4.0 - 2.0)).collect();
         let (mut state, mut dense, mut history) = (vec![Bf16::default(); rows * width], vec![Bf16::default(); rows * width], vec![Bf16::default(); rows * width]);
         time("gru_update 6400x512", &mut || gru_update::<Bf16>(rows, &parts, width, &norm, &mut state, Rows::dense(width), &mut dense, &mut history, Rows::dense(width)));
-        time("  portable", &mut || gru_update_portable::<Bf16>(rows, &parts, width, &norm, &mut state, Rows::dense(width), &mut dense, &mut history, Rows::dense(width)));
         let logits: Vec<Bf16> = (0..rows * groups * classes).map(|_| Bf16::store(next())).collect();
         let (mut idx, mut hist) = (vec![0i32; rows * groups], vec![0i32; rows * groups]);
         time("argmax_groups 6400x32x32", &mut || argmax_groups::<Bf16>(rows, &logits, groups, classes, &mut idx, &mut hist, Rows::dense(groups)));

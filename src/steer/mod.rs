@@ -13,7 +13,6 @@ pub mod dtype;
 pub mod input;
 pub mod kernels;
 pub mod rollout;
-pub mod simd;
 pub mod weights;
 
 pub use input::{CameraImage, Observation, Plans};
