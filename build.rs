@@ -7,6 +7,9 @@
 //!   `libtorch.so` (and with it `libtorch_cuda.so` in a CUDA build) a real dependency so CUDA
 //!   initialises in GPU builds; with a CUDA libtorch also `-ltorch_cuda`. `LPS_NO_RPATH=1`
 //!   (the GPU build) leaves the rpath out.
+//! * `src/steer/brgemm.cpp`, a small C ABI over libtorch's batch-reduce GEMM (see
+//!   `src/steer/brgemm.rs`), is compiled against the same libtorch's headers
+//!   (`<libtorch>/include`, found next to `DEP_TCH_LIBTORCH_LIB`).
 
 use std::env;
 use std::path::PathBuf;
@@ -37,6 +40,33 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if std::path::Path::new(&lib_dir).join("libtorch_cuda.so").exists() {
             println!("cargo:rustc-link-arg=-ltorch_cuda");
         }
+        compile_brgemm_shim(&lib_dir)?;
+    } else {
+        return Err("torch-sys did not export DEP_TCH_LIBTORCH_LIB: cannot find libtorch's headers for src/steer/brgemm.cpp".into());
     }
+    Ok(())
+}
+
+/// Compiles the C ABI over `at::native::cpublas::brgemm` against libtorch's headers, with the
+/// C++ ABI flag libtorch was built with (`LIBTORCH_CXX11_ABI`, default 1 as for PyTorch's
+/// wheels, the same default as torch-sys).
+fn compile_brgemm_shim(lib_dir: &str) -> Result<(), Box<dyn std::error::Error>> {
+    println!("cargo:rerun-if-changed=src/steer/brgemm.cpp");
+    println!("cargo:rerun-if-env-changed=LIBTORCH_CXX11_ABI");
+    let root = std::path::Path::new(lib_dir).parent().ok_or("libtorch's lib folder has no parent")?;
+    let include = root.join("include");
+    if !include.join("ATen/native/CPUBlas.h").exists() {
+        return Err(format!("{} has no ATen/native/CPUBlas.h: src/steer/brgemm.cpp needs libtorch's headers", include.display()).into());
+    }
+    let abi = env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".to_owned());
+    cc::Build::new()
+        .cpp(true)
+        .file("src/steer/brgemm.cpp")
+        .include(&include)
+        .include(include.join("torch/csrc/api/include"))
+        .flag("-std=c++17")
+        .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))
+        .warnings(false)
+        .try_compile("lps_brgemm")?;
     Ok(())
 }

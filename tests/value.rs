@@ -151,9 +151,12 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
             bf16_scores.push(cheap.score(&observation(scene, t), &plans, false).expect("bf16").scores);
         }
     }
+    // Where libtorch can pack bf16 weights (AVX512-BF16 / AMX), this guards the packed products.
+    assert_eq!(cheap.packed_products(), lps::steer::brgemm::available(), "packed per-step products wherever the CPU allows");
     let agreement = lps::steer::agreement::agreement(&f32_scores, &bf16_scores, 0.1);
     eprintln!(
-        "bf16 vs f32 on the trained bundle, {} requests x 16 plans: mean Spearman {:.3}, same choice {:.0}%, choice within 10% of the f32 spread of the f32 best {:.0}%",
+        "bf16 (packed products: {}) vs f32 on the trained bundle, {} requests x 16 plans: mean Spearman {:.3}, same choice {:.0}%, choice within 10% of the f32 spread of the f32 best {:.0}%",
+        cheap.packed_products(),
         agreement.requests, agreement.mean_spearman, 100.0 * agreement.same_choice, 100.0 * agreement.within_tolerance
     );
     assert!(agreement.mean_spearman >= BF16_MIN_SPEARMAN && agreement.within_tolerance >= BF16_MIN_WITHIN_TOLERANCE, "bf16 accuracy guard: {agreement:?}");

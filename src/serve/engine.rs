@@ -245,7 +245,7 @@ fn model_thread(
     let scorer = match Scorer::load_with_dtype(&options.model_dir, options.device, options.dtype, options.threads) {
         Ok((scorer, reason)) => {
             tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");
-            tracing::info!(rollout = scorer.rollout_name(), rollout_threads = scorer.rollout_threads(), "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads)");
+            tracing::info!(rollout = scorer.rollout_name(), rollout_threads = scorer.rollout_threads(), packed_products = scorer.packed_products(), "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads; packed: bf16 per-step products on weights packed once)");
             scorer
         }
         Err(e) => {

@@ -187,6 +187,16 @@ fn silu<M: MulAdd>(row: &mut [f32]) {
     }
 }
 
+/// `row += bias` where there is one.
+#[inline(always)]
+fn add_bias(row: &mut [f32], bias: Option<&[f32]>) {
+    if let Some(bias) = bias {
+        for (x, b) in row.iter_mut().zip(bias) {
+            *x += b;
+        }
+    }
+}
+
 #[inline(always)]
 fn load_row<T: Element>(dst: &mut [f32], src: &[T]) {
     for (d, s) in dst.iter_mut().zip(src) {
@@ -335,19 +345,37 @@ fn norm_silu_body<T: Element, M: MulAdd>(rows: usize, data: &mut [T], width: usi
 }
 
 dispatched! {
+    /// LayerNorm then SiLU of each row of `input` (`[rows, width]`, f32 or `T`), written to
+    /// `out` (`[rows, width]`).
+    pub fn norm_silu_into<P: Element, T: Element>(rows: usize, input: &[P], width: usize, norm: &Norm, out: &mut [T]) => norm_silu_into_body
+}
+
+#[inline(always)]
+fn norm_silu_into_body<P: Element, T: Element, M: MulAdd>(rows: usize, input: &[P], width: usize, norm: &Norm, out: &mut [T]) {
+    let mut scratch = vec![0f32; width];
+    for r in 0..rows {
+        load_row(&mut scratch, &input[r * width..][..width]);
+        layer_norm::<M>(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
+        silu::<M>(&mut scratch);
+        store_row(&mut out[r * width..][..width], &scratch);
+    }
+}
+
+dispatched! {
     /// The GRU update of DreamerV3 from the gate pre-activations `parts` (`[rows, 3 D]`, the
     /// product of `[x, h]` with the GRU weight): LayerNorm over all `3 D`, split into reset,
     /// candidate and update, `h' = h + sigmoid(update - 1) (tanh(sigmoid(reset) candidate) - h)`.
     /// Reads `h` from `state` and writes `h'` back there, to `dense` (`[rows, D]`) and to
-    /// `history` (another strided block).
-    pub fn gru_update<T: Element>(rows: usize, parts: &[T], deter: usize, norm: &Norm, state: &mut [T], state_rows: Rows, dense: &mut [T], history: &mut [T], history_rows: Rows) => gru_update_body
+    /// `history` (another strided block). `parts` may be f32 (a packed bf16 product's output)
+    /// or the state's type.
+    pub fn gru_update<P: Element, T: Element>(rows: usize, parts: &[P], deter: usize, norm: &Norm, state: &mut [T], state_rows: Rows, dense: &mut [T], history: &mut [T], history_rows: Rows) => gru_update_body
 }
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn gru_update_body<T: Element, M: MulAdd>(
+fn gru_update_body<P: Element, T: Element, M: MulAdd>(
     rows: usize,
-    parts: &[T],
+    parts: &[P],
     deter: usize,
     norm: &Norm,
     state: &mut [T],
@@ -386,16 +414,17 @@ fn gru_update_body<T: Element, M: MulAdd>(
 }
 
 /// The most likely class of each of `groups` categoricals of `classes` classes per row of
-/// `logits` (`[rows, groups * classes]`), as flat indices `g * classes + class` (the first on
-/// ties), written to `index` (`[rows, groups]`) and to `history` (rows `stride` apart).
+/// `logits + bias` (`logits` `[rows, groups * classes]`, `bias` one row or none), as flat
+/// indices `g * classes + class` (the first on ties), written to `index` (`[rows, groups]`)
+/// and to `history` (rows `stride` apart).
 #[allow(clippy::too_many_arguments)]
-pub fn argmax_groups<T: Element>(rows: usize, logits: &[T], groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) {
+pub fn argmax_groups<T: Element>(rows: usize, logits: &[T], bias: Option<&[f32]>, groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) {
     #[cfg(target_arch = "x86_64")]
     if classes.is_multiple_of(16) && classes <= 64 && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") && std::arch::is_x86_feature_detected!("avx512vl") {
         // SAFETY: the CPU has every feature the function was compiled for.
-        return unsafe { argmax_groups_avx512(rows, logits, groups, classes, index, history, history_rows) };
+        return unsafe { argmax_groups_avx512(rows, logits, bias, groups, classes, index, history, history_rows) };
     }
-    argmax_groups_portable(rows, logits, groups, classes, index, history, history_rows)
+    argmax_groups_portable(rows, logits, bias, groups, classes, index, history, history_rows)
 }
 
 /// [`argmax_groups`] for `classes` a multiple of 16 up to 64: per group, the maximum of 16-wide
@@ -403,12 +432,13 @@ pub fn argmax_groups<T: Element>(rows: usize, logits: &[T], groups: usize, class
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn argmax_groups_avx512<T: Element>(rows: usize, logits: &[T], groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) {
+unsafe fn argmax_groups_avx512<T: Element>(rows: usize, logits: &[T], bias: Option<&[f32]>, groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) {
     use std::arch::x86_64::{_mm512_cmpeq_ps_mask, _mm512_loadu_ps, _mm512_max_ps, _mm512_reduce_max_ps, _mm512_set1_ps};
     let width = groups * classes;
     let mut scratch = vec![0f32; width];
     for r in 0..rows {
         load_row(&mut scratch, &logits[r * width..][..width]);
+        add_bias(&mut scratch, bias);
         let out = &mut index[r * groups..][..groups];
         for (g, (slot, group)) in out.iter_mut().zip(scratch.chunks_exact(classes)).enumerate() {
             let chunks = group.chunks_exact(16);
@@ -435,7 +465,7 @@ dispatched! {
     /// `logits` (`[rows, groups * classes]`), as flat indices `g * classes + class` (the first
     /// on ties), written to `index` (`[rows, groups]`) and to `history` (rows `stride` apart).
     /// Portable version; [`argmax_groups`] picks the AVX-512 one where it can.
-    pub fn argmax_groups_portable<T: Element>(rows: usize, logits: &[T], groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) => argmax_groups_body
+    pub fn argmax_groups_portable<T: Element>(rows: usize, logits: &[T], bias: Option<&[f32]>, groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) => argmax_groups_body
 }
 
 #[inline(always)]
@@ -443,6 +473,7 @@ dispatched! {
 fn argmax_groups_body<T: Element, M: MulAdd>(
     rows: usize,
     logits: &[T],
+    bias: Option<&[f32]>,
     groups: usize,
     classes: usize,
     index: &mut [i32],
@@ -455,6 +486,7 @@ fn argmax_groups_body<T: Element, M: MulAdd>(
             &mut scratch,
             &logits[r * groups * classes..][..groups * classes],
         );
+        add_bias(&mut scratch, bias);
         let out = &mut index[r * groups..][..groups];
         for (g, (slot, group)) in out
             .iter_mut()
@@ -550,6 +582,7 @@ mod tests {
         argmax_groups(
             1,
             &logits,
+            None,
             2,
             4,
             &mut index,
@@ -573,8 +606,15 @@ mod tests {
             let groups = 3;
             let logits: Vec<f32> = (0..2 * groups * classes).map(|_| (next() * 7.0).floor()).collect();
             let (mut dispatched, mut portable, mut sink) = (vec![0i32; 2 * groups], vec![0i32; 2 * groups], vec![0i32; 2 * groups]);
-            argmax_groups(2, &logits, groups, classes, &mut dispatched, &mut sink, Rows::dense(groups));
-            argmax_groups_portable(2, &logits, groups, classes, &mut portable, &mut sink, Rows::dense(groups));
+            // The logits lowered by a shift, and the shift as the bias: the same maxima (exact:
+            // small integers).
+            let shift: Vec<f32> = (0..groups * classes).map(|i| (i % 3) as f32).collect();
+            let shifted: Vec<f32> = logits.iter().enumerate().map(|(i, v)| v - shift[i % (groups * classes)]).collect();
+            argmax_groups(2, &logits, None, groups, classes, &mut dispatched, &mut sink, Rows::dense(groups));
+            argmax_groups_portable(2, &logits, None, groups, classes, &mut portable, &mut sink, Rows::dense(groups));
+            let (mut biased, mut biased_portable) = (vec![0i32; 2 * groups], vec![0i32; 2 * groups]);
+            argmax_groups(2, &shifted, Some(&shift), groups, classes, &mut biased, &mut sink, Rows::dense(groups));
+            argmax_groups_portable(2, &shifted, Some(&shift), groups, classes, &mut biased_portable, &mut sink, Rows::dense(groups));
             let scan: Vec<i32> = logits
                 .chunks(classes)
                 .enumerate()
@@ -585,6 +625,8 @@ mod tests {
                 .collect();
             assert_eq!(dispatched, scan, "{classes} classes");
             assert_eq!(portable, scan, "{classes} classes");
+            assert_eq!(biased, scan, "{classes} classes, bias");
+            assert_eq!(biased_portable, scan, "{classes} classes, bias");
         }
     }
 }
@@ -617,10 +659,10 @@ mod timing {
         time("norm_silu 6400x512", &mut || norm_silu::<Bf16>(rows, &mut out, width, &norm));
         let parts: Vec<Bf16> = (0..rows * 3 * width).map(|_| Bf16::store(next() * 4.0 - 2.0)).collect();
         let (mut state, mut dense, mut history) = (vec![Bf16::default(); rows * width], vec![Bf16::default(); rows * width], vec![Bf16::default(); rows * width]);
-        time("gru_update 6400x512", &mut || gru_update::<Bf16>(rows, &parts, width, &norm, &mut state, Rows::dense(width), &mut dense, &mut history, Rows::dense(width)));
+        time("gru_update 6400x512", &mut || gru_update::<Bf16, Bf16>(rows, &parts, width, &norm, &mut state, Rows::dense(width), &mut dense, &mut history, Rows::dense(width)));
         let logits: Vec<Bf16> = (0..rows * groups * classes).map(|_| Bf16::store(next())).collect();
         let (mut idx, mut hist) = (vec![0i32; rows * groups], vec![0i32; rows * groups]);
-        time("argmax_groups 6400x32x32", &mut || argmax_groups::<Bf16>(rows, &logits, groups, classes, &mut idx, &mut hist, Rows::dense(groups)));
+        time("argmax_groups 6400x32x32", &mut || argmax_groups::<Bf16>(rows, &logits, None, groups, classes, &mut idx, &mut hist, Rows::dense(groups)));
         let bins: Vec<f32> = (0..255).map(|i| -20.0 + 40.0 * i as f32 / 254.0).collect();
         let value_logits: Vec<Bf16> = (0..rows * 255).map(|_| Bf16::store(next())).collect();
         let mut values = vec![0f32; rows];

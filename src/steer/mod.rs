@@ -9,6 +9,7 @@
 //! `w_k = plan_discount^(H - k)`. No gradients are recorded and no loop runs per plan.
 
 pub mod agreement;
+pub mod brgemm;
 pub mod dtype;
 pub mod input;
 pub mod kernels;
@@ -123,6 +124,12 @@ impl Scorer {
     /// `fused` or `reference`: which rollout [`Scorer::score_many`] runs.
     pub fn rollout_name(&self) -> &'static str {
         if self.fused.is_some() { "fused" } else { "reference" }
+    }
+
+    /// Whether the fused rollout's per-step products run on weights packed once
+    /// ([`brgemm`]: bf16 on a CPU where libtorch can pack them) instead of libtorch `mm`s.
+    pub fn packed_products(&self) -> bool {
+        self.fused.as_ref().is_some_and(rollout::FastRollout::packed)
     }
 
     /// Splits the fused rollout's plans over `threads` threads, each running its own GEMMs

@@ -21,6 +21,7 @@
 //! as the weights they come from); the action projection and every sum inside the kernels are
 //! f32. Only for CPU tensors: on a GPU the op-by-op path is used.
 
+use super::brgemm::PackedWeight;
 use super::kernels::{self, Bf16, Element, Norm, Rows};
 use crate::config::ModelConfig;
 use crate::error::{Error, Result};
@@ -46,6 +47,17 @@ struct Plain {
     /// The value head's first layer norm, then one per further hidden layer.
     value_norms: Vec<Norm>,
     bins: Vec<f32>,
+    /// `img_logits`' bias in f32, added by the argmax when the packed product (no bias) ran.
+    logits_bias: Vec<f32>,
+}
+
+/// The per-step weights packed for [`super::brgemm`] (bf16 on a CPU where libtorch can pack
+/// them): plain data, shared by every rollout thread.
+#[derive(Debug)]
+struct Packed {
+    gru: PackedWeight,
+    out: PackedWeight,
+    logits: PackedWeight,
 }
 
 /// The tensors of the rollout (libtorch tensors are `Send`, not `Sync`: each worker thread
@@ -128,6 +140,9 @@ impl Pool {
 pub struct FastRollout {
     plain: Arc<Plain>,
     weights: Weights,
+    /// The per-step products packed once; `None` in f32, or where the CPU or the shapes do
+    /// not allow it (then those products are libtorch `mm`s).
+    packed: Option<Arc<Packed>>,
     /// Started on the first call with several threads; dropped (threads end) with the rollout.
     pool: RefCell<Option<Pool>>,
 }
@@ -196,6 +211,7 @@ impl FastRollout {
             out_norm: norm(vars, "rssm.img_out", eps)?,
             value_norms,
             bins: (0..count).map(|i| -range + 2.0 * range * i as f32 / (count - 1) as f32).collect(),
+            logits_bias: to_f32_vec(&weight(vars, "rssm.img_logits.bias")?)?,
         };
         let weights = Weights {
             in_table: transposed(&img_in.narrow(1, 0, stoch)),
@@ -210,7 +226,14 @@ impl FastRollout {
             value_out_t: transposed(&weight(vars, "value.out.weight")?),
             value_out_bias: weight(vars, "value.out.bias")?.to_kind(kind).contiguous(),
         };
-        Ok(Self { plain: Arc::new(plain), weights, pool: RefCell::new(None) })
+        let packed = if kind == Kind::BFloat16 { pack(&weights)?.map(Arc::new) } else { None };
+        Ok(Self { plain: Arc::new(plain), weights, packed, pool: RefCell::new(None) })
+    }
+
+    /// Whether the per-step products run on weights packed once ([`super::brgemm`]) rather
+    /// than as libtorch `mm`s.
+    pub fn packed(&self) -> bool {
+        self.packed.is_some()
     }
 
     /// The value of every imagined state, row-major `[N, H]`, for `N` plans starting from
@@ -229,7 +252,7 @@ impl FastRollout {
         let actions = actions.to_kind(Kind::Float);
         let threads = threads.clamp(1, n.max(1));
         if threads == 1 {
-            return imagine_block(p, &self.weights, &deter.contiguous(), index, &actions.contiguous());
+            return imagine_block(p, &self.weights, self.packed.as_deref(), &deter.contiguous(), index, &actions.contiguous());
         }
         let block = n.div_ceil(threads);
         let starts: Vec<usize> = (0..n).step_by(block).collect();
@@ -242,12 +265,12 @@ impl FastRollout {
         for (i, (&start, sender)) in starts.iter().zip(&senders).enumerate() {
             let len = block.min(n - start);
             // Each task owns its inputs and weight handles (tensors are Send, not Sync).
-            let (plain, weights, done) = (Arc::clone(&self.plain), self.weights.shallow_clone(), done.clone());
+            let (plain, weights, packed, done) = (Arc::clone(&self.plain), self.weights.shallow_clone(), self.packed.clone(), done.clone());
             let deter = deter.narrow(0, start as i64, len as i64).contiguous();
             let actions = actions.narrow(0, start as i64, len as i64).contiguous();
             let index = index[start * p.groups..(start + len) * p.groups].to_vec();
             let task: Task = Box::new(move || {
-                let result = tch::no_grad(|| imagine_block(&plain, &weights, &deter, &index, &actions));
+                let result = tch::no_grad(|| imagine_block(&plain, &weights, packed.as_deref(), &deter, &index, &actions));
                 let _ = done.send((i, result));
             });
             if sender.send(task).is_err() {
@@ -270,27 +293,64 @@ impl FastRollout {
     }
 }
 
-fn imagine_block(p: &Plain, w: &Weights, deter: &Tensor, index: &[i32], actions: &Tensor) -> Result<Vec<f32>> {
-    match p.kind {
-        Kind::BFloat16 => imagine_as::<Bf16>(p, w, deter, index, actions),
-        _ => imagine_as::<f32>(p, w, deter, index, actions),
+/// The three per-step weights packed, if the CPU and their shapes allow (all or none).
+fn pack(w: &Weights) -> Result<Option<Packed>> {
+    let one = |t: &Tensor| -> Result<Option<PackedWeight>> {
+        let (k, n) = match t.size().as_slice() {
+            [k, n] => (*k as usize, *n as usize),
+            other => return Err(Error::invalid("bundle", format!("a rollout weight has shape {other:?}, not [K, N]"))),
+        };
+        PackedWeight::new(elements::<Bf16>(t), k, n)
+    };
+    Ok(match (one(&w.gru_t)?, one(&w.out_t)?, one(&w.logits_t)?) {
+        (Some(gru), Some(out), Some(logits)) => Some(Packed { gru, out, logits }),
+        _ => None,
+    })
+}
+
+fn imagine_block(p: &Plain, w: &Weights, packed: Option<&Packed>, deter: &Tensor, index: &[i32], actions: &Tensor) -> Result<Vec<f32>> {
+    match (p.kind, packed) {
+        (Kind::BFloat16, Some(_)) => imagine_as::<Bf16, f32>(p, w, packed, deter, index, actions),
+        (Kind::BFloat16, None) => imagine_as::<Bf16, Bf16>(p, w, None, deter, index, actions),
+        _ => imagine_as::<f32, f32>(p, w, None, deter, index, actions),
     }
 }
 
-/// The rollout of one block of `N` plans (inputs as [`FastRollout::imagine`], contiguous).
-fn imagine_as<T: Element>(p: &Plain, w: &Weights, deter: &Tensor, index: &[i32], actions: &Tensor) -> Result<Vec<f32>> {
+/// libtorch's kind for an element type.
+fn kind_of<E: Element>() -> Kind {
+    if std::mem::size_of::<E>() == 2 { Kind::BFloat16 } else { Kind::Float }
+}
+
+/// `out = a W` for one per-step product: the packed weight where there is one (then `a` is
+/// bf16 and `out` f32), else libtorch's `mm` into `out` (same kind as `a`).
+fn product(a: &Tensor, packed: Option<&PackedWeight>, weight_t: &Tensor, out: &Tensor) -> Result<()> {
+    match packed {
+        Some(weight) => {
+            let (rows, k) = (a.size()[0] as usize, a.size()[1] as usize);
+            weight.product(elements::<Bf16>(a), rows, k, elements_mut::<f32>(out), weight.n())
+        }
+        None => a.f_mm_out(out, weight_t).map(|_| ()).map_err(Into::into),
+    }
+}
+
+/// The rollout of one block of `N` plans (inputs as [`FastRollout::imagine`], contiguous), in
+/// serving precision `T`, with the per-step products' outputs in `P` (f32 from packed
+/// products, else `T`).
+fn imagine_as<T: Element, P: Element>(p: &Plain, w: &Weights, packed: Option<&Packed>, deter: &Tensor, index: &[i32], actions: &Tensor) -> Result<Vec<f32>> {
     let (n, h) = (actions.size()[0] as usize, actions.size()[1] as usize);
     let (g, hid, d, u) = (p.groups, p.hidden, p.deter, p.units);
     let options = (p.kind, Device::Cpu);
+    let product_options = (kind_of::<P>(), Device::Cpu);
     // The action part of img_in for every step at once: [N * H, hidden] f32.
     let action_in = actions.reshape([(n * h) as i64, p.action_dim as i64]).f_mm(&w.in_action_t)?.contiguous();
     // [x, h], the GRU input, and h alone (dense) for the img_out GEMM.
     let gru_in = Tensor::f_empty([n as i64, (hid + d) as i64], options)?;
     let state = Tensor::f_empty([n as i64, d as i64], options)?;
     let deter_history = Tensor::f_empty([(n * h) as i64, d as i64], options)?;
-    let parts = Tensor::f_empty([n as i64, 3 * d as i64], options)?;
+    let parts = Tensor::f_empty([n as i64, 3 * d as i64], product_options)?;
+    let out_sums = Tensor::f_empty([n as i64, hid as i64], product_options)?;
     let out = Tensor::f_empty([n as i64, hid as i64], options)?;
-    let logits = Tensor::f_empty([n as i64, (g * p.classes) as i64], options)?;
+    let logits = Tensor::f_empty([n as i64, (g * p.classes) as i64], product_options)?;
     let mut index = index.to_vec();
     let mut index_history = vec![0i32; n * h * g];
     let gru_h = Rows { stride: hid + d, offset: hid, width: d };
@@ -301,14 +361,21 @@ fn imagine_as<T: Element>(p: &Plain, w: &Weights, deter: &Tensor, index: &[i32],
         }
     }
     let in_table = elements::<T>(&w.in_table);
+    // libtorch adds img_logits' bias in its product; the packed one leaves it to the argmax.
+    let logits_bias = packed.map(|_| p.logits_bias.as_slice());
     for k in 0..h {
         kernels::embed_norm_silu::<f32, T>(n, elements(&action_in), Rows { stride: h * hid, offset: k * hid, width: hid }, in_table, &index, g, &p.in_norm, elements_mut(&gru_in), Rows { stride: hid + d, offset: 0, width: hid });
-        let _ = gru_in.f_mm_out(&parts, &w.gru_t)?;
-        kernels::gru_update::<T>(n, elements(&parts), d, &p.gru_norm, elements_mut(&gru_in), gru_h, elements_mut(&state), elements_mut(&deter_history), Rows { stride: h * d, offset: k * d, width: d });
-        let _ = state.f_mm_out(&out, &w.out_t)?;
-        kernels::norm_silu::<T>(n, elements_mut(&out), hid, &p.out_norm);
-        let _ = w.logits_bias.f_addmm_out(&logits, &out, &w.logits_t)?;
-        kernels::argmax_groups::<T>(n, elements(&logits), g, p.classes, &mut index, &mut index_history, Rows { stride: h * g, offset: k * g, width: g });
+        product(&gru_in, packed.map(|q| &q.gru), &w.gru_t, &parts)?;
+        kernels::gru_update::<P, T>(n, elements(&parts), d, &p.gru_norm, elements_mut(&gru_in), gru_h, elements_mut(&state), elements_mut(&deter_history), Rows { stride: h * d, offset: k * d, width: d });
+        product(&state, packed.map(|q| &q.out), &w.out_t, &out_sums)?;
+        kernels::norm_silu_into::<P, T>(n, elements(&out_sums), hid, &p.out_norm, elements_mut(&out));
+        match packed {
+            Some(q) => product(&out, Some(&q.logits), &w.logits_t, &logits)?,
+            None => {
+                let _ = w.logits_bias.f_addmm_out(&logits, &out, &w.logits_t)?;
+            }
+        }
+        kernels::argmax_groups::<P>(n, elements(&logits), logits_bias, g, p.classes, &mut index, &mut index_history, Rows { stride: h * g, offset: k * g, width: g });
     }
     // The value head over all N x H states.
     let rows = n * h;
