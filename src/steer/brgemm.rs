@@ -53,14 +53,49 @@ pub fn available() -> bool {
     *AVAILABLE.get_or_init(|| unsafe { lps_brgemm_bf16_available() } == 1)
 }
 
+/// 64 bytes, 64-byte aligned: the unit of [`AlignedBf16`].
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
+struct CacheLine([u16; 32]);
+
+/// bf16 values starting on a cache line. The micro-kernel's tile loads read 64-byte rows: a
+/// panel that starts mid-line makes each of them touch two lines (measured: the `paper` GRU
+/// product took 1.7 ms instead of 0.66 from a plain `Vec<Bf16>`).
+#[derive(Debug, Clone)]
+pub struct AlignedBf16 {
+    lines: Vec<CacheLine>,
+    len: usize,
+}
+
+impl AlignedBf16 {
+    /// `len` zeros.
+    pub fn zeros(len: usize) -> Self {
+        Self { lines: vec![CacheLine([0; 32]); len.div_ceil(32)], len }
+    }
+
+    /// The values.
+    pub fn as_slice(&self) -> &[Bf16] {
+        // SAFETY: `lines` holds at least `len` u16s, contiguous (repr(C) arrays), and Bf16 is
+        // a transparent u16.
+        unsafe { std::slice::from_raw_parts(self.lines.as_ptr().cast::<Bf16>(), self.len) }
+    }
+
+    /// The values, for writing.
+    pub fn as_mut_slice(&mut self) -> &mut [Bf16] {
+        // SAFETY: as in `as_slice`, borrowed mutably through `self`.
+        unsafe { std::slice::from_raw_parts_mut(self.lines.as_mut_ptr().cast::<Bf16>(), self.len) }
+    }
+}
+
 /// A `[K, N]` bf16 weight (the transposed `nn::Linear` weight) packed for the micro-kernel.
 #[derive(Debug)]
 pub struct PackedWeight {
     k: usize,
     n: usize,
-    /// `(first column, width)` of each panel; panel data starts at `first column * k`.
+    /// `(first column, width)` of each panel; panel data starts at `first column * k` (a
+    /// multiple of 64 values: every panel starts on a cache line).
     panels: Vec<(usize, usize)>,
-    data: Vec<Bf16>,
+    data: AlignedBf16,
 }
 
 impl PackedWeight {
@@ -74,11 +109,12 @@ impl PackedWeight {
             return Ok(None);
         }
         let panels: Vec<(usize, usize)> = (0..n).step_by(PANEL).map(|start| (start, PANEL.min(n - start))).collect();
-        let mut data = vec![Bf16::default(); k * n];
+        let mut data = AlignedBf16::zeros(k * n);
+        let packed = data.as_mut_slice();
         for &(start, width) in &panels {
             // SAFETY: the input block is k rows of `width` values `n` apart from `start`, inside
             // `weight`; the output is the k * width elements from start * k, inside `data`.
-            check(unsafe { lps_brgemm_pack_bf16(k as i64, width as i64, n as i64, weight[start..].as_ptr().cast(), data[start * k..].as_mut_ptr().cast()) }, "packing a rollout weight")?;
+            check(unsafe { lps_brgemm_pack_bf16(k as i64, width as i64, n as i64, weight[start..].as_ptr().cast(), packed[start * k..].as_mut_ptr().cast()) }, "packing a rollout weight")?;
         }
         Ok(Some(Self { k, n, panels, data }))
     }
@@ -105,7 +141,7 @@ impl PackedWeight {
                 // SAFETY: rows first..first + m of `a` (k values each) and of `c` (columns
                 // start..start + width) lie inside the slices (checked above); the panel is
                 // k * width packed values inside `data`.
-                let error = unsafe { lps_brgemm_bf16(m as i64, width as i64, k as i64, ld_a as i64, width as i64, ld_c as i64, 0, a[first * ld_a..].as_ptr().cast(), self.data[start * k..].as_ptr().cast(), c[first * ld_c + start..].as_mut_ptr()) };
+                let error = unsafe { lps_brgemm_bf16(m as i64, width as i64, k as i64, ld_a as i64, width as i64, ld_c as i64, 0, a[first * ld_a..].as_ptr().cast(), self.data.as_slice()[start * k..].as_ptr().cast(), c[first * ld_c + start..].as_mut_ptr()) };
                 result = check(error, "a rollout product");
                 if result.is_err() {
                     break 'panels;
@@ -156,5 +192,57 @@ mod tests {
         let packed = PackedWeight::new(&[Bf16::default(); 32 * 32], 32, 32).expect("pack").expect("supported");
         let err = packed.product(&[Bf16::default(); 31], 1, 32, &mut [0f32; 32], 32).expect_err("short input");
         assert!(err.to_string().contains("31 input"), "{err}");
+    }
+
+    /// `cargo test --release --lib packed_product_timing -- --ignored --nocapture`: the
+    /// `paper` rollout's three per-step products for 200 and 400 rows on one thread, packed vs
+    /// libtorch's bf16 `mm_out`, alternating, median of 60 calls each.
+    #[test]
+    #[ignore]
+    fn packed_product_timing() {
+        if !available() {
+            eprintln!("libtorch cannot pack bf16 on this CPU");
+            return;
+        }
+        tch::set_num_threads(1);
+        let mut next = crate::loadgen::noise(3);
+        for (k, n) in [(1024usize, 1536usize), (512, 512), (512, 1024)] {
+            for rows in [200usize, 400] {
+                // Inputs on cache lines, as the rollout's libtorch buffers are.
+                let mut a = AlignedBf16::zeros(rows * k);
+                a.as_mut_slice().iter_mut().for_each(|v| *v = Bf16::store(next() - 0.5));
+                let a = a.as_slice();
+                let w: Vec<Bf16> = (0..k * n).map(|_| Bf16::store(next() - 0.5)).collect();
+                let packed = PackedWeight::new(&w, k, n).expect("pack").expect("supported shape");
+                let c_t = tch::Tensor::zeros([rows as i64, n as i64], (tch::Kind::Float, tch::Device::Cpu));
+                // SAFETY: a contiguous f32 CPU tensor of rows * n elements, alive for the test.
+                let c = unsafe { std::slice::from_raw_parts_mut(c_t.data_ptr() as *mut f32, rows * n) };
+                let as_tensor = |v: &[Bf16], shape: [i64; 2]| tch::Tensor::from_slice(&v.iter().map(|x| x.load()).collect::<Vec<_>>()).reshape(shape).to_kind(tch::Kind::BFloat16);
+                let (a_t, w_t) = (as_tensor(a, [rows as i64, k as i64]), as_tensor(&w, [k as i64, n as i64]));
+                let out_t = tch::Tensor::empty([rows as i64, n as i64], (tch::Kind::BFloat16, tch::Device::Cpu));
+                let median = |f: &mut dyn FnMut()| {
+                    for _ in 0..5 {
+                        f();
+                    }
+                    let mut times: Vec<f64> = (0..60)
+                        .map(|_| {
+                            let t = std::time::Instant::now();
+                            f();
+                            t.elapsed().as_secs_f64() * 1e3
+                        })
+                        .collect();
+                    times.sort_by(f64::total_cmp);
+                    times[times.len() / 2]
+                };
+                for _ in 0..2 {
+                    let ours = median(&mut || packed.product(a, rows, k, c, n).expect("product"));
+                    let torch = median(&mut || {
+                        let _ = a_t.mm_out(&out_t, &w_t);
+                    });
+                    let gflop = 2.0 * (rows * k * n) as f64 / 1e9;
+                    eprintln!("[{rows}, {k}] x [{k}, {n}]: packed {ours:.3} ms ({:.0} GFLOP/s), libtorch mm {torch:.3} ms ({:.0} GFLOP/s)", gflop / ours * 1e3, gflop / torch * 1e3);
+                }
+            }
+        }
     }
 }
