@@ -19,7 +19,10 @@
 //!
 //! GEMMs and the one-hot tables are in the serving precision (the tables hold the same values
 //! as the weights they come from); the action projection and every sum inside the kernels are
-//! f32. Only for CPU tensors: on a GPU the op-by-op path is used.
+//! f32. In bf16, where libtorch can pack bf16 weights, the three per-step GEMMs run on weights
+//! packed once ([`super::brgemm`]) and return f32 sums, which the kernels read as they are
+//! (libtorch's bf16 `mm` would round them to bf16 and repack its weight on every call). Only
+//! for CPU tensors: on a GPU the op-by-op path is used.
 
 use super::brgemm::PackedWeight;
 use super::kernels::{self, Bf16, Element, Norm, Rows};
