@@ -8,6 +8,7 @@
 pub mod batch;
 pub mod connections;
 pub mod engine;
+pub mod memory;
 pub mod metrics;
 pub mod security;
 pub mod service;
