@@ -134,21 +134,20 @@ impl PackedWeight {
         if ld_a < k || ld_c < n || a.len() < (rows - 1) * ld_a + k || c.len() < (rows - 1) * ld_c + n {
             return Err(Error::invalid("rollout", format!("a product with a [{k}, {n}] weight got {} input and {} output elements for {rows} rows (strides {ld_a}, {ld_c})", a.len(), c.len())));
         }
-        let mut result = Ok(());
-        'panels: for &(start, width) in &self.panels {
-            for first in (0..rows).step_by(ROW_BLOCK) {
-                let m = ROW_BLOCK.min(rows - first);
-                // SAFETY: rows first..first + m of `a` (k values each) and of `c` (columns
-                // start..start + width) lie inside the slices (checked above); the panel is
-                // k * width packed values inside `data`.
-                let error = unsafe { lps_brgemm_bf16(m as i64, width as i64, k as i64, ld_a as i64, width as i64, ld_c as i64, 0, a[first * ld_a..].as_ptr().cast(), self.data.as_slice()[start * k..].as_ptr().cast(), c[first * ld_c + start..].as_mut_ptr()) };
-                result = check(error, "a rollout product");
-                if result.is_err() {
-                    break 'panels;
+        let mut blocks = || -> Result<()> {
+            for &(start, width) in &self.panels {
+                for first in (0..rows).step_by(ROW_BLOCK) {
+                    let m = ROW_BLOCK.min(rows - first);
+                    // SAFETY: rows first..first + m of `a` (k values each) and of `c` (columns
+                    // start..start + width) lie inside the slices (checked above); the panel is
+                    // k * width packed values inside `data`.
+                    check(unsafe { lps_brgemm_bf16(m as i64, width as i64, k as i64, ld_a as i64, width as i64, ld_c as i64, 0, a[first * ld_a..].as_ptr().cast(), self.data.as_slice()[start * k..].as_ptr().cast(), c[first * ld_c + start..].as_mut_ptr()) }, "a rollout product")?;
                 }
             }
-        }
-        // SAFETY: releases this thread's micro-kernel state; no arguments.
+            Ok(())
+        };
+        let result = blocks();
+        // SAFETY: releases this thread's micro-kernel state (also after an error); no arguments.
         unsafe { lps_brgemm_release() };
         result
     }

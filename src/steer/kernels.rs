@@ -187,6 +187,14 @@ fn silu<M: MulAdd>(row: &mut [f32]) {
     }
 }
 
+/// LayerNorm with `norm`, then SiLU, of an f32 row in place: the tail of every kernel that
+/// ends in a normalized, activated layer output.
+#[inline(always)]
+fn norm_then_silu<M: MulAdd>(row: &mut [f32], norm: &Norm) {
+    layer_norm::<M>(row, &norm.gamma, &norm.beta, norm.eps);
+    silu::<M>(row);
+}
+
 /// `row += bias` where there is one.
 #[inline(always)]
 fn add_bias(row: &mut [f32], bias: Option<&[f32]>) {
@@ -321,8 +329,7 @@ fn embed_norm_silu_body<B: Element, T: Element, M: MulAdd>(rows: usize, base: &[
                 *s += t.load();
             }
         }
-        layer_norm::<M>(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
-        silu::<M>(&mut scratch);
+        norm_then_silu::<M>(&mut scratch, norm);
         store_row(row_mut(out, r, out_rows.stride, out_rows.offset, width), &scratch);
     }
 }
@@ -338,8 +345,7 @@ fn norm_silu_body<T: Element, M: MulAdd>(rows: usize, data: &mut [T], width: usi
     for r in 0..rows {
         let target = &mut data[r * width..][..width];
         load_row(&mut scratch, target);
-        layer_norm::<M>(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
-        silu::<M>(&mut scratch);
+        norm_then_silu::<M>(&mut scratch, norm);
         store_row(target, &scratch);
     }
 }
@@ -355,8 +361,7 @@ fn norm_silu_into_body<P: Element, T: Element, M: MulAdd>(rows: usize, input: &[
     let mut scratch = vec![0f32; width];
     for r in 0..rows {
         load_row(&mut scratch, &input[r * width..][..width]);
-        layer_norm::<M>(&mut scratch, &norm.gamma, &norm.beta, norm.eps);
-        silu::<M>(&mut scratch);
+        norm_then_silu::<M>(&mut scratch, norm);
         store_row(&mut out[r * width..][..width], &scratch);
     }
 }

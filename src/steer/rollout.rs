@@ -50,8 +50,6 @@ struct Plain {
     /// The value head's first layer norm, then one per further hidden layer.
     value_norms: Vec<Norm>,
     bins: Vec<f32>,
-    /// `img_logits`' bias in f32, added by the argmax when the packed product (no bias) ran.
-    logits_bias: Vec<f32>,
 }
 
 /// The per-step weights packed for [`super::brgemm`] (bf16 on a CPU where libtorch can pack
@@ -61,6 +59,9 @@ struct Packed {
     gru: PackedWeight,
     out: PackedWeight,
     logits: PackedWeight,
+    /// `img_logits`' bias (its serving-precision values) in f32: the packed product has no
+    /// bias, so the argmax adds it.
+    logits_bias: Vec<f32>,
 }
 
 /// The tensors of the rollout (libtorch tensors are `Send`, not `Sync`: each worker thread
@@ -214,7 +215,6 @@ impl FastRollout {
             out_norm: norm(vars, "rssm.img_out", eps)?,
             value_norms,
             bins: (0..count).map(|i| -range + 2.0 * range * i as f32 / (count - 1) as f32).collect(),
-            logits_bias: to_f32_vec(&weight(vars, "rssm.img_logits.bias")?)?,
         };
         let weights = Weights {
             in_table: transposed(&img_in.narrow(1, 0, stoch)),
@@ -306,7 +306,7 @@ fn pack(w: &Weights) -> Result<Option<Packed>> {
         PackedWeight::new(elements::<Bf16>(t), k, n)
     };
     Ok(match (one(&w.gru_t)?, one(&w.out_t)?, one(&w.logits_t)?) {
-        (Some(gru), Some(out), Some(logits)) => Some(Packed { gru, out, logits }),
+        (Some(gru), Some(out), Some(logits)) => Some(Packed { gru, out, logits, logits_bias: to_f32_vec(&w.logits_bias)? }),
         _ => None,
     })
 }
@@ -324,15 +324,17 @@ fn kind_of<E: Element>() -> Kind {
     if std::mem::size_of::<E>() == 2 { Kind::BFloat16 } else { Kind::Float }
 }
 
-/// `out = a W` for one per-step product: the packed weight where there is one (then `a` is
-/// bf16 and `out` f32), else libtorch's `mm` into `out` (same kind as `a`).
-fn product(a: &Tensor, packed: Option<&PackedWeight>, weight_t: &Tensor, out: &Tensor) -> Result<()> {
-    match packed {
-        Some(weight) => {
+/// `out = a W (+ bias)` for one per-step product: the packed weight where there is one (then
+/// `a` is bf16, `out` f32, and `bias` is left to the caller), else libtorch's `mm` or `addmm`
+/// into `out` (same kind as `a`).
+fn product(a: &Tensor, packed: Option<&PackedWeight>, weight_t: &Tensor, bias: Option<&Tensor>, out: &Tensor) -> Result<()> {
+    match (packed, bias) {
+        (Some(weight), _) => {
             let (rows, k) = (a.size()[0] as usize, a.size()[1] as usize);
             weight.product(elements::<Bf16>(a), rows, k, elements_mut::<f32>(out), weight.n())
         }
-        None => a.f_mm_out(out, weight_t).map(|_| ()).map_err(Into::into),
+        (None, Some(bias)) => bias.f_addmm_out(out, a, weight_t).map(|_| ()).map_err(Into::into),
+        (None, None) => a.f_mm_out(out, weight_t).map(|_| ()).map_err(Into::into),
     }
 }
 
@@ -365,19 +367,14 @@ fn imagine_as<T: Element, P: Element>(p: &Plain, w: &Weights, packed: Option<&Pa
     }
     let in_table = elements::<T>(&w.in_table);
     // libtorch adds img_logits' bias in its product; the packed one leaves it to the argmax.
-    let logits_bias = packed.map(|_| p.logits_bias.as_slice());
+    let logits_bias = packed.map(|q| q.logits_bias.as_slice());
     for k in 0..h {
         kernels::embed_norm_silu::<f32, T>(n, elements(&action_in), Rows { stride: h * hid, offset: k * hid, width: hid }, in_table, &index, g, &p.in_norm, elements_mut(&gru_in), Rows { stride: hid + d, offset: 0, width: hid });
-        product(&gru_in, packed.map(|q| &q.gru), &w.gru_t, &parts)?;
+        product(&gru_in, packed.map(|q| &q.gru), &w.gru_t, None, &parts)?;
         kernels::gru_update::<P, T>(n, elements(&parts), d, &p.gru_norm, elements_mut(&gru_in), gru_h, elements_mut(&state), elements_mut(&deter_history), Rows { stride: h * d, offset: k * d, width: d });
-        product(&state, packed.map(|q| &q.out), &w.out_t, &out_sums)?;
+        product(&state, packed.map(|q| &q.out), &w.out_t, None, &out_sums)?;
         kernels::norm_silu_into::<P, T>(n, elements(&out_sums), hid, &p.out_norm, elements_mut(&out));
-        match packed {
-            Some(q) => product(&out, Some(&q.logits), &w.logits_t, &logits)?,
-            None => {
-                let _ = w.logits_bias.f_addmm_out(&logits, &out, &w.logits_t)?;
-            }
-        }
+        product(&out, packed.map(|q| &q.logits), &w.logits_t, Some(&w.logits_bias), &logits)?;
         kernels::argmax_groups::<P>(n, elements(&logits), logits_bias, g, p.classes, &mut index, &mut index_history, Rows { stride: h * g, offset: k * g, width: g });
     }
     // The value head over all N x H states.
