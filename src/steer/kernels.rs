@@ -21,6 +21,9 @@ pub trait Element: Copy + Send + Sync + 'static {
     fn load(self) -> f32;
     /// The nearest representable value (round to nearest, ties to even; NaN stays NaN).
     fn store(value: f32) -> Self;
+    /// The slice itself where the elements are f32 (so a kernel can work on it in place
+    /// instead of copying it to a scratch row), else `None`.
+    fn as_f32_mut(slice: &mut [Self]) -> Option<&mut [f32]>;
 }
 
 impl Element for f32 {
@@ -31,6 +34,10 @@ impl Element for f32 {
     #[inline(always)]
     fn store(value: f32) -> Self {
         value
+    }
+    #[inline(always)]
+    fn as_f32_mut(slice: &mut [Self]) -> Option<&mut [f32]> {
+        Some(slice)
     }
 }
 
@@ -55,6 +62,10 @@ impl Element for Bf16 {
         } else {
             rounded
         } as u16)
+    }
+    #[inline(always)]
+    fn as_f32_mut(_: &mut [Self]) -> Option<&mut [f32]> {
+        None
     }
 }
 
@@ -212,6 +223,22 @@ fn load_row<T: Element>(dst: &mut [f32], src: &[T]) {
     }
 }
 
+/// `src` as f32 to work on in place: itself where it is f32 (then it is overwritten), else
+/// converted into `scratch`.
+#[inline(always)]
+fn f32_row<'a, T: Element>(src: &'a mut [T], scratch: &'a mut [f32]) -> &'a mut [f32] {
+    if T::as_f32_mut(src).is_none() {
+        load_row(scratch, src);
+        return scratch;
+    }
+    // Asked twice because a borrow returned from one branch of a match cannot end in the
+    // other (a known limit of the borrow checker); a no-op for f32.
+    match T::as_f32_mut(src) {
+        Some(row) => row,
+        None => scratch,
+    }
+}
+
 #[inline(always)]
 fn store_row<T: Element>(dst: &mut [T], src: &[f32]) {
     for (d, s) in dst.iter_mut().zip(src) {
@@ -353,16 +380,17 @@ fn norm_silu_body<T: Element, M: MulAdd>(rows: usize, data: &mut [T], width: usi
 dispatched! {
     /// LayerNorm then SiLU of each row of `input` (`[rows, width]`, f32 or `T`), written to
     /// `out` (`[rows, width]`).
-    pub fn norm_silu_into<P: Element, T: Element>(rows: usize, input: &[P], width: usize, norm: &Norm, out: &mut [T]) => norm_silu_into_body
+    /// An f32 `input` is overwritten (normalized in place, which saves a copy per row).
+    pub fn norm_silu_into<P: Element, T: Element>(rows: usize, input: &mut [P], width: usize, norm: &Norm, out: &mut [T]) => norm_silu_into_body
 }
 
 #[inline(always)]
-fn norm_silu_into_body<P: Element, T: Element, M: MulAdd>(rows: usize, input: &[P], width: usize, norm: &Norm, out: &mut [T]) {
+fn norm_silu_into_body<P: Element, T: Element, M: MulAdd>(rows: usize, input: &mut [P], width: usize, norm: &Norm, out: &mut [T]) {
     let mut scratch = vec![0f32; width];
     for r in 0..rows {
-        load_row(&mut scratch, &input[r * width..][..width]);
-        norm_then_silu::<M>(&mut scratch, norm);
-        store_row(&mut out[r * width..][..width], &scratch);
+        let values = f32_row(&mut input[r * width..][..width], &mut scratch);
+        norm_then_silu::<M>(values, norm);
+        store_row(&mut out[r * width..][..width], values);
     }
 }
 
@@ -371,16 +399,17 @@ dispatched! {
     /// product of `[x, h]` with the GRU weight): LayerNorm over all `3 D`, split into reset,
     /// candidate and update, `h' = h + sigmoid(update - 1) (tanh(sigmoid(reset) candidate) - h)`.
     /// Reads `h` from `state` and writes `h'` back there, to `dense` (`[rows, D]`) and to
-    /// `history` (another strided block). `parts` may be f32 (a packed bf16 product's output)
-    /// or the state's type.
-    pub fn gru_update<P: Element, T: Element>(rows: usize, parts: &[P], deter: usize, norm: &Norm, state: &mut [T], state_rows: Rows, dense: &mut [T], history: &mut [T], history_rows: Rows) => gru_update_body
+    /// `history` (another strided block). `parts` may be f32 (a packed bf16 product's output;
+    /// then it is overwritten: normalized in place, which saves a copy per row) or the
+    /// state's type.
+    pub fn gru_update<P: Element, T: Element>(rows: usize, parts: &mut [P], deter: usize, norm: &Norm, state: &mut [T], state_rows: Rows, dense: &mut [T], history: &mut [T], history_rows: Rows) => gru_update_body
 }
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn gru_update_body<P: Element, T: Element, M: MulAdd>(
     rows: usize,
-    parts: &[P],
+    parts: &mut [P],
     deter: usize,
     norm: &Norm,
     state: &mut [T],
@@ -389,11 +418,11 @@ fn gru_update_body<P: Element, T: Element, M: MulAdd>(
     history: &mut [T],
     history_rows: Rows,
 ) {
-    let mut gates = vec![0f32; 3 * deter];
+    let mut scratch = vec![0f32; 3 * deter];
     let mut h = vec![0f32; deter];
     for r in 0..rows {
-        load_row(&mut gates, &parts[r * 3 * deter..][..3 * deter]);
-        layer_norm::<M>(&mut gates, &norm.gamma, &norm.beta, norm.eps);
+        let gates = f32_row(&mut parts[r * 3 * deter..][..3 * deter], &mut scratch);
+        layer_norm::<M>(gates, &norm.gamma, &norm.beta, norm.eps);
         let state_row = row_mut(state, r, state_rows.stride, state_rows.offset, deter);
         load_row(&mut h, state_row);
         let (reset, rest) = gates.split_at(deter);
@@ -662,9 +691,9 @@ mod timing {
         };
         time("embed_norm_silu 6400x512, 32 groups", &mut || embed_norm_silu::<Bf16, Bf16>(rows, &base, Rows::dense(width), &table, &index, groups, &norm, &mut out, Rows::dense(width)));
         time("norm_silu 6400x512", &mut || norm_silu::<Bf16>(rows, &mut out, width, &norm));
-        let parts: Vec<Bf16> = (0..rows * 3 * width).map(|_| Bf16::store(next() * 4.0 - 2.0)).collect();
+        let mut parts: Vec<Bf16> = (0..rows * 3 * width).map(|_| Bf16::store(next() * 4.0 - 2.0)).collect();
         let (mut state, mut dense, mut history) = (vec![Bf16::default(); rows * width], vec![Bf16::default(); rows * width], vec![Bf16::default(); rows * width]);
-        time("gru_update 6400x512", &mut || gru_update::<Bf16, Bf16>(rows, &parts, width, &norm, &mut state, Rows::dense(width), &mut dense, &mut history, Rows::dense(width)));
+        time("gru_update 6400x512", &mut || gru_update::<Bf16, Bf16>(rows, &mut parts, width, &norm, &mut state, Rows::dense(width), &mut dense, &mut history, Rows::dense(width)));
         let logits: Vec<Bf16> = (0..rows * groups * classes).map(|_| Bf16::store(next())).collect();
         let (mut idx, mut hist) = (vec![0i32; rows * groups], vec![0i32; rows * groups]);
         time("argmax_groups 6400x32x32", &mut || argmax_groups::<Bf16>(rows, &logits, None, groups, classes, &mut idx, &mut hist, Rows::dense(groups)));

@@ -371,9 +371,9 @@ fn imagine_as<T: Element, P: Element>(p: &Plain, w: &Weights, packed: Option<&Pa
     for k in 0..h {
         kernels::embed_norm_silu::<f32, T>(n, elements(&action_in), Rows { stride: h * hid, offset: k * hid, width: hid }, in_table, &index, g, &p.in_norm, elements_mut(&gru_in), Rows { stride: hid + d, offset: 0, width: hid });
         product(&gru_in, packed.map(|q| &q.gru), &w.gru_t, None, &parts)?;
-        kernels::gru_update::<P, T>(n, elements(&parts), d, &p.gru_norm, elements_mut(&gru_in), gru_h, elements_mut(&state), elements_mut(&deter_history), Rows { stride: h * d, offset: k * d, width: d });
+        kernels::gru_update::<P, T>(n, elements_mut(&parts), d, &p.gru_norm, elements_mut(&gru_in), gru_h, elements_mut(&state), elements_mut(&deter_history), Rows { stride: h * d, offset: k * d, width: d });
         product(&state, packed.map(|q| &q.out), &w.out_t, None, &out_sums)?;
-        kernels::norm_silu_into::<P, T>(n, elements(&out_sums), hid, &p.out_norm, elements_mut(&out));
+        kernels::norm_silu_into::<P, T>(n, elements_mut(&out_sums), hid, &p.out_norm, elements_mut(&out));
         product(&out, packed.map(|q| &q.logits), &w.logits_t, Some(&w.logits_bias), &logits)?;
         kernels::argmax_groups::<P>(n, elements(&logits), logits_bias, g, p.classes, &mut index, &mut index_history, Rows { stride: h * g, offset: k * g, width: g });
     }
