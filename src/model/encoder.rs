@@ -22,6 +22,12 @@ impl ImageEncoder {
         Self { cameras, embed_size }
     }
 
+    /// Lays every camera's convolution weights out channels-last (see
+    /// [`ConvStack::use_channels_last`]); for inference on a CPU.
+    pub fn use_channels_last(&mut self) {
+        self.cameras.iter_mut().for_each(ConvStack::use_channels_last);
+    }
+
     /// Images `[N, 3, S, S]` per camera (pixels in [-0.5, 0.5]) -> embedding `[N, embed_size]`.
     pub fn forward(&self, images: &[Tensor]) -> Tensor {
         let parts: Vec<Tensor> = self.cameras.iter().zip(images).map(|(cnn, image)| cnn.forward(image)).collect();

@@ -123,9 +123,37 @@ impl ConvStack {
     }
 }
 
+impl ConvStack {
+    /// Stores the convolution weights channels-last (NHWC in memory; the same values), so the
+    /// stack's activations stay channels-last from the input on: oneDNN's convolutions then
+    /// need no layout reorders and each channel LayerNorm reads contiguous rows. Inference
+    /// only (the serving scorer on a CPU); training keeps the default layout.
+    pub fn use_channels_last(&mut self) {
+        for (conv, _) in &mut self.stages {
+            let weight = channels_last(&conv.ws);
+            conv.ws.set_data(&weight);
+        }
+    }
+
+    /// Whether [`ConvStack::use_channels_last`] was applied.
+    fn is_channels_last(&self) -> bool {
+        self.stages.first().is_some_and(|(conv, _)| is_channels_last(&conv.ws))
+    }
+}
+
+/// `x` (`[N, C, H, W]`) with the same shape and values, laid out channels-last in memory.
+pub fn channels_last(x: &Tensor) -> Tensor {
+    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
+/// Whether a 4-d tensor is laid out channels-last (the channel stride is 1).
+fn is_channels_last(x: &Tensor) -> bool {
+    x.dim() == 4 && x.stride().get(1) == Some(&1) && x.size().get(1).is_some_and(|&c| c > 1)
+}
+
 impl Module for ConvStack {
     fn forward(&self, xs: &Tensor) -> Tensor {
-        let mut x = xs.shallow_clone();
+        let mut x = if self.is_channels_last() && !is_channels_last(xs) { channels_last(xs) } else { xs.shallow_clone() };
         for (conv, norm) in &self.stages {
             x = norm.forward(&conv.forward(&x)).silu();
         }

@@ -91,3 +91,26 @@ fn parameter_counts_cover_every_module() {
     assert_eq!(counts.len(), MODULES.len());
     assert_eq!(total, vs.variables().values().map(|t| t.numel() as i64).sum::<i64>());
 }
+
+/// Channels-last weights (the serving encoder on a CPU) give the same embedding as the
+/// default layout, in f32 and bf16, for a batch of one and of three; the layout really changes.
+#[test]
+fn the_channels_last_encoder_gives_the_same_embedding() {
+    for kind in [Kind::Float, Kind::BFloat16] {
+        for n in [1, 3] {
+            let (mut vs, mut model, _) = tiny(32);
+            vs.set_kind(kind);
+            let input: Vec<Tensor> = images(n, 32).iter().map(|t| t.to_kind(kind)).collect();
+            let default = tch::no_grad(|| model.encoder.forward(&input)).to_kind(Kind::Float);
+            model.encoder.use_channels_last();
+            let conv = vs.variables().into_iter().find(|(name, t)| name.starts_with("encoder") && t.dim() == 4).map(|(_, t)| t).expect("a conv weight");
+            assert_eq!(conv.stride()[1], 1, "{kind:?}: the weights are channels-last");
+            let channels_last = tch::no_grad(|| model.encoder.forward(&input)).to_kind(Kind::Float);
+            let scale = default.abs().max().double_value(&[]);
+            let gap = (&default - &channels_last).abs().max().double_value(&[]);
+            // bf16: a different summation order moves a value by a few of its 8-bit roundings.
+            let bound = if kind == Kind::Float { 1e-5 } else { 5e-2 };
+            assert!(gap <= bound * scale.max(1.0), "{kind:?}, n = {n}: max gap {gap} (largest value {scale})");
+        }
+    }
+}

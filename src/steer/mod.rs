@@ -95,6 +95,11 @@ impl Scorer {
     /// and [`Scorer::set_rollout_threads`].
     pub fn new(mut bundle: Bundle, device: Device, precision: Precision) -> Self {
         bundle.vs.set_kind(precision.kind());
+        if device == Device::Cpu {
+            // Measured for this encoder (PyTorch 2.13, one thread, 2 cameras of 64 x 64, depth
+            // 32): fp32 5.4 -> 2.6 ms, bf16 2.1 -> 1.9 ms (BENCHMARKS.md, issue 10).
+            bundle.model.encoder.use_channels_last();
+        }
         let fused = fused_rollout(&bundle, device, precision);
         let first_prior = tch::no_grad(|| {
             let zero = Tensor::zeros([1, bundle.config.action_dim as i64], (precision.kind(), device));
