@@ -226,8 +226,8 @@ impl FastRollout {
             value_deter_t: transposed(&value0.narrow(1, 0, deter)),
             value_table: transposed(&value0.narrow(1, deter, stoch)),
             value_layers_t,
-            value_out_t: transposed(&weight(vars, "value.out.weight")?),
-            value_out_bias: weight(vars, "value.out.bias")?.to_kind(kind).contiguous(),
+            value_out_t: padded_columns(&transposed(&weight(vars, "value.out.weight")?)),
+            value_out_bias: padded_columns(&weight(vars, "value.out.bias")?.to_kind(kind).unsqueeze(0)).squeeze_dim(0),
         };
         let packed = if kind == Kind::BFloat16 { pack(&weights)?.map(Arc::new) } else { None };
         Ok(Self { plain: Arc::new(plain), weights, packed, pool: RefCell::new(None) })
@@ -294,6 +294,23 @@ impl FastRollout {
         }
         Ok(blocks.into_iter().flatten().flatten().collect())
     }
+}
+
+/// Columns a product's output is padded to: a multiple of 16 (libtorch's bf16 `mm` took
+/// 0.97 ms for `[3200, 512] x [512, 255]` and 0.67-0.75 ms with 256 columns, PyTorch 2.13, one
+/// thread, this AMX VM).
+fn padded_width(n: usize) -> usize {
+    n.div_ceil(16) * 16
+}
+
+/// `t` (`[K, N]`) with zero columns appended up to [`padded_width`]`(N)`.
+fn padded_columns(t: &Tensor) -> Tensor {
+    let n = t.size()[1];
+    let extra = padded_width(n as usize) as i64 - n;
+    if extra == 0 {
+        return t.shallow_clone();
+    }
+    Tensor::cat(&[t.shallow_clone(), t.zeros_like().narrow(1, 0, extra)], 1).contiguous()
 }
 
 /// The three per-step weights packed, if the CPU and their shapes allow (all or none).
@@ -389,6 +406,8 @@ fn imagine_as<T: Element, P: Element>(p: &Plain, w: &Weights, packed: Option<&Pa
     }
     let value_logits = w.value_out_bias.f_addmm(&hidden, &w.value_out_t)?.contiguous();
     let mut values = vec![0f32; rows];
-    kernels::twohot_mean::<T>(rows, elements(&value_logits), &p.bins, &mut values);
+    // The output's columns are padded (see `padded_columns`); the kernel reads the first
+    // `bins` of each row.
+    kernels::twohot_mean::<T>(rows, elements(&value_logits), Rows { stride: padded_width(p.bins.len()), offset: 0, width: p.bins.len() }, &p.bins, &mut values);
     Ok(values)
 }
