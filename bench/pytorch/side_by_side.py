@@ -206,6 +206,18 @@ def main() -> None:
         torch_scores = reference.scores(images, plans)
         with tempfile.TemporaryDirectory() as work, lps_server(args.lps_bin, args.bundle, pathlib.Path(work)) as address:
             with Client(address, timeout=60.0) as client:
+                # The ready file means listening; the model may still be loading (UNAVAILABLE).
+                from lps_client.errors import Unavailable
+
+                deadline = time.time() + 120
+                while True:
+                    try:
+                        client.model_info()
+                        break
+                    except Unavailable:
+                        if time.time() > deadline:
+                            raise
+                        time.sleep(0.2)
                 lps_scores = client.score(dict(zip(cameras, images)), plans).scores
         spread = float(lps_scores.max() - lps_scores.min()) or 1.0
         worst = float(np.abs(lps_scores - torch_scores).max())
