@@ -121,9 +121,7 @@ impl ConvStack {
         let last = sizes.last().copied().unwrap_or(1);
         Self { stages, out_features: channels * last * last }
     }
-}
 
-impl ConvStack {
     /// Stores the convolution weights channels-last (NHWC in memory; the same values), so the
     /// stack's activations stay channels-last from the input on: oneDNN's convolutions then
     /// need no layout reorders and each channel LayerNorm reads contiguous rows. Inference
@@ -142,7 +140,7 @@ impl ConvStack {
 }
 
 /// `x` (`[N, C, H, W]`) with the same shape and values, laid out channels-last in memory.
-pub fn channels_last(x: &Tensor) -> Tensor {
+fn channels_last(x: &Tensor) -> Tensor {
     x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
 }
 
