@@ -539,17 +539,17 @@ fn argmax_groups_body<T: Element, M: MulAdd>(
 
 dispatched! {
     /// The expected value of each row's two-hot distribution: `symexp(sum softmax(logits) bins)`
-    /// for the logits block `logits_rows` (`bins.len()` columns per row), written to `out`
-    /// (`[rows]`).
-    pub fn twohot_mean<T: Element>(rows: usize, logits: &[T], logits_rows: Rows, bins: &[f32], out: &mut [f32]) => twohot_mean_body
+    /// for `logits` rows `stride` elements apart, each starting with its `bins.len()` logits
+    /// (a padded product output has more columns), written to `out` (`[rows]`).
+    pub fn twohot_mean<T: Element>(rows: usize, logits: &[T], stride: usize, bins: &[f32], out: &mut [f32]) => twohot_mean_body
 }
 
 #[inline(always)]
-fn twohot_mean_body<T: Element, M: MulAdd>(rows: usize, logits: &[T], logits_rows: Rows, bins: &[f32], out: &mut [f32]) {
+fn twohot_mean_body<T: Element, M: MulAdd>(rows: usize, logits: &[T], stride: usize, bins: &[f32], out: &mut [f32]) {
     let width = bins.len();
     let mut scratch = vec![0f32; width];
     for (r, slot) in out.iter_mut().enumerate().take(rows) {
-        load_row(&mut scratch, row(logits, r, logits_rows.stride, logits_rows.offset, width));
+        load_row(&mut scratch, row(logits, r, stride, 0, width));
         let max = max(&scratch);
         for x in scratch.iter_mut() {
             *x = exp::<M>(*x - max);
@@ -701,7 +701,7 @@ mod timing {
         let bins: Vec<f32> = (0..255).map(|i| -20.0 + 40.0 * i as f32 / 254.0).collect();
         let value_logits: Vec<Bf16> = (0..rows * 255).map(|_| Bf16::store(next())).collect();
         let mut values = vec![0f32; rows];
-        time("twohot_mean 6400x255", &mut || twohot_mean::<Bf16>(rows, &value_logits, Rows::dense(255), &bins, &mut values));
+        time("twohot_mean 6400x255", &mut || twohot_mean::<Bf16>(rows, &value_logits, 255, &bins, &mut values));
         let mut xs: Vec<f32> = (0..rows * width).map(|_| next() * 4.0 - 2.0).collect();
         time("exp 3.3M (dispatched)", &mut || exp_slice::<f32>(&mut xs));
         time("div 3.3M (dispatched)", &mut || div_slice::<f32>(&mut xs));

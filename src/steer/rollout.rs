@@ -299,18 +299,16 @@ impl FastRollout {
 /// Columns a product's output is padded to: a multiple of 16 (libtorch's bf16 `mm` took
 /// 0.97 ms for `[3200, 512] x [512, 255]` and 0.67-0.75 ms with 256 columns, PyTorch 2.13, one
 /// thread, this AMX VM).
-fn padded_width(n: usize) -> usize {
-    n.div_ceil(16) * 16
-}
+const PADDED_MULTIPLE: usize = 16;
 
-/// `t` (`[K, N]`) with zero columns appended up to [`padded_width`]`(N)`.
+/// `t` (`[K, N]`) with zero columns appended up to the next multiple of [`PADDED_MULTIPLE`].
 fn padded_columns(t: &Tensor) -> Tensor {
-    let n = t.size()[1];
-    let extra = padded_width(n as usize) as i64 - n;
+    let n = t.size()[1] as usize;
+    let extra = (n.next_multiple_of(PADDED_MULTIPLE) - n) as i64;
     if extra == 0 {
         return t.shallow_clone();
     }
-    Tensor::cat(&[t.shallow_clone(), t.zeros_like().narrow(1, 0, extra)], 1).contiguous()
+    Tensor::cat(&[t.shallow_clone(), Tensor::zeros([t.size()[0], extra], (t.kind(), t.device()))], 1).contiguous()
 }
 
 /// The three per-step weights packed, if the CPU and their shapes allow (all or none).
@@ -408,6 +406,6 @@ fn imagine_as<T: Element, P: Element>(p: &Plain, w: &Weights, packed: Option<&Pa
     let mut values = vec![0f32; rows];
     // The output's columns are padded (see `padded_columns`); the kernel reads the first
     // `bins` of each row.
-    kernels::twohot_mean::<T>(rows, elements(&value_logits), Rows { stride: padded_width(p.bins.len()), offset: 0, width: p.bins.len() }, &p.bins, &mut values);
+    kernels::twohot_mean::<T>(rows, elements(&value_logits), value_logits.size()[1] as usize, &p.bins, &mut values);
     Ok(values)
 }
