@@ -7,6 +7,7 @@
 #   default bench args: --presets small,paper --batches 400 --horizons 16 --threads 1,2
 #                       --precisions bf16 --rollouts fused --iters 10
 set -euo pipefail
+. "$(dirname "$0")/stats.sh"
 a=$1
 b=$2
 rounds=${3:-6}
@@ -30,8 +31,7 @@ echo "|---|---|---|---|---|---|"
 awk '{v[$2" "$1] = v[$2" "$1] " " $3; keys[$2] = 1} END {for (k in keys) print k, v[k" A"], "|", v[k" B"]}' "$rows" | sort | while read -r key rest; do
   left=${rest%%|*}
   right=${rest#*|}
-  stats() { echo "$1" | tr ' ' '\n' | grep -v '^$' | sort -g | awk '{v[NR] = $1} END {m = (NR % 2) ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2; printf "%.1f %.1f", m, v[1]}'; }
-  read -r am amin <<< "$(stats "$left")"
-  read -r bm bmin <<< "$(stats "$right")"
+  read -r _ am amin <<< "$(count_median_min "$left")"
+  read -r _ bm bmin <<< "$(count_median_min "$right")"
   echo "| $key | $am | $bm | $amin | $bmin | $(awk -v a="$am" -v b="$bm" 'BEGIN {printf "%.2f", b / a}') |"
 done

@@ -7,6 +7,7 @@
 # Usage: bench/goals.sh [rounds, default 5] [iters per point, default 10]
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. bench/stats.sh
 rounds=${1:-5}
 iters=${2:-10}
 eval "$(bash scripts/setup.sh)"
@@ -35,10 +36,6 @@ echo
 echo "| call | preset | precision | threads | rounds | min p50 ms | median p50 ms |"
 echo "|---|---|---|---|---|---|---|"
 sort "$work/rows" | awk '{key=$1" "$2" "$3" "$4; v[key]=v[key]" "$5} END {for (k in v) print k, v[k]}' | sort | while read -r call preset dtype threads values; do
-  sorted=$(echo "$values" | tr ' ' '\n' | grep -v '^$' | sort -g)
-  count=$(echo "$sorted" | wc -l)
-  min=$(echo "$sorted" | head -1)
-  # The median (the mean of the two middle values for an even count).
-  median=$(echo "$sorted" | awk -v n="$count" '{v[NR]=$1} END {if (n % 2) printf "%.1f", v[(n+1)/2]; else printf "%.1f", (v[n/2]+v[n/2+1])/2}')
+  read -r count median min <<< "$(count_median_min "$values")"
   echo "| $call | $preset | $dtype | ${threads#threads=} | $count | $min | $median |"
 done

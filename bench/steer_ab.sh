@@ -8,6 +8,7 @@
 #        [threads, default 2] [requests per run, default 20]
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. bench/stats.sh
 a=$1
 b=$2
 rounds=${3:-5}
@@ -31,13 +32,12 @@ for round in $(seq 1 "$rounds"); do
   done
   echo "round $round done" >&2
 done
-median() { tr ' ' '\n' | grep -v '^$' | sort -g | awk '{v[NR]=$1} END {if (NR % 2) printf "%.1f", v[(NR+1)/2]; else printf "%.1f", (v[NR/2]+v[NR/2+1])/2}'; }
 echo "| preset | A per-round p50 ms | B per-round p50 ms | A median | B median | B / A |"
 echo "|---|---|---|---|---|---|"
 for preset in paper small; do
   av=$(awk -v p="$preset" '$1 == "A" && $2 == p {printf "%s ", $3}' "$work/rows")
   bv=$(awk -v p="$preset" '$1 == "B" && $2 == p {printf "%s ", $3}' "$work/rows")
-  am=$(echo "$av" | median)
-  bm=$(echo "$bv" | median)
+  read -r _ am _ <<< "$(count_median_min "$av")"
+  read -r _ bm _ <<< "$(count_median_min "$bv")"
   echo "| $preset ($dtype, $threads threads) | $av| $bv| $am | $bm | $(awk -v x="$am" -v y="$bm" 'BEGIN {printf "%.2f", y / x}') |"
 done

@@ -772,8 +772,11 @@ fn seconds(flag: &str, value: f64) -> Result<std::time::Duration> {
 fn serve(args: ServeArgs) -> Result<()> {
     init_logging(args.log_format);
     // Before any thread allocates: freed blocks stay in the process for the next request.
-    let kept = lps::serve::memory::keep_freed_memory();
-    tracing::info!(kept, "allocator: freed memory kept for reuse (glibc mmap and trim thresholds raised; no fresh page faults per request)");
+    if lps::serve::memory::keep_freed_memory() {
+        tracing::info!("allocator: freed memory kept for reuse (glibc mmap and trim thresholds raised; no fresh page faults per request)");
+    } else {
+        tracing::info!("allocator: thresholds left as they are (not glibc, or glibc refused them)");
+    }
     if !(args.max_batch_delay_ms.is_finite() && args.max_batch_delay_ms >= 0.0) {
         anyhow::bail!("--max-batch-delay-ms must be a finite number >= 0, got {}", args.max_batch_delay_ms);
     }
