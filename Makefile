@@ -18,7 +18,7 @@ run: build
 
 test:
 	@$(ENV) && cargo test --release --locked
-	@$(ENV) && "$$LPS_PYTHON" -m pytest -q clients/python/tests tests/deploy
+	@$(ENV) && "$$LPS_PYTHON" -m pytest -q clients/python/tests tests/deploy tests/bench
 
 # The container image, built and checked with podman (see deploy/build-image.sh).
 image:

@@ -43,6 +43,10 @@ enum Command {
     /// Draw how a value head sees the data: V along demos vs perturbed rollouts, and a
     /// histogram of plan scores (one PNG).
     ValuePreview(ValuePreviewArgs),
+    /// The world-model gates on held-out episodes: open-loop error against copying the last
+    /// frame, error with shuffled actions over error with the true ones, and a linear probe
+    /// from imagined features to the logged end-effector and object positions.
+    Gates(GatesArgs),
     /// Compute and cache optical flow for datasets (training then never recomputes it).
     Flow(FlowArgs),
     /// Ask a server's grpc.health.v1 service; exit 0 when SERVING (container health checks).
@@ -288,6 +292,50 @@ struct ValuePreviewArgs {
     /// The PNG to write.
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
+struct GatesArgs {
+    /// The bundle.
+    #[arg(long)]
+    model: PathBuf,
+    /// Held-out robomimic episodes (actions; `robot0_eef_pos` and `object` for the probe).
+    #[arg(long)]
+    data: lps::data::source::SourceSpec,
+    /// Windows to measure on.
+    #[arg(long, default_value_t = 128)]
+    windows: usize,
+    /// Frames the start state is filtered over (1 = the server's one-frame start).
+    #[arg(long, default_value_t = 1)]
+    context: usize,
+    /// Imagined steps.
+    #[arg(long, default_value_t = 16)]
+    horizon: usize,
+    /// Window sampling seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Ridge penalty of the probe.
+    #[arg(long, default_value_t = 1.0)]
+    ridge: f64,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+fn gates(args: GatesArgs) -> Result<()> {
+    tch::set_num_threads(1);
+    let options = lps::train::gates::GateOptions { model: args.model, data: args.data, windows: args.windows, context: args.context, horizon: args.horizon, seed: args.seed, ridge: args.ridge };
+    let g = lps::train::gates::gates(&options)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&g)?);
+        return Ok(());
+    }
+    let r2 = |v: Option<f64>| v.map_or("n/a (no such key in the data)".to_string(), |v| format!("{v:.3}"));
+    println!("{} windows, start state filtered over {} frame(s), {} imagined steps", g.windows, g.context, g.horizon);
+    println!("open-loop image MSE {:.5} vs copy-last-frame {:.5} ({})", g.model_mse, g.copy_last_mse, if g.model_mse < g.copy_last_mse { "beats the copy" } else { "worse than the copy" });
+    println!("shuffled-actions MSE {:.5}: ratio {:.3} (goal >= 1.3)", g.shuffled_mse, g.shuffle_ratio);
+    println!("probe R^2 (held-out windows): end effector {}, object {} (goal >= 0.7)", r2(g.probe_eef_r2), r2(g.probe_object_r2));
+    Ok(())
 }
 
 fn value_preview(args: ValuePreviewArgs) -> Result<()> {
@@ -878,7 +926,7 @@ fn end_quietly_on_closed_pipe() {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
-    if matches!(cli.command, Command::Init(_) | Command::Inspect { .. } | Command::Bench(_) | Command::Client(_) | Command::Health { .. } | Command::Flow(_) | Command::ValuePreview(_)) {
+    if matches!(cli.command, Command::Init(_) | Command::Inspect { .. } | Command::Bench(_) | Command::Client(_) | Command::Health { .. } | Command::Flow(_) | Command::ValuePreview(_) | Command::Gates(_)) {
         end_quietly_on_closed_pipe();
     }
     match cli.command {
@@ -893,5 +941,6 @@ fn main() -> Result<()> {
         Command::Flow(args) => flow(args),
         Command::TrainValue(args) => train_value(args),
         Command::ValuePreview(args) => value_preview(args),
+        Command::Gates(args) => gates(args),
     }
 }

@@ -84,3 +84,22 @@ fn the_shipped_default_bundle_is_trained_and_loads() {
     }
     assert!(stdout.contains("agentview_image, robot0_eye_in_hand_image") && stdout.contains("action dim      7"), "{stdout}");
 }
+
+/// `lps gates` on real held-out demos (the shared Panda Lift file) prints every gate as finite
+/// numbers, and a missing data file is refused with its name.
+#[test]
+fn gates_measure_the_shipped_bundle_on_real_demos() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let bundle = root.join("bundles/lift-panda-tiny");
+    let data = root.join("../shared/data/robosuite/lift_panda_5.hdf5");
+    let out = lps(&["gates", "--model", bundle.to_str().expect("utf-8"), "--data", data.to_str().expect("utf-8"), "--windows", "16", "--json"]);
+    assert!(out.status.success(), "gates failed: {}", String::from_utf8_lossy(&out.stderr));
+    let g: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    for key in ["model_mse", "copy_last_mse", "shuffled_mse", "shuffle_ratio", "probe_eef_r2", "probe_object_r2"] {
+        let v = g[key].as_f64().unwrap_or(f64::NAN);
+        assert!(v.is_finite(), "{key} = {:?} in {g}", g[key]);
+    }
+    assert!(g["copy_last_mse"].as_f64().unwrap_or(0.0) > 0.0 && g["shuffle_ratio"].as_f64().unwrap_or(0.0) > 0.5, "{g}");
+    let missing = lps(&["gates", "--model", bundle.to_str().expect("utf-8"), "--data", "/nonexistent/demos.hdf5"]);
+    assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/demos.hdf5"));
+}

@@ -125,14 +125,22 @@ class Policy(nn.Module):
     @torch.inference_mode()
     def sample(self, obs_images: dict[str, np.ndarray], low: np.ndarray, count: int, steps: int = 10, generator: torch.Generator | None = None) -> np.ndarray:
         """`count` plans [count, 16, 7] for one observation, in one batched call."""
-        images = [to_tensor(obs_images[k][None]) for k in sim.IMAGE_KEYS] if self.encoders else []
-        cond = self.condition(images, torch.as_tensor(low, dtype=torch.float32)[None]).expand(count, -1)
-        x = torch.randn(count, CHUNK, ACTION_DIM, generator=generator)
+        images = {k: obs_images[k][None] for k in sim.IMAGE_KEYS} if self.encoders else None
+        return self.sample_many(images, np.asarray(low)[None], count, steps, generator).reshape(count, CHUNK, ACTION_DIM)
+
+    @torch.inference_mode()
+    def sample_many(self, obs_images: dict[str, np.ndarray] | None, lows: np.ndarray, count: int = 1, steps: int = 10, generator: torch.Generator | None = None) -> np.ndarray:
+        """`count` plans for each of N observations (images `[N, H, W, 3]` per camera, or None
+        in `state` mode; low-dim `[N, D]`), all in one batched call: `[N, count, 16, 7]`."""
+        n = lows.shape[0]
+        images = [to_tensor(obs_images[k]) for k in sim.IMAGE_KEYS] if self.encoders else []
+        cond = self.condition(images, torch.as_tensor(lows, dtype=torch.float32)).repeat_interleave(count, 0)
+        x = torch.randn(n * count, CHUNK, ACTION_DIM, generator=generator)
         self.sample_scheduler.set_timesteps(steps)
         for t in self.sample_scheduler.timesteps:
-            eps = self.noise(x, t.expand(count), cond)
+            eps = self.noise(x, t.expand(n * count), cond)
             x = self.sample_scheduler.step(eps, t, x).prev_sample
-        return x.clamp(-1, 1).numpy()
+        return x.clamp(-1, 1).numpy().reshape(n, count, CHUNK, ACTION_DIM)
 
 
 def to_tensor(images_u8: np.ndarray) -> torch.Tensor:

@@ -61,3 +61,55 @@ def make(task: str, robot: str, horizon: int = 200, seed: int = 0):
 def images(obs: dict) -> dict[str, np.ndarray]:
     """The two camera images, HxWx3 uint8, as rendered (upside down, like robomimic's)."""
     return {k: np.ascontiguousarray(obs[k], dtype=np.uint8) for k in IMAGE_KEYS}
+
+
+# Branching: save a running episode, try something from it, come back. MuJoCo's flattened
+# state holds time, qpos, qvel, actuator activations and mocap poses; robosuite keeps a little
+# state of its own outside MuJoCo (the episode's step counter and each gripper's smoothed
+# command), which is saved beside it. The BASIC composite controller computes each OSC goal from
+# the current pose and the action's delta, so it carries nothing else between steps.
+
+
+def _grippers(env) -> list:
+    """Every gripper model of every robot (robosuite 1.5 keeps them in a dict per arm)."""
+    return [g for robot in env.robots for g in robot.gripper.values() if g is not None]
+
+
+def save(env) -> dict:
+    """Everything needed to return `env` to this moment with `restore`."""
+    grippers = [np.array(g.current_action, copy=True) for g in _grippers(env)]
+    return {"mujoco": env.sim.get_state().flatten(), "timestep": env.timestep, "done": env.done, "grippers": grippers}
+
+
+def restore(env, saved: dict) -> dict:
+    """Puts `env` back where `save` found it; returns the observation there."""
+    env.sim.set_state_from_flattened(saved["mujoco"])
+    env.sim.forward()
+    env.timestep, env.done = saved["timestep"], saved["done"]
+    for gripper, action in zip(_grippers(env), saved["grippers"]):
+        gripper.current_action = np.array(action, copy=True)
+    return env._get_observations(force_update=True)
+
+
+def cameras(env, on: bool) -> None:
+    """Turns the camera observables on or off (off: a branch runs ~3x faster, no rendering)."""
+    for key in IMAGE_KEYS:
+        env.modify_observable(observable_name=key, attribute="enabled", modifier=on)
+        env.modify_observable(observable_name=key, attribute="active", modifier=on)
+
+
+def shaped_reward(env) -> float:
+    """robosuite's own dense reward for the task at this moment (Lift: reach + grasp + lift,
+    PickPlaceCan: its staged rewards), whatever the env's `reward_shaping` flag says."""
+    shaping = env.reward_shaping
+    env.reward_shaping = True
+    try:
+        return float(env.reward(None))
+    finally:
+        env.reward_shaping = shaping
+
+
+def object_pose(env, task: str) -> list[float]:
+    """The task object's position (logged with every episode to prove that arms were paired)."""
+    body = env.cube_body_id if task == "Lift" else env.obj_body_id[env.objects[env.object_id].name]
+    return [round(float(x), 5) for x in env.sim.data.body_xpos[body]]

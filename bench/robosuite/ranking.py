@@ -1,0 +1,257 @@
+"""Ranking on true outcomes, the inner-loop metric of steering (issue 18).
+
+`label`: runs the DP alone on held-out episodes (seeds apart from those used for choosing
+configurations); at every `--every`-th replanning step, a DP-visited state, it renders the
+frames the policy sees there, draws `--candidates` DP samples and simulates each one from a saved
+copy of the simulator: its chunk's executed actions, then the DP carrying on to the end of the
+episode (or for at most `--max-steps` steps). Each candidate's labels: success, and the shaped return (robosuite's dense task reward,
+averaged over the `--return-steps` steps after the state). Writes one HDF5 file of states.
+
+`rank`: sends every state's frames and candidates to a real lps server's Score through the
+Python client and compares the scores with the labels. Per state with mixed outcomes: the AUC of
+score against success (0.5 = chance) and the success of the top-ranked candidate minus the mean
+(what choosing by score gains over picking at random); per state whose returns differ: Spearman
+of score and shaped return. Means over states with 95% bootstrap intervals (over states). The
+same figures for the shaped return itself used as the score are printed beside them: the best
+a ranker that knew the near future could do. One JSON line; `--out` appends it.
+
+`report`: the Markdown table of a results file (what BENCHMARKS.md quotes).
+
+  python ranking.py label --task Lift --policy dp.pt --episodes 40 --seed 7000 --out labels.hdf5
+  scripts/with-server.sh BUNDLE -- bash -c 'python ranking.py rank --addr ${LPS_CLIENT_ADDR#http://} --labels labels.hdf5 --bundle NAME --out results.jsonl'
+  python ranking.py report results.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import h5py
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks 0..n-1 with ties given their mean rank."""
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(len(x))
+    sorted_x = x[order]
+    i = 0
+    while i < len(x):
+        j = i
+        while j + 1 < len(x) and sorted_x[j + 1] == sorted_x[i]:
+            j += 1
+        ranks[order[i : j + 1]] = (i + j) / 2.0
+        i = j + 1
+    return ranks
+
+
+def auc(scores: np.ndarray, success: np.ndarray) -> float:
+    """P(score of a success > score of a failure), ties counting half (Mann-Whitney U / n1 n0)."""
+    pos, neg = scores[success > 0], scores[success <= 0]
+    greater = (pos[:, None] > neg[None, :]).sum()
+    ties = (pos[:, None] == neg[None, :]).sum()
+    return float((greater + 0.5 * ties) / (len(pos) * len(neg)))
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ra, rb = average_ranks(a), average_ranks(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    denom = np.sqrt((ra**2).sum() * (rb**2).sum())
+    return float((ra * rb).sum() / denom) if denom > 0 else 0.0
+
+
+def top_gain(scores: np.ndarray, success: np.ndarray) -> float:
+    """Success of the top-scored candidate (ties: their mean) minus the mean success, in points."""
+    top = scores == scores.max()
+    return float(100.0 * (success[top].mean() - success.mean()))
+
+
+def bootstrap(values: list[float], rng: np.random.Generator, rounds: int = 2000) -> list[float]:
+    if not values:
+        return [float("nan"), float("nan")]
+    v = np.asarray(values)
+    means = v[rng.integers(0, len(v), size=(rounds, len(v)))].mean(1)
+    return [round(float(np.percentile(means, 2.5)), 4), round(float(np.percentile(means, 97.5)), 4)]
+
+
+def metrics(states: list[dict], key: str, seed: int = 0) -> dict:
+    """The three figures of `key`'s scores over `states` (each with success, shaped, and key)."""
+    rng = np.random.default_rng(seed)
+    mixed = [s for s in states if 0 < s["success"].sum() < len(s["success"])]
+    varied = [s for s in states if np.ptp(s["shaped"]) > 0]
+    aucs = [auc(s[key], s["success"]) for s in mixed]
+    gains = [top_gain(s[key], s["success"]) for s in mixed]
+    rhos = [spearman(s[key], s["shaped"]) for s in varied]
+    mean = lambda v: round(float(np.mean(v)), 4) if v else None  # noqa: E731
+    return {
+        "states": len(states), "mixed_states": len(mixed), "varied_states": len(varied),
+        "auc": mean(aucs), "auc_ci95": bootstrap(aucs, rng),
+        "top1_minus_mean_points": mean(gains), "top1_minus_mean_ci95": bootstrap(gains, rng),
+        "top1_minus_mean_all_states_points": round(float(sum(gains) / len(states)), 3) if states else None,
+        "spearman_shaped": mean(rhos), "spearman_shaped_ci95": bootstrap(rhos, rng),
+    }
+
+
+def label(args) -> None:
+    import torch
+
+    import branch
+    import dp
+    import sim
+
+    torch.set_num_threads(1)
+    horizon = args.horizon or (200 if args.task == "Lift" else 400)
+    policy = dp.load(args.policy)
+    env, _ = sim.make(args.task, args.robot, horizon=horizon, seed=args.seed)
+    sim.cameras(env, policy.obs_mode == "image")
+    generator = torch.Generator().manual_seed(args.seed)
+    started, count = time.time(), 0
+    with h5py.File(args.out, "w") as f:
+        f.attrs.update({"task": args.task, "robot": args.robot, "policy": args.policy, "seed": args.seed, "execute": args.execute,
+                        "horizon": horizon, "candidates": args.candidates, "return_steps": args.return_steps,
+                        "max_steps": args.max_steps, "first_replan": args.first_replan, "every": args.every})
+        root = f.create_group("states")
+        for e in range(args.episodes):
+            obs = env.reset()
+            pose = sim.object_pose(env, args.task)
+            replan, t, over = 0, 0, False
+            taken = 0
+            while not over and t < horizon:
+                if replan >= args.first_replan and (replan - args.first_replan) % args.every == 0 and taken < args.states_per_episode:
+                    here = sim.save(env)
+                    sim.cameras(env, True)
+                    seen = sim.images(sim.restore(env, here))
+                    sim.cameras(env, policy.obs_mode == "image")
+                    obs = sim.restore(env, here)
+                    images, lows = branch.policy_inputs(policy, [branch.Branch(saved={}, obs=obs)])
+                    candidates = policy.sample_many(images, lows, args.candidates, generator=generator)[0]
+                    futures = [branch.start(env, here, c[: args.execute]) for c in candidates]
+                    branch.carry_on(env, policy, futures, args.execute, generator, max_steps=args.max_steps or None)
+                    g = root.create_group(f"state_{count:05d}")
+                    g.attrs.update({"episode": e, "t": t, "object_pose": json.dumps(pose)})
+                    for k, v in seen.items():
+                        g.create_dataset(f"images/{k}", data=v)
+                    g.create_dataset("plans", data=candidates.astype(np.float32))
+                    g.create_dataset("success", data=np.array([int(b.success) for b in futures], dtype=np.int8))
+                    g.create_dataset("shaped", data=np.array([b.shaped_return(args.return_steps) for b in futures], dtype=np.float32))
+                    s = np.array([b.success for b in futures])
+                    print(f"label {args.task} episode {e} t {t}: {s.sum()}/{len(s)} candidates succeed ({time.time() - started:.0f} s)", file=sys.stderr)
+                    count += 1
+                    taken += 1
+                    obs = sim.restore(env, here)
+                images, lows = branch.policy_inputs(policy, [branch.Branch(saved={}, obs=obs)])
+                plan = policy.sample_many(images, lows, 1, generator=generator)[0, 0]
+                _, over, rewards, obs = branch.run_actions(env, plan[: args.execute])
+                t += len(rewards)
+                replan += 1
+    print(json.dumps({"kind": "labels", "task": args.task, "file": args.out, "states": count, "episodes": args.episodes, "seed": args.seed,
+                      "candidates": args.candidates, "wall_s": round(time.time() - started, 1)}))
+
+
+def read_states(path: str) -> tuple[dict, list[dict]]:
+    with h5py.File(path, "r") as f:
+        meta = dict(f.attrs)
+        states = []
+        for name in sorted(f["states"]):
+            g = f["states"][name]
+            states.append({
+                "name": name, "images": {k: np.asarray(v) for k, v in g["images"].items()}, "plans": np.asarray(g["plans"]),
+                "success": np.asarray(g["success"]).astype(np.float64), "shaped": np.asarray(g["shaped"]).astype(np.float64),
+            })
+    return meta, states
+
+
+def rank(args) -> None:
+    sys.path.insert(0, str(ROOT / "clients" / "python" / "src"))
+    from lps_client import Client
+
+    metas, states = [], []
+    for path in args.labels:
+        meta, more = read_states(path)
+        metas.append(meta)
+        states += more
+    if not states:
+        raise SystemExit(f"{args.labels} hold no states")
+    if len({str(m["task"]) for m in metas}) != 1:
+        raise SystemExit(f"{args.labels} mix tasks")
+    meta = metas[0]
+    started = time.time()
+    with Client(args.addr, timeout=60.0) as client:
+        cameras = list(client.model_info().cameras)
+        for s in states:
+            missing = [c for c in cameras if c not in s["images"]]
+            if missing:
+                raise SystemExit(f"{args.labels}: state {s['name']} has no frames for the bundle's cameras {missing}")
+            s["score"] = np.asarray(client.score({c: s["images"][c] for c in cameras}, s["plans"]).scores, dtype=np.float64)
+            if len(s["score"]) != len(s["plans"]):
+                raise SystemExit(f"the server returned {len(s['score'])} scores for {len(s['plans'])} plans")
+    line = {"kind": "ranking", "task": str(meta["task"]), "robot": str(meta["robot"]), "bundle": args.bundle, "labels": args.labels,
+            "label_seeds": [int(m["seed"]) for m in metas], "max_steps": int(meta.get("max_steps", 0)), "candidates": int(meta["candidates"]), **metrics(states, "score"),
+            "reference_shaped_return": {k: v for k, v in metrics(states, "shaped").items() if k in ("auc", "top1_minus_mean_points")},
+            "wall_s": round(time.time() - started, 1)}
+    text = json.dumps(line)
+    print(text)
+    if args.out:
+        with open(args.out, "a") as f:
+            f.write(text + "\n")
+
+
+def report(args) -> None:
+    rows = [json.loads(l) for l in open(args.results) if l.strip()]
+    ranking = [r for r in rows if r.get("kind") == "ranking"]
+    headroom = [r for r in rows if r.get("kind") == "headroom"]
+    fmt = lambda v, ci: "-" if v is None else f"{v:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"  # noqa: E731
+    pts = lambda v, ci: "-" if v is None else f"{v:+.1f} [{ci[0]:+.1f}, {ci[1]:+.1f}]"  # noqa: E731
+    if headroom:
+        print("| task | policy | episodes (seed) | DP success | oracle success by B | lookahead |\n|---|---|---|---|---|---|")
+        for r in headroom:
+            oracle = ", ".join(f"B={b}: {100 * v['success']:.0f}%" for b, v in r["oracle"].items())
+            print(f"| {r['task']} | {r['policy']} | {r['episodes']} ({r['seed']}) | {100 * r['dp_success']:.0f}% | {oracle} | {r['lookahead']} |")
+        print()
+    if ranking:
+        print("| task | bundle | states (mixed) | AUC score vs success | top-1 minus mean, points | Spearman with shaped return | shaped return as score: AUC, top-1 gain |")
+        print("|---|---|---|---|---|---|---|")
+        for r in ranking:
+            ref = r["reference_shaped_return"]
+            reference = "-" if ref["auc"] is None else "{:.3f}, {:+.1f}".format(ref["auc"], ref["top1_minus_mean_points"])
+            print(f"| {r['task']} | {r['bundle']} | {r['states']} ({r['mixed_states']}) | {fmt(r['auc'], r['auc_ci95'])} | "
+                  f"{pts(r['top1_minus_mean_points'], r['top1_minus_mean_ci95'])} | {fmt(r['spearman_shaped'], r['spearman_shaped_ci95'])} | {reference} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    lab = sub.add_parser("label", help="simulate every candidate of DP-visited states")
+    lab.add_argument("--task", default="Lift")
+    lab.add_argument("--robot", default="Panda")
+    lab.add_argument("--policy", required=True)
+    lab.add_argument("--episodes", type=int, default=40)
+    lab.add_argument("--seed", type=int, default=7000, help="environment seed of the held-out episodes")
+    lab.add_argument("--candidates", type=int, default=32)
+    lab.add_argument("--every", type=int, default=2, help="take a state every N replanning steps")
+    lab.add_argument("--first-replan", type=int, default=0, help="the first replanning step a state is taken at")
+    lab.add_argument("--states-per-episode", type=int, default=6)
+    lab.add_argument("--max-steps", type=int, default=0, help="cap on the steps the DP carries a branch on after its chunk (0: to the end of the episode); success is then success within the cap")
+    lab.add_argument("--execute", type=int, default=8)
+    lab.add_argument("--horizon", type=int, default=0, help="episode length (0: 200 for Lift, 400 for PickPlaceCan)")
+    lab.add_argument("--return-steps", type=int, default=64)
+    lab.add_argument("--out", required=True)
+    rk = sub.add_parser("rank", help="score the labelled candidates through a real lps server")
+    rk.add_argument("--addr", required=True)
+    rk.add_argument("--labels", required=True, nargs="+", help="label files (their states are pooled)")
+    rk.add_argument("--bundle", required=True, help="the bundle's name in the results")
+    rk.add_argument("--out")
+    rp = sub.add_parser("report", help="Markdown tables of a results file")
+    rp.add_argument("results")
+    args = parser.parse_args()
+    {"label": label, "rank": rank, "report": report}[args.command](args)
+
+
+if __name__ == "__main__":
+    main()

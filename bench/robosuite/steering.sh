@@ -1,0 +1,112 @@
+#!/usr/bin/env bash
+# Does steering pick better plans? The fast signals of issue 18, one command per scale:
+#   bench/robosuite/steering.sh --scale smoke|cpu [--out DIR] [--tasks "Lift PickPlaceCan"]
+#                               [--bundles "NAME=DIR ..."] [--skip-headroom]
+# 1. Panda demos from the scripted expert (expert.py) and state Diffusion Policies trained on
+#    the first 3, 10 and 50 of them (dp.py; `smoke`: one tiny DP);
+# 2. headroom (headroom.py): each DP alone against the oracle that simulates each of B = 32 and
+#    64 samples, on the tuning seeds (5000+);
+# 3. true-outcome labels (ranking.py label) on held-out episodes (seeds 7000+, never used to
+#    choose anything): 32 DP candidates per visited state, each branched and carried on by the
+#    DP to the end of the episode;
+# 4. every bundle scores the same candidates through a real server (ranking.py rank), and the
+#    world-model gates on held-out demos (lps gates);
+# Results: $OUT/results.jsonl and $OUT/results.md (ranking.py report). `smoke` checks that every
+# stage runs (a minute or two; CI); `cpu` is sized for this 2-core machine (hours).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+root=$(pwd)
+scale=smoke
+out=""
+tasks="Lift"
+bundles="lift-panda-tiny=$root/bundles/lift-panda-tiny"
+headroom=1
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --scale) scale="$2"; shift 2 ;;
+    --out) out="$2"; shift 2 ;;
+    --tasks) tasks="$2"; shift 2 ;;
+    --bundles) bundles="$2"; shift 2 ;;
+    --skip-headroom) headroom=0; shift ;;
+    *) echo "unknown argument $1" >&2; exit 2 ;;
+  esac
+done
+out="${out:-$root/target/steering-$scale}"
+case "$scale" in
+  smoke) demos=3; dp_sets="3"; dp_steps=30; head_episodes=1; head_plans="4"; label_episodes=1; states=2; candidates=4; horizon=40; gate_windows=8 ;;
+  cpu)   demos=50; dp_sets="3 10 50"; dp_steps=3000; head_episodes=20; head_plans="32 64"; label_episodes=40; states=6; candidates=32; horizon=0; gate_windows=128 ;;
+  *) echo "--scale must be smoke or cpu" >&2; exit 2 ;;
+esac
+eval "$(bash scripts/setup.sh)"
+if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.so.0'; }; then
+  echo "installing Debian packages: libegl1 libopengl0 libgl1-mesa-dri" >&2
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -q >&2 && apt-get install -y -q libegl1 libopengl0 libgl1-mesa-dri >&2
+fi
+cargo build --release --locked -q
+lps="$root/target/release/lps"
+# The simulator venv of run.sh (same pins; it installs it when missing).
+venv="${LPS_BENCH_VENV:-${LPS_DEPS:-$HOME/.cache/lps}/bench-venv}"
+pins="torch==2.13.0 robosuite==1.5.2 mujoco==3.3.7 diffusers==0.43.0 h5py==3.16.0 numpy==1.26.4 grpcio==1.86.0 protobuf==7.37.0"
+if [ -z "${LPS_BENCH_VENV:-}" ] && { [ ! -f "$venv/.pins" ] || [ "$(cat "$venv/.pins")" != "$pins" ]; }; then
+  rm -rf "$venv"
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install -q $pins
+  echo "$pins" > "$venv/.pins"
+fi
+py="$venv/bin/python"
+export MUJOCO_GL="${MUJOCO_GL:-egl}" PYTHONWARNINGS=ignore
+here="$root/bench/robosuite"
+mkdir -p "$out"
+: > "$out/results.jsonl"
+lanes="${LPS_BENCH_LANES:-2}"
+pids=()
+spawn() {
+  while [ "$(jobs -rp | wc -l)" -ge "$lanes" ]; do sleep 1; done
+  "$@" &
+  pids+=($!)
+}
+join() {
+  local failed=0 pid
+  for pid in "${pids[@]}"; do wait "$pid" || failed=1; done
+  pids=()
+  [ "$failed" -eq 0 ] || { echo "a stage run in a lane failed (its error is above)" >&2; exit 1; }
+}
+
+for task in $tasks; do
+  d="$out/$task"
+  mkdir -p "$d"
+  echo "== $task: demos and base policies ($(date +%T))"
+  task_horizon=$([ "$task" = Lift ] && echo 200 || echo 400)
+  # Demos (seed 13, as run.sh) and held-out demos for the gates (seed 17, never trained on).
+  [ -f "$d/panda.hdf5" ] || spawn "$py" "$here/expert.py" --task "$task" --robot Panda --episodes "$demos" --seed 13 --horizon "$task_horizon" --out "$d/panda.hdf5"
+  [ -f "$d/heldout.hdf5" ] || spawn "$py" "$here/expert.py" --task "$task" --robot Panda --episodes "$([ "$scale" = smoke ] && echo 1 || echo 10)" --seed 17 --horizon "$task_horizon" --out "$d/heldout.hdf5"
+  join
+  for n in $dp_sets; do
+    [ -f "$d/dp$n.pt" ] || spawn "$py" "$here/dp.py" train --data "$d/panda.hdf5" --out "$d/dp$n.pt" --obs state --demos "$n" --steps "$dp_steps" --batch 128 --lr 3e-4
+  done
+  join
+  if [ "$headroom" = 1 ]; then
+    echo "== $task: headroom on the tuning seeds ($(date +%T))"
+    for n in $dp_sets; do
+      spawn "$py" "$here/headroom.py" --task "$task" --policy "$d/dp$n.pt" --name "state DP, $n demos" --episodes "$head_episodes" --seed 5000 --plans $head_plans --horizon "$horizon" --out "$out/results.jsonl"
+    done
+    join
+  fi
+  # Labels come from the DP with the least training data (the most to gain), on held-out seeds.
+  label_dp=$(echo $dp_sets | awk '{print $1}')
+  echo "== $task: true-outcome labels, held-out seeds ($(date +%T))"
+  [ -f "$d/labels.hdf5" ] || "$py" "$here/ranking.py" label --task "$task" --policy "$d/dp$label_dp.pt" --episodes "$label_episodes" --seed 7000 \
+      --candidates "$candidates" --states-per-episode "$states" --horizon "$horizon" --out "$d/labels.hdf5"
+  echo "== $task: ranking and gates per bundle ($(date +%T))"
+  for entry in $bundles; do
+    name="${entry%%=*}"; bundle="${entry#*=}"
+    LPS="$lps" bash scripts/with-server.sh "$bundle" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
+      "$py" "$here/ranking.py" --labels "$d/labels.hdf5" --bundle "$name" --out "$out/results.jsonl"
+    gates=$("$lps" gates --model "$bundle" --data "$d/heldout.hdf5" --windows "$gate_windows" --json)
+    echo "{\"kind\": \"gates\", \"task\": \"$task\", \"bundle\": \"$name\", \"gates\": $gates}" >> "$out/results.jsonl"
+  done
+done
+"$py" "$here/ranking.py" report "$out/results.jsonl" > "$out/results.md"
+cat "$out/results.md"
+grep -q '"kind": "ranking"' "$out/results.jsonl" || { echo "no ranking result was written" >&2; exit 1; }

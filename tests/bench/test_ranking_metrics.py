@@ -1,0 +1,52 @@
+"""The ranking metric's arithmetic (bench/robosuite/ranking.py) on cases with known answers."""
+
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "bench" / "robosuite"))
+import ranking  # noqa: E402
+
+
+def test_auc_is_one_when_every_success_outscores_every_failure():
+    scores = np.array([0.9, 0.1, 0.8, 0.2])
+    success = np.array([1, 0, 1, 0])
+    assert ranking.auc(scores, success) == 1.0
+    assert ranking.auc(-scores, success) == 0.0
+
+
+def test_auc_counts_ties_half():
+    assert ranking.auc(np.array([0.5, 0.5]), np.array([1, 0])) == 0.5
+    # one success above one failure and tied with the other: (1 + 0.5) / 2
+    assert ranking.auc(np.array([0.5, 0.1, 0.5]), np.array([1, 0, 0])) == 0.75
+
+
+def test_top_gain_is_the_chosen_success_minus_the_mean_in_points():
+    success = np.array([0, 0, 1, 0])
+    assert ranking.top_gain(np.array([0.1, 0.2, 0.9, 0.3]), success) == pytest.approx(75.0)
+    assert ranking.top_gain(np.array([0.9, 0.2, 0.1, 0.3]), success) == pytest.approx(-25.0)
+    # a tie at the top takes the mean of the tied candidates
+    assert ranking.top_gain(np.array([0.9, 0.2, 0.9, 0.3]), success) == pytest.approx(25.0)
+
+
+def test_spearman_uses_average_ranks():
+    a = np.array([1.0, 2.0, 3.0, 4.0])
+    assert ranking.spearman(a, a * 10) == pytest.approx(1.0)
+    assert ranking.spearman(a, -a) == pytest.approx(-1.0)
+    assert ranking.average_ranks(np.array([3.0, 1.0, 3.0])).tolist() == [1.5, 0.0, 1.5]
+    assert ranking.spearman(a, np.ones(4)) == 0.0
+
+
+def test_metrics_keep_only_mixed_states_for_auc_and_gain():
+    states = [
+        {"success": np.array([1.0, 0.0]), "shaped": np.array([1.0, 0.0]), "score": np.array([2.0, 1.0])},
+        {"success": np.array([1.0, 1.0]), "shaped": np.array([0.5, 0.5]), "score": np.array([2.0, 1.0])},
+    ]
+    m = ranking.metrics(states, "score")
+    assert (m["states"], m["mixed_states"], m["varied_states"]) == (2, 1, 1)
+    assert m["auc"] == 1.0
+    assert m["top1_minus_mean_points"] == pytest.approx(50.0)
+    assert m["top1_minus_mean_all_states_points"] == pytest.approx(25.0)
+    assert m["spearman_shaped"] == pytest.approx(1.0)
