@@ -5,6 +5,9 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Most history steps (earlier frames with their executed actions) a request may carry.
+pub const MAX_HISTORY: usize = 64;
+
 /// Largest width, depth, image size or bin count a config may declare.
 pub const MAX_SIZE: i64 = 1 << 14;
 /// Most MLP layers a config may declare.
@@ -300,6 +303,15 @@ pub struct BundleConfig {
     pub plan_discount: f64,
     /// Untrained, or what trained it.
     pub training: Training,
+    /// Frames (recent history + the current one) the value function's start state was filtered
+    /// over in training (`lps train-value --context`); 1 = the current frame alone, which is
+    /// also what bundles written before this field meant.
+    #[serde(default = "one_frame")]
+    pub context: usize,
+}
+
+fn one_frame() -> usize {
+    1
 }
 
 impl BundleConfig {
@@ -316,6 +328,7 @@ impl BundleConfig {
             max_horizon: 64,
             plan_discount: 0.9,
             training: Training::Untrained { seed },
+            context: 1,
         }
     }
 
@@ -353,6 +366,9 @@ impl BundleConfig {
         }
         if !(self.plan_discount > 0.0 && self.plan_discount <= 1.0) {
             return Err(format!("plan_discount must be in (0, 1], got {}", self.plan_discount));
+        }
+        if self.context == 0 || self.context > MAX_HISTORY + 1 {
+            return Err(format!("context must be in 1..={} frames, got {}", MAX_HISTORY + 1, self.context));
         }
         Ok(())
     }

@@ -184,7 +184,7 @@ pub fn synthetic_request(info: &proto::ModelInfo, plans: usize, horizon: usize, 
     let a = info.action_dim as usize;
     let (shift, scale) = normalization(info);
     let values: Vec<f32> = (0..plans * horizon * a).map(|i| (next() * 2.0 - 1.0) * scale[i % a] + shift[i % a]).collect();
-    proto::SteerRequest { observation: Some(proto::Observation { images }), plans: Some(pack(&[plans, horizon, a], &values)) }
+    proto::SteerRequest { observation: Some(proto::Observation { images, history: Vec::new() }), plans: Some(pack(&[plans, horizon, a], &values)) }
 }
 
 async fn connect(addr: &str, access: &crate::access::ClientAccess) -> Result<SteeringClient<Channel>, String> {

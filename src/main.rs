@@ -200,6 +200,11 @@ struct TrainValueArgs {
     /// Imagination horizon h (the paper: 16).
     #[arg(long, default_value_t = 16)]
     horizon: usize,
+    /// Frames the start state is filtered over (the current one and context - 1 before it,
+    /// with their executed actions); 1 = the current frame alone. Recorded in the bundle; the
+    /// server's clients then send context - 1 history steps.
+    #[arg(long, default_value_t = 1)]
+    context: usize,
     /// Discount (DreamerV3: 0.997).
     #[arg(long, default_value_t = 0.997)]
     gamma: f64,
@@ -252,6 +257,7 @@ fn train_value(args: TrainValueArgs) -> Result<()> {
         steps: args.steps,
         batch: args.batch.max(1),
         horizon: args.horizon,
+        context: args.context,
         gamma: args.gamma,
         lambda: args.lambda,
         ema: args.ema,

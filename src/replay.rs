@@ -99,7 +99,7 @@ impl DemoObservations {
         }
         let images = demo.frames[t].iter().cloned().map(raw_image).collect();
         DemoRequest {
-            request: proto::SteerRequest { observation: Some(proto::Observation { images }), plans: Some(pack(&[plans, horizon, a], &values)) },
+            request: proto::SteerRequest { observation: Some(proto::Observation { images, history: Vec::new() }), plans: Some(pack(&[plans, horizon, a], &values)) },
             demonstrated,
             label: format!("{} t={t}", demo.name.rsplit(':').next().unwrap_or(&demo.name)),
         }

@@ -229,7 +229,7 @@ async fn size_bombs_are_refused_before_allocating_and_the_server_keeps_serving()
     let mut client = server.client().await;
     let with_images = |images: Vec<proto::CameraImage>| {
         let (plans, _) = common::plans(1, 4, 16);
-        proto::SteerRequest { observation: Some(proto::Observation { images }), plans: Some(plans) }
+        proto::SteerRequest { observation: Some(proto::Observation { images, history: Vec::new() }), plans: Some(plans) }
     };
     let encoded = |camera: &str, bytes: Vec<u8>| proto::CameraImage { camera: camera.into(), image: Some(proto::camera_image::Image::Encoded(bytes)) };
     let raw = |camera: &str, h: u32, w: u32, n: usize| proto::CameraImage { camera: camera.into(), image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: h, width: w, pixels: vec![0; n] })) };

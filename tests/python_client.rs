@@ -30,6 +30,7 @@ async fn python_grpcio_steer_matches_the_rust_client() {
                 image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: 20, width: 20, pixels: std::fs::read(out.join(format!("{camera}.u8"))).expect("image") })),
             })
             .collect(),
+        history: Vec::new(),
     };
     let tensor = proto::Tensor { shape: shape.iter().map(|&d| d as i64).collect(), dtype: proto::DType::DtypeFloat32 as i32, data: plans };
     let mut client = server.client().await;

@@ -60,6 +60,7 @@ async fn every_rpc_answers_and_steer_agrees_with_score() {
                 proto::CameraImage { camera: image.camera.clone(), image: Some(proto::camera_image::Image::Encoded(png)) }
             })
             .collect(),
+        history: Vec::new(),
     };
     let png_score = client.score(score_request(&png_obs, &tensor)).await.expect("png score").into_inner();
     assert_eq!(png_score.scores, score.scores);

@@ -59,7 +59,7 @@ fn write_samples(path: &Path, scenes: &[Scene]) {
 
 fn observation(scene: &Scene, t: usize) -> Observation {
     let n = SIZE * SIZE * 3;
-    Observation { cameras: vec![CameraImage { name: "cam".into(), height: SIZE, width: SIZE, pixels: scene.frames[t * n..(t + 1) * n].to_vec() }] }
+    Observation::current(vec![CameraImage { name: "cam".into(), height: SIZE, width: SIZE, pixels: scene.frames[t * n..(t + 1) * n].to_vec() }])
 }
 
 struct Trained {
@@ -88,6 +88,7 @@ fn trained() -> Trained {
     train(&wm).expect("world model");
     let value = |out: PathBuf, shift_penalty: bool| {
         let options = ValueOptions {
+        context: 1,
             model: world_model.clone(), data: spec.clone(), policy: lps::train::value::PolicySource::File(samples.clone()), out: out.clone(), steps: 300, batch: 16, horizon: H, gamma: 0.97, lambda: 0.95, ema: 0.02,
             lr: 1e-3, seed: 4, robust: true, shift_penalty, checkpoint_every: 300, log_every: 50, resume: false, device: tch::Device::Cpu, progress: false,
         };
@@ -221,7 +222,7 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
             let obs = observation(scene, t);
             let raw = proto::RawImage { height: SIZE as u32, width: SIZE as u32, pixels: obs.cameras[0].pixels.clone() };
             let request = proto::SteerRequest {
-                observation: Some(proto::Observation { images: vec![proto::CameraImage { camera: "cam".into(), image: Some(proto::camera_image::Image::Raw(raw)) }] }),
+                observation: Some(proto::Observation { images: vec![proto::CameraImage { camera: "cam".into(), image: Some(proto::camera_image::Image::Raw(raw)) }], history: Vec::new() }),
                 plans: Some(lps::serve::validate::pack(&[6, H, 2], &values)),
             };
             let chosen = client.steer(request).await.expect("steer").into_inner().best_index as usize;
@@ -315,6 +316,8 @@ async fn value_training_can_query_a_live_policy_server() {
     let server = tokio::spawn(tonic::transport::Server::builder().add_service(service).serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)));
     let out = dir.path().join("value");
     let options = ValueOptions {
+        // The start state filtered over 3 frames: exercises the context path of Alg. 1.
+        context: 3,
         model: wm, data: spec, policy: lps::train::value::PolicySource::Live(format!("http://{addr}")), out: out.clone(), steps: 10, batch: 4, horizon: H, gamma: 0.97,
         lambda: 0.95, ema: 0.02, lr: 1e-3, seed: 1, robust: true, shift_penalty: true, checkpoint_every: 10, log_every: 5, resume: false, device: tch::Device::Cpu, progress: false,
     };
@@ -322,7 +325,9 @@ async fn value_training_can_query_a_live_policy_server() {
     assert_eq!(report.step, 10);
     assert_eq!(calls.load(std::sync::atomic::Ordering::SeqCst), 40, "one plan per window: 10 updates x 4 windows");
     let config = lps::bundle::read_config(&out).expect("config");
+    assert_eq!(config.context, 3, "the bundle records the context its value was trained with");
     let lps::config::Training::Trained { phases } = &config.training else { panic!("trained") };
     assert_eq!(phases.last().map(|p| p["samples"].as_str().unwrap_or("").starts_with("policy:http://127.0.0.1:")), Some(true));
+    assert_eq!(phases.last().map(|p| p["flags"]["context"].as_u64()), Some(Some(3)));
     server.abort();
 }

@@ -118,15 +118,18 @@ def label(args) -> None:
                         "max_steps": args.max_steps, "first_replan": args.first_replan, "every": args.every})
         root = f.create_group("states")
         for e in range(args.episodes):
+            # The main rollout renders (the frames the policy saw, and the recent ones a
+            # history request carries); branches run with the cameras off unless the DP needs them.
+            sim.cameras(env, True)
             obs = env.reset()
             pose = sim.object_pose(env, args.task)
             replan, t, over = 0, 0, False
             taken = 0
+            recent: list[tuple[dict, np.ndarray]] = []
             while not over and t < horizon:
                 if replan >= args.first_replan and (replan - args.first_replan) % args.every == 0 and taken < args.states_per_episode:
                     here = sim.save(env)
-                    sim.cameras(env, True)
-                    seen = sim.images(sim.restore(env, here))
+                    seen = sim.images(obs)
                     sim.cameras(env, policy.obs_mode == "image")
                     obs = sim.restore(env, here)
                     images, lows = branch.policy_inputs(policy, [branch.Branch(saved={}, obs=obs)])
@@ -137,6 +140,10 @@ def label(args) -> None:
                     g.attrs.update({"episode": e, "t": t, "object_pose": json.dumps(pose)})
                     for k, v in seen.items():
                         g.create_dataset(f"images/{k}", data=v)
+                    past = recent[-args.history :] if args.history > 0 else []
+                    for k in seen:
+                        g.create_dataset(f"history/images/{k}", data=np.stack([frames[k] for frames, _ in past]) if past else np.zeros((0,) + seen[k].shape, np.uint8))
+                    g.create_dataset("history/actions", data=np.stack([a for _, a in past]).astype(np.float32) if past else np.zeros((0, candidates.shape[-1]), np.float32))
                     g.create_dataset("plans", data=candidates.astype(np.float32))
                     g.create_dataset("success", data=np.array([int(b.success) for b in futures], dtype=np.int8))
                     g.create_dataset("shaped", data=np.array([b.shaped_return(args.return_steps) for b in futures], dtype=np.float32))
@@ -144,11 +151,17 @@ def label(args) -> None:
                     print(f"label {args.task} episode {e} t {t}: {s.sum()}/{len(s)} candidates succeed ({time.time() - started:.0f} s)", file=sys.stderr)
                     count += 1
                     taken += 1
+                    sim.cameras(env, True)
                     obs = sim.restore(env, here)
                 images, lows = branch.policy_inputs(policy, [branch.Branch(saved={}, obs=obs)])
                 plan = policy.sample_many(images, lows, 1, generator=generator)[0, 0]
-                _, over, rewards, obs = branch.run_actions(env, plan[: args.execute])
-                t += len(rewards)
+                for action in plan[: args.execute]:
+                    frames = sim.images(obs)
+                    success, over, rewards, obs = branch.run_actions(env, action[None])
+                    recent = (recent + [(frames, np.asarray(action, np.float32))])[-max(args.history, 1) :]
+                    t += 1
+                    if over:
+                        break
                 replan += 1
     print(json.dumps({"kind": "labels", "task": args.task, "file": args.out, "states": count, "episodes": args.episodes, "seed": args.seed,
                       "candidates": args.candidates, "wall_s": round(time.time() - started, 1)}))
@@ -162,6 +175,8 @@ def read_states(path: str) -> tuple[dict, list[dict]]:
             g = f["states"][name]
             states.append({
                 "name": name, "images": {k: np.asarray(v) for k, v in g["images"].items()}, "plans": np.asarray(g["plans"]),
+                "history_images": {k: np.asarray(v) for k, v in g["history/images"].items()} if "history" in g else {},
+                "history_actions": np.asarray(g["history/actions"]) if "history" in g else np.zeros((0, 0), np.float32),
                 "success": np.asarray(g["success"]).astype(np.float64), "shaped": np.asarray(g["shaped"]).astype(np.float64),
             })
     return meta, states
@@ -183,16 +198,25 @@ def rank(args) -> None:
     meta = metas[0]
     started = time.time()
     with Client(args.addr, timeout=60.0) as client:
-        cameras = list(client.model_info().cameras)
+        info = client.model_info()
+        cameras = list(info.cameras)
+        # History steps sent with each state: the bundle's own context unless told otherwise.
+        steps = max(info.context, 1) - 1 if args.history < 0 else args.history
         for s in states:
             missing = [c for c in cameras if c not in s["images"]]
             if missing:
                 raise SystemExit(f"{args.labels}: state {s['name']} has no frames for the bundle's cameras {missing}")
-            s["score"] = np.asarray(client.score({c: s["images"][c] for c in cameras}, s["plans"]).scores, dtype=np.float64)
+            history = None
+            if steps > 0:
+                have = len(s["history_actions"])
+                if have < steps:
+                    raise SystemExit(f"{args.labels}: state {s['name']} stores {have} history steps, {steps} requested")
+                history = [({c: s["history_images"][c][k] for c in cameras}, s["history_actions"][k]) for k in range(have - steps, have)]
+            s["score"] = np.asarray(client.score({c: s["images"][c] for c in cameras}, s["plans"], history=history).scores, dtype=np.float64)
             if len(s["score"]) != len(s["plans"]):
                 raise SystemExit(f"the server returned {len(s['score'])} scores for {len(s['plans'])} plans")
     line = {"kind": "ranking", "task": str(meta["task"]), "robot": str(meta["robot"]), "bundle": args.bundle, "labels": args.labels,
-            "label_seeds": [int(m["seed"]) for m in metas], "max_steps": int(meta.get("max_steps", 0)), "candidates": int(meta["candidates"]), **metrics(states, "score"),
+            "label_seeds": [int(m["seed"]) for m in metas], "history_steps": steps, "max_steps": int(meta.get("max_steps", 0)), "candidates": int(meta["candidates"]), **metrics(states, "score"),
             "reference_shaped_return": {k: v for k, v in metrics(states, "shaped").items() if k in ("auc", "top1_minus_mean_points")},
             "wall_s": round(time.time() - started, 1)}
     text = json.dumps(line)
@@ -220,7 +244,8 @@ def report(args) -> None:
         for r in ranking:
             ref = r["reference_shaped_return"]
             reference = "-" if ref["auc"] is None else "{:.3f}, {:+.1f}".format(ref["auc"], ref["top1_minus_mean_points"])
-            print(f"| {r['task']} | {r['bundle']} | {r['states']} ({r['mixed_states']}) | {fmt(r['auc'], r['auc_ci95'])} | "
+            name = r["bundle"] + (f" (+{r['history_steps']} history steps)" if r.get("history_steps") else "")
+            print(f"| {r['task']} | {name} | {r['states']} ({r['mixed_states']}) | {fmt(r['auc'], r['auc_ci95'])} | "
                   f"{pts(r['top1_minus_mean_points'], r['top1_minus_mean_ci95'])} | {fmt(r['spearman_shaped'], r['spearman_shaped_ci95'])} | {reference} |")
 
 
@@ -241,11 +266,13 @@ def main() -> None:
     lab.add_argument("--execute", type=int, default=8)
     lab.add_argument("--horizon", type=int, default=0, help="episode length (0: 200 for Lift, 400 for PickPlaceCan)")
     lab.add_argument("--return-steps", type=int, default=64)
+    lab.add_argument("--history", type=int, default=7, help="recent steps (frames and executed actions) stored before each state, for requests that filter over them")
     lab.add_argument("--out", required=True)
     rk = sub.add_parser("rank", help="score the labelled candidates through a real lps server")
     rk.add_argument("--addr", required=True)
     rk.add_argument("--labels", required=True, nargs="+", help="label files (their states are pooled)")
     rk.add_argument("--bundle", required=True, help="the bundle's name in the results")
+    rk.add_argument("--history", type=int, default=-1, help="history steps sent with each state (-1: the bundle's context - 1)")
     rk.add_argument("--out")
     rp = sub.add_parser("report", help="Markdown tables of a results file")
     rp.add_argument("results")

@@ -100,6 +100,7 @@ fn model_info(engine: &Engine, options: &ServeOptions) -> proto::ModelInfo {
         precision: summary.precision.name().to_string(),
         device: summary.device.clone(),
         max_message_bytes: options.max_message_bytes as u64,
+        context: c.context as u32,
     }
 }
 

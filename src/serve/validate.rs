@@ -7,6 +7,7 @@ use super::engine::Job;
 use super::proto;
 use crate::config::BundleConfig;
 use crate::steer::input::{validate_observation, validate_plan_shape, validate_plans};
+use crate::steer::input::HistoryStep;
 use crate::steer::{CameraImage, Observation, Plans};
 use tonic::Status;
 
@@ -55,9 +56,14 @@ pub fn plans(tensor: Option<&proto::Tensor>, config: &BundleConfig, limits: &Lim
     Ok(plans)
 }
 
-/// One camera image (encoded PNG/JPEG or raw HxWx3) -> RGB bytes.
+/// One camera image of the current frame (encoded PNG/JPEG or raw HxWx3) -> RGB bytes.
 fn image(message: &proto::CameraImage) -> Result<CameraImage, Status> {
-    let field = format!("observation.{}", message.camera);
+    image_at("observation", message)
+}
+
+/// One camera image -> RGB bytes; errors name `prefix.camera`.
+fn image_at(prefix: &str, message: &proto::CameraImage) -> Result<CameraImage, Status> {
+    let field = format!("{prefix}.{}", message.camera);
     match &message.image {
         None => Err(invalid(&field, "no image: set `encoded` (PNG/JPEG bytes) or `raw`")),
         Some(proto::camera_image::Image::Encoded(bytes)) => {
@@ -106,8 +112,26 @@ pub fn observation(message: Option<&proto::Observation>, config: &BundleConfig) 
             return Err(invalid(&format!("observation.{}", image.camera), format!("unknown camera; the model's cameras are {:?}", config.cameras)));
         }
     }
+    if message.history.len() > crate::config::MAX_HISTORY {
+        return Err(invalid("observation.history", format!("at most {} steps, got {}", crate::config::MAX_HISTORY, message.history.len())));
+    }
+    for (k, step) in message.history.iter().enumerate() {
+        if let Some(unknown) = step.images.iter().find(|i| !config.cameras.contains(&i.camera)) {
+            return Err(invalid(&format!("observation.history[{k}].{}", unknown.camera), format!("unknown camera; the model's cameras are {:?}", config.cameras)));
+        }
+    }
     let cameras = message.images.iter().map(image).collect::<Result<Vec<_>, _>>()?;
-    let observation = Observation { cameras };
+    let history = message
+        .history
+        .iter()
+        .enumerate()
+        .map(|(k, step)| {
+            let prefix = format!("observation.history[{k}]");
+            let cameras = step.images.iter().map(|m| image_at(&prefix, m)).collect::<Result<Vec<_>, _>>()?;
+            Ok(HistoryStep { cameras, action: step.action.clone() })
+        })
+        .collect::<Result<Vec<_>, Status>>()?;
+    let observation = Observation { cameras, history };
     validate_observation(&observation, config).map_err(|e| Status::invalid_argument(e.to_string()))?;
     Ok(observation)
 }
@@ -151,7 +175,7 @@ mod tests {
     fn raw_request(shape: Vec<i64>, data_len: usize, height: u32, width: u32, pixels: usize) -> proto::SteerRequest {
         let image = proto::CameraImage { camera: "cam".into(), image: Some(proto::camera_image::Image::Raw(proto::RawImage { height, width, pixels: vec![7; pixels] })) };
         proto::SteerRequest {
-            observation: Some(proto::Observation { images: vec![image] }),
+            observation: Some(proto::Observation { images: vec![image], history: Vec::new() }),
             plans: Some(proto::Tensor { shape, dtype: proto::DType::DtypeFloat32 as i32, data: vec![0; data_len] }),
         }
     }

@@ -21,11 +21,31 @@ pub struct CameraImage {
     pub pixels: Vec<u8>,
 }
 
-/// The robot's current observation: one image per model camera (order does not matter).
+/// The robot's current observation: one image per model camera (order does not matter), and
+/// optionally the steps just before it.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Observation {
     /// The images, one per camera.
     pub cameras: Vec<CameraImage>,
+    /// Recent steps, oldest first, ending with the step just before `cameras`; the start state
+    /// of imagination is filtered over them (empty: the current frame alone).
+    pub history: Vec<HistoryStep>,
+}
+
+impl Observation {
+    /// The current frame alone, no history.
+    pub fn current(cameras: Vec<CameraImage>) -> Self {
+        Self { cameras, history: Vec::new() }
+    }
+}
+
+/// One earlier step: an image per model camera and the action then executed (raw units).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct HistoryStep {
+    /// The images, one per camera.
+    pub cameras: Vec<CameraImage>,
+    /// The executed action, `action_dim` values in the policy's raw units.
+    pub action: Vec<f32>,
 }
 
 /// B candidate plans of H actions of A dims in the policy's raw action units, row-major
@@ -78,14 +98,35 @@ pub fn validate_plans(plans: &Plans, config: &BundleConfig) -> Result<()> {
     Ok(())
 }
 
-/// Checks that `observation` has exactly the model's cameras, each with consistent bytes.
+/// Checks that `observation` and each of its history steps have exactly the model's cameras,
+/// each with consistent bytes, and that every history action has the model's action dim and
+/// finite values.
 pub fn validate_observation(observation: &Observation, config: &BundleConfig) -> Result<()> {
-    for (i, image) in observation.cameras.iter().enumerate() {
-        let field = format!("observation.{}", image.name);
+    validate_cameras(&observation.cameras, config, "observation")?;
+    if observation.history.len() > crate::config::MAX_HISTORY {
+        return Err(Error::invalid("observation.history", format!("at most {} steps, got {}", crate::config::MAX_HISTORY, observation.history.len())));
+    }
+    for (k, step) in observation.history.iter().enumerate() {
+        let prefix = format!("observation.history[{k}]");
+        validate_cameras(&step.cameras, config, &prefix)?;
+        if step.action.len() != config.action_dim {
+            return Err(Error::invalid(format!("{prefix}.action"), format!("needs the model's action dim {} values, got {}", config.action_dim, step.action.len())));
+        }
+        if let Some(i) = step.action.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid(format!("{prefix}.action"), format!("value {} at dim {i} is not finite", step.action[i])));
+        }
+    }
+    Ok(())
+}
+
+/// Checks one set of camera images against the model's cameras; errors name `prefix.camera`.
+fn validate_cameras(cameras: &[CameraImage], config: &BundleConfig, prefix: &str) -> Result<()> {
+    for (i, image) in cameras.iter().enumerate() {
+        let field = format!("{prefix}.{}", image.name);
         if !config.cameras.contains(&image.name) {
             return Err(Error::invalid(field, format!("unknown camera; the model's cameras are {:?}", config.cameras)));
         }
-        if observation.cameras[..i].iter().any(|other| other.name == image.name) {
+        if cameras[..i].iter().any(|other| other.name == image.name) {
             return Err(Error::invalid(field, "camera given twice"));
         }
         if image.height == 0 || image.width == 0 || image.height > 4096 || image.width > 4096 {
@@ -97,8 +138,8 @@ pub fn validate_observation(observation: &Observation, config: &BundleConfig) ->
         }
     }
     for name in &config.cameras {
-        if !observation.cameras.iter().any(|image| &image.name == name) {
-            return Err(Error::invalid(format!("observation.{name}"), "camera missing from the observation"));
+        if !cameras.iter().any(|image| &image.name == name) {
+            return Err(Error::invalid(format!("{prefix}.{name}"), "camera missing from the observation"));
         }
     }
     Ok(())
@@ -119,14 +160,19 @@ pub fn image_tensor(image: &CameraImage, size: i64, device: Device) -> Result<Te
     Ok(x - 0.5)
 }
 
-/// The model's cameras of one observation, each `[1, 3, S, S]`, in the model's camera order.
+/// The model's cameras of one observation's current frame, each `[1, 3, S, S]`, in the model's
+/// camera order.
 pub fn observation_tensors(observation: &Observation, config: &BundleConfig, device: Device) -> Result<Vec<Tensor>> {
+    camera_tensors(&observation.cameras, config, device)
+}
+
+/// The model's cameras of one set of images, each `[1, 3, S, S]`, in the model's camera order.
+pub fn camera_tensors(cameras: &[CameraImage], config: &BundleConfig, device: Device) -> Result<Vec<Tensor>> {
     config
         .cameras
         .iter()
         .map(|name| {
-            let image = observation
-                .cameras
+            let image = cameras
                 .iter()
                 .find(|image| &image.name == name)
                 .ok_or_else(|| Error::invalid(format!("observation.{name}"), "camera missing from the observation"))?;

@@ -219,7 +219,7 @@ impl Scorer {
         inference(|| {
             let cameras: Vec<Tensor> = input::observation_tensors(observation, config, self.device)?.into_iter().map(|t| t.to_kind(kind)).collect();
             let embed = model.encoder.forward(&cameras);
-            let post = model.rssm.posterior(&self.first_prior, &embed, Draw::Mode);
+            let post = self.start_states(&[observation], &embed)?;
             let mut raw = plans.values.clone();
             config.normalization.normalize(&mut raw);
             let actions = Tensor::f_from_slice(&raw)?.f_reshape([plans.count as i64, plans.horizon as i64, plans.action_dim as i64])?.to_device(self.device).to_kind(kind);
@@ -239,6 +239,51 @@ impl Scorer {
         })
     }
 
+    /// The state imagination starts from for each observation, in order: the posterior of the
+    /// current frame (`embed` `[J, E]`) given the prior its history leads to, or the learned
+    /// initial state's first prior when it has none (one batched call when no job has history).
+    fn start_states(&self, observations: &[&Observation], embed: &Tensor) -> Result<State> {
+        let model = &self.bundle.model;
+        let first = &self.first_prior;
+        if observations.iter().all(|o| o.history.is_empty()) {
+            let j = observations.len() as i64;
+            let prior = State { deter: first.deter.expand([j, -1], false), stoch: first.stoch.expand([j, -1], false), logits: first.logits.expand([j, -1, -1], false) };
+            return Ok(model.rssm.posterior(&prior, embed, Draw::Mode));
+        }
+        let mut rows = Vec::with_capacity(observations.len());
+        for (i, observation) in observations.iter().enumerate() {
+            let prior = self.history_prior(observation)?;
+            rows.push(model.rssm.posterior(&prior, &embed.narrow(0, i as i64, 1), Draw::Mode));
+        }
+        let cat = |part: fn(&State) -> &Tensor| Tensor::cat(&rows.iter().map(part).collect::<Vec<_>>(), 0);
+        Ok(State { deter: cat(|s| &s.deter), stoch: cat(|s| &s.stoch), logits: cat(|s| &s.logits) })
+    }
+
+    /// The prior of the current step after filtering over `observation.history` (each frame
+    /// corrects the state, each executed action advances it); the first prior when empty.
+    fn history_prior(&self, observation: &Observation) -> Result<State> {
+        let config = &self.bundle.config;
+        let model = &self.bundle.model;
+        let kind = self.precision.kind();
+        let first = &self.first_prior;
+        let mut prior = State { deter: first.deter.shallow_clone(), stoch: first.stoch.shallow_clone(), logits: first.logits.shallow_clone() };
+        if observation.history.is_empty() {
+            return Ok(prior);
+        }
+        // Every history frame through the encoder in one call.
+        let per_step: Vec<Vec<Tensor>> = observation.history.iter().map(|step| input::camera_tensors(&step.cameras, config, Device::Cpu)).collect::<Result<_>>()?;
+        let cameras: Vec<Tensor> = (0..config.cameras.len()).map(|c| Tensor::cat(&per_step.iter().map(|t| &t[c]).collect::<Vec<_>>(), 0).to_device(self.device).to_kind(kind)).collect();
+        let embeds = model.encoder.forward(&cameras);
+        for (k, step) in observation.history.iter().enumerate() {
+            let post = model.rssm.posterior(&prior, &embeds.narrow(0, k as i64, 1), Draw::Mode);
+            let mut action = step.action.clone();
+            config.normalization.normalize(&mut action);
+            let action = Tensor::f_from_slice(&action)?.f_reshape([1, config.action_dim as i64])?.to_device(self.device).to_kind(kind);
+            prior = model.rssm.img_step(&post, &action, Draw::Mode);
+        }
+        Ok(prior)
+    }
+
     /// The value of every imagined state, row-major `[total plans, max H]`.
     fn imagine_values(&self, jobs: &[ScoreJob<'_>]) -> Result<Vec<f32>> {
         let config = &self.bundle.config;
@@ -253,10 +298,8 @@ impl Scorer {
         let kind = self.precision.kind();
         let cameras: Vec<Tensor> = (0..config.cameras.len()).map(|c| to_device_once(Tensor::cat(&per_job.iter().map(|t| &t[c]).collect::<Vec<_>>(), 0), self.device).to_kind(kind)).collect();
         let embed = model.encoder.forward(&cameras);
-        let j = jobs.len() as i64;
-        let first = &self.first_prior;
-        let prior = State { deter: first.deter.expand([j, -1], false), stoch: first.stoch.expand([j, -1], false), logits: first.logits.expand([j, -1, -1], false) };
-        let posterior = model.rssm.posterior(&prior, &embed, Draw::Mode);
+        let observations: Vec<&Observation> = jobs.iter().map(|job| job.observation).collect();
+        let posterior = self.start_states(&observations, &embed)?;
 
         // Plans: normalized, padded to max_h, [N, max_h, A]; owner[i] = job of plan i.
         let mut actions = vec![0f32; total * max_h * a];
@@ -393,7 +436,7 @@ pub fn synthetic_inputs(config: &BundleConfig, batch: usize, horizon: usize) -> 
     };
     let cameras = config.cameras.iter().map(|name| CameraImage { name: name.clone(), height: size, width: size, pixels: (0..size * size * 3).map(|_| (next() * 255.0) as u8).collect() }).collect();
     let plans = Plans { count: batch, horizon, action_dim: config.action_dim, values: (0..batch * horizon * config.action_dim).map(|_| next() * 2.0 - 1.0).collect() };
-    (Observation { cameras }, plans)
+    (Observation::current(cameras), plans)
 }
 
 /// Index of the largest value (the first on ties).

@@ -27,7 +27,7 @@ pub struct PreviewSummary {
 }
 
 fn observation(frame: &Tensor, cameras: &[String]) -> Observation {
-    Observation { cameras: crate::data::frame_images(frame, cameras) }
+    Observation::current(crate::data::frame_images(frame, cameras))
 }
 
 /// Builds the preview of `model` on `data` and writes it to `out`.

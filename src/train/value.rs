@@ -44,6 +44,8 @@ pub struct ValueOptions {
     pub batch: usize,
     /// Imagination horizon h (at most the samples' horizon).
     pub horizon: usize,
+    /// Frames the start state is filtered over (1 = the current frame alone, as the paper).
+    pub context: usize,
     /// Discount.
     pub gamma: f64,
     /// Lambda of the lambda-returns.
@@ -109,7 +111,7 @@ impl LivePolicy {
     fn sample(&mut self, frame: &Tensor, cameras: &[String], horizon: usize, action_dim: usize) -> anyhow::Result<Tensor> {
         use crate::serve::proto;
         let images = crate::data::frame_images(frame, cameras).into_iter().map(crate::serve::validate::raw_image).collect();
-        let request = proto::SampleRequest { observation: Some(proto::Observation { images }), num_plans: 1, horizon: horizon as u32 };
+        let request = proto::SampleRequest { observation: Some(proto::Observation { images, history: Vec::new() }), num_plans: 1, horizon: horizon as u32 };
         let reply = self.runtime.block_on(self.client.sample(request)).map_err(|status| anyhow::anyhow!("policy sampler {}: {status}", self.addr))?.into_inner();
         let plans = reply.plans.ok_or_else(|| anyhow::anyhow!("policy sampler {}: reply without plans", self.addr))?;
         let want = [1, horizon as i64, action_dim as i64];
@@ -173,26 +175,54 @@ pub fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> Tensor {
 }
 
 struct Windows {
+    /// Per camera, `[B, context, 3, S, S]`: the frames the start state is filtered over, the
+    /// last one the frame the plans start from.
     images: Vec<Tensor>,
+    /// `[B, context - 1, A]` normalized: the actions executed between those frames.
+    context_actions: Tensor,
     actions: Tensor,
     plans: Tensor,
     rewards: Tensor,
 }
 
+/// The start state of each window: the posterior filtered over its context frames and actions
+/// (`context = 1`: the learned initial state corrected by the one frame, as at inference
+/// without history).
+fn start_state(model: &WorldModel, w: &Windows, action_dim: usize, device: Device) -> State {
+    let (b, c) = (w.images[0].size()[0], w.images[0].size()[1]);
+    let flat: Vec<Tensor> = w.images.iter().map(|i| i.flatten(0, 1)).collect();
+    let embed = model.encoder.forward(&flat).reshape([b, c, -1]);
+    let mut action = Tensor::zeros([b, action_dim as i64], (Kind::Float, device));
+    let mut state = model.rssm.initial(b);
+    for t in 0..c {
+        if t > 0 {
+            action = w.context_actions.select(1, t - 1);
+        }
+        state = model.rssm.obs_step(&state, &action, &embed.select(1, t), Draw::Mode).0;
+    }
+    state
+}
+
 fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &mut Plans, step: u64, options: &ValueOptions, cameras: &[String], action_dim: usize, normalize: &dyn Fn(&Tensor) -> Tensor) -> anyhow::Result<Windows> {
     let h = options.horizon as i64;
-    let (mut images, mut actions, mut plans, mut rewards): (Vec<Vec<Tensor>>, Vec<Tensor>, Vec<Tensor>, Vec<Tensor>) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let context = options.context as i64;
+    let (mut images, mut context_actions, mut actions, mut plans, mut rewards): (Vec<Vec<Tensor>>, Vec<Tensor>, Vec<Tensor>, Vec<Tensor>, Vec<Tensor>) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..options.batch {
-        let (s, e, start) = sampler.window(step, i);
+        // A window of context - 1 + h steps: the context frames, then the imagined steps from
+        // the last of them.
+        let (s, e, first) = sampler.window(step, i);
+        let start = first + options.context - 1;
         let episode = &sources[s].episodes[e];
+        let frames = episode.frames.narrow(0, first as i64, context);
         let frame = episode.frames.get(start as i64);
         if images.is_empty() {
             images = (0..frame.size()[0]).map(|_| Vec::new()).collect();
         }
         for (c, list) in images.iter_mut().enumerate() {
-            list.push(frame.get(c as i64));
+            list.push(frames.select(1, c as i64));
         }
         let ep_actions = episode.actions.as_ref().ok_or_else(|| anyhow::anyhow!("{}: no actions", episode.name))?;
+        context_actions.push(ep_actions.narrow(0, first as i64, context - 1));
         actions.push(ep_actions.narrow(0, start as i64, h));
         rewards.push(episode.rewards.as_ref().ok_or_else(|| anyhow::anyhow!("{}: no rewards", episode.name))?.narrow(0, start as i64, h));
         plans.push(match policy {
@@ -206,6 +236,7 @@ fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &mut Plans, step: 
     let stack = |v: &[Tensor]| Tensor::stack(v, 0).to_device(options.device);
     Ok(Windows {
         images: images.iter().map(|list| to_model_pixels(&stack(list))).collect(),
+        context_actions: normalize(&stack(&context_actions)),
         actions: normalize(&stack(&actions)),
         plans: normalize(&stack(&plans)),
         rewards: stack(&rewards),
@@ -235,7 +266,10 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         }
     };
     let sources = vec![source];
-    let sampler = Sampler::new(&sources, options.horizon, options.seed).map_err(anyhow::Error::msg)?;
+    if options.context < 1 || options.context > crate::config::MAX_HISTORY + 1 {
+        anyhow::bail!("--context {} must be in 1..={}", options.context, crate::config::MAX_HISTORY + 1);
+    }
+    let sampler = Sampler::new(&sources, options.context - 1 + options.horizon, options.seed).map_err(anyhow::Error::msg)?;
 
     tch::manual_seed(options.seed as i64);
     let vs = nn::VarStore::new(options.device);
@@ -273,10 +307,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         tch::manual_seed((options.seed ^ step.wrapping_mul(0x9e37_79b9)) as i64);
         let w = windows(&sampler, &sources, &mut policy, step, options, &config.cameras, config.action_dim, &normalize)?;
         let (states, targets) = tch::no_grad(|| {
-            let embed = model.encoder.forward(&w.images);
-            let b = embed.size()[0];
-            let zero = Tensor::zeros([b, config.action_dim as i64], (Kind::Float, options.device));
-            let (start, _) = model.rssm.obs_step(&model.rssm.initial(b), &zero, &embed, Draw::Mode);
+            let start = start_state(&model, &w, config.action_dim, options.device);
             let data_feat = imagine(&model, &start, &w.actions);
             let policy_feat = imagine(&model, &start, &w.plans);
             let shifted = if options.shift_penalty {
@@ -330,7 +361,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         "phase": "value",
         "data": format!("{}", options.data.path.display()),
         "samples": options.policy.describe(),
-        "flags": { "horizon": options.horizon, "gamma": options.gamma, "lambda": options.lambda, "ema": options.ema, "lr": options.lr,
+        "flags": { "horizon": options.horizon, "context": options.context, "gamma": options.gamma, "lambda": options.lambda, "ema": options.ema, "lr": options.lr,
                    "robust": options.robust, "shift_penalty": options.shift_penalty, "batch": options.batch, "seed": options.seed },
         "steps": report.step,
         "final_loss": report.last_loss,
@@ -342,6 +373,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     phases.push(phase);
     config.training = Training::Trained { phases };
     config.horizon = options.horizon;
+    config.context = options.context;
     Bundle { config, vs, model }.save(&options.out)?;
     Ok(report)
 }

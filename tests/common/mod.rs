@@ -169,6 +169,7 @@ pub fn observation(seed: u64, size: u32) -> proto::Observation {
                 image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: size, width: size, pixels: (0..size * size * 3).map(|_| (noise.next() * 255.0) as u8).collect() })),
             })
             .collect(),
+        history: Vec::new(),
     }
 }
 

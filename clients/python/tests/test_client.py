@@ -193,3 +193,23 @@ def test_encoded_png_images_score_like_raw_pixels(server):
         with pytest.raises(InvalidRequest) as corrupt:
             client.score({c: b"\x89PNG broken" for c in CAMERAS}, plans(4))
         assert "corrupt or unsupported image bytes" in corrupt.value.message
+
+
+def test_history_changes_the_start_state_and_bad_history_names_its_field(server):
+    rng = np.random.default_rng(5)
+    history = [(images(10 + k), rng.uniform(-1, 1, 7)) for k in range(3)]
+    with Client(server) as client:
+        assert client.model_info().context == 1
+        candidates = plans(5)
+        plain = client.score(images(5), candidates).scores
+        filtered = client.score(images(5), candidates, history=history).scores
+        assert filtered.shape == plain.shape and not np.allclose(filtered, plain)
+        # The same history gives the same scores, and Steer agrees with Score.
+        np.testing.assert_array_equal(client.score(images(5), candidates, history=history).scores, filtered)
+        assert client.steer(images(5), candidates, history=history).best_index == int(np.argmax(filtered))
+        with pytest.raises(InvalidRequest) as short:
+            client.score(images(5), candidates, history=[(images(1), np.zeros(6))])
+        assert "observation.history[0].action" in short.value.message
+        with pytest.raises(InvalidRequest) as camera:
+            client.score(images(5), candidates, history=[({"nope": images(1)[CAMERAS[0]]}, np.zeros(7))])
+        assert "observation.history[0].nope" in camera.value.message

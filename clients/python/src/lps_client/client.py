@@ -11,7 +11,7 @@ import numpy as np
 
 from lps_client._proto.lps.v1 import lps_pb2 as pb
 from lps_client._proto.lps.v1 import lps_pb2_grpc as pb_grpc
-from lps_client.convert import Image, Timing, observation, plans_tensor, unpack
+from lps_client.convert import History, Image, Timing, observation, plans_tensor, unpack
 from lps_client.errors import DeadlineExceeded, Unavailable, from_rpc_error
 
 
@@ -126,14 +126,14 @@ class Client:
         """Everything needed to build a valid request (cameras, action dim, horizons...)."""
         return self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout)
 
-    def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None) -> SteerResult:
+    def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None) -> SteerResult:
         """The best of ``plans`` ``[B, H, A]`` (raw action units) for this observation."""
-        request = pb.SteerRequest(observation=observation(images), plans=plans_tensor(plans))
+        request = pb.SteerRequest(observation=observation(images, history), plans=plans_tensor(plans))
         return _steer_result(self._call(self.stub.Steer, request, timeout))
 
-    def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None) -> ScoreResult:
+    def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None) -> ScoreResult:
         """A score per plan, in order."""
-        request = pb.ScoreRequest(observation=observation(images), plans=plans_tensor(plans), return_step_values=step_values)
+        request = pb.ScoreRequest(observation=observation(images, history), plans=plans_tensor(plans), return_step_values=step_values)
         return _score_result(self._call(self.stub.Score, request, timeout))
 
     def close(self) -> None:
@@ -175,12 +175,12 @@ class AsyncClient:
     async def model_info(self, timeout: Optional[float] = None) -> pb.ModelInfo:
         return await self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout)
 
-    async def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None) -> SteerResult:
-        request = pb.SteerRequest(observation=observation(images), plans=plans_tensor(plans))
+    async def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None) -> SteerResult:
+        request = pb.SteerRequest(observation=observation(images, history), plans=plans_tensor(plans))
         return _steer_result(await self._call(self.stub.Steer, request, timeout))
 
-    async def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None) -> ScoreResult:
-        request = pb.ScoreRequest(observation=observation(images), plans=plans_tensor(plans), return_step_values=step_values)
+    async def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None) -> ScoreResult:
+        request = pb.ScoreRequest(observation=observation(images, history), plans=plans_tensor(plans), return_step_values=step_values)
         return _score_result(await self._call(self.stub.Score, request, timeout))
 
     async def close(self) -> None:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping, Union
+from typing import Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -11,6 +11,9 @@ from lps_client._proto.lps.v1 import lps_pb2 as pb
 
 Image = Union[np.ndarray, bytes]
 """An HxWx3 uint8 array, or PNG/JPEG file bytes."""
+
+History = Sequence[Tuple[Mapping[str, Image], np.ndarray]]
+"""Recent steps, oldest first: ``({camera: image}, executed action [A])`` each."""
 
 
 def pack(array: np.ndarray) -> pb.Tensor:
@@ -26,12 +29,28 @@ def unpack(tensor: pb.Tensor) -> np.ndarray:
     return np.frombuffer(tensor.data, dtype="<f4").reshape(tuple(tensor.shape))
 
 
-def observation(images: Mapping[str, Image]) -> pb.Observation:
-    """``{camera: image}`` -> an observation message."""
+def observation(images: Mapping[str, Image], history: Optional[History] = None) -> pb.Observation:
+    """``{camera: image}`` -> an observation message. ``history``: the steps just before it,
+    oldest first, each ``({camera: image}, executed action [A])`` in raw action units; the
+    server then filters the world model's state over them (``ModelInfo.context`` says how many
+    the bundle was trained with)."""
     out = pb.Observation()
+    _add_images(out.images, images)
+    for k, (frames, action) in enumerate(history or ()):
+        a = np.asarray(action, dtype=np.float32)
+        if a.ndim != 1:
+            raise ValueError(f"history[{k}]: the action must be one [A] vector, got shape {a.shape}")
+        step = out.history.add()
+        _add_images(step.images, frames)
+        step.action.extend(a.tolist())
+    return out
+
+
+def _add_images(repeated, images: Mapping[str, Image]) -> None:
+    """Appends ``{camera: image}`` to a repeated CameraImage field."""
     for camera, image in images.items():
         if isinstance(image, (bytes, bytearray, memoryview)):
-            out.images.append(pb.CameraImage(camera=camera, encoded=bytes(image)))
+            repeated.append(pb.CameraImage(camera=camera, encoded=bytes(image)))
             continue
         array = np.asarray(image)
         if array.ndim != 3 or array.shape[2] != 3:
@@ -39,8 +58,7 @@ def observation(images: Mapping[str, Image]) -> pb.Observation:
         if array.dtype != np.uint8:
             raise ValueError(f"camera {camera!r}: expected uint8 pixels, got {array.dtype}")
         h, w, _ = array.shape
-        out.images.append(pb.CameraImage(camera=camera, raw=pb.RawImage(height=h, width=w, pixels=np.ascontiguousarray(array).tobytes())))
-    return out
+        repeated.append(pb.CameraImage(camera=camera, raw=pb.RawImage(height=h, width=w, pixels=np.ascontiguousarray(array).tobytes())))
 
 
 def plans_tensor(plans: np.ndarray) -> pb.Tensor:
