@@ -341,6 +341,8 @@ fn gates(args: GatesArgs) -> Result<()> {
     println!("open-loop image MSE {:.5} vs copy-last-frame {:.5} ({})", g.model_mse, g.copy_last_mse, if g.model_mse < g.copy_last_mse { "beats the copy" } else { "worse than the copy" });
     println!("shuffled-actions MSE {:.5}: ratio {:.3} (goal >= 1.3)", g.shuffled_mse, g.shuffle_ratio);
     println!("probe R^2 (held-out windows): end effector {}, object {} (goal >= 0.7)", r2(g.probe_eef_r2), r2(g.probe_object_r2));
+    let curve: Vec<String> = g.shift_penalty.iter().map(|(a, p)| format!("{a}: {p:.5}")).collect();
+    println!("mean shift penalty by perturbation amplitude: {}", curve.join(", "));
     Ok(())
 }
 

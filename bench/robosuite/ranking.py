@@ -74,7 +74,7 @@ def top_gain(scores: np.ndarray, success: np.ndarray) -> float:
 
 def bootstrap(values: list[float], rng: np.random.Generator, rounds: int = 2000) -> list[float]:
     if not values:
-        return [float("nan"), float("nan")]
+        return [None, None]
     v = np.asarray(values)
     means = v[rng.integers(0, len(v), size=(rounds, len(v)))].mean(1)
     return [round(float(np.percentile(means, 2.5)), 4), round(float(np.percentile(means, 97.5)), 4)]
@@ -237,6 +237,17 @@ def report(args) -> None:
         for r in headroom:
             oracle = ", ".join(f"B={b}: {100 * v['success']:.0f}%" for b, v in r["oracle"].items())
             print(f"| {r['task']} | {r['policy']} | {r['episodes']} ({r['seed']}) | {100 * r['dp_success']:.0f}% | {oracle} | {r['lookahead']} |")
+        print()
+    gates = [r for r in rows if r.get("kind") == "gates"]
+    if gates:
+        print("| task | bundle | windows | open-loop MSE (copy-last-frame) | shuffled / true actions | probe R^2 eef, object | shift penalty at amplitude 0.1 / 0.5 / 1.0 |")
+        print("|---|---|---|---|---|---|---|")
+        for r in gates:
+            g = r["gates"]
+            pen = dict((round(a, 2), p) for a, p in g["shift_penalty"])
+            r2 = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+            print(f"| {r['task']} | {r['bundle']} | {g['windows']} | {g['model_mse']:.5f} ({g['copy_last_mse']:.5f}) | {g['shuffle_ratio']:.3f} | "
+                  f"{r2(g['probe_eef_r2'])}, {r2(g['probe_object_r2'])} | {pen.get(0.1, 0):.4f} / {pen.get(0.5, 0):.4f} / {pen.get(1.0, 0):.4f} |")
         print()
     if ranking:
         print("| task | bundle | states (mixed) | AUC score vs success | top-1 minus mean, points | Spearman with shaped return | shaped return as score: AUC, top-1 gain |")

@@ -11,6 +11,12 @@
 //! - a ridge probe from the imagined features to the logged end-effector and object positions
 //!   (`robot0_eef_pos`, the first 3 of `object`), fit on even windows and scored (R^2, the mean
 //!   over the 3 coordinates) on odd ones: the imagined state knows where things are.
+//!
+//! Beside them, the robust value function's shift penalty `(cos(s, s') - 1) / 2` (paper Alg. 1)
+//! between the imagined states of the recorded actions and of the same actions plus uniform
+//! noise of each amplitude (normalized action units, clamped to [-1, 1]), averaged over steps
+//! and windows: it must be negative and grow in size with the perturbation for the penalty to
+//! tell the value function anything.
 
 use super::loss::{embed, observe, transition_inputs, Transition};
 use crate::bundle;
@@ -61,7 +67,12 @@ pub struct Gates {
     pub probe_eef_r2: Option<f64>,
     /// Held-out R^2 of the probe to the object position.
     pub probe_object_r2: Option<f64>,
+    /// `(amplitude, mean shift penalty)` for each perturbation amplitude.
+    pub shift_penalty: Vec<(f64, f64)>,
 }
+
+/// The perturbation amplitudes of the shift-penalty curve (normalized action units).
+pub const PERTURBATIONS: [f64; 5] = [0.05, 0.1, 0.25, 0.5, 1.0];
 
 /// Imagines `horizon` steps from `start` with `inputs` `[B, horizon, A]`; features `[B, H, F]`.
 fn imagine(model: &WorldModel, start: &State, inputs: &Tensor) -> Tensor {
@@ -118,6 +129,8 @@ pub fn gates(options: &GateOptions) -> anyhow::Result<Gates> {
     let model = WorldModel::new(&vs.root(), &config, Init::Dreamer);
     bundle::load_weights(&options.model.join(bundle::WEIGHTS_FILE), &vs)?;
 
+    tch::manual_seed(options.seed as i64);
+    let mut penalty_sums = [0.0f64; PERTURBATIONS.len()];
     let per_batch = 16;
     let (mut model_se, mut copy_se, mut shuffled_se, mut count) = (0.0, 0.0, 0.0, 0.0);
     let (mut feats_all, mut eef_all, mut object_all) = (Vec::new(), Vec::new(), Vec::new());
@@ -141,6 +154,11 @@ pub fn gates(options: &GateOptions) -> anyhow::Result<Gates> {
                 copy_se += (cam.select(1, c - 1).unsqueeze(1) - r).square().sum(Kind::Float).double_value(&[]);
             }
             count += real.iter().map(|r| r.numel() as f64).sum::<f64>();
+            for (sum, amplitude) in penalty_sums.iter_mut().zip(PERTURBATIONS) {
+                let noisy = (&future_inputs + (Tensor::rand_like(&future_inputs) * 2.0 - 1.0) * amplitude).clamp(-1.0, 1.0);
+                let cos = Tensor::cosine_similarity(&feats, &imagine(&model, start, &noisy), -1, 1e-8);
+                *sum += ((cos - 1.0) / 2.0).sum(Kind::Float).double_value(&[]);
+            }
             feats_all.push(feats.flatten(0, 1));
         });
         for i in 0..n {
@@ -175,6 +193,7 @@ pub fn gates(options: &GateOptions) -> anyhow::Result<Gates> {
         shuffle_ratio: shuffled_mse / model_mse.max(1e-12),
         probe_eef_r2: probe(&eef_all),
         probe_object_r2: probe(&object_all),
+        shift_penalty: PERTURBATIONS.iter().zip(penalty_sums).map(|(a, sum)| (*a, sum / rows as f64)).collect(),
     })
 }
 
