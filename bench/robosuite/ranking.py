@@ -250,13 +250,13 @@ def report(args) -> None:
                   f"{r2(g['probe_eef_r2'])}, {r2(g['probe_object_r2'])} | {pen.get(0.1, 0):.4f} / {pen.get(0.5, 0):.4f} / {pen.get(1.0, 0):.4f} |")
         print()
     if ranking:
-        print("| task | bundle | states (mixed) | AUC score vs success | top-1 minus mean, points | Spearman with shaped return | shaped return as score: AUC, top-1 gain |")
-        print("|---|---|---|---|---|---|---|")
+        print("| task | bundle | label seed | states (mixed) | AUC score vs success | top-1 minus mean, points | Spearman with shaped return | shaped return as score: AUC, top-1 gain |")
+        print("|---|---|---|---|---|---|---|---|")
         for r in ranking:
             ref = r["reference_shaped_return"]
             reference = "-" if ref["auc"] is None else "{:.3f}, {:+.1f}".format(ref["auc"], ref["top1_minus_mean_points"])
             name = r["bundle"] + (f" (+{r['history_steps']} history steps)" if r.get("history_steps") else "")
-            print(f"| {r['task']} | {name} | {r['states']} ({r['mixed_states']}) | {fmt(r['auc'], r['auc_ci95'])} | "
+            print(f"| {r['task']} | {name} | {', '.join(str(x) for x in r['label_seeds'])} | {r['states']} ({r['mixed_states']}) | {fmt(r['auc'], r['auc_ci95'])} | "
                   f"{pts(r['top1_minus_mean_points'], r['top1_minus_mean_ci95'])} | {fmt(r['spearman_shaped'], r['spearman_shaped_ci95'])} | {reference} |")
 
 

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Does steering pick better plans? The fast signals of issue 18, one command per scale:
 #   bench/robosuite/steering.sh --scale smoke|cpu [--out DIR] [--tasks "Lift PickPlaceCan"]
-#                               [--bundles "NAME=DIR ..."] [--skip-headroom]
+#                               [--bundles "NAME=DIR[@HISTORY] ..."] [--skip-headroom]
+# (NAME=DIR@0 scores DIR without history even if it was trained with a context.)
 # 1. Panda demos from the scripted expert (expert.py) and state Diffusion Policies trained on
 #    the first 3, 10 and 50 of them (dp.py; `smoke`: one tiny DP);
 # 2. headroom (headroom.py): each DP alone against the oracle that simulates each of B = 32 and
@@ -33,8 +34,8 @@ while [ $# -gt 0 ]; do
 done
 out="${out:-$root/target/steering-$scale}"
 case "$scale" in
-  smoke) demos=3; dp_sets="3"; dp_steps=30; head_episodes=1; head_plans="4"; label_episodes=1; states=2; candidates=4; horizon=40; gate_windows=8 ;;
-  cpu)   demos=50; dp_sets="3 10 50"; dp_steps=3000; head_episodes=20; head_plans="32 64"; label_episodes=40; states=6; candidates=32; horizon=0; gate_windows=128 ;;
+  smoke) demos=3; dp_sets="3"; dp_steps=30; head_episodes=1; head_plans="4"; label_seeds="7000"; label_episodes=1; states=2; first=0; candidates=4; max_steps=0; horizon=40; gate_windows=8 ;;
+  cpu)   demos=50; dp_sets="3 10 50"; dp_steps=3000; head_episodes=10; head_plans="32 64"; label_seeds="7000 7100"; label_episodes=20; states=5; first=2; candidates=16; max_steps=120; horizon=0; gate_windows=128 ;;
   *) echo "--scale must be smoke or cpu" >&2; exit 2 ;;
 esac
 eval "$(bash scripts/setup.sh)"
@@ -96,13 +97,23 @@ for task in $tasks; do
   # Labels come from the DP with the least training data (the most to gain), on held-out seeds.
   label_dp=$(echo $dp_sets | awk '{print $1}')
   echo "== $task: true-outcome labels, held-out seeds ($(date +%T))"
-  [ -f "$d/labels.hdf5" ] || "$py" "$here/ranking.py" label --task "$task" --policy "$d/dp$label_dp.pt" --episodes "$label_episodes" --seed 7000 \
-      --candidates "$candidates" --states-per-episode "$states" --horizon "$horizon" --out "$d/labels.hdf5"
+  labels=()
+  for seed in $label_seeds; do
+    labels+=("$d/labels-$seed.hdf5")
+    [ -f "$d/labels-$seed.hdf5" ] || spawn "$py" "$here/ranking.py" label --task "$task" --policy "$d/dp$label_dp.pt" --episodes "$label_episodes" --seed "$seed" \
+        --candidates "$candidates" --first-replan "$first" --every 1 --states-per-episode "$states" --max-steps "$max_steps" --horizon "$horizon" --out "$d/labels-$seed.hdf5"
+  done
+  join
   echo "== $task: ranking and gates per bundle ($(date +%T))"
   for entry in $bundles; do
-    name="${entry%%=*}"; bundle="${entry#*=}"
-    LPS="$lps" bash scripts/with-server.sh "$bundle" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
-      "$py" "$here/ranking.py" --labels "$d/labels.hdf5" --bundle "$name" --out "$out/results.jsonl"
+    name="${entry%%=*}"; bundle="${entry#*=}"; history=-1
+    case "$bundle" in *@*) history="${bundle##*@}"; bundle="${bundle%@*}" ;; esac
+    # One line per label seed: the first seed's states are the ones choices are tuned on, the
+    # others are reported.
+    for lf in "${labels[@]}"; do
+      LPS="$lps" bash scripts/with-server.sh "$bundle" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
+        "$py" "$here/ranking.py" --labels "$lf" --bundle "$name" --history "$history" --out "$out/results.jsonl"
+    done
     gates=$("$lps" gates --model "$bundle" --data "$d/heldout.hdf5" --windows "$gate_windows" --json)
     echo "{\"kind\": \"gates\", \"task\": \"$task\", \"bundle\": \"$name\", \"gates\": $gates}" >> "$out/results.jsonl"
   done

@@ -1,0 +1,49 @@
+"""How many paired episodes a closed-loop comparison needs (issue 18, stated before running).
+
+For a one-sided exact McNemar test at level alpha: among n paired episodes, each pair is won
+by the steered arm with probability p_win, lost with p_loss, tied otherwise; the test conditions
+on the D discordant pairs and rejects when the wins W satisfy P(Binomial(D, 1/2) >= W) <= alpha.
+Power is computed exactly by summing over D and W. Prints the smallest n (in steps of 10)
+reaching the target power for each assumed (p_win, p_loss).
+
+  python power.py --alpha 0.05 --power 0.8
+"""
+
+from __future__ import annotations
+
+import argparse
+from math import comb
+
+
+def power(n: int, p_win: float, p_loss: float, alpha: float) -> float:
+    p_disc = p_win + p_loss
+    q = p_win / p_disc
+    total = 0.0
+    for d in range(n + 1):
+        pd = comb(n, d) * p_disc**d * (1 - p_disc) ** (n - d)
+        if pd < 1e-12:
+            continue
+        # the smallest W that rejects: P(Bin(d, 1/2) >= W) <= alpha
+        tail, critical = 0.0, d + 1
+        for w in range(d, -1, -1):
+            tail += comb(d, w) / 2**d
+            if tail > alpha:
+                break
+            critical = w
+        total += pd * sum(comb(d, w) * q**w * (1 - q) ** (d - w) for w in range(critical, d + 1))
+    return total
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--alpha", type=float, default=0.05)
+    parser.add_argument("--power", type=float, default=0.8)
+    args = parser.parse_args()
+    print(f"| effect (points) | P(win) | P(loss) | pairs for {args.power:.0%} power at one-sided alpha {args.alpha} |\n|---|---|---|---|")
+    for p_win, p_loss in [(0.15, 0.05), (0.125, 0.025), (0.20, 0.10), (0.10, 0.04), (0.08, 0.02)]:
+        n = next((n for n in range(10, 1001, 10) if power(n, p_win, p_loss, args.alpha) >= args.power), None)
+        print(f"| {100 * (p_win - p_loss):+.0f} | {p_win:.3f} | {p_loss:.3f} | {n if n else '> 1000'} |")
+
+
+if __name__ == "__main__":
+    main()
