@@ -320,9 +320,13 @@ struct GatesArgs {
     /// Window sampling seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Ridge penalty of the probe.
-    #[arg(long, default_value_t = 1.0)]
+    /// Ridge penalty of the probe (standardized features).
+    #[arg(long, default_value_t = 100.0)]
     ridge: f64,
+    /// Episodes to fit the probe on (e.g. the training demos); default: the even-numbered
+    /// episodes of --data, scored on the odd-numbered ones.
+    #[arg(long)]
+    probe_data: Option<lps::data::source::SourceSpec>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -330,7 +334,7 @@ struct GatesArgs {
 
 fn gates(args: GatesArgs) -> Result<()> {
     tch::set_num_threads(1);
-    let options = lps::train::gates::GateOptions { model: args.model, data: args.data, windows: args.windows, context: args.context, horizon: args.horizon, seed: args.seed, ridge: args.ridge };
+    let options = lps::train::gates::GateOptions { model: args.model, data: args.data, windows: args.windows, context: args.context, horizon: args.horizon, seed: args.seed, ridge: args.ridge, probe_data: args.probe_data };
     let g = lps::train::gates::gates(&options)?;
     if args.json {
         println!("{}", serde_json::to_string(&g)?);

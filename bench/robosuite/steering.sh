@@ -114,7 +114,7 @@ for task in $tasks; do
       LPS="$lps" bash scripts/with-server.sh "$bundle" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
         "$py" "$here/ranking.py" --labels "$lf" --bundle "$name" --history "$history" --out "$out/results.jsonl"
     done
-    gates=$("$lps" gates --model "$bundle" --data "$d/heldout.hdf5" --windows "$gate_windows" --json)
+    gates=$("$lps" gates --model "$bundle" --data "$d/heldout.hdf5" --probe-data "$d/panda.hdf5" --windows "$gate_windows" --json)
     echo "{\"kind\": \"gates\", \"task\": \"$task\", \"bundle\": \"$name\", \"gates\": $gates}" >> "$out/results.jsonl"
   done
 done
