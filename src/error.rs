@@ -42,12 +42,28 @@ pub enum Error {
     /// libtorch itself failed.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    /// A fault inside lps (a stopped rollout thread, a bundle the fused rollout cannot use, a
+    /// broken internal invariant): not the request's fault, so the service answers INTERNAL.
+    #[error("internal error in {part}: {reason}")]
+    Internal {
+        /// Where it happened, e.g. `rollout`.
+        part: String,
+        /// What went wrong.
+        reason: String,
+    },
 }
 
 impl Error {
     /// Shorthand for an [`Error::InvalidInput`].
     pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
         Error::InvalidInput { field: field.into(), reason: reason.into() }
+    }
+}
+
+impl Error {
+    /// Shorthand for an [`Error::Internal`].
+    pub fn internal(part: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Internal { part: part.into(), reason: reason.into() }
     }
 }
 

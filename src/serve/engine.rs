@@ -339,6 +339,20 @@ mod tests {
     use crate::config::{BundleConfig, Preset};
     use crate::steer::synthetic_inputs;
 
+    /// The request's faults are INVALID_ARGUMENT material, everything else (a stopped rollout
+    /// thread, libtorch, a panic) is the server's: INTERNAL, never blamed on the client.
+    #[test]
+    fn only_input_errors_are_the_clients_fault() {
+        let invalid = guarded::<()>(|| Err(crate::Error::invalid("plans.shape", "H must be in 1..=64")));
+        assert!(matches!(invalid, Err(EngineError::Invalid(ref m)) if m.contains("plans.shape")), "{invalid:?}");
+        let stopped = guarded::<()>(|| Err(crate::Error::internal("rollout", "a rollout thread has stopped")));
+        assert!(matches!(stopped, Err(EngineError::Internal(ref m)) if m.contains("rollout thread")), "{stopped:?}");
+        let torch = guarded::<()>(|| Err(crate::Error::Torch(tch::TchError::Kind("boom".into()))));
+        assert!(matches!(torch, Err(EngineError::Internal(_))), "{torch:?}");
+        let panicked = guarded::<()>(|| panic!("kernel panicked"));
+        assert!(matches!(panicked, Err(EngineError::Internal(ref m)) if m.contains("kernel panicked")), "{panicked:?}");
+    }
+
     async fn engine(max_queued_requests: usize) -> (Engine, EngineThread, tempfile::TempDir, BundleConfig) {
         let dir = tempfile::tempdir().expect("tempdir");
         let config = BundleConfig::untrained(Preset::Tiny, Preset::Tiny.config(), vec!["cam".into()], 3, 1);

@@ -42,7 +42,7 @@ fn check(error: *mut c_char, what: &str) -> Result<()> {
     // once, here, after it is copied.
     let message = unsafe { CStr::from_ptr(error) }.to_string_lossy().into_owned();
     unsafe { lps_brgemm_free_error(error) };
-    Err(Error::invalid("rollout", format!("{what}: {message}")))
+    Err(Error::internal("rollout", format!("{what}: {message}")))
 }
 
 /// Whether libtorch can pack bf16 weights for its micro-kernel on this CPU (it needs
@@ -103,7 +103,7 @@ impl PackedWeight {
     /// support on this CPU, `n` not a multiple of 16, or `k` odd).
     pub fn new(weight: &[Bf16], k: usize, n: usize) -> Result<Option<Self>> {
         if weight.len() != k * n {
-            return Err(Error::invalid("rollout", format!("a [{k}, {n}] weight to pack has {} elements", weight.len())));
+            return Err(Error::internal("rollout", format!("a [{k}, {n}] weight to pack has {} elements", weight.len())));
         }
         if !available() || k == 0 || !k.is_multiple_of(2) || n == 0 || !n.is_multiple_of(16) {
             return Ok(None);
@@ -132,7 +132,7 @@ impl PackedWeight {
             return Ok(());
         }
         if ld_a < k || ld_c < n || a.len() < (rows - 1) * ld_a + k || c.len() < (rows - 1) * ld_c + n {
-            return Err(Error::invalid("rollout", format!("a product with a [{k}, {n}] weight got {} input and {} output elements for {rows} rows (strides {ld_a}, {ld_c})", a.len(), c.len())));
+            return Err(Error::internal("rollout", format!("a product with a [{k}, {n}] weight got {} input and {} output elements for {rows} rows (strides {ld_a}, {ld_c})", a.len(), c.len())));
         }
         let mut blocks = || -> Result<()> {
             for &(start, width) in &self.panels {

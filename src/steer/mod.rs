@@ -167,7 +167,7 @@ impl Scorer {
     /// Scores one observation's plans.
     pub fn score(&self, observation: &Observation, plans: &Plans, with_step_values: bool) -> Result<ScoreOutput> {
         let mut outputs = self.score_many(&[ScoreJob { observation, plans }], with_step_values)?;
-        outputs.pop().ok_or_else(|| Error::invalid("jobs", "no output produced"))
+        outputs.pop().ok_or_else(|| Error::internal("scorer", "no output produced"))
     }
 
     /// Scores several observations' plan sets in one model call: each observation is encoded

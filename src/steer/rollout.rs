@@ -131,7 +131,7 @@ impl Pool {
                         let _ = catch_unwind(AssertUnwindSafe(task));
                     }
                 })
-                .map_err(|e| Error::invalid("rollout", format!("cannot start a rollout thread: {e}")))?;
+                .map_err(|e| Error::internal("rollout", format!("cannot start a rollout thread: {e}")))?;
             senders.push(sender);
         }
         Ok(Self { senders })
@@ -152,7 +152,7 @@ pub struct FastRollout {
 }
 
 fn weight(vars: &HashMap<String, Tensor>, name: &str) -> Result<Tensor> {
-    vars.get(name).map(|t| t.detach()).ok_or_else(|| Error::invalid("bundle", format!("the rollout needs tensor {name}, which the model does not have")))
+    vars.get(name).map(|t| t.detach()).ok_or_else(|| Error::internal("bundle", format!("the rollout needs tensor {name}, which the model does not have")))
 }
 
 fn to_f32_vec(t: &Tensor) -> Result<Vec<f32>> {
@@ -187,7 +187,7 @@ impl FastRollout {
     /// Rearranges the weights of a loaded model (already cast to `kind`, on the CPU).
     pub fn new(vars: &HashMap<String, Tensor>, cfg: &ModelConfig, action_dim: usize, kind: Kind) -> Result<Self> {
         if !matches!(kind, Kind::Float | Kind::BFloat16) {
-            return Err(Error::invalid("dtype", format!("the CPU rollout runs in f32 or bf16, not {kind:?}")));
+            return Err(Error::internal("dtype", format!("the CPU rollout runs in f32 or bf16, not {kind:?}")));
         }
         let (groups, classes, deter) = (cfg.stoch_groups as usize, cfg.stoch_classes as usize, cfg.deter);
         let stoch = cfg.stoch_flat();
@@ -246,10 +246,10 @@ impl FastRollout {
         let p = &self.plain;
         let (n, _) = match actions.size().as_slice() {
             [n, h, a] if *a as usize == p.action_dim => (*n as usize, *h as usize),
-            other => return Err(Error::invalid("plans", format!("the rollout wants actions [N, H, {}], got {other:?}", p.action_dim))),
+            other => return Err(Error::internal("plans", format!("the rollout wants actions [N, H, {}], got {other:?}", p.action_dim))),
         };
         if index.len() != n * p.groups || deter.size() != [n as i64, p.deter as i64] {
-            return Err(Error::invalid("plans", format!("the rollout wants {n} start states, got deter {:?} and {} indices", deter.size(), index.len())));
+            return Err(Error::internal("plans", format!("the rollout wants {n} start states, got deter {:?} and {} indices", deter.size(), index.len())));
         }
         let deter = deter.to_kind(p.kind);
         let actions = actions.to_kind(Kind::Float);
@@ -278,7 +278,7 @@ impl FastRollout {
             });
             if sender.send(task).is_err() {
                 *pool = None;
-                return Err(Error::invalid("rollout", "a rollout thread has stopped; it is restarted on the next call"));
+                return Err(Error::internal("rollout", "a rollout thread has stopped; it is restarted on the next call"));
             }
         }
         drop(done);
@@ -288,7 +288,7 @@ impl FastRollout {
                 Ok((i, result)) => blocks[i] = Some(result?),
                 Err(_) => {
                     *pool = None;
-                    return Err(Error::invalid("rollout", "a rollout thread stopped mid-call; it is restarted on the next call"));
+                    return Err(Error::internal("rollout", "a rollout thread stopped mid-call; it is restarted on the next call"));
                 }
             }
         }
@@ -316,7 +316,7 @@ fn pack(w: &Weights) -> Result<Option<Packed>> {
     let one = |t: &Tensor| -> Result<Option<PackedWeight>> {
         let (k, n) = match t.size().as_slice() {
             [k, n] => (*k as usize, *n as usize),
-            other => return Err(Error::invalid("bundle", format!("a rollout weight has shape {other:?}, not [K, N]"))),
+            other => return Err(Error::internal("bundle", format!("a rollout weight has shape {other:?}, not [K, N]"))),
         };
         PackedWeight::new(elements::<Bf16>(t), k, n)
     };
