@@ -5,11 +5,12 @@
 # (NAME=DIR@0 scores DIR without history even if it was trained with a context.)
 # 1. Panda demos from the scripted expert (expert.py) and state Diffusion Policies trained on
 #    the first 3, 10 and 50 of them (dp.py; `smoke`: one tiny DP);
-# 2. headroom (headroom.py): each DP alone against the oracle that simulates each of B = 32 and
-#    64 samples, on the tuning seeds (5000+);
-# 3. true-outcome labels (ranking.py label) on held-out episodes (seeds 7000+, never used to
-#    choose anything): 32 DP candidates per visited state, each branched and carried on by the
-#    DP to the end of the episode;
+# 2. headroom (headroom.py): each DP alone against the oracle that simulates each of B = 32 (and
+#    64 for the 3-demo DP) samples, on the tuning seeds (5000+);
+# 3. true-outcome labels (ranking.py label) on held-out episodes: seed 7000's states are the
+#    ones modelling choices are tuned on, 7100's and 7200's are only reported; the 3-demo DP's
+#    candidates (16 at `cpu`) at each visited state, each branched and carried on by the DP to
+#    success, the episode's end or a 120-step cap;
 # 4. every bundle scores the same candidates through a real server (ranking.py rank), and the
 #    world-model gates on held-out demos (lps gates);
 # Results: $OUT/results.jsonl and $OUT/results.md (ranking.py report). `smoke` checks that every
@@ -35,7 +36,7 @@ done
 out="${out:-$root/target/steering-$scale}"
 case "$scale" in
   smoke) demos=3; dp_sets="3"; dp_steps=30; head_episodes=1; head_plans="4"; label_seeds="7000"; label_episodes=1; states=2; first=0; candidates=4; max_steps=0; horizon=40; gate_windows=8 ;;
-  cpu)   demos=50; dp_sets="3 10 50"; dp_steps=3000; head_episodes=10; head_plans="32 64"; label_seeds="7000 7100"; label_episodes=20; states=5; first=2; candidates=16; max_steps=120; horizon=0; gate_windows=128 ;;
+  cpu)   demos=50; dp_sets="3 10 50"; dp_steps=3000; head_episodes=10; head_plans="32 64"; label_seeds="7000 7100 7200"; label_episodes=20; states=5; first=2; candidates=16; max_steps=120; horizon=0; gate_windows=128 ;;
   *) echo "--scale must be smoke or cpu" >&2; exit 2 ;;
 esac
 eval "$(bash scripts/setup.sh)"
@@ -89,10 +90,15 @@ for task in $tasks; do
   join
   if [ "$headroom" = 1 ]; then
     echo "== $task: headroom on the tuning seeds ($(date +%T))"
+    # B = 64 only for the DP with the least data (the others run B = 32); a finished run is kept
+    # in $d/headroom-dpN.jsonl and not repeated.
+    first_dp=$(echo $dp_sets | awk '{print $1}')
     for n in $dp_sets; do
-      spawn "$py" "$here/headroom.py" --task "$task" --policy "$d/dp$n.pt" --name "state DP, $n demos" --episodes "$head_episodes" --seed 5000 --plans $head_plans --horizon "$horizon" --out "$out/results.jsonl"
+      plans_here=$([ "$n" = "$first_dp" ] && echo "$head_plans" || echo "$head_plans" | awk '{print $1}')
+      [ -s "$d/headroom-dp$n.jsonl" ] || spawn "$py" "$here/headroom.py" --task "$task" --policy "$d/dp$n.pt" --name "state DP, $n demos" --episodes "$head_episodes" --seed 5000 --plans $plans_here --horizon "$horizon" --out "$d/headroom-dp$n.jsonl"
     done
     join
+    for n in $dp_sets; do cat "$d/headroom-dp$n.jsonl" >> "$out/results.jsonl"; done
   fi
   # Labels come from the DP with the least training data (the most to gain), on held-out seeds.
   label_dp=$(echo $dp_sets | awk '{print $1}')
