@@ -10,8 +10,8 @@ setup:
 build:
 	@$(ENV) && cargo build --release --locked
 
-# The main job on the bundled default: serve the trained `tiny` Panda Lift bundle
-# (bundles/lift-panda-tiny) and steer with it from a client loop on the shared Panda demos'
+# The main job on the bundled default: serve the trained `small` Panda Lift bundle
+# (bundles/lift-panda-small) and steer with it from a client loop on the shared Panda demos'
 # frames; see scripts/run-demo.sh.
 run: build
 	@$(ENV) && bash scripts/run-demo.sh

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The main job: serve the bundled default model and steer with it from a client loop.
 #
-# The default is the trained `tiny` Panda Lift bundle in bundles/lift-panda-tiny (world model
-# pretrained on IIWA/UR5e/Kinova3 flow video, finetuned on 50 scripted Panda demos, robust value
-# head; made by bench/robosuite/run.sh --scale cpu, see its training record). BUNDLE=DIR serves
+# The default is the trained `small` Panda Lift bundle in bundles/lift-panda-small (a 3.5 M
+# parameter world model trained from scratch on 50 scripted Panda demos, robust value head from
+# a 3-demo Diffusion Policy's samples; made by bench/robosuite/train_small.sh, see
+# bundles/README.md and its training record). BUNDLE=DIR serves
 # another; if the default is missing, an UNTRAINED `small` bundle (random weights; the chosen
 # plans mean nothing) is written by `lps init` into target/default-bundle.
 #
@@ -16,7 +17,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 LPS=./target/release/lps
-BUNDLE="${BUNDLE:-bundles/lift-panda-tiny}"
+BUNDLE="${BUNDLE:-bundles/lift-panda-small}"
 OBSERVATIONS="${OBSERVATIONS:-../shared/data/robosuite/lift_panda_5.hdf5}"
 if [ ! -f "$BUNDLE/config.json" ]; then
   echo "no bundle at $BUNDLE: using an UNTRAINED small bundle in target/default-bundle" >&2

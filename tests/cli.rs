@@ -103,3 +103,18 @@ fn gates_measure_the_shipped_bundle_on_real_demos() {
     let missing = lps(&["gates", "--model", bundle.to_str().expect("utf-8"), "--data", "/nonexistent/demos.hdf5"]);
     assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/demos.hdf5"));
 }
+
+/// The main job's default bundle (bundles/lift-panda-small) loads strictly and is the one its
+/// recipe describes: a `small` world model finetuned from scratch, then the robust value head
+/// trained from the one-frame start state.
+#[test]
+fn the_main_jobs_small_bundle_is_trained_and_loads() {
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("bundles/lift-panda-small");
+    let out = lps(&["inspect", bundle.to_str().expect("utf-8 path")]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "inspect failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("preset          small") && !stdout.contains("UNTRAINED"), "{stdout}");
+    for needle in ["\"phase\":\"finetune\"", "\"from\":\"scratch\"", "\"phase\":\"value\"", "\"robust\":true", "\"context\":1"] {
+        assert!(stdout.contains(needle), "no {needle} in {stdout}");
+    }
+}

@@ -238,6 +238,23 @@ def report(args) -> None:
             oracle = ", ".join(f"B={b}: {100 * v['success']:.0f}%" for b, v in r["oracle"].items())
             print(f"| {r['task']} | {r['policy']} | {r['episodes']} ({r['seed']}) | {100 * r['dp_success']:.0f}% | {oracle} | {r['lookahead']} |")
         print()
+        # Pooled over seeds, paired on the same initial states: oracle wins / losses against the
+        # DP and the exact one-sided McNemar p that the oracle is no better.
+        from math import comb
+        pooled = {}
+        for r in headroom:
+            for b, v in r["oracle"].items():
+                key = (r["task"], r["policy"], b)
+                dp_o, or_o = pooled.get(key, ([], []))
+                pooled[key] = (dp_o + r["dp_outcomes"], or_o + v["outcomes"])
+        print("| task | policy | B | pairs | DP | oracle | oracle won / lost | one-sided McNemar p |\n|---|---|---|---|---|---|---|---|")
+        for (task, policy, b), (dp_o, or_o) in pooled.items():
+            won = sum(1 for d, o in zip(dp_o, or_o) if o and not d)
+            lost = sum(1 for d, o in zip(dp_o, or_o) if d and not o)
+            n = won + lost
+            p = sum(comb(n, i) for i in range(won, n + 1)) / 2**n if n else 1.0
+            print(f"| {task} | {policy} | {b} | {len(dp_o)} | {100 * sum(dp_o) / len(dp_o):.0f}% | {100 * sum(or_o) / len(or_o):.0f}% | {won} / {lost} | {p:.3f} |")
+        print()
     gates = [r for r in rows if r.get("kind") == "gates"]
     if gates:
         print("| task | bundle | windows | open-loop MSE (copy-last-frame) | shuffled / true actions | probe R^2 eef, object | shift penalty at amplitude 0.1 / 0.5 / 1.0 |")
