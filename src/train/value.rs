@@ -206,7 +206,8 @@ fn start_state(model: &WorldModel, w: &Windows, action_dim: usize, device: Devic
 fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &mut Plans, step: u64, options: &ValueOptions, cameras: &[String], action_dim: usize, normalize: &dyn Fn(&Tensor) -> Tensor) -> anyhow::Result<Windows> {
     let h = options.horizon as i64;
     let context = options.context as i64;
-    let (mut images, mut context_actions, mut actions, mut plans, mut rewards): (Vec<Vec<Tensor>>, Vec<Tensor>, Vec<Tensor>, Vec<Tensor>, Vec<Tensor>) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut images: Vec<Vec<Tensor>> = Vec::new();
+    let (mut context_actions, mut actions, mut plans, mut rewards) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..options.batch {
         // A window of context - 1 + h steps: the context frames, then the imagined steps from
         // the last of them.
