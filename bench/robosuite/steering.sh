@@ -39,41 +39,9 @@ case "$scale" in
   cpu)   demos=50; dp_sets="3 10 50"; dp_steps=3000; head_episodes=10; head_plans="32 64"; label_seeds="7000 7100 7200"; label_episodes=20; states=5; first=2; candidates=16; max_steps=120; horizon=0; gate_windows=128 ;;
   *) echo "--scale must be smoke or cpu" >&2; exit 2 ;;
 esac
-eval "$(bash scripts/setup.sh)"
-if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.so.0'; }; then
-  echo "installing Debian packages: libegl1 libopengl0 libgl1-mesa-dri" >&2
-  export DEBIAN_FRONTEND=noninteractive
-  apt-get update -q >&2 && apt-get install -y -q libegl1 libopengl0 libgl1-mesa-dri >&2
-fi
-cargo build --release --locked -q
-lps="$root/target/release/lps"
-# The simulator venv of run.sh (same pins; it installs it when missing).
-venv="${LPS_BENCH_VENV:-${LPS_DEPS:-$HOME/.cache/lps}/bench-venv}"
-pins="torch==2.13.0 robosuite==1.5.2 mujoco==3.3.7 diffusers==0.43.0 h5py==3.16.0 numpy==1.26.4 grpcio==1.86.0 protobuf==7.37.0"
-if [ -z "${LPS_BENCH_VENV:-}" ] && { [ ! -f "$venv/.pins" ] || [ "$(cat "$venv/.pins")" != "$pins" ]; }; then
-  rm -rf "$venv"
-  python3 -m venv "$venv"
-  "$venv/bin/pip" install -q $pins
-  echo "$pins" > "$venv/.pins"
-fi
-py="$venv/bin/python"
-export MUJOCO_GL="${MUJOCO_GL:-egl}" PYTHONWARNINGS=ignore
-here="$root/bench/robosuite"
+source bench/robosuite/common.sh
 mkdir -p "$out"
 : > "$out/results.jsonl"
-lanes="${LPS_BENCH_LANES:-2}"
-pids=()
-spawn() {
-  while [ "$(jobs -rp | wc -l)" -ge "$lanes" ]; do sleep 1; done
-  "$@" &
-  pids+=($!)
-}
-join() {
-  local failed=0 pid
-  for pid in "${pids[@]}"; do wait "$pid" || failed=1; done
-  pids=()
-  [ "$failed" -eq 0 ] || { echo "a stage run in a lane failed (its error is above)" >&2; exit 1; }
-}
 
 for task in $tasks; do
   d="$out/$task"

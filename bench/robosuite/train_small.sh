@@ -23,16 +23,12 @@ while [ $# -gt 0 ]; do
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
 done
-eval "$(bash scripts/setup.sh)"
-cargo build --release --locked -q
-lps=./target/release/lps
+root=$(pwd)
+source bench/robosuite/common.sh
 data="${DATA:-$out/Lift/panda.hdf5}"
 samples="$out/Lift/samples-dp3.hdf5"
 [ -f "$data" ] || { echo "no demos at $data: run bench/robosuite/steering.sh --scale cpu first" >&2; exit 1; }
-if [ ! -f "$samples" ]; then
-  venv="${LPS_BENCH_VENV:-${LPS_DEPS:-$HOME/.cache/lps}/bench-venv}"
-  "$venv/bin/python" bench/robosuite/dp.py samples --policy "$out/Lift/dp3.pt" --data "$data" --out "$samples" --per-step 4
-fi
+[ -f "$samples" ] || "$py" "$here/dp.py" samples --policy "$out/Lift/dp3.pt" --data "$data" --out "$samples" --per-step 4
 cams=(--camera agentview_image --camera robot0_eye_in_hand_image)
 common=(--device "$device" --threads "$threads")
 if ! grep -q '"phase": "finetune"' "$out/wm/config.json" 2>/dev/null; then

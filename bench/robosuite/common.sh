@@ -1,0 +1,43 @@
+# Sourced by the simulator scripts of bench/robosuite (run.sh, steering.sh, train_small.sh) from
+# the repository root with $root set: the project's set-up, EGL for offscreen rendering, the
+# release build, the pinned simulator venv, and the lanes that run independent stages side by
+# side. Sets lps, py, here; defines spawn and join.
+eval "$(bash scripts/setup.sh)"
+# Offscreen rendering on the CPU through EGL (Mesa): Debian's libegl1 + libopengl0.
+if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.so.0'; }; then
+  echo "installing Debian packages: libegl1 libopengl0 libgl1-mesa-dri" >&2
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -q >&2 && apt-get install -y -q libegl1 libopengl0 libgl1-mesa-dri >&2
+fi
+cargo build --release --locked -q
+lps="$root/target/release/lps"
+
+# The simulator + DP venv (torch, robosuite, mujoco 3.3.7, diffusers), pinned.
+# LPS_BENCH_VENV points at an existing venv with these packages instead (no install).
+venv="${LPS_BENCH_VENV:-${LPS_DEPS:-$HOME/.cache/lps}/bench-venv}"
+pins="torch==2.13.0 robosuite==1.5.2 mujoco==3.3.7 diffusers==0.43.0 h5py==3.16.0 numpy==1.26.4 grpcio==1.86.0 protobuf==7.37.0"
+if [ -z "${LPS_BENCH_VENV:-}" ] && { [ ! -f "$venv/.pins" ] || [ "$(cat "$venv/.pins")" != "$pins" ]; }; then
+  rm -rf "$venv"
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install -q $pins
+  echo "$pins" > "$venv/.pins"
+fi
+py="$venv/bin/python"
+export MUJOCO_GL="${MUJOCO_GL:-egl}" PYTHONWARNINGS=ignore
+here="$root/bench/robosuite"
+
+# Lanes: `spawn CMD...` runs CMD in the background once fewer than $lanes stages run; `join`
+# waits for all of them and fails if any failed.
+lanes="${LPS_BENCH_LANES:-2}"
+pids=()
+spawn() {
+  while [ "$(jobs -rp | wc -l)" -ge "$lanes" ]; do sleep 1; done
+  "$@" &
+  pids+=($!)
+}
+join() {
+  local failed=0 pid
+  for pid in "${pids[@]}"; do wait "$pid" || failed=1; done
+  pids=()
+  [ "$failed" -eq 0 ] || { echo "a stage run in a lane failed (its error is above)" >&2; exit 1; }
+}
