@@ -57,10 +57,10 @@ def start(env, saved: dict, actions: np.ndarray) -> Branch:
     return Branch(saved=sim.save(env), obs=obs, success=success, finished=over, rewards=rewards)
 
 
-def policy_inputs(policy, branches: list[Branch]):
-    """The batched policy inputs (images or None, low-dim `[N, D]`) of `branches`' observations."""
-    lows = np.stack([dp.low_dim(b.obs, policy.obs_mode) for b in branches])
-    images = {k: np.stack([b.obs[k] for b in branches]) for k in sim.IMAGE_KEYS} if policy.encoders else None
+def policy_inputs(policy, observations: list[dict]):
+    """The batched policy inputs (images or None, low-dim `[N, D]`) of robosuite observations."""
+    lows = np.stack([dp.low_dim(obs, policy.obs_mode) for obs in observations])
+    images = {k: np.stack([obs[k] for obs in observations]) for k in sim.IMAGE_KEYS} if policy.encoders else None
     return images, lows
 
 
@@ -72,7 +72,7 @@ def carry_on(env, policy, branches: list[Branch], execute: int, generator, max_s
         live = [b for b in branches if not b.finished]
         if not live:
             return
-        images, lows = policy_inputs(policy, live)
+        images, lows = policy_inputs(policy, [b.obs for b in live])
         plans = policy.sample_many(images, lows, 1, generator=generator)[:, 0]
         n = execute if max_steps is None else min(execute, max_steps - done_steps)
         for b, plan in zip(live, plans):

@@ -32,7 +32,7 @@ def episode(env, policy, initial: dict, plans: int, execute: int, horizon: int, 
     obs = sim.restore(env, initial)
     t = 0
     while t < horizon:
-        images, lows = branch.policy_inputs(policy, [branch.Branch(saved={}, obs=obs)])
+        images, lows = branch.policy_inputs(policy, [obs])
         if plans == 0:
             plan = policy.sample_many(images, lows, 1, generator=generator)[0, 0]
             success, over, rewards, obs = branch.run_actions(env, plan[:execute])

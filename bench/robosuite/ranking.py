@@ -109,7 +109,6 @@ def label(args) -> None:
     horizon = args.horizon or (200 if args.task == "Lift" else 400)
     policy = dp.load(args.policy)
     env, _ = sim.make(args.task, args.robot, horizon=horizon, seed=args.seed)
-    sim.cameras(env, policy.obs_mode == "image")
     generator = torch.Generator().manual_seed(args.seed)
     started, count = time.time(), 0
     with h5py.File(args.out, "w") as f:
@@ -131,8 +130,7 @@ def label(args) -> None:
                     here = sim.save(env)
                     seen = sim.images(obs)
                     sim.cameras(env, policy.obs_mode == "image")
-                    obs = sim.restore(env, here)
-                    images, lows = branch.policy_inputs(policy, [branch.Branch(saved={}, obs=obs)])
+                    images, lows = branch.policy_inputs(policy, [obs])
                     candidates = policy.sample_many(images, lows, args.candidates, generator=generator)[0]
                     futures = [branch.start(env, here, c[: args.execute]) for c in candidates]
                     branch.carry_on(env, policy, futures, args.execute, generator, max_steps=args.max_steps or None)
@@ -153,7 +151,7 @@ def label(args) -> None:
                     taken += 1
                     sim.cameras(env, True)
                     obs = sim.restore(env, here)
-                images, lows = branch.policy_inputs(policy, [branch.Branch(saved={}, obs=obs)])
+                images, lows = branch.policy_inputs(policy, [obs])
                 plan = policy.sample_many(images, lows, 1, generator=generator)[0, 0]
                 for action in plan[: args.execute]:
                     frames = sim.images(obs)
