@@ -70,14 +70,19 @@ fn bench_fits_scaling_lines_and_checks_a_bundle_across_devices() {
     assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("absent"));
 }
 
-/// The main job's default bundle (bundles/lift-panda-tiny) is a real, trained bundle: it loads
+/// `lps inspect` of a bundle shipped in `bundles/`; its stdout, after checking it succeeded.
+fn inspect_shipped(name: &str) -> String {
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("bundles").join(name);
+    let out = lps(&["inspect", bundle.to_str().expect("utf-8 path")]);
+    assert!(out.status.success(), "inspect {name} failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The earlier default bundle (bundles/lift-panda-tiny) is a real, trained bundle: it loads
 /// strictly, and its training record holds the pretrain, finetune and value phases.
 #[test]
-fn the_shipped_default_bundle_is_trained_and_loads() {
-    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("bundles/lift-panda-tiny");
-    let out = lps(&["inspect", bundle.to_str().expect("utf-8 path")]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "inspect failed: {}", String::from_utf8_lossy(&out.stderr));
+fn the_shipped_tiny_bundle_is_trained_and_loads() {
+    let stdout = inspect_shipped("lift-panda-tiny");
     assert!(!stdout.contains("UNTRAINED"), "{stdout}");
     for phase in ["\"phase\":\"pretrain\"", "\"phase\":\"finetune\"", "\"phase\":\"value\""] {
         assert!(stdout.contains(phase), "no {phase} in {stdout}");
@@ -109,10 +114,7 @@ fn gates_measure_the_shipped_bundle_on_real_demos() {
 /// trained from the one-frame start state.
 #[test]
 fn the_main_jobs_small_bundle_is_trained_and_loads() {
-    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("bundles/lift-panda-small");
-    let out = lps(&["inspect", bundle.to_str().expect("utf-8 path")]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "inspect failed: {}", String::from_utf8_lossy(&out.stderr));
+    let stdout = inspect_shipped("lift-panda-small");
     assert!(stdout.contains("preset          small") && !stdout.contains("UNTRAINED"), "{stdout}");
     for needle in ["\"phase\":\"finetune\"", "\"from\":\"scratch\"", "\"phase\":\"value\"", "\"robust\":true", "\"context\":1"] {
         assert!(stdout.contains(needle), "no {needle} in {stdout}");

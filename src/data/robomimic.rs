@@ -108,20 +108,26 @@ impl Reader<'_> {
 /// Reads every `data/demo_N` episode of `path`, in demo-number order.
 pub fn read(path: &Path, options: &ReadOptions) -> Result<Vec<Episode>, DataError> {
     let file_name = path.display().to_string();
-    let file = hdf5::File::open(path).map_err(|e| DataError::new(&file_name, "/", format!("cannot open as HDF5 (missing, truncated or not HDF5?): {e}")))?;
-    let data = file.group("data").map_err(|_| DataError::new(&file_name, "data", "missing group (robomimic files keep episodes under data/demo_N)"))?;
-    let mut demos: Vec<(u64, String)> = data.member_names().map_err(|e| DataError::new(&file_name, "data", e.to_string()))?.into_iter().filter_map(|n| numbered(&n).map(|i| (i, n))).collect();
+    each_demo(path, &file_name, |reader, demo| read_episode(reader, demo, options))
+}
+
+/// Calls `f` on every `data/demo_N` group of `path`, in demo-number order; fails on a file
+/// that is not HDF5, has no `data` group or no `demo_N` episodes.
+fn each_demo<T>(path: &Path, file_name: &str, mut f: impl FnMut(&Reader<'_>, &str) -> Result<T, DataError>) -> Result<Vec<T>, DataError> {
+    let file = hdf5::File::open(path).map_err(|e| DataError::new(file_name, "/", format!("cannot open as HDF5 (missing, truncated or not HDF5?): {e}")))?;
+    let data = file.group("data").map_err(|_| DataError::new(file_name, "data", "missing group (robomimic files keep episodes under data/demo_N)"))?;
+    let mut demos: Vec<(u64, String)> = data.member_names().map_err(|e| DataError::new(file_name, "data", e.to_string()))?.into_iter().filter_map(|n| numbered(&n).map(|i| (i, n))).collect();
     demos.sort();
     if demos.is_empty() {
-        return Err(DataError::new(&file_name, "data", "no demo_N episodes"));
+        return Err(DataError::new(file_name, "data", "no demo_N episodes"));
     }
-    let mut episodes = Vec::with_capacity(demos.len());
+    let mut out = Vec::with_capacity(demos.len());
     for (_, demo) in demos {
-        let group = data.group(&demo).map_err(|e| DataError::new(&file_name, format!("data/{demo}"), e.to_string()))?;
-        let reader = Reader { file: &file_name, group, prefix: format!("data/{demo}") };
-        episodes.push(read_episode(&reader, &demo, options)?);
+        let group = data.group(&demo).map_err(|e| DataError::new(file_name, format!("data/{demo}"), e.to_string()))?;
+        let reader = Reader { file: file_name, group, prefix: format!("data/{demo}") };
+        out.push(f(&reader, &demo)?);
     }
-    Ok(episodes)
+    Ok(out)
 }
 
 /// Reads one low-dimensional observation `data/demo_N/obs/<key>` (`[T, D]` float, e.g.
@@ -129,19 +135,10 @@ pub fn read(path: &Path, options: &ReadOptions) -> Result<Vec<Episode>, DataErro
 /// of `read`), as `[T, D]` f32 tensors.
 pub fn read_low_dim(path: &Path, key: &str) -> Result<Vec<Tensor>, DataError> {
     let file_name = path.display().to_string();
-    let file = hdf5::File::open(path).map_err(|e| DataError::new(&file_name, "/", format!("cannot open as HDF5 (missing, truncated or not HDF5?): {e}")))?;
-    let data = file.group("data").map_err(|_| DataError::new(&file_name, "data", "missing group (robomimic files keep episodes under data/demo_N)"))?;
-    let mut demos: Vec<(u64, String)> = data.member_names().map_err(|e| DataError::new(&file_name, "data", e.to_string()))?.into_iter().filter_map(|n| numbered(&n).map(|i| (i, n))).collect();
-    demos.sort();
-    let mut out = Vec::with_capacity(demos.len());
-    for (_, demo) in demos {
-        let group = data.group(&demo).map_err(|e| DataError::new(&file_name, format!("data/{demo}"), e.to_string()))?;
-        let reader = Reader { file: &file_name, group, prefix: format!("data/{demo}") };
-        let obs_key = format!("obs/{key}");
-        let (values, shape) = reader.floats(&obs_key, "[T, D] floats", |s| s.len() == 2 && s[0] > 0 && s[1] > 0)?;
-        out.push(Tensor::from_slice(&values).reshape([shape[0] as i64, shape[1] as i64]));
-    }
-    Ok(out)
+    each_demo(path, &file_name, |reader, _| {
+        let (values, shape) = reader.floats(&format!("obs/{key}"), "[T, D] floats", |s| s.len() == 2 && s[0] > 0 && s[1] > 0)?;
+        Ok(Tensor::from_slice(&values).reshape([shape[0] as i64, shape[1] as i64]))
+    })
 }
 
 fn read_episode(reader: &Reader<'_>, demo: &str, options: &ReadOptions) -> Result<Episode, DataError> {

@@ -20,11 +20,12 @@
 //! tell the value function anything.
 
 use super::loss::{embed, observe, transition_inputs, Transition};
+use super::value::imagine;
 use crate::bundle;
 use crate::data::robomimic::read_low_dim;
 use crate::data::sampler::Sampler;
 use crate::data::source::{self, LoadOptions, SourceSpec};
-use crate::model::{Draw, Init, State, WorldModel};
+use crate::model::{Draw, Init, WorldModel};
 use std::path::PathBuf;
 use tch::{nn, Device, Kind, Tensor};
 
@@ -78,17 +79,6 @@ pub struct Gates {
 /// The perturbation amplitudes of the shift-penalty curve (normalized action units).
 pub const PERTURBATIONS: [f64; 5] = [0.05, 0.1, 0.25, 0.5, 1.0];
 
-/// Imagines `horizon` steps from `start` with `inputs` `[B, horizon, A]`; features `[B, H, F]`.
-fn imagine(model: &WorldModel, start: &State, inputs: &Tensor) -> Tensor {
-    let mut state = State { deter: start.deter.shallow_clone(), stoch: start.stoch.shallow_clone(), logits: start.logits.shallow_clone() };
-    let mut feats = Vec::new();
-    for k in 0..inputs.size()[1] {
-        state = model.rssm.img_step(&state, &inputs.select(1, k), Draw::Mode);
-        feats.push(state.feat());
-    }
-    Tensor::stack(&feats, 1)
-}
-
 /// Sum of squared errors of the decoded `feats` `[B, H, F]` against `real` per camera `[B, H, 3, S, S]`.
 fn decoded_se(model: &WorldModel, feats: &Tensor, real: &[Tensor]) -> f64 {
     model.decoder.forward(&feats.flatten(0, 1)).iter().zip(real).map(|(pred, real)| (pred.clamp(-0.5, 0.5).reshape(real.size()) - real).square().sum(Kind::Float).double_value(&[])).sum()
@@ -140,7 +130,8 @@ fn measure(model: &WorldModel, config: &crate::config::BundleConfig, spec: &Sour
     let (c, h) = (options.context as i64, options.horizon as i64);
     let sampler = Sampler::new(&sources, options.context + options.horizon, options.seed).map_err(anyhow::Error::msg)?;
     tch::manual_seed(options.seed as i64);
-    let mut m = Measured { model_se: 0.0, copy_se: 0.0, shuffled_se: 0.0, count: 0.0, penalty_sums: [0.0; PERTURBATIONS.len()], feats: Tensor::new(), eef: None, object: None, episodes: Tensor::new() };
+    let (mut model_se, mut copy_se, mut shuffled_se, mut count) = (0.0, 0.0, 0.0, 0.0);
+    let mut penalty_sums = [0.0; PERTURBATIONS.len()];
     let per_batch = 16;
     let (mut feats_all, mut eef_all, mut object_all) = (Vec::new(), Vec::new(), Vec::new());
     let mut episode_of_window: Vec<i64> = Vec::new();
@@ -156,15 +147,15 @@ fn measure(model: &WorldModel, config: &crate::config::BundleConfig, spec: &Sour
             let future_inputs = inputs.narrow(1, c - 1, h);
             let real: Vec<Tensor> = batch.images.iter().map(|i| i.narrow(1, c, h)).collect();
             let feats = imagine(model, start, &future_inputs);
-            m.model_se += decoded_se(model, &feats, &real);
+            model_se += decoded_se(model, &feats, &real);
             // Another window's actions from the same start (n >= 2 windows per batch).
             let shuffled = if n > 1 { future_inputs.roll([1], [0]) } else { future_inputs.flip([1]) };
-            m.shuffled_se += decoded_se(model, &imagine(model, start, &shuffled), &real);
+            shuffled_se += decoded_se(model, &imagine(model, start, &shuffled), &real);
             for (cam, r) in batch.images.iter().zip(&real) {
-                m.copy_se += (cam.select(1, c - 1).unsqueeze(1) - r).square().sum(Kind::Float).double_value(&[]);
+                copy_se += (cam.select(1, c - 1).unsqueeze(1) - r).square().sum(Kind::Float).double_value(&[]);
             }
-            m.count += real.iter().map(|r| r.numel() as f64).sum::<f64>();
-            for (sum, amplitude) in m.penalty_sums.iter_mut().zip(PERTURBATIONS) {
+            count += real.iter().map(|r| r.numel() as f64).sum::<f64>();
+            for (sum, amplitude) in penalty_sums.iter_mut().zip(PERTURBATIONS) {
                 let noisy = (&future_inputs + (Tensor::rand_like(&future_inputs) * 2.0 - 1.0) * amplitude).clamp(-1.0, 1.0);
                 let cos = Tensor::cosine_similarity(&feats, &imagine(model, start, &noisy), -1, 1e-8);
                 *sum += ((cos - 1.0) / 2.0).sum(Kind::Float).double_value(&[]);
@@ -185,11 +176,17 @@ fn measure(model: &WorldModel, config: &crate::config::BundleConfig, spec: &Sour
         done += n;
         step += 1;
     }
-    m.feats = Tensor::cat(&feats_all, 0);
-    m.eef = (eef_all.len() == done).then(|| Tensor::cat(&eef_all, 0));
-    m.object = (object_all.len() == done).then(|| Tensor::cat(&object_all, 0));
-    m.episodes = Tensor::from_slice(&episode_of_window).repeat_interleave_self_int(h, 0, None);
-    Ok(m)
+    Ok(Measured {
+        model_se,
+        copy_se,
+        shuffled_se,
+        count,
+        penalty_sums,
+        feats: Tensor::cat(&feats_all, 0),
+        eef: (eef_all.len() == done).then(|| Tensor::cat(&eef_all, 0)),
+        object: (object_all.len() == done).then(|| Tensor::cat(&object_all, 0)),
+        episodes: Tensor::from_slice(&episode_of_window).repeat_interleave_self_int(h, 0, None),
+    })
 }
 
 /// Measures the gates of `options.model` on `options.data`.
