@@ -130,6 +130,9 @@ def label(args) -> None:
                     here = sim.save(env)
                     seen = sim.images(obs)
                     sim.cameras(env, policy.obs_mode == "image")
+                    # The policy sees the state as restore gives it (kinematics recomputed by
+                    # mj_forward), as every branch's start does.
+                    obs = sim.restore(env, here)
                     images, lows = branch.policy_inputs(policy, [obs])
                     candidates = policy.sample_many(images, lows, args.candidates, generator=generator)[0]
                     futures = [branch.start(env, here, c[: args.execute]) for c in candidates]
