@@ -226,6 +226,11 @@ struct TrainValueArgs {
     /// Ablation: r' = r (no penalty for drifting from the data).
     #[arg(long)]
     no_shift_penalty: bool,
+    /// Targets of the dataset's imagined states: `imagined` (Alg. 1: lambda-returns inside the
+    /// window) or `episode` (the recorded episode's discounted return-to-go, for data that holds
+    /// the policy's own episodes, failures included).
+    #[arg(long, value_enum, default_value = "imagined")]
+    data_returns: DataReturnsChoice,
     /// Steps between checkpoints.
     #[arg(long, default_value_t = 500)]
     checkpoint_every: u64,
@@ -241,6 +246,13 @@ struct TrainValueArgs {
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     device: lps::steer::DeviceChoice,
+}
+
+/// `--data-returns` (see `lps::train::value::DataReturns`).
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum DataReturnsChoice {
+    Imagined,
+    Episode,
 }
 
 fn train_value(args: TrainValueArgs) -> Result<()> {
@@ -265,6 +277,10 @@ fn train_value(args: TrainValueArgs) -> Result<()> {
         seed: args.seed,
         robust: !args.no_robust,
         shift_penalty: !args.no_shift_penalty,
+        data_returns: match args.data_returns {
+            DataReturnsChoice::Imagined => lps::train::value::DataReturns::Imagined,
+            DataReturnsChoice::Episode => lps::train::value::DataReturns::Episode,
+        },
         checkpoint_every: args.checkpoint_every,
         log_every: args.log_every,
         resume: args.resume,

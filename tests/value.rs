@@ -90,7 +90,7 @@ fn trained() -> Trained {
         let options = ValueOptions {
         context: 1,
             model: world_model.clone(), data: spec.clone(), policy: lps::train::value::PolicySource::File(samples.clone()), out: out.clone(), steps: 300, batch: 16, horizon: H, gamma: 0.97, lambda: 0.95, ema: 0.02,
-            lr: 1e-3, seed: 4, robust: true, shift_penalty, checkpoint_every: 300, log_every: 50, resume: false, device: tch::Device::Cpu, progress: false,
+            lr: 1e-3, seed: 4, robust: true, shift_penalty, data_returns: lps::train::value::DataReturns::Imagined, checkpoint_every: 300, log_every: 50, resume: false, device: tch::Device::Cpu, progress: false,
         };
         let report = train_value(&options).expect("value");
         eprintln!("value training (shift penalty {shift_penalty}): loss {:.3} -> {:.3}", report.first_loss, report.last_loss);
@@ -319,7 +319,7 @@ async fn value_training_can_query_a_live_policy_server() {
         // The start state filtered over 3 frames: exercises the context path of Alg. 1.
         context: 3,
         model: wm, data: spec, policy: lps::train::value::PolicySource::Live(format!("http://{addr}")), out: out.clone(), steps: 10, batch: 4, horizon: H, gamma: 0.97,
-        lambda: 0.95, ema: 0.02, lr: 1e-3, seed: 1, robust: true, shift_penalty: true, checkpoint_every: 10, log_every: 5, resume: false, device: tch::Device::Cpu, progress: false,
+        lambda: 0.95, ema: 0.02, lr: 1e-3, seed: 1, robust: true, shift_penalty: true, data_returns: lps::train::value::DataReturns::Imagined, checkpoint_every: 10, log_every: 5, resume: false, device: tch::Device::Cpu, progress: false,
     };
     let report = tokio::task::spawn_blocking(move || train_value(&options)).await.expect("join").expect("value training with a live policy");
     assert_eq!(report.step, 10);

@@ -93,7 +93,9 @@ class Waypoints:
         return action
 
 
-def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool, horizon: int, extra_steps: int, keep_failures: bool) -> None:
+def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool, horizon: int, extra_steps: int, keep_failures: bool, actor=None, label: str = "") -> None:
+    """Records `episodes` episodes; `actor(obs) -> act` builds the acting policy of each episode
+    (default: the scripted expert, or play with `play`)."""
     env, env_args = sim.make(task, robot, horizon=horizon, seed=seed)
     rng = np.random.default_rng(seed)
     started = time.time()
@@ -103,8 +105,11 @@ def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool
         while kept < episodes and tried < 3 * episodes + 5:
             tried += 1
             obs = env.reset()
-            bin_xy = env.target_bin_placements[env.object_to_id["can"]] if task == "PickPlaceCan" else None
-            expert = Waypoints(rng, task, obs, play, bin_xy)
+            if actor is None:
+                bin_xy = env.target_bin_placements[env.object_to_id["can"]] if task == "PickPlaceCan" else None
+                expert = Waypoints(rng, task, obs, play, bin_xy)
+            else:
+                expert = actor(obs)
             frames = {k: [] for k in sim.IMAGE_KEYS + OBS_KEYS + (OBJECT_KEY,)}
             actions, rewards = [], []
             success_at = None
@@ -138,7 +143,7 @@ def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool
         data.attrs["total"] = total
         data.attrs["env_args"] = env_args
     rate = steps_run / max(time.time() - started, 1e-9)
-    print(f"{out}: {task} {robot} {'play' if play else 'expert'}: kept {kept} of {tried} episodes ({kept / max(tried, 1):.0%}), {total} steps, {rate:.1f} sim steps/s", file=sys.stderr)
+    print(f"{out}: {task} {robot} {label or ('play' if play else 'expert')}: kept {kept} of {tried} episodes ({kept / max(tried, 1):.0%}), {total} steps, {rate:.1f} sim steps/s", file=sys.stderr)
 
 
 def main() -> None:

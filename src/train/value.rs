@@ -9,7 +9,9 @@
 //! and `R'` from `(r', V_target(s'))`; two-hot loss of `V` on both state sets towards both
 //! returns; `V_target` follows `V` by EMA. `--no-robust` keeps only `(s, R)`;
 //! `--no-shift-penalty` sets `r' = r`. The policy's plans come from a samples file or from a
-//! live `PolicySampler` server (`PolicySource`).
+//! live `PolicySampler` server (`PolicySource`). Beyond the paper, `DataReturns::Episode` takes
+//! the dataset branch's targets from the recorded episodes' returns-to-go, so data with the
+//! policy's failed episodes teaches the value what failure looks like.
 
 use super::optim::Adam;
 use super::run::{checkpoint_dir, restore_checkpoint, save_checkpoint, CheckpointState};
@@ -60,6 +62,8 @@ pub struct ValueOptions {
     pub robust: bool,
     /// Penalise drift from the data (`r'`); false = the no-shift-penalty ablation.
     pub shift_penalty: bool,
+    /// The targets of the dataset's imagined states.
+    pub data_returns: DataReturns,
     /// Steps between checkpoints.
     pub checkpoint_every: u64,
     /// Steps between log lines.
@@ -70,6 +74,30 @@ pub struct ValueOptions {
     pub device: Device,
     /// Draw a progress bar.
     pub progress: bool,
+}
+
+/// The targets of the dataset branch (`s`, imagined with the dataset's actions).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DataReturns {
+    /// Alg. 1: lambda-returns inside the imagination window, bootstrapped from `V_target`.
+    Imagined,
+    /// The recorded episode's discounted return-to-go from each step to the episode's end: the
+    /// real outcome, however far away, and zero future at the end of a failed episode. Needs
+    /// data whose episodes run to their outcome (the policy's own episodes, failures kept).
+    Episode,
+}
+
+/// `G_t = r_t + gamma G_{t+1}`, `G_{T-1} = r_{T-1}`: the discounted return-to-go of each step
+/// of `rewards` `[T]`, the episode ending after its last step.
+pub fn returns_to_go(rewards: &Tensor, gamma: f64) -> Result<Tensor, tch::TchError> {
+    let values = Vec::<f64>::try_from(rewards.to_kind(Kind::Double).flatten(0, -1))?;
+    let mut out = vec![0.0f32; values.len()];
+    let mut next = 0.0f64;
+    for t in (0..values.len()).rev() {
+        next = values[t] + gamma * next;
+        out[t] = next as f32;
+    }
+    Ok(Tensor::from_slice(&out))
 }
 
 /// Where value training gets the policy's plans.
@@ -183,6 +211,9 @@ struct Windows {
     actions: Tensor,
     plans: Tensor,
     rewards: Tensor,
+    /// `[B, h]`: the recorded return-to-go of each step of the window (with
+    /// `DataReturns::Episode`; else empty).
+    episode_returns: Tensor,
 }
 
 /// The start state of each window: the posterior filtered over its context frames and actions
@@ -203,11 +234,12 @@ fn start_state(model: &WorldModel, w: &Windows, action_dim: usize, device: Devic
     state
 }
 
-fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &mut Plans, step: u64, options: &ValueOptions, cameras: &[String], action_dim: usize, normalize: &dyn Fn(&Tensor) -> Tensor) -> anyhow::Result<Windows> {
+#[allow(clippy::too_many_arguments)]
+fn windows(sampler: &Sampler<'_>, sources: &[Source], to_go: &[Tensor], policy: &mut Plans, step: u64, options: &ValueOptions, cameras: &[String], action_dim: usize, normalize: &dyn Fn(&Tensor) -> Tensor) -> anyhow::Result<Windows> {
     let h = options.horizon as i64;
     let context = options.context as i64;
     let mut images: Vec<Vec<Tensor>> = Vec::new();
-    let (mut context_actions, mut actions, mut plans, mut rewards) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut context_actions, mut actions, mut plans, mut rewards, mut episode_returns) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..options.batch {
         // A window of context - 1 + h steps: the context frames, then the imagined steps from
         // the last of them.
@@ -226,6 +258,9 @@ fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &mut Plans, step: 
         context_actions.push(ep_actions.narrow(0, first as i64, context - 1));
         actions.push(ep_actions.narrow(0, start as i64, h));
         rewards.push(episode.rewards.as_ref().ok_or_else(|| anyhow::anyhow!("{}: no rewards", episode.name))?.narrow(0, start as i64, h));
+        if let Some(returns) = to_go.get(e) {
+            episode_returns.push(returns.narrow(0, start as i64, h));
+        }
         plans.push(match policy {
             Plans::File(file) => {
                 let k = SplitMix::new(options.seed ^ 0x5eed, step.wrapping_mul(1 << 20) + i as u64).below(file.per_step);
@@ -241,6 +276,7 @@ fn windows(sampler: &Sampler<'_>, sources: &[Source], policy: &mut Plans, step: 
         actions: normalize(&stack(&actions)),
         plans: normalize(&stack(&plans)),
         rewards: stack(&rewards),
+        episode_returns: if episode_returns.is_empty() { Tensor::zeros([0], (Kind::Float, options.device)) } else { stack(&episode_returns) },
     })
 }
 
@@ -265,6 +301,17 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             }
             Plans::Live(LivePolicy::connect(addr)?)
         }
+    };
+    let to_go: Vec<Tensor> = match options.data_returns {
+        DataReturns::Imagined => Vec::new(),
+        DataReturns::Episode => source
+            .episodes
+            .iter()
+            .map(|e| {
+                let rewards = e.rewards.as_ref().ok_or_else(|| anyhow::anyhow!("{}: no rewards", e.name))?;
+                Ok(returns_to_go(rewards, options.gamma)?)
+            })
+            .collect::<anyhow::Result<_>>()?,
     };
     let sources = vec![source];
     if options.context < 1 || options.context > crate::config::MAX_HISTORY + 1 {
@@ -306,7 +353,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     let (mut window_loss, mut window_steps) = (0.0, 0u64);
     for step in start_step..options.steps {
         tch::manual_seed((options.seed ^ step.wrapping_mul(0x9e37_79b9)) as i64);
-        let w = windows(&sampler, &sources, &mut policy, step, options, &config.cameras, config.action_dim, &normalize)?;
+        let w = windows(&sampler, &sources, &to_go, &mut policy, step, options, &config.cameras, config.action_dim, &normalize)?;
         let (states, targets) = tch::no_grad(|| {
             let start = start_state(&model, &w, config.action_dim, options.device);
             let data_feat = imagine(&model, &start, &w.actions);
@@ -316,8 +363,11 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             } else {
                 w.rewards.shallow_clone()
             };
-            let returns = lambda_returns(&w.rewards, &model.value_target.mean(&data_feat), options.gamma, options.lambda);
             let h = options.horizon as i64;
+            let returns = match options.data_returns {
+                DataReturns::Imagined => lambda_returns(&w.rewards, &model.value_target.mean(&data_feat), options.gamma, options.lambda),
+                DataReturns::Episode => w.episode_returns.narrow(1, 0, h - 1),
+            };
             if options.robust {
                 let policy_returns = lambda_returns(&shifted, &model.value_target.mean(&policy_feat), options.gamma, options.lambda);
                 (Tensor::cat(&[data_feat.narrow(1, 0, h - 1), policy_feat.narrow(1, 0, h - 1)], 0), Tensor::cat(&[returns, policy_returns], 0))
@@ -363,7 +413,8 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         "data": format!("{}", options.data.path.display()),
         "samples": options.policy.describe(),
         "flags": { "horizon": options.horizon, "context": options.context, "gamma": options.gamma, "lambda": options.lambda, "ema": options.ema, "lr": options.lr,
-                   "robust": options.robust, "shift_penalty": options.shift_penalty, "batch": options.batch, "seed": options.seed },
+                   "robust": options.robust, "shift_penalty": options.shift_penalty,
+                   "data_returns": format!("{:?}", options.data_returns).to_lowercase(), "batch": options.batch, "seed": options.seed },
         "steps": report.step,
         "final_loss": report.last_loss,
     });
@@ -377,4 +428,31 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     config.context = options.context;
     Bundle { config, vs, model }.save(&options.out)?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn floats(t: &Tensor) -> Vec<f32> {
+        Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1)).expect("floats")
+    }
+
+    #[test]
+    fn returns_to_go_discount_the_rest_of_the_episode_and_stop_at_its_end() {
+        let g = returns_to_go(&Tensor::from_slice(&[0.0f32, 0.0, 1.0, 1.0]), 0.5).expect("returns");
+        assert_eq!(floats(&g), vec![0.375, 0.75, 1.5, 1.0]);
+        let failed = returns_to_go(&Tensor::from_slice(&[0.0f32; 5]), 0.9).expect("returns");
+        assert_eq!(floats(&failed), vec![0.0; 5], "a failed episode has no future reward at any step");
+    }
+
+    #[test]
+    fn lambda_returns_with_lambda_one_are_the_discounted_rewards_plus_the_bootstrap() {
+        let rewards = Tensor::from_slice(&[1.0f32, 0.0, 2.0]).reshape([1, 3]);
+        let values = Tensor::from_slice(&[9.0f32, 9.0, 4.0]).reshape([1, 3]);
+        // R_1 = r_1 + g v_2 = 0 + 0.5 * 4 = 2; R_0 = r_0 + g R_1 = 1 + 1 = 2.
+        assert_eq!(floats(&lambda_returns(&rewards, &values, 0.5, 1.0)), vec![2.0, 2.0]);
+        // lambda 0: one-step targets r_k + g v_{k+1}.
+        assert_eq!(floats(&lambda_returns(&rewards, &values, 0.5, 0.0)), vec![5.5, 2.0]);
+    }
 }
