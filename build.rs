@@ -37,7 +37,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("cargo:rustc-link-arg=-ltorch");
         // A CUDA libtorch: keep libtorch_cuda.so a real dependency too, or CUDA never
         // initialises (nothing references its symbols directly).
-        if std::path::Path::new(&lib_dir).join("libtorch_cuda.so").exists() {
+        if std::path::Path::new(&lib_dir)
+            .join("libtorch_cuda.so")
+            .exists()
+        {
             println!("cargo:rustc-link-arg=-ltorch_cuda");
         }
         compile_brgemm_shim(&lib_dir)?;
@@ -53,10 +56,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 fn compile_brgemm_shim(lib_dir: &str) -> Result<(), Box<dyn std::error::Error>> {
     println!("cargo:rerun-if-changed=src/steer/brgemm.cpp");
     println!("cargo:rerun-if-env-changed=LIBTORCH_CXX11_ABI");
-    let root = std::path::Path::new(lib_dir).parent().ok_or("libtorch's lib folder has no parent")?;
+    let root = std::path::Path::new(lib_dir)
+        .parent()
+        .ok_or("libtorch's lib folder has no parent")?;
     let include = root.join("include");
     if !include.join("ATen/native/CPUBlas.h").exists() {
-        return Err(format!("{} has no ATen/native/CPUBlas.h: src/steer/brgemm.cpp needs libtorch's headers", include.display()).into());
+        return Err(format!(
+            "{} has no ATen/native/CPUBlas.h: src/steer/brgemm.cpp needs libtorch's headers",
+            include.display()
+        )
+        .into());
     }
     let abi = env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".to_owned());
     cc::Build::new()

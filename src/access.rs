@@ -26,7 +26,8 @@ fn read(path: &PathBuf, what: &str) -> Result<Vec<u8>, String> {
 impl ClientAccess {
     /// A channel builder for `addr` with this TLS set-up (not yet connected).
     pub fn endpoint(&self, addr: &str) -> Result<tonic::transport::Endpoint, String> {
-        let mut endpoint = Channel::from_shared(addr.to_string()).map_err(|e| format!("bad address {addr}: {e}"))?;
+        let mut endpoint = Channel::from_shared(addr.to_string())
+            .map_err(|e| format!("bad address {addr}: {e}"))?;
         if self.tls_ca.is_some() || self.tls_client_cert.is_some() || addr.starts_with("https://") {
             let mut tls = ClientTlsConfig::new();
             if let Some(ca) = &self.tls_ca {
@@ -36,9 +37,14 @@ impl ClientAccess {
                 tls = tls.domain_name(domain.clone());
             }
             if let Some((cert, key)) = &self.tls_client_cert {
-                tls = tls.identity(Identity::from_pem(read(cert, "client certificate")?, read(key, "client key")?));
+                tls = tls.identity(Identity::from_pem(
+                    read(cert, "client certificate")?,
+                    read(key, "client key")?,
+                ));
             }
-            endpoint = endpoint.tls_config(tls).map_err(|e| format!("TLS set-up for {addr}: {e}"))?;
+            endpoint = endpoint
+                .tls_config(tls)
+                .map_err(|e| format!("TLS set-up for {addr}: {e}"))?;
         }
         Ok(endpoint)
     }
@@ -46,7 +52,9 @@ impl ClientAccess {
     /// Adds the bearer token (if any) to `request`.
     pub fn authorize<T>(&self, request: &mut tonic::Request<T>) -> Result<(), String> {
         if let Some(token) = &self.token {
-            let value: MetadataValue<_> = format!("Bearer {token}").parse().map_err(|_| "the token holds characters not allowed in a header".to_string())?;
+            let value: MetadataValue<_> = format!("Bearer {token}")
+                .parse()
+                .map_err(|_| "the token holds characters not allowed in a header".to_string())?;
             request.metadata_mut().insert("authorization", value);
         }
         Ok(())

@@ -10,7 +10,7 @@ use crate::bundle::Bundle;
 use crate::config::{BundleConfig, Preset};
 use crate::error::Result;
 use crate::loadgen::quantile;
-use crate::steer::{rollout_flops_per_step, synthetic_inputs, Precision, Scorer};
+use crate::steer::{Precision, Scorer, rollout_flops_per_step, synthetic_inputs};
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
 
@@ -99,7 +99,8 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
     let mut rows = Vec::new();
     for &preset in &options.presets {
         let cameras = (0..options.cameras).map(|i| format!("camera{i}")).collect();
-        let config = BundleConfig::untrained(preset, preset.config(), cameras, options.action_dim, 0);
+        let config =
+            BundleConfig::untrained(preset, preset.config(), cameras, options.action_dim, 0);
         for &precision in &options.precisions {
             let bundle = Bundle::untrained(config.clone(), 0, options.device)?;
             let (_, parameters) = crate::model::parameter_counts(&bundle.vs);
@@ -114,7 +115,11 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
                     let peak_gflops = matmul_peak_gflops(precision.kind(), options.device);
                     // After the peak: with the fused rollout this puts the caller on one thread.
                     scorer.set_rollout_threads(threads.max(1) as usize);
-                    for (&batch, &horizon) in options.batches.iter().flat_map(|b| options.horizons.iter().map(move |h| (b, h))) {
+                    for (&batch, &horizon) in options
+                        .batches
+                        .iter()
+                        .flat_map(|b| options.horizons.iter().map(move |h| (b, h)))
+                    {
                         let (observation, plans) = synthetic_inputs(&config, batch, horizon);
                         for _ in 0..options.warmup {
                             scorer.score(&observation, &plans, false)?;
@@ -127,7 +132,8 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
                         }
                         times.sort_by(f64::total_cmp);
                         let p50_ms = quantile(&times, 0.5);
-                        let flops = rollout_flops_per_step(&config.model, config.action_dim) * (batch * horizon) as f64;
+                        let flops = rollout_flops_per_step(&config.model, config.action_dim)
+                            * (batch * horizon) as f64;
                         let row = BenchRow {
                             preset,
                             parameters,
@@ -153,11 +159,24 @@ pub fn run(options: &BenchOptions, mut report: impl FnMut(&BenchRow)) -> Result<
 
 /// The rows as a Markdown table.
 pub fn markdown(rows: &[BenchRow]) -> String {
-    let mut out = String::from("| preset | params | rollout | precision | threads | B | H | p50 ms | p95 ms | rollout GFLOP/s | matmul peak GFLOP/s | % of peak |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    let mut out = String::from(
+        "| preset | params | rollout | precision | threads | B | H | p50 ms | p95 ms | rollout GFLOP/s | matmul peak GFLOP/s | % of peak |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
     for r in rows {
         out.push_str(&format!(
             "| {} | {:.2}M | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0}% |\n",
-            r.preset.name(), r.parameters as f64 / 1e6, r.rollout, r.precision.name(), r.threads, r.batch, r.horizon, r.p50_ms, r.p95_ms, r.gflops, r.peak_gflops, 100.0 * r.gflops / r.peak_gflops
+            r.preset.name(),
+            r.parameters as f64 / 1e6,
+            r.rollout,
+            r.precision.name(),
+            r.threads,
+            r.batch,
+            r.horizon,
+            r.p50_ms,
+            r.p95_ms,
+            r.gflops,
+            r.peak_gflops,
+            100.0 * r.gflops / r.peak_gflops
         ));
     }
     out
@@ -176,15 +195,33 @@ pub struct DeviceCheck {
 }
 
 /// Runs [`DeviceCheck`] for the bundle in `dir`.
-pub fn device_check(dir: &std::path::Path, device: Device, precision: Precision, batch: usize) -> Result<DeviceCheck> {
+pub fn device_check(
+    dir: &std::path::Path,
+    device: Device,
+    precision: Precision,
+    batch: usize,
+) -> Result<DeviceCheck> {
     let reference = Scorer::new(Bundle::load(dir, Device::Cpu)?, Device::Cpu, Precision::F32);
     let candidate = Scorer::new(Bundle::load(dir, device)?, device, precision);
-    let (observation, plans) = synthetic_inputs(reference.config(), batch, reference.config().horizon);
+    let (observation, plans) =
+        synthetic_inputs(reference.config(), batch, reference.config().horizon);
     let a = reference.score(&observation, &plans, false)?;
     let b = candidate.score(&observation, &plans, false)?;
-    let max_abs_diff = a.scores.iter().zip(&b.scores).map(|(x, y)| f64::from((x - y).abs())).fold(0.0, f64::max);
-    let (lo, hi) = a.scores.iter().fold((f32::MAX, f32::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
-    Ok(DeviceCheck { max_abs_diff, spread: f64::from(hi - lo), same_argmax: a.best_index == b.best_index })
+    let max_abs_diff = a
+        .scores
+        .iter()
+        .zip(&b.scores)
+        .map(|(x, y)| f64::from((x - y).abs()))
+        .fold(0.0, f64::max);
+    let (lo, hi) = a
+        .scores
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
+    Ok(DeviceCheck {
+        max_abs_diff,
+        spread: f64::from(hi - lo),
+        same_argmax: a.best_index == b.best_index,
+    })
 }
 
 /// Least-squares line `y = intercept + slope * x`: (intercept, slope, R^2).
@@ -195,40 +232,87 @@ pub fn linear_fit(xs: &[f64], ys: &[f64]) -> (f64, f64, f64) {
     let sxx: f64 = xs.iter().map(|x| (x - mx).powi(2)).sum();
     let slope = if sxx > 0.0 { sxy / sxx } else { 0.0 };
     let intercept = my - slope * mx;
-    let ss_res: f64 = xs.iter().zip(ys).map(|(x, y)| (y - intercept - slope * x).powi(2)).sum();
+    let ss_res: f64 = xs
+        .iter()
+        .zip(ys)
+        .map(|(x, y)| (y - intercept - slope * x).powi(2))
+        .sum();
     let ss_tot: f64 = ys.iter().map(|y| (y - my).powi(2)).sum();
-    (intercept, slope, if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { 1.0 })
+    (
+        intercept,
+        slope,
+        if ss_tot > 0.0 {
+            1.0 - ss_res / ss_tot
+        } else {
+            1.0
+        },
+    )
 }
 
 /// Scaling fits as a Markdown table: for each preset, precision and thread count, p50 vs B
 /// at each H with >= 3 batch sizes, and p50 vs H at each B with >= 3 horizons.
 pub fn scaling_markdown(rows: &[BenchRow]) -> String {
-    let mut out = String::from("| preset | precision | threads | fit | points | intercept ms | slope | R^2 |\n|---|---|---|---|---|---|---|---|\n");
-    let mut groups: Vec<(Preset, Precision, i32)> = rows.iter().map(|r| (r.preset, r.precision, r.threads)).collect();
+    let mut out = String::from(
+        "| preset | precision | threads | fit | points | intercept ms | slope | R^2 |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut groups: Vec<(Preset, Precision, i32)> = rows
+        .iter()
+        .map(|r| (r.preset, r.precision, r.threads))
+        .collect();
     groups.dedup();
     for (preset, precision, threads) in groups {
-        let group: Vec<&BenchRow> = rows.iter().filter(|r| r.preset == preset && r.precision == precision && r.threads == threads).collect();
+        let group: Vec<&BenchRow> = rows
+            .iter()
+            .filter(|r| r.preset == preset && r.precision == precision && r.threads == threads)
+            .collect();
         let mut horizons: Vec<usize> = group.iter().map(|r| r.horizon).collect();
         horizons.sort_unstable();
         horizons.dedup();
         let mut batches: Vec<usize> = group.iter().map(|r| r.batch).collect();
         batches.sort_unstable();
         batches.dedup();
-        let mut line = |fit: String, points: &[&&BenchRow], x: &dyn Fn(&BenchRow) -> f64, unit: &str| {
+        let mut line = |fit: String,
+                        points: &[&&BenchRow],
+                        x: &dyn Fn(&BenchRow) -> f64,
+                        unit: &str| {
             let (xs, ys): (Vec<f64>, Vec<f64>) = points.iter().map(|r| (x(r), r.p50_ms)).unzip();
             let (intercept, slope, r2) = linear_fit(&xs, &ys);
-            out.push_str(&format!("| {} | {} | {threads} | {fit} | {} | {intercept:.2} | {:.3} {unit} | {r2:.4} |\n", preset.name(), precision.name(), points.len(), slope));
+            out.push_str(&format!(
+                "| {} | {} | {threads} | {fit} | {} | {intercept:.2} | {:.3} {unit} | {r2:.4} |\n",
+                preset.name(),
+                precision.name(),
+                points.len(),
+                slope
+            ));
         };
         for &h in &horizons {
             let points: Vec<&&BenchRow> = group.iter().filter(|r| r.horizon == h).collect();
             if points.len() >= 3 {
-                line(format!("vs B ({}..{}), H = {h}", batches[0], batches[batches.len() - 1]), &points, &|r| r.batch as f64, "ms per plan");
+                line(
+                    format!(
+                        "vs B ({}..{}), H = {h}",
+                        batches[0],
+                        batches[batches.len() - 1]
+                    ),
+                    &points,
+                    &|r| r.batch as f64,
+                    "ms per plan",
+                );
             }
         }
         for &b in &batches {
             let points: Vec<&&BenchRow> = group.iter().filter(|r| r.batch == b).collect();
             if points.len() >= 3 {
-                line(format!("vs H ({}..{}), B = {b}", horizons[0], horizons[horizons.len() - 1]), &points, &|r| r.horizon as f64, "ms per step");
+                line(
+                    format!(
+                        "vs H ({}..{}), B = {b}",
+                        horizons[0],
+                        horizons[horizons.len() - 1]
+                    ),
+                    &points,
+                    &|r| r.horizon as f64,
+                    "ms per step",
+                );
             }
         }
     }
@@ -241,7 +325,10 @@ mod tests {
 
     #[test]
     fn a_line_is_fitted_exactly() {
-        let (a, b, r2) = linear_fit(&[16.0, 64.0, 400.0], &[2.0 + 0.1 * 16.0, 2.0 + 0.1 * 64.0, 2.0 + 0.1 * 400.0]);
+        let (a, b, r2) = linear_fit(
+            &[16.0, 64.0, 400.0],
+            &[2.0 + 0.1 * 16.0, 2.0 + 0.1 * 64.0, 2.0 + 0.1 * 400.0],
+        );
         assert!((a - 2.0).abs() < 1e-9 && (b - 0.1).abs() < 1e-12 && (r2 - 1.0).abs() < 1e-12);
     }
 }

@@ -14,7 +14,7 @@ use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::fs;
 use std::path::{Path, PathBuf};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{Device, Kind, Tensor, nn};
 
 /// File name of the config inside a bundle directory.
 pub const CONFIG_FILE: &str = "config.json";
@@ -35,7 +35,10 @@ pub struct Bundle {
 impl Bundle {
     /// A bundle with fresh random weights drawn from `seed` (see [`Init::Random`]).
     pub fn untrained(config: BundleConfig, seed: u64, device: Device) -> Result<Self> {
-        config.validate().map_err(|reason| Error::Config { path: PathBuf::from("<new bundle>"), reason })?;
+        config.validate().map_err(|reason| Error::Config {
+            path: PathBuf::from("<new bundle>"),
+            reason,
+        })?;
         tch::manual_seed(seed as i64);
         let vs = nn::VarStore::new(device);
         let model = WorldModel::new(&vs.root(), &config, Init::Random);
@@ -54,8 +57,14 @@ impl Bundle {
 
     /// Writes `config.json` and `model.safetensors` into `dir` (created if needed).
     pub fn save(&self, dir: &Path) -> Result<()> {
-        fs::create_dir_all(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
-        let config = serde_json::to_vec_pretty(&self.config).map_err(|e| Error::Config { path: dir.join(CONFIG_FILE), reason: e.to_string() })?;
+        fs::create_dir_all(dir).map_err(|source| Error::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        let config = serde_json::to_vec_pretty(&self.config).map_err(|e| Error::Config {
+            path: dir.join(CONFIG_FILE),
+            reason: e.to_string(),
+        })?;
         write_weights(&dir.join(WEIGHTS_FILE), &self.vs)?;
         write_atomic(&dir.join(CONFIG_FILE), &config)
     }
@@ -64,22 +73,37 @@ impl Bundle {
 /// Reads and validates `dir/config.json`.
 pub fn read_config(dir: &Path) -> Result<BundleConfig> {
     let path = dir.join(CONFIG_FILE);
-    let text = fs::read(&path).map_err(|source| Error::Io { path: path.clone(), source })?;
+    let text = fs::read(&path).map_err(|source| Error::Io {
+        path: path.clone(),
+        source,
+    })?;
     parse_config(&text, &path)
 }
 
 /// Parses and validates config.json bytes (`path` only names them in errors). The fuzz
 /// target `bundle_config` drives this with arbitrary bytes.
 pub fn parse_config(bytes: &[u8], path: &Path) -> Result<BundleConfig> {
-    let config: BundleConfig = serde_json::from_slice(bytes).map_err(|e| Error::Config { path: path.to_path_buf(), reason: e.to_string() })?;
-    config.validate().map_err(|reason| Error::Config { path: path.to_path_buf(), reason })?;
+    let config: BundleConfig = serde_json::from_slice(bytes).map_err(|e| Error::Config {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })?;
+    config.validate().map_err(|reason| Error::Config {
+        path: path.to_path_buf(),
+        reason,
+    })?;
     Ok(config)
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension("tmp");
-    fs::write(&tmp, bytes).map_err(|source| Error::Io { path: tmp.clone(), source })?;
-    fs::rename(&tmp, path).map_err(|source| Error::Io { path: path.to_path_buf(), source })
+    fs::write(&tmp, bytes).map_err(|source| Error::Io {
+        path: tmp.clone(),
+        source,
+    })?;
+    fs::rename(&tmp, path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// One fp32 tensor's bytes, in the form the safetensors writer takes.
@@ -108,7 +132,10 @@ impl View for RawTensor {
 pub fn write_tensors(path: &Path, named: &BTreeMap<String, Tensor>) -> Result<()> {
     let mut tensors = BTreeMap::new();
     for (name, tensor) in named {
-        let cpu = tensor.to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
+        let cpu = tensor
+            .to_device(Device::Cpu)
+            .to_kind(Kind::Float)
+            .contiguous();
         let numel = cpu.numel();
         let mut values = vec![0f32; numel];
         cpu.f_copy_data(&mut values, numel)?;
@@ -116,22 +143,40 @@ pub fn write_tensors(path: &Path, named: &BTreeMap<String, Tensor>) -> Result<()
         let shape = cpu.size().iter().map(|&d| d as usize).collect();
         tensors.insert(name.clone(), RawTensor { shape, bytes });
     }
-    let metadata = HashMap::from([("format".to_string(), format!("lps-{}", crate::config::FORMAT_VERSION))]);
-    let bytes = safetensors::serialize(tensors, Some(metadata)).map_err(|e| Error::Weights { path: path.to_path_buf(), reason: e.to_string() })?;
+    let metadata = HashMap::from([(
+        "format".to_string(),
+        format!("lps-{}", crate::config::FORMAT_VERSION),
+    )]);
+    let bytes = safetensors::serialize(tensors, Some(metadata)).map_err(|e| Error::Weights {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })?;
     write_atomic(path, &bytes)
 }
 
 /// Reads every fp32 tensor of a safetensors file (CPU), refusing truncated files.
 pub fn read_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>> {
-    let bytes = fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
-    let file = SafeTensors::deserialize(&bytes).map_err(|e| Error::Weights { path: path.to_path_buf(), reason: format!("not a complete safetensors file ({e}); truncated or corrupt?") })?;
+    let bytes = fs::read(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let file = SafeTensors::deserialize(&bytes).map_err(|e| Error::Weights {
+        path: path.to_path_buf(),
+        reason: format!("not a complete safetensors file ({e}); truncated or corrupt?"),
+    })?;
     let mut out = BTreeMap::new();
     for (name, view) in file.tensors() {
         if view.dtype() != Dtype::F32 {
-            return Err(Error::Weights { path: path.to_path_buf(), reason: format!("tensor {name:?} is {:?}, expected F32", view.dtype()) });
+            return Err(Error::Weights {
+                path: path.to_path_buf(),
+                reason: format!("tensor {name:?} is {:?}, expected F32", view.dtype()),
+            });
         }
         let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
-        out.insert(name, Tensor::f_from_data_size(view.data(), &shape, Kind::Float)?);
+        out.insert(
+            name,
+            Tensor::f_from_data_size(view.data(), &shape, Kind::Float)?,
+        );
     }
     Ok(out)
 }
@@ -143,31 +188,55 @@ fn write_weights(path: &Path, vs: &nn::VarStore) -> Result<()> {
 /// Fills every variable of `vs` from the safetensors file at `path`, after checking that the
 /// file holds exactly those tensors with the same shapes, as finite fp32.
 pub fn load_weights(path: &Path, vs: &nn::VarStore) -> Result<()> {
-    let weights_error = |reason: String| Error::Weights { path: path.to_path_buf(), reason };
-    let bytes = fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
-    let file = SafeTensors::deserialize(&bytes).map_err(|e| weights_error(format!("not a complete safetensors file ({e}); truncated or corrupt?")))?;
+    let weights_error = |reason: String| Error::Weights {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let bytes = fs::read(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let file = SafeTensors::deserialize(&bytes).map_err(|e| {
+        weights_error(format!(
+            "not a complete safetensors file ({e}); truncated or corrupt?"
+        ))
+    })?;
     let mut expected = vs.variables();
     for name in file.names() {
         if !expected.contains_key(name) {
-            return Err(weights_error(format!("tensor {name:?} is not part of the model its config describes")));
+            return Err(weights_error(format!(
+                "tensor {name:?} is not part of the model its config describes"
+            )));
         }
     }
     let mut names: Vec<String> = expected.keys().cloned().collect();
     names.sort();
     for name in names {
-        let Some(target) = expected.remove(&name) else { continue };
-        let view = file.tensor(&name).map_err(|_| weights_error(format!("tensor {name:?} is missing")))?;
+        let Some(target) = expected.remove(&name) else {
+            continue;
+        };
+        let view = file
+            .tensor(&name)
+            .map_err(|_| weights_error(format!("tensor {name:?} is missing")))?;
         let want: Vec<usize> = target.size().iter().map(|&d| d as usize).collect();
         if view.shape() != want.as_slice() {
-            return Err(weights_error(format!("tensor {name:?} has shape {:?}, the config needs {want:?}", view.shape())));
+            return Err(weights_error(format!(
+                "tensor {name:?} has shape {:?}, the config needs {want:?}",
+                view.shape()
+            )));
         }
         if view.dtype() != Dtype::F32 {
-            return Err(weights_error(format!("tensor {name:?} is {:?}, expected F32", view.dtype())));
+            return Err(weights_error(format!(
+                "tensor {name:?} is {:?}, expected F32",
+                view.dtype()
+            )));
         }
         let shape: Vec<i64> = want.iter().map(|&d| d as i64).collect();
         let source = Tensor::f_from_data_size(view.data(), &shape, Kind::Float)?;
         if source.isfinite().logical_not().any().int64_value(&[]) != 0 {
-            return Err(weights_error(format!("tensor {name:?} holds NaN or infinite values")));
+            return Err(weights_error(format!(
+                "tensor {name:?} holds NaN or infinite values"
+            )));
         }
         let mut target = target;
         tch::no_grad(|| target.f_copy_(&source))?;
@@ -181,7 +250,13 @@ mod tests {
     use crate::config::Preset;
 
     fn tiny() -> Bundle {
-        let config = BundleConfig::untrained(Preset::Tiny, Preset::Tiny.config(), vec!["agentview_image".into()], 3, 7);
+        let config = BundleConfig::untrained(
+            Preset::Tiny,
+            Preset::Tiny.config(),
+            vec!["agentview_image".into()],
+            3,
+            7,
+        );
         Bundle::untrained(config, 7, Device::Cpu).expect("tiny bundle")
     }
 
@@ -211,7 +286,10 @@ mod tests {
         let bytes = fs::read(&path).expect("read");
         fs::write(&path, &bytes[..bytes.len() - 100]).expect("truncate");
         let msg = message(Bundle::load(dir.path(), Device::Cpu));
-        assert!(msg.contains("model.safetensors") && msg.contains("truncated"), "{msg}");
+        assert!(
+            msg.contains("model.safetensors") && msg.contains("truncated"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -221,9 +299,16 @@ mod tests {
         let mut config = read_config(dir.path()).expect("config");
         config.action_dim = 4;
         config.normalization = crate::config::ActionNormalization::identity(4);
-        fs::write(dir.path().join(CONFIG_FILE), serde_json::to_vec(&config).expect("json")).expect("write");
+        fs::write(
+            dir.path().join(CONFIG_FILE),
+            serde_json::to_vec(&config).expect("json"),
+        )
+        .expect("write");
         let msg = message(Bundle::load(dir.path(), Device::Cpu));
-        assert!(msg.contains("rssm.img_in.linear.weight") || msg.contains("flow_encoder.out"), "{msg}");
+        assert!(
+            msg.contains("rssm.img_in.linear.weight") || msg.contains("flow_encoder.out"),
+            "{msg}"
+        );
         assert!(msg.contains("shape"), "{msg}");
     }
 
@@ -238,7 +323,10 @@ mod tests {
         assert!(msg.contains("model.safetensors"), "{msg}");
         fs::write(dir.path().join(CONFIG_FILE), b"{\"format_version\": 1,").expect("write");
         let msg = message(Bundle::load(dir.path(), Device::Cpu));
-        assert!(msg.contains("config.json") && msg.contains("invalid model config"), "{msg}");
+        assert!(
+            msg.contains("config.json") && msg.contains("invalid model config"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -259,12 +347,28 @@ mod tests {
                 if Some(name.as_str()) == poison {
                     data[..4].copy_from_slice(&f32::NAN.to_le_bytes());
                 }
-                tensors.insert(name, RawTensor { shape: view.shape().to_vec(), bytes: data });
+                tensors.insert(
+                    name,
+                    RawTensor {
+                        shape: view.shape().to_vec(),
+                        bytes: data,
+                    },
+                );
             }
             if extra {
-                tensors.insert("actor.weight".into(), RawTensor { shape: vec![1], bytes: vec![0; 4] });
+                tensors.insert(
+                    "actor.weight".into(),
+                    RawTensor {
+                        shape: vec![1],
+                        bytes: vec![0; 4],
+                    },
+                );
             }
-            fs::write(&path, safetensors::serialize(tensors, None).expect("serialize")).expect("write");
+            fs::write(
+                &path,
+                safetensors::serialize(tensors, None).expect("serialize"),
+            )
+            .expect("write");
         };
         rewrite(Some("value.out.bias"), false, None);
         let msg = message(Bundle::load(dir.path(), Device::Cpu));
@@ -274,6 +378,9 @@ mod tests {
         assert!(msg.contains("actor.weight"), "{msg}");
         rewrite(None, false, Some("rssm.gru.linear.weight"));
         let msg = message(Bundle::load(dir.path(), Device::Cpu));
-        assert!(msg.contains("rssm.gru.linear.weight") && msg.contains("NaN"), "{msg}");
+        assert!(
+            msg.contains("rssm.gru.linear.weight") && msg.contains("NaN"),
+            "{msg}"
+        );
     }
 }

@@ -101,10 +101,16 @@ impl ModelConfig {
             }
         }
         if !(1..=MAX_MLP_LAYERS).contains(&self.mlp_layers) {
-            return Err(format!("mlp_layers must be in 1..={MAX_MLP_LAYERS}, got {}", self.mlp_layers));
+            return Err(format!(
+                "mlp_layers must be in 1..={MAX_MLP_LAYERS}, got {}",
+                self.mlp_layers
+            ));
         }
         if self.stoch_groups * self.stoch_classes > MAX_SIZE {
-            return Err(format!("stoch_groups x stoch_classes = {} is above the limit of {MAX_SIZE}", self.stoch_groups * self.stoch_classes));
+            return Err(format!(
+                "stoch_groups x stoch_classes = {} is above the limit of {MAX_SIZE}",
+                self.stoch_groups * self.stoch_classes
+            ));
         }
         if self.encoder_resolutions().len() < 2 {
             return Err(format!(
@@ -207,7 +213,11 @@ pub struct ActionNormalization {
 impl ActionNormalization {
     /// The identity map for `dim` action dimensions (an untrained bundle's default).
     pub fn identity(dim: usize) -> Self {
-        Self { method: "identity".into(), shift: vec![0.0; dim], scale: vec![1.0; dim] }
+        Self {
+            method: "identity".into(),
+            shift: vec![0.0; dim],
+            scale: vec![1.0; dim],
+        }
     }
 
     /// Min/max statistics mapping `[low, high]` onto `[-1, 1]` per dimension; a constant
@@ -219,7 +229,11 @@ impl ActionNormalization {
             .zip(high)
             .map(|(l, h)| if h > l { 0.5 * (h - l) } else { 1.0 })
             .collect();
-        Self { method: "minmax".into(), shift, scale }
+        Self {
+            method: "minmax".into(),
+            shift,
+            scale,
+        }
     }
 
     /// Number of action dimensions.
@@ -257,7 +271,10 @@ impl ActionNormalization {
             return Err(format!("normalization shift[{d}] is not finite"));
         }
         if let Some(d) = self.scale.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
-            return Err(format!("normalization scale[{d}] = {} must be finite and > 0", self.scale[d]));
+            return Err(format!(
+                "normalization scale[{d}] = {} must be finite and > 0",
+                self.scale[d]
+            ));
         }
         Ok(())
     }
@@ -316,7 +333,13 @@ fn one_frame() -> usize {
 
 impl BundleConfig {
     /// A fresh config for an untrained bundle.
-    pub fn untrained(preset: Preset, model: ModelConfig, cameras: Vec<String>, action_dim: usize, seed: u64) -> Self {
+    pub fn untrained(
+        preset: Preset,
+        model: ModelConfig,
+        cameras: Vec<String>,
+        action_dim: usize,
+        seed: u64,
+    ) -> Self {
         Self {
             format_version: FORMAT_VERSION,
             preset,
@@ -365,10 +388,17 @@ impl BundleConfig {
             ));
         }
         if !(self.plan_discount > 0.0 && self.plan_discount <= 1.0) {
-            return Err(format!("plan_discount must be in (0, 1], got {}", self.plan_discount));
+            return Err(format!(
+                "plan_discount must be in (0, 1], got {}",
+                self.plan_discount
+            ));
         }
         if self.context == 0 || self.context > MAX_HISTORY + 1 {
-            return Err(format!("context must be in 1..={} frames, got {}", MAX_HISTORY + 1, self.context));
+            return Err(format!(
+                "context must be in 1..={} frames, got {}",
+                MAX_HISTORY + 1,
+                self.context
+            ));
         }
         Ok(())
     }
@@ -409,7 +439,8 @@ mod tests {
 
     #[test]
     fn validate_names_the_bad_field() {
-        let mut cfg = BundleConfig::untrained(Preset::Tiny, Preset::Tiny.config(), vec!["a".into()], 3, 0);
+        let mut cfg =
+            BundleConfig::untrained(Preset::Tiny, Preset::Tiny.config(), vec!["a".into()], 3, 0);
         cfg.validate().expect("valid");
         cfg.normalization.scale[1] = 0.0;
         assert!(cfg.validate().unwrap_err().contains("scale[1]"));

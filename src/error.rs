@@ -56,14 +56,20 @@ pub enum Error {
 impl Error {
     /// Shorthand for an [`Error::InvalidInput`].
     pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        Error::InvalidInput { field: field.into(), reason: reason.into() }
+        Error::InvalidInput {
+            field: field.into(),
+            reason: reason.into(),
+        }
     }
 }
 
 impl Error {
     /// Shorthand for an [`Error::Internal`].
     pub fn internal(part: impl Into<String>, reason: impl Into<String>) -> Self {
-        Error::Internal { part: part.into(), reason: reason.into() }
+        Error::Internal {
+            part: part.into(),
+            reason: reason.into(),
+        }
     }
 }
 

@@ -9,8 +9,8 @@
 //! perturbed copies of it (`replay`), and then reports where the model ranked the
 //! demonstrated chunk.
 
+use crate::replay::{DemoObservations, DemoRequest, rank_of};
 use crate::serve::proto::{self, steering_client::SteeringClient};
-use crate::replay::{rank_of, DemoObservations, DemoRequest};
 use crate::serve::validate::{pack, raw_image};
 use crate::steer::CameraImage;
 use std::collections::BTreeMap;
@@ -73,7 +73,12 @@ impl ReplayTally {
     pub fn summary(&self, plans: usize) -> String {
         format!(
             "the demonstrated chunk was chosen in {} of {} requests (chance {:.1}), ranked in the best tenth in {} (chance {:.1}); mean rank {:.0}% of B (chance ~50%)",
-            self.chosen, self.requests, self.requests as f64 / plans.max(1) as f64, self.top_tenth, self.requests as f64 * 0.1, 100.0 * self.mean_rank_share()
+            self.chosen,
+            self.requests,
+            self.requests as f64 / plans.max(1) as f64,
+            self.top_tenth,
+            self.requests as f64 * 0.1,
+            100.0 * self.mean_rank_share()
         )
     }
 }
@@ -169,32 +174,64 @@ pub(crate) fn noise(seed: u64) -> impl FnMut() -> f32 {
 /// identity when the server reports none.
 pub(crate) fn normalization(info: &proto::ModelInfo) -> (Vec<f32>, Vec<f32>) {
     let a = info.action_dim as usize;
-    info.normalization.as_ref().map(|n| (n.shift.clone(), n.scale.clone())).unwrap_or_else(|| (vec![0.0; a], vec![1.0; a]))
+    info.normalization
+        .as_ref()
+        .map(|n| (n.shift.clone(), n.scale.clone()))
+        .unwrap_or_else(|| (vec![0.0; a], vec![1.0; a]))
 }
 
 /// A synthetic request for `info`'s model.
-pub fn synthetic_request(info: &proto::ModelInfo, plans: usize, horizon: usize, seed: u64) -> proto::SteerRequest {
+pub fn synthetic_request(
+    info: &proto::ModelInfo,
+    plans: usize,
+    horizon: usize,
+    seed: u64,
+) -> proto::SteerRequest {
     let mut next = noise(seed);
     let size = info.image_size as usize;
     let images = info
         .cameras
         .iter()
-        .map(|camera| raw_image(CameraImage { name: camera.clone(), height: size, width: size, pixels: (0..size * size * 3).map(|_| (next() * 255.0) as u8).collect() }))
+        .map(|camera| {
+            raw_image(CameraImage {
+                name: camera.clone(),
+                height: size,
+                width: size,
+                pixels: (0..size * size * 3)
+                    .map(|_| (next() * 255.0) as u8)
+                    .collect(),
+            })
+        })
         .collect();
     let a = info.action_dim as usize;
     let (shift, scale) = normalization(info);
-    let values: Vec<f32> = (0..plans * horizon * a).map(|i| (next() * 2.0 - 1.0) * scale[i % a] + shift[i % a]).collect();
-    proto::SteerRequest { observation: Some(proto::Observation { images, history: Vec::new() }), plans: Some(pack(&[plans, horizon, a], &values)) }
+    let values: Vec<f32> = (0..plans * horizon * a)
+        .map(|i| (next() * 2.0 - 1.0) * scale[i % a] + shift[i % a])
+        .collect();
+    proto::SteerRequest {
+        observation: Some(proto::Observation {
+            images,
+            history: Vec::new(),
+        }),
+        plans: Some(pack(&[plans, horizon, a], &values)),
+    }
 }
 
-async fn connect(addr: &str, access: &crate::access::ClientAccess) -> Result<SteeringClient<Channel>, String> {
+async fn connect(
+    addr: &str,
+    access: &crate::access::ClientAccess,
+) -> Result<SteeringClient<Channel>, String> {
     let channel = access
         .endpoint(addr)?
         .tcp_nodelay(true)
         .initial_stream_window_size(Some(4 << 20))
         .initial_connection_window_size(Some(8 << 20))
-        .connect().await.map_err(|e| format!("cannot connect to {addr}: {e}"))?;
-    Ok(SteeringClient::new(channel).max_decoding_message_size(256 << 20).max_encoding_message_size(256 << 20))
+        .connect()
+        .await
+        .map_err(|e| format!("cannot connect to {addr}: {e}"))?;
+    Ok(SteeringClient::new(channel)
+        .max_decoding_message_size(256 << 20)
+        .max_encoding_message_size(256 << 20))
 }
 
 /// Runs the load and gathers the report.
@@ -207,21 +244,37 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
         options.access.authorize(&mut ask)?;
         match probe.get_model_info(ask).await {
             Ok(reply) => break reply.into_inner(),
-            Err(s) if s.code() == tonic::Code::Unavailable && waiting.elapsed() < Duration::from_secs(60) => tokio::time::sleep(Duration::from_millis(50)).await,
+            Err(s)
+                if s.code() == tonic::Code::Unavailable
+                    && waiting.elapsed() < Duration::from_secs(60) =>
+            {
+                tokio::time::sleep(Duration::from_millis(50)).await
+            }
             Err(s) => return Err(format!("GetModelInfo: {s}")),
         }
     };
     if !info.trained {
-        eprintln!("note: the server's model is UNTRAINED (random weights): the chosen plans mean nothing");
+        eprintln!(
+            "note: the server's model is UNTRAINED (random weights): the chosen plans mean nothing"
+        );
     }
-    let horizon = if options.horizon == 0 { info.horizon as usize } else { options.horizon };
+    let horizon = if options.horizon == 0 {
+        info.horizon as usize
+    } else {
+        options.horizon
+    };
     let replay = match &options.observations {
         Some(path) => {
             let demos = DemoObservations::load(path, &info)?;
             if demos.is_empty() {
                 return Err(format!("{}: no demos", path.display()));
             }
-            eprintln!("observations: {} demos of {}; each request holds the demonstrated chunk among {} perturbed copies", demos.len(), path.display(), options.plans.saturating_sub(1));
+            eprintln!(
+                "observations: {} demos of {}; each request holds the demonstrated chunk among {} perturbed copies",
+                demos.len(),
+                path.display(),
+                options.plans.saturating_sub(1)
+            );
             Some(Arc::new(demos))
         }
         None => None,
@@ -310,7 +363,8 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
         latencies_ms: sorted(|s| s.latency_ms),
         model_ms: sorted(|s| s.model_ms),
         queue_ms: sorted(|s| s.queue_ms),
-        mean_batch_requests: samples.iter().map(|s| s.batch_requests).sum::<f64>() / samples.len().max(1) as f64,
+        mean_batch_requests: samples.iter().map(|s| s.batch_requests).sum::<f64>()
+            / samples.len().max(1) as f64,
         plans: options.plans,
         replay: replay.map(|_| tally),
     })

@@ -5,7 +5,7 @@ use clap::{Parser, Subcommand};
 use lps::bench::{self, BenchOptions};
 use lps::bundle::Bundle;
 use lps::config::{BundleConfig, Preset};
-use lps::model::{parameter_counts, MODULES};
+use lps::model::{MODULES, parameter_counts};
 use std::path::PathBuf;
 use tch::Device;
 
@@ -52,7 +52,11 @@ enum Command {
     /// Ask a server's grpc.health.v1 service; exit 0 when SERVING (container health checks).
     Health {
         /// Server address.
-        #[arg(long, env = "LPS_CLIENT_ADDR", default_value = "http://127.0.0.1:50051")]
+        #[arg(
+            long,
+            env = "LPS_CLIENT_ADDR",
+            default_value = "http://127.0.0.1:50051"
+        )]
         addr: String,
         /// Service name to check ("" = the whole server).
         #[arg(long, default_value = "lps.v1.Steering")]
@@ -131,7 +135,13 @@ impl ModelArgs {
         if let Some(size) = self.image_size {
             sizes.image_size = size;
         }
-        BundleConfig::untrained(self.preset, sizes, self.cameras.clone(), self.action_dim, seed)
+        BundleConfig::untrained(
+            self.preset,
+            sizes,
+            self.cameras.clone(),
+            self.action_dim,
+            seed,
+        )
     }
 }
 
@@ -153,7 +163,11 @@ struct FinetuneArgs {
     #[arg(long = "data", required = true)]
     data: Vec<lps::data::source::SourceSpec>,
     /// The pretrained bundle to start from.
-    #[arg(long, conflicts_with = "from_scratch", required_unless_present = "from_scratch")]
+    #[arg(
+        long,
+        conflicts_with = "from_scratch",
+        required_unless_present = "from_scratch"
+    )]
     from: Option<PathBuf>,
     /// Start from fresh weights (the paper's no-pretrain ablation); needs the model flags.
     #[arg(long)]
@@ -288,9 +302,15 @@ fn train_value(args: TrainValueArgs) -> Result<()> {
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
     };
     let report = lps::train::value::train_value(&options)?;
-    println!("value loss {:.4} -> {:.4} over {} updates", report.first_loss, report.last_loss, report.step);
+    println!(
+        "value loss {:.4} -> {:.4} over {} updates",
+        report.first_loss, report.last_loss, report.step
+    );
     if report.interrupted {
-        println!("interrupted: checkpoint saved in {}/checkpoint; continue with --resume", args.out.display());
+        println!(
+            "interrupted: checkpoint saved in {}/checkpoint; continue with --resume",
+            args.out.display()
+        );
     } else {
         println!("wrote the bundle {}", args.out.display());
     }
@@ -350,29 +370,80 @@ struct GatesArgs {
 
 fn gates(args: GatesArgs) -> Result<()> {
     tch::set_num_threads(1);
-    let options = lps::train::gates::GateOptions { model: args.model, data: args.data, windows: args.windows, context: args.context, horizon: args.horizon, seed: args.seed, ridge: args.ridge, probe_data: args.probe_data };
+    let options = lps::train::gates::GateOptions {
+        model: args.model,
+        data: args.data,
+        windows: args.windows,
+        context: args.context,
+        horizon: args.horizon,
+        seed: args.seed,
+        ridge: args.ridge,
+        probe_data: args.probe_data,
+    };
     let g = lps::train::gates::gates(&options)?;
     if args.json {
         println!("{}", serde_json::to_string(&g)?);
         return Ok(());
     }
-    let r2 = |v: Option<f64>| v.map_or("n/a (no such key in the data)".to_string(), |v| format!("{v:.3}"));
-    println!("{} windows, start state filtered over {} frame(s), {} imagined steps", g.windows, g.context, g.horizon);
-    println!("open-loop image MSE {:.5} vs copy-last-frame {:.5} ({})", g.model_mse, g.copy_last_mse, if g.model_mse < g.copy_last_mse { "beats the copy" } else { "worse than the copy" });
-    println!("shuffled-actions MSE {:.5}: ratio {:.3} (goal >= 1.3)", g.shuffled_mse, g.shuffle_ratio);
-    println!("probe R^2 (held-out windows): end effector {}, object {} (goal >= 0.7)", r2(g.probe_eef_r2), r2(g.probe_object_r2));
-    let curve: Vec<String> = g.shift_penalty.iter().map(|(a, p)| format!("{a}: {p:.5}")).collect();
-    println!("mean shift penalty by perturbation amplitude: {}", curve.join(", "));
+    let r2 = |v: Option<f64>| {
+        v.map_or("n/a (no such key in the data)".to_string(), |v| {
+            format!("{v:.3}")
+        })
+    };
+    println!(
+        "{} windows, start state filtered over {} frame(s), {} imagined steps",
+        g.windows, g.context, g.horizon
+    );
+    println!(
+        "open-loop image MSE {:.5} vs copy-last-frame {:.5} ({})",
+        g.model_mse,
+        g.copy_last_mse,
+        if g.model_mse < g.copy_last_mse {
+            "beats the copy"
+        } else {
+            "worse than the copy"
+        }
+    );
+    println!(
+        "shuffled-actions MSE {:.5}: ratio {:.3} (goal >= 1.3)",
+        g.shuffled_mse, g.shuffle_ratio
+    );
+    println!(
+        "probe R^2 (held-out windows): end effector {}, object {} (goal >= 0.7)",
+        r2(g.probe_eef_r2),
+        r2(g.probe_object_r2)
+    );
+    let curve: Vec<String> = g
+        .shift_penalty
+        .iter()
+        .map(|(a, p)| format!("{a}: {p:.5}"))
+        .collect();
+    println!(
+        "mean shift penalty by perturbation amplitude: {}",
+        curve.join(", ")
+    );
     Ok(())
 }
 
 fn value_preview(args: ValuePreviewArgs) -> Result<()> {
     tch::set_num_threads(1);
-    let summary = lps::train::preview::preview(&args.model, &args.data, args.samples.as_deref(), &args.out, args.perturb)?;
-    let (lo, hi) = summary.scores.iter().fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+    let summary = lps::train::preview::preview(
+        &args.model,
+        &args.data,
+        args.samples.as_deref(),
+        &args.out,
+        args.perturb,
+    )?;
+    let (lo, hi) = summary
+        .scores
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
     println!(
         "mean V along the demos {:.4}, along perturbed rollouts {:.4}; {} plan scores in [{lo:.4}, {hi:.4}]; wrote {}",
-        summary.mean_value_demos, summary.mean_value_perturbed, summary.scores.len(), args.out.display()
+        summary.mean_value_demos,
+        summary.mean_value_perturbed,
+        summary.scores.len(),
+        args.out.display()
     );
     Ok(())
 }
@@ -400,7 +471,12 @@ fn device_of(choice: lps::steer::DeviceChoice) -> Result<Device> {
     Ok(choice.resolve()?)
 }
 
-fn train_options(phase: lps::train::run::Phase, data: Vec<lps::data::source::SourceSpec>, start: lps::train::run::Start, run: &LoopArgs) -> Result<lps::train::run::TrainOptions> {
+fn train_options(
+    phase: lps::train::run::Phase,
+    data: Vec<lps::data::source::SourceSpec>,
+    start: lps::train::run::Start,
+    run: &LoopArgs,
+) -> Result<lps::train::run::TrainOptions> {
     tch::set_num_threads(run.threads.max(1));
     Ok(lps::train::run::TrainOptions {
         phase,
@@ -416,21 +492,45 @@ fn train_options(phase: lps::train::run::Phase, data: Vec<lps::data::source::Sou
         checkpoint_every: run.checkpoint_every,
         log_every: run.log_every,
         resume: run.resume,
-        flow_cache: run.flow_cache.clone().unwrap_or_else(lps::data::source::default_flow_cache),
+        flow_cache: run
+            .flow_cache
+            .clone()
+            .unwrap_or_else(lps::data::source::default_flow_cache),
         device: device_of(run.device)?,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
     })
 }
 
 fn report(report: lps::train::run::TrainReport, out: &std::path::Path) {
-    let fmt = |m: &std::collections::BTreeMap<String, f64>| m.iter().filter(|(k, _)| *k != "grad_norm").map(|(k, v)| format!("{k} {v:.3}")).collect::<Vec<_>>().join(", ");
-    println!("step {}: first losses [{}]", report.step, fmt(&report.first_losses));
-    println!("step {}: last losses [{}]", report.step, fmt(&report.last_losses));
+    let fmt = |m: &std::collections::BTreeMap<String, f64>| {
+        m.iter()
+            .filter(|(k, _)| *k != "grad_norm")
+            .map(|(k, v)| format!("{k} {v:.3}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    println!(
+        "step {}: first losses [{}]",
+        report.step,
+        fmt(&report.first_losses)
+    );
+    println!(
+        "step {}: last losses [{}]",
+        report.step,
+        fmt(&report.last_losses)
+    );
     if let Some(o) = report.open_loop {
-        println!("open-loop MSE {:.5} (copy-last-frame baseline {:.5})", o.model_mse, o.copy_last_mse);
+        println!(
+            "open-loop MSE {:.5} (copy-last-frame baseline {:.5})",
+            o.model_mse, o.copy_last_mse
+        );
     }
     if report.interrupted {
-        println!("interrupted at step {}: checkpoint saved in {}/checkpoint; continue with --resume", report.step, out.display());
+        println!(
+            "interrupted at step {}: checkpoint saved in {}/checkpoint; continue with --resume",
+            report.step,
+            out.display()
+        );
     } else {
         println!("wrote the bundle {}", out.display());
     }
@@ -438,7 +538,12 @@ fn report(report: lps::train::run::TrainReport, out: &std::path::Path) {
 
 fn pretrain(args: PretrainArgs) -> Result<()> {
     let start = lps::train::run::Start::Fresh(args.model.config(args.run.seed));
-    let options = train_options(lps::train::run::Phase::Pretrain, args.data, start, &args.run)?;
+    let options = train_options(
+        lps::train::run::Phase::Pretrain,
+        args.data,
+        start,
+        &args.run,
+    )?;
     report(lps::train::run::train(&options)?, &args.run.out);
     Ok(())
 }
@@ -450,32 +555,56 @@ fn finetune(args: FinetuneArgs) -> Result<()> {
             if args.cameras.is_empty() {
                 anyhow::bail!("--from-scratch needs --camera (and --preset, --action-dim)");
             }
-            let model = ModelArgs { preset: args.preset, cameras: args.cameras.clone(), image_size: args.image_size, action_dim: args.action_dim };
+            let model = ModelArgs {
+                preset: args.preset,
+                cameras: args.cameras.clone(),
+                image_size: args.image_size,
+                action_dim: args.action_dim,
+            };
             lps::train::run::Start::Fresh(model.config(args.run.seed))
         }
     };
-    let options = train_options(lps::train::run::Phase::Finetune, args.data, start, &args.run)?;
+    let options = train_options(
+        lps::train::run::Phase::Finetune,
+        args.data,
+        start,
+        &args.run,
+    )?;
     report(lps::train::run::train(&options)?, &args.run.out);
     Ok(())
 }
 
 fn flow(args: FlowArgs) -> Result<()> {
     tch::set_num_threads(args.threads.max(1));
-    let cache = args.flow_cache.unwrap_or_else(lps::data::source::default_flow_cache);
-    let options = lps::data::source::LoadOptions { cameras: args.cameras, image_size: args.image_size, with_actions: false, with_flow: true, flow_cache: cache.clone() };
+    let cache = args
+        .flow_cache
+        .unwrap_or_else(lps::data::source::default_flow_cache);
+    let options = lps::data::source::LoadOptions {
+        cameras: args.cameras,
+        image_size: args.image_size,
+        with_actions: false,
+        with_flow: true,
+        flow_cache: cache.clone(),
+    };
     for spec in &args.data {
         let started = std::time::Instant::now();
         let (source, computed) = lps::data::source::load(spec, &options)?;
-        let frames: usize = source.episodes.iter().map(|e| e.len().saturating_sub(1)).sum();
+        let frames: usize = source
+            .episodes
+            .iter()
+            .map(|e| e.len().saturating_sub(1))
+            .sum();
         let seconds = started.elapsed().as_secs_f64();
         println!(
             "{}: {} episodes, {frames} flow fields per camera; {computed} episodes computed ({:.1} frame pairs/s incl. loading), the rest from the dataset or the cache {}",
-            spec.path.display(), source.episodes.len(), frames as f64 * options.cameras.len() as f64 / seconds, cache.display()
+            spec.path.display(),
+            source.episodes.len(),
+            frames as f64 * options.cameras.len() as f64 / seconds,
+            cache.display()
         );
     }
     Ok(())
 }
-
 
 /// How a client reaches a server: TLS and the bearer token.
 #[derive(Debug, Clone, clap::Args)]
@@ -503,7 +632,10 @@ impl AccessArgs {
         lps::access::ClientAccess {
             tls_ca: self.tls_ca.clone(),
             tls_domain: self.tls_domain.clone(),
-            tls_client_cert: self.tls_client_cert.clone().zip(self.tls_client_key.clone()),
+            tls_client_cert: self
+                .tls_client_cert
+                .clone()
+                .zip(self.tls_client_key.clone()),
             token: self.token.clone(),
         }
     }
@@ -512,7 +644,11 @@ impl AccessArgs {
 #[derive(Debug, clap::Args)]
 struct ClientArgs {
     /// Server address.
-    #[arg(long, env = "LPS_CLIENT_ADDR", default_value = "http://127.0.0.1:50051")]
+    #[arg(
+        long,
+        env = "LPS_CLIENT_ADDR",
+        default_value = "http://127.0.0.1:50051"
+    )]
     addr: String,
     /// Plans per request (B).
     #[arg(long, default_value_t = 400)]
@@ -570,7 +706,13 @@ struct ServeArgs {
     /// Number format: f32, bf16 (faster on CPUs with AVX512-BF16/AMX and on GPUs), or auto
     /// (bf16 where the device has native bf16, else f32; the reason is logged). Default f32:
     /// bf16 reorders close plan scores (BENCHMARKS.md, "bf16 accuracy").
-    #[arg(long = "dtype", visible_alias = "precision", env = "LPS_DTYPE", value_enum, default_value = "f32")]
+    #[arg(
+        long = "dtype",
+        visible_alias = "precision",
+        env = "LPS_DTYPE",
+        value_enum,
+        default_value = "f32"
+    )]
     dtype: lps::steer::dtype::DtypeChoice,
     /// Compute threads of the model. On the CPU (the fused rollout) the plans of a batch are
     /// split over this many rollout threads, each running its GEMMs on one libtorch thread, so
@@ -675,7 +817,12 @@ struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "16,64,400")]
     batches: Vec<usize>,
     /// Plan horizons H, comma separated (every B is measured at every H).
-    #[arg(long = "horizons", visible_alias = "horizon", value_delimiter = ',', default_value = "16")]
+    #[arg(
+        long = "horizons",
+        visible_alias = "horizon",
+        value_delimiter = ',',
+        default_value = "16"
+    )]
     horizons: Vec<usize>,
     /// libtorch thread counts, comma separated.
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
@@ -717,14 +864,22 @@ fn init(args: InitArgs) -> Result<()> {
     if let Some(size) = args.image_size {
         sizes.image_size = size;
     }
-    let mut config = BundleConfig::untrained(args.preset, sizes, args.cameras, args.action_dim, args.seed);
+    let mut config =
+        BundleConfig::untrained(args.preset, sizes, args.cameras, args.action_dim, args.seed);
     config.horizon = args.horizon;
     config.max_horizon = config.max_horizon.max(args.horizon);
     config.plan_discount = args.plan_discount;
     let bundle = Bundle::untrained(config, args.seed, Device::Cpu)?;
-    bundle.save(&args.out).with_context(|| format!("writing the bundle to {}", args.out.display()))?;
+    bundle
+        .save(&args.out)
+        .with_context(|| format!("writing the bundle to {}", args.out.display()))?;
     let (_, total) = parameter_counts(&bundle.vs);
-    println!("wrote an UNTRAINED {} bundle ({:.2}M parameters) to {}", args.preset.name(), total as f64 / 1e6, args.out.display());
+    println!(
+        "wrote an UNTRAINED {} bundle ({:.2}M parameters) to {}",
+        args.preset.name(),
+        total as f64 / 1e6,
+        args.out.display()
+    );
     Ok(())
 }
 
@@ -735,8 +890,13 @@ fn inspect(dir: PathBuf) -> Result<()> {
     println!("format version  {}", c.format_version);
     println!("preset          {}", c.preset.name());
     match &c.training {
-        lps::config::Training::Untrained { seed } => println!("training        UNTRAINED (random weights, seed {seed}): scores are meaningless"),
-        lps::config::Training::Trained { phases } => println!("training        trained: {}", serde_json::to_string(phases)?),
+        lps::config::Training::Untrained { seed } => println!(
+            "training        UNTRAINED (random weights, seed {seed}): scores are meaningless"
+        ),
+        lps::config::Training::Trained { phases } => println!(
+            "training        trained: {}",
+            serde_json::to_string(phases)?
+        ),
     }
     println!("cameras         {}", c.cameras.join(", "));
     println!("image size      {0}x{0}", c.model.image_size);
@@ -744,13 +904,19 @@ fn inspect(dir: PathBuf) -> Result<()> {
     println!("horizon         {} (max {})", c.horizon, c.max_horizon);
     println!("plan discount   {}", c.plan_discount);
     println!("sizes           {}", serde_json::to_string(&c.model)?);
-    println!("normalization   {} (normalized = (raw - shift) / scale)", c.normalization.method);
+    println!(
+        "normalization   {} (normalized = (raw - shift) / scale)",
+        c.normalization.method
+    );
     println!("  shift         {:?}", c.normalization.shift);
     println!("  scale         {:?}", c.normalization.scale);
     let (counts, total) = parameter_counts(&bundle.vs);
     println!("parameters");
     for module in MODULES {
-        println!("  {module:<14}{:>12}", counts.get(module).copied().unwrap_or(0));
+        println!(
+            "  {module:<14}{:>12}",
+            counts.get(module).copied().unwrap_or(0)
+        );
     }
     println!("  {:<14}{total:>12}  ({:.2}M)", "total", total as f64 / 1e6);
     Ok(())
@@ -774,7 +940,11 @@ fn run_bench(args: BenchArgs) -> Result<()> {
                 };
                 println!(
                     "check {device:?} {} B={batch}: max |device - cpu f32| = {:.3e} ({relative:.2e} of the spread {:.3e}), same argmax: {}, bound {:.1e}: {verdict}",
-                    precision.name(), check.max_abs_diff, check.spread, check.same_argmax, args.tolerance
+                    precision.name(),
+                    check.max_abs_diff,
+                    check.spread,
+                    check.same_argmax,
+                    args.tolerance
                 );
                 if gated && relative > args.tolerance {
                     failed.push(format!("{} B={batch}", precision.name()));
@@ -799,9 +969,22 @@ fn run_bench(args: BenchArgs) -> Result<()> {
         action_dim: args.action_dim,
         rollouts: args.rollouts,
     };
-    eprintln!("lps bench: untrained models on {:?}; {} timed calls per point", options.device, options.iters);
+    eprintln!(
+        "lps bench: untrained models on {:?}; {} timed calls per point",
+        options.device, options.iters
+    );
     let rows = bench::run(&options, |row| {
-        eprintln!("  {} {} {} threads={} B={} H={}: p50 {:.1} ms, p95 {:.1} ms", row.preset.name(), row.rollout, row.precision.name(), row.threads, row.batch, row.horizon, row.p50_ms, row.p95_ms)
+        eprintln!(
+            "  {} {} {} threads={} B={} H={}: p50 {:.1} ms, p95 {:.1} ms",
+            row.preset.name(),
+            row.rollout,
+            row.precision.name(),
+            row.threads,
+            row.batch,
+            row.horizon,
+            row.p50_ms,
+            row.p95_ms
+        )
     })?;
     print!("{}", bench::markdown(&rows));
     let fits = bench::scaling_markdown(&rows);
@@ -813,8 +996,11 @@ fn run_bench(args: BenchArgs) -> Result<()> {
 }
 
 fn init_logging(format: LogFormat) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
     match format {
         LogFormat::Text => builder.init(),
         LogFormat::Json => builder.json().init(),
@@ -823,7 +1009,7 @@ fn init_logging(format: LogFormat) {
 
 /// Resolves on SIGTERM or SIGINT.
 async fn termination() {
-    use tokio::signal::unix::{signal, SignalKind};
+    use tokio::signal::unix::{SignalKind, signal};
     let mut term = match signal(SignalKind::terminate()) {
         Ok(s) => s,
         Err(e) => {
@@ -849,12 +1035,17 @@ fn serve(args: ServeArgs) -> Result<()> {
     init_logging(args.log_format);
     // Before any thread allocates: freed blocks stay in the process for the next request.
     if lps::serve::memory::keep_freed_memory() {
-        tracing::info!("allocator: freed memory kept for reuse (glibc mmap and trim thresholds raised; no fresh page faults per request)");
+        tracing::info!(
+            "allocator: freed memory kept for reuse (glibc mmap and trim thresholds raised; no fresh page faults per request)"
+        );
     } else {
         tracing::info!("allocator: thresholds left as they are (not glibc, or glibc refused them)");
     }
     if !(args.max_batch_delay_ms.is_finite() && args.max_batch_delay_ms >= 0.0) {
-        anyhow::bail!("--max-batch-delay-ms must be a finite number >= 0, got {}", args.max_batch_delay_ms);
+        anyhow::bail!(
+            "--max-batch-delay-ms must be a finite number >= 0, got {}",
+            args.max_batch_delay_ms
+        );
     }
     let options = lps::serve::ServeOptions {
         engine: lps::serve::engine::EngineOptions {
@@ -862,27 +1053,53 @@ fn serve(args: ServeArgs) -> Result<()> {
             device: args.device,
             dtype: args.dtype,
             threads: args.threads,
-            policy: lps::serve::batch::BatchPolicy { max_batch_plans: args.max_batch_plans.max(1), max_delay: std::time::Duration::from_secs_f64(args.max_batch_delay_ms / 1e3) },
+            policy: lps::serve::batch::BatchPolicy {
+                max_batch_plans: args.max_batch_plans.max(1),
+                max_delay: std::time::Duration::from_secs_f64(args.max_batch_delay_ms / 1e3),
+            },
             max_queued_requests: args.max_queued_requests,
             warmup_requests: args.warmup_requests,
         },
         max_plans_per_request: args.max_plans_per_request,
         max_message_bytes: args.max_message_bytes,
         ready_file: args.ready_file,
-        tls: args.tls_cert.clone().zip(args.tls_key.clone()).map(|(cert, key)| lps::serve::security::TlsFiles { cert, key, client_ca: args.tls_client_ca.clone() }),
-        tokens: lps::serve::security::Tokens::load(args.token_file.as_deref(), std::env::var("LPS_TOKENS").ok().as_deref())?,
+        tls: args
+            .tls_cert
+            .clone()
+            .zip(args.tls_key.clone())
+            .map(|(cert, key)| lps::serve::security::TlsFiles {
+                cert,
+                key,
+                client_ca: args.tls_client_ca.clone(),
+            }),
+        tokens: lps::serve::security::Tokens::load(
+            args.token_file.as_deref(),
+            std::env::var("LPS_TOKENS").ok().as_deref(),
+        )?,
         metrics_require_token: args.metrics_require_token,
-        connections: lps::serve::connections::ConnectionLimits { max_connections: args.max_connections.max(1), idle_timeout: seconds("--idle-timeout-s", args.idle_timeout_s)? },
+        connections: lps::serve::connections::ConnectionLimits {
+            max_connections: args.max_connections.max(1),
+            idle_timeout: seconds("--idle-timeout-s", args.idle_timeout_s)?,
+        },
         request_timeout: seconds("--request-timeout-s", args.request_timeout_s)?,
         allow_fault_injection: args.allow_fault_injection,
     };
     if options.allow_fault_injection {
-        tracing::warn!("--allow-fault-injection is on: requests may ask for model failures (fault drills only)");
+        tracing::warn!(
+            "--allow-fault-injection is on: requests may ask for model failures (fault drills only)"
+        );
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(args.io_threads.max(1)).enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(args.io_threads.max(1))
+        .enable_all()
+        .build()?;
     runtime.block_on(async move {
-        let grpc = tokio::net::TcpListener::bind(&args.addr).await.with_context(|| format!("binding --addr {}", args.addr))?;
-        let metrics = tokio::net::TcpListener::bind(&args.metrics_addr).await.with_context(|| format!("binding --metrics-addr {}", args.metrics_addr))?;
+        let grpc = tokio::net::TcpListener::bind(&args.addr)
+            .await
+            .with_context(|| format!("binding --addr {}", args.addr))?;
+        let metrics = tokio::net::TcpListener::bind(&args.metrics_addr)
+            .await
+            .with_context(|| format!("binding --metrics-addr {}", args.metrics_addr))?;
         lps::serve::run(options, grpc, metrics, termination()).await
     })
 }
@@ -899,9 +1116,19 @@ fn client(args: ClientArgs) -> Result<()> {
         access: args.access.access(),
         observations: args.observations,
     };
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
-    let report = runtime.block_on(lps::loadgen::run(&options)).map_err(anyhow::Error::msg)?;
-    println!("C={} B={}: {}", options.concurrency, options.plans, report.summary());
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let report = runtime
+        .block_on(lps::loadgen::run(&options))
+        .map_err(anyhow::Error::msg)?;
+    println!(
+        "C={} B={}: {}",
+        options.concurrency,
+        options.plans,
+        report.summary()
+    );
     if let Some(tally) = &report.replay {
         println!("{}", tally.summary(options.plans));
     }
@@ -926,14 +1153,27 @@ fn client(args: ClientArgs) -> Result<()> {
 }
 
 fn health(addr: String, service: String, access: lps::access::ClientAccess) -> Result<()> {
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     let status = runtime.block_on(async {
-        let channel = access.endpoint(&addr).map_err(anyhow::Error::msg)?.connect_timeout(std::time::Duration::from_secs(2)).connect().await?;
+        let channel = access
+            .endpoint(&addr)
+            .map_err(anyhow::Error::msg)?
+            .connect_timeout(std::time::Duration::from_secs(2))
+            .connect()
+            .await?;
         let mut client = tonic_health::pb::health_client::HealthClient::new(channel);
-        let reply = client.check(tonic_health::pb::HealthCheckRequest { service: service.clone() }).await?;
+        let reply = client
+            .check(tonic_health::pb::HealthCheckRequest {
+                service: service.clone(),
+            })
+            .await?;
         anyhow::Ok(reply.into_inner().status)
     })?;
-    let name = tonic_health::pb::health_check_response::ServingStatus::try_from(status).map(|s| s.as_str_name()).unwrap_or("UNKNOWN");
+    let name = tonic_health::pb::health_check_response::ServingStatus::try_from(status)
+        .map(|s| s.as_str_name())
+        .unwrap_or("UNKNOWN");
     println!("{addr} {service:?}: {name}");
     if status != tonic_health::pb::health_check_response::ServingStatus::Serving as i32 {
         anyhow::bail!("not serving");
@@ -954,7 +1194,17 @@ fn end_quietly_on_closed_pipe() {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
-    if matches!(cli.command, Command::Init(_) | Command::Inspect { .. } | Command::Bench(_) | Command::Client(_) | Command::Health { .. } | Command::Flow(_) | Command::ValuePreview(_) | Command::Gates(_)) {
+    if matches!(
+        cli.command,
+        Command::Init(_)
+            | Command::Inspect { .. }
+            | Command::Bench(_)
+            | Command::Client(_)
+            | Command::Health { .. }
+            | Command::Flow(_)
+            | Command::ValuePreview(_)
+            | Command::Gates(_)
+    ) {
         end_quietly_on_closed_pipe();
     }
     match cli.command {
@@ -963,7 +1213,11 @@ fn main() -> Result<()> {
         Command::Bench(args) => run_bench(args),
         Command::Serve(args) => serve(args),
         Command::Client(args) => client(args),
-        Command::Health { addr, service, access } => health(addr, service, access.access()),
+        Command::Health {
+            addr,
+            service,
+            access,
+        } => health(addr, service, access.access()),
         Command::Pretrain(args) => pretrain(args),
         Command::Finetune(args) => finetune(args),
         Command::Flow(args) => flow(args),

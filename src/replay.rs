@@ -40,22 +40,44 @@ pub struct DemoRequest {
 impl DemoObservations {
     /// Reads every demo of `path` with `info`'s cameras, image size and action dim.
     pub fn load(path: &Path, info: &proto::ModelInfo) -> Result<Self, String> {
-        let options = ReadOptions { cameras: info.cameras.clone(), image_size: info.image_size as i64, with_actions: true };
+        let options = ReadOptions {
+            cameras: info.cameras.clone(),
+            image_size: info.image_size as i64,
+            with_actions: true,
+        };
         let episodes = robomimic::read(path, &options).map_err(|e| e.to_string())?;
         let action_dim = info.action_dim as usize;
         let mut demos = Vec::with_capacity(episodes.len());
         for episode in episodes {
-            let Some(actions) = &episode.actions else { return Err(format!("{}: no actions", episode.name)) };
+            let Some(actions) = &episode.actions else {
+                return Err(format!("{}: no actions", episode.name));
+            };
             let dims = actions.size();
             if dims.len() != 2 || dims[1] as usize != action_dim {
-                return Err(format!("{}: actions have shape {dims:?}, the model wants [T, {action_dim}]", episode.name));
+                return Err(format!(
+                    "{}: actions have shape {dims:?}, the model wants [T, {action_dim}]",
+                    episode.name
+                ));
             }
-            let actions = Vec::<f32>::try_from(actions.to_kind(tch::Kind::Float).contiguous().view([-1])).map_err(|e| format!("{}: {}: actions: {e}", path.display(), episode.name))?;
-            let frames = (0..episode.len() as i64).map(|t| crate::data::frame_images(&episode.frames.get(t), &info.cameras)).collect();
-            demos.push(Demo { name: episode.name.clone(), frames, actions });
+            let actions =
+                Vec::<f32>::try_from(actions.to_kind(tch::Kind::Float).contiguous().view([-1]))
+                    .map_err(|e| format!("{}: {}: actions: {e}", path.display(), episode.name))?;
+            let frames = (0..episode.len() as i64)
+                .map(|t| crate::data::frame_images(&episode.frames.get(t), &info.cameras))
+                .collect();
+            demos.push(Demo {
+                name: episode.name.clone(),
+                frames,
+                actions,
+            });
         }
         let (shift, scale) = crate::loadgen::normalization(info);
-        Ok(Self { demos, action_dim, shift, scale })
+        Ok(Self {
+            demos,
+            action_dim,
+            shift,
+            scale,
+        })
     }
 
     /// Number of demos read.
@@ -78,10 +100,12 @@ impl DemoObservations {
         let steps = demo.frames.len();
         let t = (step / self.demos.len() * 7 + step * 3) % steps;
         let a = self.action_dim;
-        let chunk: Vec<f32> = (0..horizon).flat_map(|k| {
-            let row = (t + k).min(steps - 1);
-            demo.actions[row * a..(row + 1) * a].to_vec()
-        }).collect();
+        let chunk: Vec<f32> = (0..horizon)
+            .flat_map(|k| {
+                let row = (t + k).min(steps - 1);
+                demo.actions[row * a..(row + 1) * a].to_vec()
+            })
+            .collect();
         let mut next = crate::loadgen::noise(step as u64 + 17);
         let demonstrated = (step * 37 + 5) % plans.max(1);
         let mut values = Vec::with_capacity(plans * horizon * a);
@@ -99,9 +123,18 @@ impl DemoObservations {
         }
         let images = demo.frames[t].iter().cloned().map(raw_image).collect();
         DemoRequest {
-            request: proto::SteerRequest { observation: Some(proto::Observation { images, history: Vec::new() }), plans: Some(pack(&[plans, horizon, a], &values)) },
+            request: proto::SteerRequest {
+                observation: Some(proto::Observation {
+                    images,
+                    history: Vec::new(),
+                }),
+                plans: Some(pack(&[plans, horizon, a], &values)),
+            },
             demonstrated,
-            label: format!("{} t={t}", demo.name.rsplit(':').next().unwrap_or(&demo.name)),
+            label: format!(
+                "{} t={t}",
+                demo.name.rsplit(':').next().unwrap_or(&demo.name)
+            ),
         }
     }
 }

@@ -5,12 +5,31 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 fn lps(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lps")).args(args).output().expect("run lps")
+    Command::new(env!("CARGO_BIN_EXE_lps"))
+        .args(args)
+        .output()
+        .expect("run lps")
 }
 
 fn init(dir: &Path) {
-    let out = lps(&["init", "--preset", "tiny", "--action-dim", "7", "--camera", "agentview_image", "--camera", "robot0_eye_in_hand_image", "--out", dir.to_str().expect("utf-8 path")]);
-    assert!(out.status.success(), "init failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out = lps(&[
+        "init",
+        "--preset",
+        "tiny",
+        "--action-dim",
+        "7",
+        "--camera",
+        "agentview_image",
+        "--camera",
+        "robot0_eye_in_hand_image",
+        "--out",
+        dir.to_str().expect("utf-8 path"),
+    ]);
+    assert!(
+        out.status.success(),
+        "init failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(String::from_utf8_lossy(&out.stdout).contains("UNTRAINED"));
 }
 
@@ -19,10 +38,25 @@ fn init_then_inspect_prints_config_counts_and_normalization() {
     let dir = tempfile::tempdir().expect("tempdir");
     init(dir.path());
     let out = lps(&["inspect", dir.path().to_str().expect("utf-8")]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
-    for needle in ["UNTRAINED", "agentview_image, robot0_eye_in_hand_image", "action dim      7", "normalization   identity", "rssm", "value_target", "total"] {
-        assert!(text.contains(needle), "inspect output lacks {needle:?}:\n{text}");
+    for needle in [
+        "UNTRAINED",
+        "agentview_image, robot0_eye_in_hand_image",
+        "action dim      7",
+        "normalization   identity",
+        "rssm",
+        "value_target",
+        "total",
+    ] {
+        assert!(
+            text.contains(needle),
+            "inspect output lacks {needle:?}:\n{text}"
+        );
     }
 }
 
@@ -36,15 +70,41 @@ fn inspect_refuses_a_truncated_bundle_and_names_the_file() {
     let out = lps(&["inspect", dir.path().to_str().expect("utf-8")]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("model.safetensors") && err.contains("truncated"), "{err}");
+    assert!(
+        err.contains("model.safetensors") && err.contains("truncated"),
+        "{err}"
+    );
 }
 
 #[test]
 fn bench_prints_a_table_with_figures() {
-    let out = lps(&["bench", "--presets", "tiny", "--batches", "4", "--horizon", "3", "--threads", "1", "--precisions", "f32", "--iters", "2", "--warmup", "1"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = lps(&[
+        "bench",
+        "--presets",
+        "tiny",
+        "--batches",
+        "4",
+        "--horizon",
+        "3",
+        "--threads",
+        "1",
+        "--precisions",
+        "f32",
+        "--iters",
+        "2",
+        "--warmup",
+        "1",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
-    let row = text.lines().find(|l| l.starts_with("| tiny")).unwrap_or_else(|| panic!("no tiny row in:\n{text}"));
+    let row = text
+        .lines()
+        .find(|l| l.starts_with("| tiny"))
+        .unwrap_or_else(|| panic!("no tiny row in:\n{text}"));
     let cells: Vec<&str> = row.split('|').map(str::trim).collect();
     let p50: f64 = cells[7].parse().expect("p50 is a number");
     assert!(p50 > 0.0);
@@ -52,29 +112,99 @@ fn bench_prints_a_table_with_figures() {
 
 #[test]
 fn bench_fits_scaling_lines_and_checks_a_bundle_across_devices() {
-    let out = lps(&["bench", "--presets", "tiny", "--batches", "2,4,8", "--horizons", "2,3,4", "--threads", "1", "--precisions", "f32", "--iters", "2", "--warmup", "1"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = lps(&[
+        "bench",
+        "--presets",
+        "tiny",
+        "--batches",
+        "2,4,8",
+        "--horizons",
+        "2,3,4",
+        "--threads",
+        "1",
+        "--precisions",
+        "f32",
+        "--iters",
+        "2",
+        "--warmup",
+        "1",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(text.lines().filter(|l| l.starts_with("| tiny | 0.")).count(), 9, "a 3 x 3 grid:\n{text}");
-    assert!(text.contains("vs B (2..8), H = 3") && text.contains("vs H (2..4), B = 8") && text.contains("ms per plan"), "{text}");
+    assert_eq!(
+        text.lines()
+            .filter(|l| l.starts_with("| tiny | 0."))
+            .count(),
+        9,
+        "a 3 x 3 grid:\n{text}"
+    );
+    assert!(
+        text.contains("vs B (2..8), H = 3")
+            && text.contains("vs H (2..4), B = 8")
+            && text.contains("ms per plan"),
+        "{text}"
+    );
 
     let dir = tempfile::tempdir().expect("tempdir");
     let bundle = dir.path().join("b");
-    let init = lps(&["init", "--preset", "tiny", "--action-dim", "7", "--camera", "cam", "--out", bundle.to_str().expect("utf-8")]);
+    let init = lps(&[
+        "init",
+        "--preset",
+        "tiny",
+        "--action-dim",
+        "7",
+        "--camera",
+        "cam",
+        "--out",
+        bundle.to_str().expect("utf-8"),
+    ]);
     assert!(init.status.success());
-    let check = lps(&["bench", "--check-bundle", bundle.to_str().expect("utf-8"), "--batches", "8", "--precisions", "f32,bf16"]);
-    assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
+    let check = lps(&[
+        "bench",
+        "--check-bundle",
+        bundle.to_str().expect("utf-8"),
+        "--batches",
+        "8",
+        "--precisions",
+        "f32,bf16",
+    ]);
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
     let text = String::from_utf8_lossy(&check.stdout);
-    assert!(text.contains("check Cpu f32 B=8") && text.contains(": ok") && text.contains("reported, not gated"), "{text}");
-    let missing = lps(&["bench", "--check-bundle", dir.path().join("absent").to_str().expect("utf-8")]);
-    assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("absent"));
+    assert!(
+        text.contains("check Cpu f32 B=8")
+            && text.contains(": ok")
+            && text.contains("reported, not gated"),
+        "{text}"
+    );
+    let missing = lps(&[
+        "bench",
+        "--check-bundle",
+        dir.path().join("absent").to_str().expect("utf-8"),
+    ]);
+    assert!(
+        !missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("absent")
+    );
 }
 
 /// `lps inspect` of a bundle shipped in `bundles/`; its stdout, after checking it succeeded.
 fn inspect_shipped(name: &str) -> String {
-    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("bundles").join(name);
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("bundles")
+        .join(name);
     let out = lps(&["inspect", bundle.to_str().expect("utf-8 path")]);
-    assert!(out.status.success(), "inspect {name} failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "inspect {name} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
@@ -84,10 +214,18 @@ fn inspect_shipped(name: &str) -> String {
 fn the_shipped_tiny_bundle_is_trained_and_loads() {
     let stdout = inspect_shipped("lift-panda-tiny");
     assert!(!stdout.contains("UNTRAINED"), "{stdout}");
-    for phase in ["\"phase\":\"pretrain\"", "\"phase\":\"finetune\"", "\"phase\":\"value\""] {
+    for phase in [
+        "\"phase\":\"pretrain\"",
+        "\"phase\":\"finetune\"",
+        "\"phase\":\"value\"",
+    ] {
         assert!(stdout.contains(phase), "no {phase} in {stdout}");
     }
-    assert!(stdout.contains("agentview_image, robot0_eye_in_hand_image") && stdout.contains("action dim      7"), "{stdout}");
+    assert!(
+        stdout.contains("agentview_image, robot0_eye_in_hand_image")
+            && stdout.contains("action dim      7"),
+        "{stdout}"
+    );
 }
 
 /// `lps gates` on real held-out demos (the shared Panda Lift file) prints every gate as finite
@@ -97,16 +235,49 @@ fn gates_measure_the_shipped_bundle_on_real_demos() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let bundle = root.join("bundles/lift-panda-tiny");
     let data = root.join("../shared/data/robosuite/lift_panda_5.hdf5");
-    let out = lps(&["gates", "--model", bundle.to_str().expect("utf-8"), "--data", data.to_str().expect("utf-8"), "--windows", "16", "--json"]);
-    assert!(out.status.success(), "gates failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out = lps(&[
+        "gates",
+        "--model",
+        bundle.to_str().expect("utf-8"),
+        "--data",
+        data.to_str().expect("utf-8"),
+        "--windows",
+        "16",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "gates failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let g: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
-    for key in ["model_mse", "copy_last_mse", "shuffled_mse", "shuffle_ratio", "probe_eef_r2", "probe_object_r2"] {
+    for key in [
+        "model_mse",
+        "copy_last_mse",
+        "shuffled_mse",
+        "shuffle_ratio",
+        "probe_eef_r2",
+        "probe_object_r2",
+    ] {
         let v = g[key].as_f64().unwrap_or(f64::NAN);
         assert!(v.is_finite(), "{key} = {:?} in {g}", g[key]);
     }
-    assert!(g["copy_last_mse"].as_f64().unwrap_or(0.0) > 0.0 && g["shuffle_ratio"].as_f64().unwrap_or(0.0) > 0.5, "{g}");
-    let missing = lps(&["gates", "--model", bundle.to_str().expect("utf-8"), "--data", "/nonexistent/demos.hdf5"]);
-    assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/demos.hdf5"));
+    assert!(
+        g["copy_last_mse"].as_f64().unwrap_or(0.0) > 0.0
+            && g["shuffle_ratio"].as_f64().unwrap_or(0.0) > 0.5,
+        "{g}"
+    );
+    let missing = lps(&[
+        "gates",
+        "--model",
+        bundle.to_str().expect("utf-8"),
+        "--data",
+        "/nonexistent/demos.hdf5",
+    ]);
+    assert!(
+        !missing.status.success()
+            && String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/demos.hdf5")
+    );
 }
 
 /// The main job's default bundle (bundles/lift-panda-small) loads strictly and is the one its
@@ -115,8 +286,17 @@ fn gates_measure_the_shipped_bundle_on_real_demos() {
 #[test]
 fn the_main_jobs_small_bundle_is_trained_and_loads() {
     let stdout = inspect_shipped("lift-panda-small");
-    assert!(stdout.contains("preset          small") && !stdout.contains("UNTRAINED"), "{stdout}");
-    for needle in ["\"phase\":\"finetune\"", "\"from\":\"scratch\"", "\"phase\":\"value\"", "\"robust\":true", "\"context\":1"] {
+    assert!(
+        stdout.contains("preset          small") && !stdout.contains("UNTRAINED"),
+        "{stdout}"
+    );
+    for needle in [
+        "\"phase\":\"finetune\"",
+        "\"from\":\"scratch\"",
+        "\"phase\":\"value\"",
+        "\"robust\":true",
+        "\"context\":1",
+    ] {
         assert!(stdout.contains(needle), "no {needle} in {stdout}");
     }
 }

@@ -12,11 +12,17 @@ use tokio::io::AsyncReadExt;
 
 fn request(seed: u64, plans: usize) -> proto::SteerRequest {
     let (tensor, _) = common::plans(seed, plans, 16);
-    proto::SteerRequest { observation: Some(common::observation(seed, 32)), plans: Some(tensor) }
+    proto::SteerRequest {
+        observation: Some(common::observation(seed, 32)),
+        plans: Some(tensor),
+    }
 }
 
 fn metric(text: &str, name_and_labels: &str) -> f64 {
-    text.lines().filter(|l| l.starts_with(name_and_labels)).filter_map(|l| l.split_whitespace().last()?.parse::<f64>().ok()).sum()
+    text.lines()
+        .filter(|l| l.starts_with(name_and_labels))
+        .filter_map(|l| l.split_whitespace().last()?.parse::<f64>().ok())
+        .sum()
 }
 
 fn percentile(values: &mut [f64], p: f64) -> f64 {
@@ -34,7 +40,8 @@ async fn a_failing_model_call_fails_only_its_own_request_and_is_counted() {
         calls.push(tokio::spawn(async move {
             let mut call = tonic::Request::new(request(i + 1, 16));
             if i == 2 {
-                call.metadata_mut().insert("lps-inject-fault", "model".parse().expect("header"));
+                call.metadata_mut()
+                    .insert("lps-inject-fault", "model".parse().expect("header"));
             }
             client.steer(call).await.map(|r| r.into_inner())
         }));
@@ -49,29 +56,58 @@ async fn a_failing_model_call_fails_only_its_own_request_and_is_counted() {
     }
     assert_eq!(failed.len(), 1, "only the faulty request fails: {failed:?}");
     assert_eq!(failed[0].code(), tonic::Code::Internal);
-    assert!(failed[0].message().contains("model failure"), "{}", failed[0].message());
+    assert!(
+        failed[0].message().contains("model failure"),
+        "{}",
+        failed[0].message()
+    );
     assert_eq!(ok.len(), 3);
-    let batched = ok.iter().map(|r| r.timing.as_ref().map_or(0, |t| t.batch_requests)).max().unwrap_or(0);
+    let batched = ok
+        .iter()
+        .map(|r| r.timing.as_ref().map_or(0, |t| t.batch_requests))
+        .max()
+        .unwrap_or(0);
     let text = server.scrape();
-    let (batch_failures, request_failures) = (metric(&text, "lps_model_failures_total{scope=\"batch\"}"), metric(&text, "lps_model_failures_total{scope=\"request\"}"));
-    eprintln!("fault drill: 1 of 4 concurrent requests asked for a libtorch error: it got INTERNAL, the other 3 got scores; batch failures {batch_failures}, request failures {request_failures}");
+    let (batch_failures, request_failures) = (
+        metric(&text, "lps_model_failures_total{scope=\"batch\"}"),
+        metric(&text, "lps_model_failures_total{scope=\"request\"}"),
+    );
+    eprintln!(
+        "fault drill: 1 of 4 concurrent requests asked for a libtorch error: it got INTERNAL, the other 3 got scores; batch failures {batch_failures}, request failures {request_failures}"
+    );
     assert_eq!(request_failures, 1.0);
     if batched > 1 {
-        assert!(batch_failures >= 1.0, "the merged call failed and its requests were retried alone");
+        assert!(
+            batch_failures >= 1.0,
+            "the merged call failed and its requests were retried alone"
+        );
     }
     // The server keeps serving, and without the flag the metadata does nothing.
-    server.client().await.steer(request(9, 16)).await.expect("still serving");
+    server
+        .client()
+        .await
+        .steer(request(9, 16))
+        .await
+        .expect("still serving");
     let plain = Server::start(&[]);
     plain.wait_serving().await;
     let mut call = tonic::Request::new(request(1, 16));
-    call.metadata_mut().insert("lps-inject-fault", "model".parse().expect("header"));
-    plain.client().await.steer(call).await.expect("fault injection is off unless allowed");
+    call.metadata_mut()
+        .insert("lps-inject-fault", "model".parse().expect("header"));
+    plain
+        .client()
+        .await
+        .steer(call)
+        .await
+        .expect("fault injection is off unless allowed");
 }
 
 /// Sends the headers and the first bytes of a Steer message that claims 1 MB, then either
 /// stalls or drips one byte every `drip`; returns (gRPC status of the answer, when it came).
 async fn slow_upload(addr: String, drip: Option<Duration>) -> (Option<String>, Duration) {
-    let tcp = tokio::net::TcpStream::connect(&addr).await.expect("connect");
+    let tcp = tokio::net::TcpStream::connect(&addr)
+        .await
+        .expect("connect");
     let (client, connection) = h2::client::handshake(tcp).await.expect("h2 handshake");
     tokio::spawn(async move {
         let _ = connection.await;
@@ -88,7 +124,8 @@ async fn slow_upload(addr: String, drip: Option<Duration>) -> (Option<String>, D
     let mut frame = vec![0u8];
     frame.extend(1_000_000u32.to_be_bytes());
     frame.extend([0u8; 100]);
-    body.send_data(Bytes::from(frame), false).expect("first bytes");
+    body.send_data(Bytes::from(frame), false)
+        .expect("first bytes");
     let started = Instant::now();
     let dripping = async {
         if let Some(every) = drip {
@@ -106,7 +143,12 @@ async fn slow_upload(addr: String, drip: Option<Duration>) -> (Option<String>, D
         _ = dripping => unreachable!(),
     };
     let status = match answer {
-        Ok(Ok(response)) => response.headers().get("grpc-status").and_then(|v| v.to_str().ok()).map(str::to_string).or(Some("(in trailers)".into())),
+        Ok(Ok(response)) => response
+            .headers()
+            .get("grpc-status")
+            .and_then(|v| v.to_str().ok())
+            .map(str::to_string)
+            .or(Some("(in trailers)".into())),
         Ok(Err(e)) => Some(format!("stream reset: {e}")),
         Err(_) => None,
     };
@@ -119,7 +161,9 @@ async fn wait_closed(addr: String, limit: Duration) -> Option<Duration> {
     let started = Instant::now();
     let mut buf = [0u8; 64];
     loop {
-        match tokio::time::timeout(limit.saturating_sub(started.elapsed()), tcp.read(&mut buf)).await {
+        match tokio::time::timeout(limit.saturating_sub(started.elapsed()), tcp.read(&mut buf))
+            .await
+        {
             Ok(Ok(0)) | Ok(Err(_)) => return Some(started.elapsed()),
             Ok(Ok(_)) => continue,
             Err(_) => return None,
@@ -127,13 +171,19 @@ async fn wait_closed(addr: String, limit: Duration) -> Option<Duration> {
     }
 }
 
-async fn steady_latencies(client: &mut SteeringClient<tonic::transport::Channel>, n: usize) -> Vec<f64> {
+async fn steady_latencies(
+    client: &mut SteeringClient<tonic::transport::Channel>,
+    n: usize,
+) -> Vec<f64> {
     let mut latencies = Vec::new();
     for i in 0..n {
         let started = Instant::now();
         let mut call = tonic::Request::new(request(100 + i as u64, 64));
         call.set_timeout(Duration::from_secs(5));
-        client.steer(call).await.expect("a well-behaved client is served during the drill");
+        client
+            .steer(call)
+            .await
+            .expect("a well-behaved client is served during the drill");
         latencies.push(started.elapsed().as_secs_f64() * 1e3);
     }
     latencies
@@ -141,21 +191,36 @@ async fn steady_latencies(client: &mut SteeringClient<tonic::transport::Channel>
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stalled_dripping_idle_and_surplus_connections_do_not_starve_others() {
-    let server = Server::start(&["--max-connections", "40", "--idle-timeout-s", "2", "--request-timeout-s", "1"]);
+    let server = Server::start(&[
+        "--max-connections",
+        "40",
+        "--idle-timeout-s",
+        "2",
+        "--request-timeout-s",
+        "1",
+    ]);
     server.wait_serving().await;
     let addr = server.grpc.trim_start_matches("http://").to_string();
     let mut client = server.client().await;
     let mut before = steady_latencies(&mut client, 30).await;
 
     // 30 silent TCP connections, 4 stalled uploads, 4 dripping ones; a normal client meanwhile.
-    let idle: Vec<_> = (0..30).map(|_| tokio::spawn(wait_closed(addr.clone(), Duration::from_secs(10)))).collect();
-    let stalled: Vec<_> = (0..4).map(|_| tokio::spawn(slow_upload(addr.clone(), None))).collect();
-    let drips: Vec<_> = (0..4).map(|_| tokio::spawn(slow_upload(addr.clone(), Some(Duration::from_millis(100))))).collect();
+    let idle: Vec<_> = (0..30)
+        .map(|_| tokio::spawn(wait_closed(addr.clone(), Duration::from_secs(10))))
+        .collect();
+    let stalled: Vec<_> = (0..4)
+        .map(|_| tokio::spawn(slow_upload(addr.clone(), None)))
+        .collect();
+    let drips: Vec<_> = (0..4)
+        .map(|_| tokio::spawn(slow_upload(addr.clone(), Some(Duration::from_millis(100)))))
+        .collect();
     tokio::time::sleep(Duration::from_millis(200)).await;
     let mut during = steady_latencies(&mut client, 30).await;
 
     // Beyond --max-connections new sockets are closed at once.
-    let surplus: Vec<_> = (0..20).map(|_| tokio::spawn(wait_closed(addr.clone(), Duration::from_secs(10)))).collect();
+    let surplus: Vec<_> = (0..20)
+        .map(|_| tokio::spawn(wait_closed(addr.clone(), Duration::from_secs(10))))
+        .collect();
     let mut surplus_closed = Vec::new();
     for s in surplus {
         surplus_closed.push(s.await.expect("join"));
@@ -164,32 +229,76 @@ async fn stalled_dripping_idle_and_surplus_connections_do_not_starve_others() {
 
     let mut idle_closed = Vec::new();
     for s in idle {
-        idle_closed.push(s.await.expect("join").expect("a silent connection is closed within 10 s"));
+        idle_closed.push(
+            s.await
+                .expect("join")
+                .expect("a silent connection is closed within 10 s"),
+        );
     }
     let mut upload_ends = Vec::new();
     for s in stalled.into_iter().chain(drips) {
         let (status, after) = s.await.expect("join");
-        assert!(status.is_some(), "a slow upload must be answered or reset, not left hanging");
-        assert!(after < Duration::from_secs(5), "a slow upload is cut within the request timeout plus slack, took {after:?}");
+        assert!(
+            status.is_some(),
+            "a slow upload must be answered or reset, not left hanging"
+        );
+        assert!(
+            after < Duration::from_secs(5),
+            "a slow upload is cut within the request timeout plus slack, took {after:?}"
+        );
         upload_ends.push((status.unwrap_or_default(), after));
     }
-    let quickly_refused = surplus_closed.iter().filter(|c| c.is_some_and(|d| d < Duration::from_secs(1))).count();
+    let quickly_refused = surplus_closed
+        .iter()
+        .filter(|c| c.is_some_and(|d| d < Duration::from_secs(1)))
+        .count();
     let slowest_idle = idle_closed.iter().max().copied().unwrap_or_default();
     let text = server.scrape();
     eprintln!(
         "connection drill: p50/max Steer B=64 latency {:.1}/{:.1} ms before, {:.1}/{:.1} ms during, {:.1}/{:.1} ms with surplus sockets; \
          30 silent sockets closed after {:.2}-{:.2} s (idle timeout 2 s); slow uploads ended {:?}; \
          {quickly_refused} of 20 surplus sockets closed within 1 s; closed by reason: idle {}, max_connections {}",
-        percentile(&mut before, 0.5), percentile(&mut before, 1.0), percentile(&mut during, 0.5), percentile(&mut during, 1.0),
-        percentile(&mut during_surplus, 0.5), percentile(&mut during_surplus, 1.0),
-        idle_closed.iter().min().copied().unwrap_or_default().as_secs_f64(), slowest_idle.as_secs_f64(), upload_ends,
-        metric(&text, "lps_connections_closed_total{reason=\"idle\"}"), metric(&text, "lps_connections_closed_total{reason=\"max_connections\"}"),
+        percentile(&mut before, 0.5),
+        percentile(&mut before, 1.0),
+        percentile(&mut during, 0.5),
+        percentile(&mut during, 1.0),
+        percentile(&mut during_surplus, 0.5),
+        percentile(&mut during_surplus, 1.0),
+        idle_closed
+            .iter()
+            .min()
+            .copied()
+            .unwrap_or_default()
+            .as_secs_f64(),
+        slowest_idle.as_secs_f64(),
+        upload_ends,
+        metric(&text, "lps_connections_closed_total{reason=\"idle\"}"),
+        metric(
+            &text,
+            "lps_connections_closed_total{reason=\"max_connections\"}"
+        ),
     );
-    assert!(slowest_idle >= Duration::from_millis(1500), "silent sockets are kept for the idle timeout, not dropped at once");
-    assert!(quickly_refused >= 15, "with 30 silent + 8 slow + 1 client in 40 slots, at most one of 20 surplus sockets fits");
+    assert!(
+        slowest_idle >= Duration::from_millis(1500),
+        "silent sockets are kept for the idle timeout, not dropped at once"
+    );
+    assert!(
+        quickly_refused >= 15,
+        "with 30 silent + 8 slow + 1 client in 40 slots, at most one of 20 surplus sockets fits"
+    );
     assert!(metric(&text, "lps_connections_closed_total{reason=\"idle\"}") >= 30.0);
-    assert!(metric(&text, "lps_connections_closed_total{reason=\"max_connections\"}") >= 15.0);
-    server.client().await.steer(request(7, 16)).await.expect("still serving after the drill");
+    assert!(
+        metric(
+            &text,
+            "lps_connections_closed_total{reason=\"max_connections\"}"
+        ) >= 15.0
+    );
+    server
+        .client()
+        .await
+        .steer(request(7, 16))
+        .await
+        .expect("still serving after the drill");
 }
 
 /// A PNG whose header declares `width x height` but carries almost no data.
@@ -199,7 +308,11 @@ fn png_declaring(width: u32, height: u32) -> Vec<u8> {
         for &b in bytes {
             crc ^= u32::from(b);
             for _ in 0..8 {
-                crc = if crc & 1 == 1 { (crc >> 1) ^ 0xedb8_8320 } else { crc >> 1 };
+                crc = if crc & 1 == 1 {
+                    (crc >> 1) ^ 0xedb8_8320
+                } else {
+                    crc >> 1
+                };
             }
         }
         !crc
@@ -217,7 +330,10 @@ fn png_declaring(width: u32, height: u32) -> Vec<u8> {
     ihdr.extend([8, 2, 0, 0, 0]);
     let mut png = vec![0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
     png.extend(chunk(b"IHDR", &ihdr));
-    png.extend(chunk(b"IDAT", &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01]));
+    png.extend(chunk(
+        b"IDAT",
+        &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
+    ));
     png.extend(chunk(b"IEND", &[]));
     png
 }
@@ -229,37 +345,113 @@ async fn size_bombs_are_refused_before_allocating_and_the_server_keeps_serving()
     let mut client = server.client().await;
     let with_images = |images: Vec<proto::CameraImage>| {
         let (plans, _) = common::plans(1, 4, 16);
-        proto::SteerRequest { observation: Some(proto::Observation { images, history: Vec::new() }), plans: Some(plans) }
+        proto::SteerRequest {
+            observation: Some(proto::Observation {
+                images,
+                history: Vec::new(),
+            }),
+            plans: Some(plans),
+        }
     };
-    let encoded = |camera: &str, bytes: Vec<u8>| proto::CameraImage { camera: camera.into(), image: Some(proto::camera_image::Image::Encoded(bytes)) };
-    let raw = |camera: &str, h: u32, w: u32, n: usize| proto::CameraImage { camera: camera.into(), image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: h, width: w, pixels: vec![0; n] })) };
+    let encoded = |camera: &str, bytes: Vec<u8>| proto::CameraImage {
+        camera: camera.into(),
+        image: Some(proto::camera_image::Image::Encoded(bytes)),
+    };
+    let raw = |camera: &str, h: u32, w: u32, n: usize| proto::CameraImage {
+        camera: camera.into(),
+        image: Some(proto::camera_image::Image::Raw(proto::RawImage {
+            height: h,
+            width: w,
+            pixels: vec![0; n],
+        })),
+    };
     let good = common::observation(1, 32).images;
 
     let bombs: Vec<(&str, proto::SteerRequest, tonic::Code, &str)> = vec![
-        ("a 100 KB-pixel-side PNG in 60 bytes", with_images(vec![encoded(common::CAMERAS[0], png_declaring(100_000, 100_000)), good[1].clone()]), tonic::Code::InvalidArgument, "declares 100000x100000"),
-        ("a PNG just over the side limit", with_images(vec![encoded(common::CAMERAS[0], png_declaring(4097, 16)), good[1].clone()]), tonic::Code::InvalidArgument, "declares 4097x16"),
-        ("a raw image declaring 1e6 x 1e6", with_images(vec![raw(common::CAMERAS[0], 1_000_000, 1_000_000, 12), good[1].clone()]), tonic::Code::InvalidArgument, "outside 1..=4096"),
-        ("raw bytes shorter than declared", with_images(vec![raw(common::CAMERAS[0], 32, 32, 100), good[1].clone()]), tonic::Code::InvalidArgument, "needs 3072 bytes"),
+        (
+            "a 100 KB-pixel-side PNG in 60 bytes",
+            with_images(vec![
+                encoded(common::CAMERAS[0], png_declaring(100_000, 100_000)),
+                good[1].clone(),
+            ]),
+            tonic::Code::InvalidArgument,
+            "declares 100000x100000",
+        ),
+        (
+            "a PNG just over the side limit",
+            with_images(vec![
+                encoded(common::CAMERAS[0], png_declaring(4097, 16)),
+                good[1].clone(),
+            ]),
+            tonic::Code::InvalidArgument,
+            "declares 4097x16",
+        ),
+        (
+            "a raw image declaring 1e6 x 1e6",
+            with_images(vec![
+                raw(common::CAMERAS[0], 1_000_000, 1_000_000, 12),
+                good[1].clone(),
+            ]),
+            tonic::Code::InvalidArgument,
+            "outside 1..=4096",
+        ),
+        (
+            "raw bytes shorter than declared",
+            with_images(vec![raw(common::CAMERAS[0], 32, 32, 100), good[1].clone()]),
+            tonic::Code::InvalidArgument,
+            "needs 3072 bytes",
+        ),
         (
             "plans declaring 2^40 steps",
-            proto::SteerRequest { observation: Some(common::observation(1, 32)), plans: Some(proto::Tensor { shape: vec![1, 1 << 40, 7], dtype: proto::DType::DtypeFloat32 as i32, data: vec![0; 28] }) },
+            proto::SteerRequest {
+                observation: Some(common::observation(1, 32)),
+                plans: Some(proto::Tensor {
+                    shape: vec![1, 1 << 40, 7],
+                    dtype: proto::DType::DtypeFloat32 as i32,
+                    data: vec![0; 28],
+                }),
+            },
             tonic::Code::InvalidArgument,
             "plans",
         ),
         (
             "plans declaring 2^62 x 2^62 x 7",
-            proto::SteerRequest { observation: Some(common::observation(1, 32)), plans: Some(proto::Tensor { shape: vec![1 << 62, 1 << 62, 7], dtype: proto::DType::DtypeFloat32 as i32, data: vec![0; 28] }) },
+            proto::SteerRequest {
+                observation: Some(common::observation(1, 32)),
+                plans: Some(proto::Tensor {
+                    shape: vec![1 << 62, 1 << 62, 7],
+                    dtype: proto::DType::DtypeFloat32 as i32,
+                    data: vec![0; 28],
+                }),
+            },
             tonic::Code::InvalidArgument,
             "exceeds the maximum",
         ),
-        ("a 3 MB message over a 2 MB limit", with_images(vec![raw(common::CAMERAS[0], 1000, 1000, 3_000_000), good[1].clone()]), tonic::Code::ResourceExhausted, ""),
+        (
+            "a 3 MB message over a 2 MB limit",
+            with_images(vec![
+                raw(common::CAMERAS[0], 1000, 1000, 3_000_000),
+                good[1].clone(),
+            ]),
+            tonic::Code::ResourceExhausted,
+            "",
+        ),
     ];
     for (what, bomb, code, needle) in bombs {
         let started = Instant::now();
         let status = client.steer(bomb).await.expect_err(what);
-        eprintln!("size bomb: {what}: {:?} in {:.1} ms: {}", status.code(), started.elapsed().as_secs_f64() * 1e3, status.message());
+        eprintln!(
+            "size bomb: {what}: {:?} in {:.1} ms: {}",
+            status.code(),
+            started.elapsed().as_secs_f64() * 1e3,
+            status.message()
+        );
         assert_eq!(status.code(), code, "{what}: {status:?}");
-        assert!(status.message().contains(needle), "{what}: {}", status.message());
+        assert!(
+            status.message().contains(needle),
+            "{what}: {}",
+            status.message()
+        );
     }
     client.steer(request(3, 16)).await.expect("still serving");
 }

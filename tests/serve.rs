@@ -2,13 +2,17 @@
 
 mod common;
 
-use common::{observation, plans, unpack, Server, CAMERAS};
+use common::{CAMERAS, Server, observation, plans, unpack};
 use lps::serve::proto;
 use std::time::Duration;
 use tonic::Code;
 
 fn score_request(obs: &proto::Observation, tensor: &proto::Tensor) -> proto::ScoreRequest {
-    proto::ScoreRequest { observation: Some(obs.clone()), plans: Some(tensor.clone()), return_step_values: true }
+    proto::ScoreRequest {
+        observation: Some(obs.clone()),
+        plans: Some(tensor.clone()),
+        return_step_values: true,
+    }
 }
 
 #[tokio::test]
@@ -17,7 +21,11 @@ async fn every_rpc_answers_and_steer_agrees_with_score() {
     server.wait_serving().await;
     let mut client = server.client().await;
 
-    let info = client.get_model_info(proto::GetModelInfoRequest {}).await.expect("info").into_inner();
+    let info = client
+        .get_model_info(proto::GetModelInfoRequest {})
+        .await
+        .expect("info")
+        .into_inner();
     assert_eq!(info.action_dim, 7);
     assert_eq!(info.cameras, CAMERAS.to_vec());
     assert_eq!((info.horizon, info.max_horizon), (16, 64));
@@ -29,7 +37,11 @@ async fn every_rpc_answers_and_steer_agrees_with_score() {
 
     let obs = observation(1, 24);
     let (tensor, values) = plans(1, 40, 16);
-    let score = client.score(score_request(&obs, &tensor)).await.expect("score").into_inner();
+    let score = client
+        .score(score_request(&obs, &tensor))
+        .await
+        .expect("score")
+        .into_inner();
     assert_eq!(score.scores.len(), 40);
     let steps = score.step_values.as_ref().expect("step values");
     assert_eq!(steps.shape, vec![40, 16]);
@@ -37,15 +49,32 @@ async fn every_rpc_answers_and_steer_agrees_with_score() {
     assert!(timing.batch_plans >= 40 && timing.batch_requests >= 1);
     assert!(timing.total_seconds >= timing.model_seconds && timing.model_seconds > 0.0);
 
-    let steer = client.steer(proto::SteerRequest { observation: Some(obs.clone()), plans: Some(tensor.clone()) }).await.expect("steer").into_inner();
-    let argmax = score.scores.iter().enumerate().fold(0, |best, (i, s)| if *s > score.scores[best] { i } else { best });
+    let steer = client
+        .steer(proto::SteerRequest {
+            observation: Some(obs.clone()),
+            plans: Some(tensor.clone()),
+        })
+        .await
+        .expect("steer")
+        .into_inner();
+    let argmax =
+        score.scores.iter().enumerate().fold(
+            0,
+            |best, (i, s)| if *s > score.scores[best] { i } else { best },
+        );
     assert_eq!(steer.best_index as usize, argmax);
     assert_eq!(steer.best_index, score.best_index);
-    assert_eq!(steer.scores, score.scores, "deterministic imagination: same input, same scores");
+    assert_eq!(
+        steer.scores, score.scores,
+        "deterministic imagination: same input, same scores"
+    );
     assert_eq!(steer.best_score, score.scores[argmax]);
     let best_plan = steer.best_plan.expect("best plan");
     assert_eq!(best_plan.shape, vec![16, 7]);
-    assert_eq!(unpack(&best_plan), values[argmax * 16 * 7..(argmax + 1) * 16 * 7].to_vec());
+    assert_eq!(
+        unpack(&best_plan),
+        values[argmax * 16 * 7..(argmax + 1) * 16 * 7].to_vec()
+    );
 
     // The same pixels as PNG bytes score exactly like the raw pixels.
     let png_obs = proto::Observation {
@@ -53,16 +82,28 @@ async fn every_rpc_answers_and_steer_agrees_with_score() {
             .images
             .iter()
             .map(|image| {
-                let Some(proto::camera_image::Image::Raw(raw)) = &image.image else { panic!("raw expected") };
-                let buffer = image::RgbImage::from_raw(raw.width, raw.height, raw.pixels.clone()).expect("rgb");
+                let Some(proto::camera_image::Image::Raw(raw)) = &image.image else {
+                    panic!("raw expected")
+                };
+                let buffer = image::RgbImage::from_raw(raw.width, raw.height, raw.pixels.clone())
+                    .expect("rgb");
                 let mut png = Vec::new();
-                buffer.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).expect("png");
-                proto::CameraImage { camera: image.camera.clone(), image: Some(proto::camera_image::Image::Encoded(png)) }
+                buffer
+                    .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                    .expect("png");
+                proto::CameraImage {
+                    camera: image.camera.clone(),
+                    image: Some(proto::camera_image::Image::Encoded(png)),
+                }
             })
             .collect(),
         history: Vec::new(),
     };
-    let png_score = client.score(score_request(&png_obs, &tensor)).await.expect("png score").into_inner();
+    let png_score = client
+        .score(score_request(&png_obs, &tensor))
+        .await
+        .expect("png score")
+        .into_inner();
     assert_eq!(png_score.scores, score.scores);
 
     // Metrics moved by exactly these calls.
@@ -80,11 +121,24 @@ async fn every_rpc_answers_and_steer_agrees_with_score() {
     ] {
         assert!(text.contains(line), "/metrics lacks {line:?}:\n{text}");
     }
-    let model_info = text.lines().find(|l| l.starts_with("lps_model_info{")).expect("model info gauge");
-    assert!(model_info.contains("preset=\"tiny\"") && model_info.contains("trained=\"false\"") && model_info.ends_with(" 1"), "{model_info}");
+    let model_info = text
+        .lines()
+        .find(|l| l.starts_with("lps_model_info{"))
+        .expect("model info gauge");
+    assert!(
+        model_info.contains("preset=\"tiny\"")
+            && model_info.contains("trained=\"false\"")
+            && model_info.ends_with(" 1"),
+        "{model_info}"
+    );
     // 40 plans x 3 scoring calls (warm-up is not counted: it runs before metrics matter? it is
     // counted by the engine only for real batches).
-    let scored: f64 = text.lines().find(|l| l.starts_with("lps_plans_scored_total ")).and_then(|l| l.split(' ').nth(1)).and_then(|v| v.parse().ok()).expect("plans scored");
+    let scored: f64 = text
+        .lines()
+        .find(|l| l.starts_with("lps_plans_scored_total "))
+        .and_then(|l| l.split(' ').nth(1))
+        .and_then(|v| v.parse().ok())
+        .expect("plans scored");
     assert_eq!(scored, 120.0);
 }
 
@@ -107,35 +161,130 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
         score_request(&observation, &good)
     };
     let nan_at = |index: usize, value: f32| {
-        move |t: &mut proto::Tensor| t.data[index * 4..index * 4 + 4].copy_from_slice(&value.to_le_bytes())
+        move |t: &mut proto::Tensor| {
+            t.data[index * 4..index * 4 + 4].copy_from_slice(&value.to_le_bytes())
+        }
     };
     let cases: Vec<(&str, proto::ScoreRequest, &str)> = vec![
-        ("empty plans", with_plans(&|t| { t.shape = vec![0, 8, 7]; t.data.clear(); }), "B (the number of plans) must be at least 1, got 0"),
-        ("too many plans", score_request(&obs, &plans(3, 65, 2).0), "B = 65 exceeds the maximum of 64"),
-        ("wrong action dim", score_request(&obs, &lps::serve::validate::pack(&[2, 4, 6], &[0.0; 48])), "A must be the model's action dim 7, got 6"),
-        ("unsupported horizon", score_request(&obs, &plans(4, 1, 65).0), "H must be in 1..=64, got 65"),
-        ("NaN", with_plans(&nan_at(9, f32::NAN)), "plan 0, step 1, dim 2 is not finite"),
-        ("Inf", with_plans(&nan_at(200, f32::INFINITY)), "plan 3, step 4, dim 4 is not finite"),
-        ("wrong dtype", with_plans(&|t| t.dtype = proto::DType::DtypeUnspecified as i32), "must be DTYPE_FLOAT32, got DTYPE_UNSPECIFIED"),
-        ("wrong byte length", with_plans(&|t| { t.data.pop(); }), "needs 896 bytes, got 895"),
-        ("wrong rank", with_plans(&|t| t.shape = vec![4, 56]), "must be [B, H, A], got [4, 56]"),
-        ("no plans", proto::ScoreRequest { observation: Some(obs.clone()), plans: None, return_step_values: false }, "invalid plans: missing"),
-        ("unknown camera", with_obs(&|o| o.images[1].camera = "sideview".into()), "observation.sideview: unknown camera"),
-        ("missing camera", with_obs(&|o| { o.images.pop(); }), "observation.robot0_eye_in_hand_image: camera missing"),
-        ("corrupt image", with_obs(&|o| o.images[0].image = Some(proto::camera_image::Image::Encoded(b"\x89PNG\r\n\x1a\nnot really".to_vec()))), "observation.agentview_image: corrupt or unsupported image bytes"),
-        ("wrong raw shape", with_obs(&|o| if let Some(proto::camera_image::Image::Raw(raw)) = o.images[0].image.as_mut() { raw.height = 17 }), "raw image 17x16x3 needs 816 bytes, got 768"),
-        ("no observation", proto::ScoreRequest { observation: None, plans: Some(good.clone()), return_step_values: false }, "invalid observation: missing"),
+        (
+            "empty plans",
+            with_plans(&|t| {
+                t.shape = vec![0, 8, 7];
+                t.data.clear();
+            }),
+            "B (the number of plans) must be at least 1, got 0",
+        ),
+        (
+            "too many plans",
+            score_request(&obs, &plans(3, 65, 2).0),
+            "B = 65 exceeds the maximum of 64",
+        ),
+        (
+            "wrong action dim",
+            score_request(&obs, &lps::serve::validate::pack(&[2, 4, 6], &[0.0; 48])),
+            "A must be the model's action dim 7, got 6",
+        ),
+        (
+            "unsupported horizon",
+            score_request(&obs, &plans(4, 1, 65).0),
+            "H must be in 1..=64, got 65",
+        ),
+        (
+            "NaN",
+            with_plans(&nan_at(9, f32::NAN)),
+            "plan 0, step 1, dim 2 is not finite",
+        ),
+        (
+            "Inf",
+            with_plans(&nan_at(200, f32::INFINITY)),
+            "plan 3, step 4, dim 4 is not finite",
+        ),
+        (
+            "wrong dtype",
+            with_plans(&|t| t.dtype = proto::DType::DtypeUnspecified as i32),
+            "must be DTYPE_FLOAT32, got DTYPE_UNSPECIFIED",
+        ),
+        (
+            "wrong byte length",
+            with_plans(&|t| {
+                t.data.pop();
+            }),
+            "needs 896 bytes, got 895",
+        ),
+        (
+            "wrong rank",
+            with_plans(&|t| t.shape = vec![4, 56]),
+            "must be [B, H, A], got [4, 56]",
+        ),
+        (
+            "no plans",
+            proto::ScoreRequest {
+                observation: Some(obs.clone()),
+                plans: None,
+                return_step_values: false,
+            },
+            "invalid plans: missing",
+        ),
+        (
+            "unknown camera",
+            with_obs(&|o| o.images[1].camera = "sideview".into()),
+            "observation.sideview: unknown camera",
+        ),
+        (
+            "missing camera",
+            with_obs(&|o| {
+                o.images.pop();
+            }),
+            "observation.robot0_eye_in_hand_image: camera missing",
+        ),
+        (
+            "corrupt image",
+            with_obs(&|o| {
+                o.images[0].image = Some(proto::camera_image::Image::Encoded(
+                    b"\x89PNG\r\n\x1a\nnot really".to_vec(),
+                ))
+            }),
+            "observation.agentview_image: corrupt or unsupported image bytes",
+        ),
+        (
+            "wrong raw shape",
+            with_obs(&|o| {
+                if let Some(proto::camera_image::Image::Raw(raw)) = o.images[0].image.as_mut() {
+                    raw.height = 17
+                }
+            }),
+            "raw image 17x16x3 needs 816 bytes, got 768",
+        ),
+        (
+            "no observation",
+            proto::ScoreRequest {
+                observation: None,
+                plans: Some(good.clone()),
+                return_step_values: false,
+            },
+            "invalid observation: missing",
+        ),
     ];
     for (name, request, needle) in cases {
         let status = client.score(request).await.expect_err(name);
         assert_eq!(status.code(), Code::InvalidArgument, "{name}: {status:?}");
-        assert!(status.message().contains(needle), "{name}: {:?} should contain {needle:?}", status.message());
+        assert!(
+            status.message().contains(needle),
+            "{name}: {:?} should contain {needle:?}",
+            status.message()
+        );
         // The server keeps serving: a good request right after succeeds.
-        let ok = client.score(score_request(&obs, &good)).await.unwrap_or_else(|e| panic!("good request after {name}: {e:?}"));
+        let ok = client
+            .score(score_request(&obs, &good))
+            .await
+            .unwrap_or_else(|e| panic!("good request after {name}: {e:?}"));
         assert_eq!(ok.into_inner().scores.len(), 4);
     }
     let text = server.scrape();
-    assert!(text.contains("lps_requests_total{method=\"Score\",status=\"InvalidArgument\"} 15"), "{text}");
+    assert!(
+        text.contains("lps_requests_total{method=\"Score\",status=\"InvalidArgument\"} 15"),
+        "{text}"
+    );
 }
 
 #[tokio::test]
@@ -144,10 +293,19 @@ async fn an_oversized_message_is_resource_exhausted() {
     server.wait_serving().await;
     let mut client = server.client().await;
     let (tensor, _) = plans(5, 2, 4);
-    let status = client.score(score_request(&observation(5, 200), &tensor)).await.expect_err("oversized");
+    let status = client
+        .score(score_request(&observation(5, 200), &tensor))
+        .await
+        .expect_err("oversized");
     assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
-    assert!(status.message().contains("100000"), "the message names the bound: {status:?}");
-    client.score(score_request(&observation(5, 16), &tensor)).await.expect("a normal request still works");
+    assert!(
+        status.message().contains("100000"),
+        "the message names the bound: {status:?}"
+    );
+    client
+        .score(score_request(&observation(5, 16), &tensor))
+        .await
+        .expect("a normal request still works");
 }
 
 #[tokio::test]
@@ -155,16 +313,44 @@ async fn health_goes_from_not_serving_to_serving() {
     // Many warm-up requests keep the model busy long enough to observe NOT_SERVING.
     let server = Server::start(&["--warmup-requests", "400"]);
     let mut health = tonic_health::pb::health_client::HealthClient::new(server.channel().await);
-    let request = tonic_health::pb::HealthCheckRequest { service: "lps.v1.Steering".into() };
-    let first = health.check(request.clone()).await.expect("health answers at once").into_inner().status;
-    assert_eq!(first, tonic_health::pb::health_check_response::ServingStatus::NotServing as i32, "log:\n{}", server.log());
+    let request = tonic_health::pb::HealthCheckRequest {
+        service: "lps.v1.Steering".into(),
+    };
+    let first = health
+        .check(request.clone())
+        .await
+        .expect("health answers at once")
+        .into_inner()
+        .status;
+    assert_eq!(
+        first,
+        tonic_health::pb::health_check_response::ServingStatus::NotServing as i32,
+        "log:\n{}",
+        server.log()
+    );
     let mut client = server.client().await;
-    let early = client.get_model_info(proto::GetModelInfoRequest {}).await.expect_err("not ready yet");
+    let early = client
+        .get_model_info(proto::GetModelInfoRequest {})
+        .await
+        .expect_err("not ready yet");
     assert_eq!(early.code(), Code::Unavailable);
     server.wait_serving().await;
-    let overall = health.check(tonic_health::pb::HealthCheckRequest { service: String::new() }).await.expect("overall").into_inner().status;
-    assert_eq!(overall, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
-    client.get_model_info(proto::GetModelInfoRequest {}).await.expect("ready now");
+    let overall = health
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: String::new(),
+        })
+        .await
+        .expect("overall")
+        .into_inner()
+        .status;
+    assert_eq!(
+        overall,
+        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+    );
+    client
+        .get_model_info(proto::GetModelInfoRequest {})
+        .await
+        .expect("ready now");
 }
 
 #[tokio::test]
@@ -195,31 +381,65 @@ async fn sigterm_finishes_every_request_in_flight_and_exits_zero() {
     }
     // Each request takes tens of ms and they run one after another: several were still in
     // flight when SIGTERM arrived, or this test proves nothing.
-    assert!(after_signal >= 2, "only {after_signal} requests finished after SIGTERM");
+    assert!(
+        after_signal >= 2,
+        "only {after_signal} requests finished after SIGTERM"
+    );
     let status = server.wait_exit(Duration::from_secs(60));
-    assert!(status.success(), "exit status {status:?}; log:\n{}", server.log());
+    assert!(
+        status.success(),
+        "exit status {status:?}; log:\n{}",
+        server.log()
+    );
     let log = server.log();
     assert!(log.contains("SIGTERM") && log.contains("drained"), "{log}");
 }
 
 #[tokio::test]
 async fn reflection_lists_the_services_without_the_proto_file() {
-    use tonic_reflection::pb::v1::{server_reflection_client::ServerReflectionClient, server_reflection_request::MessageRequest, server_reflection_response::MessageResponse, ServerReflectionRequest};
+    use tonic_reflection::pb::v1::{
+        ServerReflectionRequest, server_reflection_client::ServerReflectionClient,
+        server_reflection_request::MessageRequest, server_reflection_response::MessageResponse,
+    };
     let server = Server::start(&[]);
     let mut client = ServerReflectionClient::new(server.channel().await);
-    let request = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
-    let mut stream = client.server_reflection_info(tokio_stream::iter(vec![request])).await.expect("reflection").into_inner();
+    let request = ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::ListServices(String::new())),
+    };
+    let mut stream = client
+        .server_reflection_info(tokio_stream::iter(vec![request]))
+        .await
+        .expect("reflection")
+        .into_inner();
     let reply = stream.message().await.expect("stream").expect("one reply");
-    let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else { panic!("unexpected {reply:?}") };
+    let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else {
+        panic!("unexpected {reply:?}")
+    };
     let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
     for name in ["lps.v1.Steering", "grpc.health.v1.Health"] {
-        assert!(names.iter().any(|n| n == name), "{name} missing from {names:?}");
+        assert!(
+            names.iter().any(|n| n == name),
+            "{name} missing from {names:?}"
+        );
     }
     // The descriptor of the Steering service is served too (what grpcurl uses to call it).
-    let request = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::FileContainingSymbol("lps.v1.Steering".into())) };
-    let mut stream = client.server_reflection_info(tokio_stream::iter(vec![request])).await.expect("reflection").into_inner();
+    let request = ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::FileContainingSymbol(
+            "lps.v1.Steering".into(),
+        )),
+    };
+    let mut stream = client
+        .server_reflection_info(tokio_stream::iter(vec![request]))
+        .await
+        .expect("reflection")
+        .into_inner();
     let reply = stream.message().await.expect("stream").expect("one reply");
-    assert!(matches!(reply.message_response, Some(MessageResponse::FileDescriptorResponse(ref f)) if !f.file_descriptor_proto.is_empty()), "{reply:?}");
+    assert!(
+        matches!(reply.message_response, Some(MessageResponse::FileDescriptorResponse(ref f)) if !f.file_descriptor_proto.is_empty()),
+        "{reply:?}"
+    );
 }
 
 #[tokio::test]
@@ -236,18 +456,33 @@ async fn a_model_failure_is_internal_spares_its_batch_neighbours_and_the_server_
     let mut good_client = server.client().await;
     let bad_request = score_request(&obs, &absurd);
     let good_request = score_request(&obs, &good);
-    let (bad, fine) = tokio::join!(bad_client.score(bad_request), good_client.score(good_request));
+    let (bad, fine) = tokio::join!(
+        bad_client.score(bad_request),
+        good_client.score(good_request)
+    );
     let status = bad.expect_err("overflowing plans");
     assert_eq!(status.code(), Code::Internal, "{status:?}");
     assert!(status.message().contains("non-finite"), "{status:?}");
-    let fine = fine.expect("the neighbour in the same batch is answered").into_inner();
+    let fine = fine
+        .expect("the neighbour in the same batch is answered")
+        .into_inner();
     assert_eq!(fine.scores.len(), 5);
-    assert_eq!(fine.timing.as_ref().map(|t| t.batch_requests), Some(2), "they shared a batch");
+    assert_eq!(
+        fine.timing.as_ref().map(|t| t.batch_requests),
+        Some(2),
+        "they shared a batch"
+    );
     assert!(fine.scores.iter().all(|s| s.is_finite()));
     let mut client = server.client().await;
-    client.score(score_request(&obs, &good)).await.expect("still serving");
+    client
+        .score(score_request(&obs, &good))
+        .await
+        .expect("still serving");
     let text = server.scrape();
-    assert!(text.contains("lps_requests_total{method=\"Score\",status=\"Internal\"} 1"), "{text}");
+    assert!(
+        text.contains("lps_requests_total{method=\"Score\",status=\"Internal\"} 1"),
+        "{text}"
+    );
 }
 
 /// The main job's demo loop on real observations: `lps client --observations` sends frames of
@@ -257,21 +492,47 @@ async fn a_model_failure_is_internal_spares_its_batch_neighbours_and_the_server_
 async fn the_demo_loop_replays_a_robomimic_dataset_and_reports_the_demonstrated_rank() {
     let server = Server::start(&[]);
     server.wait_serving().await;
-    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/robosuite/lift_panda_5.hdf5");
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/robosuite/lift_panda_5.hdf5");
     let run = |path: &std::path::Path| {
         std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
-            .args(["client", "--addr", &server.grpc, "--plans", "16", "--requests", "7", "--print-steps", "--json", "--observations"])
+            .args([
+                "client",
+                "--addr",
+                &server.grpc,
+                "--plans",
+                "16",
+                "--requests",
+                "7",
+                "--print-steps",
+                "--json",
+                "--observations",
+            ])
             .arg(path)
             .output()
             .expect("run lps client")
     };
     let out = run(&data);
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "lps client failed: {}{stdout}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(stdout.matches("the demonstrated chunk (plan").count(), 7, "{stdout}");
+    assert!(
+        out.status.success(),
+        "lps client failed: {}{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        stdout.matches("the demonstrated chunk (plan").count(),
+        7,
+        "{stdout}"
+    );
     // Seven steps over five demos: demo_0 comes round again at a later time step.
-    assert!(stdout.contains("demo_4 t=") && stdout.contains("demo_0 t=0") && stdout.contains("demo_1 t="), "{stdout}");
-    let json: serde_json::Value = serde_json::from_str(stdout.lines().last().expect("a JSON line")).expect("JSON");
+    assert!(
+        stdout.contains("demo_4 t=")
+            && stdout.contains("demo_0 t=0")
+            && stdout.contains("demo_1 t="),
+        "{stdout}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(stdout.lines().last().expect("a JSON line")).expect("JSON");
     assert_eq!(json["replay"]["requests"], 7);
     let share = json["replay"]["mean_rank_share"].as_f64().expect("share");
     assert!((0.0..=1.0).contains(&share), "{share}");
@@ -280,5 +541,10 @@ async fn the_demo_loop_replays_a_robomimic_dataset_and_reports_the_demonstrated_
     std::fs::write(&not_a_dataset, b"not hdf5").expect("write");
     let out = run(&not_a_dataset);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && stderr.contains("notes.hdf5") && stderr.contains("cannot open as HDF5"), "{stderr}");
+    assert!(
+        !out.status.success()
+            && stderr.contains("notes.hdf5")
+            && stderr.contains("cannot open as HDF5"),
+        "{stderr}"
+    );
 }

@@ -71,7 +71,12 @@ pub fn frame_images(frame: &Tensor, cameras: &[String]) -> Vec<crate::steer::Cam
             let hwc = frame.get(c as i64).permute([1, 2, 0]).contiguous();
             let mut pixels = vec![0u8; hwc.numel()];
             hwc.copy_data(&mut pixels, hwc.numel());
-            crate::steer::CameraImage { name: name.clone(), height: size, width: size, pixels }
+            crate::steer::CameraImage {
+                name: name.clone(),
+                height: size,
+                width: size,
+                pixels,
+            }
         })
         .collect()
 }

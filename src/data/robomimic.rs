@@ -5,7 +5,7 @@
 //!
 //! Every failure names the file, the key, and what was expected.
 
-use super::{resize_frames, Episode};
+use super::{Episode, resize_frames};
 use hdf5::types::{FloatSize, IntSize, TypeDescriptor};
 use std::path::Path;
 use tch::{Kind, Tensor};
@@ -36,7 +36,11 @@ pub struct DataError {
 impl DataError {
     /// Builds an error.
     pub fn new(file: impl Into<String>, key: impl Into<String>, reason: impl Into<String>) -> Self {
-        Self { file: file.into(), key: key.into(), reason: reason.into() }
+        Self {
+            file: file.into(),
+            key: key.into(),
+            reason: reason.into(),
+        }
     }
 }
 
@@ -59,11 +63,15 @@ impl Reader<'_> {
         if !self.group.link_exists(key) {
             return Err(self.err(key, "missing key"));
         }
-        self.group.dataset(key).map_err(|e| self.err(key, format!("not a readable dataset: {e}")))
+        self.group
+            .dataset(key)
+            .map_err(|e| self.err(key, format!("not a readable dataset: {e}")))
     }
 
     fn descriptor(&self, key: &str, ds: &hdf5::Dataset) -> Result<TypeDescriptor, DataError> {
-        ds.dtype().and_then(|t| t.to_descriptor()).map_err(|e| self.err(key, format!("unreadable dtype: {e}")))
+        ds.dtype()
+            .and_then(|t| t.to_descriptor())
+            .map_err(|e| self.err(key, format!("unreadable dtype: {e}")))
     }
 
     /// A uint8 dataset of rank 4 with 3 channels.
@@ -71,7 +79,10 @@ impl Reader<'_> {
         let ds = self.dataset(key)?;
         let shape = ds.shape();
         if shape.len() != 4 || shape[3] != 3 {
-            return Err(self.err(key, format!("expected [T, H, W, 3] uint8 frames, got shape {shape:?}")));
+            return Err(self.err(
+                key,
+                format!("expected [T, H, W, 3] uint8 frames, got shape {shape:?}"),
+            ));
         }
         if shape[0] == 0 {
             return Err(self.err(key, "empty episode (T = 0)"));
@@ -80,26 +91,55 @@ impl Reader<'_> {
             TypeDescriptor::Unsigned(IntSize::U1) => {}
             other => return Err(self.err(key, format!("expected uint8 frames, got {other:?}"))),
         }
-        let data = ds.read_raw::<u8>().map_err(|e| self.err(key, format!("cannot read (truncated or corrupt file?): {e}")))?;
+        let data = ds.read_raw::<u8>().map_err(|e| {
+            self.err(
+                key,
+                format!("cannot read (truncated or corrupt file?): {e}"),
+            )
+        })?;
         Ok((data, shape))
     }
 
     /// A float dataset, converted to f32, whose shape must satisfy `check`.
-    fn floats(&self, key: &str, expect: &str, check: impl Fn(&[usize]) -> bool) -> Result<(Vec<f32>, Vec<usize>), DataError> {
+    fn floats(
+        &self,
+        key: &str,
+        expect: &str,
+        check: impl Fn(&[usize]) -> bool,
+    ) -> Result<(Vec<f32>, Vec<usize>), DataError> {
         let ds = self.dataset(key)?;
         let shape = ds.shape();
         if !check(&shape) {
             return Err(self.err(key, format!("expected {expect}, got shape {shape:?}")));
         }
-        let read_err = |e: hdf5::Error| self.err(key, format!("cannot read (truncated or corrupt file?): {e}"));
+        let read_err = |e: hdf5::Error| {
+            self.err(
+                key,
+                format!("cannot read (truncated or corrupt file?): {e}"),
+            )
+        };
         let values = match self.descriptor(key, &ds)? {
-            TypeDescriptor::Float(FloatSize::U8) => ds.read_raw::<f64>().map_err(read_err)?.into_iter().map(|v| v as f32).collect(),
+            TypeDescriptor::Float(FloatSize::U8) => ds
+                .read_raw::<f64>()
+                .map_err(read_err)?
+                .into_iter()
+                .map(|v| v as f32)
+                .collect(),
             TypeDescriptor::Float(FloatSize::U4) => ds.read_raw::<f32>().map_err(read_err)?,
-            TypeDescriptor::Integer(_) | TypeDescriptor::Unsigned(_) | TypeDescriptor::Boolean => ds.read_raw::<i64>().map_err(read_err)?.into_iter().map(|v| v as f32).collect(),
+            TypeDescriptor::Integer(_) | TypeDescriptor::Unsigned(_) | TypeDescriptor::Boolean => {
+                ds.read_raw::<i64>()
+                    .map_err(read_err)?
+                    .into_iter()
+                    .map(|v| v as f32)
+                    .collect()
+            }
             other => return Err(self.err(key, format!("expected a float dataset, got {other:?}"))),
         };
         if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-            return Err(self.err(key, format!("value {} at flat index {i} is not finite", values[i])));
+            return Err(self.err(
+                key,
+                format!("value {} at flat index {i} is not finite", values[i]),
+            ));
         }
         Ok((values, shape))
     }
@@ -108,23 +148,52 @@ impl Reader<'_> {
 /// Reads every `data/demo_N` episode of `path`, in demo-number order.
 pub fn read(path: &Path, options: &ReadOptions) -> Result<Vec<Episode>, DataError> {
     let file_name = path.display().to_string();
-    each_demo(path, &file_name, |reader, demo| read_episode(reader, demo, options))
+    each_demo(path, &file_name, |reader, demo| {
+        read_episode(reader, demo, options)
+    })
 }
 
 /// Calls `f` on every `data/demo_N` group of `path`, in demo-number order; fails on a file
 /// that is not HDF5, has no `data` group or no `demo_N` episodes.
-fn each_demo<T>(path: &Path, file_name: &str, mut f: impl FnMut(&Reader<'_>, &str) -> Result<T, DataError>) -> Result<Vec<T>, DataError> {
-    let file = hdf5::File::open(path).map_err(|e| DataError::new(file_name, "/", format!("cannot open as HDF5 (missing, truncated or not HDF5?): {e}")))?;
-    let data = file.group("data").map_err(|_| DataError::new(file_name, "data", "missing group (robomimic files keep episodes under data/demo_N)"))?;
-    let mut demos: Vec<(u64, String)> = data.member_names().map_err(|e| DataError::new(file_name, "data", e.to_string()))?.into_iter().filter_map(|n| numbered(&n).map(|i| (i, n))).collect();
+fn each_demo<T>(
+    path: &Path,
+    file_name: &str,
+    mut f: impl FnMut(&Reader<'_>, &str) -> Result<T, DataError>,
+) -> Result<Vec<T>, DataError> {
+    let file = hdf5::File::open(path).map_err(|e| {
+        DataError::new(
+            file_name,
+            "/",
+            format!("cannot open as HDF5 (missing, truncated or not HDF5?): {e}"),
+        )
+    })?;
+    let data = file.group("data").map_err(|_| {
+        DataError::new(
+            file_name,
+            "data",
+            "missing group (robomimic files keep episodes under data/demo_N)",
+        )
+    })?;
+    let mut demos: Vec<(u64, String)> = data
+        .member_names()
+        .map_err(|e| DataError::new(file_name, "data", e.to_string()))?
+        .into_iter()
+        .filter_map(|n| numbered(&n).map(|i| (i, n)))
+        .collect();
     demos.sort();
     if demos.is_empty() {
         return Err(DataError::new(file_name, "data", "no demo_N episodes"));
     }
     let mut out = Vec::with_capacity(demos.len());
     for (_, demo) in demos {
-        let group = data.group(&demo).map_err(|e| DataError::new(file_name, format!("data/{demo}"), e.to_string()))?;
-        let reader = Reader { file: file_name, group, prefix: format!("data/{demo}") };
+        let group = data
+            .group(&demo)
+            .map_err(|e| DataError::new(file_name, format!("data/{demo}"), e.to_string()))?;
+        let reader = Reader {
+            file: file_name,
+            group,
+            prefix: format!("data/{demo}"),
+        };
         out.push(f(&reader, &demo)?);
     }
     Ok(out)
@@ -136,12 +205,18 @@ fn each_demo<T>(path: &Path, file_name: &str, mut f: impl FnMut(&Reader<'_>, &st
 pub fn read_low_dim(path: &Path, key: &str) -> Result<Vec<Tensor>, DataError> {
     let file_name = path.display().to_string();
     each_demo(path, &file_name, |reader, _| {
-        let (values, shape) = reader.floats(&format!("obs/{key}"), "[T, D] floats", |s| s.len() == 2 && s[0] > 0 && s[1] > 0)?;
+        let (values, shape) = reader.floats(&format!("obs/{key}"), "[T, D] floats", |s| {
+            s.len() == 2 && s[0] > 0 && s[1] > 0
+        })?;
         Ok(Tensor::from_slice(&values).reshape([shape[0] as i64, shape[1] as i64]))
     })
 }
 
-fn read_episode(reader: &Reader<'_>, demo: &str, options: &ReadOptions) -> Result<Episode, DataError> {
+fn read_episode(
+    reader: &Reader<'_>,
+    demo: &str,
+    options: &ReadOptions,
+) -> Result<Episode, DataError> {
     let mut cameras = Vec::new();
     let mut flows = Vec::new();
     let mut steps: Option<(usize, String)> = None;
@@ -150,7 +225,9 @@ fn read_episode(reader: &Reader<'_>, demo: &str, options: &ReadOptions) -> Resul
         let (pixels, shape) = reader.frames(&key)?;
         if let Some((t, first)) = &steps {
             if *t != shape[0] {
-                return Err(reader.err(&key, format!("has {} frames but {first} has {t}", shape[0])));
+                return Err(
+                    reader.err(&key, format!("has {} frames but {first} has {t}", shape[0]))
+                );
             }
         } else {
             steps = Some((shape[0], key.clone()));
@@ -162,22 +239,41 @@ fn read_episode(reader: &Reader<'_>, demo: &str, options: &ReadOptions) -> Resul
         if reader.group.link_exists(&flow_key) {
             let (h, w) = (shape[1], shape[2]);
             let t = shape[0];
-            let (values, _) = reader.floats(&flow_key, &format!("[{}, {h}, {w}, 2] float32 flow", t - 1), |s| s == [t - 1, h, w, 2])?;
-            let flow = Tensor::from_slice(&values).reshape([t as i64 - 1, h as i64, w as i64, 2]).permute([0, 3, 1, 2]);
+            let (values, _) = reader.floats(
+                &flow_key,
+                &format!("[{}, {h}, {w}, 2] float32 flow", t - 1),
+                |s| s == [t - 1, h, w, 2],
+            )?;
+            let flow = Tensor::from_slice(&values)
+                .reshape([t as i64 - 1, h as i64, w as i64, 2])
+                .permute([0, 3, 1, 2]);
             flows.push(super::source::resize_flow(&flow, options.image_size));
         }
     }
     let (t, _) = steps.ok_or_else(|| reader.err("obs", "no cameras requested"))?;
     let frames = Tensor::stack(&cameras, 1);
-    let flow = if flows.len() == options.cameras.len() { Some(Tensor::cat(&flows, 1)) } else { None };
+    let flow = if flows.len() == options.cameras.len() {
+        Some(Tensor::cat(&flows, 1))
+    } else {
+        None
+    };
     let (mut actions, mut rewards, mut dones) = (None, None, None);
     if options.with_actions {
-        let (a, shape) = reader.floats("actions", &format!("[{t}, A] float actions"), |s| s.len() == 2 && s[0] == t && s[1] > 0)?;
+        let (a, shape) = reader.floats("actions", &format!("[{t}, A] float actions"), |s| {
+            s.len() == 2 && s[0] == t && s[1] > 0
+        })?;
         actions = Some(Tensor::from_slice(&a).reshape([t as i64, shape[1] as i64]));
         let (r, _) = reader.floats("rewards", &format!("[{t}] rewards"), |s| s == [t])?;
         rewards = Some(Tensor::from_slice(&r));
         let (d, _) = reader.floats("dones", &format!("[{t}] dones"), |s| s == [t])?;
         dones = Some(Tensor::from_slice(&d));
     }
-    Ok(Episode { name: format!("{}:{demo}", reader.file), frames, actions, rewards, dones, flow: flow.map(|f| f.to_kind(Kind::Float)) })
+    Ok(Episode {
+        name: format!("{}:{demo}", reader.file),
+        frames,
+        actions,
+        rewards,
+        dones,
+        flow: flow.map(|f| f.to_kind(Kind::Float)),
+    })
 }

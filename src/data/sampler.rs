@@ -3,7 +3,7 @@
 //! the data an uninterrupted one would have. Windows never cross an episode boundary.
 
 use super::source::Source;
-use super::{to_model_pixels, Episode};
+use super::{Episode, to_model_pixels};
 use tch::{Device, Kind, Tensor};
 
 /// SplitMix64: a tiny, well-mixed PRNG; enough for picking windows.
@@ -69,18 +69,44 @@ pub struct Sampler<'a> {
 impl<'a> Sampler<'a> {
     /// A sampler of windows of `length` steps; fails when no episode is long enough.
     pub fn new(sources: &'a [Source], length: usize, seed: u64) -> Result<Self, String> {
-        let eligible: Vec<Vec<usize>> = sources.iter().map(|s| s.episodes.iter().enumerate().filter(|(_, e)| e.len() >= length).map(|(i, _)| i).collect()).collect();
+        let eligible: Vec<Vec<usize>> = sources
+            .iter()
+            .map(|s| {
+                s.episodes
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, e)| e.len() >= length)
+                    .map(|(i, _)| i)
+                    .collect()
+            })
+            .collect();
         let mut cumulative = Vec::new();
         let mut total = 0.0;
         for (source, ok) in sources.iter().zip(&eligible) {
-            total += if ok.is_empty() { 0.0 } else { source.spec.weight };
+            total += if ok.is_empty() {
+                0.0
+            } else {
+                source.spec.weight
+            };
             cumulative.push(total);
         }
         if total == 0.0 {
-            let longest = sources.iter().flat_map(|s| s.episodes.iter().map(Episode::len)).max().unwrap_or(0);
-            return Err(format!("no episode has {length} steps (the longest has {longest}); lower --seq-len"));
+            let longest = sources
+                .iter()
+                .flat_map(|s| s.episodes.iter().map(Episode::len))
+                .max()
+                .unwrap_or(0);
+            return Err(format!(
+                "no episode has {length} steps (the longest has {longest}); lower --seq-len"
+            ));
         }
-        Ok(Self { sources, eligible, cumulative, length, seed })
+        Ok(Self {
+            sources,
+            eligible,
+            cumulative,
+            length,
+            seed,
+        })
     }
 
     /// `(source, episode, start)` of window `index` of step `step`.
@@ -88,7 +114,11 @@ impl<'a> Sampler<'a> {
         let mut rng = SplitMix::new(self.seed, step.wrapping_mul(1 << 20) + index as u64);
         let total = self.cumulative.last().copied().unwrap_or(1.0);
         let pick = rng.unit() * total;
-        let source = self.cumulative.iter().position(|c| pick < *c).unwrap_or(self.cumulative.len() - 1);
+        let source = self
+            .cumulative
+            .iter()
+            .position(|c| pick < *c)
+            .unwrap_or(self.cumulative.len() - 1);
         let episodes = &self.eligible[source];
         let episode = episodes[rng.below(episodes.len())];
         let len = self.sources[source].episodes[episode].len();
@@ -99,7 +129,8 @@ impl<'a> Sampler<'a> {
     pub fn batch(&self, step: u64, batch: usize, device: Device) -> Batch {
         let l = self.length as i64;
         let mut images: Vec<Vec<Tensor>> = Vec::new();
-        let (mut actions, mut flows, mut rewards, mut continues, mut labelled) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut actions, mut flows, mut rewards, mut continues, mut labelled) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for index in 0..batch {
             let (s, e, start) = self.window(step, index);
             let episode = &self.sources[s].episodes[e];
@@ -132,7 +163,10 @@ impl<'a> Sampler<'a> {
         }
         let stack = |list: &[Tensor]| Tensor::stack(list, 0).to_device(device);
         Batch {
-            images: images.iter().map(|list| to_model_pixels(&stack(list))).collect(),
+            images: images
+                .iter()
+                .map(|list| to_model_pixels(&stack(list)))
+                .collect(),
             actions: (actions.len() == batch).then(|| stack(&actions)),
             flow: (flows.len() == batch).then(|| stack(&flows)),
             rewards: stack(&rewards),

@@ -3,7 +3,7 @@
 //! computed by `flow::estimate` and cached, so training never recomputes it.
 
 use super::robomimic::{self, DataError, ReadOptions};
-use super::{frames, Episode};
+use super::{Episode, frames};
 use crate::flow;
 use std::hash::{Hash, Hasher};
 use std::path::{Path, PathBuf};
@@ -26,12 +26,20 @@ impl std::str::FromStr for SourceSpec {
         if let Some((path, weight)) = text.rsplit_once(':') {
             if let Ok(weight) = weight.parse::<f64>() {
                 if !(weight.is_finite() && weight > 0.0) {
-                    return Err(format!("weight of {path} must be a positive number, got {weight}"));
+                    return Err(format!(
+                        "weight of {path} must be a positive number, got {weight}"
+                    ));
                 }
-                return Ok(Self { path: path.into(), weight });
+                return Ok(Self {
+                    path: path.into(),
+                    weight,
+                });
             }
         }
-        Ok(Self { path: text.into(), weight: 1.0 })
+        Ok(Self {
+            path: text.into(),
+            weight: 1.0,
+        })
     }
 }
 
@@ -50,8 +58,11 @@ pub fn resize_flow(flow: &Tensor, size: i64) -> Tensor {
     if h == size && w == size {
         return flow.to_kind(Kind::Float);
     }
-    let resized = flow.to_kind(Kind::Float).upsample_bilinear2d([size, size], false, None, None);
-    let scale = Tensor::from_slice(&[size as f32 / w as f32, size as f32 / h as f32]).reshape([1, 2, 1, 1]);
+    let resized = flow
+        .to_kind(Kind::Float)
+        .upsample_bilinear2d([size, size], false, None, None);
+    let scale =
+        Tensor::from_slice(&[size as f32 / w as f32, size as f32 / h as f32]).reshape([1, 2, 1, 1]);
     resized * scale
 }
 
@@ -72,22 +83,34 @@ pub struct LoadOptions {
 
 /// The default flow cache folder (`$LPS_DEPS` or `~/.cache/lps`, then `flow/`).
 pub fn default_flow_cache() -> PathBuf {
-    let base = std::env::var_os("LPS_DEPS").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/lps"));
+    let base = std::env::var_os("LPS_DEPS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/lps")
+        });
     base.join("flow")
 }
 
 fn cache_path(spec_path: &Path, options: &LoadOptions) -> Result<PathBuf, DataError> {
     let name = spec_path.display().to_string();
-    let meta = std::fs::metadata(spec_path).map_err(|e| DataError::new(&name, ".", format!("cannot stat: {e}")))?;
+    let meta = std::fs::metadata(spec_path)
+        .map_err(|e| DataError::new(&name, ".", format!("cannot stat: {e}")))?;
     let mut hasher = std::collections::hash_map::DefaultHasher::new();
-    std::fs::canonicalize(spec_path).unwrap_or_else(|_| spec_path.to_path_buf()).hash(&mut hasher);
+    std::fs::canonicalize(spec_path)
+        .unwrap_or_else(|_| spec_path.to_path_buf())
+        .hash(&mut hasher);
     meta.len().hash(&mut hasher);
     meta.modified().ok().hash(&mut hasher);
     options.cameras.hash(&mut hasher);
     options.image_size.hash(&mut hasher);
     flow::ESTIMATOR_VERSION.hash(&mut hasher);
-    let stem = spec_path.file_stem().and_then(|s| s.to_str()).unwrap_or("data");
-    Ok(options.flow_cache.join(format!("{stem}-{:016x}.safetensors", hasher.finish())))
+    let stem = spec_path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("data");
+    Ok(options
+        .flow_cache
+        .join(format!("{stem}-{:016x}.safetensors", hasher.finish())))
 }
 
 /// Loads one source's episodes; attaches flow when asked (dataset flow, else cache, else
@@ -96,27 +119,48 @@ pub fn load(spec: &SourceSpec, options: &LoadOptions) -> Result<(Source, usize),
     let path = &spec.path;
     let mut episodes = if path.is_dir() {
         if options.with_actions {
-            return Err(DataError::new(path.display().to_string(), ".", "a frame folder has no actions; finetuning needs a robomimic HDF5 file"));
+            return Err(DataError::new(
+                path.display().to_string(),
+                ".",
+                "a frame folder has no actions; finetuning needs a robomimic HDF5 file",
+            ));
         }
         frames::read(path, &options.cameras, options.image_size)?
     } else {
-        robomimic::read(path, &ReadOptions { cameras: options.cameras.clone(), image_size: options.image_size, with_actions: options.with_actions })?
+        robomimic::read(
+            path,
+            &ReadOptions {
+                cameras: options.cameras.clone(),
+                image_size: options.image_size,
+                with_actions: options.with_actions,
+            },
+        )?
     };
     let mut computed = 0;
     if options.with_flow && episodes.iter().any(|e| e.flow.is_none()) {
         let cache = cache_path(path, options)?;
         let cached = std::fs::read(&cache).ok();
-        let named = cached.as_deref().and_then(|bytes| safetensors::SafeTensors::deserialize(bytes).ok());
+        let named = cached
+            .as_deref()
+            .and_then(|bytes| safetensors::SafeTensors::deserialize(bytes).ok());
         for (i, episode) in episodes.iter_mut().enumerate() {
             if episode.flow.is_some() {
                 continue;
             }
             let key = format!("episode_{i}");
-            let from_cache = named.as_ref().and_then(|file| file.tensor(&key).ok()).and_then(|view| {
-                let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
-                Tensor::f_from_data_size(view.data(), &shape, Kind::Float).ok()
-            });
-            let expected = [episode.len() as i64 - 1, 2 * options.cameras.len() as i64, options.image_size, options.image_size];
+            let from_cache = named
+                .as_ref()
+                .and_then(|file| file.tensor(&key).ok())
+                .and_then(|view| {
+                    let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
+                    Tensor::f_from_data_size(view.data(), &shape, Kind::Float).ok()
+                });
+            let expected = [
+                episode.len() as i64 - 1,
+                2 * options.cameras.len() as i64,
+                options.image_size,
+                options.image_size,
+            ];
             episode.flow = match from_cache {
                 Some(flow) if flow.size() == expected => Some(flow),
                 _ => {
@@ -126,10 +170,22 @@ pub fn load(spec: &SourceSpec, options: &LoadOptions) -> Result<(Source, usize),
             };
         }
         if computed > 0 {
-            write_cache(&cache, &episodes).map_err(|e| DataError::new(cache.display().to_string(), ".", format!("cannot write the flow cache: {e}")))?;
+            write_cache(&cache, &episodes).map_err(|e| {
+                DataError::new(
+                    cache.display().to_string(),
+                    ".",
+                    format!("cannot write the flow cache: {e}"),
+                )
+            })?;
         }
     }
-    Ok((Source { spec: spec.clone(), episodes }, computed))
+    Ok((
+        Source {
+            spec: spec.clone(),
+            episodes,
+        },
+        computed,
+    ))
 }
 
 fn write_cache(path: &Path, episodes: &[Episode]) -> std::io::Result<()> {
@@ -151,9 +207,26 @@ mod tests {
 
     #[test]
     fn source_specs_parse_paths_and_weights() {
-        assert_eq!("a/b.hdf5".parse::<SourceSpec>(), Ok(SourceSpec { path: "a/b.hdf5".into(), weight: 1.0 }));
-        assert_eq!("a/b.hdf5:2.5".parse::<SourceSpec>(), Ok(SourceSpec { path: "a/b.hdf5".into(), weight: 2.5 }));
-        assert!("a/b.hdf5:-1".parse::<SourceSpec>().unwrap_err().contains("positive"));
+        assert_eq!(
+            "a/b.hdf5".parse::<SourceSpec>(),
+            Ok(SourceSpec {
+                path: "a/b.hdf5".into(),
+                weight: 1.0
+            })
+        );
+        assert_eq!(
+            "a/b.hdf5:2.5".parse::<SourceSpec>(),
+            Ok(SourceSpec {
+                path: "a/b.hdf5".into(),
+                weight: 2.5
+            })
+        );
+        assert!(
+            "a/b.hdf5:-1"
+                .parse::<SourceSpec>()
+                .unwrap_err()
+                .contains("positive")
+        );
     }
 
     #[test]

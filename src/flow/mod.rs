@@ -33,25 +33,44 @@ pub struct LucasKanade {
 
 impl Default for LucasKanade {
     fn default() -> Self {
-        Self { levels: 3, iterations: 5, window: 7, regularization: 1e-4, smoothing: 5 }
+        Self {
+            levels: 3,
+            iterations: 5,
+            window: 7,
+            regularization: 1e-4,
+            smoothing: 5,
+        }
     }
 }
 
 fn kernel(values: &[f32], shape: [i64; 4], like: &Tensor) -> Tensor {
-    Tensor::from_slice(values).reshape(shape).to_device(like.device())
+    Tensor::from_slice(values)
+        .reshape(shape)
+        .to_device(like.device())
 }
 
 fn blur(x: &Tensor) -> Tensor {
-    let k = kernel(&[1.0, 2.0, 1.0, 2.0, 4.0, 2.0, 1.0, 2.0, 1.0].map(|v| v / 16.0), [1, 1, 3, 3], x);
-    x.replication_pad2d([1, 1, 1, 1]).conv2d(&k, None::<Tensor>, [1, 1], [0, 0], [1, 1], 1)
+    let k = kernel(
+        &[1.0, 2.0, 1.0, 2.0, 4.0, 2.0, 1.0, 2.0, 1.0].map(|v| v / 16.0),
+        [1, 1, 3, 3],
+        x,
+    );
+    x.replication_pad2d([1, 1, 1, 1])
+        .conv2d(&k, None::<Tensor>, [1, 1], [0, 0], [1, 1], 1)
 }
 
 fn gradients(x: &Tensor) -> (Tensor, Tensor) {
     let padded = x.replication_pad2d([1, 1, 1, 1]);
     let dx = kernel(&[-0.5, 0.0, 0.5], [1, 1, 1, 3], x);
     let dy = kernel(&[-0.5, 0.0, 0.5], [1, 1, 3, 1], x);
-    let ix = padded.narrow(2, 1, x.size()[2]).conv2d(&dx, None::<Tensor>, [1, 1], [0, 0], [1, 1], 1);
-    let iy = padded.narrow(3, 1, x.size()[3]).conv2d(&dy, None::<Tensor>, [1, 1], [0, 0], [1, 1], 1);
+    let ix =
+        padded
+            .narrow(2, 1, x.size()[2])
+            .conv2d(&dx, None::<Tensor>, [1, 1], [0, 0], [1, 1], 1);
+    let iy =
+        padded
+            .narrow(3, 1, x.size()[3])
+            .conv2d(&dy, None::<Tensor>, [1, 1], [0, 0], [1, 1], 1);
     (ix, iy)
 }
 
@@ -59,8 +78,12 @@ fn gradients(x: &Tensor) -> (Tensor, Tensor) {
 pub fn warp(image: &Tensor, flow: &Tensor) -> Tensor {
     let (n, h, w) = (image.size()[0], image.size()[2], image.size()[3]);
     let opts = (Kind::Float, image.device());
-    let xs = Tensor::arange(w, opts).view([1, 1, w]).expand([n, h, w], false);
-    let ys = Tensor::arange(h, opts).view([1, h, 1]).expand([n, h, w], false);
+    let xs = Tensor::arange(w, opts)
+        .view([1, 1, w])
+        .expand([n, h, w], false);
+    let ys = Tensor::arange(h, opts)
+        .view([1, h, 1])
+        .expand([n, h, w], false);
     let gx = (xs + flow.select(1, 0)) * (2.0 / (w - 1).max(1) as f64) - 1.0;
     let gy = (ys + flow.select(1, 1)) * (2.0 / (h - 1).max(1) as f64) - 1.0;
     let grid = Tensor::stack(&[gx, gy], -1);
@@ -68,7 +91,14 @@ pub fn warp(image: &Tensor, flow: &Tensor) -> Tensor {
 }
 
 fn box_mean(x: &Tensor, window: i64) -> Tensor {
-    x.avg_pool2d([window, window], [1, 1], [window / 2, window / 2], false, false, None::<i64>)
+    x.avg_pool2d(
+        [window, window],
+        [1, 1],
+        [window / 2, window / 2],
+        false,
+        false,
+        None::<i64>,
+    )
 }
 
 impl LucasKanade {
@@ -77,21 +107,42 @@ impl LucasKanade {
         tch::no_grad(|| {
             let mut p0 = vec![blur(prev)];
             let mut p1 = vec![blur(next)];
-            while p0.len() < self.levels.max(1) && p0.last().is_some_and(|t| t.size()[2] >= 16 && t.size()[3] >= 16) {
-                let (a, b) = (p0.last().map(|t| blur(t).avg_pool2d([2, 2], [2, 2], [0, 0], false, true, None::<i64>)), p1.last().map(|t| blur(t).avg_pool2d([2, 2], [2, 2], [0, 0], false, true, None::<i64>)));
+            while p0.len() < self.levels.max(1)
+                && p0
+                    .last()
+                    .is_some_and(|t| t.size()[2] >= 16 && t.size()[3] >= 16)
+            {
+                let (a, b) = (
+                    p0.last().map(|t| {
+                        blur(t).avg_pool2d([2, 2], [2, 2], [0, 0], false, true, None::<i64>)
+                    }),
+                    p1.last().map(|t| {
+                        blur(t).avg_pool2d([2, 2], [2, 2], [0, 0], false, true, None::<i64>)
+                    }),
+                );
                 if let (Some(a), Some(b)) = (a, b) {
                     p0.push(a);
                     p1.push(b);
                 }
             }
             let coarsest = &p0[p0.len() - 1];
-            let mut flow = Tensor::zeros([coarsest.size()[0], 2, coarsest.size()[2], coarsest.size()[3]], (Kind::Float, prev.device()));
+            let mut flow = Tensor::zeros(
+                [
+                    coarsest.size()[0],
+                    2,
+                    coarsest.size()[2],
+                    coarsest.size()[3],
+                ],
+                (Kind::Float, prev.device()),
+            );
             for level in (0..p0.len()).rev() {
                 let (i0, i1) = (&p0[level], &p1[level]);
                 let (h, w) = (i0.size()[2], i0.size()[3]);
                 if flow.size()[2] != h || flow.size()[3] != w {
                     let (fh, fw) = (flow.size()[2], flow.size()[3]);
-                    let scale = Tensor::from_slice(&[w as f32 / fw as f32, h as f32 / fh as f32]).reshape([1, 2, 1, 1]).to_device(flow.device());
+                    let scale = Tensor::from_slice(&[w as f32 / fw as f32, h as f32 / fh as f32])
+                        .reshape([1, 2, 1, 1])
+                        .to_device(flow.device());
                     flow = flow.upsample_bilinear2d([h, w], false, None, None) * scale;
                 }
                 for _ in 0..self.iterations {
@@ -117,7 +168,9 @@ impl LucasKanade {
 /// `[N, 3, H, W]` uint8 RGB -> `[N, 1, H, W]` luminance in [0, 1].
 pub fn luminance(frames: &Tensor) -> Tensor {
     let x = frames.to_kind(Kind::Float) / 255.0;
-    let w = Tensor::from_slice(&[0.299f32, 0.587, 0.114]).reshape([1, 3, 1, 1]).to_device(x.device());
+    let w = Tensor::from_slice(&[0.299f32, 0.587, 0.114])
+        .reshape([1, 3, 1, 1])
+        .to_device(x.device());
     (x * w).sum_dim_intlist(1, true, Kind::Float)
 }
 
@@ -130,7 +183,10 @@ pub fn episode_flow(frames: &Tensor) -> Tensor {
         .map(|c| {
             let gray = luminance(&frames.select(1, c));
             if t < 2 {
-                return Tensor::zeros([0, 2, gray.size()[2], gray.size()[3]], (Kind::Float, gray.device()));
+                return Tensor::zeros(
+                    [0, 2, gray.size()[2], gray.size()[3]],
+                    (Kind::Float, gray.device()),
+                );
             }
             estimator.estimate(&gray.narrow(0, 0, t - 1), &gray.narrow(0, 1, t - 1))
         })
@@ -155,24 +211,34 @@ mod tests {
 
     fn interior(t: &Tensor, border: i64) -> Tensor {
         let (h, w) = (t.size()[2], t.size()[3]);
-        t.narrow(2, border, h - 2 * border).narrow(3, border, w - 2 * border)
+        t.narrow(2, border, h - 2 * border)
+            .narrow(3, border, w - 2 * border)
     }
 
     /// Mean endpoint error between two flow fields, away from the border.
     fn endpoint_error(a: &Tensor, b: &Tensor) -> f64 {
         let d = interior(&(a - b), 8);
-        (d.select(1, 0).square() + d.select(1, 1).square()).sqrt().mean(Kind::Float).double_value(&[])
+        (d.select(1, 0).square() + d.select(1, 1).square())
+            .sqrt()
+            .mean(Kind::Float)
+            .double_value(&[])
     }
 
     #[test]
     fn a_known_subpixel_shift_is_recovered_within_a_tenth_of_a_pixel() {
         let prev = texture(64);
-        let truth = Tensor::from_slice(&[1.5f32, -0.75]).reshape([1, 2, 1, 1]).expand([1, 2, 64, 64], false).contiguous();
+        let truth = Tensor::from_slice(&[1.5f32, -0.75])
+            .reshape([1, 2, 1, 1])
+            .expand([1, 2, 64, 64], false)
+            .contiguous();
         let next = warp(&prev, &(-&truth));
         let flow = LucasKanade::default().estimate(&prev, &next);
         let error = endpoint_error(&flow, &truth);
         eprintln!("mean endpoint error {error:.3} px");
-        assert!(error < 0.1, "mean endpoint error {error} px for a (1.5, -0.75) px shift");
+        assert!(
+            error < 0.1,
+            "mean endpoint error {error} px for a (1.5, -0.75) px shift"
+        );
     }
 
     #[test]
@@ -182,8 +248,14 @@ mod tests {
         let angle = 3.0f64.to_radians();
         let c = (size - 1) as f64 / 2.0;
         let opts = (Kind::Float, Device::Cpu);
-        let xs = Tensor::arange(size, opts).view([1, size]).expand([size, size], false) - c;
-        let ys = Tensor::arange(size, opts).view([size, 1]).expand([size, size], false) - c;
+        let xs = Tensor::arange(size, opts)
+            .view([1, size])
+            .expand([size, size], false)
+            - c;
+        let ys = Tensor::arange(size, opts)
+            .view([size, 1])
+            .expand([size, size], false)
+            - c;
         // Forward flow u(x) = R (x - c) + c - x; the next frame samples prev at R^-1 (y - c) + c.
         let (cos, sin) = (angle.cos(), angle.sin());
         let fwd_x = &xs * cos - &ys * sin - &xs;
@@ -195,12 +267,16 @@ mod tests {
         let flow = LucasKanade::default().estimate(&prev, &next);
         let error = endpoint_error(&flow, &truth);
         eprintln!("mean endpoint error {error:.3} px");
-        assert!(error < 0.25, "mean endpoint error {error} px for a 3 degree rotation (up to 1.7 px)");
+        assert!(
+            error < 0.25,
+            "mean endpoint error {error} px for a 3 degree rotation (up to 1.7 px)"
+        );
     }
 
     #[test]
     fn episode_flow_has_one_field_per_transition_and_camera() {
-        let frames = (Tensor::rand([4, 2, 3, 16, 16], (Kind::Float, Device::Cpu)) * 255.0).to_kind(Kind::Uint8);
+        let frames = (Tensor::rand([4, 2, 3, 16, 16], (Kind::Float, Device::Cpu)) * 255.0)
+            .to_kind(Kind::Uint8);
         assert_eq!(episode_flow(&frames).size(), vec![3, 4, 16, 16]);
     }
 }

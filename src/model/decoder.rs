@@ -3,8 +3,8 @@
 
 use super::layers::ChannelNorm;
 use crate::config::ModelConfig;
-use tch::nn::{self, Module};
 use tch::Tensor;
+use tch::nn::{self, Module};
 
 /// One camera's decoder.
 #[derive(Debug)]
@@ -21,26 +21,51 @@ impl CameraDecoder {
         let stages_count = sizes.len() - 1;
         let first_channels = cfg.cnn_depth << (stages_count - 1);
         let first_size = sizes[stages_count];
-        let linear = nn::linear(path / "linear", feat, first_channels * first_size * first_size, Default::default());
+        let linear = nn::linear(
+            path / "linear",
+            feat,
+            first_channels * first_size * first_size,
+            Default::default(),
+        );
         let mut stages = Vec::new();
         let mut channels = first_channels;
         for (i, stage) in (0..stages_count).rev().enumerate() {
             let last = stage == 0;
-            let out = if last { 3 } else { cfg.cnn_depth << (stage - 1) };
+            let out = if last {
+                3
+            } else {
+                cfg.cnn_depth << (stage - 1)
+            };
             // Transposed conv (k 4, s 2, p 1) doubles; output_padding recovers odd encoder sizes.
             let output_padding = sizes[stage] - 2 * sizes[stage + 1];
-            let conv_cfg = nn::ConvTransposeConfig { stride: 2, padding: 1, output_padding, bias: last, ..Default::default() };
+            let conv_cfg = nn::ConvTransposeConfig {
+                stride: 2,
+                padding: 1,
+                output_padding,
+                bias: last,
+                ..Default::default()
+            };
             let p = path / format!("stage{i}");
             let conv = nn::conv_transpose2d(&p / "conv", channels, out, 4, conv_cfg);
             let norm = (!last).then(|| ChannelNorm::new(&(&p / "norm"), out, cfg.layer_norm_eps));
             stages.push((conv, norm));
             channels = out;
         }
-        Self { linear, stages, first_channels, first_size }
+        Self {
+            linear,
+            stages,
+            first_channels,
+            first_size,
+        }
     }
 
     fn forward(&self, feat: &Tensor) -> Tensor {
-        let mut x = self.linear.forward(feat).reshape([-1, self.first_channels, self.first_size, self.first_size]);
+        let mut x = self.linear.forward(feat).reshape([
+            -1,
+            self.first_channels,
+            self.first_size,
+            self.first_size,
+        ]);
         for (conv, norm) in &self.stages {
             x = conv.forward(&x);
             if let Some(norm) = norm {
@@ -60,11 +85,18 @@ pub struct ImageDecoder {
 impl ImageDecoder {
     /// A decoder for `cameras` cameras reading features of size `feat`.
     pub fn new(path: &nn::Path, cameras: usize, feat: i64, cfg: &ModelConfig) -> Self {
-        Self { cameras: (0..cameras).map(|i| CameraDecoder::new(&(path / format!("cam{i}")), feat, cfg)).collect() }
+        Self {
+            cameras: (0..cameras)
+                .map(|i| CameraDecoder::new(&(path / format!("cam{i}")), feat, cfg))
+                .collect(),
+        }
     }
 
     /// Features `[N, feat]` -> images `[N, 3, S, S]` per camera.
     pub fn forward(&self, feat: &Tensor) -> Vec<Tensor> {
-        self.cameras.iter().map(|camera| camera.forward(feat)).collect()
+        self.cameras
+            .iter()
+            .map(|camera| camera.forward(feat))
+            .collect()
     }
 }

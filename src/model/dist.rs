@@ -26,7 +26,11 @@ impl TwoHot {
     /// `count` bins spanning `[-range, range]` in symlog space, on `device`.
     pub fn new(count: i64, range: f64, device: tch::Device) -> Self {
         let bins = Tensor::linspace(-range, range, count, (Kind::Float, device));
-        Self { bins, low: -range, high: range }
+        Self {
+            bins,
+            low: -range,
+            high: range,
+        }
     }
 
     /// Number of bins.
@@ -83,7 +87,10 @@ pub fn straight_through_sample(probs: &Tensor) -> Tensor {
     let classes = *shape.last().unwrap_or(&1);
     let flat = probs.reshape([-1, classes]);
     let index = flat.detach().multinomial(1, true).squeeze_dim(-1);
-    let one_hot = index.one_hot(classes).to_kind(probs.kind()).reshape(shape.as_slice());
+    let one_hot = index
+        .one_hot(classes)
+        .to_kind(probs.kind())
+        .reshape(shape.as_slice());
     &one_hot + probs - probs.detach()
 }
 
@@ -114,7 +121,10 @@ mod tests {
         let x = Tensor::from_slice(&[-1000.0f32, -3.5, -1e-3, 0.0, 1e-3, 2.0, 1234.5]);
         let back = symexp(&symlog(&x));
         assert!(max_abs_diff(&back, &x) / 1234.5 < 1e-5);
-        assert_eq!(symlog(&Tensor::from_slice(&[0.0f32])).double_value(&[0]), 0.0);
+        assert_eq!(
+            symlog(&Tensor::from_slice(&[0.0f32])).double_value(&[0]),
+            0.0
+        );
     }
 
     #[test]
@@ -127,7 +137,9 @@ mod tests {
         assert!(max_abs_diff(&sums, &Tensor::ones([7], (Kind::Float, Device::Cpu))) < 1e-6);
         // Weights as probabilities: log turns them into logits whose mean is the target.
         let decoded = twohot.mean(&(weights + 1e-12).log());
-        let rel = ((&decoded - &targets).abs() / (targets.abs() + 1.0)).max().double_value(&[]);
+        let rel = ((&decoded - &targets).abs() / (targets.abs() + 1.0))
+            .max()
+            .double_value(&[]);
         assert!(rel < 1e-4, "decoded {decoded:?}");
     }
 
@@ -160,8 +172,10 @@ mod tests {
         assert!((&values - values.round()).abs().max().double_value(&[]) < 1e-6);
         // d(sum(sample * c))/d(logits) must equal d(sum(probs * c))/d(logits).
         let c = Tensor::randn([5, 3, 6], (Kind::Float, Device::Cpu));
-        let g_sample = Tensor::run_backward(&[(&sample * &c).sum(Kind::Float)], &[&logits], true, false);
-        let g_probs = Tensor::run_backward(&[(&probs * &c).sum(Kind::Float)], &[&logits], false, false);
+        let g_sample =
+            Tensor::run_backward(&[(&sample * &c).sum(Kind::Float)], &[&logits], true, false);
+        let g_probs =
+            Tensor::run_backward(&[(&probs * &c).sum(Kind::Float)], &[&logits], false, false);
         assert!(max_abs_diff(&g_sample[0], &g_probs[0]) < 1e-6);
     }
 
@@ -178,6 +192,9 @@ mod tests {
     fn mode_picks_the_largest_class() {
         let probs = Tensor::from_slice(&[0.1f32, 0.7, 0.2, 0.5, 0.3, 0.2]).reshape([2, 3]);
         let mode = mode_one_hot(&probs);
-        assert_eq!(Vec::<f32>::try_from(mode.reshape([-1])).unwrap(), vec![0.0, 1.0, 0.0, 1.0, 0.0, 0.0]);
+        assert_eq!(
+            Vec::<f32>::try_from(mode.reshape([-1])).unwrap(),
+            vec![0.0, 1.0, 0.0, 1.0, 0.0, 0.0]
+        );
     }
 }

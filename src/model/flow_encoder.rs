@@ -8,8 +8,8 @@
 
 use super::layers::ConvStack;
 use crate::config::ModelConfig;
-use tch::nn::{self, Module};
 use tch::Tensor;
+use tch::nn::{self, Module};
 
 /// Flow images -> pseudo-actions.
 #[derive(Debug)]
@@ -22,7 +22,12 @@ impl FlowEncoder {
     /// A flow encoder for `cameras` cameras producing `action_dim` values.
     pub fn new(path: &nn::Path, cameras: usize, action_dim: i64, cfg: &ModelConfig) -> Self {
         let cnn = ConvStack::new(&(path / "cnn"), 2 * cameras as i64, cfg.flow_depth, cfg);
-        let out = nn::linear(path / "out", cnn.out_features, action_dim, Default::default());
+        let out = nn::linear(
+            path / "out",
+            cnn.out_features,
+            action_dim,
+            Default::default(),
+        );
         Self { cnn, out }
     }
 

@@ -3,8 +3,8 @@
 use super::dist::TwoHot;
 use super::layers::Mlp;
 use crate::config::ModelConfig;
-use tch::nn::{self, Module};
 use tch::Tensor;
+use tch::nn::{self, Module};
 
 /// An MLP whose output is a two-hot distribution over symlog bins (reward and value heads).
 #[derive(Debug)]
@@ -17,7 +17,10 @@ pub struct TwoHotHead {
 impl TwoHotHead {
     /// A head on features of size `feat`.
     pub fn new(path: &nn::Path, feat: i64, cfg: &ModelConfig) -> Self {
-        Self { mlp: Mlp::new(path, feat, cfg.twohot_bins, cfg), twohot: TwoHot::new(cfg.twohot_bins, cfg.twohot_range, path.device()) }
+        Self {
+            mlp: Mlp::new(path, feat, cfg.twohot_bins, cfg),
+            twohot: TwoHot::new(cfg.twohot_bins, cfg.twohot_range, path.device()),
+        }
     }
 
     /// Zero the output layer, so the head starts predicting 0 (DreamerV3 init).
@@ -51,7 +54,9 @@ pub struct ContinueHead {
 impl ContinueHead {
     /// A head on features of size `feat`.
     pub fn new(path: &nn::Path, feat: i64, cfg: &ModelConfig) -> Self {
-        Self { mlp: Mlp::new(path, feat, 1, cfg) }
+        Self {
+            mlp: Mlp::new(path, feat, 1, cfg),
+        }
     }
 
     /// Features `[.., feat]` -> logits `[..]`.

@@ -2,8 +2,8 @@
 //! SiLU, an MLP of them, and the stride-2 convolution stack with channel LayerNorm.
 
 use crate::config::ModelConfig;
-use tch::nn::{self, Module};
 use tch::Tensor;
+use tch::nn::{self, Module};
 
 /// `SiLU(LayerNorm(W x))`: the Linear has no bias since the LayerNorm brings its own.
 #[derive(Debug)]
@@ -15,8 +15,23 @@ pub struct LinearNormAct {
 impl LinearNormAct {
     /// A block mapping `inputs` -> `outputs` features under `path`.
     pub fn new(path: &nn::Path, inputs: i64, outputs: i64, eps: f64) -> Self {
-        let linear = nn::linear(path / "linear", inputs, outputs, nn::LinearConfig { bias: false, ..Default::default() });
-        let norm = nn::layer_norm(path / "norm", vec![outputs], nn::LayerNormConfig { eps, ..Default::default() });
+        let linear = nn::linear(
+            path / "linear",
+            inputs,
+            outputs,
+            nn::LinearConfig {
+                bias: false,
+                ..Default::default()
+            },
+        );
+        let norm = nn::layer_norm(
+            path / "norm",
+            vec![outputs],
+            nn::LayerNormConfig {
+                eps,
+                ..Default::default()
+            },
+        );
         Self { linear, norm }
     }
 }
@@ -40,7 +55,12 @@ impl Mlp {
         let mut blocks = Vec::new();
         let mut width = inputs;
         for i in 0..cfg.mlp_layers {
-            blocks.push(LinearNormAct::new(&(path / format!("layer{i}")), width, cfg.mlp_units, cfg.layer_norm_eps));
+            blocks.push(LinearNormAct::new(
+                &(path / format!("layer{i}")),
+                width,
+                cfg.mlp_units,
+                cfg.layer_norm_eps,
+            ));
             width = cfg.mlp_units;
         }
         let out = nn::linear(path / "out", width, outputs, Default::default());
@@ -73,7 +93,10 @@ impl Mlp {
 
 impl Module for Mlp {
     fn forward(&self, xs: &Tensor) -> Tensor {
-        let hidden = self.blocks.iter().fold(xs.shallow_clone(), |x, block| block.forward(&x));
+        let hidden = self
+            .blocks
+            .iter()
+            .fold(xs.shallow_clone(), |x, block| block.forward(&x));
         self.out.forward(&hidden)
     }
 }
@@ -85,13 +108,22 @@ pub struct ChannelNorm(nn::LayerNorm);
 impl ChannelNorm {
     /// A channel LayerNorm for `channels` channels.
     pub fn new(path: &nn::Path, channels: i64, eps: f64) -> Self {
-        Self(nn::layer_norm(path, vec![channels], nn::LayerNormConfig { eps, ..Default::default() }))
+        Self(nn::layer_norm(
+            path,
+            vec![channels],
+            nn::LayerNormConfig {
+                eps,
+                ..Default::default()
+            },
+        ))
     }
 }
 
 impl Module for ChannelNorm {
     fn forward(&self, xs: &Tensor) -> Tensor {
-        self.0.forward(&xs.permute([0, 2, 3, 1])).permute([0, 3, 1, 2])
+        self.0
+            .forward(&xs.permute([0, 2, 3, 1]))
+            .permute([0, 3, 1, 2])
     }
 }
 
@@ -109,17 +141,28 @@ impl ConvStack {
     /// A stack reading `in_channels` channels of `cfg.image_size` squares.
     pub fn new(path: &nn::Path, in_channels: i64, depth: i64, cfg: &ModelConfig) -> Self {
         let sizes = cfg.encoder_resolutions();
-        let conv_cfg = nn::ConvConfig { stride: 2, padding: 1, bias: false, ..Default::default() };
+        let conv_cfg = nn::ConvConfig {
+            stride: 2,
+            padding: 1,
+            bias: false,
+            ..Default::default()
+        };
         let mut stages = Vec::new();
         let mut channels = in_channels;
         for i in 0..sizes.len() - 1 {
             let out = depth << i;
             let stage = path / format!("stage{i}");
-            stages.push((nn::conv2d(&stage / "conv", channels, out, 4, conv_cfg), ChannelNorm::new(&(&stage / "norm"), out, cfg.layer_norm_eps)));
+            stages.push((
+                nn::conv2d(&stage / "conv", channels, out, 4, conv_cfg),
+                ChannelNorm::new(&(&stage / "norm"), out, cfg.layer_norm_eps),
+            ));
             channels = out;
         }
         let last = sizes.last().copied().unwrap_or(1);
-        Self { stages, out_features: channels * last * last }
+        Self {
+            stages,
+            out_features: channels * last * last,
+        }
     }
 
     /// Stores the convolution weights channels-last (NHWC in memory; the same values), so the
@@ -135,7 +178,9 @@ impl ConvStack {
 
     /// Whether [`ConvStack::use_channels_last`] was applied.
     fn is_channels_last(&self) -> bool {
-        self.stages.first().is_some_and(|(conv, _)| is_channels_last(&conv.ws))
+        self.stages
+            .first()
+            .is_some_and(|(conv, _)| is_channels_last(&conv.ws))
     }
 }
 
@@ -151,7 +196,11 @@ fn is_channels_last(x: &Tensor) -> bool {
 
 impl Module for ConvStack {
     fn forward(&self, xs: &Tensor) -> Tensor {
-        let mut x = if self.is_channels_last() && !is_channels_last(xs) { channels_last(xs) } else { xs.shallow_clone() };
+        let mut x = if self.is_channels_last() && !is_channels_last(xs) {
+            channels_last(xs)
+        } else {
+            xs.shallow_clone()
+        };
         for (conv, norm) in &self.stages {
             x = norm.forward(&conv.forward(&x)).silu();
         }

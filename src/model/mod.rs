@@ -22,7 +22,16 @@ pub use heads::{ContinueHead, TwoHotHead};
 pub use rssm::{Draw, Rssm, State};
 
 /// The top-level module names, in the order `lps inspect` prints them.
-pub const MODULES: [&str; 8] = ["encoder", "rssm", "decoder", "reward", "cont", "flow_encoder", "value", "value_target"];
+pub const MODULES: [&str; 8] = [
+    "encoder",
+    "rssm",
+    "decoder",
+    "reward",
+    "cont",
+    "flow_encoder",
+    "value",
+    "value_target",
+];
 
 /// How fresh weights are drawn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -8,8 +8,8 @@
 use super::dist::{mode_one_hot, straight_through_sample, unimix_probs};
 use super::layers::LinearNormAct;
 use crate::config::ModelConfig;
-use tch::nn::{self, Module};
 use tch::Tensor;
+use tch::nn::{self, Module};
 
 /// How the stochastic state is drawn from its distribution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -57,13 +57,30 @@ struct NormGru {
 
 impl NormGru {
     fn new(path: &nn::Path, inputs: i64, size: i64, eps: f64) -> Self {
-        let linear = nn::linear(path / "linear", inputs + size, 3 * size, nn::LinearConfig { bias: false, ..Default::default() });
-        let norm = nn::layer_norm(path / "norm", vec![3 * size], nn::LayerNormConfig { eps, ..Default::default() });
+        let linear = nn::linear(
+            path / "linear",
+            inputs + size,
+            3 * size,
+            nn::LinearConfig {
+                bias: false,
+                ..Default::default()
+            },
+        );
+        let norm = nn::layer_norm(
+            path / "norm",
+            vec![3 * size],
+            nn::LayerNormConfig {
+                eps,
+                ..Default::default()
+            },
+        );
         Self { linear, norm, size }
     }
 
     fn forward(&self, input: &Tensor, state: &Tensor) -> Tensor {
-        let parts = self.norm.forward(&self.linear.forward(&Tensor::cat(&[input, state], -1)));
+        let parts = self
+            .norm
+            .forward(&self.linear.forward(&Tensor::cat(&[input, state], -1)));
         let gates = parts.split(self.size, -1);
         let reset = gates[0].sigmoid();
         let candidate = (reset * &gates[1]).tanh();
@@ -92,12 +109,32 @@ impl Rssm {
     pub fn new(path: &nn::Path, action_dim: i64, embed_size: i64, cfg: &ModelConfig) -> Self {
         let eps = cfg.layer_norm_eps;
         Self {
-            img_in: LinearNormAct::new(&(path / "img_in"), cfg.stoch_flat() + action_dim, cfg.hidden, eps),
+            img_in: LinearNormAct::new(
+                &(path / "img_in"),
+                cfg.stoch_flat() + action_dim,
+                cfg.hidden,
+                eps,
+            ),
             gru: NormGru::new(&(path / "gru"), cfg.hidden, cfg.deter, eps),
             img_out: LinearNormAct::new(&(path / "img_out"), cfg.deter, cfg.hidden, eps),
-            img_logits: nn::linear(path / "img_logits", cfg.hidden, cfg.stoch_flat(), Default::default()),
-            obs_out: LinearNormAct::new(&(path / "obs_out"), cfg.deter + embed_size, cfg.hidden, eps),
-            obs_logits: nn::linear(path / "obs_logits", cfg.hidden, cfg.stoch_flat(), Default::default()),
+            img_logits: nn::linear(
+                path / "img_logits",
+                cfg.hidden,
+                cfg.stoch_flat(),
+                Default::default(),
+            ),
+            obs_out: LinearNormAct::new(
+                &(path / "obs_out"),
+                cfg.deter + embed_size,
+                cfg.hidden,
+                eps,
+            ),
+            obs_logits: nn::linear(
+                path / "obs_logits",
+                cfg.hidden,
+                cfg.stoch_flat(),
+                Default::default(),
+            ),
             initial_deter: path.zeros("initial_deter", &[cfg.deter]),
             groups: cfg.stoch_groups,
             classes: cfg.stoch_classes,
@@ -124,22 +161,48 @@ impl Rssm {
 
     /// The learned initial state for a batch of `n`: `h = tanh(param)`, z = prior mode from h.
     pub fn initial(&self, n: i64) -> State {
-        let deter = self.initial_deter.tanh().unsqueeze(0).expand([n, -1], false).contiguous();
-        let (stoch, logits) = self.draw(&self.img_logits.forward(&self.img_out.forward(&deter)), Draw::Mode);
-        State { deter, stoch, logits }
+        let deter = self
+            .initial_deter
+            .tanh()
+            .unsqueeze(0)
+            .expand([n, -1], false)
+            .contiguous();
+        let (stoch, logits) = self.draw(
+            &self.img_logits.forward(&self.img_out.forward(&deter)),
+            Draw::Mode,
+        );
+        State {
+            deter,
+            stoch,
+            logits,
+        }
     }
 
     /// Prior step: the next state from `prev` and `action` `[N, action_dim]`, no observation.
     pub fn img_step(&self, prev: &State, action: &Tensor, how: Draw) -> State {
-        let x = self.img_in.forward(&Tensor::cat(&[&prev.stoch, &action.to_kind(prev.stoch.kind())], -1));
+        let x = self.img_in.forward(&Tensor::cat(
+            &[&prev.stoch, &action.to_kind(prev.stoch.kind())],
+            -1,
+        ));
         let deter = self.gru.forward(&x, &prev.deter);
-        let (stoch, logits) = self.draw(&self.img_logits.forward(&self.img_out.forward(&deter)), how);
-        State { deter, stoch, logits }
+        let (stoch, logits) =
+            self.draw(&self.img_logits.forward(&self.img_out.forward(&deter)), how);
+        State {
+            deter,
+            stoch,
+            logits,
+        }
     }
 
     /// Posterior step: the prior from `prev` and `action`, then z corrected by the observation
     /// `embed`. Returns `(posterior, prior)`; both share h.
-    pub fn obs_step(&self, prev: &State, action: &Tensor, embed: &Tensor, how: Draw) -> (State, State) {
+    pub fn obs_step(
+        &self,
+        prev: &State,
+        action: &Tensor,
+        embed: &Tensor,
+        how: Draw,
+    ) -> (State, State) {
         let prior = self.img_step(prev, action, how);
         (self.posterior(&prior, embed, how), prior)
     }
@@ -147,8 +210,14 @@ impl Rssm {
     /// The posterior given the prior of the same step (whose h it shares) and the observation
     /// `embed`: the second half of [`Rssm::obs_step`].
     pub fn posterior(&self, prior: &State, embed: &Tensor, how: Draw) -> State {
-        let x = self.obs_out.forward(&Tensor::cat(&[&prior.deter, embed], -1));
+        let x = self
+            .obs_out
+            .forward(&Tensor::cat(&[&prior.deter, embed], -1));
         let (stoch, logits) = self.draw(&self.obs_logits.forward(&x), how);
-        State { deter: prior.deter.shallow_clone(), stoch, logits }
+        State {
+            deter: prior.deter.shallow_clone(),
+            stoch,
+            logits,
+        }
     }
 }

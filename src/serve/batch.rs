@@ -55,7 +55,10 @@ pub struct BatchQueue<T> {
 
 impl<T> Default for BatchQueue<T> {
     fn default() -> Self {
-        Self { items: VecDeque::new(), plans: 0 }
+        Self {
+            items: VecDeque::new(),
+            plans: 0,
+        }
     }
 }
 
@@ -96,7 +99,11 @@ impl<T: Queued> BatchQueue<T> {
     /// Takes out the requests that are dead, then the next batch. Call it when the model is
     /// idle and `ready_at() <= now`.
     pub fn take(&mut self, now: Instant, policy: &BatchPolicy) -> Taken<T> {
-        let mut taken = Taken { batch: Vec::new(), expired: Vec::new(), abandoned: Vec::new() };
+        let mut taken = Taken {
+            batch: Vec::new(),
+            expired: Vec::new(),
+            abandoned: Vec::new(),
+        };
         let mut kept = VecDeque::with_capacity(self.items.len());
         for item in self.items.drain(..) {
             // Expiry first: a request whose handler gave up at its deadline is both expired
@@ -160,14 +167,23 @@ mod tests {
     }
 
     fn item(id: u32, plans: usize) -> Item {
-        Item { id, plans, enqueued: Instant::now(), deadline: None, gone: Rc::new(Cell::new(false)) }
+        Item {
+            id,
+            plans,
+            enqueued: Instant::now(),
+            deadline: None,
+            gone: Rc::new(Cell::new(false)),
+        }
     }
 
     fn ids(items: &[Item]) -> Vec<u32> {
         items.iter().map(|i| i.id).collect()
     }
 
-    const POLICY: BatchPolicy = BatchPolicy { max_batch_plans: 100, max_delay: Duration::from_millis(5) };
+    const POLICY: BatchPolicy = BatchPolicy {
+        max_batch_plans: 100,
+        max_delay: Duration::from_millis(5),
+    };
 
     #[tokio::test(start_paused = true)]
     async fn the_oldest_request_waits_at_most_the_delay() {
@@ -177,7 +193,10 @@ mod tests {
         queue.push(item(1, 10));
         tokio::time::advance(Duration::from_millis(3)).await;
         queue.push(item(2, 10));
-        assert_eq!(queue.ready_at(&POLICY), Some(start + Duration::from_millis(5)));
+        assert_eq!(
+            queue.ready_at(&POLICY),
+            Some(start + Duration::from_millis(5))
+        );
         tokio::time::advance(Duration::from_millis(2)).await;
         assert!(queue.ready_at(&POLICY).is_some_and(|t| t <= Instant::now()));
         let taken = queue.take(Instant::now(), &POLICY);
@@ -202,7 +221,10 @@ mod tests {
 
     #[tokio::test(start_paused = true)]
     async fn zero_delay_runs_whatever_is_queued() {
-        let policy = BatchPolicy { max_delay: Duration::ZERO, ..POLICY };
+        let policy = BatchPolicy {
+            max_delay: Duration::ZERO,
+            ..POLICY
+        };
         let mut queue = BatchQueue::default();
         queue.push(item(1, 1));
         assert!(queue.ready_at(&policy).is_some_and(|t| t <= Instant::now()));
@@ -220,7 +242,11 @@ mod tests {
         queue.push(item(3, 10));
         queue.push(item(4, 250));
         let taken = queue.take(Instant::now(), &POLICY);
-        assert_eq!(ids(&taken.batch), vec![3], "the big one waits for its own batch");
+        assert_eq!(
+            ids(&taken.batch),
+            vec![3],
+            "the big one waits for its own batch"
+        );
         assert_eq!(ids(&queue.take(Instant::now(), &POLICY).batch), vec![4]);
     }
 

@@ -35,7 +35,10 @@ pub struct Admission {
 impl Admission {
     /// An admission gate with `limits`.
     pub fn new(limits: ConnectionLimits) -> Self {
-        Self { slots: Arc::new(Semaphore::new(limits.max_connections.max(1))), limits }
+        Self {
+            slots: Arc::new(Semaphore::new(limits.max_connections.max(1))),
+            limits,
+        }
     }
 
     /// Wraps `stream` if a slot is free; `None` (the socket is dropped, i.e. closed) otherwise.
@@ -43,10 +46,16 @@ impl Admission {
         match self.slots.clone().try_acquire_owned() {
             Ok(slot) => {
                 ::metrics::gauge!(m::OPEN_CONNECTIONS).increment(1.0);
-                Some(GuardedStream { inner: stream, _slot: slot, idle_timeout: self.limits.idle_timeout, idle: Box::pin(tokio::time::sleep(self.limits.idle_timeout)) })
+                Some(GuardedStream {
+                    inner: stream,
+                    _slot: slot,
+                    idle_timeout: self.limits.idle_timeout,
+                    idle: Box::pin(tokio::time::sleep(self.limits.idle_timeout)),
+                })
             }
             Err(_) => {
-                ::metrics::counter!(m::CONNECTIONS_CLOSED, "reason" => "max_connections").increment(1);
+                ::metrics::counter!(m::CONNECTIONS_CLOSED, "reason" => "max_connections")
+                    .increment(1);
                 tracing::warn!(peer = ?stream.peer_addr().ok(), limit = self.limits.max_connections, "connection refused: too many open connections");
                 None
             }
@@ -70,7 +79,11 @@ impl Drop for GuardedStream {
 }
 
 impl AsyncRead for GuardedStream {
-    fn poll_read(self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<io::Result<()>> {
+    fn poll_read(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<io::Result<()>> {
         let this = self.get_mut();
         let before = buf.filled().len();
         match Pin::new(&mut this.inner).poll_read(cx, buf) {
@@ -84,7 +97,10 @@ impl AsyncRead for GuardedStream {
             Poll::Pending => match this.idle.as_mut().poll(cx) {
                 Poll::Ready(()) => {
                     ::metrics::counter!(m::CONNECTIONS_CLOSED, "reason" => "idle").increment(1);
-                    Poll::Ready(Err(io::Error::new(io::ErrorKind::TimedOut, format!("no bytes from the client for {:?}", this.idle_timeout))))
+                    Poll::Ready(Err(io::Error::new(
+                        io::ErrorKind::TimedOut,
+                        format!("no bytes from the client for {:?}", this.idle_timeout),
+                    )))
                 }
                 Poll::Pending => Poll::Pending,
             },
@@ -94,7 +110,11 @@ impl AsyncRead for GuardedStream {
 }
 
 impl AsyncWrite for GuardedStream {
-    fn poll_write(self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<io::Result<usize>> {
+    fn poll_write(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<io::Result<usize>> {
         Pin::new(&mut self.get_mut().inner).poll_write(cx, buf)
     }
 
@@ -106,7 +126,11 @@ impl AsyncWrite for GuardedStream {
         Pin::new(&mut self.get_mut().inner).poll_shutdown(cx)
     }
 
-    fn poll_write_vectored(self: Pin<&mut Self>, cx: &mut Context<'_>, bufs: &[io::IoSlice<'_>]) -> Poll<io::Result<usize>> {
+    fn poll_write_vectored(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[io::IoSlice<'_>],
+    ) -> Poll<io::Result<usize>> {
         Pin::new(&mut self.get_mut().inner).poll_write_vectored(cx, bufs)
     }
 
@@ -130,15 +154,25 @@ mod tests {
 
     #[tokio::test]
     async fn a_silent_peer_times_out_and_slots_are_bounded() {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
         let addr = listener.local_addr().expect("addr");
-        let admission = Admission::new(ConnectionLimits { max_connections: 1, idle_timeout: Duration::from_millis(200) });
+        let admission = Admission::new(ConnectionLimits {
+            max_connections: 1,
+            idle_timeout: Duration::from_millis(200),
+        });
         let mut talker = TcpStream::connect(addr).await.expect("connect");
         let (accepted, _) = listener.accept().await.expect("accept");
-        let mut guarded = admission.admit(accepted).expect("first connection admitted");
+        let mut guarded = admission
+            .admit(accepted)
+            .expect("first connection admitted");
         let _second = TcpStream::connect(addr).await.expect("connect");
         let (extra, _) = listener.accept().await.expect("accept");
-        assert!(admission.admit(extra).is_none(), "the second connection is over the limit");
+        assert!(
+            admission.admit(extra).is_none(),
+            "the second connection is over the limit"
+        );
 
         // Bytes within the timeout are read; then silence fails the read.
         talker.write_all(b"hi").await.expect("write");
@@ -146,12 +180,18 @@ mod tests {
         guarded.read_exact(&mut buf).await.expect("read");
         assert_eq!(&buf, b"hi");
         let started = std::time::Instant::now();
-        let error = guarded.read(&mut buf).await.expect_err("the idle timeout ends the read");
+        let error = guarded
+            .read(&mut buf)
+            .await
+            .expect_err("the idle timeout ends the read");
         assert_eq!(error.kind(), io::ErrorKind::TimedOut);
         assert!(started.elapsed() >= Duration::from_millis(150));
         drop(guarded);
         let _third = TcpStream::connect(addr).await.expect("connect");
         let (again, _) = listener.accept().await.expect("accept");
-        assert!(admission.admit(again).is_some(), "a closed connection frees its slot");
+        assert!(
+            admission.admit(again).is_some(),
+            "a closed connection frees its slot"
+        );
     }
 }

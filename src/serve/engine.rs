@@ -11,12 +11,12 @@
 //! requests queue up and form the next batch, which starts the moment the model is free.
 
 use super::batch::{BatchPolicy, BatchQueue, Queued};
-use crate::steer::{ModelSummary, Observation, Plans, ScoreJob, ScoreOutput, Scorer, DeviceChoice};
-use std::panic::{catch_unwind, AssertUnwindSafe};
+use crate::steer::{DeviceChoice, ModelSummary, Observation, Plans, ScoreJob, ScoreOutput, Scorer};
+use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
-use tokio::sync::{mpsc, oneshot, OwnedSemaphorePermit, Semaphore};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc, oneshot};
 use tokio::time::Instant;
 
 /// How to load and run the model.
@@ -54,7 +54,12 @@ pub struct Job {
 }
 
 /// Scores `jobs` in one call, failing first if any of them asks for an injected fault.
-fn score_jobs(scorer: &Scorer, jobs: &[ScoreJob<'_>], faulty: bool, with_steps: bool) -> crate::Result<Vec<ScoreOutput>> {
+fn score_jobs(
+    scorer: &Scorer,
+    jobs: &[ScoreJob<'_>],
+    faulty: bool,
+    with_steps: bool,
+) -> crate::Result<Vec<ScoreOutput>> {
     if faulty {
         crate::steer::provoke_libtorch_error()?;
     }
@@ -161,11 +166,18 @@ impl Engine {
             .name("lps-model".into())
             .spawn(move || model_thread(thread_options, ready_tx, batch_rx, done_tx))
             .map_err(|e| format!("cannot start the model thread: {e}"))?;
-        let summary = ready_rx.await.map_err(|_| "the model thread died while loading".to_string())??;
+        let summary = ready_rx
+            .await
+            .map_err(|_| "the model thread died while loading".to_string())??;
         let limit = options.max_queued_requests.max(1);
         let (queue_tx, queue_rx) = mpsc::channel(limit);
         tokio::spawn(batcher(queue_rx, batch_tx, done_rx, options.policy));
-        let engine = Engine { queue: queue_tx, admission: Arc::new(Semaphore::new(limit)), limit, summary: Arc::new(summary) };
+        let engine = Engine {
+            queue: queue_tx,
+            admission: Arc::new(Semaphore::new(limit)),
+            limit,
+            summary: Arc::new(summary),
+        };
         Ok((engine, EngineThread(thread)))
     }
 
@@ -176,21 +188,41 @@ impl Engine {
 
     /// Admits `job` (or refuses it at once when full) and waits for its scores. Dropping the
     /// returned future abandons the request; the batcher then skips it.
-    pub async fn submit(&self, job: Job, deadline: Option<Instant>) -> Result<JobDone, EngineError> {
-        let permit: OwnedSemaphorePermit = self.admission.clone().try_acquire_owned().map_err(|_| EngineError::Overloaded { limit: self.limit })?;
+    pub async fn submit(
+        &self,
+        job: Job,
+        deadline: Option<Instant>,
+    ) -> Result<JobDone, EngineError> {
+        let permit: OwnedSemaphorePermit = self
+            .admission
+            .clone()
+            .try_acquire_owned()
+            .map_err(|_| EngineError::Overloaded { limit: self.limit })?;
         let (reply, answer) = oneshot::channel();
-        let pending = Pending { job, enqueued: Instant::now(), deadline, reply };
+        let pending = Pending {
+            job,
+            enqueued: Instant::now(),
+            deadline,
+            reply,
+        };
         self.queue.try_send(pending).map_err(|e| match e {
             mpsc::error::TrySendError::Full(_) => EngineError::Overloaded { limit: self.limit },
             mpsc::error::TrySendError::Closed(_) => EngineError::ShuttingDown,
         })?;
-        let result = answer.await.map_err(|_| EngineError::Internal("the model thread stopped".into()))?;
+        let result = answer
+            .await
+            .map_err(|_| EngineError::Internal("the model thread stopped".into()))?;
         drop(permit);
         result
     }
 }
 
-async fn batcher(mut incoming: mpsc::Receiver<Pending>, model: std::sync::mpsc::SyncSender<Vec<Pending>>, mut done: mpsc::UnboundedReceiver<()>, policy: BatchPolicy) {
+async fn batcher(
+    mut incoming: mpsc::Receiver<Pending>,
+    model: std::sync::mpsc::SyncSender<Vec<Pending>>,
+    mut done: mpsc::UnboundedReceiver<()>,
+    policy: BatchPolicy,
+) {
     let mut queue: BatchQueue<Pending> = BatchQueue::default();
     let mut idle = true;
     let mut open = true;
@@ -220,7 +252,8 @@ async fn batcher(mut incoming: mpsc::Receiver<Pending>, model: std::sync::mpsc::
                 let _ = pending.reply.send(Err(EngineError::DeadlineExceeded));
             }
             if !taken.abandoned.is_empty() {
-                metrics::counter!(super::metrics::DROPPED, "reason" => "cancelled").increment(taken.abandoned.len() as u64);
+                metrics::counter!(super::metrics::DROPPED, "reason" => "cancelled")
+                    .increment(taken.abandoned.len() as u64);
             }
             if !taken.batch.is_empty() {
                 if model.send(taken.batch).is_err() {
@@ -242,19 +275,36 @@ fn model_thread(
     batches: std::sync::mpsc::Receiver<Vec<Pending>>,
     done: mpsc::UnboundedSender<()>,
 ) {
-    let scorer = match Scorer::load_with_dtype(&options.model_dir, options.device, options.dtype, options.threads) {
+    let scorer = match Scorer::load_with_dtype(
+        &options.model_dir,
+        options.device,
+        options.dtype,
+        options.threads,
+    ) {
         Ok((scorer, reason)) => {
             tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");
-            tracing::info!(rollout = scorer.rollout_name(), rollout_threads = scorer.rollout_threads(), packed_products = scorer.packed_products(), "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads; packed: bf16 per-step products on weights packed once)");
+            tracing::info!(
+                rollout = scorer.rollout_name(),
+                rollout_threads = scorer.rollout_threads(),
+                packed_products = scorer.packed_products(),
+                "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads; packed: bf16 per-step products on weights packed once)"
+            );
             scorer
         }
         Err(e) => {
-            let _ = ready.send(Err(format!("cannot load the model bundle {}: {e}", options.model_dir.display())));
+            let _ = ready.send(Err(format!(
+                "cannot load the model bundle {}: {e}",
+                options.model_dir.display()
+            )));
             return;
         }
     };
     let config = scorer.config().clone();
-    let (observation, plans) = crate::steer::synthetic_inputs(&config, 16.min(options.policy.max_batch_plans.max(1)), config.horizon);
+    let (observation, plans) = crate::steer::synthetic_inputs(
+        &config,
+        16.min(options.policy.max_batch_plans.max(1)),
+        config.horizon,
+    );
     for _ in 0..options.warmup_requests.max(1) {
         if let Err(e) = guarded(|| scorer.score(&observation, &plans, false)) {
             let _ = ready.send(Err(format!("warm-up request failed: {e}")));
@@ -276,10 +326,16 @@ fn model_thread(
 fn guarded<T>(f: impl FnOnce() -> crate::Result<T>) -> Result<T, EngineError> {
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(Ok(value)) => Ok(value),
-        Ok(Err(crate::Error::InvalidInput { field, reason })) => Err(EngineError::Invalid(format!("invalid {field}: {reason}"))),
+        Ok(Err(crate::Error::InvalidInput { field, reason })) => {
+            Err(EngineError::Invalid(format!("invalid {field}: {reason}")))
+        }
         Ok(Err(e)) => Err(EngineError::Internal(e.to_string())),
         Err(panic) => {
-            let message = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_else(|| "libtorch panicked".into());
+            let message = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "libtorch panicked".into());
             Err(EngineError::Internal(message))
         }
     }
@@ -290,9 +346,17 @@ fn run_batch(scorer: &Scorer, batch: Vec<Pending>) {
     let batch_plans: usize = batch.iter().map(|p| p.job.plans.count).sum();
     let batch_requests = batch.len();
     let with_steps = batch.iter().any(|p| p.job.step_values);
-    let jobs: Vec<ScoreJob<'_>> = batch.iter().map(|p| ScoreJob { observation: &p.job.observation, plans: &p.job.plans }).collect();
+    let jobs: Vec<ScoreJob<'_>> = batch
+        .iter()
+        .map(|p| ScoreJob {
+            observation: &p.job.observation,
+            plans: &p.job.plans,
+        })
+        .collect();
     let any_fault = batch.iter().any(|p| p.job.inject_fault);
-    let results: Vec<Result<ScoreOutput, EngineError>> = match guarded(|| score_jobs(scorer, &jobs, any_fault, with_steps)) {
+    let results: Vec<Result<ScoreOutput, EngineError>> = match guarded(|| {
+        score_jobs(scorer, &jobs, any_fault, with_steps)
+    }) {
         Ok(outputs) => outputs.into_iter().map(Ok).collect(),
         // One bad request must not fail its neighbours: retry each alone.
         Err(e) if jobs.len() > 1 => {
@@ -300,10 +364,21 @@ fn run_batch(scorer: &Scorer, batch: Vec<Pending>) {
             tracing::warn!(requests = jobs.len(), error = %e, "batched model call failed; retrying each request alone");
             jobs.iter()
                 .zip(&batch)
-                .map(|(job, pending)| guarded(|| score_jobs(scorer, std::slice::from_ref(job), pending.job.inject_fault, with_steps).map(|mut o| o.remove(0))))
+                .map(|(job, pending)| {
+                    guarded(|| {
+                        score_jobs(
+                            scorer,
+                            std::slice::from_ref(job),
+                            pending.job.inject_fault,
+                            with_steps,
+                        )
+                        .map(|mut o| o.remove(0))
+                    })
+                })
                 .inspect(|result| {
                     if result.is_err() {
-                        metrics::counter!(super::metrics::MODEL_FAILURES, "scope" => "request").increment(1);
+                        metrics::counter!(super::metrics::MODEL_FAILURES, "scope" => "request")
+                            .increment(1);
                     }
                 })
                 .collect()
@@ -321,13 +396,22 @@ fn run_batch(scorer: &Scorer, batch: Vec<Pending>) {
     for (pending, result) in batch.into_iter().zip(results) {
         let queue = started.duration_since(pending.enqueued);
         metrics::histogram!(super::metrics::QUEUE_DURATION).record(queue.as_secs_f64());
-        let timing = BatchTiming { queue, model, batch_plans, batch_requests };
+        let timing = BatchTiming {
+            queue,
+            model,
+            batch_plans,
+            batch_requests,
+        };
         let Pending { job, reply, .. } = pending;
         let _ = reply.send(result.map(|mut output| {
             if !job.step_values {
                 output.step_values = None;
             }
-            JobDone { output, timing, plans: job.plans }
+            JobDone {
+                output,
+                timing,
+                plans: job.plans,
+            }
         }));
     }
 }
@@ -343,26 +427,55 @@ mod tests {
     /// thread, libtorch, a panic) is the server's: INTERNAL, never blamed on the client.
     #[test]
     fn only_input_errors_are_the_clients_fault() {
-        let invalid = guarded::<()>(|| Err(crate::Error::invalid("plans.shape", "H must be in 1..=64")));
-        assert!(matches!(invalid, Err(EngineError::Invalid(ref m)) if m.contains("plans.shape")), "{invalid:?}");
-        let stopped = guarded::<()>(|| Err(crate::Error::internal("rollout", "a rollout thread has stopped")));
-        assert!(matches!(stopped, Err(EngineError::Internal(ref m)) if m.contains("rollout thread")), "{stopped:?}");
+        let invalid =
+            guarded::<()>(|| Err(crate::Error::invalid("plans.shape", "H must be in 1..=64")));
+        assert!(
+            matches!(invalid, Err(EngineError::Invalid(ref m)) if m.contains("plans.shape")),
+            "{invalid:?}"
+        );
+        let stopped = guarded::<()>(|| {
+            Err(crate::Error::internal(
+                "rollout",
+                "a rollout thread has stopped",
+            ))
+        });
+        assert!(
+            matches!(stopped, Err(EngineError::Internal(ref m)) if m.contains("rollout thread")),
+            "{stopped:?}"
+        );
         let torch = guarded::<()>(|| Err(crate::Error::Torch(tch::TchError::Kind("boom".into()))));
         assert!(matches!(torch, Err(EngineError::Internal(_))), "{torch:?}");
         let panicked = guarded::<()>(|| panic!("kernel panicked"));
-        assert!(matches!(panicked, Err(EngineError::Internal(ref m)) if m.contains("kernel panicked")), "{panicked:?}");
+        assert!(
+            matches!(panicked, Err(EngineError::Internal(ref m)) if m.contains("kernel panicked")),
+            "{panicked:?}"
+        );
     }
 
-    async fn engine(max_queued_requests: usize) -> (Engine, EngineThread, tempfile::TempDir, BundleConfig) {
+    async fn engine(
+        max_queued_requests: usize,
+    ) -> (Engine, EngineThread, tempfile::TempDir, BundleConfig) {
         let dir = tempfile::tempdir().expect("tempdir");
-        let config = BundleConfig::untrained(Preset::Tiny, Preset::Tiny.config(), vec!["cam".into()], 3, 1);
-        Bundle::untrained(config.clone(), 1, tch::Device::Cpu).expect("bundle").save(dir.path()).expect("save");
+        let config = BundleConfig::untrained(
+            Preset::Tiny,
+            Preset::Tiny.config(),
+            vec!["cam".into()],
+            3,
+            1,
+        );
+        Bundle::untrained(config.clone(), 1, tch::Device::Cpu)
+            .expect("bundle")
+            .save(dir.path())
+            .expect("save");
         let options = EngineOptions {
             model_dir: dir.path().to_path_buf(),
             device: DeviceChoice::Cpu,
             dtype: crate::steer::dtype::DtypeChoice::F32,
             threads: 1,
-            policy: BatchPolicy { max_batch_plans: 4096, max_delay: Duration::ZERO },
+            policy: BatchPolicy {
+                max_batch_plans: 4096,
+                max_delay: Duration::ZERO,
+            },
             max_queued_requests,
             warmup_requests: 1,
         };
@@ -372,7 +485,12 @@ mod tests {
 
     fn job(config: &BundleConfig, plans: usize, horizon: usize) -> Job {
         let (observation, plans) = synthetic_inputs(config, plans, horizon);
-        Job { observation, plans, step_values: false, inject_fault: false }
+        Job {
+            observation,
+            plans,
+            step_values: false,
+            inject_fault: false,
+        }
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -382,11 +500,25 @@ mod tests {
         let blocker_job = job(&config, 2048, 64);
         let blocker = tokio::spawn(async move { busy.submit(blocker_job, None).await });
         tokio::time::sleep(Duration::from_millis(5)).await;
-        let late = engine.submit(job(&config, 2, 4), Some(Instant::now() + Duration::from_millis(1))).await;
-        assert!(matches!(late, Err(EngineError::DeadlineExceeded)), "{late:?}");
-        assert_eq!(tonic::Status::from(EngineError::DeadlineExceeded).code(), tonic::Code::DeadlineExceeded);
+        let late = engine
+            .submit(
+                job(&config, 2, 4),
+                Some(Instant::now() + Duration::from_millis(1)),
+            )
+            .await;
+        assert!(
+            matches!(late, Err(EngineError::DeadlineExceeded)),
+            "{late:?}"
+        );
+        assert_eq!(
+            tonic::Status::from(EngineError::DeadlineExceeded).code(),
+            tonic::Code::DeadlineExceeded
+        );
         let done = blocker.await.expect("join").expect("blocker");
-        assert_eq!(done.timing.batch_requests, 1, "the late request was not batched with it");
+        assert_eq!(
+            done.timing.batch_requests, 1,
+            "the late request was not batched with it"
+        );
         drop(engine);
         thread.join();
     }
@@ -400,11 +532,20 @@ mod tests {
         tokio::time::sleep(Duration::from_millis(5)).await;
         let started = Instant::now();
         let refused = engine.submit(job(&config, 1, 1), None).await;
-        assert!(matches!(refused, Err(EngineError::Overloaded { limit: 1 })), "{refused:?}");
+        assert!(
+            matches!(refused, Err(EngineError::Overloaded { limit: 1 })),
+            "{refused:?}"
+        );
         assert!(started.elapsed() < Duration::from_millis(50));
-        assert_eq!(tonic::Status::from(EngineError::Overloaded { limit: 1 }).code(), tonic::Code::ResourceExhausted);
+        assert_eq!(
+            tonic::Status::from(EngineError::Overloaded { limit: 1 }).code(),
+            tonic::Code::ResourceExhausted
+        );
         blocker.await.expect("join").expect("blocker");
-        engine.submit(job(&config, 1, 1), None).await.expect("admitted again once the slot is free");
+        engine
+            .submit(job(&config, 1, 1), None)
+            .await
+            .expect("admitted again once the slot is free");
         drop(engine);
         thread.join();
     }

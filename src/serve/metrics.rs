@@ -1,7 +1,7 @@
 //! Prometheus metrics: names (prefixed, with units), descriptions, buckets, and the
 //! `/metrics` HTTP endpoint on its own listener.
 
-use metrics::{describe_counter, describe_gauge, describe_histogram, Unit};
+use metrics::{Unit, describe_counter, describe_gauge, describe_histogram};
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
 
 /// Requests answered, by `method` and gRPC `status`.
@@ -34,8 +34,12 @@ pub const CONNECTIONS_CLOSED: &str = "lps_connections_closed_total";
 /// 1, labelled with the loaded model's preset, bundle version, trained flag, precision, device.
 pub const MODEL_INFO: &str = "lps_model_info";
 
-const SECONDS_BUCKETS: [f64; 16] = [0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.25, 0.5, 1.0, 2.5, 5.0];
-const PLANS_BUCKETS: [f64; 12] = [1.0, 4.0, 16.0, 32.0, 64.0, 128.0, 256.0, 400.0, 512.0, 1024.0, 2048.0, 4096.0];
+const SECONDS_BUCKETS: [f64; 16] = [
+    0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.25, 0.5, 1.0, 2.5, 5.0,
+];
+const PLANS_BUCKETS: [f64; 12] = [
+    1.0, 4.0, 16.0, 32.0, 64.0, 128.0, 256.0, 400.0, 512.0, 1024.0, 2048.0, 4096.0,
+];
 const REQUESTS_BUCKETS: [f64; 9] = [1.0, 2.0, 3.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0];
 
 /// Installs the global Prometheus recorder and describes every metric. Call once per process.
@@ -43,38 +47,69 @@ pub fn install() -> Result<PrometheusHandle, String> {
     let handle = PrometheusBuilder::new()
         .set_buckets_for_metric(Matcher::Suffix("_seconds".into()), &SECONDS_BUCKETS)
         .and_then(|b| b.set_buckets_for_metric(Matcher::Full(BATCH_PLANS.into()), &PLANS_BUCKETS))
-        .and_then(|b| b.set_buckets_for_metric(Matcher::Full(BATCH_REQUESTS.into()), &REQUESTS_BUCKETS))
+        .and_then(|b| {
+            b.set_buckets_for_metric(Matcher::Full(BATCH_REQUESTS.into()), &REQUESTS_BUCKETS)
+        })
         .map_err(|e| e.to_string())?
         .install_recorder()
         .map_err(|e| e.to_string())?;
-    describe_counter!(REQUESTS, "gRPC requests answered, by method and status code");
-    describe_histogram!(REQUEST_DURATION, Unit::Seconds, "Server time per request, by method");
+    describe_counter!(
+        REQUESTS,
+        "gRPC requests answered, by method and status code"
+    );
+    describe_histogram!(
+        REQUEST_DURATION,
+        Unit::Seconds,
+        "Server time per request, by method"
+    );
     describe_histogram!(INFERENCE_DURATION, Unit::Seconds, "Model time per batch");
-    describe_histogram!(QUEUE_DURATION, Unit::Seconds, "Time from admission to the start of the request's batch");
+    describe_histogram!(
+        QUEUE_DURATION,
+        Unit::Seconds,
+        "Time from admission to the start of the request's batch"
+    );
     describe_histogram!(BATCH_PLANS, Unit::Count, "Plans per model call");
     describe_histogram!(BATCH_REQUESTS, Unit::Count, "Requests per model call");
     describe_gauge!(QUEUE_DEPTH, Unit::Count, "Requests waiting for the model");
     describe_counter!(DROPPED, "Requests dropped before computing, by reason");
     describe_counter!(PLANS_SCORED, "Plans scored");
-    describe_counter!(MODEL_FAILURES, "Failed model calls, by scope (batch: retried alone; request: answered INTERNAL)");
-    describe_counter!(UNAUTHENTICATED, "RPCs refused for a missing or wrong bearer token");
+    describe_counter!(
+        MODEL_FAILURES,
+        "Failed model calls, by scope (batch: retried alone; request: answered INTERNAL)"
+    );
+    describe_counter!(
+        UNAUTHENTICATED,
+        "RPCs refused for a missing or wrong bearer token"
+    );
     describe_gauge!(OPEN_CONNECTIONS, Unit::Count, "Client connections open now");
-    describe_counter!(CONNECTIONS_CLOSED, "Client connections closed by the server's bounds, by reason");
+    describe_counter!(
+        CONNECTIONS_CLOSED,
+        "Client connections closed by the server's bounds, by reason"
+    );
     describe_gauge!(MODEL_INFO, "The loaded model (value 1; labels describe it)");
     Ok(handle)
 }
 
 /// Serves `GET /metrics` on `listener` until `shutdown` resolves; with `tokens`, only to
 /// requests that carry `authorization: Bearer <token>` (401 otherwise).
-pub async fn serve(listener: tokio::net::TcpListener, handle: PrometheusHandle, tokens: Option<super::security::Tokens>, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    handle: PrometheusHandle,
+    tokens: Option<super::security::Tokens>,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
     use axum::response::IntoResponse;
     let render = move |headers: axum::http::HeaderMap| {
-        let allowed = tokens.as_ref().map_or(Ok(()), |t| t.check_header(headers.get("authorization").map(|v| v.as_bytes())));
+        let allowed = tokens.as_ref().map_or(Ok(()), |t| {
+            t.check_header(headers.get("authorization").map(|v| v.as_bytes()))
+        });
         std::future::ready(match allowed {
             Ok(()) => handle.render().into_response(),
             Err(reason) => (axum::http::StatusCode::UNAUTHORIZED, reason).into_response(),
         })
     };
     let app = axum::Router::new().route("/metrics", axum::routing::get(render));
-    axum::serve(listener, app).with_graceful_shutdown(shutdown).await
+    axum::serve(listener, app)
+        .with_graceful_shutdown(shutdown)
+        .await
 }

@@ -28,8 +28,8 @@ use service::{Ready, SteeringService};
 use std::future::Future;
 use std::path::PathBuf;
 use tokio::net::TcpListener;
-use tokio_stream::wrappers::TcpListenerStream;
 use tokio_stream::StreamExt;
+use tokio_stream::wrappers::TcpListenerStream;
 use tonic::codegen::http;
 
 /// Everything `lps serve` needs.
@@ -69,8 +69,13 @@ pub const MAX_STREAMS_PER_CONNECTION: u32 = 64;
 /// retry logic) is RESOURCE_EXHAUSTED, so the status is rewritten on the way out.
 fn oversized_is_resource_exhausted<B>(mut response: http::Response<B>) -> http::Response<B> {
     let headers = response.headers_mut();
-    let out_of_range = headers.get("grpc-status").is_some_and(|v| v.as_bytes() == b"11");
-    let too_large = headers.get("grpc-message").and_then(|m| m.to_str().ok()).is_some_and(|m| m.replace("%20", " ").contains("message length too large"));
+    let out_of_range = headers
+        .get("grpc-status")
+        .is_some_and(|v| v.as_bytes() == b"11");
+    let too_large = headers
+        .get("grpc-message")
+        .and_then(|m| m.to_str().ok())
+        .is_some_and(|m| m.replace("%20", " ").contains("message length too large"));
     if out_of_range && too_large {
         headers.insert("grpc-status", http::HeaderValue::from_static("8"));
     }
@@ -87,13 +92,19 @@ fn model_info(engine: &Engine, options: &ServeOptions) -> proto::ModelInfo {
         cameras: c.cameras.clone(),
         image_size: c.model.image_size as u32,
         max_plans_per_request: options.max_plans_per_request as u32,
-        normalization: Some(proto::Normalization { method: c.normalization.method.clone(), shift: c.normalization.shift.clone(), scale: c.normalization.scale.clone() }),
+        normalization: Some(proto::Normalization {
+            method: c.normalization.method.clone(),
+            shift: c.normalization.shift.clone(),
+            scale: c.normalization.scale.clone(),
+        }),
         preset: c.preset.name().to_string(),
         parameter_count: summary.parameters as u64,
         bundle_format_version: c.format_version,
         trained: c.is_trained(),
         training: match &c.training {
-            crate::config::Training::Trained { phases } => serde_json::to_string(phases).unwrap_or_default(),
+            crate::config::Training::Trained { phases } => {
+                serde_json::to_string(phases).unwrap_or_default()
+            }
             crate::config::Training::Untrained { .. } => String::new(),
         },
         plan_discount: c.plan_discount,
@@ -105,7 +116,12 @@ fn model_info(engine: &Engine, options: &ServeOptions) -> proto::ModelInfo {
 }
 
 /// Serves on the already-bound listeners until `shutdown` resolves, then drains.
-pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: TcpListener, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+pub async fn run(
+    options: ServeOptions,
+    grpc: TcpListener,
+    metrics_listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
     let handle = metrics::install().map_err(|e| anyhow::anyhow!("metrics recorder: {e}"))?;
     let grpc_addr = grpc.local_addr()?;
     let metrics_addr = metrics_listener.local_addr()?;
@@ -113,29 +129,48 @@ pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: Tcp
     if let Some(path) = &options.ready_file {
         let text = serde_json::json!({ "grpc": grpc_addr.to_string(), "metrics": metrics_addr.to_string() }).to_string();
         let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, text).and_then(|_| std::fs::rename(&tmp, path)).map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+        std::fs::write(&tmp, text)
+            .and_then(|_| std::fs::rename(&tmp, path))
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
     }
 
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|stop| *stop).await;
     };
-    let metrics_tokens = options.metrics_require_token.then(|| options.tokens.clone());
+    let metrics_tokens = options
+        .metrics_require_token
+        .then(|| options.tokens.clone());
     if options.metrics_require_token && !options.tokens.enabled() {
         anyhow::bail!("--metrics-require-token needs tokens (--token-file or LPS_TOKENS)");
     }
-    let tls = options.tls.as_ref().map(security::TlsFiles::server_config).transpose()?;
-    let metrics_task = tokio::spawn(metrics::serve(metrics_listener, handle, metrics_tokens, stopped(stop_rx.clone())));
+    let tls = options
+        .tls
+        .as_ref()
+        .map(security::TlsFiles::server_config)
+        .transpose()?;
+    let metrics_task = tokio::spawn(metrics::serve(
+        metrics_listener,
+        handle,
+        metrics_tokens,
+        stopped(stop_rx.clone()),
+    ));
 
     let (health, health_service) = tonic_health::server::health_reporter();
-    health.set_not_serving::<SteeringServer<SteeringService>>().await;
-    health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
+    health
+        .set_not_serving::<SteeringServer<SteeringService>>()
+        .await;
+    health
+        .set_service_status("", tonic_health::ServingStatus::NotServing)
+        .await;
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()?;
     let service = SteeringService::default();
-    let steering = SteeringServer::new(service.clone()).max_decoding_message_size(options.max_message_bytes).max_encoding_message_size(options.max_message_bytes.max(64 << 20));
+    let steering = SteeringServer::new(service.clone())
+        .max_decoding_message_size(options.max_message_bytes)
+        .max_encoding_message_size(options.max_message_bytes.max(64 << 20));
     // Every RPC but health needs a token (when tokens are configured), reflection included.
     let auth = security::RequireToken(options.tokens.clone());
     let steering = tonic::service::interceptor::InterceptedService::new(steering, auth.clone());
@@ -155,7 +190,9 @@ pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: Tcp
     });
     let mut builder = tonic::transport::Server::builder();
     if let Some(tls) = tls {
-        builder = builder.tls_config(tls).map_err(|e| anyhow::anyhow!("TLS configuration (--tls-cert/--tls-key/--tls-client-ca): {e}"))?;
+        builder = builder.tls_config(tls).map_err(|e| {
+            anyhow::anyhow!("TLS configuration (--tls-cert/--tls-key/--tls-client-ca): {e}")
+        })?;
     }
     let server = builder
         .initial_stream_window_size(Some(4 << 20))
@@ -165,7 +202,9 @@ pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: Tcp
         .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION))
         .timeout(options.request_timeout)
         .layer(tower::util::MapRequestLayer::new(service::stamp_arrival))
-        .layer(tower::util::MapResponseLayer::new(oversized_is_resource_exhausted))
+        .layer(tower::util::MapResponseLayer::new(
+            oversized_is_resource_exhausted,
+        ))
         .add_service(health_service)
         .add_service(reflection)
         .add_service(steering)
@@ -207,15 +246,30 @@ pub async fn run(options: ServeOptions, grpc: TcpListener, metrics_listener: Tcp
         tracing::warn!("the bundle is UNTRAINED (random weights): its scores are meaningless");
     }
     let info = model_info(&engine, &options);
-    service.set_ready(Ready { info, limits: validate::Limits { max_plans_per_request: options.max_plans_per_request, allow_fault_injection: options.allow_fault_injection }, engine });
-    health.set_serving::<SteeringServer<SteeringService>>().await;
-    health.set_service_status("", tonic_health::ServingStatus::Serving).await;
+    service.set_ready(Ready {
+        info,
+        limits: validate::Limits {
+            max_plans_per_request: options.max_plans_per_request,
+            allow_fault_injection: options.allow_fault_injection,
+        },
+        engine,
+    });
+    health
+        .set_serving::<SteeringServer<SteeringService>>()
+        .await;
+    health
+        .set_service_status("", tonic_health::ServingStatus::Serving)
+        .await;
     tracing::info!(preset = summary.config.preset.name(), parameters = summary.parameters, device = %summary.device, "model ready; SERVING");
 
     shutdown.await;
     tracing::info!("shutdown requested: NOT_SERVING, finishing requests in flight");
-    health.set_not_serving::<SteeringServer<SteeringService>>().await;
-    health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
+    health
+        .set_not_serving::<SteeringServer<SteeringService>>()
+        .await;
+    health
+        .set_service_status("", tonic_health::ServingStatus::NotServing)
+        .await;
     let _ = stop_tx.send(true);
     server_task.await??;
     metrics_task.await??;

@@ -27,9 +27,13 @@ pub struct TlsFiles {
 pub const TLS_HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(5);
 
 fn read_pem(path: &Path, what: &str) -> anyhow::Result<Vec<u8>> {
-    let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("cannot read the {what} {}: {e}", path.display()))?;
+    let bytes = std::fs::read(path)
+        .map_err(|e| anyhow::anyhow!("cannot read the {what} {}: {e}", path.display()))?;
     if !String::from_utf8_lossy(&bytes).contains("-----BEGIN ") {
-        anyhow::bail!("the {what} {} is not PEM (no -----BEGIN line)", path.display());
+        anyhow::bail!(
+            "the {what} {} is not PEM (no -----BEGIN line)",
+            path.display()
+        );
     }
     Ok(bytes)
 }
@@ -37,10 +41,18 @@ fn read_pem(path: &Path, what: &str) -> anyhow::Result<Vec<u8>> {
 impl TlsFiles {
     /// The tonic server TLS configuration; the files are read (and their form checked) now.
     pub fn server_config(&self) -> anyhow::Result<ServerTlsConfig> {
-        let identity = Identity::from_pem(read_pem(&self.cert, "TLS certificate (--tls-cert)")?, read_pem(&self.key, "TLS key (--tls-key)")?);
-        let mut config = ServerTlsConfig::new().identity(identity).timeout(TLS_HANDSHAKE_TIMEOUT);
+        let identity = Identity::from_pem(
+            read_pem(&self.cert, "TLS certificate (--tls-cert)")?,
+            read_pem(&self.key, "TLS key (--tls-key)")?,
+        );
+        let mut config = ServerTlsConfig::new()
+            .identity(identity)
+            .timeout(TLS_HANDSHAKE_TIMEOUT);
         if let Some(ca) = &self.client_ca {
-            config = config.client_ca_root(Certificate::from_pem(read_pem(ca, "client CA (--tls-client-ca)")?));
+            config = config.client_ca_root(Certificate::from_pem(read_pem(
+                ca,
+                "client CA (--tls-client-ca)",
+            )?));
         }
         Ok(config)
     }
@@ -65,20 +77,37 @@ impl Tokens {
     pub fn load(file: Option<&Path>, inline: Option<&str>) -> anyhow::Result<Self> {
         let mut accepted = Vec::new();
         if let Some(path) = file {
-            let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("cannot read the token file {}: {e}", path.display()))?;
+            let text = std::fs::read_to_string(path).map_err(|e| {
+                anyhow::anyhow!("cannot read the token file {}: {e}", path.display())
+            })?;
             let before = accepted.len();
-            accepted.extend(text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(|l| l.as_bytes().to_vec()));
+            accepted.extend(
+                text.lines()
+                    .map(str::trim)
+                    .filter(|l| !l.is_empty() && !l.starts_with('#'))
+                    .map(|l| l.as_bytes().to_vec()),
+            );
             if accepted.len() == before {
                 anyhow::bail!("the token file {} holds no token", path.display());
             }
         }
         if let Some(list) = inline {
-            accepted.extend(list.split(',').map(str::trim).filter(|t| !t.is_empty()).map(|t| t.as_bytes().to_vec()));
+            accepted.extend(
+                list.split(',')
+                    .map(str::trim)
+                    .filter(|t| !t.is_empty())
+                    .map(|t| t.as_bytes().to_vec()),
+            );
         }
         if let Some(short) = accepted.iter().find(|t| t.len() < 16) {
-            anyhow::bail!("a bearer token is {} characters long; use at least 16 (e.g. `openssl rand -hex 32`)", short.len());
+            anyhow::bail!(
+                "a bearer token is {} characters long; use at least 16 (e.g. `openssl rand -hex 32`)",
+                short.len()
+            );
         }
-        Ok(Self { accepted: Arc::new(accepted) })
+        Ok(Self {
+            accepted: Arc::new(accepted),
+        })
     }
 
     /// Whether any token is configured (authentication on).
@@ -101,7 +130,9 @@ impl Tokens {
             return Ok(());
         }
         let value = value.ok_or("missing `authorization: Bearer <token>` metadata")?;
-        let token = value.strip_prefix(b"Bearer ").ok_or("the `authorization` metadata must be `Bearer <token>`")?;
+        let token = value
+            .strip_prefix(b"Bearer ")
+            .ok_or("the `authorization` metadata must be `Bearer <token>`")?;
         if self.accepts(token) {
             Ok(())
         } else {
@@ -116,7 +147,12 @@ pub struct RequireToken(pub Tokens);
 
 impl tonic::service::Interceptor for RequireToken {
     fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
-        match self.0.check_header(request.metadata().get("authorization").map(|v| v.as_bytes())) {
+        match self.0.check_header(
+            request
+                .metadata()
+                .get("authorization")
+                .map(|v| v.as_bytes()),
+        ) {
             Ok(()) => Ok(request),
             Err(reason) => {
                 ::metrics::counter!(super::metrics::UNAUTHENTICATED).increment(1);
@@ -134,19 +170,55 @@ mod tests {
     fn tokens_are_loaded_checked_and_never_printed() {
         let dir = tempfile::tempdir().expect("tempdir");
         let file = dir.path().join("tokens");
-        std::fs::write(&file, "# robots\n0123456789abcdef0123\n\n  fedcba9876543210fedc  \n").expect("write");
+        std::fs::write(
+            &file,
+            "# robots\n0123456789abcdef0123\n\n  fedcba9876543210fedc  \n",
+        )
+        .expect("write");
         let tokens = Tokens::load(Some(&file), Some("inline-token-0123456789")).expect("load");
-        assert!(tokens.accepts(b"0123456789abcdef0123") && tokens.accepts(b"fedcba9876543210fedc") && tokens.accepts(b"inline-token-0123456789"));
-        assert!(!tokens.accepts(b"0123456789abcdef012") && !tokens.accepts(b"") && !tokens.accepts(b"# robots"));
-        assert_eq!(tokens.check_header(Some(b"Bearer 0123456789abcdef0123")), Ok(()));
-        assert!(tokens.check_header(None).is_err() && tokens.check_header(Some(b"0123456789abcdef0123")).is_err());
+        assert!(
+            tokens.accepts(b"0123456789abcdef0123")
+                && tokens.accepts(b"fedcba9876543210fedc")
+                && tokens.accepts(b"inline-token-0123456789")
+        );
+        assert!(
+            !tokens.accepts(b"0123456789abcdef012")
+                && !tokens.accepts(b"")
+                && !tokens.accepts(b"# robots")
+        );
+        assert_eq!(
+            tokens.check_header(Some(b"Bearer 0123456789abcdef0123")),
+            Ok(())
+        );
+        assert!(
+            tokens.check_header(None).is_err()
+                && tokens.check_header(Some(b"0123456789abcdef0123")).is_err()
+        );
         assert!(!format!("{tokens:?}").contains("0123"), "{tokens:?}");
-        assert!(Tokens::default().check_header(None).is_ok(), "no tokens: auth off");
+        assert!(
+            Tokens::default().check_header(None).is_ok(),
+            "no tokens: auth off"
+        );
 
         std::fs::write(&file, "# nothing here\n").expect("write");
-        assert!(Tokens::load(Some(&file), None).unwrap_err().to_string().contains("holds no token"));
-        assert!(Tokens::load(None, Some("short")).unwrap_err().to_string().contains("at least 16"));
-        assert!(Tokens::load(Some(&dir.path().join("absent")), None).unwrap_err().to_string().contains("cannot read the token file"));
+        assert!(
+            Tokens::load(Some(&file), None)
+                .unwrap_err()
+                .to_string()
+                .contains("holds no token")
+        );
+        assert!(
+            Tokens::load(None, Some("short"))
+                .unwrap_err()
+                .to_string()
+                .contains("at least 16")
+        );
+        assert!(
+            Tokens::load(Some(&dir.path().join("absent")), None)
+                .unwrap_err()
+                .to_string()
+                .contains("cannot read the token file")
+        );
     }
 
     #[test]
@@ -154,8 +226,15 @@ mod tests {
         let dir = tempfile::tempdir().expect("tempdir");
         let cert = dir.path().join("cert.pem");
         std::fs::write(&cert, "not a certificate").expect("write");
-        let files = TlsFiles { cert: cert.clone(), key: cert.clone(), client_ca: None };
+        let files = TlsFiles {
+            cert: cert.clone(),
+            key: cert.clone(),
+            client_ca: None,
+        };
         let error = files.server_config().unwrap_err().to_string();
-        assert!(error.contains("--tls-cert") && error.contains("not PEM"), "{error}");
+        assert!(
+            error.contains("--tls-cert") && error.contains("not PEM"),
+            "{error}"
+        );
     }
 }

@@ -49,8 +49,12 @@ pub const DEADLINE_MARGIN: Duration = Duration::from_millis(2);
 pub struct Arrival(pub tokio::time::Instant);
 
 /// Stamps every HTTP request with its [`Arrival`].
-pub fn stamp_arrival<B>(mut request: tonic::codegen::http::Request<B>) -> tonic::codegen::http::Request<B> {
-    request.extensions_mut().insert(Arrival(tokio::time::Instant::now()));
+pub fn stamp_arrival<B>(
+    mut request: tonic::codegen::http::Request<B>,
+) -> tonic::codegen::http::Request<B> {
+    request
+        .extensions_mut()
+        .insert(Arrival(tokio::time::Instant::now()));
     request
 }
 
@@ -69,7 +73,11 @@ pub fn deadline_of<T>(request: &Request<T>) -> Option<tokio::time::Instant> {
         "n" => Duration::from_nanos(amount),
         _ => return None,
     };
-    let arrival = request.extensions().get::<Arrival>().map(|a| a.0).unwrap_or_else(tokio::time::Instant::now);
+    let arrival = request
+        .extensions()
+        .get::<Arrival>()
+        .map(|a| a.0)
+        .unwrap_or_else(tokio::time::Instant::now);
     arrival.checked_add(timeout.saturating_sub(DEADLINE_MARGIN))
 }
 
@@ -94,11 +102,16 @@ fn record<T>(method: &'static str, started: Instant, result: &Result<T, Status>)
         Err(status) => status.code(),
     };
     let elapsed = started.elapsed();
-    metrics::counter!(m::REQUESTS, "method" => method, "status" => format!("{code:?}")).increment(1);
+    metrics::counter!(m::REQUESTS, "method" => method, "status" => format!("{code:?}"))
+        .increment(1);
     metrics::histogram!(m::REQUEST_DURATION, "method" => method).record(elapsed.as_secs_f64());
     match result {
-        Ok(_) => tracing::debug!(method, status = ?code, ms = elapsed.as_secs_f64() * 1e3, "request"),
-        Err(status) => tracing::warn!(method, status = ?code, reason = status.message(), "request failed"),
+        Ok(_) => {
+            tracing::debug!(method, status = ?code, ms = elapsed.as_secs_f64() * 1e3, "request")
+        }
+        Err(status) => {
+            tracing::warn!(method, status = ?code, reason = status.message(), "request failed")
+        }
     }
 }
 
@@ -109,12 +122,27 @@ impl SteeringService {
     }
 
     fn ready(&self) -> Result<&Ready, Status> {
-        self.ready.get().ok_or_else(|| Status::unavailable("the model is still loading or warming up; retry shortly"))
+        self.ready.get().ok_or_else(|| {
+            Status::unavailable("the model is still loading or warming up; retry shortly")
+        })
     }
 
-    async fn run(&self, observation: Option<&proto::Observation>, plans: Option<&proto::Tensor>, step_values: bool, deadline: Option<tokio::time::Instant>, inject_fault: bool) -> Result<JobDone, Status> {
+    async fn run(
+        &self,
+        observation: Option<&proto::Observation>,
+        plans: Option<&proto::Tensor>,
+        step_values: bool,
+        deadline: Option<tokio::time::Instant>,
+        inject_fault: bool,
+    ) -> Result<JobDone, Status> {
         let ready = self.ready()?;
-        let mut job = validate::job(observation, plans, step_values, &ready.engine.summary().config, &ready.limits)?;
+        let mut job = validate::job(
+            observation,
+            plans,
+            step_values,
+            &ready.engine.summary().config,
+            &ready.limits,
+        )?;
         job.inject_fault = inject_fault && ready.limits.allow_fault_injection;
         let submitted = ready.engine.submit(job, deadline);
         match deadline {
@@ -127,24 +155,60 @@ impl SteeringService {
         }
     }
 
-    async fn score_inner(&self, request: Request<proto::ScoreRequest>, started: Instant) -> Result<Response<proto::ScoreResponse>, Status> {
+    async fn score_inner(
+        &self,
+        request: Request<proto::ScoreRequest>,
+        started: Instant,
+    ) -> Result<Response<proto::ScoreResponse>, Status> {
         let deadline = deadline_of(&request);
         let inject_fault = wants_fault(&request);
         let body = request.into_inner();
-        let done = self.run(body.observation.as_ref(), body.plans.as_ref(), body.return_step_values, deadline, inject_fault).await?;
-        let step_values = done.output.step_values.as_ref().map(|v| validate::pack(&[done.plans.count, done.plans.horizon], v));
-        Ok(Response::new(proto::ScoreResponse { best_index: done.output.best_index as u32, timing: Some(timing(&done, started)), step_values, scores: done.output.scores }))
+        let done = self
+            .run(
+                body.observation.as_ref(),
+                body.plans.as_ref(),
+                body.return_step_values,
+                deadline,
+                inject_fault,
+            )
+            .await?;
+        let step_values = done
+            .output
+            .step_values
+            .as_ref()
+            .map(|v| validate::pack(&[done.plans.count, done.plans.horizon], v));
+        Ok(Response::new(proto::ScoreResponse {
+            best_index: done.output.best_index as u32,
+            timing: Some(timing(&done, started)),
+            step_values,
+            scores: done.output.scores,
+        }))
     }
 
-    async fn steer_inner(&self, request: Request<proto::SteerRequest>, started: Instant) -> Result<Response<proto::SteerResponse>, Status> {
+    async fn steer_inner(
+        &self,
+        request: Request<proto::SteerRequest>,
+        started: Instant,
+    ) -> Result<Response<proto::SteerResponse>, Status> {
         let deadline = deadline_of(&request);
         let inject_fault = wants_fault(&request);
         let body = request.into_inner();
-        let done = self.run(body.observation.as_ref(), body.plans.as_ref(), false, deadline, inject_fault).await?;
+        let done = self
+            .run(
+                body.observation.as_ref(),
+                body.plans.as_ref(),
+                false,
+                deadline,
+                inject_fault,
+            )
+            .await?;
         let best = done.output.best_index;
         Ok(Response::new(proto::SteerResponse {
             best_index: best as u32,
-            best_plan: Some(validate::pack(&[done.plans.horizon, done.plans.action_dim], done.plans.plan(best))),
+            best_plan: Some(validate::pack(
+                &[done.plans.horizon, done.plans.action_dim],
+                done.plans.plan(best),
+            )),
             best_score: done.output.scores[best],
             timing: Some(timing(&done, started)),
             scores: done.output.scores,
@@ -154,21 +218,30 @@ impl SteeringService {
 
 #[tonic::async_trait]
 impl Steering for SteeringService {
-    async fn score(&self, request: Request<proto::ScoreRequest>) -> Result<Response<proto::ScoreResponse>, Status> {
+    async fn score(
+        &self,
+        request: Request<proto::ScoreRequest>,
+    ) -> Result<Response<proto::ScoreResponse>, Status> {
         let started = Instant::now();
         let result = self.score_inner(request, started).await;
         record("Score", started, &result);
         result
     }
 
-    async fn steer(&self, request: Request<proto::SteerRequest>) -> Result<Response<proto::SteerResponse>, Status> {
+    async fn steer(
+        &self,
+        request: Request<proto::SteerRequest>,
+    ) -> Result<Response<proto::SteerResponse>, Status> {
         let started = Instant::now();
         let result = self.steer_inner(request, started).await;
         record("Steer", started, &result);
         result
     }
 
-    async fn get_model_info(&self, _request: Request<proto::GetModelInfoRequest>) -> Result<Response<proto::ModelInfo>, Status> {
+    async fn get_model_info(
+        &self,
+        _request: Request<proto::GetModelInfoRequest>,
+    ) -> Result<Response<proto::ModelInfo>, Status> {
         let started = Instant::now();
         let result = self.ready().map(|ready| Response::new(ready.info.clone()));
         record("GetModelInfo", started, &result);

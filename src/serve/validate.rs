@@ -6,8 +6,8 @@
 use super::engine::Job;
 use super::proto;
 use crate::config::BundleConfig;
-use crate::steer::input::{validate_observation, validate_plan_shape, validate_plans};
 use crate::steer::input::HistoryStep;
+use crate::steer::input::{validate_observation, validate_plan_shape, validate_plans};
 use crate::steer::{CameraImage, Observation, Plans};
 use tonic::Status;
 
@@ -28,30 +28,67 @@ fn invalid(field: &str, reason: impl std::fmt::Display) -> Status {
 }
 
 /// A packed float32 `[B, H, A]` tensor -> plans, checked against the model and the limits.
-pub fn plans(tensor: Option<&proto::Tensor>, config: &BundleConfig, limits: &Limits) -> Result<Plans, Status> {
-    let tensor = tensor.ok_or_else(|| invalid("plans", "missing; send a [B, H, A] float32 tensor"))?;
+pub fn plans(
+    tensor: Option<&proto::Tensor>,
+    config: &BundleConfig,
+    limits: &Limits,
+) -> Result<Plans, Status> {
+    let tensor =
+        tensor.ok_or_else(|| invalid("plans", "missing; send a [B, H, A] float32 tensor"))?;
     let [b, h, a] = tensor.shape.as_slice() else {
-        return Err(invalid("plans.shape", format!("must be [B, H, A], got {:?}", tensor.shape)));
+        return Err(invalid(
+            "plans.shape",
+            format!("must be [B, H, A], got {:?}", tensor.shape),
+        ));
     };
     if let Some(d) = [b, h, a].iter().find(|&&&d| d < 0) {
-        return Err(invalid("plans.shape", format!("sizes must be >= 0, got {d}")));
+        return Err(invalid(
+            "plans.shape",
+            format!("sizes must be >= 0, got {d}"),
+        ));
     }
     let (b, h, a) = (*b as usize, *h as usize, *a as usize);
     if b > limits.max_plans_per_request {
-        return Err(invalid("plans.shape", format!("B = {b} exceeds the maximum of {} plans per request", limits.max_plans_per_request)));
+        return Err(invalid(
+            "plans.shape",
+            format!(
+                "B = {b} exceeds the maximum of {} plans per request",
+                limits.max_plans_per_request
+            ),
+        ));
     }
     if tensor.dtype != proto::DType::DtypeFloat32 as i32 {
-        let name = proto::DType::try_from(tensor.dtype).map(|d| d.as_str_name().to_string()).unwrap_or_else(|_| tensor.dtype.to_string());
-        return Err(invalid("plans.dtype", format!("must be DTYPE_FLOAT32, got {name}")));
+        let name = proto::DType::try_from(tensor.dtype)
+            .map(|d| d.as_str_name().to_string())
+            .unwrap_or_else(|_| tensor.dtype.to_string());
+        return Err(invalid(
+            "plans.dtype",
+            format!("must be DTYPE_FLOAT32, got {name}"),
+        ));
     }
     // The shape before the bytes, so a wrong action dim is reported as such.
     validate_plan_shape(b, h, a, config).map_err(|e| Status::invalid_argument(e.to_string()))?;
     let expected = b * h * a * 4;
     if tensor.data.len() != expected {
-        return Err(invalid("plans.data", format!("shape [{b}, {h}, {a}] float32 needs {expected} bytes, got {}", tensor.data.len())));
+        return Err(invalid(
+            "plans.data",
+            format!(
+                "shape [{b}, {h}, {a}] float32 needs {expected} bytes, got {}",
+                tensor.data.len()
+            ),
+        ));
     }
-    let values = tensor.data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-    let plans = Plans { count: b, horizon: h, action_dim: a, values };
+    let values = tensor
+        .data
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    let plans = Plans {
+        count: b,
+        horizon: h,
+        action_dim: a,
+        values,
+    };
     validate_plans(&plans, config).map_err(|e| Status::invalid_argument(e.to_string()))?;
     Ok(plans)
 }
@@ -65,20 +102,50 @@ fn image(message: &proto::CameraImage) -> Result<CameraImage, Status> {
 fn image_at(prefix: &str, message: &proto::CameraImage) -> Result<CameraImage, Status> {
     let field = format!("{prefix}.{}", message.camera);
     match &message.image {
-        None => Err(invalid(&field, "no image: set `encoded` (PNG/JPEG bytes) or `raw`")),
+        None => Err(invalid(
+            &field,
+            "no image: set `encoded` (PNG/JPEG bytes) or `raw`",
+        )),
         Some(proto::camera_image::Image::Encoded(bytes)) => {
             let rgb = decode_bounded(bytes).map_err(|reason| invalid(&field, reason))?;
-            Ok(CameraImage { name: message.camera.clone(), height: rgb.height() as usize, width: rgb.width() as usize, pixels: rgb.into_raw() })
+            Ok(CameraImage {
+                name: message.camera.clone(),
+                height: rgb.height() as usize,
+                width: rgb.width() as usize,
+                pixels: rgb.into_raw(),
+            })
         }
         Some(proto::camera_image::Image::Raw(raw)) => {
-            if raw.height == 0 || raw.width == 0 || raw.height > MAX_IMAGE_SIDE || raw.width > MAX_IMAGE_SIDE {
-                return Err(invalid(&field, format!("raw image {}x{} is outside 1..={MAX_IMAGE_SIDE} per side", raw.height, raw.width)));
+            if raw.height == 0
+                || raw.width == 0
+                || raw.height > MAX_IMAGE_SIDE
+                || raw.width > MAX_IMAGE_SIDE
+            {
+                return Err(invalid(
+                    &field,
+                    format!(
+                        "raw image {}x{} is outside 1..={MAX_IMAGE_SIDE} per side",
+                        raw.height, raw.width
+                    ),
+                ));
             }
             let (h, w) = (raw.height as usize, raw.width as usize);
             if raw.pixels.len() != h * w * 3 {
-                return Err(invalid(&field, format!("raw image {h}x{w}x3 needs {} bytes, got {}", h * w * 3, raw.pixels.len())));
+                return Err(invalid(
+                    &field,
+                    format!(
+                        "raw image {h}x{w}x3 needs {} bytes, got {}",
+                        h * w * 3,
+                        raw.pixels.len()
+                    ),
+                ));
             }
-            Ok(CameraImage { name: message.camera.clone(), height: h, width: w, pixels: raw.pixels.clone() })
+            Ok(CameraImage {
+                name: message.camera.clone(),
+                height: h,
+                width: w,
+                pixels: raw.pixels.clone(),
+            })
         }
     }
 }
@@ -88,11 +155,22 @@ fn image_at(prefix: &str, message: &proto::CameraImage) -> Result<CameraImage, S
 /// allocated (a few hundred bytes can declare gigapixels), and the decoder itself runs under
 /// allocation limits too.
 pub fn decode_bounded(bytes: &[u8]) -> Result<image::RgbImage, String> {
-    let corrupt = |e: image::ImageError| format!("corrupt or unsupported image bytes ({} bytes): {e}", bytes.len());
-    let reader = || image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| format!("unreadable image bytes: {e}"));
+    let corrupt = |e: image::ImageError| {
+        format!(
+            "corrupt or unsupported image bytes ({} bytes): {e}",
+            bytes.len()
+        )
+    };
+    let reader = || {
+        image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| format!("unreadable image bytes: {e}"))
+    };
     let (w, h) = reader()?.into_dimensions().map_err(corrupt)?;
     if w == 0 || h == 0 || w > MAX_IMAGE_SIDE || h > MAX_IMAGE_SIDE {
-        return Err(format!("the image declares {w}x{h} pixels; each side must be in 1..={MAX_IMAGE_SIDE}"));
+        return Err(format!(
+            "the image declares {w}x{h} pixels; each side must be in 1..={MAX_IMAGE_SIDE}"
+        ));
     }
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(MAX_IMAGE_SIDE);
@@ -104,50 +182,108 @@ pub fn decode_bounded(bytes: &[u8]) -> Result<image::RgbImage, String> {
 }
 
 /// An observation message -> validated images for every model camera.
-pub fn observation(message: Option<&proto::Observation>, config: &BundleConfig) -> Result<Observation, Status> {
-    let message = message.ok_or_else(|| invalid("observation", format!("missing; send one image per camera {:?}", config.cameras)))?;
+pub fn observation(
+    message: Option<&proto::Observation>,
+    config: &BundleConfig,
+) -> Result<Observation, Status> {
+    let message = message.ok_or_else(|| {
+        invalid(
+            "observation",
+            format!("missing; send one image per camera {:?}", config.cameras),
+        )
+    })?;
     // Names first, so an unknown camera is reported before its bytes are decoded.
     for image in &message.images {
         if !config.cameras.contains(&image.camera) {
-            return Err(invalid(&format!("observation.{}", image.camera), format!("unknown camera; the model's cameras are {:?}", config.cameras)));
+            return Err(invalid(
+                &format!("observation.{}", image.camera),
+                format!(
+                    "unknown camera; the model's cameras are {:?}",
+                    config.cameras
+                ),
+            ));
         }
     }
     if message.history.len() > crate::config::MAX_HISTORY {
-        return Err(invalid("observation.history", format!("at most {} steps, got {}", crate::config::MAX_HISTORY, message.history.len())));
+        return Err(invalid(
+            "observation.history",
+            format!(
+                "at most {} steps, got {}",
+                crate::config::MAX_HISTORY,
+                message.history.len()
+            ),
+        ));
     }
     for (k, step) in message.history.iter().enumerate() {
-        if let Some(unknown) = step.images.iter().find(|i| !config.cameras.contains(&i.camera)) {
-            return Err(invalid(&format!("observation.history[{k}].{}", unknown.camera), format!("unknown camera; the model's cameras are {:?}", config.cameras)));
+        if let Some(unknown) = step
+            .images
+            .iter()
+            .find(|i| !config.cameras.contains(&i.camera))
+        {
+            return Err(invalid(
+                &format!("observation.history[{k}].{}", unknown.camera),
+                format!(
+                    "unknown camera; the model's cameras are {:?}",
+                    config.cameras
+                ),
+            ));
         }
     }
-    let cameras = message.images.iter().map(image).collect::<Result<Vec<_>, _>>()?;
+    let cameras = message
+        .images
+        .iter()
+        .map(image)
+        .collect::<Result<Vec<_>, _>>()?;
     let history = message
         .history
         .iter()
         .enumerate()
         .map(|(k, step)| {
             let prefix = format!("observation.history[{k}]");
-            let cameras = step.images.iter().map(|m| image_at(&prefix, m)).collect::<Result<Vec<_>, _>>()?;
-            Ok(HistoryStep { cameras, action: step.action.clone() })
+            let cameras = step
+                .images
+                .iter()
+                .map(|m| image_at(&prefix, m))
+                .collect::<Result<Vec<_>, _>>()?;
+            Ok(HistoryStep {
+                cameras,
+                action: step.action.clone(),
+            })
         })
         .collect::<Result<Vec<_>, Status>>()?;
     let observation = Observation { cameras, history };
-    validate_observation(&observation, config).map_err(|e| Status::invalid_argument(e.to_string()))?;
+    validate_observation(&observation, config)
+        .map_err(|e| Status::invalid_argument(e.to_string()))?;
     Ok(observation)
 }
 
 /// A Score or Steer request's parts -> a job for the engine.
-pub fn job(observation_msg: Option<&proto::Observation>, plans_msg: Option<&proto::Tensor>, step_values: bool, config: &BundleConfig, limits: &Limits) -> Result<Job, Status> {
+pub fn job(
+    observation_msg: Option<&proto::Observation>,
+    plans_msg: Option<&proto::Tensor>,
+    step_values: bool,
+    config: &BundleConfig,
+    limits: &Limits,
+) -> Result<Job, Status> {
     let plans = plans(plans_msg, config, limits)?;
     let observation = observation(observation_msg, config)?;
-    Ok(Job { observation, plans, step_values, inject_fault: false })
+    Ok(Job {
+        observation,
+        plans,
+        step_values,
+        inject_fault: false,
+    })
 }
 
 /// A camera image as the raw `HxWx3` message a client sends (the reverse of decoding one).
 pub fn raw_image(image: CameraImage) -> proto::CameraImage {
     proto::CameraImage {
         camera: image.name,
-        image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: image.height as u32, width: image.width as u32, pixels: image.pixels })),
+        image: Some(proto::camera_image::Image::Raw(proto::RawImage {
+            height: image.height as u32,
+            width: image.width as u32,
+            pixels: image.pixels,
+        })),
     }
 }
 
@@ -167,16 +303,45 @@ mod tests {
     use proptest::prelude::*;
 
     fn config() -> BundleConfig {
-        BundleConfig::untrained(Preset::Tiny, Preset::Tiny.config(), vec!["cam".into()], 2, 0)
+        BundleConfig::untrained(
+            Preset::Tiny,
+            Preset::Tiny.config(),
+            vec!["cam".into()],
+            2,
+            0,
+        )
     }
 
-    const LIMITS: Limits = Limits { max_plans_per_request: 32, allow_fault_injection: false };
+    const LIMITS: Limits = Limits {
+        max_plans_per_request: 32,
+        allow_fault_injection: false,
+    };
 
-    fn raw_request(shape: Vec<i64>, data_len: usize, height: u32, width: u32, pixels: usize) -> proto::SteerRequest {
-        let image = proto::CameraImage { camera: "cam".into(), image: Some(proto::camera_image::Image::Raw(proto::RawImage { height, width, pixels: vec![7; pixels] })) };
+    fn raw_request(
+        shape: Vec<i64>,
+        data_len: usize,
+        height: u32,
+        width: u32,
+        pixels: usize,
+    ) -> proto::SteerRequest {
+        let image = proto::CameraImage {
+            camera: "cam".into(),
+            image: Some(proto::camera_image::Image::Raw(proto::RawImage {
+                height,
+                width,
+                pixels: vec![7; pixels],
+            })),
+        };
         proto::SteerRequest {
-            observation: Some(proto::Observation { images: vec![image], history: Vec::new() }),
-            plans: Some(proto::Tensor { shape, dtype: proto::DType::DtypeFloat32 as i32, data: vec![0; data_len] }),
+            observation: Some(proto::Observation {
+                images: vec![image],
+                history: Vec::new(),
+            }),
+            plans: Some(proto::Tensor {
+                shape,
+                dtype: proto::DType::DtypeFloat32 as i32,
+                data: vec![0; data_len],
+            }),
         }
     }
 
@@ -218,12 +383,26 @@ mod tests {
     #[test]
     fn an_encoded_image_declaring_huge_sides_is_refused_from_its_header() {
         let mut png = Vec::new();
-        image::RgbImage::new(8, 8).write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).expect("encode");
-        assert_eq!(decode_bounded(&png).expect("a small PNG decodes").dimensions(), (8, 8));
+        image::RgbImage::new(8, 8)
+            .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .expect("encode");
+        assert_eq!(
+            decode_bounded(&png)
+                .expect("a small PNG decodes")
+                .dimensions(),
+            (8, 8)
+        );
         // Patch the IHDR width to 50000 (the decoder reads it before any CRC check matters).
         png[16..20].copy_from_slice(&50_000u32.to_be_bytes());
         let error = decode_bounded(&png).expect_err("refused");
-        assert!(error.contains("50000") || error.contains("corrupt"), "{error}");
-        assert!(decode_bounded(b"not an image").expect_err("refused").contains("corrupt or unsupported"));
+        assert!(
+            error.contains("50000") || error.contains("corrupt"),
+            "{error}"
+        );
+        assert!(
+            decode_bounded(b"not an image")
+                .expect_err("refused")
+                .contains("corrupt or unsupported")
+        );
     }
 }

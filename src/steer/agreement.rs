@@ -39,7 +39,9 @@ pub fn spearman(a: &[f32], b: &[f32]) -> f64 {
 }
 
 fn argmax(v: &[f32]) -> usize {
-    v.iter().enumerate().fold(0, |best, (i, x)| if *x > v[best] { i } else { best })
+    v.iter()
+        .enumerate()
+        .fold(0, |best, (i, x)| if *x > v[best] { i } else { best })
 }
 
 /// Compares per-request score vectors `reference[r]` and `candidate[r]` (same plans, same order).
@@ -50,11 +52,19 @@ pub fn agreement(reference: &[Vec<f32>], candidate: &[Vec<f32>], tolerance: f64)
         rho += spearman(a, b);
         let (best, chosen) = (argmax(a), argmax(b));
         same += usize::from(best == chosen);
-        let (lo, hi) = a.iter().fold((f32::MAX, f32::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
+        let (lo, hi) = a
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
         close += usize::from(f64::from(hi - a[chosen]) <= tolerance * f64::from(hi - lo));
     }
     let share = |k: usize| if n == 0 { 0.0 } else { k as f64 / n as f64 };
-    Agreement { requests: n, mean_spearman: if n == 0 { 0.0 } else { rho / n as f64 }, same_choice: share(same), within_tolerance: share(close), tolerance }
+    Agreement {
+        requests: n,
+        mean_spearman: if n == 0 { 0.0 } else { rho / n as f64 },
+        same_choice: share(same),
+        within_tolerance: share(close),
+        tolerance,
+    }
 }
 
 #[cfg(test)]
@@ -64,10 +74,23 @@ mod tests {
     #[test]
     fn identical_reversed_and_near_scores() {
         let a = vec![vec![0.1f32, 0.5, 0.3, 0.9]];
-        assert_eq!(agreement(&a, &a, 0.01), Agreement { requests: 1, mean_spearman: 1.0, same_choice: 1.0, within_tolerance: 1.0, tolerance: 0.01 });
+        assert_eq!(
+            agreement(&a, &a, 0.01),
+            Agreement {
+                requests: 1,
+                mean_spearman: 1.0,
+                same_choice: 1.0,
+                within_tolerance: 1.0,
+                tolerance: 0.01
+            }
+        );
         let reversed = vec![vec![0.9f32, 0.3, 0.5, 0.1]];
         let r = agreement(&a, &reversed, 0.01);
-        assert!((r.mean_spearman + 1.0).abs() < 1e-9 && r.same_choice == 0.0 && r.within_tolerance == 0.0);
+        assert!(
+            (r.mean_spearman + 1.0).abs() < 1e-9
+                && r.same_choice == 0.0
+                && r.within_tolerance == 0.0
+        );
         // Picks plan 2 (0.85) where the best is 0.9 of a 0.8 spread: within 10%, not within 5%.
         let near = vec![vec![0.1f32, 0.2, 0.85, 0.9]];
         let b = vec![vec![0.0f32, 0.1, 1.0, 0.5]];

@@ -22,8 +22,25 @@ use std::sync::OnceLock;
 
 unsafe extern "C" {
     fn lps_brgemm_bf16_available() -> c_int;
-    fn lps_brgemm_pack_bf16(k: i64, width: i64, ld_in: i64, input: *const c_void, output: *mut c_void) -> *mut c_char;
-    fn lps_brgemm_bf16(m: i64, n: i64, k: i64, ld_a: i64, ld_b: i64, ld_c: i64, add_c: c_int, a: *const c_void, b: *const c_void, c: *mut f32) -> *mut c_char;
+    fn lps_brgemm_pack_bf16(
+        k: i64,
+        width: i64,
+        ld_in: i64,
+        input: *const c_void,
+        output: *mut c_void,
+    ) -> *mut c_char;
+    fn lps_brgemm_bf16(
+        m: i64,
+        n: i64,
+        k: i64,
+        ld_a: i64,
+        ld_b: i64,
+        ld_c: i64,
+        add_c: c_int,
+        a: *const c_void,
+        b: *const c_void,
+        c: *mut f32,
+    ) -> *mut c_char;
     fn lps_brgemm_release();
     fn lps_brgemm_free_error(error: *mut c_char);
 }
@@ -40,7 +57,9 @@ fn check(error: *mut c_char, what: &str) -> Result<()> {
     }
     // SAFETY: a non-null return is a NUL-terminated string from malloc in brgemm.cpp, freed
     // once, here, after it is copied.
-    let message = unsafe { CStr::from_ptr(error) }.to_string_lossy().into_owned();
+    let message = unsafe { CStr::from_ptr(error) }
+        .to_string_lossy()
+        .into_owned();
     unsafe { lps_brgemm_free_error(error) };
     Err(Error::internal("rollout", format!("{what}: {message}")))
 }
@@ -70,7 +89,10 @@ pub struct AlignedBf16 {
 impl AlignedBf16 {
     /// `len` zeros.
     pub fn zeros(len: usize) -> Self {
-        Self { lines: vec![CacheLine([0; 32]); len.div_ceil(32)], len }
+        Self {
+            lines: vec![CacheLine([0; 32]); len.div_ceil(32)],
+            len,
+        }
     }
 
     /// The values.
@@ -103,18 +125,35 @@ impl PackedWeight {
     /// support on this CPU, `n` not a multiple of 16, or `k` odd).
     pub fn new(weight: &[Bf16], k: usize, n: usize) -> Result<Option<Self>> {
         if weight.len() != k * n {
-            return Err(Error::internal("rollout", format!("a [{k}, {n}] weight to pack has {} elements", weight.len())));
+            return Err(Error::internal(
+                "rollout",
+                format!("a [{k}, {n}] weight to pack has {} elements", weight.len()),
+            ));
         }
         if !available() || k == 0 || !k.is_multiple_of(2) || n == 0 || !n.is_multiple_of(16) {
             return Ok(None);
         }
-        let panels: Vec<(usize, usize)> = (0..n).step_by(PANEL).map(|start| (start, PANEL.min(n - start))).collect();
+        let panels: Vec<(usize, usize)> = (0..n)
+            .step_by(PANEL)
+            .map(|start| (start, PANEL.min(n - start)))
+            .collect();
         let mut data = AlignedBf16::zeros(k * n);
         let packed = data.as_mut_slice();
         for &(start, width) in &panels {
             // SAFETY: the input block is k rows of `width` values `n` apart from `start`, inside
             // `weight`; the output is the k * width elements from start * k, inside `data`.
-            check(unsafe { lps_brgemm_pack_bf16(k as i64, width as i64, n as i64, weight[start..].as_ptr().cast(), packed[start * k..].as_mut_ptr().cast()) }, "packing a rollout weight")?;
+            check(
+                unsafe {
+                    lps_brgemm_pack_bf16(
+                        k as i64,
+                        width as i64,
+                        n as i64,
+                        weight[start..].as_ptr().cast(),
+                        packed[start * k..].as_mut_ptr().cast(),
+                    )
+                },
+                "packing a rollout weight",
+            )?;
         }
         Ok(Some(Self { k, n, panels, data }))
     }
@@ -126,13 +165,31 @@ impl PackedWeight {
 
     /// `c[r, ..n] = a[r, ..k] W` for `rows` rows, in f32; `a` has rows `ld_a` elements apart,
     /// `c` rows `ld_c` apart.
-    pub fn product(&self, a: &[Bf16], rows: usize, ld_a: usize, c: &mut [f32], ld_c: usize) -> Result<()> {
+    pub fn product(
+        &self,
+        a: &[Bf16],
+        rows: usize,
+        ld_a: usize,
+        c: &mut [f32],
+        ld_c: usize,
+    ) -> Result<()> {
         let (k, n) = (self.k, self.n);
         if rows == 0 {
             return Ok(());
         }
-        if ld_a < k || ld_c < n || a.len() < (rows - 1) * ld_a + k || c.len() < (rows - 1) * ld_c + n {
-            return Err(Error::internal("rollout", format!("a product with a [{k}, {n}] weight got {} input and {} output elements for {rows} rows (strides {ld_a}, {ld_c})", a.len(), c.len())));
+        if ld_a < k
+            || ld_c < n
+            || a.len() < (rows - 1) * ld_a + k
+            || c.len() < (rows - 1) * ld_c + n
+        {
+            return Err(Error::internal(
+                "rollout",
+                format!(
+                    "a product with a [{k}, {n}] weight got {} input and {} output elements for {rows} rows (strides {ld_a}, {ld_c})",
+                    a.len(),
+                    c.len()
+                ),
+            ));
         }
         let mut blocks = || -> Result<()> {
             for &(start, width) in &self.panels {
@@ -141,7 +198,23 @@ impl PackedWeight {
                     // SAFETY: rows first..first + m of `a` (k values each) and of `c` (columns
                     // start..start + width) lie inside the slices (checked above); the panel is
                     // k * width packed values inside `data`.
-                    check(unsafe { lps_brgemm_bf16(m as i64, width as i64, k as i64, ld_a as i64, width as i64, ld_c as i64, 0, a[first * ld_a..].as_ptr().cast(), self.data.as_slice()[start * k..].as_ptr().cast(), c[first * ld_c + start..].as_mut_ptr()) }, "a rollout product")?;
+                    check(
+                        unsafe {
+                            lps_brgemm_bf16(
+                                m as i64,
+                                width as i64,
+                                k as i64,
+                                ld_a as i64,
+                                width as i64,
+                                ld_c as i64,
+                                0,
+                                a[first * ld_a..].as_ptr().cast(),
+                                self.data.as_slice()[start * k..].as_ptr().cast(),
+                                c[first * ld_c + start..].as_mut_ptr(),
+                            )
+                        },
+                        "a rollout product",
+                    )?;
                 }
             }
             Ok(())
@@ -172,24 +245,47 @@ mod tests {
         for (k, n) in [(32usize, 48usize), (64, 96), (1024, 1536)] {
             for rows in [1usize, 63, 65, 200] {
                 let (ld_a, ld_c) = (k + 8, n + 16);
-                let a: Vec<Bf16> = (0..rows * ld_a).map(|_| Bf16::store(next() - 0.5)).collect();
+                let a: Vec<Bf16> = (0..rows * ld_a)
+                    .map(|_| Bf16::store(next() - 0.5))
+                    .collect();
                 let w: Vec<Bf16> = (0..k * n).map(|_| Bf16::store(next() - 0.5)).collect();
-                let packed = PackedWeight::new(&w, k, n).expect("pack").expect("supported shape");
+                let packed = PackedWeight::new(&w, k, n)
+                    .expect("pack")
+                    .expect("supported shape");
                 let mut c = vec![f32::NAN; rows * ld_c];
-                packed.product(&a, rows, ld_a, &mut c, ld_c).expect("product");
+                packed
+                    .product(&a, rows, ld_a, &mut c, ld_c)
+                    .expect("product");
                 for r in 0..rows {
                     for j in 0..n {
-                        let expected: f32 = (0..k).map(|i| a[r * ld_a + i].load() * w[i * n + j].load()).sum();
+                        let expected: f32 = (0..k)
+                            .map(|i| a[r * ld_a + i].load() * w[i * n + j].load())
+                            .sum();
                         let got = c[r * ld_c + j];
-                        assert!((got - expected).abs() <= 1e-5 * k as f32, "[{k}, {n}], {rows} rows: ({r}, {j}) {got} vs {expected}");
+                        assert!(
+                            (got - expected).abs() <= 1e-5 * k as f32,
+                            "[{k}, {n}], {rows} rows: ({r}, {j}) {got} vs {expected}"
+                        );
                     }
-                    assert!(c[r * ld_c + n..(r + 1) * ld_c].iter().all(|v| v.is_nan()), "wrote past the {n} columns of row {r}");
+                    assert!(
+                        c[r * ld_c + n..(r + 1) * ld_c].iter().all(|v| v.is_nan()),
+                        "wrote past the {n} columns of row {r}"
+                    );
                 }
             }
         }
-        assert!(PackedWeight::new(&[Bf16::default(); 32 * 40], 32, 40).expect("pack").is_none(), "N = 40 is not a multiple of 16");
-        let packed = PackedWeight::new(&[Bf16::default(); 32 * 32], 32, 32).expect("pack").expect("supported");
-        let err = packed.product(&[Bf16::default(); 31], 1, 32, &mut [0f32; 32], 32).expect_err("short input");
+        assert!(
+            PackedWeight::new(&[Bf16::default(); 32 * 40], 32, 40)
+                .expect("pack")
+                .is_none(),
+            "N = 40 is not a multiple of 16"
+        );
+        let packed = PackedWeight::new(&[Bf16::default(); 32 * 32], 32, 32)
+            .expect("pack")
+            .expect("supported");
+        let err = packed
+            .product(&[Bf16::default(); 31], 1, 32, &mut [0f32; 32], 32)
+            .expect_err("short input");
         assert!(err.to_string().contains("31 input"), "{err}");
     }
 
@@ -209,16 +305,34 @@ mod tests {
             for rows in [200usize, 400] {
                 // Inputs on cache lines, as the rollout's libtorch buffers are.
                 let mut a = AlignedBf16::zeros(rows * k);
-                a.as_mut_slice().iter_mut().for_each(|v| *v = Bf16::store(next() - 0.5));
+                a.as_mut_slice()
+                    .iter_mut()
+                    .for_each(|v| *v = Bf16::store(next() - 0.5));
                 let a = a.as_slice();
                 let w: Vec<Bf16> = (0..k * n).map(|_| Bf16::store(next() - 0.5)).collect();
-                let packed = PackedWeight::new(&w, k, n).expect("pack").expect("supported shape");
-                let c_t = tch::Tensor::zeros([rows as i64, n as i64], (tch::Kind::Float, tch::Device::Cpu));
+                let packed = PackedWeight::new(&w, k, n)
+                    .expect("pack")
+                    .expect("supported shape");
+                let c_t = tch::Tensor::zeros(
+                    [rows as i64, n as i64],
+                    (tch::Kind::Float, tch::Device::Cpu),
+                );
                 // SAFETY: a contiguous f32 CPU tensor of rows * n elements, alive for the test.
-                let c = unsafe { std::slice::from_raw_parts_mut(c_t.data_ptr() as *mut f32, rows * n) };
-                let as_tensor = |v: &[Bf16], shape: [i64; 2]| tch::Tensor::from_slice(&v.iter().map(|x| x.load()).collect::<Vec<_>>()).reshape(shape).to_kind(tch::Kind::BFloat16);
-                let (a_t, w_t) = (as_tensor(a, [rows as i64, k as i64]), as_tensor(&w, [k as i64, n as i64]));
-                let out_t = tch::Tensor::empty([rows as i64, n as i64], (tch::Kind::BFloat16, tch::Device::Cpu));
+                let c =
+                    unsafe { std::slice::from_raw_parts_mut(c_t.data_ptr() as *mut f32, rows * n) };
+                let as_tensor = |v: &[Bf16], shape: [i64; 2]| {
+                    tch::Tensor::from_slice(&v.iter().map(|x| x.load()).collect::<Vec<_>>())
+                        .reshape(shape)
+                        .to_kind(tch::Kind::BFloat16)
+                };
+                let (a_t, w_t) = (
+                    as_tensor(a, [rows as i64, k as i64]),
+                    as_tensor(&w, [k as i64, n as i64]),
+                );
+                let out_t = tch::Tensor::empty(
+                    [rows as i64, n as i64],
+                    (tch::Kind::BFloat16, tch::Device::Cpu),
+                );
                 let median = |f: &mut dyn FnMut()| {
                     for _ in 0..5 {
                         f();
@@ -239,7 +353,11 @@ mod tests {
                         let _ = a_t.mm_out(&out_t, &w_t);
                     });
                     let gflop = 2.0 * (rows * k * n) as f64 / 1e9;
-                    eprintln!("[{rows}, {k}] x [{k}, {n}]: packed {ours:.3} ms ({:.0} GFLOP/s), libtorch mm {torch:.3} ms ({:.0} GFLOP/s)", gflop / ours * 1e3, gflop / torch * 1e3);
+                    eprintln!(
+                        "[{rows}, {k}] x [{k}, {n}]: packed {ours:.3} ms ({:.0} GFLOP/s), libtorch mm {torch:.3} ms ({:.0} GFLOP/s)",
+                        gflop / ours * 1e3,
+                        gflop / torch * 1e3
+                    );
                 }
             }
         }

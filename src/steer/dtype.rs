@@ -20,7 +20,10 @@ pub enum DtypeChoice {
 pub fn cpu_bf16_features() -> Vec<&'static str> {
     let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
     let first = flags.lines().find(|l| l.starts_with("flags")).unwrap_or("");
-    ["avx512_bf16", "amx_bf16"].into_iter().filter(|f| first.split_whitespace().any(|w| w == *f)).collect()
+    ["avx512_bf16", "amx_bf16"]
+        .into_iter()
+        .filter(|f| first.split_whitespace().any(|w| w == *f))
+        .collect()
 }
 
 impl DtypeChoice {
@@ -30,13 +33,19 @@ impl DtypeChoice {
             DtypeChoice::F32 => (Precision::F32, "f32 as asked (--dtype f32)".into()),
             DtypeChoice::Bf16 => (Precision::Bf16, "bf16 as asked (--dtype bf16)".into()),
             DtypeChoice::Auto => match device {
-                Device::Cuda(i) => (Precision::Bf16, format!("auto: bf16 on cuda:{i} (tensor-core bf16 GEMMs)")),
+                Device::Cuda(i) => (
+                    Precision::Bf16,
+                    format!("auto: bf16 on cuda:{i} (tensor-core bf16 GEMMs)"),
+                ),
                 _ => {
                     let features = cpu_bf16_features();
                     if features.is_empty() {
                         (Precision::F32, "auto: f32, the CPU has neither AVX512-BF16 nor AMX-BF16 (bf16 would be emulated, slower)".into())
                     } else {
-                        (Precision::Bf16, format!("auto: bf16, the CPU has {}", features.join(" + ")))
+                        (
+                            Precision::Bf16,
+                            format!("auto: bf16, the CPU has {}", features.join(" + ")),
+                        )
                     }
                 }
             },
@@ -52,9 +61,16 @@ mod tests {
     fn explicit_choices_are_kept_and_auto_follows_the_cpu() {
         assert_eq!(DtypeChoice::F32.resolve(Device::Cpu).0, Precision::F32);
         assert_eq!(DtypeChoice::Bf16.resolve(Device::Cpu).0, Precision::Bf16);
-        assert_eq!(DtypeChoice::Auto.resolve(Device::Cuda(0)).0, Precision::Bf16);
+        assert_eq!(
+            DtypeChoice::Auto.resolve(Device::Cuda(0)).0,
+            Precision::Bf16
+        );
         let (auto, reason) = DtypeChoice::Auto.resolve(Device::Cpu);
-        assert_eq!(auto == Precision::Bf16, !cpu_bf16_features().is_empty(), "{reason}");
+        assert_eq!(
+            auto == Precision::Bf16,
+            !cpu_bf16_features().is_empty(),
+            "{reason}"
+        );
         assert!(reason.starts_with("auto:"));
     }
 }

@@ -35,7 +35,10 @@ pub struct Observation {
 impl Observation {
     /// The current frame alone, no history.
     pub fn current(cameras: Vec<CameraImage>) -> Self {
-        Self { cameras, history: Vec::new() }
+        Self {
+            cameras,
+            history: Vec::new(),
+        }
     }
 }
 
@@ -71,15 +74,32 @@ impl Plans {
 }
 
 /// Checks a `[count, horizon, action_dim]` plan shape against the model.
-pub fn validate_plan_shape(count: usize, horizon: usize, action_dim: usize, config: &BundleConfig) -> Result<()> {
+pub fn validate_plan_shape(
+    count: usize,
+    horizon: usize,
+    action_dim: usize,
+    config: &BundleConfig,
+) -> Result<()> {
     if count == 0 {
-        return Err(Error::invalid("plans.shape", "B (the number of plans) must be at least 1, got 0"));
+        return Err(Error::invalid(
+            "plans.shape",
+            "B (the number of plans) must be at least 1, got 0",
+        ));
     }
     if horizon == 0 || horizon > config.max_horizon {
-        return Err(Error::invalid("plans.shape", format!("H must be in 1..={}, got {horizon}", config.max_horizon)));
+        return Err(Error::invalid(
+            "plans.shape",
+            format!("H must be in 1..={}, got {horizon}", config.max_horizon),
+        ));
     }
     if action_dim != config.action_dim {
-        return Err(Error::invalid("plans.shape", format!("A must be the model's action dim {}, got {action_dim}", config.action_dim)));
+        return Err(Error::invalid(
+            "plans.shape",
+            format!(
+                "A must be the model's action dim {}, got {action_dim}",
+                config.action_dim
+            ),
+        ));
     }
     Ok(())
 }
@@ -89,11 +109,29 @@ pub fn validate_plans(plans: &Plans, config: &BundleConfig) -> Result<()> {
     validate_plan_shape(plans.count, plans.horizon, plans.action_dim, config)?;
     let expected = plans.count * plans.horizon * plans.action_dim;
     if plans.values.len() != expected {
-        return Err(Error::invalid("plans.values", format!("shape [{}, {}, {}] needs {expected} values, got {}", plans.count, plans.horizon, plans.action_dim, plans.values.len())));
+        return Err(Error::invalid(
+            "plans.values",
+            format!(
+                "shape [{}, {}, {}] needs {expected} values, got {}",
+                plans.count,
+                plans.horizon,
+                plans.action_dim,
+                plans.values.len()
+            ),
+        ));
     }
     if let Some(i) = plans.values.iter().position(|v| !v.is_finite()) {
         let step = plans.horizon * plans.action_dim;
-        return Err(Error::invalid("plans.values", format!("value {} at plan {}, step {}, dim {} is not finite", plans.values[i], i / step, (i % step) / plans.action_dim, i % plans.action_dim)));
+        return Err(Error::invalid(
+            "plans.values",
+            format!(
+                "value {} at plan {}, step {}, dim {} is not finite",
+                plans.values[i],
+                i / step,
+                (i % step) / plans.action_dim,
+                i % plans.action_dim
+            ),
+        ));
     }
     Ok(())
 }
@@ -104,16 +142,33 @@ pub fn validate_plans(plans: &Plans, config: &BundleConfig) -> Result<()> {
 pub fn validate_observation(observation: &Observation, config: &BundleConfig) -> Result<()> {
     validate_cameras(&observation.cameras, config, "observation")?;
     if observation.history.len() > crate::config::MAX_HISTORY {
-        return Err(Error::invalid("observation.history", format!("at most {} steps, got {}", crate::config::MAX_HISTORY, observation.history.len())));
+        return Err(Error::invalid(
+            "observation.history",
+            format!(
+                "at most {} steps, got {}",
+                crate::config::MAX_HISTORY,
+                observation.history.len()
+            ),
+        ));
     }
     for (k, step) in observation.history.iter().enumerate() {
         let prefix = format!("observation.history[{k}]");
         validate_cameras(&step.cameras, config, &prefix)?;
         if step.action.len() != config.action_dim {
-            return Err(Error::invalid(format!("{prefix}.action"), format!("needs the model's action dim {} values, got {}", config.action_dim, step.action.len())));
+            return Err(Error::invalid(
+                format!("{prefix}.action"),
+                format!(
+                    "needs the model's action dim {} values, got {}",
+                    config.action_dim,
+                    step.action.len()
+                ),
+            ));
         }
         if let Some(i) = step.action.iter().position(|v| !v.is_finite()) {
-            return Err(Error::invalid(format!("{prefix}.action"), format!("value {} at dim {i} is not finite", step.action[i])));
+            return Err(Error::invalid(
+                format!("{prefix}.action"),
+                format!("value {} at dim {i} is not finite", step.action[i]),
+            ));
         }
     }
     Ok(())
@@ -124,22 +179,45 @@ fn validate_cameras(cameras: &[CameraImage], config: &BundleConfig, prefix: &str
     for (i, image) in cameras.iter().enumerate() {
         let field = format!("{prefix}.{}", image.name);
         if !config.cameras.contains(&image.name) {
-            return Err(Error::invalid(field, format!("unknown camera; the model's cameras are {:?}", config.cameras)));
+            return Err(Error::invalid(
+                field,
+                format!(
+                    "unknown camera; the model's cameras are {:?}",
+                    config.cameras
+                ),
+            ));
         }
         if cameras[..i].iter().any(|other| other.name == image.name) {
             return Err(Error::invalid(field, "camera given twice"));
         }
         if image.height == 0 || image.width == 0 || image.height > 4096 || image.width > 4096 {
-            return Err(Error::invalid(field, format!("image size must be in 1..=4096 per side, got {}x{}", image.height, image.width)));
+            return Err(Error::invalid(
+                field,
+                format!(
+                    "image size must be in 1..=4096 per side, got {}x{}",
+                    image.height, image.width
+                ),
+            ));
         }
         let expected = image.height * image.width * 3;
         if image.pixels.len() != expected {
-            return Err(Error::invalid(field, format!("{}x{}x3 needs {expected} bytes, got {}", image.height, image.width, image.pixels.len())));
+            return Err(Error::invalid(
+                field,
+                format!(
+                    "{}x{}x3 needs {expected} bytes, got {}",
+                    image.height,
+                    image.width,
+                    image.pixels.len()
+                ),
+            ));
         }
     }
     for name in &config.cameras {
         if !cameras.iter().any(|image| &image.name == name) {
-            return Err(Error::invalid(format!("{prefix}.{name}"), "camera missing from the observation"));
+            return Err(Error::invalid(
+                format!("{prefix}.{name}"),
+                "camera missing from the observation",
+            ));
         }
     }
     Ok(())
@@ -148,7 +226,10 @@ fn validate_cameras(cameras: &[CameraImage], config: &BundleConfig, prefix: &str
 /// One image -> `[1, 3, size, size]` float in [-0.5, 0.5] (bilinear, antialiased when shrinking).
 pub fn image_tensor(image: &CameraImage, size: i64, device: Device) -> Result<Tensor> {
     let (h, w) = (image.height as i64, image.width as i64);
-    let pixels = Tensor::f_from_slice(&image.pixels)?.f_reshape([1, h, w, 3])?.permute([0, 3, 1, 2]).to_device(device);
+    let pixels = Tensor::f_from_slice(&image.pixels)?
+        .f_reshape([1, h, w, 3])?
+        .permute([0, 3, 1, 2])
+        .to_device(device);
     let mut x = pixels.to_kind(Kind::Float) / 255.0;
     if h != size || w != size {
         x = if h > size || w > size {
@@ -162,12 +243,20 @@ pub fn image_tensor(image: &CameraImage, size: i64, device: Device) -> Result<Te
 
 /// The model's cameras of one observation's current frame, each `[1, 3, S, S]`, in the model's
 /// camera order.
-pub fn observation_tensors(observation: &Observation, config: &BundleConfig, device: Device) -> Result<Vec<Tensor>> {
+pub fn observation_tensors(
+    observation: &Observation,
+    config: &BundleConfig,
+    device: Device,
+) -> Result<Vec<Tensor>> {
     camera_tensors(&observation.cameras, config, device)
 }
 
 /// The model's cameras of one set of images, each `[1, 3, S, S]`, in the model's camera order.
-pub fn camera_tensors(cameras: &[CameraImage], config: &BundleConfig, device: Device) -> Result<Vec<Tensor>> {
+pub fn camera_tensors(
+    cameras: &[CameraImage],
+    config: &BundleConfig,
+    device: Device,
+) -> Result<Vec<Tensor>> {
     config
         .cameras
         .iter()
@@ -175,7 +264,12 @@ pub fn camera_tensors(cameras: &[CameraImage], config: &BundleConfig, device: De
             let image = cameras
                 .iter()
                 .find(|image| &image.name == name)
-                .ok_or_else(|| Error::invalid(format!("observation.{name}"), "camera missing from the observation"))?;
+                .ok_or_else(|| {
+                    Error::invalid(
+                        format!("observation.{name}"),
+                        "camera missing from the observation",
+                    )
+                })?;
             image_tensor(image, config.model.image_size, device)
         })
         .collect()

@@ -330,11 +330,24 @@ const BLOCK: usize = 64;
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn embed_norm_silu_body<B: Element, T: Element, M: MulAdd>(rows: usize, base: &[B], base_rows: Rows, table: &[T], index: &[i32], groups: usize, norm: &Norm, out: &mut [T], out_rows: Rows) {
+fn embed_norm_silu_body<B: Element, T: Element, M: MulAdd>(
+    rows: usize,
+    base: &[B],
+    base_rows: Rows,
+    table: &[T],
+    index: &[i32],
+    groups: usize,
+    norm: &Norm,
+    out: &mut [T],
+    out_rows: Rows,
+) {
     let width = out_rows.width;
     let mut scratch = vec![0f32; width];
     for r in 0..rows {
-        load_row(&mut scratch, row(base, r, base_rows.stride, base_rows.offset, width));
+        load_row(
+            &mut scratch,
+            row(base, r, base_rows.stride, base_rows.offset, width),
+        );
         let classes = &index[r * groups..(r + 1) * groups];
         // BLOCK columns at a time, summed over all groups in registers and stored once.
         let mut blocks = scratch.chunks_exact_mut(BLOCK);
@@ -357,7 +370,10 @@ fn embed_norm_silu_body<B: Element, T: Element, M: MulAdd>(rows: usize, base: &[
             }
         }
         norm_then_silu::<M>(&mut scratch, norm);
-        store_row(row_mut(out, r, out_rows.stride, out_rows.offset, width), &scratch);
+        store_row(
+            row_mut(out, r, out_rows.stride, out_rows.offset, width),
+            &scratch,
+        );
     }
 }
 
@@ -385,7 +401,13 @@ dispatched! {
 }
 
 #[inline(always)]
-fn norm_silu_into_body<P: Element, T: Element, M: MulAdd>(rows: usize, input: &mut [P], width: usize, norm: &Norm, out: &mut [T]) {
+fn norm_silu_into_body<P: Element, T: Element, M: MulAdd>(
+    rows: usize,
+    input: &mut [P],
+    width: usize,
+    norm: &Norm,
+    out: &mut [T],
+) {
     let mut scratch = vec![0f32; width];
     for r in 0..rows {
         let values = f32_row(&mut input[r * width..][..width], &mut scratch);
@@ -427,7 +449,8 @@ fn gru_update_body<P: Element, T: Element, M: MulAdd>(
         load_row(&mut h, state_row);
         let (reset, rest) = gates.split_at(deter);
         let (candidate, update) = rest.split_at(deter);
-        for (((h, reset), candidate), update) in h.iter_mut().zip(reset).zip(candidate).zip(update) {
+        for (((h, reset), candidate), update) in h.iter_mut().zip(reset).zip(candidate).zip(update)
+        {
             // h' = h + sigmoid(u - 1) (tanh(y) - h), y = sigmoid(reset) candidate, with two
             // divisions instead of three (divisions bound this loop): tanh(y) = (1 - e)/(1 + e)
             // with e = exp(-2y), sigmoid(u - 1) = 1/(1 + f) with f = exp(1 - u), so
@@ -452,13 +475,47 @@ fn gru_update_body<P: Element, T: Element, M: MulAdd>(
 /// indices `g * classes + class` (the first on ties), written to `index` (`[rows, groups]`)
 /// and to `history` (rows `stride` apart).
 #[allow(clippy::too_many_arguments)]
-pub fn argmax_groups<T: Element>(rows: usize, logits: &[T], bias: Option<&[f32]>, groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) {
+pub fn argmax_groups<T: Element>(
+    rows: usize,
+    logits: &[T],
+    bias: Option<&[f32]>,
+    groups: usize,
+    classes: usize,
+    index: &mut [i32],
+    history: &mut [i32],
+    history_rows: Rows,
+) {
     #[cfg(target_arch = "x86_64")]
-    if classes.is_multiple_of(16) && classes <= 64 && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") && std::arch::is_x86_feature_detected!("avx512vl") {
+    if classes.is_multiple_of(16)
+        && classes <= 64
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512vl")
+    {
         // SAFETY: the CPU has every feature the function was compiled for.
-        return unsafe { argmax_groups_avx512(rows, logits, bias, groups, classes, index, history, history_rows) };
+        return unsafe {
+            argmax_groups_avx512(
+                rows,
+                logits,
+                bias,
+                groups,
+                classes,
+                index,
+                history,
+                history_rows,
+            )
+        };
     }
-    argmax_groups_portable(rows, logits, bias, groups, classes, index, history, history_rows)
+    argmax_groups_portable(
+        rows,
+        logits,
+        bias,
+        groups,
+        classes,
+        index,
+        history,
+        history_rows,
+    )
 }
 
 /// [`argmax_groups`] for `classes` a multiple of 16 up to 64: per group, the maximum of 16-wide
@@ -466,15 +523,30 @@ pub fn argmax_groups<T: Element>(rows: usize, logits: &[T], bias: Option<&[f32]>
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn argmax_groups_avx512<T: Element>(rows: usize, logits: &[T], bias: Option<&[f32]>, groups: usize, classes: usize, index: &mut [i32], history: &mut [i32], history_rows: Rows) {
-    use std::arch::x86_64::{_mm512_cmpeq_ps_mask, _mm512_loadu_ps, _mm512_max_ps, _mm512_reduce_max_ps, _mm512_set1_ps};
+unsafe fn argmax_groups_avx512<T: Element>(
+    rows: usize,
+    logits: &[T],
+    bias: Option<&[f32]>,
+    groups: usize,
+    classes: usize,
+    index: &mut [i32],
+    history: &mut [i32],
+    history_rows: Rows,
+) {
+    use std::arch::x86_64::{
+        _mm512_cmpeq_ps_mask, _mm512_loadu_ps, _mm512_max_ps, _mm512_reduce_max_ps, _mm512_set1_ps,
+    };
     let width = groups * classes;
     let mut scratch = vec![0f32; width];
     for r in 0..rows {
         load_row(&mut scratch, &logits[r * width..][..width]);
         add_bias(&mut scratch, bias);
         let out = &mut index[r * groups..][..groups];
-        for (g, (slot, group)) in out.iter_mut().zip(scratch.chunks_exact(classes)).enumerate() {
+        for (g, (slot, group)) in out
+            .iter_mut()
+            .zip(scratch.chunks_exact(classes))
+            .enumerate()
+        {
             let chunks = group.chunks_exact(16);
             // SAFETY (all loads): every chunk is 16 f32s long.
             let mut vector_max = unsafe { _mm512_loadu_ps(group.as_ptr()) };
@@ -485,9 +557,16 @@ unsafe fn argmax_groups_avx512<T: Element>(rows: usize, logits: &[T], bias: Opti
             // All chunks' equality masks in one word; its lowest set bit is the first maximum.
             let mut mask = 0u64;
             for (c, chunk) in chunks.enumerate() {
-                mask |= u64::from(_mm512_cmpeq_ps_mask(unsafe { _mm512_loadu_ps(chunk.as_ptr()) }, target)) << (16 * c);
+                mask |= u64::from(_mm512_cmpeq_ps_mask(
+                    unsafe { _mm512_loadu_ps(chunk.as_ptr()) },
+                    target,
+                )) << (16 * c);
             }
-            let best = if mask == 0 { 0 } else { mask.trailing_zeros() as usize };
+            let best = if mask == 0 {
+                0
+            } else {
+                mask.trailing_zeros() as usize
+            };
             *slot = (g * classes + best) as i32;
         }
         row_mut(history, r, history_rows.stride, history_rows.offset, groups).copy_from_slice(out);
@@ -545,7 +624,13 @@ dispatched! {
 }
 
 #[inline(always)]
-fn twohot_mean_body<T: Element, M: MulAdd>(rows: usize, logits: &[T], stride: usize, bins: &[f32], out: &mut [f32]) {
+fn twohot_mean_body<T: Element, M: MulAdd>(
+    rows: usize,
+    logits: &[T],
+    stride: usize,
+    bins: &[f32],
+    out: &mut [f32],
+) {
     let width = bins.len();
     let mut scratch = vec![0f32; width];
     for (r, slot) in out.iter_mut().enumerate().take(rows) {
@@ -579,7 +664,11 @@ mod tests {
         }
         assert!(worst < 5e-7, "worst relative error {worst}");
         assert!(exp::<Separate>(f32::NAN).is_nan());
-        assert!(exp::<Separate>(-1000.0) < 1e-37 && exp::<Separate>(1000.0) > 1e38 && exp::<Separate>(1000.0).is_finite());
+        assert!(
+            exp::<Separate>(-1000.0) < 1e-37
+                && exp::<Separate>(1000.0) > 1e38
+                && exp::<Separate>(1000.0).is_finite()
+        );
     }
 
     #[test]
@@ -639,23 +728,71 @@ mod tests {
         let mut next = crate::loadgen::noise(7);
         for classes in [16usize, 32, 64, 80] {
             let groups = 3;
-            let logits: Vec<f32> = (0..2 * groups * classes).map(|_| (next() * 7.0).floor()).collect();
-            let (mut dispatched, mut portable, mut sink) = (vec![0i32; 2 * groups], vec![0i32; 2 * groups], vec![0i32; 2 * groups]);
+            let logits: Vec<f32> = (0..2 * groups * classes)
+                .map(|_| (next() * 7.0).floor())
+                .collect();
+            let (mut dispatched, mut portable, mut sink) = (
+                vec![0i32; 2 * groups],
+                vec![0i32; 2 * groups],
+                vec![0i32; 2 * groups],
+            );
             // The logits lowered by a shift, and the shift as the bias: the same maxima (exact:
             // small integers).
             let shift: Vec<f32> = (0..groups * classes).map(|i| (i % 3) as f32).collect();
-            let shifted: Vec<f32> = logits.iter().enumerate().map(|(i, v)| v - shift[i % (groups * classes)]).collect();
-            argmax_groups(2, &logits, None, groups, classes, &mut dispatched, &mut sink, Rows::dense(groups));
-            argmax_groups_portable(2, &logits, None, groups, classes, &mut portable, &mut sink, Rows::dense(groups));
-            let (mut biased, mut biased_portable) = (vec![0i32; 2 * groups], vec![0i32; 2 * groups]);
-            argmax_groups(2, &shifted, Some(&shift), groups, classes, &mut biased, &mut sink, Rows::dense(groups));
-            argmax_groups_portable(2, &shifted, Some(&shift), groups, classes, &mut biased_portable, &mut sink, Rows::dense(groups));
+            let shifted: Vec<f32> = logits
+                .iter()
+                .enumerate()
+                .map(|(i, v)| v - shift[i % (groups * classes)])
+                .collect();
+            argmax_groups(
+                2,
+                &logits,
+                None,
+                groups,
+                classes,
+                &mut dispatched,
+                &mut sink,
+                Rows::dense(groups),
+            );
+            argmax_groups_portable(
+                2,
+                &logits,
+                None,
+                groups,
+                classes,
+                &mut portable,
+                &mut sink,
+                Rows::dense(groups),
+            );
+            let (mut biased, mut biased_portable) =
+                (vec![0i32; 2 * groups], vec![0i32; 2 * groups]);
+            argmax_groups(
+                2,
+                &shifted,
+                Some(&shift),
+                groups,
+                classes,
+                &mut biased,
+                &mut sink,
+                Rows::dense(groups),
+            );
+            argmax_groups_portable(
+                2,
+                &shifted,
+                Some(&shift),
+                groups,
+                classes,
+                &mut biased_portable,
+                &mut sink,
+                Rows::dense(groups),
+            );
             let scan: Vec<i32> = logits
                 .chunks(classes)
                 .enumerate()
                 .map(|(i, group)| {
                     let best = group.iter().cloned().fold(f32::MIN, f32::max);
-                    ((i % groups) * classes + group.iter().position(|v| *v == best).unwrap_or(0)) as i32
+                    ((i % groups) * classes + group.iter().position(|v| *v == best).unwrap_or(0))
+                        as i32
                 })
                 .collect();
             assert_eq!(dispatched, scan, "{classes} classes");
@@ -677,10 +814,22 @@ mod timing {
     fn kernel_timing() {
         let (rows, width, groups, classes) = (6400usize, 512usize, 32usize, 32usize);
         let mut next = crate::loadgen::noise(1);
-        let table: Vec<Bf16> = (0..groups * classes * width).map(|_| Bf16::store(next() - 0.5)).collect();
-        let base: Vec<Bf16> = (0..rows * width).map(|_| Bf16::store(next() - 0.5)).collect();
-        let index: Vec<i32> = (0..rows * groups).map(|i| ((i % groups) * classes) as i32 + (next() * classes as f32) as i32 % classes as i32).collect();
-        let norm = Norm { gamma: vec![1.0; 3 * width], beta: vec![0.0; 3 * width], eps: 1e-3 };
+        let table: Vec<Bf16> = (0..groups * classes * width)
+            .map(|_| Bf16::store(next() - 0.5))
+            .collect();
+        let base: Vec<Bf16> = (0..rows * width)
+            .map(|_| Bf16::store(next() - 0.5))
+            .collect();
+        let index: Vec<i32> = (0..rows * groups)
+            .map(|i| {
+                ((i % groups) * classes) as i32 + (next() * classes as f32) as i32 % classes as i32
+            })
+            .collect();
+        let norm = Norm {
+            gamma: vec![1.0; 3 * width],
+            beta: vec![0.0; 3 * width],
+            eps: 1e-3,
+        };
         let mut out = vec![Bf16::default(); rows * width];
         let time = |label: &str, f: &mut dyn FnMut()| {
             f();
@@ -690,22 +839,71 @@ mod timing {
             }
             eprintln!("{label}: {:.2} ms", t.elapsed().as_secs_f64() * 1e3 / 5.0);
         };
-        time("embed_norm_silu 6400x512, 32 groups", &mut || embed_norm_silu::<Bf16, Bf16>(rows, &base, Rows::dense(width), &table, &index, groups, &norm, &mut out, Rows::dense(width)));
-        time("norm_silu 6400x512", &mut || norm_silu::<Bf16>(rows, &mut out, width, &norm));
-        let mut parts: Vec<Bf16> = (0..rows * 3 * width).map(|_| Bf16::store(next() * 4.0 - 2.0)).collect();
-        let (mut state, mut dense, mut history) = (vec![Bf16::default(); rows * width], vec![Bf16::default(); rows * width], vec![Bf16::default(); rows * width]);
-        time("gru_update 6400x512", &mut || gru_update::<Bf16, Bf16>(rows, &mut parts, width, &norm, &mut state, Rows::dense(width), &mut dense, &mut history, Rows::dense(width)));
-        let logits: Vec<Bf16> = (0..rows * groups * classes).map(|_| Bf16::store(next())).collect();
+        time("embed_norm_silu 6400x512, 32 groups", &mut || {
+            embed_norm_silu::<Bf16, Bf16>(
+                rows,
+                &base,
+                Rows::dense(width),
+                &table,
+                &index,
+                groups,
+                &norm,
+                &mut out,
+                Rows::dense(width),
+            )
+        });
+        time("norm_silu 6400x512", &mut || {
+            norm_silu::<Bf16>(rows, &mut out, width, &norm)
+        });
+        let mut parts: Vec<Bf16> = (0..rows * 3 * width)
+            .map(|_| Bf16::store(next() * 4.0 - 2.0))
+            .collect();
+        let (mut state, mut dense, mut history) = (
+            vec![Bf16::default(); rows * width],
+            vec![Bf16::default(); rows * width],
+            vec![Bf16::default(); rows * width],
+        );
+        time("gru_update 6400x512", &mut || {
+            gru_update::<Bf16, Bf16>(
+                rows,
+                &mut parts,
+                width,
+                &norm,
+                &mut state,
+                Rows::dense(width),
+                &mut dense,
+                &mut history,
+                Rows::dense(width),
+            )
+        });
+        let logits: Vec<Bf16> = (0..rows * groups * classes)
+            .map(|_| Bf16::store(next()))
+            .collect();
         let (mut idx, mut hist) = (vec![0i32; rows * groups], vec![0i32; rows * groups]);
-        time("argmax_groups 6400x32x32", &mut || argmax_groups::<Bf16>(rows, &logits, None, groups, classes, &mut idx, &mut hist, Rows::dense(groups)));
+        time("argmax_groups 6400x32x32", &mut || {
+            argmax_groups::<Bf16>(
+                rows,
+                &logits,
+                None,
+                groups,
+                classes,
+                &mut idx,
+                &mut hist,
+                Rows::dense(groups),
+            )
+        });
         let bins: Vec<f32> = (0..255).map(|i| -20.0 + 40.0 * i as f32 / 254.0).collect();
         let value_logits: Vec<Bf16> = (0..rows * 255).map(|_| Bf16::store(next())).collect();
         let mut values = vec![0f32; rows];
-        time("twohot_mean 6400x255", &mut || twohot_mean::<Bf16>(rows, &value_logits, 255, &bins, &mut values));
+        time("twohot_mean 6400x255", &mut || {
+            twohot_mean::<Bf16>(rows, &value_logits, 255, &bins, &mut values)
+        });
         let mut xs: Vec<f32> = (0..rows * width).map(|_| next() * 4.0 - 2.0).collect();
         time("exp 3.3M (dispatched)", &mut || exp_slice::<f32>(&mut xs));
         time("div 3.3M (dispatched)", &mut || div_slice::<f32>(&mut xs));
-        time("layer_norm 6400x512 (dispatched)", &mut || ln_rows::<f32>(&mut xs, width, &norm));
+        time("layer_norm 6400x512 (dispatched)", &mut || {
+            ln_rows::<f32>(&mut xs, width, &norm)
+        });
     }
 
     dispatched! {

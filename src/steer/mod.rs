@@ -21,7 +21,7 @@ pub use input::{CameraImage, Observation, Plans};
 use crate::bundle::Bundle;
 use crate::config::{BundleConfig, ModelConfig};
 use crate::error::{Error, Result};
-use crate::model::{inference, Draw, State};
+use crate::model::{Draw, State, inference};
 use tch::{Device, Kind, Tensor};
 
 /// One observation and its candidate plans.
@@ -45,7 +45,9 @@ pub struct ScoreOutput {
 }
 
 /// The number format scoring runs in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
     /// fp32 weights and activations (bit-for-bit what training produced).
@@ -102,10 +104,23 @@ impl Scorer {
         }
         let fused = fused_rollout(&bundle, device, precision);
         let first_prior = tch::no_grad(|| {
-            let zero = Tensor::zeros([1, bundle.config.action_dim as i64], (precision.kind(), device));
-            bundle.model.rssm.img_step(&bundle.model.rssm.initial(1), &zero, Draw::Mode)
+            let zero = Tensor::zeros(
+                [1, bundle.config.action_dim as i64],
+                (precision.kind(), device),
+            );
+            bundle
+                .model
+                .rssm
+                .img_step(&bundle.model.rssm.initial(1), &zero, Draw::Mode)
         });
-        Self { bundle, device, precision, fused, rollout_threads: 1, first_prior }
+        Self {
+            bundle,
+            device,
+            precision,
+            fused,
+            rollout_threads: 1,
+            first_prior,
+        }
     }
 
     /// Switches to the op-by-op rollout (one libtorch op per tensor, the model code as
@@ -128,13 +143,19 @@ impl Scorer {
 
     /// `fused` or `reference`: which rollout [`Scorer::score_many`] runs.
     pub fn rollout_name(&self) -> &'static str {
-        if self.fused.is_some() { "fused" } else { "reference" }
+        if self.fused.is_some() {
+            "fused"
+        } else {
+            "reference"
+        }
     }
 
     /// Whether the fused rollout's per-step products run on weights packed once
     /// ([`brgemm`]: bf16 on a CPU where libtorch can pack them) instead of libtorch `mm`s.
     pub fn packed_products(&self) -> bool {
-        self.fused.as_ref().is_some_and(rollout::FastRollout::packed)
+        self.fused
+            .as_ref()
+            .is_some_and(rollout::FastRollout::packed)
     }
 
     /// Splits the fused rollout's plans over `threads` threads, each running its own GEMMs
@@ -165,16 +186,27 @@ impl Scorer {
     }
 
     /// Scores one observation's plans.
-    pub fn score(&self, observation: &Observation, plans: &Plans, with_step_values: bool) -> Result<ScoreOutput> {
+    pub fn score(
+        &self,
+        observation: &Observation,
+        plans: &Plans,
+        with_step_values: bool,
+    ) -> Result<ScoreOutput> {
         let mut outputs = self.score_many(&[ScoreJob { observation, plans }], with_step_values)?;
-        outputs.pop().ok_or_else(|| Error::internal("scorer", "no output produced"))
+        outputs
+            .pop()
+            .ok_or_else(|| Error::internal("scorer", "no output produced"))
     }
 
     /// Scores several observations' plan sets in one model call: each observation is encoded
     /// once and all plans are rolled out together. Jobs may have different horizons (shorter
     /// plans are padded and their padded steps get weight 0). Every job is validated before
     /// anything is computed.
-    pub fn score_many(&self, jobs: &[ScoreJob<'_>], with_step_values: bool) -> Result<Vec<ScoreOutput>> {
+    pub fn score_many(
+        &self,
+        jobs: &[ScoreJob<'_>],
+        with_step_values: bool,
+    ) -> Result<Vec<ScoreOutput>> {
         let config = &self.bundle.config;
         if jobs.is_empty() {
             return Ok(Vec::new());
@@ -201,32 +233,55 @@ impl Scorer {
             }
             row += b;
             if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
-                return Err(Error::Torch(tch::TchError::Kind(format!("the model produced a non-finite score for plan {i}"))));
+                return Err(Error::Torch(tch::TchError::Kind(format!(
+                    "the model produced a non-finite score for plan {i}"
+                ))));
             }
-            outputs.push(ScoreOutput { best_index: argmax(&scores), scores, step_values: steps });
+            outputs.push(ScoreOutput {
+                best_index: argmax(&scores),
+                scores,
+                step_values: steps,
+            });
         }
         Ok(outputs)
     }
 
     /// Diagnostics: the model-state feature of the observation's posterior, and of the state
     /// each plan's imagination ends in; `(observation [F], ends [B * F], F)`.
-    pub fn features(&self, observation: &Observation, plans: &Plans) -> Result<(Vec<f32>, Vec<f32>, usize)> {
+    pub fn features(
+        &self,
+        observation: &Observation,
+        plans: &Plans,
+    ) -> Result<(Vec<f32>, Vec<f32>, usize)> {
         let config = &self.bundle.config;
         input::validate_observation(observation, config)?;
         input::validate_plans(plans, config)?;
         let model = &self.bundle.model;
         let kind = self.precision.kind();
         inference(|| {
-            let cameras: Vec<Tensor> = input::observation_tensors(observation, config, self.device)?.into_iter().map(|t| t.to_kind(kind)).collect();
+            let cameras: Vec<Tensor> =
+                input::observation_tensors(observation, config, self.device)?
+                    .into_iter()
+                    .map(|t| t.to_kind(kind))
+                    .collect();
             let embed = model.encoder.forward(&cameras);
             let post = self.start_states(&[observation], &embed)?;
             let mut raw = plans.values.clone();
             config.normalization.normalize(&mut raw);
-            let actions = Tensor::f_from_slice(&raw)?.f_reshape([plans.count as i64, plans.horizon as i64, plans.action_dim as i64])?.to_device(self.device).to_kind(kind);
+            let actions = Tensor::f_from_slice(&raw)?
+                .f_reshape([
+                    plans.count as i64,
+                    plans.horizon as i64,
+                    plans.action_dim as i64,
+                ])?
+                .to_device(self.device)
+                .to_kind(kind);
             let owner = Tensor::zeros([plans.count as i64], (Kind::Int64, self.device));
             let mut state = post.index_select(&owner);
             for k in 0..plans.horizon as i64 {
-                state = model.rssm.img_step(&state, &actions.select(1, k), Draw::Mode);
+                state = model
+                    .rssm
+                    .img_step(&state, &actions.select(1, k), Draw::Mode);
             }
             let to_vec = |t: Tensor| -> Result<Vec<f32>> {
                 let t = t.to_kind(Kind::Float).to_device(Device::Cpu).contiguous();
@@ -247,16 +302,30 @@ impl Scorer {
         let first = &self.first_prior;
         if observations.iter().all(|o| o.history.is_empty()) {
             let j = observations.len() as i64;
-            let prior = State { deter: first.deter.expand([j, -1], false), stoch: first.stoch.expand([j, -1], false), logits: first.logits.expand([j, -1, -1], false) };
+            let prior = State {
+                deter: first.deter.expand([j, -1], false),
+                stoch: first.stoch.expand([j, -1], false),
+                logits: first.logits.expand([j, -1, -1], false),
+            };
             return Ok(model.rssm.posterior(&prior, embed, Draw::Mode));
         }
         let mut rows = Vec::with_capacity(observations.len());
         for (i, observation) in observations.iter().enumerate() {
             let prior = self.history_prior(observation)?;
-            rows.push(model.rssm.posterior(&prior, &embed.narrow(0, i as i64, 1), Draw::Mode));
+            rows.push(
+                model
+                    .rssm
+                    .posterior(&prior, &embed.narrow(0, i as i64, 1), Draw::Mode),
+            );
         }
-        let cat = |part: fn(&State) -> &Tensor| Tensor::cat(&rows.iter().map(part).collect::<Vec<_>>(), 0);
-        Ok(State { deter: cat(|s| &s.deter), stoch: cat(|s| &s.stoch), logits: cat(|s| &s.logits) })
+        let cat = |part: fn(&State) -> &Tensor| {
+            Tensor::cat(&rows.iter().map(part).collect::<Vec<_>>(), 0)
+        };
+        Ok(State {
+            deter: cat(|s| &s.deter),
+            stoch: cat(|s| &s.stoch),
+            logits: cat(|s| &s.logits),
+        })
     }
 
     /// The prior of the current step after filtering over `observation.history` (each frame
@@ -266,19 +335,38 @@ impl Scorer {
         let model = &self.bundle.model;
         let kind = self.precision.kind();
         let first = &self.first_prior;
-        let mut prior = State { deter: first.deter.shallow_clone(), stoch: first.stoch.shallow_clone(), logits: first.logits.shallow_clone() };
+        let mut prior = State {
+            deter: first.deter.shallow_clone(),
+            stoch: first.stoch.shallow_clone(),
+            logits: first.logits.shallow_clone(),
+        };
         if observation.history.is_empty() {
             return Ok(prior);
         }
         // Every history frame through the encoder in one call.
-        let per_step: Vec<Vec<Tensor>> = observation.history.iter().map(|step| input::camera_tensors(&step.cameras, config, Device::Cpu)).collect::<Result<_>>()?;
-        let cameras: Vec<Tensor> = (0..config.cameras.len()).map(|c| Tensor::cat(&per_step.iter().map(|t| &t[c]).collect::<Vec<_>>(), 0).to_device(self.device).to_kind(kind)).collect();
+        let per_step: Vec<Vec<Tensor>> = observation
+            .history
+            .iter()
+            .map(|step| input::camera_tensors(&step.cameras, config, Device::Cpu))
+            .collect::<Result<_>>()?;
+        let cameras: Vec<Tensor> = (0..config.cameras.len())
+            .map(|c| {
+                Tensor::cat(&per_step.iter().map(|t| &t[c]).collect::<Vec<_>>(), 0)
+                    .to_device(self.device)
+                    .to_kind(kind)
+            })
+            .collect();
         let embeds = model.encoder.forward(&cameras);
         for (k, step) in observation.history.iter().enumerate() {
-            let post = model.rssm.posterior(&prior, &embeds.narrow(0, k as i64, 1), Draw::Mode);
+            let post = model
+                .rssm
+                .posterior(&prior, &embeds.narrow(0, k as i64, 1), Draw::Mode);
             let mut action = step.action.clone();
             config.normalization.normalize(&mut action);
-            let action = Tensor::f_from_slice(&action)?.f_reshape([1, config.action_dim as i64])?.to_device(self.device).to_kind(kind);
+            let action = Tensor::f_from_slice(&action)?
+                .f_reshape([1, config.action_dim as i64])?
+                .to_device(self.device)
+                .to_kind(kind);
             prior = model.rssm.img_step(&post, &action, Draw::Mode);
         }
         Ok(prior)
@@ -294,9 +382,20 @@ impl Scorer {
 
         // Observations: per camera, [J, 3, S, S], converted on the host and copied to the
         // device once per batch and camera (pinned memory on a GPU, so the copy is DMA).
-        let per_job: Vec<Vec<Tensor>> = jobs.iter().map(|j| input::observation_tensors(j.observation, config, Device::Cpu)).collect::<Result<_>>()?;
+        let per_job: Vec<Vec<Tensor>> = jobs
+            .iter()
+            .map(|j| input::observation_tensors(j.observation, config, Device::Cpu))
+            .collect::<Result<_>>()?;
         let kind = self.precision.kind();
-        let cameras: Vec<Tensor> = (0..config.cameras.len()).map(|c| to_device_once(Tensor::cat(&per_job.iter().map(|t| &t[c]).collect::<Vec<_>>(), 0), self.device).to_kind(kind)).collect();
+        let cameras: Vec<Tensor> = (0..config.cameras.len())
+            .map(|c| {
+                to_device_once(
+                    Tensor::cat(&per_job.iter().map(|t| &t[c]).collect::<Vec<_>>(), 0),
+                    self.device,
+                )
+                .to_kind(kind)
+            })
+            .collect();
         let embed = model.encoder.forward(&cameras);
         let observations: Vec<&Observation> = jobs.iter().map(|job| job.observation).collect();
         let posterior = self.start_states(&observations, &embed)?;
@@ -315,28 +414,55 @@ impl Scorer {
             }
             row += p.count;
         }
-        let actions = to_device_once(Tensor::f_from_slice(&actions)?.f_reshape([total as i64, max_h as i64, a as i64])?, self.device);
+        let actions = to_device_once(
+            Tensor::f_from_slice(&actions)?.f_reshape([total as i64, max_h as i64, a as i64])?,
+            self.device,
+        );
         let owner_index = owner;
         let owner = to_device_once(Tensor::f_from_slice(&owner_index)?, self.device);
 
         if let Some(fused) = &self.fused {
             // Start states as the fused rollout wants them: h per plan, z as class indices.
             let (groups, classes) = (config.model.stoch_groups, config.model.stoch_classes);
-            let classes_of_job = posterior.stoch.view([jobs.len() as i64, groups, classes]).argmax(-1, false) + Tensor::arange(groups, (Kind::Int64, self.device)) * classes;
-            let per_job: Vec<i64> = Vec::try_from(classes_of_job.to_kind(Kind::Int64).flatten(0, -1))?;
+            let classes_of_job = posterior
+                .stoch
+                .view([jobs.len() as i64, groups, classes])
+                .argmax(-1, false)
+                + Tensor::arange(groups, (Kind::Int64, self.device)) * classes;
+            let per_job: Vec<i64> =
+                Vec::try_from(classes_of_job.to_kind(Kind::Int64).flatten(0, -1))?;
             let g = groups as usize;
-            let index: Vec<i32> = owner_index.iter().flat_map(|&j| per_job[j as usize * g..(j as usize + 1) * g].iter().map(|&c| c as i32)).collect();
-            return fused.imagine(&posterior.deter.index_select(0, &owner), &index, &actions, self.rollout_threads);
+            let index: Vec<i32> = owner_index
+                .iter()
+                .flat_map(|&j| {
+                    per_job[j as usize * g..(j as usize + 1) * g]
+                        .iter()
+                        .map(|&c| c as i32)
+                })
+                .collect();
+            return fused.imagine(
+                &posterior.deter.index_select(0, &owner),
+                &index,
+                &actions,
+                self.rollout_threads,
+            );
         }
         let actions = actions.to_kind(kind);
         let mut state = posterior.index_select(&owner);
         let mut feats = Vec::with_capacity(max_h);
         for k in 0..max_h as i64 {
-            state = model.rssm.img_step(&state, &actions.select(1, k), Draw::Mode);
+            state = model
+                .rssm
+                .img_step(&state, &actions.select(1, k), Draw::Mode);
             feats.push(state.feat());
         }
         // One value-head call over every imagined state: [N, max_h, feat] -> [N, max_h].
-        let values = model.value.mean(&Tensor::stack(&feats, 1)).to_kind(Kind::Float).to_device(Device::Cpu).contiguous();
+        let values = model
+            .value
+            .mean(&Tensor::stack(&feats, 1))
+            .to_kind(Kind::Float)
+            .to_device(Device::Cpu)
+            .contiguous();
         let mut out = vec![0f32; total * max_h];
         values.f_copy_data(&mut out, total * max_h)?;
         Ok(out)
@@ -345,7 +471,11 @@ impl Scorer {
 
 /// The fused rollout for a bundle already cast to `precision`: on the CPU only, and `None`
 /// (with a warning; the op-by-op rollout then runs) if its weights cannot be arranged.
-fn fused_rollout(bundle: &Bundle, device: Device, precision: Precision) -> Option<rollout::FastRollout> {
+fn fused_rollout(
+    bundle: &Bundle,
+    device: Device,
+    precision: Precision,
+) -> Option<rollout::FastRollout> {
     if device != Device::Cpu {
         return None;
     }
@@ -385,7 +515,10 @@ impl DeviceChoice {
             DeviceChoice::Cpu => Ok(Device::Cpu),
             DeviceChoice::Auto => Ok(Device::cuda_if_available()),
             DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-            DeviceChoice::Cuda => Err(Error::invalid("device", "cuda was asked for but no CUDA device is visible (is this a CPU build of libtorch?)")),
+            DeviceChoice::Cuda => Err(Error::invalid(
+                "device",
+                "cuda was asked for but no CUDA device is visible (is this a CPU build of libtorch?)",
+            )),
         }
     }
 }
@@ -393,20 +526,36 @@ impl DeviceChoice {
 impl Scorer {
     /// Loads the bundle in `dir` onto the chosen device, with `threads` libtorch threads on
     /// the calling thread (the thread that will own the scorer).
-    pub fn load(dir: &std::path::Path, device: DeviceChoice, precision: Precision, threads: i32) -> Result<Self> {
+    pub fn load(
+        dir: &std::path::Path,
+        device: DeviceChoice,
+        precision: Precision,
+        threads: i32,
+    ) -> Result<Self> {
         let device = device.resolve()?;
         if threads > 0 {
             tch::set_num_threads(threads);
         }
         let mut scorer = Self::new(Bundle::load(dir, device)?, device, precision);
-        let rollout_threads = if threads > 0 { threads as usize } else { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) };
+        let rollout_threads = if threads > 0 {
+            threads as usize
+        } else {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        };
         scorer.set_rollout_threads(rollout_threads);
         Ok(scorer)
     }
 
     /// Like [`Scorer::load`], with the precision chosen for the resolved device by `dtype`;
     /// also returns the reason for the choice.
-    pub fn load_with_dtype(dir: &std::path::Path, device: DeviceChoice, dtype: dtype::DtypeChoice, threads: i32) -> Result<(Self, String)> {
+    pub fn load_with_dtype(
+        dir: &std::path::Path,
+        device: DeviceChoice,
+        dtype: dtype::DtypeChoice,
+        threads: i32,
+    ) -> Result<(Self, String)> {
         let resolved = device.resolve()?;
         let (precision, reason) = dtype.resolve(resolved);
         Ok((Self::load(dir, device, precision, threads)?, reason))
@@ -419,13 +568,22 @@ impl Scorer {
             Device::Cuda(i) => format!("cuda:{i}"),
             _ => "cpu".to_string(),
         };
-        ModelSummary { config: self.bundle.config.clone(), parameters, precision: self.precision, device }
+        ModelSummary {
+            config: self.bundle.config.clone(),
+            parameters,
+            precision: self.precision,
+            device,
+        }
     }
 }
 
 /// A deterministic observation (noise images of the model's size) and `batch` plans of
 /// `horizon` steps in [-1, 1], for benchmarks and warm-up.
-pub fn synthetic_inputs(config: &BundleConfig, batch: usize, horizon: usize) -> (Observation, Plans) {
+pub fn synthetic_inputs(
+    config: &BundleConfig,
+    batch: usize,
+    horizon: usize,
+) -> (Observation, Plans) {
     let size = config.model.image_size as usize;
     let mut state = 0x9e3779b97f4a7c15u64;
     let mut next = move || {
@@ -434,8 +592,26 @@ pub fn synthetic_inputs(config: &BundleConfig, batch: usize, horizon: usize) -> 
         state ^= state << 17;
         (state >> 40) as f32 / (1u64 << 24) as f32
     };
-    let cameras = config.cameras.iter().map(|name| CameraImage { name: name.clone(), height: size, width: size, pixels: (0..size * size * 3).map(|_| (next() * 255.0) as u8).collect() }).collect();
-    let plans = Plans { count: batch, horizon, action_dim: config.action_dim, values: (0..batch * horizon * config.action_dim).map(|_| next() * 2.0 - 1.0).collect() };
+    let cameras = config
+        .cameras
+        .iter()
+        .map(|name| CameraImage {
+            name: name.clone(),
+            height: size,
+            width: size,
+            pixels: (0..size * size * 3)
+                .map(|_| (next() * 255.0) as u8)
+                .collect(),
+        })
+        .collect();
+    let plans = Plans {
+        count: batch,
+        horizon,
+        action_dim: config.action_dim,
+        values: (0..batch * horizon * config.action_dim)
+            .map(|_| next() * 2.0 - 1.0)
+            .collect(),
+    };
     (Observation::current(cameras), plans)
 }
 
@@ -454,7 +630,13 @@ pub fn argmax(values: &[f32]) -> usize {
 /// (input layer, GRU, output layer, logits) and the value head. Norms and activations are
 /// left out; they are a few percent.
 pub fn rollout_flops_per_step(cfg: &ModelConfig, action_dim: usize) -> f64 {
-    let (s, a, h, d, u) = (cfg.stoch_flat() as f64, action_dim as f64, cfg.hidden as f64, cfg.deter as f64, cfg.mlp_units as f64);
+    let (s, a, h, d, u) = (
+        cfg.stoch_flat() as f64,
+        action_dim as f64,
+        cfg.hidden as f64,
+        cfg.deter as f64,
+        cfg.mlp_units as f64,
+    );
     let prior = (s + a) * h + (h + d) * 3.0 * d + d * h + h * s;
     let value = (d + s) * u + (cfg.mlp_layers as f64 - 1.0) * u * u + u * cfg.twohot_bins as f64;
     2.0 * (prior + value)

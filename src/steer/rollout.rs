@@ -30,8 +30,8 @@ use crate::config::ModelConfig;
 use crate::error::{Error, Result};
 use std::cell::RefCell;
 use std::collections::HashMap;
-use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::{mpsc, Arc};
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::{Arc, mpsc};
 use tch::{Device, Kind, Tensor};
 
 /// Sizes and the plain (thread-shareable) parameters.
@@ -98,7 +98,11 @@ impl Weights {
             logits_bias: self.logits_bias.shallow_clone(),
             value_deter_t: self.value_deter_t.shallow_clone(),
             value_table: self.value_table.shallow_clone(),
-            value_layers_t: self.value_layers_t.iter().map(Tensor::shallow_clone).collect(),
+            value_layers_t: self
+                .value_layers_t
+                .iter()
+                .map(Tensor::shallow_clone)
+                .collect(),
             value_out_t: self.value_out_t.shallow_clone(),
             value_out_bias: self.value_out_bias.shallow_clone(),
         }
@@ -131,7 +135,9 @@ impl Pool {
                         let _ = catch_unwind(AssertUnwindSafe(task));
                     }
                 })
-                .map_err(|e| Error::internal("rollout", format!("cannot start a rollout thread: {e}")))?;
+                .map_err(|e| {
+                    Error::internal("rollout", format!("cannot start a rollout thread: {e}"))
+                })?;
             senders.push(sender);
         }
         Ok(Self { senders })
@@ -152,7 +158,12 @@ pub struct FastRollout {
 }
 
 fn weight(vars: &HashMap<String, Tensor>, name: &str) -> Result<Tensor> {
-    vars.get(name).map(|t| t.detach()).ok_or_else(|| Error::internal("bundle", format!("the rollout needs tensor {name}, which the model does not have")))
+    vars.get(name).map(|t| t.detach()).ok_or_else(|| {
+        Error::internal(
+            "bundle",
+            format!("the rollout needs tensor {name}, which the model does not have"),
+        )
+    })
 }
 
 fn to_f32_vec(t: &Tensor) -> Result<Vec<f32>> {
@@ -163,12 +174,20 @@ fn to_f32_vec(t: &Tensor) -> Result<Vec<f32>> {
 }
 
 fn norm(vars: &HashMap<String, Tensor>, prefix: &str, eps: f64) -> Result<Norm> {
-    Ok(Norm { gamma: to_f32_vec(&weight(vars, &format!("{prefix}.norm.weight"))?)?, beta: to_f32_vec(&weight(vars, &format!("{prefix}.norm.bias"))?)?, eps: eps as f32 })
+    Ok(Norm {
+        gamma: to_f32_vec(&weight(vars, &format!("{prefix}.norm.weight"))?)?,
+        beta: to_f32_vec(&weight(vars, &format!("{prefix}.norm.bias"))?)?,
+        eps: eps as f32,
+    })
 }
 
 /// A contiguous CPU tensor's elements, as `T` (which must match its kind).
 fn elements<T: Element>(t: &Tensor) -> &[T] {
-    debug_assert!(t.is_contiguous() && t.device() == Device::Cpu && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>());
+    debug_assert!(
+        t.is_contiguous()
+            && t.device() == Device::Cpu
+            && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>()
+    );
     // SAFETY: every tensor passed here is contiguous on the CPU with T's element size (made so
     // by this module), and it outlives the returned borrow.
     unsafe { std::slice::from_raw_parts(t.data_ptr() as *const T, t.numel()) }
@@ -177,7 +196,11 @@ fn elements<T: Element>(t: &Tensor) -> &[T] {
 /// Like [`elements`], for writing.
 #[allow(clippy::mut_from_ref)]
 fn elements_mut<T: Element>(t: &Tensor) -> &mut [T] {
-    debug_assert!(t.is_contiguous() && t.device() == Device::Cpu && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>());
+    debug_assert!(
+        t.is_contiguous()
+            && t.device() == Device::Cpu
+            && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>()
+    );
     // SAFETY: as in `elements`; only scratch buffers private to one `imagine_block` call are
     // written through this, and no other borrow of them is alive while the slice is.
     unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut T, t.numel()) }
@@ -185,11 +208,23 @@ fn elements_mut<T: Element>(t: &Tensor) -> &mut [T] {
 
 impl FastRollout {
     /// Rearranges the weights of a loaded model (already cast to `kind`, on the CPU).
-    pub fn new(vars: &HashMap<String, Tensor>, cfg: &ModelConfig, action_dim: usize, kind: Kind) -> Result<Self> {
+    pub fn new(
+        vars: &HashMap<String, Tensor>,
+        cfg: &ModelConfig,
+        action_dim: usize,
+        kind: Kind,
+    ) -> Result<Self> {
         if !matches!(kind, Kind::Float | Kind::BFloat16) {
-            return Err(Error::internal("dtype", format!("the CPU rollout runs in f32 or bf16, not {kind:?}")));
+            return Err(Error::internal(
+                "dtype",
+                format!("the CPU rollout runs in f32 or bf16, not {kind:?}"),
+            ));
         }
-        let (groups, classes, deter) = (cfg.stoch_groups as usize, cfg.stoch_classes as usize, cfg.deter);
+        let (groups, classes, deter) = (
+            cfg.stoch_groups as usize,
+            cfg.stoch_classes as usize,
+            cfg.deter,
+        );
         let stoch = cfg.stoch_flat();
         let eps = cfg.layer_norm_eps;
         let transposed = |t: &Tensor| t.to_kind(kind).tr().contiguous();
@@ -198,7 +233,10 @@ impl FastRollout {
         let mut value_norms = vec![norm(vars, "value.layer0", eps)?];
         let mut value_layers_t = Vec::new();
         for i in 1..cfg.mlp_layers {
-            value_layers_t.push(transposed(&weight(vars, &format!("value.layer{i}.linear.weight"))?));
+            value_layers_t.push(transposed(&weight(
+                vars,
+                &format!("value.layer{i}.linear.weight"),
+            )?));
             value_norms.push(norm(vars, &format!("value.layer{i}"), eps)?);
         }
         let (range, count) = (cfg.twohot_range as f32, cfg.twohot_bins as usize);
@@ -214,23 +252,43 @@ impl FastRollout {
             gru_norm: norm(vars, "rssm.gru", eps)?,
             out_norm: norm(vars, "rssm.img_out", eps)?,
             value_norms,
-            bins: (0..count).map(|i| -range + 2.0 * range * i as f32 / (count - 1) as f32).collect(),
+            bins: (0..count)
+                .map(|i| -range + 2.0 * range * i as f32 / (count - 1) as f32)
+                .collect(),
         };
         let weights = Weights {
             in_table: transposed(&img_in.narrow(1, 0, stoch)),
-            in_action_t: img_in.narrow(1, stoch, action_dim as i64).tr().to_kind(Kind::Float).contiguous(),
+            in_action_t: img_in
+                .narrow(1, stoch, action_dim as i64)
+                .tr()
+                .to_kind(Kind::Float)
+                .contiguous(),
             gru_t: transposed(&weight(vars, "rssm.gru.linear.weight")?),
             out_t: transposed(&weight(vars, "rssm.img_out.linear.weight")?),
             logits_t: transposed(&weight(vars, "rssm.img_logits.weight")?),
-            logits_bias: weight(vars, "rssm.img_logits.bias")?.to_kind(kind).contiguous(),
+            logits_bias: weight(vars, "rssm.img_logits.bias")?
+                .to_kind(kind)
+                .contiguous(),
             value_deter_t: transposed(&value0.narrow(1, 0, deter)),
             value_table: transposed(&value0.narrow(1, deter, stoch)),
             value_layers_t,
             value_out_t: padded_columns(&transposed(&weight(vars, "value.out.weight")?)),
-            value_out_bias: padded_columns(&weight(vars, "value.out.bias")?.to_kind(kind).unsqueeze(0)).squeeze_dim(0),
+            value_out_bias: padded_columns(
+                &weight(vars, "value.out.bias")?.to_kind(kind).unsqueeze(0),
+            )
+            .squeeze_dim(0),
         };
-        let packed = if kind == Kind::BFloat16 { pack(&weights)?.map(Arc::new) } else { None };
-        Ok(Self { plain: Arc::new(plain), weights, packed, pool: RefCell::new(None) })
+        let packed = if kind == Kind::BFloat16 {
+            pack(&weights)?.map(Arc::new)
+        } else {
+            None
+        };
+        Ok(Self {
+            plain: Arc::new(plain),
+            weights,
+            packed,
+            pool: RefCell::new(None),
+        })
     }
 
     /// Whether the per-step products run on weights packed once ([`super::brgemm`]) rather
@@ -242,20 +300,48 @@ impl FastRollout {
     /// The value of every imagined state, row-major `[N, H]`, for `N` plans starting from
     /// `deter` (`[N, deter]`) and the stochastic classes `index` (`[N, groups]` flat indices)
     /// under `actions` (normalized, `[N, H, A]` f32), split over `threads` threads.
-    pub fn imagine(&self, deter: &Tensor, index: &[i32], actions: &Tensor, threads: usize) -> Result<Vec<f32>> {
+    pub fn imagine(
+        &self,
+        deter: &Tensor,
+        index: &[i32],
+        actions: &Tensor,
+        threads: usize,
+    ) -> Result<Vec<f32>> {
         let p = &self.plain;
         let (n, _) = match actions.size().as_slice() {
             [n, h, a] if *a as usize == p.action_dim => (*n as usize, *h as usize),
-            other => return Err(Error::internal("plans", format!("the rollout wants actions [N, H, {}], got {other:?}", p.action_dim))),
+            other => {
+                return Err(Error::internal(
+                    "plans",
+                    format!(
+                        "the rollout wants actions [N, H, {}], got {other:?}",
+                        p.action_dim
+                    ),
+                ));
+            }
         };
         if index.len() != n * p.groups || deter.size() != [n as i64, p.deter as i64] {
-            return Err(Error::internal("plans", format!("the rollout wants {n} start states, got deter {:?} and {} indices", deter.size(), index.len())));
+            return Err(Error::internal(
+                "plans",
+                format!(
+                    "the rollout wants {n} start states, got deter {:?} and {} indices",
+                    deter.size(),
+                    index.len()
+                ),
+            ));
         }
         let deter = deter.to_kind(p.kind);
         let actions = actions.to_kind(Kind::Float);
         let threads = threads.clamp(1, n.max(1));
         if threads == 1 {
-            return imagine_block(p, &self.weights, self.packed.as_deref(), &deter.contiguous(), index, &actions.contiguous());
+            return imagine_block(
+                p,
+                &self.weights,
+                self.packed.as_deref(),
+                &deter.contiguous(),
+                index,
+                &actions.contiguous(),
+            );
         }
         let block = n.div_ceil(threads);
         let starts: Vec<usize> = (0..n).step_by(block).collect();
@@ -268,17 +354,34 @@ impl FastRollout {
         for (i, (&start, sender)) in starts.iter().zip(&senders).enumerate() {
             let len = block.min(n - start);
             // Each task owns its inputs and weight handles (tensors are Send, not Sync).
-            let (plain, weights, packed, done) = (Arc::clone(&self.plain), self.weights.shallow_clone(), self.packed.clone(), done.clone());
+            let (plain, weights, packed, done) = (
+                Arc::clone(&self.plain),
+                self.weights.shallow_clone(),
+                self.packed.clone(),
+                done.clone(),
+            );
             let deter = deter.narrow(0, start as i64, len as i64).contiguous();
             let actions = actions.narrow(0, start as i64, len as i64).contiguous();
             let index = index[start * p.groups..(start + len) * p.groups].to_vec();
             let task: Task = Box::new(move || {
-                let result = tch::no_grad(|| imagine_block(&plain, &weights, packed.as_deref(), &deter, &index, &actions));
+                let result = tch::no_grad(|| {
+                    imagine_block(
+                        &plain,
+                        &weights,
+                        packed.as_deref(),
+                        &deter,
+                        &index,
+                        &actions,
+                    )
+                });
                 let _ = done.send((i, result));
             });
             if sender.send(task).is_err() {
                 *pool = None;
-                return Err(Error::internal("rollout", "a rollout thread has stopped; it is restarted on the next call"));
+                return Err(Error::internal(
+                    "rollout",
+                    "a rollout thread has stopped; it is restarted on the next call",
+                ));
             }
         }
         drop(done);
@@ -288,7 +391,10 @@ impl FastRollout {
                 Ok((i, result)) => blocks[i] = Some(result?),
                 Err(_) => {
                     *pool = None;
-                    return Err(Error::internal("rollout", "a rollout thread stopped mid-call; it is restarted on the next call"));
+                    return Err(Error::internal(
+                        "rollout",
+                        "a rollout thread stopped mid-call; it is restarted on the next call",
+                    ));
                 }
             }
         }
@@ -308,7 +414,14 @@ fn padded_columns(t: &Tensor) -> Tensor {
     if extra == 0 {
         return t.shallow_clone();
     }
-    Tensor::cat(&[t.shallow_clone(), Tensor::zeros([t.size()[0], extra], (t.kind(), t.device()))], 1).contiguous()
+    Tensor::cat(
+        &[
+            t.shallow_clone(),
+            Tensor::zeros([t.size()[0], extra], (t.kind(), t.device())),
+        ],
+        1,
+    )
+    .contiguous()
 }
 
 /// The three per-step weights packed, if the CPU and their shapes allow (all or none).
@@ -316,17 +429,34 @@ fn pack(w: &Weights) -> Result<Option<Packed>> {
     let one = |t: &Tensor| -> Result<Option<PackedWeight>> {
         let (k, n) = match t.size().as_slice() {
             [k, n] => (*k as usize, *n as usize),
-            other => return Err(Error::internal("bundle", format!("a rollout weight has shape {other:?}, not [K, N]"))),
+            other => {
+                return Err(Error::internal(
+                    "bundle",
+                    format!("a rollout weight has shape {other:?}, not [K, N]"),
+                ));
+            }
         };
         PackedWeight::new(elements::<Bf16>(t), k, n)
     };
     Ok(match (one(&w.gru_t)?, one(&w.out_t)?, one(&w.logits_t)?) {
-        (Some(gru), Some(out), Some(logits)) => Some(Packed { gru, out, logits, logits_bias: to_f32_vec(&w.logits_bias)? }),
+        (Some(gru), Some(out), Some(logits)) => Some(Packed {
+            gru,
+            out,
+            logits,
+            logits_bias: to_f32_vec(&w.logits_bias)?,
+        }),
         _ => None,
     })
 }
 
-fn imagine_block(p: &Plain, w: &Weights, packed: Option<&Packed>, deter: &Tensor, index: &[i32], actions: &Tensor) -> Result<Vec<f32>> {
+fn imagine_block(
+    p: &Plain,
+    w: &Weights,
+    packed: Option<&Packed>,
+    deter: &Tensor,
+    index: &[i32],
+    actions: &Tensor,
+) -> Result<Vec<f32>> {
     match (p.kind, packed) {
         (Kind::BFloat16, Some(_)) => imagine_as::<Bf16, f32>(p, w, packed, deter, index, actions),
         (Kind::BFloat16, None) => imagine_as::<Bf16, Bf16>(p, w, None, deter, index, actions),
@@ -336,19 +466,38 @@ fn imagine_block(p: &Plain, w: &Weights, packed: Option<&Packed>, deter: &Tensor
 
 /// libtorch's kind for an element type.
 fn kind_of<E: Element>() -> Kind {
-    if std::mem::size_of::<E>() == 2 { Kind::BFloat16 } else { Kind::Float }
+    if std::mem::size_of::<E>() == 2 {
+        Kind::BFloat16
+    } else {
+        Kind::Float
+    }
 }
 
 /// `out = a W (+ bias)` for one per-step product: the packed weight where there is one (then
 /// `a` is bf16, `out` f32, and `bias` is left to the caller), else libtorch's `mm` or `addmm`
 /// into `out` (same kind as `a`).
-fn product(a: &Tensor, packed: Option<&PackedWeight>, weight_t: &Tensor, bias: Option<&Tensor>, out: &Tensor) -> Result<()> {
+fn product(
+    a: &Tensor,
+    packed: Option<&PackedWeight>,
+    weight_t: &Tensor,
+    bias: Option<&Tensor>,
+    out: &Tensor,
+) -> Result<()> {
     match (packed, bias) {
         (Some(weight), _) => {
             let (rows, k) = (a.size()[0] as usize, a.size()[1] as usize);
-            weight.product(elements::<Bf16>(a), rows, k, elements_mut::<f32>(out), weight.n())
+            weight.product(
+                elements::<Bf16>(a),
+                rows,
+                k,
+                elements_mut::<f32>(out),
+                weight.n(),
+            )
         }
-        (None, Some(bias)) => bias.f_addmm_out(out, a, weight_t).map(|_| ()).map_err(Into::into),
+        (None, Some(bias)) => bias
+            .f_addmm_out(out, a, weight_t)
+            .map(|_| ())
+            .map_err(Into::into),
         (None, None) => a.f_mm_out(out, weight_t).map(|_| ()).map_err(Into::into),
     }
 }
@@ -356,13 +505,23 @@ fn product(a: &Tensor, packed: Option<&PackedWeight>, weight_t: &Tensor, bias: O
 /// The rollout of one block of `N` plans (inputs as [`FastRollout::imagine`], contiguous), in
 /// serving precision `T`, with the per-step products' outputs in `P` (f32 from packed
 /// products, else `T`).
-fn imagine_as<T: Element, P: Element>(p: &Plain, w: &Weights, packed: Option<&Packed>, deter: &Tensor, index: &[i32], actions: &Tensor) -> Result<Vec<f32>> {
+fn imagine_as<T: Element, P: Element>(
+    p: &Plain,
+    w: &Weights,
+    packed: Option<&Packed>,
+    deter: &Tensor,
+    index: &[i32],
+    actions: &Tensor,
+) -> Result<Vec<f32>> {
     let (n, h) = (actions.size()[0] as usize, actions.size()[1] as usize);
     let (g, hid, d, u) = (p.groups, p.hidden, p.deter, p.units);
     let options = (p.kind, Device::Cpu);
     let product_options = (kind_of::<P>(), Device::Cpu);
     // The action part of img_in for every step at once: [N * H, hidden] f32.
-    let action_in = actions.reshape([(n * h) as i64, p.action_dim as i64]).f_mm(&w.in_action_t)?.contiguous();
+    let action_in = actions
+        .reshape([(n * h) as i64, p.action_dim as i64])
+        .f_mm(&w.in_action_t)?
+        .contiguous();
     // [x, h], the GRU input, and h alone (dense) for the img_out GEMM.
     let gru_in = Tensor::f_empty([n as i64, (hid + d) as i64], options)?;
     let state = Tensor::f_empty([n as i64, d as i64], options)?;
@@ -373,7 +532,11 @@ fn imagine_as<T: Element, P: Element>(p: &Plain, w: &Weights, packed: Option<&Pa
     let logits = Tensor::f_empty([n as i64, (g * p.classes) as i64], product_options)?;
     let mut index = index.to_vec();
     let mut index_history = vec![0i32; n * h * g];
-    let gru_h = Rows { stride: hid + d, offset: hid, width: d };
+    let gru_h = Rows {
+        stride: hid + d,
+        offset: hid,
+        width: d,
+    };
     {
         let (src, dst) = (elements::<T>(deter), elements_mut::<T>(&gru_in));
         for r in 0..n {
@@ -384,28 +547,104 @@ fn imagine_as<T: Element, P: Element>(p: &Plain, w: &Weights, packed: Option<&Pa
     // libtorch adds img_logits' bias in its product; the packed one leaves it to the argmax.
     let logits_bias = packed.map(|q| q.logits_bias.as_slice());
     for k in 0..h {
-        kernels::embed_norm_silu::<f32, T>(n, elements(&action_in), Rows { stride: h * hid, offset: k * hid, width: hid }, in_table, &index, g, &p.in_norm, elements_mut(&gru_in), Rows { stride: hid + d, offset: 0, width: hid });
+        kernels::embed_norm_silu::<f32, T>(
+            n,
+            elements(&action_in),
+            Rows {
+                stride: h * hid,
+                offset: k * hid,
+                width: hid,
+            },
+            in_table,
+            &index,
+            g,
+            &p.in_norm,
+            elements_mut(&gru_in),
+            Rows {
+                stride: hid + d,
+                offset: 0,
+                width: hid,
+            },
+        );
         product(&gru_in, packed.map(|q| &q.gru), &w.gru_t, None, &parts)?;
-        kernels::gru_update::<P, T>(n, elements_mut(&parts), d, &p.gru_norm, elements_mut(&gru_in), gru_h, elements_mut(&state), elements_mut(&deter_history), Rows { stride: h * d, offset: k * d, width: d });
+        kernels::gru_update::<P, T>(
+            n,
+            elements_mut(&parts),
+            d,
+            &p.gru_norm,
+            elements_mut(&gru_in),
+            gru_h,
+            elements_mut(&state),
+            elements_mut(&deter_history),
+            Rows {
+                stride: h * d,
+                offset: k * d,
+                width: d,
+            },
+        );
         product(&state, packed.map(|q| &q.out), &w.out_t, None, &out_sums)?;
-        kernels::norm_silu_into::<P, T>(n, elements_mut(&out_sums), hid, &p.out_norm, elements_mut(&out));
-        product(&out, packed.map(|q| &q.logits), &w.logits_t, Some(&w.logits_bias), &logits)?;
-        kernels::argmax_groups::<P>(n, elements(&logits), logits_bias, g, p.classes, &mut index, &mut index_history, Rows { stride: h * g, offset: k * g, width: g });
+        kernels::norm_silu_into::<P, T>(
+            n,
+            elements_mut(&out_sums),
+            hid,
+            &p.out_norm,
+            elements_mut(&out),
+        );
+        product(
+            &out,
+            packed.map(|q| &q.logits),
+            &w.logits_t,
+            Some(&w.logits_bias),
+            &logits,
+        )?;
+        kernels::argmax_groups::<P>(
+            n,
+            elements(&logits),
+            logits_bias,
+            g,
+            p.classes,
+            &mut index,
+            &mut index_history,
+            Rows {
+                stride: h * g,
+                offset: k * g,
+                width: g,
+            },
+        );
     }
     // The value head over all N x H states.
     let rows = n * h;
     let deter_part = deter_history.f_mm(&w.value_deter_t)?.contiguous();
     let mut hidden = Tensor::f_empty([rows as i64, u as i64], options)?;
-    kernels::embed_norm_silu::<T, T>(rows, elements(&deter_part), Rows::dense(u), elements(&w.value_table), &index_history, g, &p.value_norms[0], elements_mut(&hidden), Rows::dense(u));
+    kernels::embed_norm_silu::<T, T>(
+        rows,
+        elements(&deter_part),
+        Rows::dense(u),
+        elements(&w.value_table),
+        &index_history,
+        g,
+        &p.value_norms[0],
+        elements_mut(&hidden),
+        Rows::dense(u),
+    );
     for (layer, norm) in w.value_layers_t.iter().zip(&p.value_norms[1..]) {
         let next = hidden.f_mm(layer)?.contiguous();
         kernels::norm_silu::<T>(rows, elements_mut(&next), u, norm);
         hidden = next;
     }
-    let value_logits = w.value_out_bias.f_addmm(&hidden, &w.value_out_t)?.contiguous();
+    let value_logits = w
+        .value_out_bias
+        .f_addmm(&hidden, &w.value_out_t)?
+        .contiguous();
     let mut values = vec![0f32; rows];
     // The output's columns are padded (see `padded_columns`); the kernel reads the first
     // `bins` of each row.
-    kernels::twohot_mean::<T>(rows, elements(&value_logits), value_logits.size()[1] as usize, &p.bins, &mut values);
+    kernels::twohot_mean::<T>(
+        rows,
+        elements(&value_logits),
+        value_logits.size()[1] as usize,
+        &p.bins,
+        &mut values,
+    );
     Ok(values)
 }

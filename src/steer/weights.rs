@@ -4,7 +4,9 @@
 
 /// `w_k = discount^(horizon - k)` for k = 1..=horizon: the last step weighs 1.
 pub fn plan_weights(horizon: usize, discount: f64) -> Vec<f32> {
-    (1..=horizon).map(|k| discount.powi((horizon - k) as i32) as f32).collect()
+    (1..=horizon)
+        .map(|k| discount.powi((horizon - k) as i32) as f32)
+        .collect()
 }
 
 /// `sum_k w_k v_k / sum_k w_k`.

@@ -19,7 +19,7 @@
 //! and windows: it must be negative and grow in size with the perturbation for the penalty to
 //! tell the value function anything.
 
-use super::loss::{embed, observe, transition_inputs, Transition};
+use super::loss::{Transition, embed, observe, transition_inputs};
 use super::value::imagine;
 use crate::bundle;
 use crate::data::robomimic::read_low_dim;
@@ -27,7 +27,7 @@ use crate::data::sampler::Sampler;
 use crate::data::source::{self, LoadOptions, SourceSpec};
 use crate::model::{Draw, Init, WorldModel};
 use std::path::PathBuf;
-use tch::{nn, Device, Kind, Tensor};
+use tch::{Device, Kind, Tensor, nn};
 
 /// What `gates` measures on.
 #[derive(Debug, Clone)]
@@ -81,7 +81,18 @@ pub const PERTURBATIONS: [f64; 5] = [0.05, 0.1, 0.25, 0.5, 1.0];
 
 /// Sum of squared errors of the decoded `feats` `[B, H, F]` against `real` per camera `[B, H, 3, S, S]`.
 fn decoded_se(model: &WorldModel, feats: &Tensor, real: &[Tensor]) -> f64 {
-    model.decoder.forward(&feats.flatten(0, 1)).iter().zip(real).map(|(pred, real)| (pred.clamp(-0.5, 0.5).reshape(real.size()) - real).square().sum(Kind::Float).double_value(&[])).sum()
+    model
+        .decoder
+        .forward(&feats.flatten(0, 1))
+        .iter()
+        .zip(real)
+        .map(|(pred, real)| {
+            (pred.clamp(-0.5, 0.5).reshape(real.size()) - real)
+                .square()
+                .sum(Kind::Float)
+                .double_value(&[])
+        })
+        .sum()
 }
 
 /// Held-out R^2 (mean over target columns) of a ridge fit of `y_fit` on `x_fit`, scored on
@@ -96,8 +107,13 @@ fn ridge_r2(x_fit: &Tensor, y_fit: &Tensor, x_test: &Tensor, y_test: &Tensor, ri
     let f = a.size()[1];
     let gram = a.transpose(0, 1).matmul(&a) + Tensor::eye(f, (Kind::Float, a.device())) * ridge;
     let weights = Tensor::linalg_solve(&gram, &a.transpose(0, 1).matmul(&(y_fit - &y_mean)), true);
-    let residual = (b.matmul(&weights) + &y_mean - y_test).square().sum_dim_intlist(0, false, Kind::Float);
-    let total = (y_test - y_test.mean_dim(0, true, Kind::Float)).square().sum_dim_intlist(0, false, Kind::Float) + 1e-12;
+    let residual = (b.matmul(&weights) + &y_mean - y_test)
+        .square()
+        .sum_dim_intlist(0, false, Kind::Float);
+    let total = (y_test - y_test.mean_dim(0, true, Kind::Float))
+        .square()
+        .sum_dim_intlist(0, false, Kind::Float)
+        + 1e-12;
     let r2: Tensor = (residual / total).neg() + 1.0;
     r2.mean(Kind::Float).double_value(&[])
 }
@@ -119,16 +135,28 @@ struct Measured {
 }
 
 /// Imagines `windows` windows of `spec` and measures the gates' raw sums there.
-fn measure(model: &WorldModel, config: &crate::config::BundleConfig, spec: &SourceSpec, options: &GateOptions) -> anyhow::Result<Measured> {
+fn measure(
+    model: &WorldModel,
+    config: &crate::config::BundleConfig,
+    spec: &SourceSpec,
+    options: &GateOptions,
+) -> anyhow::Result<Measured> {
     let device = Device::Cpu;
-    let load = LoadOptions { cameras: config.cameras.clone(), image_size: config.model.image_size, with_actions: true, with_flow: false, flow_cache: PathBuf::new() };
+    let load = LoadOptions {
+        cameras: config.cameras.clone(),
+        image_size: config.model.image_size,
+        with_actions: true,
+        with_flow: false,
+        flow_cache: PathBuf::new(),
+    };
     let (source, _) = source::load(spec, &load)?;
     // The probe's targets; a dataset without them still gets the image gates.
     let eef = read_low_dim(&spec.path, "robot0_eef_pos").ok();
     let object = read_low_dim(&spec.path, "object").ok();
     let sources = vec![source];
     let (c, h) = (options.context as i64, options.horizon as i64);
-    let sampler = Sampler::new(&sources, options.context + options.horizon, options.seed).map_err(anyhow::Error::msg)?;
+    let sampler = Sampler::new(&sources, options.context + options.horizon, options.seed)
+        .map_err(anyhow::Error::msg)?;
     tch::manual_seed(options.seed as i64);
     let (mut model_se, mut copy_se, mut shuffled_se, mut count) = (0.0, 0.0, 0.0, 0.0);
     let mut penalty_sums = [0.0; PERTURBATIONS.len()];
@@ -141,7 +169,8 @@ fn measure(model: &WorldModel, config: &crate::config::BundleConfig, spec: &Sour
         let n = per_batch.min(options.windows - done);
         let batch = sampler.batch(step, n, device);
         tch::no_grad(|| {
-            let inputs = transition_inputs(model, &batch, Transition::Actions, &config.normalization);
+            let inputs =
+                transition_inputs(model, &batch, Transition::Actions, &config.normalization);
             let (posts, _) = observe(model, &embed(model, &batch), &inputs, c, Draw::Mode);
             let start = posts.last().expect("context >= 1");
             let future_inputs = inputs.narrow(1, c - 1, h);
@@ -149,15 +178,25 @@ fn measure(model: &WorldModel, config: &crate::config::BundleConfig, spec: &Sour
             let feats = imagine(model, start, &future_inputs);
             model_se += decoded_se(model, &feats, &real);
             // Another window's actions from the same start (n >= 2 windows per batch).
-            let shuffled = if n > 1 { future_inputs.roll([1], [0]) } else { future_inputs.flip([1]) };
+            let shuffled = if n > 1 {
+                future_inputs.roll([1], [0])
+            } else {
+                future_inputs.flip([1])
+            };
             shuffled_se += decoded_se(model, &imagine(model, start, &shuffled), &real);
             for (cam, r) in batch.images.iter().zip(&real) {
-                copy_se += (cam.select(1, c - 1).unsqueeze(1) - r).square().sum(Kind::Float).double_value(&[]);
+                copy_se += (cam.select(1, c - 1).unsqueeze(1) - r)
+                    .square()
+                    .sum(Kind::Float)
+                    .double_value(&[]);
             }
             count += real.iter().map(|r| r.numel() as f64).sum::<f64>();
             for (sum, amplitude) in penalty_sums.iter_mut().zip(PERTURBATIONS) {
-                let noisy = (&future_inputs + (Tensor::rand_like(&future_inputs) * 2.0 - 1.0) * amplitude).clamp(-1.0, 1.0);
-                let cos = Tensor::cosine_similarity(&feats, &imagine(model, start, &noisy), -1, 1e-8);
+                let noisy = (&future_inputs
+                    + (Tensor::rand_like(&future_inputs) * 2.0 - 1.0) * amplitude)
+                    .clamp(-1.0, 1.0);
+                let cos =
+                    Tensor::cosine_similarity(&feats, &imagine(model, start, &noisy), -1, 1e-8);
                 *sum += ((cos - 1.0) / 2.0).sum(Kind::Float).double_value(&[]);
             }
             feats_all.push(feats.flatten(0, 1));
@@ -165,7 +204,11 @@ fn measure(model: &WorldModel, config: &crate::config::BundleConfig, spec: &Sour
         for i in 0..n {
             let (_, e, first) = sampler.window(step, i);
             episode_of_window.push(e as i64);
-            let at = |list: &Option<Vec<Tensor>>| list.as_ref().and_then(|l| l.get(e)).map(|t| t.narrow(0, first as i64 + c, h).narrow(1, 0, 3));
+            let at = |list: &Option<Vec<Tensor>>| {
+                list.as_ref()
+                    .and_then(|l| l.get(e))
+                    .map(|t| t.narrow(0, first as i64 + c, h).narrow(1, 0, 3))
+            };
             if let Some(p) = at(&eef) {
                 eef_all.push(p);
             }
@@ -192,7 +235,12 @@ fn measure(model: &WorldModel, config: &crate::config::BundleConfig, spec: &Sour
 /// Measures the gates of `options.model` on `options.data`.
 pub fn gates(options: &GateOptions) -> anyhow::Result<Gates> {
     if options.context < 1 || options.horizon < 1 || options.windows < 4 {
-        anyhow::bail!("gates need --context >= 1, --horizon >= 1 and --windows >= 4 (got {}, {}, {})", options.context, options.horizon, options.windows);
+        anyhow::bail!(
+            "gates need --context >= 1, --horizon >= 1 and --windows >= 4 (got {}, {}, {})",
+            options.context,
+            options.horizon,
+            options.windows
+        );
     }
     let config = bundle::read_config(&options.model)?;
     let vs = nn::VarStore::new(Device::Cpu);
@@ -205,17 +253,31 @@ pub fn gates(options: &GateOptions) -> anyhow::Result<Gates> {
         Some(spec) => Some(measure(&model, &config, spec, options)?),
         None => None,
     };
-    let split = |m: &Measured, parity: i64| m.episodes.remainder(2).eq(parity).nonzero().squeeze_dim(1);
+    let split =
+        |m: &Measured, parity: i64| m.episodes.remainder(2).eq(parity).nonzero().squeeze_dim(1);
     let probe = |target: fn(&Measured) -> &Option<Tensor>| -> anyhow::Result<Option<f64>> {
-        let Some(y) = target(&data) else { return Ok(None) };
+        let Some(y) = target(&data) else {
+            return Ok(None);
+        };
         match &fit_data {
-            Some(fit) => Ok(target(fit).as_ref().map(|y_fit| ridge_r2(&fit.feats, y_fit, &data.feats, y, options.ridge))),
+            Some(fit) => Ok(target(fit)
+                .as_ref()
+                .map(|y_fit| ridge_r2(&fit.feats, y_fit, &data.feats, y, options.ridge))),
             None => {
                 let (train, test) = (split(&data, 0), split(&data, 1));
                 if train.size()[0] == 0 || test.size()[0] == 0 {
-                    anyhow::bail!("{}: the probe needs windows from even- and odd-numbered episodes (or --probe-data)", options.data.path.display());
+                    anyhow::bail!(
+                        "{}: the probe needs windows from even- and odd-numbered episodes (or --probe-data)",
+                        options.data.path.display()
+                    );
                 }
-                Ok(Some(ridge_r2(&data.feats.index_select(0, &train), &y.index_select(0, &train), &data.feats.index_select(0, &test), &y.index_select(0, &test), options.ridge)))
+                Ok(Some(ridge_r2(
+                    &data.feats.index_select(0, &train),
+                    &y.index_select(0, &train),
+                    &data.feats.index_select(0, &test),
+                    &y.index_select(0, &test),
+                    options.ridge,
+                )))
             }
         }
     };
@@ -232,7 +294,11 @@ pub fn gates(options: &GateOptions) -> anyhow::Result<Gates> {
         shuffle_ratio: shuffled_mse / model_mse.max(1e-12),
         probe_eef_r2: probe(|m| &m.eef)?,
         probe_object_r2: probe(|m| &m.object)?,
-        shift_penalty: PERTURBATIONS.iter().zip(data.penalty_sums).map(|(a, sum)| (*a, sum / rows)).collect(),
+        shift_penalty: PERTURBATIONS
+            .iter()
+            .zip(data.penalty_sums)
+            .map(|(a, sum)| (*a, sum / rows))
+            .collect(),
     })
 }
 
@@ -242,7 +308,10 @@ mod tests {
 
     fn split(rows: i64) -> (Tensor, Tensor) {
         let index = Tensor::arange(rows, (Kind::Int64, Device::Cpu));
-        (index.remainder(2).eq(0).nonzero().squeeze_dim(1), index.remainder(2).eq(1).nonzero().squeeze_dim(1))
+        (
+            index.remainder(2).eq(0).nonzero().squeeze_dim(1),
+            index.remainder(2).eq(1).nonzero().squeeze_dim(1),
+        )
     }
 
     #[test]
@@ -252,13 +321,27 @@ mod tests {
         let w = Tensor::randn([12, 3], (Kind::Float, Device::Cpu));
         let (train, test) = split(400);
         let linear = x.matmul(&w) + 0.5;
-        let fit = |y: &Tensor| ridge_r2(&x.index_select(0, &train), &y.index_select(0, &train), &x.index_select(0, &test), &y.index_select(0, &test), 1e-3);
+        let fit = |y: &Tensor| {
+            ridge_r2(
+                &x.index_select(0, &train),
+                &y.index_select(0, &train),
+                &x.index_select(0, &test),
+                &y.index_select(0, &test),
+                1e-3,
+            )
+        };
         assert!(fit(&linear) > 0.99);
         let noise = Tensor::randn([400, 3], (Kind::Float, Device::Cpu));
         assert!(fit(&noise) < 0.1);
         // The penalty shrinks the slopes, never the intercept: a large offset stays exact.
         let offset = x.matmul(&w) + 100.0;
-        let r2 = ridge_r2(&x.index_select(0, &train), &offset.index_select(0, &train), &x.index_select(0, &test), &offset.index_select(0, &test), 10.0);
+        let r2 = ridge_r2(
+            &x.index_select(0, &train),
+            &offset.index_select(0, &train),
+            &x.index_select(0, &test),
+            &offset.index_select(0, &test),
+            10.0,
+        );
         assert!(r2 > 0.95, "{r2}");
     }
 }

@@ -36,18 +36,31 @@ pub fn normalize_actions(normalization: &ActionNormalization, actions: &Tensor) 
 }
 
 /// Per-step transition inputs `[B, L - 1, A]`: input t drives the step from frame t to t + 1.
-pub fn transition_inputs(model: &WorldModel, batch: &Batch, transition: Transition, normalization: &ActionNormalization) -> Tensor {
+pub fn transition_inputs(
+    model: &WorldModel,
+    batch: &Batch,
+    transition: Transition,
+    normalization: &ActionNormalization,
+) -> Tensor {
     match transition {
         Transition::Flow => {
-            let flow = batch.flow.as_ref().expect("pretraining batches carry flow (checked when loading)");
+            let flow = batch
+                .flow
+                .as_ref()
+                .expect("pretraining batches carry flow (checked when loading)");
             let (b, steps) = (flow.size()[0], flow.size()[1]);
             let flat = flow.flatten(0, 1);
             model.flow_encoder.forward(&flat).reshape([b, steps, -1])
         }
         Transition::Actions => {
-            let actions = batch.actions.as_ref().expect("finetuning batches carry actions (checked when loading)");
+            let actions = batch
+                .actions
+                .as_ref()
+                .expect("finetuning batches carry actions (checked when loading)");
             let (b, l) = (actions.size()[0], actions.size()[1]);
-            normalize_actions(normalization, actions).narrow(1, 0, l - 1).reshape([b, l - 1, -1])
+            normalize_actions(normalization, actions)
+                .narrow(1, 0, l - 1)
+                .reshape([b, l - 1, -1])
         }
     }
 }
@@ -60,15 +73,31 @@ pub fn embed(model: &WorldModel, batch: &Batch) -> Tensor {
 }
 
 /// Runs the posterior over `steps` frames: `(posteriors, priors)` per step.
-pub fn observe(model: &WorldModel, embed: &Tensor, inputs: &Tensor, steps: i64, draw: Draw) -> (Vec<State>, Vec<State>) {
+pub fn observe(
+    model: &WorldModel,
+    embed: &Tensor,
+    inputs: &Tensor,
+    steps: i64,
+    draw: Draw,
+) -> (Vec<State>, Vec<State>) {
     let b = embed.size()[0];
     let mut state = model.rssm.initial(b);
     let zero = Tensor::zeros([b, inputs.size()[2]], (Kind::Float, embed.device()));
     let (mut posts, mut priors) = (Vec::new(), Vec::new());
     for t in 0..steps {
-        let action = if t == 0 { zero.shallow_clone() } else { inputs.select(1, t - 1) };
-        let (post, prior) = model.rssm.obs_step(&state, &action, &embed.select(1, t), draw);
-        state = State { deter: post.deter.shallow_clone(), stoch: post.stoch.shallow_clone(), logits: post.logits.shallow_clone() };
+        let action = if t == 0 {
+            zero.shallow_clone()
+        } else {
+            inputs.select(1, t - 1)
+        };
+        let (post, prior) = model
+            .rssm
+            .obs_step(&state, &action, &embed.select(1, t), draw);
+        state = State {
+            deter: post.deter.shallow_clone(),
+            stoch: post.stoch.shallow_clone(),
+            logits: post.logits.shallow_clone(),
+        };
         posts.push(post);
         priors.push(prior);
     }
@@ -76,7 +105,12 @@ pub fn observe(model: &WorldModel, embed: &Tensor, inputs: &Tensor, steps: i64, 
 }
 
 /// The world-model loss on one batch.
-pub fn world_model_loss(model: &WorldModel, batch: &Batch, transition: Transition, normalization: &ActionNormalization) -> Losses {
+pub fn world_model_loss(
+    model: &WorldModel,
+    batch: &Batch,
+    transition: Transition,
+    normalization: &ActionNormalization,
+) -> Losses {
     let (b, l) = (batch.images[0].size()[0], batch.images[0].size()[1]);
     let inputs = transition_inputs(model, batch, transition, normalization);
     let embedded = embed(model, batch);
@@ -88,23 +122,66 @@ pub fn world_model_loss(model: &WorldModel, batch: &Batch, transition: Transitio
     let rec = recon
         .iter()
         .zip(&batch.images)
-        .map(|(pred, target)| (pred - target.flatten(0, 1)).square().sum_dim_intlist([1, 2, 3].as_slice(), false, Kind::Float).mean(Kind::Float))
-        .fold(Tensor::zeros([], (Kind::Float, feat.device())), |acc, x| acc + x);
+        .map(|(pred, target)| {
+            (pred - target.flatten(0, 1))
+                .square()
+                .sum_dim_intlist([1, 2, 3].as_slice(), false, Kind::Float)
+                .mean(Kind::Float)
+        })
+        .fold(Tensor::zeros([], (Kind::Float, feat.device())), |acc, x| {
+            acc + x
+        });
 
     let mask = batch.labelled.flatten(0, 1);
     let labelled = mask.sum(Kind::Float).clamp_min(1.0);
-    let reward = (model.reward.twohot.loss(&model.reward.logits(&flat), &batch.rewards.flatten(0, 1)) * &mask).sum(Kind::Float) / &labelled;
-    let cont = (model.cont.logits(&flat).binary_cross_entropy_with_logits::<Tensor>(&batch.continues.flatten(0, 1), None, None, tch::Reduction::None) * &mask).sum(Kind::Float) / &labelled;
+    let reward = (model
+        .reward
+        .twohot
+        .loss(&model.reward.logits(&flat), &batch.rewards.flatten(0, 1))
+        * &mask)
+        .sum(Kind::Float)
+        / &labelled;
+    let cont = (model
+        .cont
+        .logits(&flat)
+        .binary_cross_entropy_with_logits::<Tensor>(
+            &batch.continues.flatten(0, 1),
+            None,
+            None,
+            tch::Reduction::None,
+        )
+        * &mask)
+        .sum(Kind::Float)
+        / &labelled;
 
-    let probs = |states: &[State]| Tensor::stack(&states.iter().map(|s| model.rssm.probs(s)).collect::<Vec<_>>(), 1);
+    let probs = |states: &[State]| {
+        Tensor::stack(
+            &states
+                .iter()
+                .map(|s| model.rssm.probs(s))
+                .collect::<Vec<_>>(),
+            1,
+        )
+    };
     let (post, prior) = (probs(&posts), probs(&priors));
-    let dyn_kl = categorical_kl(&post.detach(), &prior).clamp_min(1.0).mean(Kind::Float);
-    let rep_kl = categorical_kl(&post, &prior.detach()).clamp_min(1.0).mean(Kind::Float);
+    let dyn_kl = categorical_kl(&post.detach(), &prior)
+        .clamp_min(1.0)
+        .mean(Kind::Float);
+    let rep_kl = categorical_kl(&post, &prior.detach())
+        .clamp_min(1.0)
+        .mean(Kind::Float);
     let total = &rec + &reward + &cont + &dyn_kl * 0.5 + &rep_kl * 0.1;
     let _ = b;
     let value = |t: &Tensor| t.double_value(&[]);
     Losses {
-        parts: vec![("loss", value(&total)), ("rec", value(&rec)), ("reward", value(&reward)), ("cont", value(&cont)), ("kl_dyn", value(&dyn_kl)), ("kl_rep", value(&rep_kl))],
+        parts: vec![
+            ("loss", value(&total)),
+            ("rec", value(&rec)),
+            ("reward", value(&reward)),
+            ("cont", value(&cont)),
+            ("kl_dyn", value(&dyn_kl)),
+            ("kl_rep", value(&rep_kl)),
+        ],
         total,
     }
 }

@@ -2,7 +2,7 @@
 //! window from the transition inputs alone, and compare the decoded frames with the real ones
 //! (and with the copy-the-last-context-frame baseline). Also drawn as a PNG.
 
-use super::loss::{embed, observe, transition_inputs, Transition};
+use super::loss::{Transition, embed, observe, transition_inputs};
 use crate::config::ActionNormalization;
 use crate::data::sampler::Batch;
 use crate::model::{Draw, WorldModel};
@@ -20,7 +20,13 @@ pub struct OpenLoop {
 
 /// Runs the diagnostic on `batch`; returns the errors and, per camera, `[B, L, 3, S, S]`
 /// predictions (posterior reconstructions for the context, imagination after).
-pub fn open_loop(model: &WorldModel, batch: &Batch, context: i64, transition: Transition, normalization: &ActionNormalization) -> (OpenLoop, Vec<Tensor>) {
+pub fn open_loop(
+    model: &WorldModel,
+    batch: &Batch,
+    context: i64,
+    transition: Transition,
+    normalization: &ActionNormalization,
+) -> (OpenLoop, Vec<Tensor>) {
     tch::no_grad(|| {
         let (b, l) = (batch.images[0].size()[0], batch.images[0].size()[1]);
         let context = context.clamp(1, l - 1);
@@ -30,26 +36,50 @@ pub fn open_loop(model: &WorldModel, batch: &Batch, context: i64, transition: Tr
         let mut feats: Vec<Tensor> = posts.iter().map(|s| s.feat()).collect();
         let mut state = posts.into_iter().last().expect("context >= 1");
         for t in context..l {
-            state = model.rssm.img_step(&state, &inputs.select(1, t - 1), Draw::Mode);
+            state = model
+                .rssm
+                .img_step(&state, &inputs.select(1, t - 1), Draw::Mode);
             feats.push(state.feat());
         }
         let feat = Tensor::stack(&feats, 1).flatten(0, 1);
-        let predicted: Vec<Tensor> = model.decoder.forward(&feat).into_iter().map(|img| img.reshape([b, l, 3, img.size()[2], img.size()[3]]).clamp(-0.5, 0.5)).collect();
+        let predicted: Vec<Tensor> = model
+            .decoder
+            .forward(&feat)
+            .into_iter()
+            .map(|img| {
+                img.reshape([b, l, 3, img.size()[2], img.size()[3]])
+                    .clamp(-0.5, 0.5)
+            })
+            .collect();
         let (mut model_se, mut copy_se, mut count) = (0.0, 0.0, 0.0);
         for (pred, real) in predicted.iter().zip(&batch.images) {
             let future = real.narrow(1, context, l - context);
             let last = real.select(1, context - 1).unsqueeze(1);
-            model_se += (pred.narrow(1, context, l - context) - &future).square().sum(Kind::Float).double_value(&[]);
+            model_se += (pred.narrow(1, context, l - context) - &future)
+                .square()
+                .sum(Kind::Float)
+                .double_value(&[]);
             copy_se += (last - &future).square().sum(Kind::Float).double_value(&[]);
             count += future.numel() as f64;
         }
-        (OpenLoop { model_mse: model_se / count, copy_last_mse: copy_se / count }, predicted)
+        (
+            OpenLoop {
+                model_mse: model_se / count,
+                copy_last_mse: copy_se / count,
+            },
+            predicted,
+        )
     })
 }
 
 /// Draws up to 4 samples of the first camera: for each, a row of real frames and a row of
 /// predicted frames (a red bar marks where imagination starts), scaled up 4x.
-pub fn save_picture(path: &Path, real: &Tensor, predicted: &Tensor, context: i64) -> Result<(), String> {
+pub fn save_picture(
+    path: &Path,
+    real: &Tensor,
+    predicted: &Tensor,
+    context: i64,
+) -> Result<(), String> {
     let samples = real.size()[0].min(4);
     let (l, s) = (real.size()[1], real.size()[3]);
     let zoom = 4u32;
@@ -58,7 +88,11 @@ pub fn save_picture(path: &Path, real: &Tensor, predicted: &Tensor, context: i64
     let height = samples as u32 * 2 * cell;
     let mut canvas = image::RgbImage::new(width, height);
     let to_bytes = |t: &Tensor| -> Vec<u8> {
-        let x = ((t.to_device(tch::Device::Cpu) + 0.5) * 255.0).clamp(0.0, 255.0).to_kind(Kind::Uint8).permute([1, 2, 0]).contiguous();
+        let x = ((t.to_device(tch::Device::Cpu) + 0.5) * 255.0)
+            .clamp(0.0, 255.0)
+            .to_kind(Kind::Uint8)
+            .permute([1, 2, 0])
+            .contiguous();
         let mut bytes = vec![0u8; x.numel()];
         x.copy_data(&mut bytes, x.numel());
         bytes
@@ -75,11 +109,17 @@ pub fn save_picture(path: &Path, real: &Tensor, predicted: &Tensor, context: i64
                         if row == 1 && t == context && x < 2 {
                             pixel = image::Rgb([255, 0, 0]);
                         }
-                        canvas.put_pixel(t as u32 * cell + x, (i as u32 * 2 + row as u32) * cell + y, pixel);
+                        canvas.put_pixel(
+                            t as u32 * cell + x,
+                            (i as u32 * 2 + row as u32) * cell + y,
+                            pixel,
+                        );
                     }
                 }
             }
         }
     }
-    canvas.save(path).map_err(|e| format!("{}: {e}", path.display()))
+    canvas
+        .save(path)
+        .map_err(|e| format!("{}: {e}", path.display()))
 }

@@ -26,27 +26,53 @@ pub struct Adam {
 impl Adam {
     /// A fresh optimizer.
     pub fn new(lr: f64, clip: f64) -> Self {
-        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, clip, step: 0, first: BTreeMap::new(), second: BTreeMap::new() }
+        Self {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            clip,
+            step: 0,
+            first: BTreeMap::new(),
+            second: BTreeMap::new(),
+        }
     }
 
     /// One update of `params` from their `.grad()`; grads are zeroed. Returns the grad norm
     /// before clipping.
     pub fn step(&mut self, params: &BTreeMap<String, Tensor>) -> f64 {
         tch::no_grad(|| {
-            let grads: Vec<(&String, Tensor)> = params.iter().filter_map(|(name, p)| {
-                let g = p.grad();
-                g.defined().then_some((name, g))
-            }).collect();
-            let norm = grads.iter().map(|(_, g)| g.square().sum(Kind::Float).double_value(&[])).sum::<f64>().sqrt();
-            let scale = if norm > self.clip { self.clip / (norm + 1e-6) } else { 1.0 };
+            let grads: Vec<(&String, Tensor)> = params
+                .iter()
+                .filter_map(|(name, p)| {
+                    let g = p.grad();
+                    g.defined().then_some((name, g))
+                })
+                .collect();
+            let norm = grads
+                .iter()
+                .map(|(_, g)| g.square().sum(Kind::Float).double_value(&[]))
+                .sum::<f64>()
+                .sqrt();
+            let scale = if norm > self.clip {
+                self.clip / (norm + 1e-6)
+            } else {
+                1.0
+            };
             self.step += 1;
             let bias1 = 1.0 - self.beta1.powi(self.step as i32);
             let bias2 = 1.0 - self.beta2.powi(self.step as i32);
             for (name, grad) in grads {
                 let g = &grad * scale;
-                let m = self.first.entry(name.clone()).or_insert_with(|| g.zeros_like());
+                let m = self
+                    .first
+                    .entry(name.clone())
+                    .or_insert_with(|| g.zeros_like());
                 *m = &*m * self.beta1 + &g * (1.0 - self.beta1);
-                let v = self.second.entry(name.clone()).or_insert_with(|| g.zeros_like());
+                let v = self
+                    .second
+                    .entry(name.clone())
+                    .or_insert_with(|| g.zeros_like());
                 *v = &*v * self.beta2 + g.square() * (1.0 - self.beta2);
                 let update = (&*m / bias1) / ((&*v / bias2).sqrt() + self.eps) * self.lr;
                 let mut p = params[name].shallow_clone();
@@ -75,9 +101,11 @@ impl Adam {
         self.step = step;
         for (key, tensor) in state {
             if let Some(name) = key.strip_prefix("m.") {
-                self.first.insert(name.to_string(), tensor.to_device(device));
+                self.first
+                    .insert(name.to_string(), tensor.to_device(device));
             } else if let Some(name) = key.strip_prefix("v.") {
-                self.second.insert(name.to_string(), tensor.to_device(device));
+                self.second
+                    .insert(name.to_string(), tensor.to_device(device));
             }
         }
     }

@@ -27,16 +27,25 @@ pub fn save_curves(path: &Path, series: &[(Vec<f64>, [u8; 3])]) -> Result<(), St
         if values.len() < 2 {
             continue;
         }
-        let (lo, hi) = values.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+        let (lo, hi) = values
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
         let span = (hi - lo).max(1e-12);
         let points: Vec<(f32, f32)> = values
             .iter()
             .enumerate()
-            .map(|(i, v)| (10.0 + i as f32 * (w as f32 - 20.0) / (values.len() - 1) as f32, 10.0 + ((hi - v) / span) as f32 * (h as f32 - 20.0)))
+            .map(|(i, v)| {
+                (
+                    10.0 + i as f32 * (w as f32 - 20.0) / (values.len() - 1) as f32,
+                    10.0 + ((hi - v) / span) as f32 * (h as f32 - 20.0),
+                )
+            })
             .collect();
         line(&mut canvas, &points, *color);
     }
-    canvas.save(path).map_err(|e| format!("{}: {e}", path.display()))
+    canvas
+        .save(path)
+        .map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// The values of `key` in a JSONL log, in order.

@@ -12,8 +12,8 @@
 //! and the RNG of step k are functions of (seed, k), so a resumed run continues exactly where an
 //! uninterrupted one would be. SIGINT/SIGTERM save a checkpoint and stop.
 
-use super::loss::{world_model_loss, Transition};
-use super::openloop::{open_loop, save_picture, OpenLoop};
+use super::loss::{Transition, world_model_loss};
+use super::openloop::{OpenLoop, open_loop, save_picture};
 use super::optim::Adam;
 use crate::bundle::{self, Bundle};
 use crate::config::{ActionNormalization, BundleConfig, Training};
@@ -23,10 +23,10 @@ use crate::model::{Init, WorldModel};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
-use tch::{nn, Device};
+use tch::{Device, nn};
 
 /// Which phase.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -112,18 +112,34 @@ pub(crate) struct CheckpointState {
     pub(crate) phase: String,
 }
 
-pub(crate) fn save_checkpoint(out: &Path, step: u64, vs: &nn::VarStore, adam: &Adam, phase: &str) -> anyhow::Result<()> {
+pub(crate) fn save_checkpoint(
+    out: &Path,
+    step: u64,
+    vs: &nn::VarStore,
+    adam: &Adam,
+    phase: &str,
+) -> anyhow::Result<()> {
     let dir = checkpoint_dir(out);
     io(&dir, std::fs::create_dir_all(&dir))?;
-    bundle::write_tensors(&dir.join(format!("model-{step:08}.safetensors")), &vs.variables().into_iter().collect())?;
-    bundle::write_tensors(&dir.join(format!("optimizer-{step:08}.safetensors")), &adam.state())?;
-    let state = serde_json::to_vec(&CheckpointState { step, phase: phase.to_string() })?;
+    bundle::write_tensors(
+        &dir.join(format!("model-{step:08}.safetensors")),
+        &vs.variables().into_iter().collect(),
+    )?;
+    bundle::write_tensors(
+        &dir.join(format!("optimizer-{step:08}.safetensors")),
+        &adam.state(),
+    )?;
+    let state = serde_json::to_vec(&CheckpointState {
+        step,
+        phase: phase.to_string(),
+    })?;
     let tmp = dir.join("state.json.tmp");
     io(&tmp, std::fs::write(&tmp, state))?;
     io(&dir, std::fs::rename(&tmp, dir.join("state.json")))?;
     for entry in io(&dir, std::fs::read_dir(&dir))?.flatten() {
         let name = entry.file_name().to_string_lossy().to_string();
-        let stale = (name.starts_with("model-") || name.starts_with("optimizer-")) && !name.contains(&format!("{step:08}"));
+        let stale = (name.starts_with("model-") || name.starts_with("optimizer-"))
+            && !name.contains(&format!("{step:08}"));
         if stale {
             let _ = std::fs::remove_file(entry.path());
         }
@@ -132,10 +148,20 @@ pub(crate) fn save_checkpoint(out: &Path, step: u64, vs: &nn::VarStore, adam: &A
 }
 
 /// Restores the weights and optimizer state that `save_checkpoint` wrote for `step`.
-pub(crate) fn restore_checkpoint(out: &Path, step: u64, vs: &nn::VarStore, adam: &mut Adam, device: Device) -> anyhow::Result<()> {
+pub(crate) fn restore_checkpoint(
+    out: &Path,
+    step: u64,
+    vs: &nn::VarStore,
+    adam: &mut Adam,
+    device: Device,
+) -> anyhow::Result<()> {
     let dir = checkpoint_dir(out);
     bundle::load_weights(&dir.join(format!("model-{step:08}.safetensors")), vs)?;
-    adam.restore(bundle::read_tensors(&dir.join(format!("optimizer-{step:08}.safetensors")))?, step, device);
+    adam.restore(
+        bundle::read_tensors(&dir.join(format!("optimizer-{step:08}.safetensors")))?,
+        step,
+        device,
+    );
     Ok(())
 }
 
@@ -151,13 +177,25 @@ fn load_sources(options: &TrainOptions, config: &BundleConfig) -> anyhow::Result
     for spec in &options.sources {
         let (source, computed) = source::load(spec, &load)?;
         if computed > 0 {
-            eprintln!("computed optical flow for {computed} episodes of {} (cached in {})", spec.path.display(), options.flow_cache.display());
+            eprintln!(
+                "computed optical flow for {computed} episodes of {} (cached in {})",
+                spec.path.display(),
+                options.flow_cache.display()
+            );
         }
         if options.phase == Phase::Finetune {
             for episode in &source.episodes {
-                let dim = episode.actions.as_ref().map(|a| a.size()[1] as usize).unwrap_or(0);
+                let dim = episode
+                    .actions
+                    .as_ref()
+                    .map(|a| a.size()[1] as usize)
+                    .unwrap_or(0);
                 if dim != config.action_dim {
-                    anyhow::bail!("{}: actions have {dim} dims, the model's action dim is {}", episode.name, config.action_dim);
+                    anyhow::bail!(
+                        "{}: actions have {dim} dims, the model's action dim is {}",
+                        episode.name,
+                        config.action_dim
+                    );
                 }
             }
         }
@@ -186,18 +224,28 @@ fn action_statistics(sources: &[Source], dim: usize) -> ActionNormalization {
 /// Runs (or resumes) a training run.
 pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
     let ckpt = checkpoint_dir(&options.out);
-    let resume_state: Option<CheckpointState> = if options.resume && ckpt.join("state.json").exists() {
-        Some(serde_json::from_slice(&io(&ckpt, std::fs::read(ckpt.join("state.json")))?)?)
-    } else {
-        if options.resume {
-            eprintln!("--resume: no checkpoint in {}; starting fresh", ckpt.display());
-        }
-        None
-    };
+    let resume_state: Option<CheckpointState> =
+        if options.resume && ckpt.join("state.json").exists() {
+            Some(serde_json::from_slice(&io(
+                &ckpt,
+                std::fs::read(ckpt.join("state.json")),
+            )?)?)
+        } else {
+            if options.resume {
+                eprintln!(
+                    "--resume: no checkpoint in {}; starting fresh",
+                    ckpt.display()
+                );
+            }
+            None
+        };
     let (mut config, initial_weights) = match (&resume_state, &options.start) {
         (Some(_), _) => (bundle::read_config(&ckpt)?, None),
         (None, Start::Fresh(config)) => (config.clone(), None),
-        (None, Start::From(dir)) => (bundle::read_config(dir)?, Some(dir.join(bundle::WEIGHTS_FILE))),
+        (None, Start::From(dir)) => (
+            bundle::read_config(dir)?,
+            Some(dir.join(bundle::WEIGHTS_FILE)),
+        ),
     };
     let sources = load_sources(options, &config)?;
     if resume_state.is_none() {
@@ -227,8 +275,13 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
             0
         }
     };
-    let params: BTreeMap<String, tch::Tensor> = vs.variables().into_iter().filter(|(name, _)| !name.starts_with("value")).collect();
-    let sampler = Sampler::new(&sources, options.seq_len, options.seed).map_err(anyhow::Error::msg)?;
+    let params: BTreeMap<String, tch::Tensor> = vs
+        .variables()
+        .into_iter()
+        .filter(|(name, _)| !name.starts_with("value"))
+        .collect();
+    let sampler =
+        Sampler::new(&sources, options.seq_len, options.seed).map_err(anyhow::Error::msg)?;
     let transition = match options.phase {
         Phase::Pretrain => Transition::Flow,
         Phase::Finetune => Transition::Actions,
@@ -242,7 +295,12 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
     let kept: Vec<String> = std::fs::read_to_string(&log_path)
         .unwrap_or_default()
         .lines()
-        .filter(|line| serde_json::from_str::<serde_json::Value>(line).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s <= start_step))
+        .filter(|line| {
+            serde_json::from_str::<serde_json::Value>(line)
+                .ok()
+                .and_then(|v| v["step"].as_u64())
+                .is_some_and(|s| s <= start_step)
+        })
         .map(str::to_string)
         .collect();
     let mut log = io(&log_path, std::fs::File::create(&log_path))?;
@@ -250,10 +308,25 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
         io(&log_path, writeln!(log, "{line}"))?;
     }
 
-    let bar = if options.progress { indicatif::ProgressBar::new(options.steps) } else { indicatif::ProgressBar::hidden() };
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} [{elapsed_precise}<{eta_precise}] {per_sec} {msg}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    let bar = if options.progress {
+        indicatif::ProgressBar::new(options.steps)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} [{elapsed_precise}<{eta_precise}] {per_sec} {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     bar.set_position(start_step);
-    let mut report = TrainReport { step: start_step, interrupted: false, first_losses: BTreeMap::new(), last_losses: BTreeMap::new(), open_loop: None };
+    let mut report = TrainReport {
+        step: start_step,
+        interrupted: false,
+        first_losses: BTreeMap::new(),
+        last_losses: BTreeMap::new(),
+        open_loop: None,
+    };
     let mut window: BTreeMap<String, f64> = BTreeMap::new();
     let mut window_steps = 0u64;
     let mut tick = Instant::now();
@@ -271,14 +344,21 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
         report.step = step + 1;
         bar.inc(1);
         if report.step % options.log_every.max(1) == 0 || report.step == options.steps {
-            let means: BTreeMap<String, f64> = window.iter().map(|(k, v)| (k.clone(), v / window_steps as f64)).collect();
+            let means: BTreeMap<String, f64> = window
+                .iter()
+                .map(|(k, v)| (k.clone(), v / window_steps as f64))
+                .collect();
             let per_second = window_steps as f64 / tick.elapsed().as_secs_f64();
-            let mut line = serde_json::json!({ "step": report.step, "steps_per_second": per_second });
+            let mut line =
+                serde_json::json!({ "step": report.step, "steps_per_second": per_second });
             for (k, v) in &means {
                 line[k] = serde_json::json!(v);
             }
             io(&log_path, writeln!(log, "{line}"))?;
-            bar.set_message(format!("loss {:.2} rec {:.2} kl {:.2}", means["loss"], means["rec"], means["kl_dyn"]));
+            bar.set_message(format!(
+                "loss {:.2} rec {:.2} kl {:.2}",
+                means["loss"], means["rec"], means["kl_dyn"]
+            ));
             if report.first_losses.is_empty() {
                 report.first_losses = means.clone();
             }
@@ -288,23 +368,48 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
             tick = Instant::now();
         }
         let interrupted = stop.load(Ordering::Relaxed);
-        if report.step % options.checkpoint_every.max(1) == 0 || report.step == options.steps || interrupted {
-            save_checkpoint(&options.out, report.step, &vs, &adam, &format!("{:?}", options.phase))?;
+        if report.step % options.checkpoint_every.max(1) == 0
+            || report.step == options.steps
+            || interrupted
+        {
+            save_checkpoint(
+                &options.out,
+                report.step,
+                &vs,
+                &adam,
+                &format!("{:?}", options.phase),
+            )?;
             let probe = sampler.batch(u64::MAX - 1, 4.min(options.batch), options.device);
             let context = (options.seq_len as i64 / 2).max(1);
-            let (errors, predicted) = open_loop(&model, &probe, context, transition, &config.normalization);
-            save_picture(&options.out.join(format!("openloop-{:08}.png", report.step)), &probe.images[0], &predicted[0], context).map_err(anyhow::Error::msg)?;
+            let (errors, predicted) =
+                open_loop(&model, &probe, context, transition, &config.normalization);
+            save_picture(
+                &options.out.join(format!("openloop-{:08}.png", report.step)),
+                &probe.images[0],
+                &predicted[0],
+                context,
+            )
+            .map_err(anyhow::Error::msg)?;
             report.open_loop = Some(errors);
             // Loss curves so far: total (black), reconstruction (blue), KL dyn (red), reward (green).
-            let curves: Vec<(Vec<f64>, [u8; 3])> = [("loss", [0, 0, 0]), ("rec", [40, 80, 200]), ("kl_dyn", [220, 40, 40]), ("reward", [30, 160, 60])]
-                .into_iter()
-                .map(|(key, color)| (super::plot::series_from_log(&log_path, key), color))
-                .collect();
-            super::plot::save_curves(&options.out.join("losses.png"), &curves).map_err(anyhow::Error::msg)?;
+            let curves: Vec<(Vec<f64>, [u8; 3])> = [
+                ("loss", [0, 0, 0]),
+                ("rec", [40, 80, 200]),
+                ("kl_dyn", [220, 40, 40]),
+                ("reward", [30, 160, 60]),
+            ]
+            .into_iter()
+            .map(|(key, color)| (super::plot::series_from_log(&log_path, key), color))
+            .collect();
+            super::plot::save_curves(&options.out.join("losses.png"), &curves)
+                .map_err(anyhow::Error::msg)?;
         }
         if interrupted {
             report.interrupted = true;
-            bar.abandon_with_message(format!("interrupted at step {}; checkpoint saved, continue with --resume", report.step));
+            bar.abandon_with_message(format!(
+                "interrupted at step {}; checkpoint saved, continue with --resume",
+                report.step
+            ));
             return Ok(report);
         }
     }

@@ -14,7 +14,7 @@
 //! policy's failed episodes teaches the value what failure looks like.
 
 use super::optim::Adam;
-use super::run::{checkpoint_dir, restore_checkpoint, save_checkpoint, CheckpointState};
+use super::run::{CheckpointState, checkpoint_dir, restore_checkpoint, save_checkpoint};
 use crate::bundle::{self, Bundle};
 use crate::config::Training;
 use crate::data::sampler::{Sampler, SplitMix};
@@ -25,9 +25,9 @@ use crate::model::{Draw, Init, State, WorldModel};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use tch::{nn, Device, Kind, Tensor};
+use std::sync::atomic::{AtomicBool, Ordering};
+use tch::{Device, Kind, Tensor, nn};
 
 /// Everything a value-training run needs.
 #[derive(Debug, Clone)]
@@ -122,39 +122,96 @@ impl PolicySource {
 /// A connected live policy.
 struct LivePolicy {
     runtime: tokio::runtime::Runtime,
-    client: crate::serve::proto::policy_sampler_client::PolicySamplerClient<tonic::transport::Channel>,
+    client:
+        crate::serve::proto::policy_sampler_client::PolicySamplerClient<tonic::transport::Channel>,
     addr: String,
 }
 
 impl LivePolicy {
     fn connect(addr: &str) -> anyhow::Result<Self> {
-        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()?;
         let client = runtime
-            .block_on(crate::serve::proto::policy_sampler_client::PolicySamplerClient::connect(addr.to_string()))
+            .block_on(
+                crate::serve::proto::policy_sampler_client::PolicySamplerClient::connect(
+                    addr.to_string(),
+                ),
+            )
             .map_err(|e| anyhow::anyhow!("cannot reach the policy sampler at {addr}: {e}"))?;
-        Ok(Self { runtime, client, addr: addr.to_string() })
+        Ok(Self {
+            runtime,
+            client,
+            addr: addr.to_string(),
+        })
     }
 
     /// One plan `[h, A]` for a frame `[cameras, 3, S, S]` uint8.
-    fn sample(&mut self, frame: &Tensor, cameras: &[String], horizon: usize, action_dim: usize) -> anyhow::Result<Tensor> {
+    fn sample(
+        &mut self,
+        frame: &Tensor,
+        cameras: &[String],
+        horizon: usize,
+        action_dim: usize,
+    ) -> anyhow::Result<Tensor> {
         use crate::serve::proto;
-        let images = crate::data::frame_images(frame, cameras).into_iter().map(crate::serve::validate::raw_image).collect();
-        let request = proto::SampleRequest { observation: Some(proto::Observation { images, history: Vec::new() }), num_plans: 1, horizon: horizon as u32 };
-        let reply = self.runtime.block_on(self.client.sample(request)).map_err(|status| anyhow::anyhow!("policy sampler {}: {status}", self.addr))?.into_inner();
-        let plans = reply.plans.ok_or_else(|| anyhow::anyhow!("policy sampler {}: reply without plans", self.addr))?;
+        let images = crate::data::frame_images(frame, cameras)
+            .into_iter()
+            .map(crate::serve::validate::raw_image)
+            .collect();
+        let request = proto::SampleRequest {
+            observation: Some(proto::Observation {
+                images,
+                history: Vec::new(),
+            }),
+            num_plans: 1,
+            horizon: horizon as u32,
+        };
+        let reply = self
+            .runtime
+            .block_on(self.client.sample(request))
+            .map_err(|status| anyhow::anyhow!("policy sampler {}: {status}", self.addr))?
+            .into_inner();
+        let plans = reply
+            .plans
+            .ok_or_else(|| anyhow::anyhow!("policy sampler {}: reply without plans", self.addr))?;
         let want = [1, horizon as i64, action_dim as i64];
-        if plans.shape.len() != 3 || plans.shape[0] < 1 || plans.shape[1] != want[1] || plans.shape[2] != want[2] || plans.dtype != proto::DType::DtypeFloat32 as i32 {
-            anyhow::bail!("policy sampler {}: expected float32 plans [K >= 1, {horizon}, {action_dim}], got shape {:?} dtype {}", self.addr, plans.shape, plans.dtype);
+        if plans.shape.len() != 3
+            || plans.shape[0] < 1
+            || plans.shape[1] != want[1]
+            || plans.shape[2] != want[2]
+            || plans.dtype != proto::DType::DtypeFloat32 as i32
+        {
+            anyhow::bail!(
+                "policy sampler {}: expected float32 plans [K >= 1, {horizon}, {action_dim}], got shape {:?} dtype {}",
+                self.addr,
+                plans.shape,
+                plans.dtype
+            );
         }
         let expected = (plans.shape[0] * want[1] * want[2]) as usize * 4;
         if plans.data.len() != expected {
-            anyhow::bail!("policy sampler {}: shape {:?} needs {expected} bytes, got {}", self.addr, plans.shape, plans.data.len());
+            anyhow::bail!(
+                "policy sampler {}: shape {:?} needs {expected} bytes, got {}",
+                self.addr,
+                plans.shape,
+                plans.data.len()
+            );
         }
-        let values: Vec<f32> = plans.data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let values: Vec<f32> = plans
+            .data
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
         if values.iter().any(|v| !v.is_finite()) {
-            anyhow::bail!("policy sampler {}: plans hold NaN or infinite values", self.addr);
+            anyhow::bail!(
+                "policy sampler {}: plans hold NaN or infinite values",
+                self.addr
+            );
         }
-        Ok(Tensor::from_slice(&values).reshape([plans.shape[0], want[1], want[2]]).get(0))
+        Ok(Tensor::from_slice(&values)
+            .reshape([plans.shape[0], want[1], want[2]])
+            .get(0))
     }
 }
 
@@ -183,7 +240,8 @@ pub fn lambda_returns(rewards: &Tensor, values: &Tensor, gamma: f64, lambda: f64
     let mut next = values.select(1, h - 1);
     let mut out = Vec::with_capacity(h as usize - 1);
     for k in (0..h - 1).rev() {
-        let r = rewards.select(1, k) + (values.select(1, k + 1) * (1.0 - lambda) + &next * lambda) * gamma;
+        let r = rewards.select(1, k)
+            + (values.select(1, k + 1) * (1.0 - lambda) + &next * lambda) * gamma;
         out.push(r.shallow_clone());
         next = r;
     }
@@ -193,10 +251,16 @@ pub fn lambda_returns(rewards: &Tensor, values: &Tensor, gamma: f64, lambda: f64
 
 /// Rolls `state` through `actions` `[B, h, A]` (normalized) with the prior; features `[B, h, F]`.
 pub fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> Tensor {
-    let mut state = State { deter: start.deter.shallow_clone(), stoch: start.stoch.shallow_clone(), logits: start.logits.shallow_clone() };
+    let mut state = State {
+        deter: start.deter.shallow_clone(),
+        stoch: start.stoch.shallow_clone(),
+        logits: start.logits.shallow_clone(),
+    };
     let mut feats = Vec::new();
     for k in 0..actions.size()[1] {
-        state = model.rssm.img_step(&state, &actions.select(1, k), Draw::Mode);
+        state = model
+            .rssm
+            .img_step(&state, &actions.select(1, k), Draw::Mode);
         feats.push(state.feat());
     }
     Tensor::stack(&feats, 1)
@@ -229,17 +293,31 @@ fn start_state(model: &WorldModel, w: &Windows, action_dim: usize, device: Devic
         if t > 0 {
             action = w.context_actions.select(1, t - 1);
         }
-        state = model.rssm.obs_step(&state, &action, &embed.select(1, t), Draw::Mode).0;
+        state = model
+            .rssm
+            .obs_step(&state, &action, &embed.select(1, t), Draw::Mode)
+            .0;
     }
     state
 }
 
 #[allow(clippy::too_many_arguments)]
-fn windows(sampler: &Sampler<'_>, sources: &[Source], to_go: &[Tensor], policy: &mut Plans, step: u64, options: &ValueOptions, cameras: &[String], action_dim: usize, normalize: &dyn Fn(&Tensor) -> Tensor) -> anyhow::Result<Windows> {
+fn windows(
+    sampler: &Sampler<'_>,
+    sources: &[Source],
+    to_go: &[Tensor],
+    policy: &mut Plans,
+    step: u64,
+    options: &ValueOptions,
+    cameras: &[String],
+    action_dim: usize,
+    normalize: &dyn Fn(&Tensor) -> Tensor,
+) -> anyhow::Result<Windows> {
     let h = options.horizon as i64;
     let context = options.context as i64;
     let mut images: Vec<Vec<Tensor>> = Vec::new();
-    let (mut context_actions, mut actions, mut plans, mut rewards, mut episode_returns) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut context_actions, mut actions, mut plans, mut rewards, mut episode_returns) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..options.batch {
         // A window of context - 1 + h steps: the context frames, then the imagined steps from
         // the last of them.
@@ -254,44 +332,80 @@ fn windows(sampler: &Sampler<'_>, sources: &[Source], to_go: &[Tensor], policy: 
         for (c, list) in images.iter_mut().enumerate() {
             list.push(frames.select(1, c as i64));
         }
-        let ep_actions = episode.actions.as_ref().ok_or_else(|| anyhow::anyhow!("{}: no actions", episode.name))?;
+        let ep_actions = episode
+            .actions
+            .as_ref()
+            .ok_or_else(|| anyhow::anyhow!("{}: no actions", episode.name))?;
         context_actions.push(ep_actions.narrow(0, first as i64, context - 1));
         actions.push(ep_actions.narrow(0, start as i64, h));
-        rewards.push(episode.rewards.as_ref().ok_or_else(|| anyhow::anyhow!("{}: no rewards", episode.name))?.narrow(0, start as i64, h));
+        rewards.push(
+            episode
+                .rewards
+                .as_ref()
+                .ok_or_else(|| anyhow::anyhow!("{}: no rewards", episode.name))?
+                .narrow(0, start as i64, h),
+        );
         if let Some(returns) = to_go.get(e) {
             episode_returns.push(returns.narrow(0, start as i64, h));
         }
         plans.push(match policy {
             Plans::File(file) => {
-                let k = SplitMix::new(options.seed ^ 0x5eed, step.wrapping_mul(1 << 20) + i as u64).below(file.per_step);
-                file.plans[e].get(start as i64).get(k as i64).narrow(0, 0, h)
+                let k = SplitMix::new(options.seed ^ 0x5eed, step.wrapping_mul(1 << 20) + i as u64)
+                    .below(file.per_step);
+                file.plans[e]
+                    .get(start as i64)
+                    .get(k as i64)
+                    .narrow(0, 0, h)
             }
             Plans::Live(live) => live.sample(&frame, cameras, options.horizon, action_dim)?,
         });
     }
     let stack = |v: &[Tensor]| Tensor::stack(v, 0).to_device(options.device);
     Ok(Windows {
-        images: images.iter().map(|list| to_model_pixels(&stack(list))).collect(),
+        images: images
+            .iter()
+            .map(|list| to_model_pixels(&stack(list)))
+            .collect(),
         context_actions: normalize(&stack(&context_actions)),
         actions: normalize(&stack(&actions)),
         plans: normalize(&stack(&plans)),
         rewards: stack(&rewards),
-        episode_returns: if episode_returns.is_empty() { Tensor::zeros([0], (Kind::Float, options.device)) } else { stack(&episode_returns) },
+        episode_returns: if episode_returns.is_empty() {
+            Tensor::zeros([0], (Kind::Float, options.device))
+        } else {
+            stack(&episode_returns)
+        },
     })
 }
 
 /// Trains the value head of `options.model` and writes the bundle to `options.out`.
 pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     let ckpt = checkpoint_dir(&options.out);
-    let resume: Option<CheckpointState> = if options.resume && ckpt.join("state.json").exists() { Some(serde_json::from_slice(&std::fs::read(ckpt.join("state.json"))?)?) } else { None };
+    let resume: Option<CheckpointState> = if options.resume && ckpt.join("state.json").exists() {
+        Some(serde_json::from_slice(&std::fs::read(
+            ckpt.join("state.json"),
+        )?)?)
+    } else {
+        None
+    };
     let mut config = bundle::read_config(&options.model)?;
-    let load = LoadOptions { cameras: config.cameras.clone(), image_size: config.model.image_size, with_actions: true, with_flow: false, flow_cache: PathBuf::new() };
+    let load = LoadOptions {
+        cameras: config.cameras.clone(),
+        image_size: config.model.image_size,
+        with_actions: true,
+        with_flow: false,
+        flow_cache: PathBuf::new(),
+    };
     let (source, _) = source::load(&options.data, &load)?;
     let mut policy = match &options.policy {
         PolicySource::File(path) => {
             let file = samples::read(path, &source.episodes, config.action_dim)?;
             if options.horizon < 2 || options.horizon > file.horizon {
-                anyhow::bail!("--horizon {} must be in 2..={} (the samples' plan horizon)", options.horizon, file.horizon);
+                anyhow::bail!(
+                    "--horizon {} must be in 2..={} (the samples' plan horizon)",
+                    options.horizon,
+                    file.horizon
+                );
             }
             Plans::File(file)
         }
@@ -308,16 +422,28 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             .episodes
             .iter()
             .map(|e| {
-                let rewards = e.rewards.as_ref().ok_or_else(|| anyhow::anyhow!("{}: no rewards", e.name))?;
+                let rewards = e
+                    .rewards
+                    .as_ref()
+                    .ok_or_else(|| anyhow::anyhow!("{}: no rewards", e.name))?;
                 Ok(returns_to_go(rewards, options.gamma)?)
             })
             .collect::<anyhow::Result<_>>()?,
     };
     let sources = vec![source];
     if options.context < 1 || options.context > crate::config::MAX_HISTORY + 1 {
-        anyhow::bail!("--context {} must be in 1..={}", options.context, crate::config::MAX_HISTORY + 1);
+        anyhow::bail!(
+            "--context {} must be in 1..={}",
+            options.context,
+            crate::config::MAX_HISTORY + 1
+        );
     }
-    let sampler = Sampler::new(&sources, options.context - 1 + options.horizon, options.seed).map_err(anyhow::Error::msg)?;
+    let sampler = Sampler::new(
+        &sources,
+        options.context - 1 + options.horizon,
+        options.seed,
+    )
+    .map_err(anyhow::Error::msg)?;
 
     tch::manual_seed(options.seed as i64);
     let vs = nn::VarStore::new(options.device);
@@ -336,7 +462,11 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             0
         }
     };
-    let params: BTreeMap<String, Tensor> = vs.variables().into_iter().filter(|(name, _)| name.starts_with("value.")).collect();
+    let params: BTreeMap<String, Tensor> = vs
+        .variables()
+        .into_iter()
+        .filter(|(name, _)| name.starts_with("value."))
+        .collect();
     let normalization = config.normalization.clone();
     let normalize = |raw: &Tensor| super::loss::normalize_actions(&normalization, raw);
 
@@ -346,36 +476,82 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     }
     std::fs::create_dir_all(&options.out)?;
     let log_path = options.out.join("value_losses.jsonl");
-    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path)?;
-    let bar = if options.progress { indicatif::ProgressBar::new(options.steps) } else { indicatif::ProgressBar::hidden() };
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)?;
+    let bar = if options.progress {
+        indicatif::ProgressBar::new(options.steps)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     bar.set_position(start_step);
-    let mut report = ValueReport { step: start_step, first_loss: f64::NAN, last_loss: f64::NAN, interrupted: false };
+    let mut report = ValueReport {
+        step: start_step,
+        first_loss: f64::NAN,
+        last_loss: f64::NAN,
+        interrupted: false,
+    };
     let (mut window_loss, mut window_steps) = (0.0, 0u64);
     for step in start_step..options.steps {
         tch::manual_seed((options.seed ^ step.wrapping_mul(0x9e37_79b9)) as i64);
-        let w = windows(&sampler, &sources, &to_go, &mut policy, step, options, &config.cameras, config.action_dim, &normalize)?;
+        let w = windows(
+            &sampler,
+            &sources,
+            &to_go,
+            &mut policy,
+            step,
+            options,
+            &config.cameras,
+            config.action_dim,
+            &normalize,
+        )?;
         let (states, targets) = tch::no_grad(|| {
             let start = start_state(&model, &w, config.action_dim, options.device);
             let data_feat = imagine(&model, &start, &w.actions);
             let policy_feat = imagine(&model, &start, &w.plans);
             let shifted = if options.shift_penalty {
-                &w.rewards + (Tensor::cosine_similarity(&data_feat, &policy_feat, -1, 1e-8) - 1.0) / 2.0
+                &w.rewards
+                    + (Tensor::cosine_similarity(&data_feat, &policy_feat, -1, 1e-8) - 1.0) / 2.0
             } else {
                 w.rewards.shallow_clone()
             };
             let h = options.horizon as i64;
             let returns = match options.data_returns {
-                DataReturns::Imagined => lambda_returns(&w.rewards, &model.value_target.mean(&data_feat), options.gamma, options.lambda),
+                DataReturns::Imagined => lambda_returns(
+                    &w.rewards,
+                    &model.value_target.mean(&data_feat),
+                    options.gamma,
+                    options.lambda,
+                ),
                 DataReturns::Episode => w.episode_returns.narrow(1, 0, h - 1),
             };
             if options.robust {
-                let policy_returns = lambda_returns(&shifted, &model.value_target.mean(&policy_feat), options.gamma, options.lambda);
-                (Tensor::cat(&[data_feat.narrow(1, 0, h - 1), policy_feat.narrow(1, 0, h - 1)], 0), Tensor::cat(&[returns, policy_returns], 0))
+                let policy_returns = lambda_returns(
+                    &shifted,
+                    &model.value_target.mean(&policy_feat),
+                    options.gamma,
+                    options.lambda,
+                );
+                (
+                    Tensor::cat(
+                        &[
+                            data_feat.narrow(1, 0, h - 1),
+                            policy_feat.narrow(1, 0, h - 1),
+                        ],
+                        0,
+                    ),
+                    Tensor::cat(&[returns, policy_returns], 0),
+                )
             } else {
                 (data_feat.narrow(1, 0, h - 1), returns)
             }
         });
-        let loss = model.value.twohot.loss(&model.value.logits(&states), &targets).mean(Kind::Float);
+        let loss = model
+            .value
+            .twohot
+            .loss(&model.value.logits(&states), &targets)
+            .mean(Kind::Float);
         loss.backward();
         adam.step(&params);
         crate::model::blend_value_target(&vs, options.ema);
@@ -385,7 +561,11 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         bar.inc(1);
         if report.step % options.log_every.max(1) == 0 || report.step == options.steps {
             let mean = window_loss / window_steps as f64;
-            writeln!(log, "{}", serde_json::json!({ "step": report.step, "value_loss": mean }))?;
+            writeln!(
+                log,
+                "{}",
+                serde_json::json!({ "step": report.step, "value_loss": mean })
+            )?;
             if report.first_loss.is_nan() {
                 report.first_loss = mean;
             }
@@ -393,14 +573,24 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             (window_loss, window_steps) = (0.0, 0);
         }
         let interrupted = stop.load(Ordering::Relaxed);
-        if report.step % options.checkpoint_every.max(1) == 0 || report.step == options.steps || interrupted {
+        if report.step % options.checkpoint_every.max(1) == 0
+            || report.step == options.steps
+            || interrupted
+        {
             if resume.is_none() && !ckpt.join(bundle::CONFIG_FILE).exists() {
                 std::fs::create_dir_all(&ckpt)?;
-                std::fs::write(ckpt.join(bundle::CONFIG_FILE), serde_json::to_vec_pretty(&config)?)?;
+                std::fs::write(
+                    ckpt.join(bundle::CONFIG_FILE),
+                    serde_json::to_vec_pretty(&config)?,
+                )?;
             }
             save_checkpoint(&options.out, report.step, &vs, &adam, "value")?;
             let curve = super::plot::series_from_log(&log_path, "value_loss");
-            super::plot::save_curves(&options.out.join("value_losses.png"), &[(curve, [40, 80, 200])]).map_err(anyhow::Error::msg)?;
+            super::plot::save_curves(
+                &options.out.join("value_losses.png"),
+                &[(curve, [40, 80, 200])],
+            )
+            .map_err(anyhow::Error::msg)?;
         }
         if interrupted {
             report.interrupted = true;
@@ -443,7 +633,11 @@ mod tests {
         let g = returns_to_go(&Tensor::from_slice(&[0.0f32, 0.0, 1.0, 1.0]), 0.5).expect("returns");
         assert_eq!(floats(&g), vec![0.375, 0.75, 1.5, 1.0]);
         let failed = returns_to_go(&Tensor::from_slice(&[0.0f32; 5]), 0.9).expect("returns");
-        assert_eq!(floats(&failed), vec![0.0; 5], "a failed episode has no future reward at any step");
+        assert_eq!(
+            floats(&failed),
+            vec![0.0; 5],
+            "a failed episode has no future reward at any step"
+        );
     }
 
     #[test]
@@ -451,8 +645,14 @@ mod tests {
         let rewards = Tensor::from_slice(&[1.0f32, 0.0, 2.0]).reshape([1, 3]);
         let values = Tensor::from_slice(&[9.0f32, 9.0, 4.0]).reshape([1, 3]);
         // R_1 = r_1 + g v_2 = 0 + 0.5 * 4 = 2; R_0 = r_0 + g R_1 = 1 + 1 = 2.
-        assert_eq!(floats(&lambda_returns(&rewards, &values, 0.5, 1.0)), vec![2.0, 2.0]);
+        assert_eq!(
+            floats(&lambda_returns(&rewards, &values, 0.5, 1.0)),
+            vec![2.0, 2.0]
+        );
         // lambda 0: one-step targets r_k + g v_{k+1}.
-        assert_eq!(floats(&lambda_returns(&rewards, &values, 0.5, 0.0)), vec![5.5, 2.0]);
+        assert_eq!(
+            floats(&lambda_returns(&rewards, &values, 0.5, 0.0)),
+            vec![5.5, 2.0]
+        );
     }
 }

@@ -15,15 +15,34 @@ pub const CAMERAS: [&str; 2] = ["agentview_image", "robot0_eye_in_hand_image"];
 
 /// Runs `lps` with `args`, panicking with its stderr on failure.
 pub fn lps(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_lps")).args(args).output().expect("run lps");
-    assert!(out.status.success(), "lps {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(env!("CARGO_BIN_EXE_lps"))
+        .args(args)
+        .output()
+        .expect("run lps");
+    assert!(
+        out.status.success(),
+        "lps {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 /// Writes an untrained bundle of `preset` with the test cameras and 7-dim actions.
 pub fn init_bundle(dir: &Path, preset: &str) {
     let dir = dir.to_str().expect("utf-8 path");
-    lps(&["init", "--preset", preset, "--action-dim", "7", "--camera", CAMERAS[0], "--camera", CAMERAS[1], "--out", dir]);
+    lps(&[
+        "init",
+        "--preset",
+        preset,
+        "--action-dim",
+        "7",
+        "--camera",
+        CAMERAS[0],
+        "--camera",
+        CAMERAS[1],
+        "--out",
+        dir,
+    ]);
 }
 
 /// A running `lps serve`; killed on drop unless it already exited.
@@ -52,7 +71,15 @@ impl Server {
         let ready = dir.path().join("ready.json");
         let log = std::fs::File::create(dir.path().join("server.log")).expect("log file");
         let child = Command::new(env!("CARGO_BIN_EXE_lps"))
-            .args(["serve", "--model", bundle.to_str().expect("utf-8"), "--addr", "127.0.0.1:0", "--metrics-addr", "127.0.0.1:0"])
+            .args([
+                "serve",
+                "--model",
+                bundle.to_str().expect("utf-8"),
+                "--addr",
+                "127.0.0.1:0",
+                "--metrics-addr",
+                "127.0.0.1:0",
+            ])
             .arg("--ready-file")
             .arg(&ready)
             .args(extra)
@@ -66,23 +93,37 @@ impl Server {
             if let Ok(text) = std::fs::read_to_string(&ready) {
                 break text;
             }
-            assert!(started.elapsed() < Duration::from_secs(30), "server did not bind within 30 s");
+            assert!(
+                started.elapsed() < Duration::from_secs(30),
+                "server did not bind within 30 s"
+            );
             std::thread::sleep(Duration::from_millis(10));
         };
         let addrs: serde_json::Value = serde_json::from_str(&text).expect("ready file is JSON");
         let grpc = format!("http://{}", addrs["grpc"].as_str().expect("grpc addr"));
         let metrics = addrs["metrics"].as_str().expect("metrics addr").to_string();
-        Server { child, grpc, metrics, dir }
+        Server {
+            child,
+            grpc,
+            metrics,
+            dir,
+        }
     }
 
     /// A client channel to the server.
     pub async fn channel(&self) -> Channel {
-        Channel::from_shared(self.grpc.clone()).expect("uri").connect().await.expect("connect")
+        Channel::from_shared(self.grpc.clone())
+            .expect("uri")
+            .connect()
+            .await
+            .expect("connect")
     }
 
     /// A Steering client.
     pub async fn client(&self) -> SteeringClient<Channel> {
-        SteeringClient::new(self.channel().await).max_decoding_message_size(64 << 20).max_encoding_message_size(64 << 20)
+        SteeringClient::new(self.channel().await)
+            .max_decoding_message_size(64 << 20)
+            .max_encoding_message_size(64 << 20)
     }
 
     /// Waits until health reports SERVING for lps.v1.Steering.
@@ -90,13 +131,21 @@ impl Server {
         let mut health = tonic_health::pb::health_client::HealthClient::new(self.channel().await);
         let started = Instant::now();
         loop {
-            let request = tonic_health::pb::HealthCheckRequest { service: "lps.v1.Steering".into() };
+            let request = tonic_health::pb::HealthCheckRequest {
+                service: "lps.v1.Steering".into(),
+            };
             if let Ok(reply) = health.check(request).await {
-                if reply.into_inner().status == tonic_health::pb::health_check_response::ServingStatus::Serving as i32 {
+                if reply.into_inner().status
+                    == tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+                {
                     return;
                 }
             }
-            assert!(started.elapsed() < Duration::from_secs(60), "not SERVING within 60 s; log:\n{}", self.log());
+            assert!(
+                started.elapsed() < Duration::from_secs(60),
+                "not SERVING within 60 s; log:\n{}",
+                self.log()
+            );
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
     }
@@ -108,7 +157,10 @@ impl Server {
 
     /// Sends SIGTERM.
     pub fn terminate(&self) {
-        let status = Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status().expect("kill");
+        let status = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .expect("kill");
         assert!(status.success());
     }
 
@@ -119,7 +171,11 @@ impl Server {
             if let Some(status) = self.child.try_wait().expect("try_wait") {
                 return status;
             }
-            assert!(started.elapsed() < limit, "server did not exit within {limit:?}; log:\n{}", self.log());
+            assert!(
+                started.elapsed() < limit,
+                "server did not exit within {limit:?}; log:\n{}",
+                self.log()
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
     }
@@ -128,7 +184,12 @@ impl Server {
     pub fn scrape(&self) -> String {
         use std::io::{Read, Write};
         let mut stream = std::net::TcpStream::connect(&self.metrics).expect("connect metrics");
-        write!(stream, "GET /metrics HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n", self.metrics).expect("send");
+        write!(
+            stream,
+            "GET /metrics HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n",
+            self.metrics
+        )
+        .expect("send");
         let mut text = String::new();
         stream.read_to_string(&mut text).expect("read");
         assert!(text.starts_with("HTTP/1.1 200"), "{text}");
@@ -166,7 +227,13 @@ pub fn observation(seed: u64, size: u32) -> proto::Observation {
             .iter()
             .map(|camera| proto::CameraImage {
                 camera: camera.to_string(),
-                image: Some(proto::camera_image::Image::Raw(proto::RawImage { height: size, width: size, pixels: (0..size * size * 3).map(|_| (noise.next() * 255.0) as u8).collect() })),
+                image: Some(proto::camera_image::Image::Raw(proto::RawImage {
+                    height: size,
+                    width: size,
+                    pixels: (0..size * size * 3)
+                        .map(|_| (noise.next() * 255.0) as u8)
+                        .collect(),
+                })),
             })
             .collect(),
         history: Vec::new(),
@@ -182,7 +249,11 @@ pub fn plans(seed: u64, b: usize, h: usize) -> (proto::Tensor, Vec<f32>) {
 
 /// Decodes a float32 tensor message.
 pub fn unpack(tensor: &proto::Tensor) -> Vec<f32> {
-    tensor.data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    tensor
+        .data
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
 }
 
 /// A scratch path inside `dir`.

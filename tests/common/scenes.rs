@@ -23,12 +23,24 @@ pub struct Look {
 
 /// The looks of the pretraining embodiments and of the target.
 pub const PRETRAIN_LOOKS: [Look; 3] = [
-    Look { color: [1.0, 0.2, 0.2], radius: 1.6 },
-    Look { color: [0.2, 1.0, 0.3], radius: 2.2 },
-    Look { color: [0.3, 0.4, 1.0], radius: 1.3 },
+    Look {
+        color: [1.0, 0.2, 0.2],
+        radius: 1.6,
+    },
+    Look {
+        color: [0.2, 1.0, 0.3],
+        radius: 2.2,
+    },
+    Look {
+        color: [0.3, 0.4, 1.0],
+        radius: 1.3,
+    },
 ];
 /// The target robot.
-pub const TARGET_LOOK: Look = Look { color: [1.0, 0.9, 0.2], radius: 1.8 };
+pub const TARGET_LOOK: Look = Look {
+    color: [1.0, 0.9, 0.2],
+    radius: 1.8,
+};
 
 /// One episode.
 pub struct Scene {
@@ -65,7 +77,10 @@ fn render(look: Look, x: f32, y: f32, out: &mut Vec<u8>) {
 
 /// An episode of `steps` frames; with `actions`, the blob follows them.
 pub fn scene(look: Look, steps: usize, seed: u64, actions: bool) -> Scene {
-    let mut rng = Rng(seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407) | 1);
+    let mut rng = Rng(seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407)
+        | 1);
     let (mut x, mut y) = (3.0 + rng.unit() * 10.0, 3.0 + rng.unit() * 10.0);
     let (mut vx, mut vy) = (rng.unit() * 2.0 - 1.0, rng.unit() * 2.0 - 1.0);
     let mut frames = Vec::with_capacity(steps * SIZE * SIZE * 3);
@@ -86,7 +101,11 @@ pub fn scene(look: Look, steps: usize, seed: u64, actions: bool) -> Scene {
         x += 1.2 * vx;
         y += 1.2 * vy;
     }
-    Scene { frames, actions: actions.then_some(recorded), steps }
+    Scene {
+        frames,
+        actions: actions.then_some(recorded),
+        steps,
+    }
 }
 
 /// Writes `scenes` as a robomimic file with one camera `cam`; with actions, also rewards
@@ -97,9 +116,19 @@ pub fn write_robomimic(path: &Path, scenes: &[Scene]) {
     for (i, scene) in scenes.iter().enumerate() {
         let demo = data.create_group(&format!("demo_{i}")).expect("demo");
         let obs = demo.create_group("obs").expect("obs");
-        obs.new_dataset::<u8>().shape([scene.steps, SIZE, SIZE, 3]).create("cam").expect("cam").write_raw(&scene.frames).expect("write frames");
+        obs.new_dataset::<u8>()
+            .shape([scene.steps, SIZE, SIZE, 3])
+            .create("cam")
+            .expect("cam")
+            .write_raw(&scene.frames)
+            .expect("write frames");
         if let Some(actions) = &scene.actions {
-            demo.new_dataset::<f64>().shape([scene.steps, 2]).create("actions").expect("actions").write_raw(actions).expect("write actions");
+            demo.new_dataset::<f64>()
+                .shape([scene.steps, 2])
+                .create("actions")
+                .expect("actions")
+                .write_raw(actions)
+                .expect("write actions");
             let mut x = Vec::new();
             // Reward from the rendered frame: is the brightest column on the right third?
             for t in 0..scene.steps {
@@ -113,10 +142,20 @@ pub fn write_robomimic(path: &Path, scenes: &[Scene]) {
                 }
                 x.push(if best.1 >= 11 { 1.0f64 } else { 0.0 });
             }
-            demo.new_dataset::<f64>().shape([scene.steps]).create("rewards").expect("rewards").write_raw(&x).expect("write rewards");
+            demo.new_dataset::<f64>()
+                .shape([scene.steps])
+                .create("rewards")
+                .expect("rewards")
+                .write_raw(&x)
+                .expect("write rewards");
             let mut dones = vec![0.0f64; scene.steps];
             dones[scene.steps - 1] = 1.0;
-            demo.new_dataset::<f64>().shape([scene.steps]).create("dones").expect("dones").write_raw(&dones).expect("write dones");
+            demo.new_dataset::<f64>()
+                .shape([scene.steps])
+                .create("dones")
+                .expect("dones")
+                .write_raw(&dones)
+                .expect("write dones");
         }
     }
     drop(data);
@@ -130,7 +169,9 @@ pub fn write_pretraining(dir: &Path, per_look: usize, steps: usize) -> Vec<std::
         .enumerate()
         .map(|(i, look)| {
             let path = dir.join(format!("embodiment_{i}.hdf5"));
-            let scenes: Vec<Scene> = (0..per_look).map(|e| scene(*look, steps, (i * 1000 + e) as u64, false)).collect();
+            let scenes: Vec<Scene> = (0..per_look)
+                .map(|e| scene(*look, steps, (i * 1000 + e) as u64, false))
+                .collect();
             write_robomimic(&path, &scenes);
             path
         })
@@ -139,7 +180,9 @@ pub fn write_pretraining(dir: &Path, per_look: usize, steps: usize) -> Vec<std::
 
 /// The target robot's demos.
 pub fn write_target(path: &Path, episodes: usize, steps: usize, seed: u64) {
-    let scenes: Vec<Scene> = (0..episodes).map(|e| scene(TARGET_LOOK, steps, seed * 7919 + e as u64, true)).collect();
+    let scenes: Vec<Scene> = (0..episodes)
+        .map(|e| scene(TARGET_LOOK, steps, seed * 7919 + e as u64, true))
+        .collect();
     write_robomimic(path, &scenes);
 }
 
@@ -159,7 +202,11 @@ pub fn expert_scene(steps: usize, seed: u64) -> Scene {
         x = (x + 1.2 * vx).clamp(2.0, 13.0);
         y = (y + 1.2 * vy).clamp(2.0, 13.0);
     }
-    Scene { frames, actions: Some(actions), steps }
+    Scene {
+        frames,
+        actions: Some(actions),
+        steps,
+    }
 }
 
 /// Deterministic noise in [-1, 1) for tests.
