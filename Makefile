@@ -2,7 +2,7 @@
 SHELL := /bin/bash
 ENV := eval "$$(bash scripts/setup.sh)"
 
-.PHONY: setup build run test bench image smoke
+.PHONY: setup build run test lint bench image smoke
 
 setup:
 	@bash scripts/setup.sh >/dev/null
@@ -19,6 +19,10 @@ run: build
 test:
 	@$(ENV) && cargo test --release --locked
 	@$(ENV) && "$$LPS_PYTHON" -m pytest -q clients/python/tests tests/deploy tests/bench
+
+# rustfmt and clippy, warnings as errors (CI runs it after `make test`).
+lint:
+	@$(ENV) && cargo fmt --check && cargo clippy --release --locked --all-targets -- -D warnings
 
 # The container image, built and checked with podman (see deploy/build-image.sh).
 image:

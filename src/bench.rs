@@ -271,20 +271,19 @@ pub fn scaling_markdown(rows: &[BenchRow]) -> String {
         let mut batches: Vec<usize> = group.iter().map(|r| r.batch).collect();
         batches.sort_unstable();
         batches.dedup();
-        let mut line = |fit: String,
-                        points: &[&&BenchRow],
-                        x: &dyn Fn(&BenchRow) -> f64,
-                        unit: &str| {
-            let (xs, ys): (Vec<f64>, Vec<f64>) = points.iter().map(|r| (x(r), r.p50_ms)).unzip();
-            let (intercept, slope, r2) = linear_fit(&xs, &ys);
-            out.push_str(&format!(
+        let mut line =
+            |fit: String, points: &[&&BenchRow], x: &dyn Fn(&BenchRow) -> f64, unit: &str| {
+                let (xs, ys): (Vec<f64>, Vec<f64>) =
+                    points.iter().map(|r| (x(r), r.p50_ms)).unzip();
+                let (intercept, slope, r2) = linear_fit(&xs, &ys);
+                out.push_str(&format!(
                 "| {} | {} | {threads} | {fit} | {} | {intercept:.2} | {:.3} {unit} | {r2:.4} |\n",
                 preset.name(),
                 precision.name(),
                 points.len(),
                 slope
             ));
-        };
+            };
         for &h in &horizons {
             let points: Vec<&&BenchRow> = group.iter().filter(|r| r.horizon == h).collect();
             if points.len() >= 3 {

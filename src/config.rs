@@ -121,7 +121,7 @@ impl ModelConfig {
         if !(0.0..1.0).contains(&self.unimix) {
             return Err(format!("unimix must be in [0, 1), got {}", self.unimix));
         }
-        if self.twohot_bins < 2 || !(self.twohot_range > 0.0) {
+        if self.twohot_bins < 2 || !self.twohot_range.is_finite() || self.twohot_range <= 0.0 {
             return Err("twohot needs at least 2 bins and a positive range".into());
         }
         Ok(())
@@ -411,7 +411,9 @@ mod tests {
     #[test]
     fn presets_are_valid() {
         for preset in [Preset::Tiny, Preset::Small, Preset::Paper] {
-            preset.config().validate().expect(preset.name());
+            if let Err(e) = preset.config().validate() {
+                panic!("{}: {e}", preset.name());
+            }
         }
     }
 

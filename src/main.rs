@@ -537,7 +537,7 @@ fn report(report: lps::train::run::TrainReport, out: &std::path::Path) {
 }
 
 fn pretrain(args: PretrainArgs) -> Result<()> {
-    let start = lps::train::run::Start::Fresh(args.model.config(args.run.seed));
+    let start = lps::train::run::Start::Fresh(Box::new(args.model.config(args.run.seed)));
     let options = train_options(
         lps::train::run::Phase::Pretrain,
         args.data,
@@ -561,7 +561,7 @@ fn finetune(args: FinetuneArgs) -> Result<()> {
                 image_size: args.image_size,
                 action_dim: args.action_dim,
             };
-            lps::train::run::Start::Fresh(model.config(args.run.seed))
+            lps::train::run::Start::Fresh(Box::new(model.config(args.run.seed)))
         }
     };
     let options = train_options(

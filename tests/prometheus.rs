@@ -123,7 +123,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
             })
             .await
             .expect("score");
-        if round % 10 == 0 {
+        if round.is_multiple_of(10) {
             let bad = lps::serve::validate::pack(&[1, 2, 3], &[0.0; 6]);
             let _ = client
                 .steer(proto::SteerRequest {

@@ -76,7 +76,7 @@ fn pretrain(data: &Data, steps: u64) -> TrainReport {
     train(&options(
         Phase::Pretrain,
         sources,
-        Start::Fresh(tiny_config()),
+        Start::Fresh(Box::new(tiny_config())),
         &out,
         steps,
         &data.dir.path().join("flow"),
@@ -127,7 +127,7 @@ fn pretraining_on_flow_then_finetuning_on_actions_learns_the_dynamics() {
     let alone = train(&options(
         Phase::Finetune,
         vec![spec(&data.target)],
-        Start::Fresh(tiny_config()),
+        Start::Fresh(Box::new(tiny_config())),
         &scratch,
         300,
         &cache,
@@ -559,7 +559,7 @@ fn frame_folders_and_weighted_sources_pretrain_together() {
     let mut o = options(
         Phase::Pretrain,
         sources,
-        Start::Fresh(tiny_config()),
+        Start::Fresh(Box::new(tiny_config())),
         &dir.path().join("out"),
         20,
         &dir.path().join("flow"),
@@ -656,7 +656,7 @@ fn the_shared_robosuite_datasets_read_flow_and_train() {
     let mut o = options_for(
         Phase::Pretrain,
         vec![spec(&iiwa), spec(&ur5e)],
-        Start::Fresh(config),
+        Start::Fresh(Box::new(config)),
         &out,
         10,
         &dir.path().join("flow"),

@@ -105,7 +105,7 @@ fn trained() -> Trained {
     let wm = TrainOptions {
         phase: Phase::Finetune,
         sources: vec![spec.clone()],
-        start: Start::Fresh(config),
+        start: Start::Fresh(Box::new(config)),
         out: world_model.clone(),
         steps: 300,
         batch: 8,
@@ -198,6 +198,8 @@ fn preference(scorer: &Scorer, scenes: &[Scene]) -> (f64, f64) {
     (wins as f64 / n as f64, gap / n as f64)
 }
 
+// The training lock serialises whole tests (sync and async); no task of this test waits on it.
+#[allow(clippy::await_holding_lock)]
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data() {
     let _serial = common::training_lock();
@@ -428,7 +430,7 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
             };
             let mean: f32 = (0..6).map(distance).sum::<f32>() / 6.0;
             closer += usize::from(distance(chosen) < mean);
-            expert_chosen += usize::from(chosen % 2 == 0);
+            expert_chosen += usize::from(chosen.is_multiple_of(2));
             total += 1;
         }
     }
@@ -529,6 +531,8 @@ impl proto::policy_sampler_server::PolicySampler for RightwardPolicy {
     }
 }
 
+// The training lock serialises whole tests (sync and async); no task of this test waits on it.
+#[allow(clippy::await_holding_lock)]
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn value_training_can_query_a_live_policy_server() {
     let _serial = common::training_lock();
@@ -546,7 +550,7 @@ async fn value_training_can_query_a_live_policy_server() {
     let options = TrainOptions {
         phase: Phase::Finetune,
         sources: vec![spec.clone()],
-        start: Start::Fresh(config),
+        start: Start::Fresh(Box::new(config)),
         out: wm.clone(),
         steps: 20,
         batch: 4,

@@ -83,17 +83,17 @@ pub fn read(
                 ),
             ));
         }
-        if let Some((k, h)) = dims {
-            if (k, h) != (shape[1], shape[2]) {
-                return Err(DataError::new(
-                    &name,
-                    &key,
-                    format!(
-                        "K x h = {} x {} differs from the first demo's {k} x {h}",
-                        shape[1], shape[2]
-                    ),
-                ));
-            }
+        if let Some((k, h)) = dims
+            && (k, h) != (shape[1], shape[2])
+        {
+            return Err(DataError::new(
+                &name,
+                &key,
+                format!(
+                    "K x h = {} x {} differs from the first demo's {k} x {h}",
+                    shape[1], shape[2]
+                ),
+            ));
         }
         dims = Some((shape[1], shape[2]));
         let read_err = |e: hdf5::Error| {

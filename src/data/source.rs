@@ -23,18 +23,18 @@ impl std::str::FromStr for SourceSpec {
 
     /// `PATH` or `PATH:WEIGHT`.
     fn from_str(text: &str) -> Result<Self, String> {
-        if let Some((path, weight)) = text.rsplit_once(':') {
-            if let Ok(weight) = weight.parse::<f64>() {
-                if !(weight.is_finite() && weight > 0.0) {
-                    return Err(format!(
-                        "weight of {path} must be a positive number, got {weight}"
-                    ));
-                }
-                return Ok(Self {
-                    path: path.into(),
-                    weight,
-                });
+        if let Some((path, weight)) = text.rsplit_once(':')
+            && let Ok(weight) = weight.parse::<f64>()
+        {
+            if !(weight.is_finite() && weight > 0.0) {
+                return Err(format!(
+                    "weight of {path} must be a positive number, got {weight}"
+                ));
             }
+            return Ok(Self {
+                path: path.into(),
+                weight,
+            });
         }
         Ok(Self {
             path: text.into(),

@@ -108,11 +108,11 @@ pub fn blend_value_target(vs: &nn::VarStore, rate: f64) {
     let vars = vs.variables();
     tch::no_grad(|| {
         for (name, source) in &vars {
-            if let Some(rest) = name.strip_prefix("value.") {
-                if let Some(target) = vars.get(&format!("value_target.{rest}")) {
-                    let mixed = target * (1.0 - rate) + source * rate;
-                    target.shallow_clone().copy_(&mixed);
-                }
+            if let Some(rest) = name.strip_prefix("value.")
+                && let Some(target) = vars.get(&format!("value_target.{rest}"))
+            {
+                let mixed = target * (1.0 - rate) + source * rate;
+                target.shallow_clone().copy_(&mixed);
             }
         }
     });

@@ -899,36 +899,38 @@ mod timing {
             twohot_mean::<Bf16>(rows, &value_logits, 255, &bins, &mut values)
         });
         let mut xs: Vec<f32> = (0..rows * width).map(|_| next() * 4.0 - 2.0).collect();
-        time("exp 3.3M (dispatched)", &mut || exp_slice::<f32>(&mut xs));
-        time("div 3.3M (dispatched)", &mut || div_slice::<f32>(&mut xs));
+        time("exp 3.3M (dispatched)", &mut || exp_slice(&mut xs));
+        time("div 3.3M (dispatched)", &mut || div_slice(&mut xs));
         time("layer_norm 6400x512 (dispatched)", &mut || {
-            ln_rows::<f32>(&mut xs, width, &norm)
+            ln_rows(&mut xs, width, &norm)
         });
     }
 
     dispatched! {
-        pub fn exp_slice<T: Element>(xs: &mut [f32]) => exp_slice_body
+        pub fn exp_slice<>(xs: &mut [f32]) => exp_slice_body
     }
     #[inline(always)]
-    fn exp_slice_body<T: Element, M: MulAdd>(xs: &mut [f32]) {
+    fn exp_slice_body<M: MulAdd>(xs: &mut [f32]) {
         for x in xs.iter_mut() {
             *x = exp::<M>(*x) * 0.5;
         }
     }
     dispatched! {
-        pub fn div_slice<T: Element>(xs: &mut [f32]) => div_slice_body
+        pub fn div_slice<>(xs: &mut [f32]) => div_slice_body
     }
+    // `dispatched!` hands every body its multiply-add choice; a division has none to make.
+    #[allow(clippy::extra_unused_type_parameters)]
     #[inline(always)]
-    fn div_slice_body<T: Element, M: MulAdd>(xs: &mut [f32]) {
+    fn div_slice_body<M: MulAdd>(xs: &mut [f32]) {
         for x in xs.iter_mut() {
             *x = 1.0 / (1.0 + *x);
         }
     }
     dispatched! {
-        pub fn ln_rows<T: Element>(xs: &mut [f32], width: usize, norm: &Norm) => ln_rows_body
+        pub fn ln_rows<>(xs: &mut [f32], width: usize, norm: &Norm) => ln_rows_body
     }
     #[inline(always)]
-    fn ln_rows_body<T: Element, M: MulAdd>(xs: &mut [f32], width: usize, norm: &Norm) {
+    fn ln_rows_body<M: MulAdd>(xs: &mut [f32], width: usize, norm: &Norm) {
         for row in xs.chunks_exact_mut(width) {
             layer_norm::<M>(row, &norm.gamma[..width], &norm.beta[..width], norm.eps);
         }

@@ -41,7 +41,7 @@ pub enum Phase {
 #[derive(Debug, Clone)]
 pub enum Start {
     /// Fresh weights with this config (pretraining, or `finetune --from-scratch`).
-    Fresh(BundleConfig),
+    Fresh(Box<BundleConfig>),
     /// A bundle's weights (`finetune --from DIR`).
     From(PathBuf),
 }
@@ -241,7 +241,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
         };
     let (mut config, initial_weights) = match (&resume_state, &options.start) {
         (Some(_), _) => (bundle::read_config(&ckpt)?, None),
-        (None, Start::Fresh(config)) => (config.clone(), None),
+        (None, Start::Fresh(config)) => ((**config).clone(), None),
         (None, Start::From(dir)) => (
             bundle::read_config(dir)?,
             Some(dir.join(bundle::WEIGHTS_FILE)),
@@ -343,7 +343,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
         window_steps += 1;
         report.step = step + 1;
         bar.inc(1);
-        if report.step % options.log_every.max(1) == 0 || report.step == options.steps {
+        if report.step.is_multiple_of(options.log_every.max(1)) || report.step == options.steps {
             let means: BTreeMap<String, f64> = window
                 .iter()
                 .map(|(k, v)| (k.clone(), v / window_steps as f64))
@@ -368,7 +368,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
             tick = Instant::now();
         }
         let interrupted = stop.load(Ordering::Relaxed);
-        if report.step % options.checkpoint_every.max(1) == 0
+        if report.step.is_multiple_of(options.checkpoint_every.max(1))
             || report.step == options.steps
             || interrupted
         {

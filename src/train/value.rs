@@ -217,7 +217,7 @@ impl LivePolicy {
 
 enum Plans {
     File(PolicySamples),
-    Live(LivePolicy),
+    Live(Box<LivePolicy>),
 }
 
 /// How a run ended.
@@ -413,7 +413,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             if options.horizon < 2 {
                 anyhow::bail!("--horizon {} must be at least 2", options.horizon);
             }
-            Plans::Live(LivePolicy::connect(addr)?)
+            Plans::Live(Box::new(LivePolicy::connect(addr)?))
         }
     };
     let to_go: Vec<Tensor> = match options.data_returns {
@@ -559,7 +559,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         window_steps += 1;
         report.step = step + 1;
         bar.inc(1);
-        if report.step % options.log_every.max(1) == 0 || report.step == options.steps {
+        if report.step.is_multiple_of(options.log_every.max(1)) || report.step == options.steps {
             let mean = window_loss / window_steps as f64;
             writeln!(
                 log,
@@ -573,7 +573,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             (window_loss, window_steps) = (0.0, 0);
         }
         let interrupted = stop.load(Ordering::Relaxed);
-        if report.step % options.checkpoint_every.max(1) == 0
+        if report.step.is_multiple_of(options.checkpoint_every.max(1))
             || report.step == options.steps
             || interrupted
         {

@@ -134,12 +134,11 @@ impl Server {
             let request = tonic_health::pb::HealthCheckRequest {
                 service: "lps.v1.Steering".into(),
             };
-            if let Ok(reply) = health.check(request).await {
-                if reply.into_inner().status
+            if let Ok(reply) = health.check(request).await
+                && reply.into_inner().status
                     == tonic_health::pb::health_check_response::ServingStatus::Serving as i32
-                {
-                    return;
-                }
+            {
+                return;
             }
             assert!(
                 started.elapsed() < Duration::from_secs(60),
