@@ -1,0 +1,122 @@
+//! `lps client` (the Steer loop and load generator) and `lps health`.
+
+use super::access::AccessArgs;
+use anyhow::Result;
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+pub struct ClientArgs {
+    /// Server address.
+    #[arg(
+        long,
+        env = "LPS_CLIENT_ADDR",
+        default_value = "http://127.0.0.1:50051"
+    )]
+    pub addr: String,
+    /// Plans per request (B).
+    #[arg(long, default_value_t = 400)]
+    pub plans: usize,
+    /// Steps per plan (H); 0 = the model's horizon.
+    #[arg(long, default_value_t = 0)]
+    pub horizon: usize,
+    /// Requests per client.
+    #[arg(long, default_value_t = 20)]
+    pub requests: usize,
+    /// Concurrent clients, each with its own connection.
+    #[arg(long, default_value_t = 1)]
+    pub concurrency: usize,
+    /// Print each step's chosen plan, score and latency (client 0).
+    #[arg(long)]
+    pub print_steps: bool,
+    /// Per-call deadline in milliseconds.
+    #[arg(long, default_value_t = 30000)]
+    pub timeout_ms: u64,
+    /// Also print the summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// A robomimic HDF5 dataset: send its real observations, each with the demonstrated action
+    /// chunk among B - 1 perturbed copies, and report where the model ranked the demonstrated
+    /// one (default: synthetic noise observations and uniform plans).
+    #[arg(long, env = "LPS_CLIENT_OBSERVATIONS")]
+    pub observations: Option<PathBuf>,
+    /// TLS and token.
+    #[command(flatten)]
+    pub access: AccessArgs,
+}
+
+pub fn client(args: ClientArgs) -> Result<()> {
+    let options = lps::loadgen::LoadOptions {
+        addr: args.addr,
+        plans: args.plans,
+        horizon: args.horizon,
+        requests: args.requests,
+        concurrency: args.concurrency,
+        print_steps: args.print_steps,
+        timeout: std::time::Duration::from_millis(args.timeout_ms),
+        access: args.access.access(),
+        observations: args.observations,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let report = runtime
+        .block_on(lps::loadgen::run(&options))
+        .map_err(anyhow::Error::msg)?;
+    println!(
+        "C={} B={}: {}",
+        options.concurrency,
+        options.plans,
+        report.summary()
+    );
+    if let Some(tally) = &report.replay {
+        println!("{}", tally.summary(options.plans));
+    }
+    if args.json {
+        let q = |v: &[f64], p| lps::loadgen::quantile(v, p);
+        println!(
+            "{}",
+            serde_json::json!({
+                "concurrency": options.concurrency, "plans": options.plans, "ok": report.ok, "errors": report.errors,
+                "requests_per_second": report.requests_per_second(), "plans_per_second": report.plans_per_second(),
+                "p50_ms": q(&report.latencies_ms, 0.5), "p95_ms": q(&report.latencies_ms, 0.95), "p99_ms": q(&report.latencies_ms, 0.99),
+                "model_p50_ms": q(&report.model_ms, 0.5), "queue_p50_ms": q(&report.queue_ms, 0.5),
+                "mean_batch_requests": report.mean_batch_requests, "overhead_share": report.overhead_share(),
+                "replay": report.replay.as_ref().map(|t| serde_json::json!({"requests": t.requests, "chosen": t.chosen, "top_tenth": t.top_tenth, "mean_rank_share": t.mean_rank_share()})),
+            })
+        );
+    }
+    if report.ok == 0 {
+        anyhow::bail!("no request succeeded: {:?}", report.errors);
+    }
+    Ok(())
+}
+
+pub fn health(addr: String, service: String, access: lps::access::ClientAccess) -> Result<()> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let status = runtime.block_on(async {
+        let channel = access
+            .endpoint(&addr)
+            .map_err(anyhow::Error::msg)?
+            .connect_timeout(std::time::Duration::from_secs(2))
+            .connect()
+            .await?;
+        let mut client = tonic_health::pb::health_client::HealthClient::new(channel);
+        let reply = client
+            .check(tonic_health::pb::HealthCheckRequest {
+                service: service.clone(),
+            })
+            .await?;
+        anyhow::Ok(reply.into_inner().status)
+    })?;
+    let name = tonic_health::pb::health_check_response::ServingStatus::try_from(status)
+        .map(|s| s.as_str_name())
+        .unwrap_or("UNKNOWN");
+    println!("{addr} {service:?}: {name}");
+    if status != tonic_health::pb::health_check_response::ServingStatus::Serving as i32 {
+        anyhow::bail!("not serving");
+    }
+    Ok(())
+}

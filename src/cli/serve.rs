@@ -1,0 +1,206 @@
+//! `lps serve`: flags, logging, signals and the runtime of the gRPC steering service.
+
+use super::seconds;
+use anyhow::Context;
+use anyhow::Result;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line.
+    Json,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ServeArgs {
+    /// The model bundle directory (config.json + model.safetensors).
+    #[arg(long, env = "LPS_MODEL")]
+    pub model: PathBuf,
+    /// gRPC listen address; port 0 picks a free port (see --ready-file).
+    #[arg(long, env = "LPS_ADDR", default_value = "127.0.0.1:50051")]
+    pub addr: String,
+    /// Prometheus listen address; `/metrics` is served there.
+    #[arg(long, env = "LPS_METRICS_ADDR", default_value = "127.0.0.1:9464")]
+    pub metrics_addr: String,
+    /// Where the model runs: cpu, cuda (fails without a GPU) or auto.
+    #[arg(long, env = "LPS_DEVICE", value_enum, default_value = "cpu")]
+    pub device: lps::steer::DeviceChoice,
+    /// Number format: f32, bf16 (faster on CPUs with AVX512-BF16/AMX and on GPUs), or auto
+    /// (bf16 where the device has native bf16, else f32; the reason is logged). Default f32:
+    /// bf16 reorders close plan scores (BENCHMARKS.md, "bf16 accuracy").
+    #[arg(
+        long = "dtype",
+        visible_alias = "precision",
+        env = "LPS_DTYPE",
+        value_enum,
+        default_value = "f32"
+    )]
+    pub dtype: lps::steer::dtype::DtypeChoice,
+    /// Compute threads of the model. On the CPU (the fused rollout) the plans of a batch are
+    /// split over this many rollout threads, each running its GEMMs on one libtorch thread, so
+    /// no OpenMP team spins between them; set it to the cores given to lps. On a GPU: libtorch
+    /// intra-op threads. 0 = every core.
+    #[arg(long, env = "LPS_THREADS", default_value_t = 1)]
+    pub threads: i32,
+    /// Threads of the async runtime that runs gRPC and the batcher.
+    #[arg(long, env = "LPS_IO_THREADS", default_value_t = 1)]
+    pub io_threads: usize,
+    /// Most plans one request may carry (more: INVALID_ARGUMENT).
+    #[arg(long, env = "LPS_MAX_PLANS_PER_REQUEST", default_value_t = 1024)]
+    pub max_plans_per_request: usize,
+    /// Largest request message in bytes (more: RESOURCE_EXHAUSTED).
+    #[arg(long, env = "LPS_MAX_MESSAGE_BYTES", default_value_t = 32 << 20)]
+    pub max_message_bytes: usize,
+    /// Total plans in one model call, all requests together; a larger request runs alone.
+    #[arg(long, env = "LPS_MAX_BATCH_PLANS", default_value_t = 1024)]
+    pub max_batch_plans: usize,
+    /// How long, in milliseconds, the oldest queued request may wait for company before its
+    /// batch starts (0 = as soon as the model is free).
+    #[arg(long, env = "LPS_MAX_BATCH_DELAY_MS", default_value_t = 0.0)]
+    pub max_batch_delay_ms: f64,
+    /// Requests queued or running at once; more are refused at once with RESOURCE_EXHAUSTED.
+    #[arg(long, env = "LPS_MAX_QUEUED_REQUESTS", default_value_t = 256)]
+    pub max_queued_requests: usize,
+    /// Synthetic requests the model runs before health reports SERVING.
+    #[arg(long, env = "LPS_WARMUP_REQUESTS", default_value_t = 1)]
+    pub warmup_requests: usize,
+    /// Write {"grpc": ADDR, "metrics": ADDR} here once the listeners are bound.
+    #[arg(long, env = "LPS_READY_FILE")]
+    pub ready_file: Option<PathBuf>,
+    /// Log format.
+    #[arg(long, env = "LPS_LOG_FORMAT", value_enum, default_value = "text")]
+    pub log_format: LogFormat,
+    /// PEM certificate chain: serve gRPC over TLS (with --tls-key).
+    #[arg(long, env = "LPS_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, env = "LPS_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// PEM CA: require client certificates signed by it (mutual TLS).
+    #[arg(long, env = "LPS_TLS_CLIENT_CA", requires = "tls_cert")]
+    pub tls_client_ca: Option<PathBuf>,
+    /// File of accepted bearer tokens, one per line (also: comma-separated in LPS_TOKENS).
+    /// With any token, every RPC except health needs `authorization: Bearer <token>`.
+    #[arg(long, env = "LPS_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// Require a bearer token on /metrics as well (by default it is open but bound to loopback).
+    #[arg(long, env = "LPS_METRICS_REQUIRE_TOKEN")]
+    pub metrics_require_token: bool,
+    /// Most client connections open at once; more are closed at accept.
+    #[arg(long, env = "LPS_MAX_CONNECTIONS", default_value_t = 256)]
+    pub max_connections: usize,
+    /// Close a connection that sends no byte for this many seconds (keep-alive pings every
+    /// 20 s keep healthy idle clients talking).
+    #[arg(long, env = "LPS_IDLE_TIMEOUT_S", default_value_t = 60.0)]
+    pub idle_timeout_s: f64,
+    /// Longest one RPC may take, its upload included; a stalled upload ends CANCELLED.
+    #[arg(long, env = "LPS_REQUEST_TIMEOUT_S", default_value_t = 30.0)]
+    pub request_timeout_s: f64,
+    /// Fault drills only: honour `lps-inject-fault` request metadata (the request's model call
+    /// fails with a libtorch error). Never enable in production.
+    #[arg(long, hide = true)]
+    pub allow_fault_injection: bool,
+}
+
+pub fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().init(),
+    }
+}
+
+/// Resolves on SIGTERM or SIGINT.
+pub async fn termination() {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut term = match signal(SignalKind::terminate()) {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("cannot watch SIGTERM: {e}");
+            return std::future::pending().await;
+        }
+    };
+    tokio::select! {
+        _ = term.recv() => tracing::info!("SIGTERM"),
+        _ = tokio::signal::ctrl_c() => tracing::info!("SIGINT"),
+    }
+}
+
+pub fn serve(args: ServeArgs) -> Result<()> {
+    init_logging(args.log_format);
+    // Before any thread allocates: freed blocks stay in the process for the next request.
+    if lps::serve::memory::keep_freed_memory() {
+        tracing::info!(
+            "allocator: freed memory kept for reuse (glibc mmap and trim thresholds raised; no fresh page faults per request)"
+        );
+    } else {
+        tracing::info!("allocator: thresholds left as they are (not glibc, or glibc refused them)");
+    }
+    if !(args.max_batch_delay_ms.is_finite() && args.max_batch_delay_ms >= 0.0) {
+        anyhow::bail!(
+            "--max-batch-delay-ms must be a finite number >= 0, got {}",
+            args.max_batch_delay_ms
+        );
+    }
+    let options = lps::serve::ServeOptions {
+        engine: lps::serve::engine::EngineOptions {
+            model_dir: args.model,
+            device: args.device,
+            dtype: args.dtype,
+            threads: args.threads,
+            policy: lps::serve::batch::BatchPolicy {
+                max_batch_plans: args.max_batch_plans.max(1),
+                max_delay: std::time::Duration::from_secs_f64(args.max_batch_delay_ms / 1e3),
+            },
+            max_queued_requests: args.max_queued_requests,
+            warmup_requests: args.warmup_requests,
+        },
+        max_plans_per_request: args.max_plans_per_request,
+        max_message_bytes: args.max_message_bytes,
+        ready_file: args.ready_file,
+        tls: args
+            .tls_cert
+            .clone()
+            .zip(args.tls_key.clone())
+            .map(|(cert, key)| lps::serve::security::TlsFiles {
+                cert,
+                key,
+                client_ca: args.tls_client_ca.clone(),
+            }),
+        tokens: lps::serve::security::Tokens::load(
+            args.token_file.as_deref(),
+            std::env::var("LPS_TOKENS").ok().as_deref(),
+        )?,
+        metrics_require_token: args.metrics_require_token,
+        connections: lps::serve::connections::ConnectionLimits {
+            max_connections: args.max_connections.max(1),
+            idle_timeout: seconds("--idle-timeout-s", args.idle_timeout_s)?,
+        },
+        request_timeout: seconds("--request-timeout-s", args.request_timeout_s)?,
+        allow_fault_injection: args.allow_fault_injection,
+    };
+    if options.allow_fault_injection {
+        tracing::warn!(
+            "--allow-fault-injection is on: requests may ask for model failures (fault drills only)"
+        );
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(args.io_threads.max(1))
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let grpc = tokio::net::TcpListener::bind(&args.addr)
+            .await
+            .with_context(|| format!("binding --addr {}", args.addr))?;
+        let metrics = tokio::net::TcpListener::bind(&args.metrics_addr)
+            .await
+            .with_context(|| format!("binding --metrics-addr {}", args.metrics_addr))?;
+        lps::serve::run(options, grpc, metrics, termination()).await
+    })
+}
