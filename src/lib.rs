@@ -7,6 +7,7 @@
 //! benchmark (`bench`).
 
 pub mod access;
+pub mod api;
 pub mod bench;
 pub mod bundle;
 pub mod config;

@@ -9,10 +9,10 @@
 //! perturbed copies of it (`replay`), and then reports where the model ranked the
 //! demonstrated chunk.
 
+use crate::api::CameraImage;
 use crate::replay::{DemoObservations, DemoRequest, rank_of};
 use crate::serve::proto::{self, steering_client::SteeringClient};
 use crate::serve::validate::{pack, raw_image};
-use crate::steer::CameraImage;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;

@@ -4,10 +4,10 @@
 //! that chunk perturbed by growing amounts. A model trained on such demos should rank the
 //! demonstrated chunk near the top; an untrained one ranks it anywhere.
 
+use crate::api::CameraImage;
 use crate::data::robomimic::{self, ReadOptions};
 use crate::serve::proto;
 use crate::serve::validate::{pack, raw_image};
-use crate::steer::CameraImage;
 use std::path::Path;
 
 /// One demo, ready to serve observations from.

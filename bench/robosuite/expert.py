@@ -93,9 +93,11 @@ class Waypoints:
         return action
 
 
-def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool, horizon: int, extra_steps: int, keep_failures: bool, actor=None, label: str = "") -> None:
+def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool, horizon: int, extra_steps: int, keep_failures: bool, actor=None, label: str = "",
+           reward: str = "success") -> None:
     """Records `episodes` episodes; `actor(obs) -> act` builds the acting policy of each episode
-    (default: the scripted expert, or play with `play`)."""
+    (default: the scripted expert, or play with `play`). `reward`: the stored per-step reward,
+    task success (0/1, the paper's) or robosuite's dense shaped reward (`sim.shaped_reward`)."""
     env, env_args = sim.make(task, robot, horizon=horizon, seed=seed)
     rng = np.random.default_rng(seed)
     started = time.time()
@@ -121,7 +123,7 @@ def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool
                 steps_run += 1
                 actions.append(action)
                 success = bool(env._check_success())
-                rewards.append(float(success))
+                rewards.append(float(success) if reward == "success" else sim.shaped_reward(env))
                 if success and success_at is None:
                     success_at = t
                 if (success_at is not None and t >= success_at + extra_steps) or done:
@@ -134,6 +136,7 @@ def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool
                 obs_group.create_dataset(k, data=np.stack(v), compression="gzip" if k in sim.IMAGE_KEYS else None)
             demo.create_dataset("actions", data=np.stack(actions))
             demo.create_dataset("rewards", data=np.asarray(rewards))
+            demo.attrs["reward"] = reward
             dones = np.zeros(len(actions), dtype=np.int64)
             dones[-1] = 1
             demo.create_dataset("dones", data=dones)
@@ -157,8 +160,9 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=200)
     parser.add_argument("--extra-steps", type=int, default=10, help="steps recorded after success")
     parser.add_argument("--keep-failures", action="store_true")
+    parser.add_argument("--reward", choices=("success", "shaped"), default="success", help="stored reward: task success or robosuite's dense shaped reward")
     args = parser.parse_args()
-    record(args.task, args.robot, args.episodes, args.seed, args.out, args.play, args.horizon, args.extra_steps, args.keep_failures)
+    record(args.task, args.robot, args.episodes, args.seed, args.out, args.play, args.horizon, args.extra_steps, args.keep_failures, reward=args.reward)
 
 
 if __name__ == "__main__":

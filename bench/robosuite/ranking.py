@@ -25,6 +25,7 @@ a ranker that knew the near future could do. One JSON line; `--out` appends it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -136,7 +137,10 @@ def label(args) -> None:
                     images, lows = branch.policy_inputs(policy, [obs])
                     candidates = policy.sample_many(images, lows, args.candidates, generator=generator)[0]
                     futures = [branch.start(env, here, c[: args.execute]) for c in candidates]
-                    branch.carry_on(env, policy, futures, args.execute, generator, max_steps=args.max_steps or None)
+                    # --continuations R: each chunk's end carried on R times independently
+                    # (the first run is the label; all R measure how much of it is the DP's noise).
+                    runs = [futures] + [[dataclasses.replace(b, rewards=list(b.rewards)) for b in futures] for _ in range(args.continuations - 1)]
+                    branch.carry_on(env, policy, [b for run in runs for b in run], args.execute, generator, max_steps=args.max_steps or None)
                     g = root.create_group(f"state_{count:05d}")
                     g.attrs.update({"episode": e, "t": t, "object_pose": json.dumps(pose)})
                     for k, v in seen.items():
@@ -148,6 +152,8 @@ def label(args) -> None:
                     g.create_dataset("plans", data=candidates.astype(np.float32))
                     g.create_dataset("success", data=np.array([int(b.success) for b in futures], dtype=np.int8))
                     g.create_dataset("shaped", data=np.array([b.shaped_return(args.return_steps) for b in futures], dtype=np.float32))
+                    if args.continuations > 1:
+                        g.create_dataset("success_runs", data=np.array([[int(b.success) for b in run] for run in runs], dtype=np.int8).T)
                     s = np.array([b.success for b in futures])
                     print(f"label {args.task} episode {e} t {t}: {s.sum()}/{len(s)} candidates succeed ({time.time() - started:.0f} s)", file=sys.stderr)
                     count += 1
@@ -256,6 +262,16 @@ def report(args) -> None:
             p = sum(comb(n, i) for i in range(won, n + 1)) / 2**n if n else 1.0
             print(f"| {task} | {policy} | {b} | {len(dp_o)} | {100 * sum(dp_o) / len(dp_o):.0f}% | {100 * sum(or_o) / len(or_o):.0f}% | {won} / {lost} | {p:.3f} |")
         print()
+    noise_rows = [r for r in rows if r.get("kind") == "label_noise"]
+    if noise_rows:
+        # How much of a single-continuation success label is the candidate (ICC) and the best AUC
+        # any ranker of candidates reaches against it (success rate over the other runs).
+        print("| labels | states (mixed) | candidates x continuations | success | ICC of outcomes within a candidate | ceiling AUC against one run |\n|---|---|---|---|---|---|")
+        for r in noise_rows:
+            files = ", ".join(pathlib.Path(p).name for p in r["labels"])
+            print(f"| {files} | {r['states']} ({r['mixed_states']}) | {r['candidates']} x {r['continuations']} | {100 * r['success_rate']:.0f}% | "
+                  f"{fmt(r['icc'], r['icc_ci95'])} | {fmt(r['ceiling_auc'], r['ceiling_auc_ci95'])} |")
+        print()
     gates = [r for r in rows if r.get("kind") == "gates"]
     if gates:
         print("| task | bundle | windows | open-loop MSE (copy-last-frame) | shuffled / true actions | probe R^2 eef, object | shift penalty at amplitude 0.1 / 0.5 / 1.0 |")
@@ -278,6 +294,47 @@ def report(args) -> None:
                   f"{pts(r['top1_minus_mean_points'], r['top1_minus_mean_ci95'])} | {fmt(r['spearman_shaped'], r['spearman_shaped_ci95'])} | {reference} |")
 
 
+def noise_figures(runs: list[np.ndarray], seed: int = 0) -> dict:
+    """Label noise of states whose candidates were each carried on R times (`runs`: per state
+    `[C, R]` outcomes): the best AUC any ranker of candidates reaches against one run (each run
+    scored by the candidate's success rate over the other R - 1 runs; states mixed in that run)
+    and the intraclass correlation ICC(1) of outcomes within a candidate (states with mixed
+    outcomes): 1 = the candidate decides the outcome, 0 = the DP's noise after it does."""
+    rng = np.random.default_rng(seed)
+    c, r = runs[0].shape
+    ceiling, iccs = [], []
+    for x in runs:
+        for held in range(r):
+            if 0 < x[:, held].sum() < c:
+                ceiling.append(auc(np.delete(x, held, axis=1).mean(1), x[:, held]))
+        if 0 < x.sum() < x.size:
+            msb = r * np.var(x.mean(1), ddof=1)
+            msw = np.mean(np.var(x, axis=1, ddof=1))
+            iccs.append(float((msb - msw) / (msb + (r - 1) * msw)))
+    mean = lambda v: round(float(np.mean(v)), 4) if v else None  # noqa: E731
+    return {"states": len(runs), "candidates": c, "continuations": r, "mixed_states": len(iccs),
+            "ceiling_auc": mean(ceiling), "ceiling_auc_ci95": bootstrap(ceiling, rng),
+            "icc": mean(iccs), "icc_ci95": bootstrap(iccs, rng), "success_rate": round(float(np.mean([x.mean() for x in runs])), 4)}
+
+
+def noise(args) -> None:
+    """`noise_figures` of label files written with `--continuations R`; one JSON line."""
+    runs = []
+    for path in args.labels:
+        with h5py.File(path, "r") as f:
+            for g in f["states"].values():
+                if "success_runs" not in g:
+                    raise SystemExit(f"{path}: no success_runs (label it with --continuations R > 1)")
+                runs.append(np.asarray(g["success_runs"]).astype(np.float64))
+    if not runs:
+        raise SystemExit("no labelled states in " + ", ".join(args.labels))
+    line = {"kind": "label_noise", "labels": args.labels, **noise_figures(runs)}
+    print(json.dumps(line))
+    if args.out:
+        with open(args.out, "a") as f:
+            f.write(json.dumps(line) + "\n")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -295,6 +352,7 @@ def main() -> None:
     lab.add_argument("--execute", type=int, default=8)
     lab.add_argument("--horizon", type=int, default=0, help="episode length (0: 200 for Lift, 400 for PickPlaceCan)")
     lab.add_argument("--return-steps", type=int, default=64)
+    lab.add_argument("--continuations", type=int, default=1, help="independent DP continuations per candidate (success_runs [C, R]; see `noise`)")
     lab.add_argument("--history", type=int, default=7, help="recent steps (frames and executed actions) stored before each state, for requests that filter over them")
     lab.add_argument("--out", required=True)
     rk = sub.add_parser("rank", help="score the labelled candidates through a real lps server")
@@ -303,10 +361,13 @@ def main() -> None:
     rk.add_argument("--bundle", required=True, help="the bundle's name in the results")
     rk.add_argument("--history", type=int, default=-1, help="history steps sent with each state (-1: the bundle's context - 1)")
     rk.add_argument("--out")
+    nz = sub.add_parser("noise", help="label noise: the ranking ceiling of files labelled with --continuations R")
+    nz.add_argument("--labels", required=True, nargs="+")
+    nz.add_argument("--out")
     rp = sub.add_parser("report", help="Markdown tables of a results file")
     rp.add_argument("results")
     args = parser.parse_args()
-    {"label": label, "rank": rank, "report": report}[args.command](args)
+    {"label": label, "rank": rank, "noise": noise, "report": report}[args.command](args)
 
 
 if __name__ == "__main__":

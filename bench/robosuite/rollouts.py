@@ -46,6 +46,7 @@ def main() -> None:
     parser.add_argument("--execute", type=int, default=8)
     parser.add_argument("--horizon", type=int, default=0, help="episode length (0: 200 for Lift, 400 for PickPlaceCan)")
     parser.add_argument("--extra-steps", type=int, default=10, help="steps recorded after success")
+    parser.add_argument("--reward", choices=("success", "shaped"), default="success", help="stored reward: task success or robosuite's dense shaped reward")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -53,7 +54,7 @@ def main() -> None:
     generator = torch.Generator().manual_seed(args.seed)
     horizon = args.horizon or (200 if args.task == "Lift" else 400)
     expert.record(args.task, args.robot, args.episodes, args.seed, args.out, play=False, horizon=horizon, extra_steps=args.extra_steps,
-                  keep_failures=True, actor=lambda obs: ChunkActor(policy, args.execute, generator), label=f"DP {args.policy}")
+                  keep_failures=True, actor=lambda obs: ChunkActor(policy, args.execute, generator), label=f"DP {args.policy}", reward=args.reward)
 
 
 if __name__ == "__main__":

@@ -11,6 +11,8 @@
 #    ones modelling choices are tuned on, 7100's and 7200's are only reported; the 3-demo DP's
 #    candidates (16 at `cpu`) at each visited state, each branched and carried on by the DP to
 #    success, the episode's end or a 120-step cap;
+#    Label noise on seeds 7300+ (ranking.py label --continuations R, then ranking.py noise): how
+#    much of a single run's outcome the candidate decides, and the AUC ceiling it leaves;
 # 4. every bundle scores the same candidates through a real server (ranking.py rank), and the
 #    world-model gates on held-out demos (lps gates);
 # Results: $OUT/results.jsonl and $OUT/results.md (ranking.py report). `smoke` checks that every
@@ -35,8 +37,10 @@ while [ $# -gt 0 ]; do
 done
 out="${out:-$root/target/steering-$scale}"
 case "$scale" in
-  smoke) demos=3; dp_sets="3"; dp_steps=30; head_episodes=1; head_plans="4"; label_seeds="7000"; label_episodes=1; states=2; first=0; candidates=4; max_steps=0; horizon=40; gate_windows=8 ;;
-  cpu)   demos=50; dp_sets="3 10 50"; dp_steps=3000; head_episodes=10; head_plans="32 64"; label_seeds="7000 7100 7200"; label_episodes=20; states=5; first=2; candidates=16; max_steps=120; horizon=0; gate_windows=128 ;;
+  smoke) demos=3; dp_sets="3"; dp_steps=30; head_episodes=1; head_plans="4"; label_seeds="7000"; label_episodes=1; states=2; first=0; candidates=4; max_steps=0; horizon=40; gate_windows=8
+         noise_seeds="7300"; noise_episodes=1; noise_states=1; noise_candidates=2; noise_runs=2 ;;
+  cpu)   demos=50; dp_sets="3 10 50"; dp_steps=3000; head_episodes=10; head_plans="32 64"; label_seeds="7000 7100 7200"; label_episodes=20; states=5; first=2; candidates=16; max_steps=120; horizon=0; gate_windows=128
+         noise_seeds="7300 7400"; noise_episodes=4; noise_states=4; noise_candidates=8; noise_runs=4 ;;
   *) echo "--scale must be smoke or cpu" >&2; exit 2 ;;
 esac
 source bench/robosuite/common.sh
@@ -78,6 +82,19 @@ for task in $tasks; do
         --candidates "$candidates" --first-replan "$first" --every 1 --states-per-episode "$states" --max-steps "$max_steps" --horizon "$horizon" --out "$d/labels-$seed.hdf5"
   done
   join
+  # Label noise (seeds 7300+, apart from the ranking seeds): each candidate carried on by the DP
+  # several times from its chunk's end, to measure how much of one run's outcome the candidate
+  # decides (ICC) and the AUC ceiling of any ranker against single-run labels.
+  echo "== $task: label noise ($(date +%T))"
+  noise=()
+  for seed in $noise_seeds; do
+    noise+=("$d/noise-$seed.hdf5")
+    [ -f "$d/noise-$seed.hdf5" ] || spawn "$py" "$here/ranking.py" label --task "$task" --policy "$d/dp$label_dp.pt" --episodes "$noise_episodes" --seed "$seed" \
+        --candidates "$noise_candidates" --first-replan "$first" --every 1 --states-per-episode "$noise_states" --max-steps "$max_steps" --horizon "$horizon" \
+        --continuations "$noise_runs" --history 0 --out "$d/noise-$seed.hdf5"
+  done
+  join
+  "$py" "$here/ranking.py" noise --labels "${noise[@]}" --out "$out/results.jsonl"
   echo "== $task: ranking and gates per bundle ($(date +%T))"
   for entry in $bundles; do
     name="${entry%%=*}"; bundle="${entry#*=}"; history=-1

@@ -150,10 +150,12 @@ pub fn serve(args: ServeArgs) -> Result<()> {
     }
     let options = lps::serve::ServeOptions {
         engine: lps::serve::engine::EngineOptions {
-            model_dir: args.model,
-            device: args.device,
-            dtype: args.dtype,
-            threads: args.threads,
+            load: lps::api::LoadOptions {
+                model_dir: args.model,
+                device: args.device,
+                dtype: args.dtype,
+                threads: args.threads,
+            },
             policy: lps::serve::batch::BatchPolicy {
                 max_batch_plans: args.max_batch_plans.max(1),
                 max_delay: std::time::Duration::from_secs_f64(args.max_batch_delay_ms / 1e3),
@@ -201,6 +203,13 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         let metrics = tokio::net::TcpListener::bind(&args.metrics_addr)
             .await
             .with_context(|| format!("binding --metrics-addr {}", args.metrics_addr))?;
-        lps::serve::run(options, grpc, metrics, termination()).await
+        lps::serve::run(
+            options,
+            lps::steer::Scorer::load_for_serving,
+            grpc,
+            metrics,
+            termination(),
+        )
+        .await
     })
 }

@@ -62,7 +62,7 @@ pub fn to_model_pixels(frames: &Tensor) -> Tensor {
 }
 
 /// One stored frame `[cameras, 3, S, S]` uint8 -> an observation's camera images (HxWx3).
-pub fn frame_images(frame: &Tensor, cameras: &[String]) -> Vec<crate::steer::CameraImage> {
+pub fn frame_images(frame: &Tensor, cameras: &[String]) -> Vec<crate::api::CameraImage> {
     let size = frame.size()[2] as usize;
     cameras
         .iter()
@@ -71,7 +71,7 @@ pub fn frame_images(frame: &Tensor, cameras: &[String]) -> Vec<crate::steer::Cam
             let hwc = frame.get(c as i64).permute([1, 2, 0]).contiguous();
             let mut pixels = vec![0u8; hwc.numel()];
             hwc.copy_data(&mut pixels, hwc.numel());
-            crate::steer::CameraImage {
+            crate::api::CameraImage {
                 name: name.clone(),
                 height: size,
                 width: size,

@@ -1,5 +1,6 @@
-//! The model behind a narrow, tch-free interface: one dedicated OS thread owns the
-//! [`Scorer`]; an async batcher task merges queued requests into model calls.
+//! The model behind a narrow, tch-free interface: one dedicated OS thread owns the model (any
+//! [`Backend`]; the server loads the tch `Scorer`); an async batcher task merges queued
+//! requests into model calls.
 //!
 //! ```text
 //! handlers --submit--> [admission semaphore] --> batcher task (BatchQueue) --batch--> model thread
@@ -11,9 +12,10 @@
 //! requests queue up and form the next batch, which starts the moment the model is free.
 
 use super::batch::{BatchPolicy, BatchQueue, Queued};
-use crate::steer::{DeviceChoice, ModelSummary, Observation, Plans, ScoreJob, ScoreOutput, Scorer};
+use crate::api::{
+    Backend, LoadOptions, ModelSummary, Observation, Plans, ScoreJob, ScoreOutput, synthetic_inputs,
+};
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc, oneshot};
@@ -22,14 +24,8 @@ use tokio::time::Instant;
 /// How to load and run the model.
 #[derive(Debug, Clone)]
 pub struct EngineOptions {
-    /// The bundle directory.
-    pub model_dir: PathBuf,
-    /// Where to run it.
-    pub device: DeviceChoice,
-    /// Number format (auto: bf16 where the device computes it natively).
-    pub dtype: crate::steer::dtype::DtypeChoice,
-    /// libtorch intra-op threads (0 = libtorch's default).
-    pub threads: i32,
+    /// The model to load (handed to the server's loader).
+    pub load: LoadOptions,
     /// Batching bounds.
     pub policy: BatchPolicy,
     /// Requests waiting or running at once; more are refused at admission.
@@ -54,16 +50,16 @@ pub struct Job {
 }
 
 /// Scores `jobs` in one call, failing first if any of them asks for an injected fault.
-fn score_jobs(
-    scorer: &Scorer,
+fn score_jobs<B: Backend>(
+    backend: &B,
     jobs: &[ScoreJob<'_>],
     faulty: bool,
     with_steps: bool,
 ) -> crate::Result<Vec<ScoreOutput>> {
     if faulty {
-        crate::steer::provoke_libtorch_error()?;
+        backend.provoke_fault()?;
     }
-    scorer.score_many(jobs, with_steps)
+    backend.score_many(jobs, with_steps)
 }
 
 /// Where a request's time went inside the engine.
@@ -155,23 +151,35 @@ impl EngineThread {
 }
 
 impl Engine {
-    /// Loads the model on its own thread, runs one warm-up request, and starts the batcher.
-    /// Returns once the model is ready to serve.
-    pub async fn start(options: EngineOptions) -> Result<(Engine, EngineThread), String> {
+    /// Starts the model thread, where `load` builds the backend that the thread then owns, runs
+    /// the warm-up requests, and starts the batcher. Returns once the model is ready to serve.
+    pub async fn start_with<B, F>(
+        load: F,
+        policy: BatchPolicy,
+        max_queued_requests: usize,
+        warmup_requests: usize,
+    ) -> Result<(Engine, EngineThread), String>
+    where
+        B: Backend + 'static,
+        F: FnOnce() -> Result<B, String> + Send + 'static,
+    {
         let (ready_tx, ready_rx) = oneshot::channel();
         let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<Pending>>(1);
         let (done_tx, done_rx) = mpsc::unbounded_channel();
-        let thread_options = options.clone();
+        let warmup = Warmup {
+            requests: warmup_requests.max(1),
+            plans: 16.min(policy.max_batch_plans.max(1)),
+        };
         let thread = std::thread::Builder::new()
             .name("lps-model".into())
-            .spawn(move || model_thread(thread_options, ready_tx, batch_rx, done_tx))
+            .spawn(move || model_thread(load, warmup, ready_tx, batch_rx, done_tx))
             .map_err(|e| format!("cannot start the model thread: {e}"))?;
         let summary = ready_rx
             .await
             .map_err(|_| "the model thread died while loading".to_string())??;
-        let limit = options.max_queued_requests.max(1);
+        let limit = max_queued_requests.max(1);
         let (queue_tx, queue_rx) = mpsc::channel(limit);
-        tokio::spawn(batcher(queue_rx, batch_tx, done_rx, options.policy));
+        tokio::spawn(batcher(queue_rx, batch_tx, done_rx, policy));
         let engine = Engine {
             queue: queue_tx,
             admission: Arc::new(Semaphore::new(limit)),
@@ -269,53 +277,44 @@ async fn batcher(
     }
 }
 
-fn model_thread(
-    options: EngineOptions,
+/// The synthetic requests run before the engine reports ready.
+struct Warmup {
+    requests: usize,
+    plans: usize,
+}
+
+fn model_thread<B: Backend, F: FnOnce() -> Result<B, String>>(
+    load: F,
+    warmup: Warmup,
     ready: oneshot::Sender<Result<ModelSummary, String>>,
     batches: std::sync::mpsc::Receiver<Vec<Pending>>,
     done: mpsc::UnboundedSender<()>,
 ) {
-    let scorer = match Scorer::load_with_dtype(
-        &options.model_dir,
-        options.device,
-        options.dtype,
-        options.threads,
-    ) {
-        Ok((scorer, reason)) => {
-            tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");
-            tracing::info!(
-                rollout = scorer.rollout_name(),
-                rollout_threads = scorer.rollout_threads(),
-                packed_products = scorer.packed_products(),
-                "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads; packed: bf16 per-step products on weights packed once)"
-            );
-            scorer
-        }
+    let backend = match load() {
+        Ok(backend) => backend,
         Err(e) => {
-            let _ = ready.send(Err(format!(
-                "cannot load the model bundle {}: {e}",
-                options.model_dir.display()
-            )));
+            let _ = ready.send(Err(e));
             return;
         }
     };
-    let config = scorer.config().clone();
-    let (observation, plans) = crate::steer::synthetic_inputs(
-        &config,
-        16.min(options.policy.max_batch_plans.max(1)),
-        config.horizon,
-    );
-    for _ in 0..options.warmup_requests.max(1) {
-        if let Err(e) = guarded(|| scorer.score(&observation, &plans, false)) {
+    let summary = backend.summary();
+    let (observation, plans) =
+        synthetic_inputs(&summary.config, warmup.plans, summary.config.horizon);
+    let job = ScoreJob {
+        observation: &observation,
+        plans: &plans,
+    };
+    for _ in 0..warmup.requests {
+        if let Err(e) = guarded(|| backend.score_many(std::slice::from_ref(&job), false)) {
             let _ = ready.send(Err(format!("warm-up request failed: {e}")));
             return;
         }
     }
-    if ready.send(Ok(scorer.summary())).is_err() {
+    if ready.send(Ok(summary)).is_err() {
         return;
     }
     while let Ok(batch) = batches.recv() {
-        run_batch(&scorer, batch);
+        run_batch(&backend, batch);
         if done.send(()).is_err() {
             break;
         }
@@ -341,7 +340,7 @@ fn guarded<T>(f: impl FnOnce() -> crate::Result<T>) -> Result<T, EngineError> {
     }
 }
 
-fn run_batch(scorer: &Scorer, batch: Vec<Pending>) {
+fn run_batch<B: Backend>(backend: &B, batch: Vec<Pending>) {
     let started = Instant::now();
     let batch_plans: usize = batch.iter().map(|p| p.job.plans.count).sum();
     let batch_requests = batch.len();
@@ -355,7 +354,7 @@ fn run_batch(scorer: &Scorer, batch: Vec<Pending>) {
         .collect();
     let any_fault = batch.iter().any(|p| p.job.inject_fault);
     let results: Vec<Result<ScoreOutput, EngineError>> = match guarded(|| {
-        score_jobs(scorer, &jobs, any_fault, with_steps)
+        score_jobs(backend, &jobs, any_fault, with_steps)
     }) {
         Ok(outputs) => outputs.into_iter().map(Ok).collect(),
         // One bad request must not fail its neighbours: retry each alone.
@@ -367,7 +366,7 @@ fn run_batch(scorer: &Scorer, batch: Vec<Pending>) {
                 .map(|(job, pending)| {
                     guarded(|| {
                         score_jobs(
-                            scorer,
+                            backend,
                             std::slice::from_ref(job),
                             pending.job.inject_fault,
                             with_steps,
@@ -419,9 +418,7 @@ fn run_batch(scorer: &Scorer, batch: Vec<Pending>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bundle::Bundle;
     use crate::config::{BundleConfig, Preset};
-    use crate::steer::synthetic_inputs;
 
     /// The request's faults are INVALID_ARGUMENT material, everything else (a stopped rollout
     /// thread, libtorch, a panic) is the server's: INTERNAL, never blamed on the client.
@@ -452,101 +449,267 @@ mod tests {
         );
     }
 
-    async fn engine(
-        max_queued_requests: usize,
-    ) -> (Engine, EngineThread, tempfile::TempDir, BundleConfig) {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let config = BundleConfig::untrained(
-            Preset::Tiny,
-            Preset::Tiny.config(),
-            vec!["cam".into()],
-            3,
-            1,
-        );
-        Bundle::untrained(config.clone(), 1, tch::Device::Cpu)
-            .expect("bundle")
-            .save(dir.path())
-            .expect("save");
-        let options = EngineOptions {
-            model_dir: dir.path().to_path_buf(),
-            device: DeviceChoice::Cpu,
-            dtype: crate::steer::dtype::DtypeChoice::F32,
-            threads: 1,
-            policy: BatchPolicy {
-                max_batch_plans: 4096,
-                max_delay: Duration::ZERO,
-            },
-            max_queued_requests,
-            warmup_requests: 1,
-        };
-        let (engine, thread) = Engine::start(options).await.expect("engine");
-        (engine, thread, dir, config)
+    /// A backend with a known answer: a plan's score is its first value. Each model call
+    /// reports its jobs on `calls` and then waits for the test to `release` it; a job whose
+    /// first value is `POISON` fails the call it is in.
+    struct Fake {
+        config: BundleConfig,
+        calls: mpsc::UnboundedSender<Vec<usize>>,
+        release: std::sync::Mutex<std::sync::mpsc::Receiver<()>>,
     }
 
-    fn job(config: &BundleConfig, plans: usize, horizon: usize) -> Job {
-        let (observation, plans) = synthetic_inputs(config, plans, horizon);
-        Job {
-            observation,
-            plans,
-            step_values: false,
-            inject_fault: false,
+    const POISON: f32 = -99.0;
+
+    impl Backend for Fake {
+        fn summary(&self) -> ModelSummary {
+            ModelSummary {
+                config: self.config.clone(),
+                parameters: 0,
+                precision: crate::api::Precision::F32,
+                device: "fake".into(),
+            }
+        }
+
+        fn score_many(
+            &self,
+            jobs: &[ScoreJob<'_>],
+            _with_step_values: bool,
+        ) -> crate::Result<Vec<ScoreOutput>> {
+            let _ = self
+                .calls
+                .send(jobs.iter().map(|j| j.plans.count).collect());
+            let released = self.release.lock().is_ok_and(|r| r.recv().is_ok());
+            if !released {
+                return Err(crate::Error::internal("fake", "the test went away"));
+            }
+            if jobs.iter().any(|j| j.plans.values[0] == POISON) {
+                return Err(crate::Error::internal("fake", "poisoned batch"));
+            }
+            Ok(jobs
+                .iter()
+                .map(|j| {
+                    let len = j.plans.horizon * j.plans.action_dim;
+                    let scores: Vec<f32> = (0..j.plans.count)
+                        .map(|i| j.plans.values[i * len])
+                        .collect();
+                    ScoreOutput {
+                        best_index: crate::api::argmax(&scores),
+                        scores,
+                        step_values: None,
+                    }
+                })
+                .collect())
+        }
+
+        fn provoke_fault(&self) -> crate::Result<()> {
+            Err(crate::Error::internal("fake", "injected fault"))
         }
     }
 
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    struct Harness {
+        engine: Engine,
+        thread: EngineThread,
+        config: BundleConfig,
+        /// Per model call, the plan count of each of its jobs.
+        calls: mpsc::UnboundedReceiver<Vec<usize>>,
+        release: std::sync::mpsc::Sender<()>,
+    }
+
+    impl Harness {
+        /// An engine on a fake backend, its warm-up call already released and seen.
+        async fn start(max_queued_requests: usize) -> Harness {
+            let config = BundleConfig::untrained(
+                Preset::Tiny,
+                Preset::Tiny.config(),
+                vec!["cam".into()],
+                2,
+                1,
+            );
+            let (calls_tx, mut calls) = mpsc::unbounded_channel();
+            let (release, release_rx) = std::sync::mpsc::channel();
+            let fake = Fake {
+                config: config.clone(),
+                calls: calls_tx,
+                release: std::sync::Mutex::new(release_rx),
+            };
+            release.send(()).expect("release the warm-up");
+            let policy = BatchPolicy {
+                max_batch_plans: 64,
+                max_delay: Duration::ZERO,
+            };
+            let (engine, thread) =
+                Engine::start_with(move || Ok(fake), policy, max_queued_requests, 1)
+                    .await
+                    .expect("engine");
+            assert_eq!(
+                calls.recv().await,
+                Some(vec![16.min(64)]),
+                "one warm-up call"
+            );
+            Harness {
+                engine,
+                thread,
+                config,
+                calls,
+                release,
+            }
+        }
+
+        /// A job of `scores.len()` plans whose scores under the fake are `scores`.
+        fn job(&self, scores: &[f32]) -> Job {
+            let (observation, mut plans) = synthetic_inputs(&self.config, scores.len(), 4);
+            let len = plans.horizon * plans.action_dim;
+            for (i, score) in scores.iter().enumerate() {
+                plans.values[i * len] = *score;
+            }
+            Job {
+                observation,
+                plans,
+                step_values: false,
+                inject_fault: false,
+            }
+        }
+
+        fn submit(
+            &self,
+            job: Job,
+            deadline: Option<Instant>,
+        ) -> tokio::task::JoinHandle<Result<JobDone, EngineError>> {
+            let engine = self.engine.clone();
+            tokio::spawn(async move { engine.submit(job, deadline).await })
+        }
+
+        fn stop(self) {
+            drop(self.release);
+            drop(self.engine);
+            self.thread.join();
+        }
+    }
+
+    #[tokio::test(start_paused = true)]
     async fn a_request_whose_deadline_passes_in_the_queue_is_deadline_exceeded_and_not_computed() {
-        let (engine, thread, _dir, config) = engine(16).await;
-        let busy = engine.clone();
-        let blocker_job = job(&config, 2048, 64);
-        let blocker = tokio::spawn(async move { busy.submit(blocker_job, None).await });
-        tokio::time::sleep(Duration::from_millis(5)).await;
-        let late = engine
-            .submit(
-                job(&config, 2, 4),
-                Some(Instant::now() + Duration::from_millis(1)),
-            )
-            .await;
+        let mut h = Harness::start(16).await;
+        let blocker = h.submit(h.job(&[1.0, 2.0]), None);
+        assert_eq!(
+            h.calls.recv().await,
+            Some(vec![2]),
+            "the blocker is in the model"
+        );
+        let late = h.submit(
+            h.job(&[5.0]),
+            Some(Instant::now() + Duration::from_millis(1)),
+        );
+        tokio::time::advance(Duration::from_millis(5)).await;
+        h.release.send(()).expect("release the blocker");
+        let done = blocker.await.expect("join").expect("blocker");
+        assert_eq!(done.output.best_index, 1);
+        assert_eq!(
+            done.timing.batch_requests, 1,
+            "the late request was not batched with it"
+        );
+        let late = late.await.expect("join");
         assert!(
             matches!(late, Err(EngineError::DeadlineExceeded)),
             "{late:?}"
+        );
+        assert!(
+            h.calls.try_recv().is_err(),
+            "the expired request never reached the model"
         );
         assert_eq!(
             tonic::Status::from(EngineError::DeadlineExceeded).code(),
             tonic::Code::DeadlineExceeded
         );
-        let done = blocker.await.expect("join").expect("blocker");
-        assert_eq!(
-            done.timing.batch_requests, 1,
-            "the late request was not batched with it"
-        );
-        drop(engine);
-        thread.join();
+        h.stop();
     }
 
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    #[tokio::test(start_paused = true)]
     async fn admission_beyond_the_bound_is_overloaded_at_once() {
-        let (engine, thread, _dir, config) = engine(1).await;
-        let busy = engine.clone();
-        let blocker_job = job(&config, 2048, 64);
-        let blocker = tokio::spawn(async move { busy.submit(blocker_job, None).await });
-        tokio::time::sleep(Duration::from_millis(5)).await;
+        let mut h = Harness::start(1).await;
+        let blocker = h.submit(h.job(&[1.0]), None);
+        assert_eq!(h.calls.recv().await, Some(vec![1]));
         let started = Instant::now();
-        let refused = engine.submit(job(&config, 1, 1), None).await;
+        let refused = h.engine.submit(h.job(&[1.0]), None).await;
         assert!(
             matches!(refused, Err(EngineError::Overloaded { limit: 1 })),
             "{refused:?}"
         );
-        assert!(started.elapsed() < Duration::from_millis(50));
+        assert_eq!(
+            started.elapsed(),
+            Duration::ZERO,
+            "refused without waiting (paused clock)"
+        );
         assert_eq!(
             tonic::Status::from(EngineError::Overloaded { limit: 1 }).code(),
             tonic::Code::ResourceExhausted
         );
+        h.release.send(()).expect("release");
         blocker.await.expect("join").expect("blocker");
-        engine
-            .submit(job(&config, 1, 1), None)
+        let again = h.submit(h.job(&[3.0, 7.0, 5.0]), None);
+        h.release.send(()).expect("release");
+        let done = again
             .await
+            .expect("join")
             .expect("admitted again once the slot is free");
-        drop(engine);
-        thread.join();
+        assert_eq!(done.output.best_index, 1);
+        h.stop();
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn requests_that_arrive_while_the_model_runs_form_the_next_batch_together() {
+        let mut h = Harness::start(16).await;
+        let first = h.submit(h.job(&[0.0]), None);
+        assert_eq!(h.calls.recv().await, Some(vec![1]));
+        let a = h.submit(h.job(&[1.0, 9.0, 3.0]), None);
+        let b = h.submit(h.job(&[8.0, 2.0]), None);
+        tokio::task::yield_now().await;
+        h.release.send(()).expect("release the first");
+        assert_eq!(
+            h.calls.recv().await,
+            Some(vec![3, 2]),
+            "both queued requests in one call"
+        );
+        h.release.send(()).expect("release the batch");
+        first.await.expect("join").expect("first");
+        let (a, b) = (
+            a.await.expect("join").expect("a"),
+            b.await.expect("join").expect("b"),
+        );
+        assert_eq!(
+            (a.output.best_index, b.output.best_index),
+            (1, 0),
+            "each job gets its own argmax"
+        );
+        assert_eq!((a.timing.batch_requests, a.timing.batch_plans), (2, 5));
+        assert_eq!(a.plans.count, 3, "the request's plans come back with it");
+        h.stop();
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_failing_batch_is_retried_request_by_request_and_only_the_bad_one_fails() {
+        let mut h = Harness::start(16).await;
+        let first = h.submit(h.job(&[0.0]), None);
+        assert_eq!(h.calls.recv().await, Some(vec![1]));
+        let good = h.submit(h.job(&[4.0, 6.0]), None);
+        let bad = h.submit(h.job(&[POISON, 1.0]), None);
+        tokio::task::yield_now().await;
+        h.release.send(()).expect("release the first");
+        assert_eq!(h.calls.recv().await, Some(vec![2, 2]), "batched together");
+        h.release.send(()).expect("the batch fails");
+        assert_eq!(h.calls.recv().await, Some(vec![2]), "retried alone");
+        h.release.send(()).expect("the good one alone");
+        assert_eq!(h.calls.recv().await, Some(vec![2]), "retried alone");
+        h.release.send(()).expect("the bad one alone");
+        first.await.expect("join").expect("first");
+        assert_eq!(
+            good.await.expect("join").expect("good").output.best_index,
+            1
+        );
+        let bad = bad.await.expect("join");
+        assert!(
+            matches!(bad, Err(EngineError::Internal(ref m)) if m.contains("poisoned")),
+            "{bad:?}"
+        );
+        h.stop();
     }
 }

@@ -115,13 +115,20 @@ fn model_info(engine: &Engine, options: &ServeOptions) -> proto::ModelInfo {
     }
 }
 
-/// Serves on the already-bound listeners until `shutdown` resolves, then drains.
-pub async fn run(
+/// Serves on the already-bound listeners until `shutdown` resolves, then drains. The model is
+/// whatever `load` builds on the model thread from `options.engine.load` (`lps serve`: the tch
+/// `steer::Scorer`).
+pub async fn run<B, L>(
     options: ServeOptions,
+    load: L,
     grpc: TcpListener,
     metrics_listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<()>
+where
+    B: crate::api::Backend + 'static,
+    L: FnOnce(&crate::api::LoadOptions) -> Result<B, String> + Send + 'static,
+{
     let handle = metrics::install().map_err(|e| anyhow::anyhow!("metrics recorder: {e}"))?;
     let grpc_addr = grpc.local_addr()?;
     let metrics_addr = metrics_listener.local_addr()?;
@@ -214,7 +221,15 @@ pub async fn run(
     // The shutdown signal is watched from the start, so a signal during loading is honoured.
     tokio::pin!(shutdown);
     let started = tokio::select! {
-        started = Engine::start(options.engine.clone()) => Some(started),
+        started = Engine::start_with(
+            {
+                let load_options = options.engine.load.clone();
+                move || load(&load_options)
+            },
+            options.engine.policy,
+            options.engine.max_queued_requests,
+            options.engine.warmup_requests,
+        ) => Some(started),
         _ = &mut shutdown => None,
     };
     let (engine, model_thread) = match started {

@@ -5,10 +5,9 @@
 
 use super::engine::Job;
 use super::proto;
+use crate::api::rules::{validate_observation, validate_plan_shape, validate_plans};
+use crate::api::{CameraImage, HistoryStep, Observation, Plans};
 use crate::config::BundleConfig;
-use crate::steer::input::HistoryStep;
-use crate::steer::input::{validate_observation, validate_plan_shape, validate_plans};
-use crate::steer::{CameraImage, Observation, Plans};
 use tonic::Status;
 
 /// Request bounds beyond the model's own.

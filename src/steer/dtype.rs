@@ -2,19 +2,9 @@
 //! bf16 GEMMs natively (x86 AVX512-BF16 or AMX-BF16, or a CUDA GPU), else f32, and says why.
 //! Weights stay f32 in the bundle either way; bf16 is a cast at load time.
 
-use super::Precision;
+pub use crate::api::DtypeChoice;
+use crate::api::Precision;
 use tch::Device;
-
-/// The number format as the user asks for it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum DtypeChoice {
-    /// fp32 everywhere.
-    F32,
-    /// bf16 weights and activations (softmaxes and the plan average stay fp32).
-    Bf16,
-    /// bf16 where the device computes it natively, else f32.
-    Auto,
-}
 
 /// The CPU's bf16 features named in /proc/cpuinfo (`avx512_bf16`, `amx_bf16`), if any.
 pub fn cpu_bf16_features() -> Vec<&'static str> {

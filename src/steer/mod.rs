@@ -16,7 +16,10 @@ pub mod kernels;
 pub mod rollout;
 pub mod weights;
 
-pub use input::{CameraImage, Observation, Plans};
+pub use crate::api::{
+    CameraImage, DeviceChoice, ModelSummary, Observation, Plans, Precision, ScoreJob, ScoreOutput,
+    argmax, synthetic_inputs,
+};
 
 use crate::bundle::Bundle;
 use crate::config::{BundleConfig, ModelConfig};
@@ -24,53 +27,12 @@ use crate::error::{Error, Result};
 use crate::model::{Draw, State, inference};
 use tch::{Device, Kind, Tensor};
 
-/// One observation and its candidate plans.
-#[derive(Debug, Clone, Copy)]
-pub struct ScoreJob<'a> {
-    /// The current observation.
-    pub observation: &'a Observation,
-    /// The candidate plans for it.
-    pub plans: &'a Plans,
-}
-
-/// The scores of one job's plans.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ScoreOutput {
-    /// One score per plan, in request order.
-    pub scores: Vec<f32>,
-    /// Index of the highest score (the first one on ties).
-    pub best_index: usize,
-    /// Per plan, the value of each imagined state, row-major `[B, H]`, when asked for.
-    pub step_values: Option<Vec<f32>>,
-}
-
-/// The number format scoring runs in.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum Precision {
-    /// fp32 weights and activations (bit-for-bit what training produced).
-    F32,
-    /// bfloat16 weights and activations; softmaxes and the plan average stay fp32. On CPUs
-    /// with AMX-BF16/AVX512-BF16 (and on GPUs) the GEMMs run several times faster.
-    Bf16,
-}
-
 impl Precision {
     /// The libtorch kind of weights and activations.
     pub fn kind(self) -> Kind {
         match self {
             Precision::F32 => Kind::Float,
             Precision::Bf16 => Kind::BFloat16,
-        }
-    }
-
-    /// The lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Precision::F32 => "f32",
-            Precision::Bf16 => "bf16",
         }
     }
 }
@@ -469,6 +431,53 @@ impl Scorer {
     }
 }
 
+impl Scorer {
+    /// Loads the bundle as `lps serve` runs it (the backend the server's engine owns), logging
+    /// the number format and rollout chosen and why.
+    pub fn load_for_serving(
+        options: &crate::api::LoadOptions,
+    ) -> std::result::Result<Self, String> {
+        let (scorer, reason) = Self::load_with_dtype(
+            &options.model_dir,
+            options.device,
+            options.dtype,
+            options.threads,
+        )
+        .map_err(|e| {
+            format!(
+                "cannot load the model bundle {}: {e}",
+                options.model_dir.display()
+            )
+        })?;
+        tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");
+        tracing::info!(
+            rollout = scorer.rollout_name(),
+            rollout_threads = scorer.rollout_threads(),
+            packed_products = scorer.packed_products(),
+            "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads; packed: bf16 per-step products on weights packed once)"
+        );
+        Ok(scorer)
+    }
+}
+
+impl crate::api::Backend for Scorer {
+    fn summary(&self) -> ModelSummary {
+        Scorer::summary(self)
+    }
+
+    fn score_many(
+        &self,
+        jobs: &[ScoreJob<'_>],
+        with_step_values: bool,
+    ) -> Result<Vec<ScoreOutput>> {
+        Scorer::score_many(self, jobs, with_step_values)
+    }
+
+    fn provoke_fault(&self) -> Result<()> {
+        provoke_libtorch_error()
+    }
+}
+
 /// The fused rollout for a bundle already cast to `precision`: on the CPU only, and `None`
 /// (with a warning; the op-by-op rollout then runs) if its weights cannot be arranged.
 fn fused_rollout(
@@ -482,30 +491,6 @@ fn fused_rollout(
     rollout::FastRollout::new(&bundle.vs.variables(), &bundle.config.model, bundle.config.action_dim, precision.kind())
         .map_err(|e| tracing::warn!(error = %e, "the fused CPU rollout is unavailable for this bundle; using the op-by-op one"))
         .ok()
-}
-
-/// Where the model runs, as the user asks for it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum DeviceChoice {
-    /// The CPU.
-    Cpu,
-    /// The first CUDA GPU; refused when none is visible.
-    Cuda,
-    /// A CUDA GPU when one is visible, else the CPU.
-    Auto,
-}
-
-/// What a server needs to know about the loaded model, in plain types.
-#[derive(Debug, Clone)]
-pub struct ModelSummary {
-    /// The bundle's config.
-    pub config: BundleConfig,
-    /// Parameter count of every module together.
-    pub parameters: i64,
-    /// The number format scoring runs in.
-    pub precision: Precision,
-    /// `cpu` or `cuda:N`.
-    pub device: String,
 }
 
 impl DeviceChoice {
@@ -575,55 +560,6 @@ impl Scorer {
             device,
         }
     }
-}
-
-/// A deterministic observation (noise images of the model's size) and `batch` plans of
-/// `horizon` steps in [-1, 1], for benchmarks and warm-up.
-pub fn synthetic_inputs(
-    config: &BundleConfig,
-    batch: usize,
-    horizon: usize,
-) -> (Observation, Plans) {
-    let size = config.model.image_size as usize;
-    let mut state = 0x9e3779b97f4a7c15u64;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 40) as f32 / (1u64 << 24) as f32
-    };
-    let cameras = config
-        .cameras
-        .iter()
-        .map(|name| CameraImage {
-            name: name.clone(),
-            height: size,
-            width: size,
-            pixels: (0..size * size * 3)
-                .map(|_| (next() * 255.0) as u8)
-                .collect(),
-        })
-        .collect();
-    let plans = Plans {
-        count: batch,
-        horizon,
-        action_dim: config.action_dim,
-        values: (0..batch * horizon * config.action_dim)
-            .map(|_| next() * 2.0 - 1.0)
-            .collect(),
-    };
-    (Observation::current(cameras), plans)
-}
-
-/// Index of the largest value (the first on ties).
-pub fn argmax(values: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, v) in values.iter().enumerate() {
-        if *v > values[best] {
-            best = i;
-        }
-    }
-    best
 }
 
 /// Multiply-add FLOPs (2 per MAC) of imagining and valuing one plan step: the prior step

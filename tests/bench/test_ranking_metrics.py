@@ -50,3 +50,24 @@ def test_metrics_keep_only_mixed_states_for_auc_and_gain():
     assert m["top1_minus_mean_points"] == pytest.approx(50.0)
     assert m["top1_minus_mean_all_states_points"] == pytest.approx(25.0)
     assert m["spearman_shaped"] == pytest.approx(1.0)
+
+
+def test_label_noise_is_none_when_the_candidate_decides_the_outcome():
+    # Candidates 0 and 2 always succeed, 1 and 3 never: every run agrees.
+    decided = np.array([[1, 1, 1, 1], [0, 0, 0, 0], [1, 1, 1, 1], [0, 0, 0, 0]], dtype=float)
+    figures = ranking.noise_figures([decided, decided[::-1]])
+    assert figures["icc"] == pytest.approx(1.0)
+    assert figures["ceiling_auc"] == pytest.approx(1.0)
+    assert figures["mixed_states"] == 2
+
+
+def test_label_noise_ceiling_is_chance_when_outcomes_ignore_the_candidate():
+    # Each run a coin flip for every candidate alike: the other runs say nothing about this one.
+    rng = np.random.default_rng(3)
+    runs = [np.tile(rng.integers(0, 2, size=(1, 6)), (8, 1)).astype(float) for _ in range(200)]
+    figures = ranking.noise_figures(runs)
+    assert figures["ceiling_auc"] is None, "no run is mixed across candidates"
+    noisy = [rng.integers(0, 2, size=(8, 6)).astype(float) for _ in range(300)]
+    figures = ranking.noise_figures(noisy)
+    assert abs(figures["ceiling_auc"] - 0.5) < 0.03
+    assert abs(figures["icc"]) < 0.05

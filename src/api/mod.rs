@@ -1,0 +1,13 @@
+//! The steering contract in plain Rust, free of tch: requests and responses, the input rules,
+//! the model summary and the [`Backend`] trait. The service (`serve`), the data tools and the
+//! clients depend on this module; only `steer` (the tch scorer, which implements [`Backend`])
+//! and training touch tensors.
+
+pub mod model;
+pub mod request;
+pub mod rules;
+pub mod synthetic;
+
+pub use model::{Backend, DeviceChoice, DtypeChoice, LoadOptions, ModelSummary, Precision};
+pub use request::{CameraImage, HistoryStep, Observation, Plans, ScoreJob, ScoreOutput};
+pub use synthetic::{argmax, synthetic_inputs};

@@ -1,0 +1,156 @@
+//! The input rules of steering, checked before any tensor is built; each failure names the
+//! field, the rule and the value received.
+
+use super::{CameraImage, Observation, Plans};
+use crate::config::BundleConfig;
+use crate::error::{Error, Result};
+
+/// Checks a `[count, horizon, action_dim]` plan shape against the model.
+pub fn validate_plan_shape(
+    count: usize,
+    horizon: usize,
+    action_dim: usize,
+    config: &BundleConfig,
+) -> Result<()> {
+    if count == 0 {
+        return Err(Error::invalid(
+            "plans.shape",
+            "B (the number of plans) must be at least 1, got 0",
+        ));
+    }
+    if horizon == 0 || horizon > config.max_horizon {
+        return Err(Error::invalid(
+            "plans.shape",
+            format!("H must be in 1..={}, got {horizon}", config.max_horizon),
+        ));
+    }
+    if action_dim != config.action_dim {
+        return Err(Error::invalid(
+            "plans.shape",
+            format!(
+                "A must be the model's action dim {}, got {action_dim}",
+                config.action_dim
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks `plans` against the model's action dim and horizon bound and for finite values.
+pub fn validate_plans(plans: &Plans, config: &BundleConfig) -> Result<()> {
+    validate_plan_shape(plans.count, plans.horizon, plans.action_dim, config)?;
+    let expected = plans.count * plans.horizon * plans.action_dim;
+    if plans.values.len() != expected {
+        return Err(Error::invalid(
+            "plans.values",
+            format!(
+                "shape [{}, {}, {}] needs {expected} values, got {}",
+                plans.count,
+                plans.horizon,
+                plans.action_dim,
+                plans.values.len()
+            ),
+        ));
+    }
+    if let Some(i) = plans.values.iter().position(|v| !v.is_finite()) {
+        let step = plans.horizon * plans.action_dim;
+        return Err(Error::invalid(
+            "plans.values",
+            format!(
+                "value {} at plan {}, step {}, dim {} is not finite",
+                plans.values[i],
+                i / step,
+                (i % step) / plans.action_dim,
+                i % plans.action_dim
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks that `observation` and each of its history steps have exactly the model's cameras,
+/// each with consistent bytes, and that every history action has the model's action dim and
+/// finite values.
+pub fn validate_observation(observation: &Observation, config: &BundleConfig) -> Result<()> {
+    validate_cameras(&observation.cameras, config, "observation")?;
+    if observation.history.len() > crate::config::MAX_HISTORY {
+        return Err(Error::invalid(
+            "observation.history",
+            format!(
+                "at most {} steps, got {}",
+                crate::config::MAX_HISTORY,
+                observation.history.len()
+            ),
+        ));
+    }
+    for (k, step) in observation.history.iter().enumerate() {
+        let prefix = format!("observation.history[{k}]");
+        validate_cameras(&step.cameras, config, &prefix)?;
+        if step.action.len() != config.action_dim {
+            return Err(Error::invalid(
+                format!("{prefix}.action"),
+                format!(
+                    "needs the model's action dim {} values, got {}",
+                    config.action_dim,
+                    step.action.len()
+                ),
+            ));
+        }
+        if let Some(i) = step.action.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid(
+                format!("{prefix}.action"),
+                format!("value {} at dim {i} is not finite", step.action[i]),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Checks one set of camera images against the model's cameras; errors name `prefix.camera`.
+fn validate_cameras(cameras: &[CameraImage], config: &BundleConfig, prefix: &str) -> Result<()> {
+    for (i, image) in cameras.iter().enumerate() {
+        let field = format!("{prefix}.{}", image.name);
+        if !config.cameras.contains(&image.name) {
+            return Err(Error::invalid(
+                field,
+                format!(
+                    "unknown camera; the model's cameras are {:?}",
+                    config.cameras
+                ),
+            ));
+        }
+        if cameras[..i].iter().any(|other| other.name == image.name) {
+            return Err(Error::invalid(field, "camera given twice"));
+        }
+        if image.height == 0 || image.width == 0 || image.height > 4096 || image.width > 4096 {
+            return Err(Error::invalid(
+                field,
+                format!(
+                    "image size must be in 1..=4096 per side, got {}x{}",
+                    image.height, image.width
+                ),
+            ));
+        }
+        let expected = image.height * image.width * 3;
+        if image.pixels.len() != expected {
+            return Err(Error::invalid(
+                field,
+                format!(
+                    "{}x{}x3 needs {expected} bytes, got {}",
+                    image.height,
+                    image.width,
+                    image.pixels.len()
+                ),
+            ));
+        }
+    }
+    for name in &config.cameras {
+        if !cameras.iter().any(|image| &image.name == name) {
+            return Err(Error::invalid(
+                format!("{prefix}.{name}"),
+                "camera missing from the observation",
+            ));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,53 @@
+//! Deterministic inputs for benchmarks, warm-up and tests, and the argmax every chooser uses.
+
+use super::{CameraImage, Observation, Plans};
+use crate::config::BundleConfig;
+
+/// A deterministic observation (noise images of the model's size) and `batch` plans of
+/// `horizon` steps in [-1, 1], for benchmarks and warm-up.
+pub fn synthetic_inputs(
+    config: &BundleConfig,
+    batch: usize,
+    horizon: usize,
+) -> (Observation, Plans) {
+    let size = config.model.image_size as usize;
+    let mut state = 0x9e3779b97f4a7c15u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let cameras = config
+        .cameras
+        .iter()
+        .map(|name| CameraImage {
+            name: name.clone(),
+            height: size,
+            width: size,
+            pixels: (0..size * size * 3)
+                .map(|_| (next() * 255.0) as u8)
+                .collect(),
+        })
+        .collect();
+    let plans = Plans {
+        count: batch,
+        horizon,
+        action_dim: config.action_dim,
+        values: (0..batch * horizon * config.action_dim)
+            .map(|_| next() * 2.0 - 1.0)
+            .collect(),
+    };
+    (Observation::current(cameras), plans)
+}
+
+/// Index of the largest value (the first on ties).
+pub fn argmax(values: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, v) in values.iter().enumerate() {
+        if *v > values[best] {
+            best = i;
+        }
+    }
+    best
+}
