@@ -579,10 +579,15 @@ mod tests {
             tokio::spawn(async move { engine.submit(job, deadline).await })
         }
 
-        fn stop(self) {
+        /// Drops every handle and waits (off the runtime thread, which the batcher needs to
+        /// wind down) for the model thread to end.
+        async fn stop(self) {
             drop(self.release);
             drop(self.engine);
-            self.thread.join();
+            let thread = self.thread;
+            tokio::task::spawn_blocking(move || thread.join())
+                .await
+                .expect("join the model thread");
         }
     }
 
@@ -620,7 +625,7 @@ mod tests {
             tonic::Status::from(EngineError::DeadlineExceeded).code(),
             tonic::Code::DeadlineExceeded
         );
-        h.stop();
+        h.stop().await;
     }
 
     #[tokio::test(start_paused = true)]
@@ -652,7 +657,7 @@ mod tests {
             .expect("join")
             .expect("admitted again once the slot is free");
         assert_eq!(done.output.best_index, 1);
-        h.stop();
+        h.stop().await;
     }
 
     #[tokio::test(start_paused = true)]
@@ -682,7 +687,7 @@ mod tests {
         );
         assert_eq!((a.timing.batch_requests, a.timing.batch_plans), (2, 5));
         assert_eq!(a.plans.count, 3, "the request's plans come back with it");
-        h.stop();
+        h.stop().await;
     }
 
     #[tokio::test(start_paused = true)]
@@ -710,6 +715,6 @@ mod tests {
             matches!(bad, Err(EngineError::Internal(ref m)) if m.contains("poisoned")),
             "{bad:?}"
         );
-        h.stop();
+        h.stop().await;
     }
 }
