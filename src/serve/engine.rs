@@ -541,11 +541,7 @@ mod tests {
                 Engine::start_with(move || Ok(fake), policy, max_queued_requests, 1)
                     .await
                     .expect("engine");
-            assert_eq!(
-                calls.recv().await,
-                Some(vec![16.min(64)]),
-                "one warm-up call"
-            );
+            assert_eq!(calls.recv().await, Some(vec![16]), "one warm-up call");
             Harness {
                 engine,
                 thread,
