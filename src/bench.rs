@@ -7,9 +7,9 @@
 //! 1024^3 matmul in the same precision measured in the same run on the same thread count.
 
 use crate::bundle::Bundle;
+use crate::client::loadgen::quantile;
 use crate::config::{BundleConfig, Preset};
 use crate::error::Result;
-use crate::loadgen::quantile;
 use crate::steer::{Precision, Scorer, rollout_flops_per_step, synthetic_inputs};
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};

@@ -6,7 +6,7 @@ mod common;
 
 use bytes::Bytes;
 use common::Server;
-use lps::serve::proto::{self, steering_client::SteeringClient};
+use lps::wire::proto::{self, steering_client::SteeringClient};
 use std::time::{Duration, Instant};
 use tokio::io::AsyncReadExt;
 

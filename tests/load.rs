@@ -3,7 +3,7 @@
 mod common;
 
 use common::{Server, observation, plans};
-use lps::serve::proto;
+use lps::wire::proto;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use tonic::Code;

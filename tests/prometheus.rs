@@ -5,7 +5,7 @@
 mod common;
 
 use common::{Server, observation, plans};
-use lps::serve::proto;
+use lps::wire::proto;
 use std::io::{Read, Write};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -124,7 +124,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
             .await
             .expect("score");
         if round.is_multiple_of(10) {
-            let bad = lps::serve::validate::pack(&[1, 2, 3], &[0.0; 6]);
+            let bad = lps::wire::pack(&[1, 2, 3], &[0.0; 6]);
             let _ = client
                 .steer(proto::SteerRequest {
                     observation: Some(obs.clone()),

@@ -4,7 +4,7 @@
 mod common;
 
 use common::{CAMERAS, Server};
-use lps::serve::proto;
+use lps::wire::proto;
 use std::process::Command;
 
 #[tokio::test]

@@ -4,7 +4,7 @@
 mod common;
 
 use common::Server;
-use lps::serve::proto::{self, steering_client::SteeringClient};
+use lps::wire::proto::{self, steering_client::SteeringClient};
 use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, DnType, IsCa, KeyPair};
 use std::path::{Path, PathBuf};
 use std::time::Duration;

@@ -3,7 +3,7 @@
 mod common;
 
 use common::{CAMERAS, Server, observation, plans, unpack};
-use lps::serve::proto;
+use lps::wire::proto;
 use std::time::Duration;
 use tonic::Code;
 
@@ -181,7 +181,7 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
         ),
         (
             "wrong action dim",
-            score_request(&obs, &lps::serve::validate::pack(&[2, 4, 6], &[0.0; 48])),
+            score_request(&obs, &lps::wire::pack(&[2, 4, 6], &[0.0; 48])),
             "A must be the model's action dim 7, got 6",
         ),
         (
@@ -449,7 +449,7 @@ async fn a_model_failure_is_internal_spares_its_batch_neighbours_and_the_server_
     let server = Server::start(&["--max-batch-delay-ms", "100", "--max-batch-plans", "4096"]);
     server.wait_serving().await;
     let obs = observation(9, 16);
-    let absurd = lps::serve::validate::pack(&[3, 4, 7], &[3.0e38; 84]);
+    let absurd = lps::wire::pack(&[3, 4, 7], &[3.0e38; 84]);
     let (good, _) = plans(9, 5, 4);
     // Both arrive within the 100 ms delay and share one batch.
     let mut bad_client = server.client().await;

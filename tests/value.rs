@@ -7,10 +7,10 @@ use common::scenes::{self, SIZE, Scene};
 use lps::bundle::Bundle;
 use lps::config::{BundleConfig, Preset};
 use lps::data::source::SourceSpec;
-use lps::serve::proto;
 use lps::steer::{CameraImage, Observation, Plans, Precision, Scorer};
 use lps::train::run::{Phase, Start, TrainOptions, train};
 use lps::train::value::{ValueOptions, train_value};
+use lps::wire::proto;
 use std::path::{Path, PathBuf};
 
 const H: usize = 8;
@@ -402,7 +402,7 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
                     }],
                     history: Vec::new(),
                 }),
-                plans: Some(lps::serve::validate::pack(&[6, H, 2], &values)),
+                plans: Some(lps::wire::pack(&[6, H, 2], &values)),
             };
             let chosen = client
                 .steer(request)
@@ -526,7 +526,7 @@ impl proto::policy_sampler_server::PolicySampler for RightwardPolicy {
         let (k, h) = (r.num_plans as usize, r.horizon as usize);
         let values: Vec<f32> = (0..k * h).flat_map(|_| [0.7f32, 0.0]).collect();
         Ok(tonic::Response::new(proto::SampleResponse {
-            plans: Some(lps::serve::validate::pack(&[k, h, 2], &values)),
+            plans: Some(lps::wire::pack(&[k, h, 2], &values)),
         }))
     }
 }

@@ -11,13 +11,7 @@ pub fn synthetic_inputs(
     horizon: usize,
 ) -> (Observation, Plans) {
     let size = config.model.image_size as usize;
-    let mut state = 0x9e3779b97f4a7c15u64;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 40) as f32 / (1u64 << 24) as f32
-    };
+    let mut next = noise(1);
     let cameras = config
         .cameras
         .iter()
@@ -50,4 +44,15 @@ pub fn argmax(values: &[f32]) -> usize {
         }
     }
     best
+}
+
+/// A small deterministic uniform [0, 1) generator (xorshift), seeded.
+pub fn noise(seed: u64) -> impl FnMut() -> f32 {
+    let mut state = seed.wrapping_mul(0x9e3779b97f4a7c15) | 1;
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 / (1u64 << 24) as f32
+    }
 }

@@ -24,8 +24,8 @@ pub struct AccessArgs {
 }
 
 impl AccessArgs {
-    pub fn access(&self) -> lps::access::ClientAccess {
-        lps::access::ClientAccess {
+    pub fn access(&self) -> lps::client::access::ClientAccess {
+        lps::client::access::ClientAccess {
             tls_ca: self.tls_ca.clone(),
             tls_domain: self.tls_domain.clone(),
             tls_client_cert: self

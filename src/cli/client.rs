@@ -45,7 +45,7 @@ pub struct ClientArgs {
 }
 
 pub fn client(args: ClientArgs) -> Result<()> {
-    let options = lps::loadgen::LoadOptions {
+    let options = lps::client::loadgen::LoadOptions {
         addr: args.addr,
         plans: args.plans,
         horizon: args.horizon,
@@ -61,7 +61,7 @@ pub fn client(args: ClientArgs) -> Result<()> {
         .enable_all()
         .build()?;
     let report = runtime
-        .block_on(lps::loadgen::run(&options))
+        .block_on(lps::client::loadgen::run(&options))
         .map_err(anyhow::Error::msg)?;
     println!(
         "C={} B={}: {}",
@@ -73,7 +73,7 @@ pub fn client(args: ClientArgs) -> Result<()> {
         println!("{}", tally.summary(options.plans));
     }
     if args.json {
-        let q = |v: &[f64], p| lps::loadgen::quantile(v, p);
+        let q = |v: &[f64], p| lps::client::loadgen::quantile(v, p);
         println!(
             "{}",
             serde_json::json!({
@@ -92,7 +92,11 @@ pub fn client(args: ClientArgs) -> Result<()> {
     Ok(())
 }
 
-pub fn health(addr: String, service: String, access: lps::access::ClientAccess) -> Result<()> {
+pub fn health(
+    addr: String,
+    service: String,
+    access: lps::client::access::ClientAccess,
+) -> Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;

@@ -4,8 +4,7 @@
 //! `ROOT/<episode>/<N>.png` when the model has a single camera. Frames are ordered by the
 //! number in their file name; all frames of an episode must have the same size.
 
-use super::robomimic::DataError;
-use super::{Episode, resize_frames};
+use super::{DataError, Episode, resize_frames};
 use std::path::{Path, PathBuf};
 use tch::Tensor;
 

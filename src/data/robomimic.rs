@@ -5,7 +5,7 @@
 //!
 //! Every failure names the file, the key, and what was expected.
 
-use super::{Episode, resize_frames};
+use super::{DataError, Episode, resize_flow, resize_frames};
 use hdf5::types::{FloatSize, IntSize, TypeDescriptor};
 use std::path::Path;
 use tch::{Kind, Tensor};
@@ -19,29 +19,6 @@ pub struct ReadOptions {
     pub image_size: i64,
     /// Read `actions`, `rewards` and `dones` (finetuning) or ignore them (pretraining).
     pub with_actions: bool,
-}
-
-/// A data error naming where and what.
-#[derive(Debug, thiserror::Error)]
-#[error("{file}: {key}: {reason}")]
-pub struct DataError {
-    /// The file.
-    pub file: String,
-    /// The key (HDF5 path or frame file).
-    pub key: String,
-    /// What was wrong and what was expected.
-    pub reason: String,
-}
-
-impl DataError {
-    /// Builds an error.
-    pub fn new(file: impl Into<String>, key: impl Into<String>, reason: impl Into<String>) -> Self {
-        Self {
-            file: file.into(),
-            key: key.into(),
-            reason: reason.into(),
-        }
-    }
 }
 
 fn numbered(name: &str) -> Option<u64> {
@@ -247,7 +224,7 @@ fn read_episode(
             let flow = Tensor::from_slice(&values)
                 .reshape([t as i64 - 1, h as i64, w as i64, 2])
                 .permute([0, 3, 1, 2]);
-            flows.push(super::source::resize_flow(&flow, options.image_size));
+            flows.push(resize_flow(&flow, options.image_size));
         }
     }
     let (t, _) = steps.ok_or_else(|| reader.err("obs", "no cameras requested"))?;

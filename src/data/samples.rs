@@ -9,8 +9,8 @@
 //! Attribute-free; `demo_N` names must be those of the dataset `E`, `T` its number of steps.
 //! Validated against E with errors naming the file, the key and the mismatch.
 
+use super::DataError;
 use super::Episode;
-use super::robomimic::DataError;
 use hdf5::types::{FloatSize, TypeDescriptor};
 use std::path::Path;
 use tch::Tensor;

@@ -2,7 +2,8 @@
 //! flow attached: from the dataset when it carries flow, else from the flow cache, else
 //! computed by `flow::estimate` and cached, so training never recomputes it.
 
-use super::robomimic::{self, DataError, ReadOptions};
+use super::DataError;
+use super::robomimic::{self, ReadOptions};
 use super::{Episode, frames};
 use crate::flow;
 use std::hash::{Hash, Hasher};
@@ -50,20 +51,6 @@ pub struct Source {
     pub spec: SourceSpec,
     /// Its episodes.
     pub episodes: Vec<Episode>,
-}
-
-/// Flow `[N, 2, H, W]` in pixels of H x W -> `[N, 2, size, size]` in pixels of the new size.
-pub fn resize_flow(flow: &Tensor, size: i64) -> Tensor {
-    let (h, w) = (flow.size()[2], flow.size()[3]);
-    if h == size && w == size {
-        return flow.to_kind(Kind::Float);
-    }
-    let resized = flow
-        .to_kind(Kind::Float)
-        .upsample_bilinear2d([size, size], false, None, None);
-    let scale =
-        Tensor::from_slice(&[size as f32 / w as f32, size as f32 / h as f32]).reshape([1, 2, 1, 1]);
-    resized * scale
 }
 
 /// What loading needs.
@@ -232,7 +219,7 @@ mod tests {
     #[test]
     fn resized_flow_is_rescaled_to_the_new_pixels() {
         let flow = Tensor::ones([1, 2, 8, 16], (Kind::Float, tch::Device::Cpu));
-        let small = resize_flow(&flow, 4);
+        let small = crate::data::resize_flow(&flow, 4);
         assert_eq!(small.size(), vec![1, 2, 4, 4]);
         assert!((small.get(0).get(0).mean(Kind::Float).double_value(&[]) - 0.25).abs() < 1e-6);
         assert!((small.get(0).get(1).mean(Kind::Float).double_value(&[]) - 0.5).abs() < 1e-6);

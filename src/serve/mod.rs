@@ -9,18 +9,13 @@ pub mod batch;
 pub mod connections;
 pub mod engine;
 pub mod memory;
+pub mod metric_names;
 pub mod metrics;
 pub mod security;
 pub mod service;
 pub mod validate;
 
-/// Generated protobuf types and tonic stubs of `lps.v1`.
-pub mod proto {
-    #![allow(missing_docs, clippy::all)]
-    tonic::include_proto!("lps.v1");
-    /// Encoded descriptors of `lps.v1`, for server reflection.
-    pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("lps_descriptor");
-}
+pub use crate::wire::proto;
 
 use engine::{Engine, EngineOptions};
 use proto::steering_server::SteeringServer;

@@ -155,7 +155,7 @@ impl tonic::service::Interceptor for RequireToken {
         ) {
             Ok(()) => Ok(request),
             Err(reason) => {
-                ::metrics::counter!(super::metrics::UNAUTHENTICATED).increment(1);
+                ::metrics::counter!(super::metric_names::UNAUTHENTICATED).increment(1);
                 Err(Status::unauthenticated(reason))
             }
         }

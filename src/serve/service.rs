@@ -176,7 +176,7 @@ impl SteeringService {
             .output
             .step_values
             .as_ref()
-            .map(|v| validate::pack(&[done.plans.count, done.plans.horizon], v));
+            .map(|v| crate::wire::pack(&[done.plans.count, done.plans.horizon], v));
         Ok(Response::new(proto::ScoreResponse {
             best_index: done.output.best_index as u32,
             timing: Some(timing(&done, started)),
@@ -205,7 +205,7 @@ impl SteeringService {
         let best = done.output.best_index;
         Ok(Response::new(proto::SteerResponse {
             best_index: best as u32,
-            best_plan: Some(validate::pack(
+            best_plan: Some(crate::wire::pack(
                 &[done.plans.horizon, done.plans.action_dim],
                 done.plans.plan(best),
             )),

@@ -274,27 +274,6 @@ pub fn job(
     })
 }
 
-/// A camera image as the raw `HxWx3` message a client sends (the reverse of decoding one).
-pub fn raw_image(image: CameraImage) -> proto::CameraImage {
-    proto::CameraImage {
-        camera: image.name,
-        image: Some(proto::camera_image::Image::Raw(proto::RawImage {
-            height: image.height as u32,
-            width: image.width as u32,
-            pixels: image.pixels,
-        })),
-    }
-}
-
-/// Packs `values` as a float32 tensor message of `shape`.
-pub fn pack(shape: &[usize], values: &[f32]) -> proto::Tensor {
-    proto::Tensor {
-        shape: shape.iter().map(|&d| d as i64).collect(),
-        dtype: proto::DType::DtypeFloat32 as i32,
-        data: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -241,7 +241,7 @@ mod tests {
             eprintln!("libtorch cannot pack bf16 on this CPU: the packed product is not exercised");
             return;
         }
-        let mut next = crate::loadgen::noise(5);
+        let mut next = crate::api::noise(5);
         for (k, n) in [(32usize, 48usize), (64, 96), (1024, 1536)] {
             for rows in [1usize, 63, 65, 200] {
                 let (ld_a, ld_c) = (k + 8, n + 16);
@@ -300,7 +300,7 @@ mod tests {
             return;
         }
         tch::set_num_threads(1);
-        let mut next = crate::loadgen::noise(3);
+        let mut next = crate::api::noise(3);
         for (k, n) in [(1024usize, 1536usize), (512, 512), (512, 1024)] {
             for rows in [200usize, 400] {
                 // Inputs on cache lines, as the rollout's libtorch buffers are.

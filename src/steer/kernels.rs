@@ -725,7 +725,7 @@ mod tests {
     /// one: both agree with a plain scan, ties (few distinct values) included.
     #[test]
     fn both_argmax_paths_agree_with_a_plain_scan() {
-        let mut next = crate::loadgen::noise(7);
+        let mut next = crate::api::noise(7);
         for classes in [16usize, 32, 64, 80] {
             let groups = 3;
             let logits: Vec<f32> = (0..2 * groups * classes)
@@ -813,7 +813,7 @@ mod timing {
     #[ignore]
     fn kernel_timing() {
         let (rows, width, groups, classes) = (6400usize, 512usize, 32usize, 32usize);
-        let mut next = crate::loadgen::noise(1);
+        let mut next = crate::api::noise(1);
         let table: Vec<Bf16> = (0..groups * classes * width)
             .map(|_| Bf16::store(next() - 0.5))
             .collect();

@@ -123,7 +123,7 @@ impl PolicySource {
 struct LivePolicy {
     runtime: tokio::runtime::Runtime,
     client:
-        crate::serve::proto::policy_sampler_client::PolicySamplerClient<tonic::transport::Channel>,
+        crate::wire::proto::policy_sampler_client::PolicySamplerClient<tonic::transport::Channel>,
     addr: String,
 }
 
@@ -134,7 +134,7 @@ impl LivePolicy {
             .build()?;
         let client = runtime
             .block_on(
-                crate::serve::proto::policy_sampler_client::PolicySamplerClient::connect(
+                crate::wire::proto::policy_sampler_client::PolicySamplerClient::connect(
                     addr.to_string(),
                 ),
             )
@@ -154,10 +154,10 @@ impl LivePolicy {
         horizon: usize,
         action_dim: usize,
     ) -> anyhow::Result<Tensor> {
-        use crate::serve::proto;
+        use crate::wire::proto;
         let images = crate::data::frame_images(frame, cameras)
             .into_iter()
-            .map(crate::serve::validate::raw_image)
+            .map(crate::wire::raw_image)
             .collect();
         let request = proto::SampleRequest {
             observation: Some(proto::Observation {

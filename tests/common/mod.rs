@@ -4,7 +4,7 @@
 
 pub mod scenes;
 
-use lps::serve::proto::{self, steering_client::SteeringClient};
+use lps::wire::proto::{self, steering_client::SteeringClient};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -243,7 +243,7 @@ pub fn observation(seed: u64, size: u32) -> proto::Observation {
 pub fn plans(seed: u64, b: usize, h: usize) -> (proto::Tensor, Vec<f32>) {
     let mut noise = Noise(seed * 131 + 1);
     let values: Vec<f32> = (0..b * h * 7).map(|_| noise.next() * 2.0 - 1.0).collect();
-    (lps::serve::validate::pack(&[b, h, 7], &values), values)
+    (lps::wire::pack(&[b, h, 7], &values), values)
 }
 
 /// Decodes a float32 tensor message.

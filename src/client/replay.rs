@@ -6,8 +6,8 @@
 
 use crate::api::CameraImage;
 use crate::data::robomimic::{self, ReadOptions};
-use crate::serve::proto;
-use crate::serve::validate::{pack, raw_image};
+use crate::wire::proto;
+use crate::wire::{pack, raw_image};
 use std::path::Path;
 
 /// One demo, ready to serve observations from.
@@ -71,7 +71,7 @@ impl DemoObservations {
                 actions,
             });
         }
-        let (shift, scale) = crate::loadgen::normalization(info);
+        let (shift, scale) = crate::wire::normalization(info);
         Ok(Self {
             demos,
             action_dim,
@@ -106,7 +106,7 @@ impl DemoObservations {
                 demo.actions[row * a..(row + 1) * a].to_vec()
             })
             .collect();
-        let mut next = crate::loadgen::noise(step as u64 + 17);
+        let mut next = crate::api::noise(step as u64 + 17);
         let demonstrated = (step * 37 + 5) % plans.max(1);
         let mut values = Vec::with_capacity(plans * horizon * a);
         for j in 0..plans {

@@ -10,9 +10,10 @@
 //! demonstrated chunk.
 
 use crate::api::CameraImage;
-use crate::replay::{DemoObservations, DemoRequest, rank_of};
-use crate::serve::proto::{self, steering_client::SteeringClient};
-use crate::serve::validate::{pack, raw_image};
+use crate::api::noise;
+use crate::client::replay::{DemoObservations, DemoRequest, rank_of};
+use crate::wire::proto::{self, steering_client::SteeringClient};
+use crate::wire::{normalization, pack, raw_image};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -37,7 +38,7 @@ pub struct LoadOptions {
     /// Per-call deadline.
     pub timeout: Duration,
     /// TLS and token.
-    pub access: crate::access::ClientAccess,
+    pub access: crate::client::access::ClientAccess,
     /// A robomimic dataset to take observations and demonstrated plans from (none = synthetic).
     pub observations: Option<PathBuf>,
 }
@@ -159,27 +160,6 @@ struct Sample {
     batch_requests: f64,
 }
 
-/// A small deterministic uniform [0, 1) generator (xorshift), seeded.
-pub(crate) fn noise(seed: u64) -> impl FnMut() -> f32 {
-    let mut state = seed.wrapping_mul(0x9e3779b97f4a7c15) | 1;
-    move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 40) as f32 / (1u64 << 24) as f32
-    }
-}
-
-/// `info`'s action normalization `(shift, scale)` (normalized = (raw - shift) / scale), or the
-/// identity when the server reports none.
-pub(crate) fn normalization(info: &proto::ModelInfo) -> (Vec<f32>, Vec<f32>) {
-    let a = info.action_dim as usize;
-    info.normalization
-        .as_ref()
-        .map(|n| (n.shift.clone(), n.scale.clone()))
-        .unwrap_or_else(|| (vec![0.0; a], vec![1.0; a]))
-}
-
 /// A synthetic request for `info`'s model.
 pub fn synthetic_request(
     info: &proto::ModelInfo,
@@ -219,7 +199,7 @@ pub fn synthetic_request(
 
 async fn connect(
     addr: &str,
-    access: &crate::access::ClientAccess,
+    access: &crate::client::access::ClientAccess,
 ) -> Result<SteeringClient<Channel>, String> {
     let channel = access
         .endpoint(addr)?

@@ -1,0 +1,32 @@
+//! The names of every lps_* series, in one place that both the recorder (`metrics`) and the
+//! code that counts (`security`, `engine`, `service`, `connections`) depend on.
+
+/// Requests answered, by `method` and gRPC `status`.
+pub const REQUESTS: &str = "lps_requests_total";
+/// Handler time, by `method`.
+pub const REQUEST_DURATION: &str = "lps_request_duration_seconds";
+/// Model time per batch.
+pub const INFERENCE_DURATION: &str = "lps_inference_duration_seconds";
+/// Time from admission to the start of the request's batch.
+pub const QUEUE_DURATION: &str = "lps_queue_duration_seconds";
+/// Plans per model call.
+pub const BATCH_PLANS: &str = "lps_batch_plans";
+/// Requests per model call.
+pub const BATCH_REQUESTS: &str = "lps_batch_requests";
+/// Requests waiting for the model.
+pub const QUEUE_DEPTH: &str = "lps_queue_depth";
+/// Requests dropped uncomputed, by `reason` (`deadline`, `cancelled`).
+pub const DROPPED: &str = "lps_requests_dropped_total";
+/// Plans scored.
+pub const PLANS_SCORED: &str = "lps_plans_scored_total";
+/// Failed model calls, by `scope` (`batch`: a merged call, whose requests are then retried
+/// alone; `request`: a request answered INTERNAL).
+pub const MODEL_FAILURES: &str = "lps_model_failures_total";
+/// RPCs refused for a missing or wrong bearer token.
+pub const UNAUTHENTICATED: &str = "lps_unauthenticated_total";
+/// Client connections open now.
+pub const OPEN_CONNECTIONS: &str = "lps_open_connections";
+/// Client connections closed by the server's bounds, by `reason` (`max_connections`, `idle`).
+pub const CONNECTIONS_CLOSED: &str = "lps_connections_closed_total";
+/// 1, labelled with the loaded model's preset, bundle version, trained flag, precision, device.
+pub const MODEL_INFO: &str = "lps_model_info";
