@@ -181,28 +181,36 @@ fn norm(vars: &HashMap<String, Tensor>, prefix: &str, eps: f64) -> Result<Norm> 
     })
 }
 
-/// A contiguous CPU tensor's elements, as `T` (which must match its kind).
+/// The elements of a tensor that is contiguous on the CPU with `T`'s element size (checked:
+/// anything else panics rather than reads out of bounds).
 fn elements<T: Element>(t: &Tensor) -> &[T] {
-    debug_assert!(
+    assert!(
         t.is_contiguous()
             && t.device() == Device::Cpu
-            && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>()
+            && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>(),
+        "elements: the tensor must be contiguous on the CPU with the element size asked for"
     );
-    // SAFETY: every tensor passed here is contiguous on the CPU with T's element size (made so
-    // by this module), and it outlives the returned borrow.
+    // SAFETY: checked above: `numel` elements of T's size, contiguous, in memory `t` keeps
+    // alive for the borrow; nothing writes to it while the slice lives (see `elements_mut`).
     unsafe { std::slice::from_raw_parts(t.data_ptr() as *const T, t.numel()) }
 }
 
 /// Like [`elements`], for writing.
+///
+/// # Safety
+///
+/// No other slice of `t`'s storage (from this function or from [`elements`]) may be alive
+/// while the returned one is, and nothing else may read or write that storage meanwhile: the
+/// caller writes through this slice alone. The layout is checked as in [`elements`].
 #[allow(clippy::mut_from_ref)]
-fn elements_mut<T: Element>(t: &Tensor) -> &mut [T] {
-    debug_assert!(
+unsafe fn elements_mut<T: Element>(t: &Tensor) -> &mut [T] {
+    assert!(
         t.is_contiguous()
             && t.device() == Device::Cpu
-            && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>()
+            && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>(),
+        "elements_mut: the tensor must be contiguous on the CPU with the element size asked for"
     );
-    // SAFETY: as in `elements`; only scratch buffers private to one `imagine_block` call are
-    // written through this, and no other borrow of them is alive while the slice is.
+    // SAFETY: the layout is checked above; exclusivity is the caller's contract.
     unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut T, t.numel()) }
 }
 
@@ -486,13 +494,10 @@ fn product(
     match (packed, bias) {
         (Some(weight), _) => {
             let (rows, k) = (a.size()[0] as usize, a.size()[1] as usize);
-            weight.product(
-                elements::<Bf16>(a),
-                rows,
-                k,
-                elements_mut::<f32>(out),
-                weight.n(),
-            )
+            // SAFETY: `out` is the caller's scratch output, distinct from `a` (every call site
+            // passes two different tensors) and not otherwise borrowed during the product.
+            let out = unsafe { elements_mut::<f32>(out) };
+            weight.product(elements::<Bf16>(a), rows, k, out, weight.n())
         }
         (None, Some(bias)) => bias
             .f_addmm_out(out, a, weight_t)
@@ -522,6 +527,10 @@ fn imagine_as<T: Element, P: Element>(
         .reshape([(n * h) as i64, p.action_dim as i64])
         .f_mm(&w.in_action_t)?
         .contiguous();
+    // SAFETY (every `elements_mut` below): the tensors written are the scratch buffers
+    // allocated here for this call (and `hidden`/`next`, made here too); each appears once per
+    // kernel call, never beside an `elements` slice of itself, and libtorch does not touch them
+    // while a kernel runs (the GEMMs that read or write them run between kernel calls).
     // [x, h], the GRU input, and h alone (dense) for the img_out GEMM.
     let gru_in = Tensor::f_empty([n as i64, (hid + d) as i64], options)?;
     let state = Tensor::f_empty([n as i64, d as i64], options)?;
@@ -538,7 +547,7 @@ fn imagine_as<T: Element, P: Element>(
         width: d,
     };
     {
-        let (src, dst) = (elements::<T>(deter), elements_mut::<T>(&gru_in));
+        let (src, dst) = (elements::<T>(deter), unsafe { elements_mut::<T>(&gru_in) });
         for r in 0..n {
             dst[r * gru_h.stride + gru_h.offset..][..d].copy_from_slice(&src[r * d..][..d]);
         }
@@ -559,7 +568,7 @@ fn imagine_as<T: Element, P: Element>(
             &index,
             g,
             &p.in_norm,
-            elements_mut(&gru_in),
+            unsafe { elements_mut(&gru_in) },
             Rows {
                 stride: hid + d,
                 offset: 0,
@@ -569,13 +578,13 @@ fn imagine_as<T: Element, P: Element>(
         product(&gru_in, packed.map(|q| &q.gru), &w.gru_t, None, &parts)?;
         kernels::gru_update::<P, T>(
             n,
-            elements_mut(&parts),
+            unsafe { elements_mut(&parts) },
             d,
             &p.gru_norm,
-            elements_mut(&gru_in),
+            unsafe { elements_mut(&gru_in) },
             gru_h,
-            elements_mut(&state),
-            elements_mut(&deter_history),
+            unsafe { elements_mut(&state) },
+            unsafe { elements_mut(&deter_history) },
             Rows {
                 stride: h * d,
                 offset: k * d,
@@ -585,10 +594,10 @@ fn imagine_as<T: Element, P: Element>(
         product(&state, packed.map(|q| &q.out), &w.out_t, None, &out_sums)?;
         kernels::norm_silu_into::<P, T>(
             n,
-            elements_mut(&out_sums),
+            unsafe { elements_mut(&out_sums) },
             hid,
             &p.out_norm,
-            elements_mut(&out),
+            unsafe { elements_mut(&out) },
         );
         product(
             &out,
@@ -624,12 +633,12 @@ fn imagine_as<T: Element, P: Element>(
         &index_history,
         g,
         &p.value_norms[0],
-        elements_mut(&hidden),
+        unsafe { elements_mut(&hidden) },
         Rows::dense(u),
     );
     for (layer, norm) in w.value_layers_t.iter().zip(&p.value_norms[1..]) {
         let next = hidden.f_mm(layer)?.contiguous();
-        kernels::norm_silu::<T>(rows, elements_mut(&next), u, norm);
+        kernels::norm_silu::<T>(rows, unsafe { elements_mut(&next) }, u, norm);
         hidden = next;
     }
     let value_logits = w

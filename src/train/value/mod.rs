@@ -17,11 +17,10 @@ use super::optim::Adam;
 use super::run::{CheckpointState, checkpoint_dir, restore_checkpoint, save_checkpoint};
 use crate::bundle::{self, Bundle};
 use crate::config::Training;
-use crate::data::sampler::{Sampler, SplitMix};
+use crate::data::sampler::Sampler;
 use crate::data::samples::{self, PolicySamples};
-use crate::data::source::{self, LoadOptions, Source, SourceSpec};
-use crate::data::to_model_pixels;
-use crate::model::{Draw, Init, State, WorldModel};
+use crate::data::source::{self, LoadOptions, SourceSpec};
+use crate::model::{Init, WorldModel};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
@@ -87,19 +86,6 @@ pub enum DataReturns {
     Episode,
 }
 
-/// `G_t = r_t + gamma G_{t+1}`, `G_{T-1} = r_{T-1}`: the discounted return-to-go of each step
-/// of `rewards` `[T]`, the episode ending after its last step.
-pub fn returns_to_go(rewards: &Tensor, gamma: f64) -> Result<Tensor, tch::TchError> {
-    let values = Vec::<f64>::try_from(rewards.to_kind(Kind::Double).flatten(0, -1))?;
-    let mut out = vec![0.0f32; values.len()];
-    let mut next = 0.0f64;
-    for t in (0..values.len()).rev() {
-        next = values[t] + gamma * next;
-        out[t] = next as f32;
-    }
-    Ok(Tensor::from_slice(&out))
-}
-
 /// Where value training gets the policy's plans.
 #[derive(Debug, Clone)]
 pub enum PolicySource {
@@ -119,102 +105,6 @@ impl PolicySource {
     }
 }
 
-/// A connected live policy.
-struct LivePolicy {
-    runtime: tokio::runtime::Runtime,
-    client:
-        crate::wire::proto::policy_sampler_client::PolicySamplerClient<tonic::transport::Channel>,
-    addr: String,
-}
-
-impl LivePolicy {
-    fn connect(addr: &str) -> anyhow::Result<Self> {
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()?;
-        let client = runtime
-            .block_on(
-                crate::wire::proto::policy_sampler_client::PolicySamplerClient::connect(
-                    addr.to_string(),
-                ),
-            )
-            .map_err(|e| anyhow::anyhow!("cannot reach the policy sampler at {addr}: {e}"))?;
-        Ok(Self {
-            runtime,
-            client,
-            addr: addr.to_string(),
-        })
-    }
-
-    /// One plan `[h, A]` for a frame `[cameras, 3, S, S]` uint8.
-    fn sample(
-        &mut self,
-        frame: &Tensor,
-        cameras: &[String],
-        horizon: usize,
-        action_dim: usize,
-    ) -> anyhow::Result<Tensor> {
-        use crate::wire::proto;
-        let images = crate::data::frame_images(frame, cameras)
-            .into_iter()
-            .map(crate::wire::raw_image)
-            .collect();
-        let request = proto::SampleRequest {
-            observation: Some(proto::Observation {
-                images,
-                history: Vec::new(),
-            }),
-            num_plans: 1,
-            horizon: horizon as u32,
-        };
-        let reply = self
-            .runtime
-            .block_on(self.client.sample(request))
-            .map_err(|status| anyhow::anyhow!("policy sampler {}: {status}", self.addr))?
-            .into_inner();
-        let plans = reply
-            .plans
-            .ok_or_else(|| anyhow::anyhow!("policy sampler {}: reply without plans", self.addr))?;
-        let want = [1, horizon as i64, action_dim as i64];
-        if plans.shape.len() != 3
-            || plans.shape[0] < 1
-            || plans.shape[1] != want[1]
-            || plans.shape[2] != want[2]
-            || plans.dtype != proto::DType::DtypeFloat32 as i32
-        {
-            anyhow::bail!(
-                "policy sampler {}: expected float32 plans [K >= 1, {horizon}, {action_dim}], got shape {:?} dtype {}",
-                self.addr,
-                plans.shape,
-                plans.dtype
-            );
-        }
-        let expected = (plans.shape[0] * want[1] * want[2]) as usize * 4;
-        if plans.data.len() != expected {
-            anyhow::bail!(
-                "policy sampler {}: shape {:?} needs {expected} bytes, got {}",
-                self.addr,
-                plans.shape,
-                plans.data.len()
-            );
-        }
-        let values: Vec<f32> = plans
-            .data
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        if values.iter().any(|v| !v.is_finite()) {
-            anyhow::bail!(
-                "policy sampler {}: plans hold NaN or infinite values",
-                self.addr
-            );
-        }
-        Ok(Tensor::from_slice(&values)
-            .reshape([plans.shape[0], want[1], want[2]])
-            .get(0))
-    }
-}
-
 enum Plans {
     File(PolicySamples),
     Live(Box<LivePolicy>),
@@ -231,151 +121,6 @@ pub struct ValueReport {
     pub last_loss: f64,
     /// Whether a signal stopped it (checkpoint saved).
     pub interrupted: bool,
-}
-
-/// `R_k = r_k + gamma ((1 - lambda) v_{k+1} + lambda R_{k+1})`, `R_{h-1} = v_{h-1}`; returns the
-/// targets of states `0..h-1`, `[B, h - 1]`.
-pub fn lambda_returns(rewards: &Tensor, values: &Tensor, gamma: f64, lambda: f64) -> Tensor {
-    let h = rewards.size()[1];
-    let mut next = values.select(1, h - 1);
-    let mut out = Vec::with_capacity(h as usize - 1);
-    for k in (0..h - 1).rev() {
-        let r = rewards.select(1, k)
-            + (values.select(1, k + 1) * (1.0 - lambda) + &next * lambda) * gamma;
-        out.push(r.shallow_clone());
-        next = r;
-    }
-    out.reverse();
-    Tensor::stack(&out, 1)
-}
-
-/// Rolls `state` through `actions` `[B, h, A]` (normalized) with the prior; features `[B, h, F]`.
-pub fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> Tensor {
-    let mut state = State {
-        deter: start.deter.shallow_clone(),
-        stoch: start.stoch.shallow_clone(),
-        logits: start.logits.shallow_clone(),
-    };
-    let mut feats = Vec::new();
-    for k in 0..actions.size()[1] {
-        state = model
-            .rssm
-            .img_step(&state, &actions.select(1, k), Draw::Mode);
-        feats.push(state.feat());
-    }
-    Tensor::stack(&feats, 1)
-}
-
-struct Windows {
-    /// Per camera, `[B, context, 3, S, S]`: the frames the start state is filtered over, the
-    /// last one the frame the plans start from.
-    images: Vec<Tensor>,
-    /// `[B, context - 1, A]` normalized: the actions executed between those frames.
-    context_actions: Tensor,
-    actions: Tensor,
-    plans: Tensor,
-    rewards: Tensor,
-    /// `[B, h]`: the recorded return-to-go of each step of the window (with
-    /// `DataReturns::Episode`; else empty).
-    episode_returns: Tensor,
-}
-
-/// The start state of each window: the posterior filtered over its context frames and actions
-/// (`context = 1`: the learned initial state corrected by the one frame, as at inference
-/// without history).
-fn start_state(model: &WorldModel, w: &Windows, action_dim: usize, device: Device) -> State {
-    let (b, c) = (w.images[0].size()[0], w.images[0].size()[1]);
-    let flat: Vec<Tensor> = w.images.iter().map(|i| i.flatten(0, 1)).collect();
-    let embed = model.encoder.forward(&flat).reshape([b, c, -1]);
-    let mut action = Tensor::zeros([b, action_dim as i64], (Kind::Float, device));
-    let mut state = model.rssm.initial(b);
-    for t in 0..c {
-        if t > 0 {
-            action = w.context_actions.select(1, t - 1);
-        }
-        state = model
-            .rssm
-            .obs_step(&state, &action, &embed.select(1, t), Draw::Mode)
-            .0;
-    }
-    state
-}
-
-#[allow(clippy::too_many_arguments)]
-fn windows(
-    sampler: &Sampler<'_>,
-    sources: &[Source],
-    to_go: &[Tensor],
-    policy: &mut Plans,
-    step: u64,
-    options: &ValueOptions,
-    cameras: &[String],
-    action_dim: usize,
-    normalize: &dyn Fn(&Tensor) -> Tensor,
-) -> anyhow::Result<Windows> {
-    let h = options.horizon as i64;
-    let context = options.context as i64;
-    let mut images: Vec<Vec<Tensor>> = Vec::new();
-    let (mut context_actions, mut actions, mut plans, mut rewards, mut episode_returns) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for i in 0..options.batch {
-        // A window of context - 1 + h steps: the context frames, then the imagined steps from
-        // the last of them.
-        let (s, e, first) = sampler.window(step, i);
-        let start = first + options.context - 1;
-        let episode = &sources[s].episodes[e];
-        let frames = episode.frames.narrow(0, first as i64, context);
-        let frame = episode.frames.get(start as i64);
-        if images.is_empty() {
-            images = (0..frame.size()[0]).map(|_| Vec::new()).collect();
-        }
-        for (c, list) in images.iter_mut().enumerate() {
-            list.push(frames.select(1, c as i64));
-        }
-        let ep_actions = episode
-            .actions
-            .as_ref()
-            .ok_or_else(|| anyhow::anyhow!("{}: no actions", episode.name))?;
-        context_actions.push(ep_actions.narrow(0, first as i64, context - 1));
-        actions.push(ep_actions.narrow(0, start as i64, h));
-        rewards.push(
-            episode
-                .rewards
-                .as_ref()
-                .ok_or_else(|| anyhow::anyhow!("{}: no rewards", episode.name))?
-                .narrow(0, start as i64, h),
-        );
-        if let Some(returns) = to_go.get(e) {
-            episode_returns.push(returns.narrow(0, start as i64, h));
-        }
-        plans.push(match policy {
-            Plans::File(file) => {
-                let k = SplitMix::new(options.seed ^ 0x5eed, step.wrapping_mul(1 << 20) + i as u64)
-                    .below(file.per_step);
-                file.plans[e]
-                    .get(start as i64)
-                    .get(k as i64)
-                    .narrow(0, 0, h)
-            }
-            Plans::Live(live) => live.sample(&frame, cameras, options.horizon, action_dim)?,
-        });
-    }
-    let stack = |v: &[Tensor]| Tensor::stack(v, 0).to_device(options.device);
-    Ok(Windows {
-        images: images
-            .iter()
-            .map(|list| to_model_pixels(&stack(list)))
-            .collect(),
-        context_actions: normalize(&stack(&context_actions)),
-        actions: normalize(&stack(&actions)),
-        plans: normalize(&stack(&plans)),
-        rewards: stack(&rewards),
-        episode_returns: if episode_returns.is_empty() {
-            Tensor::zeros([0], (Kind::Float, options.device))
-        } else {
-            stack(&episode_returns)
-        },
-    })
 }
 
 /// Trains the value head of `options.model` and writes the bundle to `options.out`.
@@ -620,39 +365,13 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     Ok(report)
 }
 
+mod live;
+mod returns;
+mod windows;
+
+use live::LivePolicy;
+pub use returns::{imagine, lambda_returns, returns_to_go};
+use windows::{start_state, windows};
+
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn floats(t: &Tensor) -> Vec<f32> {
-        Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1)).expect("floats")
-    }
-
-    #[test]
-    fn returns_to_go_discount_the_rest_of_the_episode_and_stop_at_its_end() {
-        let g = returns_to_go(&Tensor::from_slice(&[0.0f32, 0.0, 1.0, 1.0]), 0.5).expect("returns");
-        assert_eq!(floats(&g), vec![0.375, 0.75, 1.5, 1.0]);
-        let failed = returns_to_go(&Tensor::from_slice(&[0.0f32; 5]), 0.9).expect("returns");
-        assert_eq!(
-            floats(&failed),
-            vec![0.0; 5],
-            "a failed episode has no future reward at any step"
-        );
-    }
-
-    #[test]
-    fn lambda_returns_with_lambda_one_are_the_discounted_rewards_plus_the_bootstrap() {
-        let rewards = Tensor::from_slice(&[1.0f32, 0.0, 2.0]).reshape([1, 3]);
-        let values = Tensor::from_slice(&[9.0f32, 9.0, 4.0]).reshape([1, 3]);
-        // R_1 = r_1 + g v_2 = 0 + 0.5 * 4 = 2; R_0 = r_0 + g R_1 = 1 + 1 = 2.
-        assert_eq!(
-            floats(&lambda_returns(&rewards, &values, 0.5, 1.0)),
-            vec![2.0, 2.0]
-        );
-        // lambda 0: one-step targets r_k + g v_{k+1}.
-        assert_eq!(
-            floats(&lambda_returns(&rewards, &values, 0.5, 0.0)),
-            vec![5.5, 2.0]
-        );
-    }
-}
+mod tests;
