@@ -16,26 +16,22 @@ pub mod kernels;
 pub mod rollout;
 pub mod weights;
 
+mod flops;
+mod serving;
+
+pub use flops::rollout_flops_per_step;
+pub use serving::provoke_libtorch_error;
+
 pub use crate::api::{
     CameraImage, DeviceChoice, ModelSummary, Observation, Plans, Precision, ScoreJob, ScoreOutput,
     argmax, synthetic_inputs,
 };
 
 use crate::bundle::Bundle;
-use crate::config::{BundleConfig, ModelConfig};
+use crate::config::BundleConfig;
 use crate::error::{Error, Result};
 use crate::model::{Draw, State, inference};
 use tch::{Device, Kind, Tensor};
-
-impl Precision {
-    /// The libtorch kind of weights and activations.
-    pub fn kind(self) -> Kind {
-        match self {
-            Precision::F32 => Kind::Float,
-            Precision::Bf16 => Kind::BFloat16,
-        }
-    }
-}
 
 /// The steering model: a bundle ready to score plans. It owns tensors, so it lives on one
 /// thread (`Send`, not `Sync`).
@@ -431,53 +427,6 @@ impl Scorer {
     }
 }
 
-impl Scorer {
-    /// Loads the bundle as `lps serve` runs it (the backend the server's engine owns), logging
-    /// the number format and rollout chosen and why.
-    pub fn load_for_serving(
-        options: &crate::api::LoadOptions,
-    ) -> std::result::Result<Self, String> {
-        let (scorer, reason) = Self::load_with_dtype(
-            &options.model_dir,
-            options.device,
-            options.dtype,
-            options.threads,
-        )
-        .map_err(|e| {
-            format!(
-                "cannot load the model bundle {}: {e}",
-                options.model_dir.display()
-            )
-        })?;
-        tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");
-        tracing::info!(
-            rollout = scorer.rollout_name(),
-            rollout_threads = scorer.rollout_threads(),
-            packed_products = scorer.packed_products(),
-            "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads; packed: bf16 per-step products on weights packed once)"
-        );
-        Ok(scorer)
-    }
-}
-
-impl crate::api::Backend for Scorer {
-    fn summary(&self) -> ModelSummary {
-        Scorer::summary(self)
-    }
-
-    fn score_many(
-        &self,
-        jobs: &[ScoreJob<'_>],
-        with_step_values: bool,
-    ) -> Result<Vec<ScoreOutput>> {
-        Scorer::score_many(self, jobs, with_step_values)
-    }
-
-    fn provoke_fault(&self) -> Result<()> {
-        provoke_libtorch_error()
-    }
-}
-
 /// The fused rollout for a bundle already cast to `precision`: on the CPU only, and `None`
 /// (with a warning; the op-by-op rollout then runs) if its weights cannot be arranged.
 fn fused_rollout(
@@ -491,91 +440,6 @@ fn fused_rollout(
     rollout::FastRollout::new(&bundle.vs.variables(), &bundle.config.model, bundle.config.action_dim, precision.kind())
         .map_err(|e| tracing::warn!(error = %e, "the fused CPU rollout is unavailable for this bundle; using the op-by-op one"))
         .ok()
-}
-
-impl DeviceChoice {
-    /// The libtorch device this choice means on this machine.
-    pub fn resolve(self) -> Result<Device> {
-        match self {
-            DeviceChoice::Cpu => Ok(Device::Cpu),
-            DeviceChoice::Auto => Ok(Device::cuda_if_available()),
-            DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-            DeviceChoice::Cuda => Err(Error::invalid(
-                "device",
-                "cuda was asked for but no CUDA device is visible (is this a CPU build of libtorch?)",
-            )),
-        }
-    }
-}
-
-impl Scorer {
-    /// Loads the bundle in `dir` onto the chosen device, with `threads` libtorch threads on
-    /// the calling thread (the thread that will own the scorer).
-    pub fn load(
-        dir: &std::path::Path,
-        device: DeviceChoice,
-        precision: Precision,
-        threads: i32,
-    ) -> Result<Self> {
-        let device = device.resolve()?;
-        if threads > 0 {
-            tch::set_num_threads(threads);
-        }
-        let mut scorer = Self::new(Bundle::load(dir, device)?, device, precision);
-        let rollout_threads = if threads > 0 {
-            threads as usize
-        } else {
-            std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1)
-        };
-        scorer.set_rollout_threads(rollout_threads);
-        Ok(scorer)
-    }
-
-    /// Like [`Scorer::load`], with the precision chosen for the resolved device by `dtype`;
-    /// also returns the reason for the choice.
-    pub fn load_with_dtype(
-        dir: &std::path::Path,
-        device: DeviceChoice,
-        dtype: dtype::DtypeChoice,
-        threads: i32,
-    ) -> Result<(Self, String)> {
-        let resolved = device.resolve()?;
-        let (precision, reason) = dtype.resolve(resolved);
-        Ok((Self::load(dir, device, precision, threads)?, reason))
-    }
-
-    /// The plain-type summary a server reports.
-    pub fn summary(&self) -> ModelSummary {
-        let (_, parameters) = crate::model::parameter_counts(&self.bundle.vs);
-        let device = match self.device {
-            Device::Cuda(i) => format!("cuda:{i}"),
-            _ => "cpu".to_string(),
-        };
-        ModelSummary {
-            config: self.bundle.config.clone(),
-            parameters,
-            precision: self.precision,
-            device,
-        }
-    }
-}
-
-/// Multiply-add FLOPs (2 per MAC) of imagining and valuing one plan step: the prior step
-/// (input layer, GRU, output layer, logits) and the value head. Norms and activations are
-/// left out; they are a few percent.
-pub fn rollout_flops_per_step(cfg: &ModelConfig, action_dim: usize) -> f64 {
-    let (s, a, h, d, u) = (
-        cfg.stoch_flat() as f64,
-        action_dim as f64,
-        cfg.hidden as f64,
-        cfg.deter as f64,
-        cfg.mlp_units as f64,
-    );
-    let prior = (s + a) * h + (h + d) * 3.0 * d + d * h + h * s;
-    let value = (d + s) * u + (cfg.mlp_layers as f64 - 1.0) * u * u + u * cfg.twohot_bins as f64;
-    2.0 * (prior + value)
 }
 
 #[cfg(test)]
@@ -593,11 +457,4 @@ fn to_device_once(host: Tensor, device: Device) -> Tensor {
     } else {
         host
     }
-}
-
-/// Fails with a genuine libtorch error (a view to an impossible shape): the server's fault
-/// drills use it to exercise the model-failure path exactly as a device or kernel error would.
-pub fn provoke_libtorch_error() -> Result<()> {
-    let _view = Tensor::zeros([2], (Kind::Float, Device::Cpu)).f_view([3])?;
-    Ok(())
 }

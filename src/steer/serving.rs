@@ -1,0 +1,140 @@
+//! The scorer as a server runs it: the device and number format chosen, loading a bundle onto
+//! them, the plain-type summary, the [`crate::api::Backend`] implementation and the fault drill.
+
+use super::{DeviceChoice, ModelSummary, Precision, ScoreJob, ScoreOutput, Scorer, dtype};
+use crate::bundle::Bundle;
+use crate::error::{Error, Result};
+use tch::{Device, Kind, Tensor};
+
+impl Precision {
+    /// The libtorch kind of weights and activations.
+    pub fn kind(self) -> Kind {
+        match self {
+            Precision::F32 => Kind::Float,
+            Precision::Bf16 => Kind::BFloat16,
+        }
+    }
+}
+
+impl DeviceChoice {
+    /// The libtorch device this choice means on this machine.
+    pub fn resolve(self) -> Result<Device> {
+        match self {
+            DeviceChoice::Cpu => Ok(Device::Cpu),
+            DeviceChoice::Auto => Ok(Device::cuda_if_available()),
+            DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
+            DeviceChoice::Cuda => Err(Error::invalid(
+                "device",
+                "cuda was asked for but no CUDA device is visible (is this a CPU build of libtorch?)",
+            )),
+        }
+    }
+}
+
+impl Scorer {
+    /// Loads the bundle in `dir` onto the chosen device, with `threads` libtorch threads on
+    /// the calling thread (the thread that will own the scorer).
+    pub fn load(
+        dir: &std::path::Path,
+        device: DeviceChoice,
+        precision: Precision,
+        threads: i32,
+    ) -> Result<Self> {
+        let device = device.resolve()?;
+        if threads > 0 {
+            tch::set_num_threads(threads);
+        }
+        let mut scorer = Self::new(Bundle::load(dir, device)?, device, precision);
+        let rollout_threads = if threads > 0 {
+            threads as usize
+        } else {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        };
+        scorer.set_rollout_threads(rollout_threads);
+        Ok(scorer)
+    }
+
+    /// Like [`Scorer::load`], with the precision chosen for the resolved device by `dtype`;
+    /// also returns the reason for the choice.
+    pub fn load_with_dtype(
+        dir: &std::path::Path,
+        device: DeviceChoice,
+        dtype: dtype::DtypeChoice,
+        threads: i32,
+    ) -> Result<(Self, String)> {
+        let resolved = device.resolve()?;
+        let (precision, reason) = dtype.resolve(resolved);
+        Ok((Self::load(dir, device, precision, threads)?, reason))
+    }
+
+    /// The plain-type summary a server reports.
+    pub fn summary(&self) -> ModelSummary {
+        let (_, parameters) = crate::model::parameter_counts(&self.bundle.vs);
+        let device = match self.device {
+            Device::Cuda(i) => format!("cuda:{i}"),
+            _ => "cpu".to_string(),
+        };
+        ModelSummary {
+            config: self.bundle.config.clone(),
+            parameters,
+            precision: self.precision,
+            device,
+        }
+    }
+}
+
+impl Scorer {
+    /// Loads the bundle as `lps serve` runs it (the backend the server's engine owns), logging
+    /// the number format and rollout chosen and why.
+    pub fn load_for_serving(
+        options: &crate::api::LoadOptions,
+    ) -> std::result::Result<Self, String> {
+        let (scorer, reason) = Self::load_with_dtype(
+            &options.model_dir,
+            options.device,
+            options.dtype,
+            options.threads,
+        )
+        .map_err(|e| {
+            format!(
+                "cannot load the model bundle {}: {e}",
+                options.model_dir.display()
+            )
+        })?;
+        tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");
+        tracing::info!(
+            rollout = scorer.rollout_name(),
+            rollout_threads = scorer.rollout_threads(),
+            packed_products = scorer.packed_products(),
+            "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads; packed: bf16 per-step products on weights packed once)"
+        );
+        Ok(scorer)
+    }
+}
+
+impl crate::api::Backend for Scorer {
+    fn summary(&self) -> ModelSummary {
+        Scorer::summary(self)
+    }
+
+    fn score_many(
+        &self,
+        jobs: &[ScoreJob<'_>],
+        with_step_values: bool,
+    ) -> Result<Vec<ScoreOutput>> {
+        Scorer::score_many(self, jobs, with_step_values)
+    }
+
+    fn provoke_fault(&self) -> Result<()> {
+        provoke_libtorch_error()
+    }
+}
+
+/// Fails with a genuine libtorch error (a view to an impossible shape): the server's fault
+/// drills use it to exercise the model-failure path exactly as a device or kernel error would.
+pub fn provoke_libtorch_error() -> Result<()> {
+    let _view = Tensor::zeros([2], (Kind::Float, Device::Cpu)).f_view([3])?;
+    Ok(())
+}
