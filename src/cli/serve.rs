@@ -203,9 +203,12 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         let metrics = tokio::net::TcpListener::bind(&args.metrics_addr)
             .await
             .with_context(|| format!("binding --metrics-addr {}", args.metrics_addr))?;
+        let recorder =
+            lps::serve::metrics::install().map_err(|e| anyhow::anyhow!("metrics recorder: {e}"))?;
         lps::serve::run(
             options,
             lps::steer::Scorer::load_for_serving,
+            recorder,
             grpc,
             metrics,
             termination(),

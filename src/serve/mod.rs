@@ -110,12 +110,14 @@ fn model_info(engine: &Engine, options: &ServeOptions) -> proto::ModelInfo {
     }
 }
 
-/// Serves on the already-bound listeners until `shutdown` resolves, then drains. The model is
-/// whatever `load` builds on the model thread from `options.engine.load` (`lps serve`: the tch
-/// `steer::Scorer`).
+/// Serves on the already-bound listeners until `shutdown` resolves, then drains. `/metrics`
+/// renders `recorder` (from [`metrics::install`], once per process: the caller owns it). The
+/// model is whatever `load` builds on the model thread from `options.engine.load` (`lps
+/// serve`: the tch `steer::Scorer`).
 pub async fn run<B, L>(
     options: ServeOptions,
     load: L,
+    recorder: metrics_exporter_prometheus::PrometheusHandle,
     grpc: TcpListener,
     metrics_listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
@@ -124,7 +126,7 @@ where
     B: crate::api::Backend + 'static,
     L: FnOnce(&crate::api::LoadOptions) -> Result<B, String> + Send + 'static,
 {
-    let handle = metrics::install().map_err(|e| anyhow::anyhow!("metrics recorder: {e}"))?;
+    let handle = recorder;
     let grpc_addr = grpc.local_addr()?;
     let metrics_addr = metrics_listener.local_addr()?;
     tracing::info!(%grpc_addr, %metrics_addr, tls = options.tls.is_some(), mutual_tls = options.tls.as_ref().is_some_and(|t| t.client_ca.is_some()), tokens = options.tokens.enabled(), "lps listening");
