@@ -81,6 +81,19 @@ def bootstrap(values: list[float], rng: np.random.Generator, rounds: int = 2000)
     return [round(float(np.percentile(means, 2.5)), 4), round(float(np.percentile(means, 97.5)), 4)]
 
 
+def chunk_metrics(states: list[dict], key: str, seed: int = 0) -> dict:
+    """Against the shaped reward where each candidate's chunk ends (labels that store it; no DP
+    noise after the chunk): Spearman per state whose chunk rewards differ, and the chunk reward
+    of the top-scored candidate minus the mean, in reward units (the headroom oracle's criterion)."""
+    rng = np.random.default_rng(seed)
+    varied = [s for s in states if s.get("chunk_shaped") is not None and np.ptp(s["chunk_shaped"]) > 0]
+    rhos = [spearman(s[key], s["chunk_shaped"]) for s in varied]
+    gains = [float(s["chunk_shaped"][s[key] == s[key].max()].mean() - s["chunk_shaped"].mean()) for s in varied]
+    mean = lambda v: round(float(np.mean(v)), 4) if v else None  # noqa: E731
+    return {"chunk_states": len(varied), "spearman_chunk": mean(rhos), "spearman_chunk_ci95": bootstrap(rhos, rng),
+            "chunk_top1_minus_mean": mean(gains), "chunk_top1_minus_mean_ci95": bootstrap(gains, rng)}
+
+
 def metrics(states: list[dict], key: str, seed: int = 0) -> dict:
     """The three figures of `key`'s scores over `states` (each with success, shaped, and key)."""
     rng = np.random.default_rng(seed)
@@ -137,6 +150,9 @@ def label(args) -> None:
                     images, lows = branch.policy_inputs(policy, [obs])
                     candidates = policy.sample_many(images, lows, args.candidates, generator=generator)[0]
                     futures = [branch.start(env, here, c[: args.execute]) for c in candidates]
+                    # The shaped reward where each chunk ends: deterministic (no DP noise after it),
+                    # and what the headroom oracle maximizes.
+                    chunk_end = np.array([b.rewards[-1] if b.rewards else 0.0 for b in futures], dtype=np.float32)
                     # --continuations R: each chunk's end carried on R times independently
                     # (the first run is the label; all R measure how much of it is the DP's noise).
                     runs = [futures] + [[dataclasses.replace(b, rewards=list(b.rewards)) for b in futures] for _ in range(args.continuations - 1)]
@@ -152,6 +168,7 @@ def label(args) -> None:
                     g.create_dataset("plans", data=candidates.astype(np.float32))
                     g.create_dataset("success", data=np.array([int(b.success) for b in futures], dtype=np.int8))
                     g.create_dataset("shaped", data=np.array([b.shaped_return(args.return_steps) for b in futures], dtype=np.float32))
+                    g.create_dataset("chunk_shaped", data=chunk_end)
                     if args.continuations > 1:
                         g.create_dataset("success_runs", data=np.array([[int(b.success) for b in run] for run in runs], dtype=np.int8).T)
                     s = np.array([b.success for b in futures])
@@ -185,6 +202,7 @@ def read_states(path: str) -> tuple[dict, list[dict]]:
                 "history_images": {k: np.asarray(v) for k, v in g["history/images"].items()} if "history" in g else {},
                 "history_actions": np.asarray(g["history/actions"]) if "history" in g else np.zeros((0, 0), np.float32),
                 "success": np.asarray(g["success"]).astype(np.float64), "shaped": np.asarray(g["shaped"]).astype(np.float64),
+                "chunk_shaped": np.asarray(g["chunk_shaped"]).astype(np.float64) if "chunk_shaped" in g else None,
             })
     return meta, states
 
@@ -224,6 +242,7 @@ def rank(args) -> None:
                 raise SystemExit(f"the server returned {len(s['score'])} scores for {len(s['plans'])} plans")
     line = {"kind": "ranking", "task": str(meta["task"]), "robot": str(meta["robot"]), "bundle": args.bundle, "labels": args.labels,
             "label_seeds": [int(m["seed"]) for m in metas], "history_steps": steps, "max_steps": int(meta.get("max_steps", 0)), "candidates": int(meta["candidates"]), **metrics(states, "score"),
+            **chunk_metrics(states, "score"),
             "reference_shaped_return": {k: v for k, v in metrics(states, "shaped").items() if k in ("auc", "top1_minus_mean_points")},
             "wall_s": round(time.time() - started, 1)}
     text = json.dumps(line)
@@ -282,6 +301,16 @@ def report(args) -> None:
             r2 = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
             print(f"| {r['task']} | {r['bundle']} | {g['windows']} | {g['model_mse']:.5f} ({g['copy_last_mse']:.5f}) | {g['shuffle_ratio']:.3f} | "
                   f"{r2(g['probe_eef_r2'])}, {r2(g['probe_object_r2'])} | {pen.get(0.1, 0):.4f} / {pen.get(0.5, 0):.4f} / {pen.get(1.0, 0):.4f} |")
+        print()
+    chunked = [r for r in ranking if r.get("spearman_chunk") is not None]
+    if chunked:
+        # Against the deterministic chunk-end shaped reward (the headroom oracle's criterion).
+        print("| task | bundle | label seed | states (chunk rewards differ) | Spearman with chunk-end shaped reward | chunk reward of top-1 minus mean |")
+        print("|---|---|---|---|---|---|")
+        for r in chunked:
+            name = r["bundle"] + (f" (+{r['history_steps']} history steps)" if r.get("history_steps") else "")
+            print(f"| {r['task']} | {name} | {', '.join(str(x) for x in r['label_seeds'])} | {r['chunk_states']} | "
+                  f"{fmt(r['spearman_chunk'], r['spearman_chunk_ci95'])} | {fmt(r['chunk_top1_minus_mean'], r['chunk_top1_minus_mean_ci95'])} |")
         print()
     if ranking:
         print("| task | bundle | label seed | states (mixed) | AUC score vs success | top-1 minus mean, points | Spearman with shaped return | shaped return as score: AUC, top-1 gain |")

@@ -71,3 +71,15 @@ def test_label_noise_ceiling_is_chance_when_outcomes_ignore_the_candidate():
     figures = ranking.noise_figures(noisy)
     assert abs(figures["ceiling_auc"] - 0.5) < 0.03
     assert abs(figures["icc"]) < 0.05
+
+
+def test_chunk_metrics_reward_the_ranker_that_orders_chunk_rewards():
+    chunk = np.array([0.1, 0.5, 0.3, 0.9])
+    states = [{"chunk_shaped": chunk, "good": chunk * 2, "bad": -chunk}, {"chunk_shaped": np.ones(4), "good": chunk, "bad": chunk}]
+    good = ranking.chunk_metrics(states, "good")
+    bad = ranking.chunk_metrics(states, "bad")
+    assert good["chunk_states"] == 1, "a state whose chunks all end alike says nothing"
+    assert good["spearman_chunk"] == pytest.approx(1.0) and bad["spearman_chunk"] == pytest.approx(-1.0)
+    assert good["chunk_top1_minus_mean"] == pytest.approx(0.9 - chunk.mean())
+    assert bad["chunk_top1_minus_mean"] == pytest.approx(0.1 - chunk.mean())
+    assert ranking.chunk_metrics([{"chunk_shaped": None, "good": chunk}], "good")["spearman_chunk"] is None
