@@ -12,7 +12,8 @@
 #    candidates (16 at `cpu`) at each visited state, each branched and carried on by the DP to
 #    success, the episode's end or a 120-step cap;
 #    Label noise on seeds 7300+ (ranking.py label --continuations R, then ranking.py noise): how
-#    much of a single run's outcome the candidate decides, and the AUC ceiling it leaves;
+#    much of a single run's outcome the candidate decides, and the AUC ceiling it leaves; and
+#    chunk labels on 7000 (tuning) and 7100 (reported): the shaped reward where each chunk ends;
 # 4. every bundle scores the same candidates through a real server (ranking.py rank), and the
 #    world-model gates on held-out demos (lps gates);
 # Results: $OUT/results.jsonl and $OUT/results.md (ranking.py report). `smoke` checks that every
@@ -38,9 +39,9 @@ done
 out="${out:-$root/target/steering-$scale}"
 case "$scale" in
   smoke) demos=3; dp_sets="3"; dp_steps=30; head_episodes=1; head_plans="4"; label_seeds="7000"; label_episodes=1; states=2; first=0; candidates=4; max_steps=0; horizon=40; gate_windows=8
-         noise_seeds="7300"; noise_episodes=1; noise_states=1; noise_candidates=2; noise_runs=2 ;;
+         noise_seeds="7300"; noise_episodes=1; noise_states=1; noise_candidates=2; noise_runs=2; chunk_seeds="7000"; chunk_episodes=1 ;;
   cpu)   demos=50; dp_sets="3 10 50"; dp_steps=3000; head_episodes=10; head_plans="32 64"; label_seeds="7000 7100 7200"; label_episodes=20; states=5; first=2; candidates=16; max_steps=120; horizon=0; gate_windows=128
-         noise_seeds="7300 7400"; noise_episodes=4; noise_states=4; noise_candidates=8; noise_runs=4 ;;
+         noise_seeds="7300 7400"; noise_episodes=4; noise_states=4; noise_candidates=8; noise_runs=4; chunk_seeds="7000 7100"; chunk_episodes=20 ;;
   *) echo "--scale must be smoke or cpu" >&2; exit 2 ;;
 esac
 source bench/robosuite/common.sh
@@ -95,13 +96,23 @@ for task in $tasks; do
   done
   join
   "$py" "$here/ranking.py" noise --labels "${noise[@]}" --out "$out/results.jsonl"
+  # Chunk labels: the shaped reward where each candidate's chunk ends (deterministic, what the
+  # headroom oracle maximizes); one step of carrying on only, so they are quick.
+  echo "== $task: chunk-end labels ($(date +%T))"
+  chunks=()
+  for seed in $chunk_seeds; do
+    chunks+=("$d/chunk-$seed.hdf5")
+    [ -f "$d/chunk-$seed.hdf5" ] || spawn "$py" "$here/ranking.py" label --task "$task" --policy "$d/dp$label_dp.pt" --episodes "$chunk_episodes" --seed "$seed" \
+        --candidates "$candidates" --first-replan "$first" --every 1 --states-per-episode "$states" --max-steps 1 --horizon "$horizon" --out "$d/chunk-$seed.hdf5"
+  done
+  join
   echo "== $task: ranking and gates per bundle ($(date +%T))"
   for entry in $bundles; do
     name="${entry%%=*}"; bundle="${entry#*=}"; history=-1
     case "$bundle" in *@*) history="${bundle##*@}"; bundle="${bundle%@*}" ;; esac
     # One line per label seed: the first seed's states are the ones choices are tuned on, the
     # others are reported.
-    for lf in "${labels[@]}"; do
+    for lf in "${labels[@]}" "${chunks[@]}"; do
       LPS="$lps" bash scripts/with-server.sh "$bundle" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
         "$py" "$here/ranking.py" --labels "$lf" --bundle "$name" --history "$history" --out "$out/results.jsonl"
     done

@@ -11,7 +11,9 @@
 #    (Alg. 1) or the recorded episodes' returns-to-go (--data-returns episode), gamma 0.95/0.99,
 #    with and without the robust term, and on shaped rewards (sh-*);
 # 4. each ranked through a real server on the tuning labels (seed 7000), the best on tuning also
-#    on the reported seeds (7100, 7200); label noise from steering.sh's noise labels.
+#    on the reported seeds (7100, 7200); the same on steering.sh's chunk-end labels (chunk-7000
+#    tuning, chunk-7100 reported; chosen on Spearman with the chunk-end shaped reward), with
+#    the shipped default bundle beside it; label noise from steering.sh's noise labels.
 # Every stage skips what exists, so a rerun only re-ranks. Results: FILE (+ .md via report).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -51,9 +53,9 @@ value() {
   [ -f "$out/$name/model.safetensors" ] || "$lps" train-value --model "$wm" --data "$data" --samples "$samples" --out "$out/$name" --horizon 16 --threads 1 "$@"
 }
 rank() {
-  local name="$1" seed="$2"
+  local name="$1" labels="$2"
   LPS="$lps" bash scripts/with-server.sh "$out/$name" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
-    "$py" "$here/ranking.py" --labels "$L/labels-$seed.hdf5" --bundle "$name" --history -1 --out "$results"
+    "$py" "$here/ranking.py" --labels "$L/$labels.hdf5" --bundle "$name" --history -1 --out "$results"
 }
 : > "$results"
 names=()
@@ -73,11 +75,25 @@ value v-sh-ep95 "$out/wm" "$shaped" --steps 1000 --gamma 0.95 --data-returns epi
 value v-sh-td80 "$out/wm" "$shaped" --steps 1000 --gamma 0.8
 value v-sh-td95-nr "$out/wm" "$shaped" --steps 1000 --gamma 0.95 --no-robust
 names+=(v-sh-td95 v-sh-ep95 v-sh-td80 v-sh-td95-nr)
-for name in "${names[@]}"; do rank "$name" 7000; done
+for name in "${names[@]}"; do rank "$name" labels-7000; done
 # The best AUC on the tuning seed, reported on the other seeds.
-best=$("$py" -c "import json,sys; r=[json.loads(l) for l in open(sys.argv[1]) if '\"ranking\"' in l]; print(max(r, key=lambda x: x['auc'] or 0)['bundle'])" "$results")
-rank "$best" 7100
-rank "$best" 7200
+pick() {
+  "$py" -c "import json,sys; r=[json.loads(l) for l in open(sys.argv[1]) if '\"ranking\"' in l and sys.argv[2] in l]; print(max(r, key=lambda x: x[sys.argv[3]] or -1)['bundle'])" "$results" "$1" "$2"
+}
+best=$(pick labels-7000 auc)
+rank "$best" labels-7100
+rank "$best" labels-7200
+# The same on the chunk-end labels (steering.sh's chunk-7000 tuning, chunk-7100 reported), with
+# the shipped default bundle beside the variant chosen on Spearman with the chunk-end reward.
+if [ -f "$L/chunk-7000.hdf5" ] && [ -f "$L/chunk-7100.hdf5" ]; then
+  for name in "${names[@]}"; do rank "$name" chunk-7000; done
+  best=$(pick chunk-7000 spearman_chunk)
+  rank "$best" chunk-7100
+  for labels in chunk-7000 chunk-7100; do
+    LPS="$lps" bash scripts/with-server.sh "$root/bundles/lift-panda-small" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
+      "$py" "$here/ranking.py" --labels "$L/$labels.hdf5" --bundle lift-panda-small --history -1 --out "$results"
+  done
+fi
 noise=("$L"/noise-73*.hdf5 "$L"/noise-74*.hdf5)
 [ -e "${noise[0]}" ] && "$py" "$here/ranking.py" noise --labels "${noise[@]}" --out "$results"
 "$py" "$here/ranking.py" report "$results" > "${results%.jsonl}.md"
