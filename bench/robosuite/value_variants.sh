@@ -8,7 +8,8 @@
 #    DP's samples at every step (dp.py samples);
 # 2. the small world model finetuned 600 more steps on demos + rollouts (wm-ro);
 # 3. value variants on the demo-only world model (wm-*) and on wm-ro (ro-*): TD lambda-returns
-#    (Alg. 1) or the recorded episodes' returns-to-go (--data-returns episode), gamma 0.95/0.99,
+#    (Alg. 1) or the recorded episodes' returns-to-go (--data-returns episode, or
+#    episode-absorbing: the last state held forever), gamma 0.95/0.99,
 #    with and without the robust term, and on shaped rewards (sh-*);
 # 4. each ranked through a real server on the tuning labels (seed 7000), the best on tuning also
 #    on the reported seeds (7100, 7200); the same on steering.sh's chunk-end labels (chunk-7000
@@ -75,6 +76,11 @@ value v-sh-ep95 "$out/wm" "$shaped" --steps 1000 --gamma 0.95 --data-returns epi
 value v-sh-td80 "$out/wm" "$shaped" --steps 1000 --gamma 0.8
 value v-sh-td95-nr "$out/wm" "$shaped" --steps 1000 --gamma 0.95 --no-robust
 names+=(v-sh-td95 v-sh-ep95 v-sh-td80 v-sh-td95-nr)
+# Each episode's last state absorbing (a recorded success keeps its worth to its last step).
+value v-ro-ab95 "$out/wm-ro" "$L/panda+rollouts.hdf5" --steps 1000 --gamma 0.95 --data-returns episode-absorbing
+value v-ro-ab99 "$out/wm-ro" "$L/panda+rollouts.hdf5" --steps 1000 --gamma 0.99 --data-returns episode-absorbing
+value v-sh-ab95 "$out/wm" "$shaped" --steps 1000 --gamma 0.95 --data-returns episode-absorbing
+names+=(v-ro-ab95 v-ro-ab99 v-sh-ab95)
 for name in "${names[@]}"; do rank "$name" labels-7000; done
 # The best AUC on the tuning seed, reported on the other seeds.
 pick() {

@@ -58,8 +58,9 @@ pub struct TrainValueArgs {
     #[arg(long)]
     pub no_shift_penalty: bool,
     /// Targets of the dataset's imagined states: `imagined` (Alg. 1: lambda-returns inside the
-    /// window) or `episode` (the recorded episode's discounted return-to-go, for data that holds
-    /// the policy's own episodes, failures included).
+    /// window), `episode` (the recorded episode's discounted return-to-go, for data that holds the
+    /// policy's own episodes, failures included) or `episode-absorbing` (the same, each
+    /// episode's last state held forever: a recorded success keeps its worth).
     #[arg(long, value_enum, default_value = "imagined")]
     pub data_returns: DataReturnsChoice,
     /// Steps between checkpoints.
@@ -84,6 +85,7 @@ pub struct TrainValueArgs {
 pub enum DataReturnsChoice {
     Imagined,
     Episode,
+    EpisodeAbsorbing,
 }
 
 pub fn train_value(args: TrainValueArgs) -> Result<()> {
@@ -111,6 +113,7 @@ pub fn train_value(args: TrainValueArgs) -> Result<()> {
         data_returns: match args.data_returns {
             DataReturnsChoice::Imagined => lps::train::value::DataReturns::Imagined,
             DataReturnsChoice::Episode => lps::train::value::DataReturns::Episode,
+            DataReturnsChoice::EpisodeAbsorbing => lps::train::value::DataReturns::EpisodeAbsorbing,
         },
         checkpoint_every: args.checkpoint_every,
         log_every: args.log_every,

@@ -84,6 +84,9 @@ pub enum DataReturns {
     /// real outcome, however far away, and zero future at the end of a failed episode. Needs
     /// data whose episodes run to their outcome (the policy's own episodes, failures kept).
     Episode,
+    /// Like `Episode`, each episode's last state absorbing (its last reward earned forever, see
+    /// [`returns_to_go`]): a recorded success keeps its worth to its last step.
+    EpisodeAbsorbing,
 }
 
 /// Where value training gets the policy's plans.
@@ -163,7 +166,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     };
     let to_go: Vec<Tensor> = match options.data_returns {
         DataReturns::Imagined => Vec::new(),
-        DataReturns::Episode => source
+        DataReturns::Episode | DataReturns::EpisodeAbsorbing => source
             .episodes
             .iter()
             .map(|e| {
@@ -171,7 +174,8 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
                     .rewards
                     .as_ref()
                     .ok_or_else(|| anyhow::anyhow!("{}: no rewards", e.name))?;
-                Ok(returns_to_go(rewards, options.gamma)?)
+                let absorbing = options.data_returns == DataReturns::EpisodeAbsorbing;
+                Ok(returns_to_go(rewards, options.gamma, absorbing)?)
             })
             .collect::<anyhow::Result<_>>()?,
     };
@@ -269,7 +273,9 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
                     options.gamma,
                     options.lambda,
                 ),
-                DataReturns::Episode => w.episode_returns.narrow(1, 0, h - 1),
+                DataReturns::Episode | DataReturns::EpisodeAbsorbing => {
+                    w.episode_returns.narrow(1, 0, h - 1)
+                }
             };
             if options.robust {
                 let policy_returns = lambda_returns(

@@ -4,12 +4,21 @@
 use crate::model::{Draw, State, WorldModel};
 use tch::{Kind, Tensor};
 
-/// `G_t = r_t + gamma G_{t+1}`, `G_{T-1} = r_{T-1}`: the discounted return-to-go of each step
-/// of `rewards` `[T]`, the episode ending after its last step.
-pub fn returns_to_go(rewards: &Tensor, gamma: f64) -> Result<Tensor, tch::TchError> {
+/// `G_t = r_t + gamma G_{t+1}`: the discounted return-to-go of each step of `rewards` `[T]`.
+/// After the last step the episode either ends (`G_T = 0`) or, with `absorbing`, stays where it
+/// ended, its last reward earned forever (`G_T = r_{T-1} / (1 - gamma)`): what a success that
+/// holds (a lifted cube) is worth, however soon the recording stopped after it.
+pub fn returns_to_go(
+    rewards: &Tensor,
+    gamma: f64,
+    absorbing: bool,
+) -> Result<Tensor, tch::TchError> {
     let values = Vec::<f64>::try_from(rewards.to_kind(Kind::Double).flatten(0, -1))?;
     let mut out = vec![0.0f32; values.len()];
-    let mut next = 0.0f64;
+    let mut next = match values.last() {
+        Some(last) if absorbing && gamma < 1.0 => last / (1.0 - gamma),
+        _ => 0.0,
+    };
     for t in (0..values.len()).rev() {
         next = values[t] + gamma * next;
         out[t] = next as f32;

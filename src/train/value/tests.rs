@@ -8,9 +8,10 @@ fn floats(t: &Tensor) -> Vec<f32> {
 
 #[test]
 fn returns_to_go_discount_the_rest_of_the_episode_and_stop_at_its_end() {
-    let g = returns_to_go(&Tensor::from_slice(&[0.0f32, 0.0, 1.0, 1.0]), 0.5).expect("returns");
+    let g =
+        returns_to_go(&Tensor::from_slice(&[0.0f32, 0.0, 1.0, 1.0]), 0.5, false).expect("returns");
     assert_eq!(floats(&g), vec![0.375, 0.75, 1.5, 1.0]);
-    let failed = returns_to_go(&Tensor::from_slice(&[0.0f32; 5]), 0.9).expect("returns");
+    let failed = returns_to_go(&Tensor::from_slice(&[0.0f32; 5]), 0.9, true).expect("returns");
     assert_eq!(
         floats(&failed),
         vec![0.0; 5],
