@@ -1,7 +1,7 @@
-//! The edge: proto messages -> validated plain values, each failure an INVALID_ARGUMENT that
+//! The edge: proto messages -> validated `api` values, each failure an INVALID_ARGUMENT that
 //! names the field, the rule and the value received. Semantic rules (action dim, horizon,
-//! finite values, cameras) are the library's own `steer::input` checks, so the server and the
-//! library cannot disagree.
+//! finite values, cameras) are `api::rules`, the checks the library applies too, so the server
+//! and the library cannot disagree.
 
 use super::engine::Job;
 use super::proto;
