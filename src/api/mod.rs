@@ -10,4 +10,4 @@ pub mod synthetic;
 
 pub use model::{Backend, DeviceChoice, DtypeChoice, LoadOptions, ModelSummary, Precision};
 pub use request::{CameraImage, HistoryStep, Observation, Plans, ScoreJob, ScoreOutput};
-pub use synthetic::{argmax, noise, synthetic_inputs};
+pub use synthetic::{argmax, noise, noise_image, synthetic_inputs};

@@ -15,14 +15,7 @@ pub fn synthetic_inputs(
     let cameras = config
         .cameras
         .iter()
-        .map(|name| CameraImage {
-            name: name.clone(),
-            height: size,
-            width: size,
-            pixels: (0..size * size * 3)
-                .map(|_| (next() * 255.0) as u8)
-                .collect(),
-        })
+        .map(|name| noise_image(name, size, &mut next))
         .collect();
     let plans = Plans {
         count: batch,
@@ -33,6 +26,18 @@ pub fn synthetic_inputs(
             .collect(),
     };
     (Observation::current(cameras), plans)
+}
+
+/// A `size x size` camera image of uniform noise bytes drawn from `next`.
+pub fn noise_image(name: &str, size: usize, next: &mut impl FnMut() -> f32) -> CameraImage {
+    CameraImage {
+        name: name.to_string(),
+        height: size,
+        width: size,
+        pixels: (0..size * size * 3)
+            .map(|_| (next() * 255.0) as u8)
+            .collect(),
+    }
 }
 
 /// Index of the largest value (the first on ties).

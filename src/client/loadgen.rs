@@ -9,8 +9,8 @@
 //! perturbed copies of it (`replay`), and then reports where the model ranked the
 //! demonstrated chunk.
 
-use crate::api::CameraImage;
 use crate::api::noise;
+use crate::api::noise_image;
 use crate::client::replay::{DemoObservations, DemoRequest, rank_of};
 use crate::wire::proto::{self, steering_client::SteeringClient};
 use crate::wire::{normalization, pack, raw_image};
@@ -172,16 +172,7 @@ pub fn synthetic_request(
     let images = info
         .cameras
         .iter()
-        .map(|camera| {
-            raw_image(CameraImage {
-                name: camera.clone(),
-                height: size,
-                width: size,
-                pixels: (0..size * size * 3)
-                    .map(|_| (next() * 255.0) as u8)
-                    .collect(),
-            })
-        })
+        .map(|camera| raw_image(noise_image(camera, size, &mut next)))
         .collect();
     let a = info.action_dim as usize;
     let (shift, scale) = normalization(info);

@@ -7,15 +7,21 @@ use super::{Packed, Plain, Weights};
 use crate::error::Result;
 use tch::{Device, Kind, Tensor};
 
-/// The elements of a tensor that is contiguous on the CPU with `T`'s element size (checked:
-/// anything else panics rather than reads out of bounds).
-pub(super) fn elements<T: Element>(t: &Tensor) -> &[T] {
+/// Panics unless `t` is contiguous on the CPU with `T`'s element size: what viewing its storage
+/// as `[T]` needs (`what` names the caller in the message).
+fn assert_layout<T: Element>(t: &Tensor, what: &str) {
     assert!(
         t.is_contiguous()
             && t.device() == Device::Cpu
             && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>(),
-        "elements: the tensor must be contiguous on the CPU with the element size asked for"
+        "{what}: the tensor must be contiguous on the CPU with the element size asked for"
     );
+}
+
+/// The elements of a tensor that is contiguous on the CPU with `T`'s element size (checked:
+/// anything else panics rather than reads out of bounds).
+pub(super) fn elements<T: Element>(t: &Tensor) -> &[T] {
+    assert_layout::<T>(t, "elements");
     // SAFETY: checked above: `numel` elements of T's size, contiguous, in memory `t` keeps
     // alive for the borrow; nothing writes to it while the slice lives (see `elements_mut`).
     unsafe { std::slice::from_raw_parts(t.data_ptr() as *const T, t.numel()) }
@@ -30,12 +36,7 @@ pub(super) fn elements<T: Element>(t: &Tensor) -> &[T] {
 /// caller writes through this slice alone. The layout is checked as in [`elements`].
 #[allow(clippy::mut_from_ref)]
 unsafe fn elements_mut<T: Element>(t: &Tensor) -> &mut [T] {
-    assert!(
-        t.is_contiguous()
-            && t.device() == Device::Cpu
-            && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>(),
-        "elements_mut: the tensor must be contiguous on the CPU with the element size asked for"
-    );
+    assert_layout::<T>(t, "elements_mut");
     // SAFETY: the layout is checked above; exclusivity is the caller's contract.
     unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut T, t.numel()) }
 }
