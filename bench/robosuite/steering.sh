@@ -45,6 +45,20 @@ case "$scale" in
   *) echo "--scale must be smoke or cpu" >&2; exit 2 ;;
 esac
 source bench/robosuite/common.sh
+# make_labels PREFIX "SEEDS" ARGS...: `ranking.py label ARGS` for each seed whose
+# $d/PREFIX-SEED.hdf5 is missing (the task's label DP, states from replanning step $first on,
+# every step), run in lanes and waited for; the files, made or already there, are left in `made`.
+make_labels() {
+  local prefix="$1" seeds="$2" seed
+  shift 2
+  made=()
+  for seed in $seeds; do
+    made+=("$d/$prefix-$seed.hdf5")
+    [ -f "$d/$prefix-$seed.hdf5" ] || spawn "$py" "$here/ranking.py" label --task "$task" --policy "$d/dp$label_dp.pt" --seed "$seed" \
+        --first-replan "$first" --every 1 --horizon "$horizon" --out "$d/$prefix-$seed.hdf5" "$@"
+  done
+  join
+}
 mkdir -p "$out"
 : > "$out/results.jsonl"
 
@@ -76,36 +90,20 @@ for task in $tasks; do
   # Labels come from the DP with the least training data (the most to gain), on held-out seeds.
   label_dp=$(echo $dp_sets | awk '{print $1}')
   echo "== $task: true-outcome labels, held-out seeds ($(date +%T))"
-  labels=()
-  for seed in $label_seeds; do
-    labels+=("$d/labels-$seed.hdf5")
-    [ -f "$d/labels-$seed.hdf5" ] || spawn "$py" "$here/ranking.py" label --task "$task" --policy "$d/dp$label_dp.pt" --episodes "$label_episodes" --seed "$seed" \
-        --candidates "$candidates" --first-replan "$first" --every 1 --states-per-episode "$states" --max-steps "$max_steps" --horizon "$horizon" --out "$d/labels-$seed.hdf5"
-  done
-  join
+  make_labels labels "$label_seeds" --episodes "$label_episodes" --candidates "$candidates" --states-per-episode "$states" --max-steps "$max_steps"
+  labels=("${made[@]}")
   # Label noise (seeds 7300+, apart from the ranking seeds): each candidate carried on by the DP
   # several times from its chunk's end, to measure how much of one run's outcome the candidate
   # decides (ICC) and the AUC ceiling of any ranker against single-run labels.
   echo "== $task: label noise ($(date +%T))"
-  noise=()
-  for seed in $noise_seeds; do
-    noise+=("$d/noise-$seed.hdf5")
-    [ -f "$d/noise-$seed.hdf5" ] || spawn "$py" "$here/ranking.py" label --task "$task" --policy "$d/dp$label_dp.pt" --episodes "$noise_episodes" --seed "$seed" \
-        --candidates "$noise_candidates" --first-replan "$first" --every 1 --states-per-episode "$noise_states" --max-steps "$max_steps" --horizon "$horizon" \
-        --continuations "$noise_runs" --history 0 --out "$d/noise-$seed.hdf5"
-  done
-  join
-  "$py" "$here/ranking.py" noise --labels "${noise[@]}" --out "$out/results.jsonl"
+  make_labels noise "$noise_seeds" --episodes "$noise_episodes" --candidates "$noise_candidates" --states-per-episode "$noise_states" --max-steps "$max_steps" \
+      --continuations "$noise_runs" --history 0
+  "$py" "$here/ranking.py" noise --labels "${made[@]}" --out "$out/results.jsonl"
   # Chunk labels: the shaped reward where each candidate's chunk ends (deterministic, what the
   # headroom oracle maximizes); one step of carrying on only, so they are quick.
   echo "== $task: chunk-end labels ($(date +%T))"
-  chunks=()
-  for seed in $chunk_seeds; do
-    chunks+=("$d/chunk-$seed.hdf5")
-    [ -f "$d/chunk-$seed.hdf5" ] || spawn "$py" "$here/ranking.py" label --task "$task" --policy "$d/dp$label_dp.pt" --episodes "$chunk_episodes" --seed "$seed" \
-        --candidates "$candidates" --first-replan "$first" --every 1 --states-per-episode "$states" --max-steps 1 --horizon "$horizon" --out "$d/chunk-$seed.hdf5"
-  done
-  join
+  make_labels chunk "$chunk_seeds" --episodes "$chunk_episodes" --candidates "$candidates" --states-per-episode "$states" --max-steps 1
+  chunks=("${made[@]}")
   echo "== $task: ranking and gates per bundle ($(date +%T))"
   for entry in $bundles; do
     name="${entry%%=*}"; bundle="${entry#*=}"; history=-1

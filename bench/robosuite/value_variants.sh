@@ -53,9 +53,10 @@ value() {
   local name="$1" wm="$2" data="$3"; shift 3
   [ -f "$out/$name/model.safetensors" ] || "$lps" train-value --model "$wm" --data "$data" --samples "$samples" --out "$out/$name" --horizon 16 --threads 1 "$@"
 }
+# rank NAME LABELS [DIR]: the bundle DIR (default $out/NAME) scores LABELS through a real server.
 rank() {
-  local name="$1" labels="$2"
-  LPS="$lps" bash scripts/with-server.sh "$out/$name" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
+  local name="$1" labels="$2" dir="${3:-$out/$1}"
+  LPS="$lps" bash scripts/with-server.sh "$dir" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
     "$py" "$here/ranking.py" --labels "$L/$labels.hdf5" --bundle "$name" --history -1 --out "$results"
 }
 : > "$results"
@@ -95,10 +96,7 @@ if [ -f "$L/chunk-7000.hdf5" ] && [ -f "$L/chunk-7100.hdf5" ]; then
   for name in "${names[@]}"; do rank "$name" chunk-7000; done
   best=$(pick chunk-7000 spearman_chunk)
   rank "$best" chunk-7100
-  for labels in chunk-7000 chunk-7100; do
-    LPS="$lps" bash scripts/with-server.sh "$root/bundles/lift-panda-small" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
-      "$py" "$here/ranking.py" --labels "$L/$labels.hdf5" --bundle lift-panda-small --history -1 --out "$results"
-  done
+  for labels in chunk-7000 chunk-7100; do rank lift-panda-small "$labels" "$root/bundles/lift-panda-small"; done
 fi
 noise=("$L"/noise-73*.hdf5 "$L"/noise-74*.hdf5)
 [ -e "${noise[0]}" ] && "$py" "$here/ranking.py" noise --labels "${noise[@]}" --out "$results"
