@@ -10,6 +10,8 @@
 //! * `src/steer/brgemm.cpp`, a small C ABI over libtorch's batch-reduce GEMM (see
 //!   `src/steer/brgemm.rs`), is compiled against the same libtorch's headers
 //!   (`<libtorch>/include`, found next to `DEP_TCH_LIBTORCH_LIB`).
+//! * `src/model/norm_silu.cpp`, the fused LayerNorm + SiLU autograd function of CPU training
+//!   (see `src/model/norm_silu.rs`), the same way, at -O3 with `omp simd` loops.
 
 use std::env;
 use std::path::PathBuf;
@@ -44,6 +46,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             println!("cargo:rustc-link-arg=-ltorch_cuda");
         }
         compile_brgemm_shim(&lib_dir)?;
+        compile_norm_silu(&lib_dir)?;
     } else {
         return Err("torch-sys did not export DEP_TCH_LIBTORCH_LIB: cannot find libtorch's headers for src/steer/brgemm.cpp".into());
     }
@@ -77,5 +80,43 @@ fn compile_brgemm_shim(lib_dir: &str) -> Result<(), Box<dyn std::error::Error>> 
         .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))
         .warnings(false)
         .try_compile("lps_brgemm")?;
+    Ok(())
+}
+
+/// Compiles the fused LayerNorm + SiLU autograd function (its row kernels are included twice,
+/// for any x86-64 and for AVX-512, and picked at run time).
+fn compile_norm_silu(lib_dir: &str) -> Result<(), Box<dyn std::error::Error>> {
+    println!("cargo:rerun-if-changed=src/model/norm_silu.cpp");
+    println!("cargo:rerun-if-changed=src/model/norm_silu_rows.inc");
+    let root = std::path::Path::new(lib_dir)
+        .parent()
+        .ok_or("libtorch's lib folder has no parent")?;
+    let include = root.join("include");
+    let abi = env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".to_owned());
+    let mut build = cc::Build::new();
+    build
+        .cpp(true)
+        .file("src/model/norm_silu.cpp")
+        .include(&include)
+        .include(include.join("torch/csrc/api/include"))
+        .flag("-std=c++17")
+        .flag("-O3")
+        // No errno and no FP traps: lets the compiler inline sqrt and if-convert the clamps,
+        // so the row loops vectorize; results are the same IEEE arithmetic.
+        .flag("-fno-math-errno")
+        .flag("-fno-trapping-math")
+        .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))
+        .warnings(false);
+    // at::parallel_for is an inline OpenMP loop in a libtorch built with OpenMP: it runs on
+    // libtorch's own threads only when this file is compiled with -fopenmp and linked to the
+    // same libgomp that libtorch loads (its lib folder's libgomp.so.1). Without it the
+    // function runs on one thread.
+    if std::path::Path::new(lib_dir).join("libgomp.so.1").exists() {
+        build.flag("-fopenmp");
+        println!("cargo:rustc-link-arg=-l:libgomp.so.1");
+    } else {
+        build.flag("-fopenmp-simd");
+    }
+    build.try_compile("lps_norm_silu")?;
     Ok(())
 }

@@ -41,6 +41,8 @@ fn options(
         flow_cache: cache.to_path_buf(),
         device: tch::Device::Cpu,
         progress: false,
+        precision: lps::api::Precision::F32,
+        profile: false,
     }
 }
 
@@ -690,4 +692,72 @@ fn options_for(
         seq_len: 8,
         ..options(phase, sources, start, out, steps, cache)
     }
+}
+
+/// `--precision bf16` learns what f32 learns on the same data and seed: both losses fall by 3x
+/// over 300 pretraining steps, the final losses agree within 10%, the master weights stay f32,
+/// and the precision and the profile are recorded.
+#[test]
+fn bf16_training_learns_what_f32_learns() {
+    let _serial = common::training_lock();
+    tch::set_num_threads(1);
+    let data = data();
+    let run = |precision: lps::api::Precision, name: &str| {
+        let out = data.dir.path().join(name);
+        let report = train(&TrainOptions {
+            precision,
+            profile: true,
+            ..options(
+                Phase::Pretrain,
+                data.pretrain.iter().map(|p| spec(p)).collect(),
+                Start::Fresh(Box::new(tiny_config())),
+                &out,
+                300,
+                &data.dir.path().join("flow"),
+            )
+        })
+        .expect("pretrain");
+        (report, out)
+    };
+    let (f32_report, _) = run(lps::api::Precision::F32, "f32");
+    let (bf16_report, bf16_out) = run(lps::api::Precision::Bf16, "bf16");
+    for report in [&f32_report, &bf16_report] {
+        let (first, last) = (report.first_losses["loss"], report.last_losses["loss"]);
+        assert!(
+            last < first / 3.0,
+            "loss must fall by 3x: {first} -> {last}"
+        );
+    }
+    let (exact, mixed) = (
+        f32_report.last_losses["loss"],
+        bf16_report.last_losses["loss"],
+    );
+    assert!(
+        (mixed - exact).abs() < 0.1 * exact,
+        "bf16 final loss {mixed} vs f32 {exact}"
+    );
+    let config: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(bf16_out.join("config.json")).expect("config"))
+            .expect("json");
+    let phases = config["training"]["phases"].as_array().expect("phases");
+    assert_eq!(phases.last().expect("a phase")["precision"], "bf16");
+    let weights = lps::bundle::read_tensors(&bf16_out.join("model.safetensors")).expect("weights");
+    assert!(weights.values().all(|t| t.kind() == tch::Kind::Float));
+    let profile = bf16_report.profile.expect("profile");
+    for phase in [
+        "data",
+        "encoder",
+        "observe",
+        "decoder",
+        "backward",
+        "optimizer",
+    ] {
+        assert!(
+            profile["ms_per_step"][phase]
+                .as_f64()
+                .is_some_and(|ms| ms > 0.0),
+            "{phase} missing from {profile}"
+        );
+    }
+    assert!(bf16_out.join("profile.json").exists());
 }

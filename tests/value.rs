@@ -119,6 +119,8 @@ fn trained() -> Trained {
         flow_cache: dir.path().join("flow"),
         device: tch::Device::Cpu,
         progress: false,
+        precision: lps::api::Precision::F32,
+        profile: false,
     };
     train(&wm).expect("world model");
     let value = |out: PathBuf, shift_penalty: bool| {
@@ -144,6 +146,7 @@ fn trained() -> Trained {
             resume: false,
             device: tch::Device::Cpu,
             progress: false,
+            precision: lps::api::Precision::F32,
         };
         let report = train_value(&options).expect("value");
         eprintln!(
@@ -564,6 +567,8 @@ async fn value_training_can_query_a_live_policy_server() {
         flow_cache: dir.path().join("flow"),
         device: tch::Device::Cpu,
         progress: false,
+        precision: lps::api::Precision::F32,
+        profile: false,
     };
     tokio::task::spawn_blocking(move || train(&options).map(|_| ()))
         .await
@@ -607,6 +612,7 @@ async fn value_training_can_query_a_live_policy_server() {
         resume: false,
         device: tch::Device::Cpu,
         progress: false,
+        precision: lps::api::Precision::F32,
     };
     let report = tokio::task::spawn_blocking(move || train_value(&options))
         .await

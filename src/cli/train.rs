@@ -47,6 +47,15 @@ pub struct LoopArgs {
     /// Training device.
     #[arg(long, value_enum, default_value = "cpu")]
     pub device: lps::steer::DeviceChoice,
+    /// Compute precision: `bf16` runs matmuls, convolutions and LayerNorms in bf16 (AMX-BF16 /
+    /// AVX512-BF16 on the CPU, tensor cores on CUDA) over f32 master weights and optimizer
+    /// state; softmaxes, KL, two-hot, the GRU state and the losses stay f32.
+    #[arg(long, value_enum, default_value = "f32")]
+    pub precision: lps::api::Precision,
+    /// Time each phase of a step (data, encoders, observe scan, decoder, heads, backward,
+    /// optimizer) and write OUT/profile.json.
+    #[arg(long)]
+    pub profile: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -170,6 +179,8 @@ pub fn train_options(
             .unwrap_or_else(lps::data::source::default_flow_cache),
         device: device_of(run.device)?,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        precision: run.precision,
+        profile: run.profile,
     })
 }
 
@@ -196,6 +207,9 @@ pub fn report(report: lps::train::run::TrainReport, out: &std::path::Path) {
             "open-loop MSE {:.5} (copy-last-frame baseline {:.5})",
             o.model_mse, o.copy_last_mse
         );
+    }
+    if let Some(profile) = &report.profile {
+        println!("profile (ms per step): {}", profile["ms_per_step"]);
     }
     if report.interrupted {
         println!(

@@ -78,6 +78,9 @@ pub struct TrainValueArgs {
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     pub device: lps::steer::DeviceChoice,
+    /// Compute precision of imagination and the value head (f32 master weights either way).
+    #[arg(long, value_enum, default_value = "f32")]
+    pub precision: lps::api::Precision,
 }
 
 /// `--data-returns` (see `lps::train::value::DataReturns`).
@@ -120,6 +123,7 @@ pub fn train_value(args: TrainValueArgs) -> Result<()> {
         resume: args.resume,
         device: device_of(args.device)?,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        precision: args.precision,
     };
     let report = lps::train::value::train_value(&options)?;
     println!(

@@ -2,15 +2,17 @@
 //! transposed convolutions mirroring the encoder back to `S x S x 3`.
 
 use super::layers::ChannelNorm;
+use super::mixed;
 use crate::config::ModelConfig;
 use tch::Tensor;
-use tch::nn::{self, Module};
+use tch::nn;
 
 /// One camera's decoder.
 #[derive(Debug)]
 struct CameraDecoder {
     linear: nn::Linear,
-    stages: Vec<(nn::ConvTranspose2D, Option<ChannelNorm>)>,
+    /// Transposed convolution, its output padding, and the norm (all but the last stage).
+    stages: Vec<(nn::ConvTranspose2D, i64, Option<ChannelNorm>)>,
     first_channels: i64,
     first_size: i64,
 }
@@ -48,7 +50,7 @@ impl CameraDecoder {
             let p = path / format!("stage{i}");
             let conv = nn::conv_transpose2d(&p / "conv", channels, out, 4, conv_cfg);
             let norm = (!last).then(|| ChannelNorm::new(&(&p / "norm"), out, cfg.layer_norm_eps));
-            stages.push((conv, norm));
+            stages.push((conv, output_padding, norm));
             channels = out;
         }
         Self {
@@ -60,19 +62,19 @@ impl CameraDecoder {
     }
 
     fn forward(&self, feat: &Tensor) -> Tensor {
-        let mut x = self.linear.forward(feat).reshape([
+        let mut x = mixed::image_layout(&mixed::linear(&self.linear, feat).reshape([
             -1,
             self.first_channels,
             self.first_size,
             self.first_size,
-        ]);
-        for (conv, norm) in &self.stages {
-            x = conv.forward(&x);
+        ]));
+        for (conv, output_padding, norm) in &self.stages {
+            x = mixed::conv_transpose2d(conv, &x, 2, 1, *output_padding);
             if let Some(norm) = norm {
-                x = norm.forward(&x).silu();
+                x = norm.forward_silu(&x);
             }
         }
-        x
+        mixed::float(&x)
     }
 }
 

@@ -7,6 +7,7 @@
 //! normalized actions that replace it at finetuning time.
 
 use super::layers::ConvStack;
+use super::mixed;
 use crate::config::ModelConfig;
 use tch::Tensor;
 use tch::nn::{self, Module};
@@ -33,6 +34,6 @@ impl FlowEncoder {
 
     /// Flow `[N, 2 * cameras, S, S]` -> pseudo-action `[N, action_dim]` in (-1, 1).
     pub fn forward(&self, flow: &Tensor) -> Tensor {
-        self.out.forward(&self.cnn.forward(flow)).tanh()
+        mixed::float(&mixed::linear(&self.out, &self.cnn.forward(flow))).tanh()
     }
 }

@@ -1,6 +1,7 @@
 //! Building blocks shared by the world model's parts: Dreamer's bias-free Linear + LayerNorm +
 //! SiLU, an MLP of them, and the stride-2 convolution stack with channel LayerNorm.
 
+use super::mixed;
 use crate::config::ModelConfig;
 use tch::Tensor;
 use tch::nn::{self, Module};
@@ -10,6 +11,7 @@ use tch::nn::{self, Module};
 pub struct LinearNormAct {
     linear: nn::Linear,
     norm: nn::LayerNorm,
+    eps: f64,
 }
 
 impl LinearNormAct {
@@ -32,13 +34,15 @@ impl LinearNormAct {
                 ..Default::default()
             },
         );
-        Self { linear, norm }
+        Self { linear, norm, eps }
     }
 }
 
 impl Module for LinearNormAct {
+    /// In a mixed-precision scope the output stays in the compute kind (the next layer is a
+    /// Linear); see [`mixed`].
     fn forward(&self, xs: &Tensor) -> Tensor {
-        self.norm.forward(&self.linear.forward(xs)).silu()
+        mixed::layer_norm_silu(&self.norm, &mixed::linear(&self.linear, xs), self.eps)
     }
 }
 
@@ -97,35 +101,51 @@ impl Module for Mlp {
             .blocks
             .iter()
             .fold(xs.shallow_clone(), |x, block| block.forward(&x));
-        self.out.forward(&hidden)
+        mixed::float(&mixed::linear(&self.out, &hidden))
     }
 }
 
 /// LayerNorm over the channel axis of an NCHW map.
 #[derive(Debug)]
-pub struct ChannelNorm(nn::LayerNorm);
+pub struct ChannelNorm {
+    norm: nn::LayerNorm,
+    eps: f64,
+}
 
 impl ChannelNorm {
     /// A channel LayerNorm for `channels` channels.
     pub fn new(path: &nn::Path, channels: i64, eps: f64) -> Self {
-        Self(nn::layer_norm(
+        let norm = nn::layer_norm(
             path,
             vec![channels],
             nn::LayerNormConfig {
                 eps,
                 ..Default::default()
             },
-        ))
+        );
+        Self { norm, eps }
+    }
+}
+
+impl ChannelNorm {
+    /// `silu(self.forward(xs))`, fused in a mixed-precision scope (see
+    /// [`mixed::layer_norm_silu`]); the channel rows of a channels-last map are contiguous.
+    pub fn forward_silu(&self, xs: &Tensor) -> Tensor {
+        mixed::layer_norm_silu(&self.norm, &xs.permute([0, 2, 3, 1]), self.eps)
+            .permute([0, 3, 1, 2])
     }
 }
 
 impl Module for ChannelNorm {
     fn forward(&self, xs: &Tensor) -> Tensor {
-        self.0
-            .forward(&xs.permute([0, 2, 3, 1]))
-            .permute([0, 3, 1, 2])
+        mixed::layer_norm(&self.norm, &xs.permute([0, 2, 3, 1]), self.eps).permute([0, 3, 1, 2])
     }
 }
+
+/// The stride of every [`ConvStack`] convolution (kernel 4).
+const STRIDE: i64 = 2;
+/// Their padding.
+const PADDING: i64 = 1;
 
 /// Stride-2 convolutions (kernel 4, padding 1) with channel LayerNorm and SiLU, doubling the
 /// channels each stage (`depth, 2 depth, 4 depth, ...`) until `cfg.min_resolution`; the output
@@ -142,8 +162,8 @@ impl ConvStack {
     pub fn new(path: &nn::Path, in_channels: i64, depth: i64, cfg: &ModelConfig) -> Self {
         let sizes = cfg.encoder_resolutions();
         let conv_cfg = nn::ConvConfig {
-            stride: 2,
-            padding: 1,
+            stride: STRIDE,
+            padding: PADDING,
             bias: false,
             ..Default::default()
         };
@@ -185,25 +205,27 @@ impl ConvStack {
 }
 
 /// `x` (`[N, C, H, W]`) with the same shape and values, laid out channels-last in memory.
-fn channels_last(x: &Tensor) -> Tensor {
+pub(crate) fn channels_last(x: &Tensor) -> Tensor {
     x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
 }
 
 /// Whether a 4-d tensor is laid out channels-last (the channel stride is 1).
-fn is_channels_last(x: &Tensor) -> bool {
+pub(crate) fn is_channels_last(x: &Tensor) -> bool {
     x.dim() == 4 && x.stride().get(1) == Some(&1) && x.size().get(1).is_some_and(|&c| c > 1)
 }
 
 impl Module for ConvStack {
     fn forward(&self, xs: &Tensor) -> Tensor {
-        let mut x = if self.is_channels_last() && !is_channels_last(xs) {
+        let mut x = if (self.is_channels_last() || mixed::compute_kind().is_some())
+            && !is_channels_last(xs)
+        {
             channels_last(xs)
         } else {
             xs.shallow_clone()
         };
         for (conv, norm) in &self.stages {
-            x = norm.forward(&conv.forward(&x)).silu();
+            x = norm.forward_silu(&mixed::conv2d(conv, &x, STRIDE, PADDING));
         }
-        x.flatten(1, -1)
+        mixed::float(&x.flatten(1, -1))
     }
 }

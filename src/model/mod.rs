@@ -9,6 +9,8 @@ pub mod encoder;
 pub mod flow_encoder;
 pub mod heads;
 pub mod layers;
+pub mod mixed;
+pub mod norm_silu;
 pub mod rssm;
 
 use crate::config::BundleConfig;

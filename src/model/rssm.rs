@@ -7,6 +7,7 @@
 
 use super::dist::{mode_one_hot, straight_through_sample, unimix_probs};
 use super::layers::LinearNormAct;
+use super::mixed;
 use crate::config::ModelConfig;
 use tch::Tensor;
 use tch::nn::{self, Module};
@@ -53,6 +54,7 @@ struct NormGru {
     linear: nn::Linear,
     norm: nn::LayerNorm,
     size: i64,
+    eps: f64,
 }
 
 impl NormGru {
@@ -74,13 +76,22 @@ impl NormGru {
                 ..Default::default()
             },
         );
-        Self { linear, norm, size }
+        Self {
+            linear,
+            norm,
+            size,
+            eps,
+        }
     }
 
     fn forward(&self, input: &Tensor, state: &Tensor) -> Tensor {
-        let parts = self
-            .norm
-            .forward(&self.linear.forward(&Tensor::cat(&[input, state], -1)));
+        // The gates and the state update stay f32 in mixed precision (the state is carried
+        // over the whole sequence).
+        let parts = mixed::float(&mixed::layer_norm(
+            &self.norm,
+            &mixed::linear(&self.linear, &Tensor::cat(&[input, state], -1)),
+            self.eps,
+        ));
         let gates = parts.split(self.size, -1);
         let reset = gates[0].sigmoid();
         let candidate = (reset * &gates[1]).tanh();
@@ -168,7 +179,10 @@ impl Rssm {
             .expand([n, -1], false)
             .contiguous();
         let (stoch, logits) = self.draw(
-            &self.img_logits.forward(&self.img_out.forward(&deter)),
+            &mixed::float(&mixed::linear(
+                &self.img_logits,
+                &self.img_out.forward(&deter),
+            )),
             Draw::Mode,
         );
         State {
@@ -185,8 +199,8 @@ impl Rssm {
             -1,
         ));
         let deter = self.gru.forward(&x, &prev.deter);
-        let (stoch, logits) =
-            self.draw(&self.img_logits.forward(&self.img_out.forward(&deter)), how);
+        let logits = mixed::linear(&self.img_logits, &self.img_out.forward(&deter));
+        let (stoch, logits) = self.draw(&mixed::float(&logits), how);
         State {
             deter,
             stoch,
@@ -213,7 +227,7 @@ impl Rssm {
         let x = self
             .obs_out
             .forward(&Tensor::cat(&[&prior.deter, embed], -1));
-        let (stoch, logits) = self.draw(&self.obs_logits.forward(&x), how);
+        let (stoch, logits) = self.draw(&mixed::float(&mixed::linear(&self.obs_logits, &x)), how);
         State {
             deter: prior.deter.shallow_clone(),
             stoch,

@@ -3,6 +3,7 @@
 //! KL balancing with free bits: `0.5 max(1, KL(sg(post) || prior)) + 0.1 max(1, KL(post ||
 //! sg(prior)))`.
 
+use super::profile::Phases;
 use crate::config::ActionNormalization;
 use crate::data::sampler::Batch;
 use crate::model::dist::categorical_kl;
@@ -111,12 +112,28 @@ pub fn world_model_loss(
     transition: Transition,
     normalization: &ActionNormalization,
 ) -> Losses {
-    let (b, l) = (batch.images[0].size()[0], batch.images[0].size()[1]);
+    world_model_loss_profiled(model, batch, transition, normalization, &mut Phases::off())
+}
+
+/// [`world_model_loss`], charging its phases to `phases`: `transition` (flow encoder or
+/// action normalization), `encoder`, `observe` (the posterior scan), `decoder` (with the
+/// reconstruction loss) and `heads_kl` (reward, continue, KL).
+pub fn world_model_loss_profiled(
+    model: &WorldModel,
+    batch: &Batch,
+    transition: Transition,
+    normalization: &ActionNormalization,
+    phases: &mut Phases,
+) -> Losses {
+    let l = batch.images[0].size()[1];
     let inputs = transition_inputs(model, batch, transition, normalization);
+    phases.mark("transition");
     let embedded = embed(model, batch);
+    phases.mark("encoder");
     let (posts, priors) = observe(model, &embedded, &inputs, l, Draw::Sample);
     let feat = Tensor::stack(&posts.iter().map(State::feat).collect::<Vec<_>>(), 1);
     let flat = feat.flatten(0, 1);
+    phases.mark("observe");
 
     let recon = model.decoder.forward(&flat);
     let rec = recon
@@ -131,6 +148,7 @@ pub fn world_model_loss(
         .fold(Tensor::zeros([], (Kind::Float, feat.device())), |acc, x| {
             acc + x
         });
+    phases.mark("decoder");
 
     let mask = batch.labelled.flatten(0, 1);
     let labelled = mask.sum(Kind::Float).clamp_min(1.0);
@@ -171,7 +189,7 @@ pub fn world_model_loss(
         .clamp_min(1.0)
         .mean(Kind::Float);
     let total = &rec + &reward + &cont + &dyn_kl * 0.5 + &rep_kl * 0.1;
-    let _ = b;
+    phases.mark("heads_kl");
     let value = |t: &Tensor| t.double_value(&[]);
     Losses {
         parts: vec![

@@ -3,10 +3,12 @@
 //! `lps finetune` (`run`).
 
 pub mod gates;
+pub mod heap;
 pub mod loss;
 pub mod openloop;
 pub mod optim;
 pub mod plot;
 pub mod preview;
+pub mod profile;
 pub mod run;
 pub mod value;

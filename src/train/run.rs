@@ -8,18 +8,25 @@
 //! * `openloop-STEP.png`: the open-loop prediction picture at each checkpoint;
 //! * `config.json` + `model.safetensors`: the final bundle, loadable by `lps serve`.
 //!
+//! * `profile.json` (with `--profile`): mean milliseconds per step of each phase.
+//!
+//! `--precision bf16` computes in bf16 over f32 master weights (see `model::mixed`); the
+//! bundle's training record names the precision of every phase.
+//!
 //! Resuming (`--resume`) restores weights, optimizer moments and the step; the data of step k
 //! and the RNG of step k are functions of (seed, k), so a resumed run continues exactly where an
 //! uninterrupted one would be. SIGINT/SIGTERM save a checkpoint and stop.
 
-use super::loss::{Transition, world_model_loss};
+use super::loss::{Transition, world_model_loss_profiled};
 use super::openloop::{OpenLoop, open_loop, save_picture};
 use super::optim::Adam;
+use super::profile::Phases;
+use crate::api::Precision;
 use crate::bundle::{self, Bundle};
 use crate::config::{ActionNormalization, BundleConfig, Training};
 use crate::data::sampler::Sampler;
 use crate::data::source::{self, LoadOptions, Source, SourceSpec};
-use crate::model::{Init, WorldModel};
+use crate::model::{Init, WorldModel, mixed};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -81,6 +88,16 @@ pub struct TrainOptions {
     pub device: Device,
     /// Draw a progress bar.
     pub progress: bool,
+    /// The compute precision (master weights and optimizer state are f32 either way).
+    pub precision: Precision,
+    /// Time each phase of every step after the first and write `profile.json`.
+    pub profile: bool,
+}
+
+/// The kind the model computes in for a training precision. Both run in a
+/// [`mixed::compute_in`] scope, so f32 training gets channels-last convolutions too.
+pub fn compute_kind(precision: Precision) -> Option<tch::Kind> {
+    Some(precision.kind())
 }
 
 /// How a run ended.
@@ -96,6 +113,8 @@ pub struct TrainReport {
     pub last_losses: BTreeMap<String, f64>,
     /// The last open-loop diagnostic.
     pub open_loop: Option<OpenLoop>,
+    /// The per-phase profile (`--profile`).
+    pub profile: Option<serde_json::Value>,
 }
 
 fn io<T>(path: &Path, r: std::io::Result<T>) -> anyhow::Result<T> {
@@ -223,6 +242,7 @@ fn action_statistics(sources: &[Source], dim: usize) -> ActionNormalization {
 
 /// Runs (or resumes) a training run.
 pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
+    super::heap::keep_freed_memory();
     let ckpt = checkpoint_dir(&options.out);
     let resume_state: Option<CheckpointState> =
         if options.resume && ckpt.join("state.json").exists() {
@@ -326,16 +346,36 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
         first_losses: BTreeMap::new(),
         last_losses: BTreeMap::new(),
         open_loop: None,
+        profile: None,
     };
     let mut window: BTreeMap<String, f64> = BTreeMap::new();
     let mut window_steps = 0u64;
     let mut tick = Instant::now();
+    // The first step builds libtorch's kernels; the profile starts after it.
+    let mut phases = Phases::off();
+    let kind = compute_kind(options.precision);
     for step in start_step..options.steps {
+        if options.profile && step == start_step + 1 {
+            phases = Phases::on(options.device);
+        }
+        phases.restart();
         tch::manual_seed((options.seed ^ step.wrapping_mul(0x9e37_79b9)) as i64);
         let batch = sampler.batch(step, options.batch, options.device);
-        let losses = world_model_loss(&model, &batch, transition, &config.normalization);
+        phases.mark("data");
+        let losses = mixed::compute_in(kind, || {
+            world_model_loss_profiled(
+                &model,
+                &batch,
+                transition,
+                &config.normalization,
+                &mut phases,
+            )
+        });
         losses.total.backward();
+        phases.mark("backward");
         let grad_norm = adam.step(&params);
+        phases.mark("optimizer");
+        phases.end_step();
         for (name, value) in &losses.parts {
             *window.entry(name.to_string()).or_default() += value;
         }
@@ -368,6 +408,15 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
             tick = Instant::now();
         }
         let interrupted = stop.load(Ordering::Relaxed);
+        if phases.enabled() && (report.step == options.steps || interrupted) {
+            let profile = phases.to_json();
+            let path = options.out.join("profile.json");
+            io(
+                &path,
+                std::fs::write(&path, serde_json::to_vec_pretty(&profile)?),
+            )?;
+            report.profile = Some(profile);
+        }
         if report.step.is_multiple_of(options.checkpoint_every.max(1))
             || report.step == options.steps
             || interrupted
@@ -420,6 +469,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
         "data": options.sources.iter().map(|s| format!("{}:{}", s.path.display(), s.weight)).collect::<Vec<_>>(),
         "from": match &options.start { Start::From(dir) => dir.display().to_string(), Start::Fresh(_) => "scratch".to_string() },
         "steps": report.step, "batch": options.batch, "seq_len": options.seq_len, "lr": options.lr, "seed": options.seed,
+        "precision": options.precision.name(),
         "final_losses": report.last_losses,
         "open_loop": report.open_loop.map(|o| serde_json::json!({ "model_mse": o.model_mse, "copy_last_mse": o.copy_last_mse })),
     });

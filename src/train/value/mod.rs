@@ -73,6 +73,8 @@ pub struct ValueOptions {
     pub device: Device,
     /// Draw a progress bar.
     pub progress: bool,
+    /// Compute precision (f32 master weights and optimizer state either way).
+    pub precision: crate::api::Precision,
 }
 
 /// The targets of the dataset branch (`s`, imagined with the dataset's actions).
@@ -128,6 +130,7 @@ pub struct ValueReport {
 
 /// Trains the value head of `options.model` and writes the bundle to `options.out`.
 pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
+    crate::train::heap::keep_freed_memory();
     let ckpt = checkpoint_dir(&options.out);
     let resume: Option<CheckpointState> = if options.resume && ckpt.join("state.json").exists() {
         Some(serde_json::from_slice(&std::fs::read(
@@ -255,54 +258,56 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             config.action_dim,
             &normalize,
         )?;
-        let (states, targets) = tch::no_grad(|| {
-            let start = start_state(&model, &w, config.action_dim, options.device);
-            let data_feat = imagine(&model, &start, &w.actions);
-            let policy_feat = imagine(&model, &start, &w.plans);
-            let shifted = if options.shift_penalty {
-                &w.rewards
-                    + (Tensor::cosine_similarity(&data_feat, &policy_feat, -1, 1e-8) - 1.0) / 2.0
-            } else {
-                w.rewards.shallow_clone()
-            };
-            let h = options.horizon as i64;
-            let returns = match options.data_returns {
-                DataReturns::Imagined => lambda_returns(
-                    &w.rewards,
-                    &model.value_target.mean(&data_feat),
-                    options.gamma,
-                    options.lambda,
-                ),
-                DataReturns::Episode | DataReturns::EpisodeAbsorbing => {
-                    w.episode_returns.narrow(1, 0, h - 1)
-                }
-            };
-            if options.robust {
-                let policy_returns = lambda_returns(
-                    &shifted,
-                    &model.value_target.mean(&policy_feat),
-                    options.gamma,
-                    options.lambda,
-                );
-                (
-                    Tensor::cat(
-                        &[
-                            data_feat.narrow(1, 0, h - 1),
-                            policy_feat.narrow(1, 0, h - 1),
-                        ],
-                        0,
+        let kind = crate::train::run::compute_kind(options.precision);
+        let (states, targets) = crate::model::mixed::compute_in(kind, || {
+            tch::no_grad(|| {
+                let start = start_state(&model, &w, config.action_dim, options.device);
+                let data_feat = imagine(&model, &start, &w.actions);
+                let policy_feat = imagine(&model, &start, &w.plans);
+                let shifted = if options.shift_penalty {
+                    &w.rewards
+                        + (Tensor::cosine_similarity(&data_feat, &policy_feat, -1, 1e-8) - 1.0)
+                            / 2.0
+                } else {
+                    w.rewards.shallow_clone()
+                };
+                let h = options.horizon as i64;
+                let returns = match options.data_returns {
+                    DataReturns::Imagined => lambda_returns(
+                        &w.rewards,
+                        &model.value_target.mean(&data_feat),
+                        options.gamma,
+                        options.lambda,
                     ),
-                    Tensor::cat(&[returns, policy_returns], 0),
-                )
-            } else {
-                (data_feat.narrow(1, 0, h - 1), returns)
-            }
+                    DataReturns::Episode | DataReturns::EpisodeAbsorbing => {
+                        w.episode_returns.narrow(1, 0, h - 1)
+                    }
+                };
+                if options.robust {
+                    let policy_returns = lambda_returns(
+                        &shifted,
+                        &model.value_target.mean(&policy_feat),
+                        options.gamma,
+                        options.lambda,
+                    );
+                    (
+                        Tensor::cat(
+                            &[
+                                data_feat.narrow(1, 0, h - 1),
+                                policy_feat.narrow(1, 0, h - 1),
+                            ],
+                            0,
+                        ),
+                        Tensor::cat(&[returns, policy_returns], 0),
+                    )
+                } else {
+                    (data_feat.narrow(1, 0, h - 1), returns)
+                }
+            })
         });
-        let loss = model
-            .value
-            .twohot
-            .loss(&model.value.logits(&states), &targets)
-            .mean(Kind::Float);
+        // A scope of its own: the casts above were made without gradients.
+        let logits = crate::model::mixed::compute_in(kind, || model.value.logits(&states));
+        let loss = model.value.twohot.loss(&logits, &targets).mean(Kind::Float);
         loss.backward();
         adam.step(&params);
         crate::model::blend_value_target(&vs, options.ema);
@@ -355,7 +360,8 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         "samples": options.policy.describe(),
         "flags": { "horizon": options.horizon, "context": options.context, "gamma": options.gamma, "lambda": options.lambda, "ema": options.ema, "lr": options.lr,
                    "robust": options.robust, "shift_penalty": options.shift_penalty,
-                   "data_returns": format!("{:?}", options.data_returns).to_lowercase(), "batch": options.batch, "seed": options.seed },
+                   "data_returns": format!("{:?}", options.data_returns).to_lowercase(), "batch": options.batch, "seed": options.seed,
+                   "precision": options.precision.name() },
         "steps": report.step,
         "final_loss": report.last_loss,
     });
