@@ -12,6 +12,8 @@
 #   * A Python venv in $LPS_DEPS/venv with pinned grpcio/grpcio-tools/numpy/h5py/pytest, for
 #     the tests (they put clients/python/src on PYTHONPATH)
 #     that drive the server from Python.
+#   * A second venv, $LPS_DEPS/openpi-venv, with PyPI's openpi-client 0.1.2 (the real openpi
+#     robot client the proxy's tests drive; it needs numpy < 2).
 #   * protoc comes from the protoc-bin-vendored crate at build time; nothing to install.
 #
 # A second run finds everything in place and does nothing. Prints `export LIBTORCH=...` lines
@@ -71,7 +73,7 @@ fi
 
 # Python for the client tests: grpcio (the real Python client stack) in a venv of our own.
 VENV="$DEPS/venv"
-PY_REQUIREMENTS="grpcio==1.86.0 grpcio-tools==1.86.0 numpy==2.4.6 h5py==3.16.0 pytest==9.2.0 websockets==17.4 msgpack==1.2.4 kubernetes-validate==1.37.0"
+PY_REQUIREMENTS="grpcio==1.86.0 grpcio-tools==1.86.0 grpcio-reflection==1.85.1 numpy==2.4.6 h5py==3.16.0 pytest==9.2.0 websockets==17.4 msgpack==1.2.4 kubernetes-validate==1.37.0"
 if [ "$(cat "$VENV/.requirements" 2>/dev/null)" != "$PY_REQUIREMENTS" ]; then
   log "creating the Python venv $VENV ($PY_REQUIREMENTS)"
   rm -rf "$VENV"
@@ -79,6 +81,19 @@ if [ "$(cat "$VENV/.requirements" 2>/dev/null)" != "$PY_REQUIREMENTS" ]; then
   "$VENV/bin/pip" install -q $PY_REQUIREMENTS >&2
   echo "$PY_REQUIREMENTS" > "$VENV/.requirements"
 fi
+# openpi's real robot-side client for the proxy's tests, in a venv of its own: openpi-client
+# 0.1.2 pins numpy < 2 (the main venv has numpy 2), and imports typing_extensions without
+# declaring it, so that is pinned here too.
+OPENPI_VENV="$DEPS/openpi-venv"
+OPENPI_REQUIREMENTS="openpi-client==0.1.2 numpy==1.26.4 websockets==15.0.1 msgpack==1.1.1 dm-tree==0.1.9 pillow==11.3.0 typing_extensions==4.15.0"
+if [ "$(cat "$OPENPI_VENV/.requirements" 2>/dev/null)" != "$OPENPI_REQUIREMENTS" ]; then
+  log "creating the openpi client venv $OPENPI_VENV ($OPENPI_REQUIREMENTS)"
+  rm -rf "$OPENPI_VENV"
+  python3 -m venv "$OPENPI_VENV" >&2
+  "$OPENPI_VENV/bin/pip" install -q $OPENPI_REQUIREMENTS >&2
+  echo "$OPENPI_REQUIREMENTS" > "$OPENPI_VENV/.requirements"
+fi
 echo "export LIBTORCH=$LIBTORCH_DIR"
+echo "export LPS_OPENPI_PYTHON=$OPENPI_VENV/bin/python"
 echo "export LPS_PYTHON=$VENV/bin/python"
 echo "export LD_LIBRARY_PATH=$LIBTORCH_DIR/lib\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"

@@ -167,10 +167,15 @@ where
     health
         .set_service_status("", tonic_health::ServingStatus::NotServing)
         .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    // Reflection in both versions: v1, and v1alpha for the clients that speak only it
+    // (Python's grpcio-reflection, older grpcurl and IDE plugins).
+    let reflection_config = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection = reflection_config().build_v1()?;
+    let reflection_v1alpha = reflection_config().build_v1alpha()?;
     let service = SteeringService::default();
     let steering = SteeringServer::new(service.clone())
         .max_decoding_message_size(options.max_message_bytes)
@@ -178,7 +183,9 @@ where
     // Every RPC but health needs a token (when tokens are configured), reflection included.
     let auth = security::RequireToken(options.tokens.clone());
     let steering = tonic::service::interceptor::InterceptedService::new(steering, auth.clone());
-    let reflection = tonic::service::interceptor::InterceptedService::new(reflection, auth);
+    let reflection = tonic::service::interceptor::InterceptedService::new(reflection, auth.clone());
+    let reflection_v1alpha =
+        tonic::service::interceptor::InterceptedService::new(reflection_v1alpha, auth);
     // Plans of a few hundred KB per request: large HTTP/2 windows avoid flow-control round
     // trips, and no Nagle delay on the accepted sockets (tonic cannot set it on an incoming
     // stream we bind ourselves). Each socket is admitted under the connection bounds.
@@ -211,6 +218,7 @@ where
         ))
         .add_service(health_service)
         .add_service(reflection)
+        .add_service(reflection_v1alpha)
         .add_service(steering)
         .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));
     let server_task = tokio::spawn(server);

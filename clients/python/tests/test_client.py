@@ -213,3 +213,16 @@ def test_history_changes_the_start_state_and_bad_history_names_its_field(server)
         with pytest.raises(InvalidRequest) as camera:
             client.score(images(5), candidates, history=[({"nope": images(1)[CAMERAS[0]]}, np.zeros(7))])
         assert "observation.history[0].nope" in camera.value.message
+
+
+def test_reflection_v1alpha_lists_the_services_to_pythons_grpcio_reflection_client(server):
+    """grpcio-reflection's descriptor database speaks v1alpha only; lps serves it beside v1."""
+    import grpc
+    from grpc_reflection.v1alpha.proto_reflection_descriptor_database import ProtoReflectionDescriptorDatabase
+
+    with grpc.insecure_channel(server) as channel:
+        database = ProtoReflectionDescriptorDatabase(channel)
+        services = set(database.get_services())
+        assert {"lps.v1.Steering", "grpc.health.v1.Health"} <= services
+        steer = database.FindFileContainingSymbol("lps.v1.Steering")
+        assert steer.package == "lps.v1"

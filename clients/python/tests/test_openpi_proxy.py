@@ -1,57 +1,120 @@
-"""The openpi steering proxy round trip: a fake openpi server (real websockets, random actions),
-the proxy, the real lps binary, and a robot-side client speaking openpi's protocol."""
+"""The openpi steering proxy between openpi's real robot client and an openpi-style server.
+
+* The robot is openpi's own ``WebsocketClientPolicy`` (PyPI ``openpi-client`` 0.1.2, in its own
+  venv: ``LPS_OPENPI_PYTHON``), sending openpi's flat slash keys of pi05_libero / pi05_droid.
+* The upstream stand-in follows openpi's ``websocket_policy_server.py``: metadata on connect,
+  ``infer`` run synchronously on the event loop (a blocking sleep), fresh noise on every call,
+  ``__ctrl__`` acks, and an error as a traceback text frame followed by close code 1011.
+* lps is the real binary on loopback. Every step must return exactly the candidate that lps's
+  own Score ranks first among K distinct chunks.
+"""
 
 import asyncio
+import json
+import os
+import time
+import traceback
 
 import numpy as np
+import pytest
 import websockets
 
-from conftest import CAMERAS
 from lps_client import AsyncClient, Client
 from lps_client.msgpack_numpy import packb, unpackb
-from lps_client.openpi_proxy import OpenpiProxy, images_by_path
+from lps_client.openpi_proxy import INTERNAL_ERROR, MAPPINGS, OpenpiProxy, images_by_path, lookup, mapping_for
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+STATE_KEYS = {"pi05_libero": "observation/state", "pi05_droid": "observation/joint_position"}
 
 
-def test_the_proxy_replies_with_the_chunk_lps_chooses(server):
-    generated = []
+def openpi_python() -> str:
+    python = os.environ.get("LPS_OPENPI_PYTHON")
+    assert python and os.path.exists(python), "LPS_OPENPI_PYTHON (the venv with PyPI's openpi-client, made by scripts/setup.sh) is not set"
+    return python
 
-    async def fake_openpi(ws):
-        await ws.send(packb({"policy": "fake", "action_dim": 7}))
-        rng = np.random.default_rng(len(generated))
+
+class OpenpiStandIn:
+    """An openpi-style policy server: one asyncio loop, blocking infer, fresh noise per call."""
+
+    def __init__(self, infer_seconds: float = 0.005) -> None:
+        self.rng = np.random.default_rng(1)
+        self.infer_seconds = infer_seconds
+        self.generated = []
+
+    async def handler(self, ws):
+        await ws.send(packb({"policy": "stand-in", "action_horizon": 16}))
         async for message in ws:
             obs = unpackb(message)
-            assert obs["observation"]["wrist"].shape == (3, 20, 20)
-            actions = rng.uniform(-1, 1, size=(16, 7)).astype(np.float32)
-            generated.append(actions)
-            await ws.send(packb({"actions": actions, "server_timing": {"infer_ms": np.float64(1.0)}}))
+            if "__ctrl__" in obs:
+                await ws.send(packb({"__ack__": obs["__ctrl__"]}))
+                continue
+            try:
+                if obs.get("prompt") == "fail":
+                    raise ValueError("the stand-in policy failed on purpose")
+                started = time.monotonic()
+                time.sleep(self.infer_seconds)  # openpi runs infer on the event loop
+                actions = self.rng.normal(size=(16, 7)).astype(np.float32)
+                self.generated.append(actions)
+                await ws.send(packb({"actions": actions, "server_timing": {"infer_ms": (time.monotonic() - started) * 1000}}))
+            except ValueError:
+                await ws.send(traceback.format_exc())
+                await ws.close(code=INTERNAL_ERROR, reason="Internal server error. Traceback included in previous frame.")
+                return
+
+
+@pytest.mark.parametrize("mapping", sorted(MAPPINGS))
+def test_the_real_openpi_client_gets_lps_argmax_through_the_proxy(server, tmp_path, mapping):
+    samples, steps = 6, 3
+    out = tmp_path / "robot.json"
 
     async def run():
-        upstream = await websockets.serve(fake_openpi, "127.0.0.1", 0)
+        stand_in = OpenpiStandIn()
+        upstream = await websockets.serve(stand_in.handler, "127.0.0.1", 0, max_size=None, compression=None)
         up_port = upstream.sockets[0].getsockname()[1]
-        images = images_by_path({CAMERAS[0]: "observation/side", CAMERAS[1]: "observation/wrist"})
-        proxy = OpenpiProxy(f"ws://127.0.0.1:{up_port}", AsyncClient(server), images, samples=6)
+        lps = AsyncClient(server)
+        cameras = list((await lps.model_info()).cameras)
+        proxy = OpenpiProxy(f"ws://127.0.0.1:{up_port}", lps, images_by_path(mapping_for(mapping, cameras)), samples=samples)
         listener = await proxy.serve("127.0.0.1", 0)
         port = listener.sockets[0].getsockname()[1]
-        rng = np.random.default_rng(9)
-        obs = {"observation": {"side": rng.integers(0, 256, (20, 20, 3), dtype=np.uint8), "wrist": rng.integers(0, 256, (3, 20, 20), dtype=np.uint8)}, "prompt": "lift the cube"}
-        async with websockets.connect(f"ws://127.0.0.1:{port}", max_size=None) as robot:
-            metadata = unpackb(await robot.recv())
-            await robot.send(packb(obs))
-            reply = unpackb(await robot.recv())
+        args = ["--url", f"ws://127.0.0.1:{port}", "--state-key", STATE_KEYS[mapping], "--steps", str(steps), "--fail", "--out", str(out)]
+        for key in MAPPINGS[mapping]:
+            args += ["--image-key", key]
+        robot = await asyncio.create_subprocess_exec(openpi_python(), os.path.join(HERE, "openpi_robot.py"), *args, stderr=asyncio.subprocess.PIPE)
+        _, stderr = await asyncio.wait_for(robot.communicate(), timeout=120)
+        assert robot.returncode == 0, stderr.decode()
         listener.close()
         upstream.close()
-        return metadata, reply, obs, proxy.last_choice, proxy.last_plans
+        return stand_in, proxy, cameras
 
-    metadata, reply, obs, choice, candidates = asyncio.run(run())
-    assert metadata["policy"] == "fake"
-    assert len(generated) == 6, "K = 6 upstream samples for one step"
-    # The proxy's candidates are exactly the six upstream chunks (in connection order).
-    assert sorted(c.tobytes() for c in candidates) == sorted(g.tobytes() for g in generated)
-    chosen = np.asarray(reply["actions"])
-    np.testing.assert_array_equal(chosen, candidates[choice])
-    # lps's own scores confirm the choice is the argmax for this observation.
-    images = images_by_path({CAMERAS[0]: "observation/side", CAMERAS[1]: "observation/wrist"})(obs)
+    stand_in, proxy, cameras = asyncio.run(run())
+    record = json.loads(out.read_text())
+    assert record["metadata"]["policy"] == "stand-in", "openpi's metadata passes through"
+    assert record["ack"] == {"__ack__": "episode_start"}, "control messages pass through"
+    assert len(stand_in.generated) == samples * steps, "K upstream samples per step"
+    decisions = list(proxy.decisions)
+    assert len(decisions) == steps
     with Client(server) as client:
-        scores = client.score(images, candidates).scores
-    assert choice == int(np.argmax(scores))
-    assert float(reply["server_timing"]["infer_ms"]) == 1.0
+        for step, (images, plans, choice) in zip(record["steps"], decisions):
+            assert len({p.tobytes() for p in plans}) == samples, "the K candidates are distinct"
+            sent = {camera: np.asarray(step["images"][key], dtype=np.uint8) for camera, key in zip(cameras, MAPPINGS[mapping])}
+            for camera in cameras:
+                np.testing.assert_array_equal(images[camera], sent[camera])
+            scores = client.score(sent, plans).scores
+            assert choice == int(np.argmax(scores)), "the proxy's choice is lps's argmax"
+            assert np.sort(scores)[-1] > np.sort(scores)[-2], "a unique best candidate"
+            np.testing.assert_array_equal(np.asarray(step["actions"], dtype=np.float32), plans[choice])
+            timing = step["server_timing"]
+            assert timing["infer_ms"] > 0 and timing["lps_ms"] > 0 and timing["proxy_ms"] >= timing["lps_ms"]
+    assert record["error"] is not None and "the stand-in policy failed on purpose" in record["error"], "openpi's error frame reaches the robot's client"
+
+
+def test_key_paths_take_flat_keys_and_nested_dicts_and_name_what_is_missing():
+    image = np.zeros((4, 4, 3), dtype=np.uint8)
+    assert lookup({"observation/image": image}, "observation/image") is image
+    assert lookup({"observation": {"image": image}}, "observation/image") is image
+    with pytest.raises(KeyError, match="observation/wrist_image"):
+        lookup({"observation/image": image}, "observation/wrist_image")
+    chw = np.zeros((3, 5, 6), dtype=np.uint8)
+    assert images_by_path({"cam": "observation/image"})({"observation/image": chw})["cam"].shape == (5, 6, 3)
+    with pytest.raises(ValueError, match="2 images"):
+        mapping_for("pi05_libero", ["only_one_camera"])

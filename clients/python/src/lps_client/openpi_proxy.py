@@ -1,19 +1,43 @@
 """A steering proxy for openpi (Pi0 / Pi0.5) policy servers.
 
-The robot keeps its openpi client and points it at this proxy instead of the policy server.
-For every observation the proxy asks the real openpi server for K action chunks (K websocket
-connections, concurrently: openpi returns one sample per call), sends the K chunks to lps, and
-replies with the chunk lps chose. The openpi metadata message is passed through unchanged.
+The robot keeps its openpi client (``openpi_client.websocket_client_policy``) and points it at
+this proxy instead of the policy server. For every observation the proxy asks the real openpi
+server for K action chunks, sends the K chunks to lps, and replies with the chunk lps chose,
+its ``server_timing`` extended with ``lps_ms`` (the Steer call) and ``proxy_ms`` (the whole
+step). Everything else passes through as openpi sends it: the metadata message on connect,
+``__ctrl__`` episode messages (forwarded to every upstream connection, the first one's
+``__ack__`` returned), and error text frames (forwarded, then the robot's connection is closed
+with openpi's INTERNAL_ERROR code, as openpi's server does).
+
+Observation keys: openpi's examples send flat keys that contain slashes
+(``"observation/image"``), others nest dicts. A camera's key path is looked up as a flat key
+first, then as a path through nested dicts. Ready mappings (``--mapping``) give the image keys
+of openpi's examples in the order of the lps bundle's cameras:
+
+* ``pi05_libero``: ``observation/image``, ``observation/wrist_image``
+* ``pi05_droid``: ``observation/exterior_image_1_left``, ``observation/wrist_image_left``
+
+What a step costs (two routes):
+
+* **This proxy (serialized).** openpi returns one sample per ``infer`` call, and its server runs
+  ``infer`` synchronously on its event loop, so the K calls on K connections run one after
+  another on the GPU: a steered step costs about K times one policy call, plus the Steer time.
+  Use it to try steering without touching the policy server.
+* **Batched in the policy's process.** ``lps_client.steered.SteeredPolicy`` wraps the policy
+  object where it runs and draws the K samples in one batched call (K noises, one forward), so
+  a step costs about one (larger-batch) policy call plus the Steer time.
 
     python -m lps_client.openpi_proxy --openpi ws://GPU_HOST:8000 --lps LPS_HOST:50051 \\
-        --listen 0.0.0.0:8001 --samples 16 --camera agentview_image=observation/image ...
+        --listen 0.0.0.0:8001 --samples 16 --mapping pi05_libero
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
-from typing import Callable, Mapping
+import time
+from collections import deque
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import websockets
@@ -21,20 +45,37 @@ import websockets
 from lps_client.client import AsyncClient
 from lps_client.msgpack_numpy import packb, unpackb
 
+#: Image keys of openpi's example clients, in the order (main camera, wrist camera).
+MAPPINGS: dict[str, tuple[str, ...]] = {
+    "pi05_libero": ("observation/image", "observation/wrist_image"),
+    "pi05_droid": ("observation/exterior_image_1_left", "observation/wrist_image_left"),
+}
+
+#: openpi's server closes a connection with this code after sending an error text frame.
+INTERNAL_ERROR = 1011
+
+
+def lookup(observation: Mapping, path: str):
+    """The value at ``path``: a flat key as it is (``"observation/image"``), else the path
+    through nested dicts (``observation -> image``). Raises ``KeyError`` naming the path."""
+    if isinstance(observation, Mapping) and path in observation:
+        return observation[path]
+    value = observation
+    for key in path.split("/"):
+        if not isinstance(value, Mapping) or key not in value:
+            raise KeyError(f"observation has no {path!r} (neither a flat key nor a nested path); it has keys {sorted(observation)}")
+        value = value[key]
+    return value
+
 
 def images_by_path(mapping: Mapping[str, str]) -> Callable[[dict], dict]:
-    """``{lps camera: "key/sub key"}`` -> a function pulling HxWx3 uint8 images out of an
-    openpi observation dict (CHW images are transposed)."""
+    """``{lps camera: key path}`` -> a function pulling HxWx3 uint8 images out of an openpi
+    observation (CHW images are transposed)."""
 
     def pull(observation: dict) -> dict:
         out = {}
         for camera, path in mapping.items():
-            value = observation
-            for key in path.split("/"):
-                if not isinstance(value, dict) or key not in value:
-                    raise KeyError(f"observation has no {path!r} (for camera {camera!r})")
-                value = value[key]
-            image = np.asarray(value)
+            image = np.asarray(lookup(observation, path))
             if image.ndim == 3 and image.shape[0] == 3 and image.shape[2] != 3:
                 image = image.transpose(1, 2, 0)
             out[camera] = np.ascontiguousarray(image, dtype=np.uint8)
@@ -43,40 +84,77 @@ def images_by_path(mapping: Mapping[str, str]) -> Callable[[dict], dict]:
     return pull
 
 
-class OpenpiProxy:
-    """Serves the openpi websocket protocol, steering with lps."""
+def mapping_for(name: str, cameras: Sequence[str]) -> dict[str, str]:
+    """A ready mapping by name, zipped with the bundle's cameras in encoder order."""
+    if name not in MAPPINGS:
+        raise ValueError(f"unknown mapping {name!r}; known: {sorted(MAPPINGS)}")
+    keys = MAPPINGS[name]
+    if len(cameras) != len(keys):
+        raise ValueError(f"mapping {name!r} has {len(keys)} images but the bundle has cameras {list(cameras)}")
+    return dict(zip(cameras, keys))
 
-    def __init__(self, openpi_url: str, lps: AsyncClient, images: Callable[[dict], dict], samples: int = 16) -> None:
+
+class OpenpiProxy:
+    """Serves the openpi websocket protocol, steering with lps.
+
+    ``decisions`` keeps the last ``keep`` steps as ``(images, plans, choice)`` (for debugging
+    a deployment and for tests that check the choice against lps's own scores)."""
+
+    def __init__(self, openpi_url: str, lps: AsyncClient, images: Callable[[dict], dict], samples: int = 16, keep: int = 64) -> None:
+        if samples < 1:
+            raise ValueError(f"samples must be >= 1, got {samples}")
         self.openpi_url, self.lps, self.images, self.samples = openpi_url, lps, images, samples
-        self.last_choice: int | None = None
-        self.last_plans: np.ndarray | None = None
+        self.decisions: deque = deque(maxlen=keep)
 
     async def _upstream(self):
         connections = [await websockets.connect(self.openpi_url, max_size=None, compression=None) for _ in range(self.samples)]
         metadata = [await c.recv() for c in connections]
         return connections, metadata[0]
 
+    async def _step(self, robot, connections, message) -> bool:
+        """One robot message; returns False once the robot's connection was closed."""
+        started = time.monotonic()
+        observation = unpackb(message)
+        for c in connections:
+            await c.send(message)
+        replies = await asyncio.gather(*(c.recv() for c in connections))
+        errors = [r for r in replies if isinstance(r, str)]
+        if errors:  # openpi's error form: a text frame, then the connection closes
+            await robot.send(errors[0])
+            await robot.close(code=INTERNAL_ERROR, reason="upstream policy server error (traceback in the previous frame)")
+            return False
+        decoded = [unpackb(r) for r in replies]
+        if isinstance(observation, Mapping) and "__ctrl__" in observation:
+            await robot.send(replies[0])
+            return True
+        plans = np.stack([np.asarray(r["actions"], dtype=np.float32) for r in decoded])
+        images = self.images(observation)
+        steer_started = time.monotonic()
+        result = await self.lps.steer(images, plans)
+        lps_ms = (time.monotonic() - steer_started) * 1000
+        self.decisions.append((images, plans, result.best_index))
+        chosen = dict(decoded[result.best_index])
+        timing = dict(chosen.get("server_timing") or {})
+        timing["lps_ms"] = lps_ms
+        timing["proxy_ms"] = (time.monotonic() - started) * 1000
+        chosen["server_timing"] = timing
+        await robot.send(packb(chosen))
+        return True
+
     async def handle(self, robot) -> None:
         connections, metadata = await self._upstream()
         try:
             await robot.send(metadata)
             async for message in robot:
-                observation = unpackb(message)
-                for c in connections:
-                    await c.send(message)
-                replies = [unpackb(r) for r in await asyncio.gather(*(c.recv() for c in connections))]
-                errors = [r for r in replies if isinstance(r, str)]
-                if errors:
-                    await robot.send(errors[0])
-                    continue
-                plans = np.stack([np.asarray(r["actions"], dtype=np.float32) for r in replies])
                 try:
-                    result = await self.lps.steer(self.images(observation), plans)
-                except Exception as error:  # the robot gets openpi's error form: a string
-                    await robot.send(f"lps steering failed: {error}")
-                    continue
-                self.last_choice, self.last_plans = result.best_index, plans
-                await robot.send(packb(replies[result.best_index]))
+                    if not await self._step(robot, connections, message):
+                        return
+                except websockets.ConnectionClosed:
+                    raise
+                except Exception as error:  # a proxy-side failure, reported the openpi way
+                    await robot.send(f"lps steering proxy failed: {type(error).__name__}: {error}")
+                    await robot.close(code=INTERNAL_ERROR, reason="lps steering proxy error (message in the previous frame)")
+                    return
         finally:
             for c in connections:
                 await c.close()
@@ -92,13 +170,21 @@ def main() -> None:
     parser.add_argument("--lps", required=True, help="host:port of lps serve")
     parser.add_argument("--listen", default="0.0.0.0:8001", help="where robots connect")
     parser.add_argument("--samples", type=int, default=16, help="K chunks per step (the paper: 16 for Pi0.5)")
-    parser.add_argument("--camera", action="append", required=True, help="LPS_CAMERA=OBS/KEY/PATH, once per model camera")
+    parser.add_argument("--mapping", choices=sorted(MAPPINGS), help="a ready mapping of openpi's image keys onto the bundle's cameras")
+    parser.add_argument("--camera", action="append", default=[], help="LPS_CAMERA=KEY/PATH, once per model camera (instead of --mapping)")
     args = parser.parse_args()
-    mapping = dict(item.split("=", 1) for item in args.camera)
     host, port = args.listen.rsplit(":", 1)
 
     async def run():
-        proxy = OpenpiProxy(args.openpi, AsyncClient(args.lps), images_by_path(mapping), args.samples)
+        lps = AsyncClient(args.lps)
+        if args.mapping:
+            info = await lps.model_info()
+            mapping = mapping_for(args.mapping, list(info.cameras))
+        else:
+            if not args.camera:
+                parser.error("give --mapping or --camera")
+            mapping = dict(item.split("=", 1) for item in args.camera)
+        proxy = OpenpiProxy(args.openpi, lps, images_by_path(mapping), args.samples)
         server = await proxy.serve(host, int(port))
         await server.wait_closed()
 
