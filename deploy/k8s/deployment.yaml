@@ -14,12 +14,12 @@ spec:
     metadata:
       labels: {app: lps}
     spec:
-      terminationGracePeriodSeconds: 30
+      terminationGracePeriodSeconds: 45
       securityContext: {runAsNonRoot: true, runAsUser: 10001}
       containers:
         - name: lps
           image: lps:latest
-          args: ["serve", "--model", "/models/bundle", "--addr", "0.0.0.0:50051", "--metrics-addr", "0.0.0.0:9464", "--threads", "2"]
+          args: ["serve", "--model", "/models/bundle", "--addr", "0.0.0.0:50051", "--metrics-addr", "0.0.0.0:9464", "--threads", "2", "--drain-delay-s", "5", "--drain-timeout-s", "30"]
           ports:
             - {name: grpc, containerPort: 50051}
             - {name: metrics, containerPort: 9464}
@@ -53,11 +53,11 @@ spec:
     metadata:
       labels: {app: lps, accelerator: gpu}
     spec:
-      terminationGracePeriodSeconds: 30
+      terminationGracePeriodSeconds: 45
       containers:
         - name: lps
           image: lps:cuda
-          args: ["serve", "--model", "/models/bundle", "--addr", "0.0.0.0:50051", "--metrics-addr", "0.0.0.0:9464", "--device", "cuda", "--precision", "bf16", "--max-batch-plans", "8192"]
+          args: ["serve", "--model", "/models/bundle", "--addr", "0.0.0.0:50051", "--metrics-addr", "0.0.0.0:9464", "--device", "cuda", "--precision", "bf16", "--max-batch-plans", "8192", "--drain-delay-s", "5", "--drain-timeout-s", "30"]
           ports:
             - {name: grpc, containerPort: 50051}
             - {name: metrics, containerPort: 9464}

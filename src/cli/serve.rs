@@ -102,6 +102,15 @@ pub struct ServeArgs {
     /// fails with a libtorch error). Never enable in production.
     #[arg(long, hide = true)]
     pub allow_fault_injection: bool,
+    /// After SIGTERM/SIGINT, keep serving this long with health NOT_SERVING before closing the
+    /// listener, so load balancers and Kubernetes endpoints stop routing here first (0: close at
+    /// once; the k8s manifests use 5).
+    #[arg(long, env = "LPS_DRAIN_DELAY_S", default_value_t = 0.0)]
+    pub drain_delay_s: f64,
+    /// Then the longest requests in flight may take to finish; connections still open after it
+    /// (a stuck client, an endless stream) are closed.
+    #[arg(long, env = "LPS_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
+    pub drain_timeout_s: f64,
 }
 
 pub fn init_logging(format: LogFormat) {
@@ -186,6 +195,12 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         },
         request_timeout: seconds("--request-timeout-s", args.request_timeout_s)?,
         allow_fault_injection: args.allow_fault_injection,
+        drain_delay: if args.drain_delay_s == 0.0 {
+            std::time::Duration::ZERO
+        } else {
+            seconds("--drain-delay-s", args.drain_delay_s)?
+        },
+        drain_timeout: seconds("--drain-timeout-s", args.drain_timeout_s)?,
     };
     if options.allow_fault_injection {
         tracing::warn!(

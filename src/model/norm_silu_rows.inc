@@ -40,30 +40,47 @@ inline float exp_approx(float x) {
   return p * scale;
 }
 
+// The sum of t[0..c), destroying t: a tree of halvings when the length is a power of two known
+// at compile time (log2 Kc dependent vector adds instead of a chain of Kc scalar ones), else
+// a plain loop.
+template <int Kc>
+inline float row_sum(float* t, int64_t c) {
+  if constexpr (Kc > 0 && (Kc & (Kc - 1)) == 0) {
+    for (int w = Kc / 2; w >= 1; w /= 2) {
+#pragma omp simd
+      for (int j = 0; j < w; ++j) t[j] += t[j + w];
+    }
+    return t[0];
+  } else {
+    float sum = 0.f;
+    for (int64_t j = 0; j < c; ++j) sum += t[j];
+    return sum;
+  }
+}
+
 // Kc > 0: rows of exactly Kc values, known at compile time (the loops unroll into whole
 // vectors); Kc = 0: rows of `c_runtime` values.
 template <int Kc, typename S>
 void forward_rows_of(const S* x, const float* g, const float* b, S* y, float* mean, float* rstd,
                      int64_t c_runtime, float eps, int64_t begin, int64_t end) {
   const int64_t c = Kc > 0 ? Kc : c_runtime;
-  std::vector<float> row(c);
+  std::vector<float> row(c), scratch(c);
   float* v = row.data();
+  float* t = scratch.data();
   for (int64_t r = begin; r < end; ++r) {
     const S* xr = x + r * c;
-    float sum = 0.f;
-#pragma omp simd reduction(+ : sum)
+#pragma omp simd
     for (int64_t j = 0; j < c; ++j) {
       v[j] = to_float(xr[j]);
-      sum += v[j];
+      t[j] = v[j];
     }
-    const float m = sum / c;
-    float var = 0.f;
-#pragma omp simd reduction(+ : var)
+    const float m = row_sum<Kc>(t, c) / c;
+#pragma omp simd
     for (int64_t j = 0; j < c; ++j) {
       const float d = v[j] - m;
-      var += d * d;
+      t[j] = d * d;
     }
-    const float s = 1.f / std::sqrt(var / c + eps);
+    const float s = 1.f / std::sqrt(row_sum<Kc>(t, c) / c + eps);
     mean[r] = m;
     rstd[r] = s;
     S* yr = y + r * c;
@@ -80,15 +97,16 @@ void backward_rows_of(const S* x, const S* gy, const float* g, const float* b, c
                       const float* rstd, S* dx, float* dg, float* db, int64_t c_runtime,
                       int64_t begin, int64_t end) {
   const int64_t c = Kc > 0 ? Kc : c_runtime;
-  std::vector<float> xhat_row(c), dxhat_row(c);
+  std::vector<float> xhat_row(c), dxhat_row(c), scratch_d(c), scratch_dx(c);
   float* xhat = xhat_row.data();
   float* dxhat = dxhat_row.data();
+  float* td = scratch_d.data();
+  float* tdx = scratch_dx.data();
   for (int64_t r = begin; r < end; ++r) {
     const S* xr = x + r * c;
     const S* gr = gy + r * c;
     const float m = mean[r], s = rstd[r];
-    float sum_d = 0.f, sum_dx = 0.f;
-#pragma omp simd reduction(+ : sum_d, sum_dx)
+#pragma omp simd
     for (int64_t j = 0; j < c; ++j) {
       xhat[j] = (to_float(xr[j]) - m) * s;
       const float a = xhat[j] * g[j] + b[j];
@@ -97,10 +115,10 @@ void backward_rows_of(const S* x, const S* gy, const float* g, const float* b, c
       dg[j] += da * xhat[j];
       db[j] += da;
       dxhat[j] = da * g[j];
-      sum_d += dxhat[j];
-      sum_dx += dxhat[j] * xhat[j];
+      td[j] = dxhat[j];
+      tdx[j] = dxhat[j] * xhat[j];
     }
-    const float mean_d = sum_d / c, mean_dx = sum_dx / c;
+    const float mean_d = row_sum<Kc>(td, c) / c, mean_dx = row_sum<Kc>(tdx, c) / c;
     S* dr = dx + r * c;
 #pragma omp simd
     for (int64_t j = 0; j < c; ++j) {

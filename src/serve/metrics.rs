@@ -59,7 +59,35 @@ pub fn install() -> Result<PrometheusHandle, String> {
         "Client connections closed by the server's bounds, by reason"
     );
     describe_gauge!(MODEL_INFO, "The loaded model (value 1; labels describe it)");
+    export_at_zero();
     Ok(handle)
+}
+
+/// The RPC methods, as the `method` label names them.
+pub const METHODS: [&str; 3] = ["Score", "Steer", "GetModelInfo"];
+
+/// Registers every lps_* series with its known label values at zero, so a live server's
+/// `/metrics` has them from the start: dashboards and alert rules then read 0, not "no data",
+/// before the first request, drop or failure. (Histograms have no zero to register in the
+/// exporter; they appear with their first observation. `lps_requests_total` starts with the
+/// `Ok` status of each method; other statuses appear when they first happen.)
+fn export_at_zero() {
+    for method in METHODS {
+        metrics::counter!(REQUESTS, "method" => method, "status" => "Ok").absolute(0);
+    }
+    for reason in ["deadline", "cancelled"] {
+        metrics::counter!(DROPPED, "reason" => reason).absolute(0);
+    }
+    for scope in ["batch", "request"] {
+        metrics::counter!(MODEL_FAILURES, "scope" => scope).absolute(0);
+    }
+    for reason in ["max_connections", "idle"] {
+        metrics::counter!(CONNECTIONS_CLOSED, "reason" => reason).absolute(0);
+    }
+    metrics::counter!(PLANS_SCORED).absolute(0);
+    metrics::counter!(UNAUTHENTICATED).absolute(0);
+    metrics::gauge!(QUEUE_DEPTH).set(0.0);
+    metrics::gauge!(OPEN_CONNECTIONS).set(0.0);
 }
 
 /// Serves `GET /metrics` on `listener` until `shutdown` resolves; with `tokens`, only to

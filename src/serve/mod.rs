@@ -8,6 +8,7 @@
 pub mod batch;
 pub mod connections;
 pub mod engine;
+pub mod health;
 pub mod memory;
 pub mod metric_names;
 pub mod metrics;
@@ -50,6 +51,12 @@ pub struct ServeOptions {
     pub request_timeout: std::time::Duration,
     /// Honour `lps-inject-fault` request metadata (fault drills only; never in production).
     pub allow_fault_injection: bool,
+    /// After a shutdown signal: how long to keep serving while health reports NOT_SERVING, so
+    /// load balancers stop routing here before the listener closes.
+    pub drain_delay: std::time::Duration,
+    /// Then: how long requests in flight may take to finish before the remaining connections
+    /// are closed.
+    pub drain_timeout: std::time::Duration,
 }
 
 /// Server-side HTTP/2 keep-alive: healthy idle clients answer these pings, so they stay well
@@ -160,7 +167,7 @@ where
         stopped(stop_rx.clone()),
     ));
 
-    let (health, health_service) = tonic_health::server::health_reporter();
+    let (health, health_service) = health::health_service(stop_rx.clone());
     health
         .set_not_serving::<SteeringServer<SteeringService>>()
         .await;
@@ -283,15 +290,32 @@ where
     tracing::info!(preset = summary.config.preset.name(), parameters = summary.parameters, device = %summary.device, "model ready; SERVING");
 
     shutdown.await;
-    tracing::info!("shutdown requested: NOT_SERVING, finishing requests in flight");
+    // Drain as load balancers see it: NOT_SERVING first while still serving (so health checks
+    // take the replica out of rotation), then stop accepting, then finish what is in flight.
+    tracing::info!(
+        drain_delay_s = options.drain_delay.as_secs_f64(),
+        "shutdown requested: NOT_SERVING, still serving for the drain delay"
+    );
     health
         .set_not_serving::<SteeringServer<SteeringService>>()
         .await;
     health
         .set_service_status("", tonic_health::ServingStatus::NotServing)
         .await;
+    tokio::time::sleep(options.drain_delay).await;
+    tracing::info!(
+        drain_timeout_s = options.drain_timeout.as_secs_f64(),
+        "not accepting connections; finishing requests in flight"
+    );
     let _ = stop_tx.send(true);
-    server_task.await??;
+    let mut server_task = server_task;
+    match tokio::time::timeout(options.drain_timeout, &mut server_task).await {
+        Ok(finished) => finished??,
+        Err(_) => {
+            tracing::warn!("drain timeout: closing the connections still open");
+            server_task.abort();
+        }
+    }
     metrics_task.await??;
     // The last engine handle goes with the service: the batcher drains, the model thread ends.
     drop(service);
