@@ -15,6 +15,7 @@ pub mod config;
 pub mod data;
 pub mod error;
 pub mod flow;
+pub mod heap;
 pub mod model;
 pub mod serve;
 pub mod steer;

@@ -7,7 +7,9 @@ is lps's (src/train/loss.rs): summed-pixel MSE, two-hot reward, Bernoulli contin
 with free bits. Sizes come from the same preset table (src/config/mod.rs). Data are random
 tensors of the training batch's shapes: the step's cost does not depend on the pixel values.
 
-Prints one JSON line per configuration: steps/s, frames/s and the mean ms per step.
+Prints one JSON line per configuration: steps/s, frames/s, the mean ms per step, the step's
+matmul + convolution FLOPs (forward and backward, counted by torch.utils.flop_counter), the
+achieved GFLOP/s, and the peak of a 1024^3 matrix product in the same precision and threads.
 With --profile, also torch.profiler's top operators by self CPU time.
 
 Usage (bench/pytorch/train.sh runs it beside lps):
@@ -155,6 +157,17 @@ class WorldModel(nn.Module):
         return rec + reward + cont + 0.5 * dyn + 0.1 * rep
 
 
+def matmul_peak(dtype: torch.dtype, n: int = 1024, reps: int = 10) -> float:
+    """GFLOP/s of an n^3 matrix product in `dtype` on this machine and thread count: the
+    peak a step's convolutions and matmuls could reach."""
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+    a @ b
+    start = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    return 2 * n**3 * reps / (time.perf_counter() - start) / 1e9
+
+
 def run(args, precision: str) -> dict:
     torch.manual_seed(0)
     model = WorldModel(PRESETS[args.preset], 2, 7, args.image_size)
@@ -173,6 +186,10 @@ def run(args, precision: str) -> dict:
         opt.step()
 
     step()  # warm-up: oneDNN primitive creation
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:  # matmul/conv FLOPs of forward + backward
+        step()
     start = time.perf_counter()
     for _ in range(args.steps):
         step()
@@ -188,6 +205,9 @@ def run(args, precision: str) -> dict:
         "frames_per_second": b * l / per_step,
         "ms_per_step": per_step * 1e3,
         "parameters": sum(p.numel() for p in model.parameters()),
+        "gflops_per_step": counter.get_total_flops() / 1e9,
+        "gflops_per_second": counter.get_total_flops() / 1e9 / per_step,
+        "matmul_peak_gflops": matmul_peak(torch.bfloat16 if precision == "bf16" else torch.float32),
     }
     if args.profile:
         from torch.profiler import ProfilerActivity, profile

@@ -144,7 +144,7 @@ pub async fn termination() {
 pub fn serve(args: ServeArgs) -> Result<()> {
     init_logging(args.log_format);
     // Before any thread allocates: freed blocks stay in the process for the next request.
-    if lps::serve::memory::keep_freed_memory() {
+    if lps::heap::keep_freed_memory() {
         tracing::info!(
             "allocator: freed memory kept for reuse (glibc mmap and trim thresholds raised; no fresh page faults per request)"
         );

@@ -9,7 +9,6 @@ pub mod batch;
 pub mod connections;
 pub mod engine;
 pub mod health;
-pub mod memory;
 pub mod metric_names;
 pub mod metrics;
 pub mod security;

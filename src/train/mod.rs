@@ -3,7 +3,6 @@
 //! `lps finetune` (`run`).
 
 pub mod gates;
-pub mod heap;
 pub mod loss;
 pub mod openloop;
 pub mod optim;

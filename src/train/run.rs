@@ -242,7 +242,7 @@ fn action_statistics(sources: &[Source], dim: usize) -> ActionNormalization {
 
 /// Runs (or resumes) a training run.
 pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
-    super::heap::keep_freed_memory();
+    crate::heap::keep_every_freed_block();
     let ckpt = checkpoint_dir(&options.out);
     let resume_state: Option<CheckpointState> =
         if options.resume && ckpt.join("state.json").exists() {

@@ -130,7 +130,7 @@ pub struct ValueReport {
 
 /// Trains the value head of `options.model` and writes the bundle to `options.out`.
 pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
-    crate::train::heap::keep_freed_memory();
+    crate::heap::keep_every_freed_block();
     let ckpt = checkpoint_dir(&options.out);
     let resume: Option<CheckpointState> = if options.resume && ckpt.join("state.json").exists() {
         Some(serde_json::from_slice(&std::fs::read(

@@ -1,4 +1,6 @@
-//! Keeping freed memory in the serving process (issue 10): glibc's allocator hands large
+//! Keeping freed memory in the process, for serving and for training.
+//!
+//! Serving (issue 10): glibc's allocator hands large
 //! freed blocks back to the kernel (`munmap`, heap trimming), so the next request touches
 //! fresh pages again. Measured with `lps serve --threads 1` on `paper`, B = 400, H = 16: 4162
 //! minor page faults per request (~16 MB of first touches: the rollout's per-call buffers and
@@ -6,6 +8,13 @@
 //! server's model time ran 8-15 ms above the in-process Score of the same round.
 //! [`keep_freed_memory`] raises the thresholds once at start-up, so the process keeps its peak
 //! working set and reuses it.
+//!
+//! Training (issue 19): a step allocates and frees activations far above the 32 MB mmap
+//! threshold cap (a `small` step at 16 x 64 has 64 MB ones), so raising the threshold is not
+//! enough: every step page-faulted its working set in again, about 8% of a bf16 step in the
+//! kernel's fault path (`perf`). [`keep_every_freed_block`] serves every block from glibc's
+//! heaps and never trims them: 0.56 -> 0.66 steps/s, measured side by side with the same effect
+//! from `MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=16G` (BENCHMARKS.md "Issue 19").
 
 /// Largest block glibc then still takes from its heaps instead of a private `mmap` (its own
 /// cap for this setting is half its 64 MB heap size). The `paper` preset's biggest per-call
@@ -32,6 +41,24 @@ pub fn keep_freed_memory() -> bool {
     }
 }
 
+/// For training: no private `mmap`s at all and no trimming, so every freed block is reused (the
+/// process keeps its peak heap until it exits, as a training run does anyway); true where both
+/// settings took. Without glibc this does nothing and returns false.
+pub fn keep_every_freed_block() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: as in keep_freed_memory; both values are inside glibc's limits.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_MAX, 0) == 1
+                && libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX) == 1
+        }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
+
 #[cfg(test)]
 mod tests {
     /// On glibc both settings are accepted (the values are inside glibc's limits).
@@ -39,5 +66,6 @@ mod tests {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     fn glibc_takes_both_thresholds() {
         assert!(super::keep_freed_memory());
+        assert!(super::keep_every_freed_block());
     }
 }
