@@ -3,11 +3,13 @@
 //! clients depend on this module; only `steer` (the tch scorer, which implements [`Backend`])
 //! and training touch tensors.
 
+pub mod confidence;
 pub mod model;
 pub mod request;
 pub mod rules;
 pub mod synthetic;
 
+pub use confidence::{Confidence, confidence};
 pub use model::{Backend, DeviceChoice, DtypeChoice, LoadOptions, ModelSummary, Precision};
 pub use request::{CameraImage, HistoryStep, Observation, Plans, ScoreJob, ScoreOutput};
 pub use synthetic::{argmax, noise, noise_image, synthetic_inputs};

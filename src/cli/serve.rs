@@ -111,6 +111,11 @@ pub struct ServeArgs {
     /// (a stuck client, an endless stream) are closed.
     #[arg(long, env = "LPS_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
     pub drain_timeout_s: f64,
+    /// Mark answers `fallback` when the best plan's relative margin over the median (0..1) is
+    /// below this: the model cannot tell the plans apart, and a client may execute the base
+    /// policy's first sample instead. 0 (default): never.
+    #[arg(long, env = "LPS_FALLBACK_BELOW", default_value_t = 0.0)]
+    pub fallback_below: f32,
 }
 
 pub fn init_logging(format: LogFormat) {
@@ -201,6 +206,14 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             seconds("--drain-delay-s", args.drain_delay_s)?
         },
         drain_timeout: seconds("--drain-timeout-s", args.drain_timeout_s)?,
+        fallback_below: if (0.0..=1.0).contains(&args.fallback_below) {
+            args.fallback_below
+        } else {
+            anyhow::bail!(
+                "--fallback-below must be in [0, 1] (a relative margin), got {}",
+                args.fallback_below
+            )
+        },
     };
     if options.allow_fault_injection {
         tracing::warn!(

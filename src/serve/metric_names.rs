@@ -30,3 +30,8 @@ pub const OPEN_CONNECTIONS: &str = "lps_open_connections";
 pub const CONNECTIONS_CLOSED: &str = "lps_connections_closed_total";
 /// 1, labelled with the loaded model's preset, bundle version, trained flag, precision, device.
 pub const MODEL_INFO: &str = "lps_model_info";
+/// The relative margin of each answer's best plan over the median (`api::confidence`), by
+/// `method`.
+pub const CONFIDENCE: &str = "lps_confidence_relative_margin";
+/// Answers that carried `fallback` (relative margin below `--fallback-below`), by `method`.
+pub const FALLBACKS: &str = "lps_fallbacks_total";

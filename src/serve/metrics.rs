@@ -13,6 +13,7 @@ const PLANS_BUCKETS: [f64; 12] = [
     1.0, 4.0, 16.0, 32.0, 64.0, 128.0, 256.0, 400.0, 512.0, 1024.0, 2048.0, 4096.0,
 ];
 const REQUESTS_BUCKETS: [f64; 9] = [1.0, 2.0, 3.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0];
+const FRACTION_BUCKETS: [f64; 10] = [0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0];
 
 /// Installs the global Prometheus recorder and describes every metric. Call once per process.
 pub fn install() -> Result<PrometheusHandle, String> {
@@ -22,6 +23,7 @@ pub fn install() -> Result<PrometheusHandle, String> {
         .and_then(|b| {
             b.set_buckets_for_metric(Matcher::Full(BATCH_REQUESTS.into()), &REQUESTS_BUCKETS)
         })
+        .and_then(|b| b.set_buckets_for_metric(Matcher::Full(CONFIDENCE.into()), &FRACTION_BUCKETS))
         .map_err(|e| e.to_string())?
         .install_recorder()
         .map_err(|e| e.to_string())?;
@@ -59,6 +61,14 @@ pub fn install() -> Result<PrometheusHandle, String> {
         "Client connections closed by the server's bounds, by reason"
     );
     describe_gauge!(MODEL_INFO, "The loaded model (value 1; labels describe it)");
+    describe_histogram!(
+        CONFIDENCE,
+        "Relative margin of the best plan's score over the median (0: no preference, 1: alone), by method"
+    );
+    describe_counter!(
+        FALLBACKS,
+        "Answers with relative margin below --fallback-below, by method"
+    );
     export_at_zero();
     Ok(handle)
 }
@@ -85,6 +95,9 @@ fn export_at_zero() {
         metrics::counter!(CONNECTIONS_CLOSED, "reason" => reason).absolute(0);
     }
     metrics::counter!(PLANS_SCORED).absolute(0);
+    for method in ["Score", "Steer"] {
+        metrics::counter!(FALLBACKS, "method" => method).absolute(0);
+    }
     metrics::counter!(UNAUTHENTICATED).absolute(0);
     metrics::gauge!(QUEUE_DEPTH).set(0.0);
     metrics::gauge!(OPEN_CONNECTIONS).set(0.0);

@@ -56,6 +56,9 @@ pub struct ServeOptions {
     /// Then: how long requests in flight may take to finish before the remaining connections
     /// are closed.
     pub drain_timeout: std::time::Duration,
+    /// Answers whose relative margin is below this carry `fallback` (0: never; see
+    /// `api::confidence`).
+    pub fallback_below: f32,
 }
 
 /// Server-side HTTP/2 keep-alive: healthy idle clients answer these pings, so they stay well
@@ -279,6 +282,7 @@ where
             allow_fault_injection: options.allow_fault_injection,
         },
         engine,
+        fallback_below: options.fallback_below,
     });
     health
         .set_serving::<SteeringServer<SteeringService>>()

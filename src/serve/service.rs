@@ -17,6 +17,8 @@ pub struct Ready {
     pub limits: Limits,
     /// The `GetModelInfo` answer.
     pub info: proto::ModelInfo,
+    /// Relative margin below which answers carry `fallback` (0: never).
+    pub fallback_below: f32,
 }
 
 /// The service; UNAVAILABLE until [`SteeringService::set_ready`] is called.
@@ -172,6 +174,7 @@ impl SteeringService {
                 inject_fault,
             )
             .await?;
+        let confidence = self.confidence("Score", &done.output.scores)?;
         let step_values = done
             .output
             .step_values
@@ -182,6 +185,7 @@ impl SteeringService {
             timing: Some(timing(&done, started)),
             step_values,
             scores: done.output.scores,
+            confidence: Some(confidence),
         }))
     }
 
@@ -203,6 +207,7 @@ impl SteeringService {
             )
             .await?;
         let best = done.output.best_index;
+        let confidence = self.confidence("Steer", &done.output.scores)?;
         Ok(Response::new(proto::SteerResponse {
             best_index: best as u32,
             best_plan: Some(crate::wire::pack(
@@ -212,7 +217,26 @@ impl SteeringService {
             best_score: done.output.scores[best],
             timing: Some(timing(&done, started)),
             scores: done.output.scores,
+            confidence: Some(confidence),
         }))
+    }
+
+    /// The answer's confidence, recorded in the confidence histogram and the fallback counter.
+    fn confidence(
+        &self,
+        method: &'static str,
+        scores: &[f32],
+    ) -> Result<proto::Confidence, Status> {
+        let c = crate::api::confidence(scores, self.ready()?.fallback_below);
+        metrics::histogram!(m::CONFIDENCE, "method" => method).record(c.relative_margin as f64);
+        if c.fallback {
+            metrics::counter!(m::FALLBACKS, "method" => method).increment(1);
+        }
+        Ok(proto::Confidence {
+            margin: c.margin,
+            relative_margin: c.relative_margin,
+            fallback: c.fallback,
+        })
     }
 }
 

@@ -226,3 +226,28 @@ def test_reflection_v1alpha_lists_the_services_to_pythons_grpcio_reflection_clie
         assert {"lps.v1.Steering", "grpc.health.v1.Health"} <= services
         steer = database.FindFileContainingSymbol("lps.v1.Steering")
         assert steer.package == "lps.v1"
+
+
+def test_every_answer_carries_the_confidence_of_its_choice_and_a_fallback_flag(bundle, tmp_path):
+    """The margin is the best score minus the median, relative to best minus worst, computed
+    by the server from the same scores it returns; with --fallback-below 1.01 every answer
+    falls back and SteeredPolicy(fallback=True) returns the base policy's first sample."""
+    candidates = plans(7, b=9)
+    for threshold, expect_fallback in [("0", False), ("1", True)]:
+        work = tmp_path / threshold
+        work.mkdir()
+        with start_server(bundle, work, "--fallback-below", threshold) as address, Client(address) as client:
+            scored = client.score(images(7), candidates)
+            s = np.sort(scored.scores)
+            margin = s[-1] - s[len(s) // 2]
+            assert abs(scored.confidence.margin - margin) < 1e-5
+            assert abs(scored.confidence.relative_margin - margin / (s[-1] - s[0])) < 1e-5
+            assert scored.confidence.fallback == expect_fallback
+            steered = client.steer(images(7), candidates)
+            assert steered.confidence == scored.confidence
+            assert steered.best_index != 0, "the test needs a best plan other than the first"
+            policy = SteeredPolicy(lambda obs: candidates, client, images_fn=lambda obs: images(7), batched=True, fallback=True)
+            chosen = policy(None)
+            assert policy.fell_back == expect_fallback
+            expected = candidates[0] if expect_fallback else candidates[steered.best_index]
+            np.testing.assert_array_equal(chosen, expected.astype(np.float32))

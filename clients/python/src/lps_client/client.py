@@ -11,7 +11,7 @@ import numpy as np
 
 from lps_client._proto.lps.v1 import lps_pb2 as pb
 from lps_client._proto.lps.v1 import lps_pb2_grpc as pb_grpc
-from lps_client.convert import History, Image, Timing, observation, plans_tensor, unpack
+from lps_client.convert import Confidence, History, Image, Timing, observation, plans_tensor, unpack
 from lps_client.errors import DeadlineExceeded, Unavailable, from_rpc_error
 
 
@@ -74,6 +74,7 @@ class SteerResult:
     best_plan: np.ndarray
     scores: np.ndarray
     timing: Timing
+    confidence: Confidence
 
 
 @dataclass(frozen=True)
@@ -84,15 +85,16 @@ class ScoreResult:
     best_index: int
     step_values: Optional[np.ndarray]
     timing: Timing
+    confidence: Confidence
 
 
 def _steer_result(reply: pb.SteerResponse) -> SteerResult:
-    return SteerResult(reply.best_index, unpack(reply.best_plan), np.asarray(reply.scores, dtype=np.float32), Timing.of(reply.timing))
+    return SteerResult(reply.best_index, unpack(reply.best_plan), np.asarray(reply.scores, dtype=np.float32), Timing.of(reply.timing), Confidence.of(reply.confidence))
 
 
 def _score_result(reply: pb.ScoreResponse) -> ScoreResult:
     steps = unpack(reply.step_values) if reply.HasField("step_values") else None
-    return ScoreResult(np.asarray(reply.scores, dtype=np.float32), reply.best_index, steps, Timing.of(reply.timing))
+    return ScoreResult(np.asarray(reply.scores, dtype=np.float32), reply.best_index, steps, Timing.of(reply.timing), Confidence.of(reply.confidence))
 
 
 class Client:

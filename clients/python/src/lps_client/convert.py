@@ -82,3 +82,19 @@ class Timing:
     @staticmethod
     def of(message: pb.Timing) -> "Timing":
         return Timing(message.queue_seconds, message.model_seconds, message.total_seconds, message.batch_plans, message.batch_requests)
+
+
+@dataclass(frozen=True)
+class Confidence:
+    """How clearly the scores single out the chosen plan: ``margin`` (best minus median
+    score), ``relative_margin`` (margin over best minus worst, in [0, 1]) and ``fallback``
+    (relative margin below the server's ``--fallback-below``: the model cannot tell the plans
+    apart)."""
+
+    margin: float
+    relative_margin: float
+    fallback: bool
+
+    @staticmethod
+    def of(message: pb.Confidence) -> "Confidence":
+        return Confidence(message.margin, message.relative_margin, message.fallback)

@@ -14,14 +14,18 @@ class SteeredPolicy:
     """``sample_fn(observation) -> plan [H, A]`` (one per call) or ``-> plans [B, H, A]``
     (``batched=True``), called until ``num_samples`` plans are collected; ``images_fn`` maps the
     observation to ``{camera: HxWx3 uint8 or PNG/JPEG bytes}`` (default: the observation already
-    is that mapping). Calling the steered policy returns the chosen plan. The last
-    :class:`SteerResult` is kept in ``last``."""
+    is that mapping). Calling the steered policy returns the chosen plan; with ``fallback=True``
+    it returns the base policy's first sample instead when the answer carries ``fallback`` (the
+    server's ``--fallback-below``: the model cannot tell the plans apart). The last
+    :class:`SteerResult` is kept in ``last``, and ``fell_back`` says whether the last call fell
+    back."""
 
-    def __init__(self, sample_fn: Callable, client: Client, num_samples: int = 16, images_fn: Optional[Callable[[object], Mapping[str, Image]]] = None, batched: bool = False) -> None:
+    def __init__(self, sample_fn: Callable, client: Client, num_samples: int = 16, images_fn: Optional[Callable[[object], Mapping[str, Image]]] = None, batched: bool = False, fallback: bool = False) -> None:
         self.sample_fn, self.client = sample_fn, client
         self.images_fn = images_fn if images_fn is not None else (lambda observation: observation)
-        self.num_samples, self.batched = num_samples, batched
+        self.num_samples, self.batched, self.fallback = num_samples, batched, fallback
         self.last: SteerResult | None = None
+        self.fell_back = False
 
     def sample(self, observation) -> np.ndarray:
         """The ``[B, H, A]`` candidate plans for one observation."""
@@ -33,5 +37,7 @@ class SteeredPolicy:
         return np.stack([np.asarray(self.sample_fn(observation)) for _ in range(self.num_samples)])
 
     def __call__(self, observation) -> np.ndarray:
-        self.last = self.client.steer(self.images_fn(observation), self.sample(observation))
-        return self.last.best_plan
+        plans = self.sample(observation)
+        self.last = self.client.steer(self.images_fn(observation), plans)
+        self.fell_back = self.fallback and self.last.confidence.fallback
+        return np.asarray(plans[0], dtype=np.float32) if self.fell_back else self.last.best_plan
