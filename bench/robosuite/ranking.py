@@ -94,6 +94,36 @@ def chunk_metrics(states: list[dict], key: str, seed: int = 0) -> dict:
             "chunk_top1_minus_mean": mean(gains), "chunk_top1_minus_mean_ci95": bootstrap(gains, rng)}
 
 
+FALLBACK_THRESHOLDS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
+
+
+def fallback_metrics(states: list[dict], key: str, confidence: str, seed: int = 0) -> dict:
+    """Knowing when not to steer (issue 23), on the chunk-end reward: per state, steering's gain
+    over the base policy (the chunk reward of the top-scored candidate minus that of candidate 0,
+    the base policy's own first sample); the Spearman, across states, of the server's relative
+    margin (`confidence`) with that gain (> 0: the signal knows when steering helps); and for
+    each threshold t the mean gain of steering with fallback (candidate 0 when the margin is
+    below t), beside the fallback rate. t = 0 is steering blindly."""
+    rng = np.random.default_rng(seed)
+    usable = [s for s in states if s.get("chunk_shaped") is not None and confidence in s]
+    if not usable:
+        return {}
+    gains = np.array([float(s["chunk_shaped"][s[key] == s[key].max()].mean() - s["chunk_shaped"][0]) for s in usable])
+    margins = np.array([float(s[confidence]) for s in usable])
+    curve = []
+    for t in FALLBACK_THRESHOLDS:
+        kept = np.where(margins < t, 0.0, gains)
+        curve.append({"threshold": t, "fallback_rate": round(float((margins < t).mean()), 4),
+                      "gain_vs_base": round(float(kept.mean()), 5), "gain_vs_base_ci95": bootstrap(list(kept), rng)})
+    hurt = gains < 0
+    return {"fallback_states": len(usable), "steer_gain_vs_base": round(float(gains.mean()), 5),
+            "steer_hurts_share": round(float(hurt.mean()), 4),
+            "margin_spearman_with_gain": round(spearman(margins, gains), 4),
+            "margin_when_steering_hurts": round(float(margins[hurt].mean()), 4) if hurt.any() else None,
+            "margin_when_steering_helps": round(float(margins[gains > 0].mean()), 4) if (gains > 0).any() else None,
+            "fallback_curve": curve}
+
+
 def metrics(states: list[dict], key: str, seed: int = 0) -> dict:
     """The three figures of `key`'s scores over `states` (each with success, shaped, and key)."""
     rng = np.random.default_rng(seed)
@@ -237,12 +267,14 @@ def rank(args) -> None:
                 if have < steps:
                     raise SystemExit(f"{args.labels}: state {s['name']} stores {have} history steps, {steps} requested")
                 history = [({c: s["history_images"][c][k] for c in cameras}, s["history_actions"][k]) for k in range(have - steps, have)]
-            s["score"] = np.asarray(client.score({c: s["images"][c] for c in cameras}, s["plans"], history=history).scores, dtype=np.float64)
+            scored = client.score({c: s["images"][c] for c in cameras}, s["plans"], history=history)
+            s["score"] = np.asarray(scored.scores, dtype=np.float64)
+            s["relative_margin"] = float(scored.confidence.relative_margin)
             if len(s["score"]) != len(s["plans"]):
                 raise SystemExit(f"the server returned {len(s['score'])} scores for {len(s['plans'])} plans")
     line = {"kind": "ranking", "task": str(meta["task"]), "robot": str(meta["robot"]), "bundle": args.bundle, "labels": args.labels,
             "label_seeds": [int(m["seed"]) for m in metas], "history_steps": steps, "max_steps": int(meta.get("max_steps", 0)), "candidates": int(meta["candidates"]), **metrics(states, "score"),
-            **chunk_metrics(states, "score"),
+            **chunk_metrics(states, "score"), **fallback_metrics(states, "score", "relative_margin"),
             "reference_shaped_return": {k: v for k, v in metrics(states, "shaped").items() if k in ("auc", "top1_minus_mean_points")},
             "wall_s": round(time.time() - started, 1)}
     text = json.dumps(line)

@@ -83,3 +83,22 @@ def test_chunk_metrics_reward_the_ranker_that_orders_chunk_rewards():
     assert good["chunk_top1_minus_mean"] == pytest.approx(0.9 - chunk.mean())
     assert bad["chunk_top1_minus_mean"] == pytest.approx(0.1 - chunk.mean())
     assert ranking.chunk_metrics([{"chunk_shaped": None, "good": chunk}], "good")["spearman_chunk"] is None
+
+
+def test_fallback_metrics_measure_steering_against_the_base_policys_first_sample():
+    # State A: steering picks candidate 2 (chunk reward 1.0 vs the base's 0.0), confident.
+    # State B: steering picks candidate 1 (0.0 vs the base's 0.5): it hurts, and the margin is low.
+    states = [
+        {"score": np.array([0.0, 0.1, 0.9]), "chunk_shaped": np.array([0.0, 0.2, 1.0]), "m": 0.8},
+        {"score": np.array([0.4, 0.5, 0.45]), "chunk_shaped": np.array([0.5, 0.0, 0.5]), "m": 0.05},
+    ]
+    out = ranking.fallback_metrics(states, "score", "m")
+    assert out["steer_gain_vs_base"] == pytest.approx((1.0 - 0.5) / 2)
+    assert out["steer_hurts_share"] == 0.5
+    assert out["margin_spearman_with_gain"] == pytest.approx(1.0)
+    curve = {c["threshold"]: c for c in out["fallback_curve"]}
+    assert curve[0.0]["gain_vs_base"] == pytest.approx(0.25) and curve[0.0]["fallback_rate"] == 0.0
+    # Falling back below 0.1 drops state B's loss: (1.0 + 0) / 2.
+    assert curve[0.1]["gain_vs_base"] == pytest.approx(0.5) and curve[0.1]["fallback_rate"] == 0.5
+    # At 0.5 still only state B (margin 0.05) falls back; A (0.8) is steered.
+    assert curve[0.5]["fallback_rate"] == 0.5
