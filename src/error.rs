@@ -34,9 +34,19 @@ pub enum Error {
     /// A request (observation or plans) broke one of the model's rules.
     #[error("invalid {field}: {reason}")]
     InvalidInput {
+        /// Which rule.
+        rule: crate::api::rules::Rule,
         /// The offending field, e.g. `plans.shape` or `observation.agentview_image`.
         field: String,
         /// The rule it broke and the value received.
+        reason: String,
+    },
+    /// This machine or build cannot do what was asked (a CUDA device on a CPU-only machine).
+    #[error("{what}: {reason}")]
+    Unsupported {
+        /// What was asked for.
+        what: String,
+        /// Why it cannot be done here.
         reason: String,
     },
     /// libtorch itself failed.
@@ -55,8 +65,13 @@ pub enum Error {
 
 impl Error {
     /// Shorthand for an [`Error::InvalidInput`].
-    pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
+    pub fn invalid(
+        rule: crate::api::rules::Rule,
+        field: impl Into<String>,
+        reason: impl Into<String>,
+    ) -> Self {
         Error::InvalidInput {
+            rule,
             field: field.into(),
             reason: reason.into(),
         }

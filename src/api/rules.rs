@@ -5,6 +5,68 @@ use super::{CameraImage, Observation, Plans};
 use crate::config::BundleConfig;
 use crate::error::{Error, Result};
 
+/// Which rule a request broke: one variant per rule, named in errors and counted in
+/// `lps_invalid_requests_total{rule}`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Rule {
+    /// A required field is absent.
+    Missing,
+    /// A shape is malformed (wrong rank, negative or zero sizes).
+    Shape,
+    /// More plans than the server allows per request.
+    TooManyPlans,
+    /// The plan horizon H is outside the model's range.
+    Horizon,
+    /// The action dim A is not the model's.
+    ActionDim,
+    /// A tensor's dtype is not float32.
+    Dtype,
+    /// A tensor's or image's byte length does not match its shape.
+    ByteLength,
+    /// A value is NaN or infinite.
+    NotFinite,
+    /// A camera is unknown, given twice or missing.
+    Camera,
+    /// An image is undecodable, or its size is out of bounds.
+    Image,
+    /// The history is longer than the model's context, or malformed.
+    History,
+}
+
+impl Rule {
+    /// The snake_case name used in error messages and the metric label.
+    pub fn name(self) -> &'static str {
+        match self {
+            Rule::Missing => "missing",
+            Rule::Shape => "shape",
+            Rule::TooManyPlans => "too_many_plans",
+            Rule::Horizon => "horizon",
+            Rule::ActionDim => "action_dim",
+            Rule::Dtype => "dtype",
+            Rule::ByteLength => "byte_length",
+            Rule::NotFinite => "not_finite",
+            Rule::Camera => "camera",
+            Rule::Image => "image",
+            Rule::History => "history",
+        }
+    }
+
+    /// Every rule (for zero-initialized metrics).
+    pub const ALL: [Rule; 11] = [
+        Rule::Missing,
+        Rule::Shape,
+        Rule::TooManyPlans,
+        Rule::Horizon,
+        Rule::ActionDim,
+        Rule::Dtype,
+        Rule::ByteLength,
+        Rule::NotFinite,
+        Rule::Camera,
+        Rule::Image,
+        Rule::History,
+    ];
+}
+
 /// Checks a `[count, horizon, action_dim]` plan shape against the model.
 pub fn validate_plan_shape(
     count: usize,
@@ -14,18 +76,21 @@ pub fn validate_plan_shape(
 ) -> Result<()> {
     if count == 0 {
         return Err(Error::invalid(
+            Rule::Shape,
             "plans.shape",
             "B (the number of plans) must be at least 1, got 0",
         ));
     }
     if horizon == 0 || horizon > config.max_horizon {
         return Err(Error::invalid(
+            Rule::Horizon,
             "plans.shape",
             format!("H must be in 1..={}, got {horizon}", config.max_horizon),
         ));
     }
     if action_dim != config.action_dim {
         return Err(Error::invalid(
+            Rule::ActionDim,
             "plans.shape",
             format!(
                 "A must be the model's action dim {}, got {action_dim}",
@@ -42,6 +107,7 @@ pub fn validate_plans(plans: &Plans, config: &BundleConfig) -> Result<()> {
     let expected = plans.count * plans.horizon * plans.action_dim;
     if plans.values.len() != expected {
         return Err(Error::invalid(
+            Rule::ByteLength,
             "plans.values",
             format!(
                 "shape [{}, {}, {}] needs {expected} values, got {}",
@@ -55,6 +121,7 @@ pub fn validate_plans(plans: &Plans, config: &BundleConfig) -> Result<()> {
     if let Some(i) = plans.values.iter().position(|v| !v.is_finite()) {
         let step = plans.horizon * plans.action_dim;
         return Err(Error::invalid(
+            Rule::NotFinite,
             "plans.values",
             format!(
                 "value {} at plan {}, step {}, dim {} is not finite",
@@ -75,6 +142,7 @@ pub fn validate_observation(observation: &Observation, config: &BundleConfig) ->
     validate_cameras(&observation.cameras, config, "observation")?;
     if observation.history.len() > crate::config::MAX_HISTORY {
         return Err(Error::invalid(
+            Rule::History,
             "observation.history",
             format!(
                 "at most {} steps, got {}",
@@ -88,6 +156,7 @@ pub fn validate_observation(observation: &Observation, config: &BundleConfig) ->
         validate_cameras(&step.cameras, config, &prefix)?;
         if step.action.len() != config.action_dim {
             return Err(Error::invalid(
+                Rule::History,
                 format!("{prefix}.action"),
                 format!(
                     "needs the model's action dim {} values, got {}",
@@ -98,6 +167,7 @@ pub fn validate_observation(observation: &Observation, config: &BundleConfig) ->
         }
         if let Some(i) = step.action.iter().position(|v| !v.is_finite()) {
             return Err(Error::invalid(
+                Rule::NotFinite,
                 format!("{prefix}.action"),
                 format!("value {} at dim {i} is not finite", step.action[i]),
             ));
@@ -112,6 +182,7 @@ fn validate_cameras(cameras: &[CameraImage], config: &BundleConfig, prefix: &str
         let field = format!("{prefix}.{}", image.name);
         if !config.cameras.contains(&image.name) {
             return Err(Error::invalid(
+                Rule::Camera,
                 field,
                 format!(
                     "unknown camera; the model's cameras are {:?}",
@@ -120,10 +191,11 @@ fn validate_cameras(cameras: &[CameraImage], config: &BundleConfig, prefix: &str
             ));
         }
         if cameras[..i].iter().any(|other| other.name == image.name) {
-            return Err(Error::invalid(field, "camera given twice"));
+            return Err(Error::invalid(Rule::Camera, field, "camera given twice"));
         }
         if image.height == 0 || image.width == 0 || image.height > 4096 || image.width > 4096 {
             return Err(Error::invalid(
+                Rule::Image,
                 field,
                 format!(
                     "image size must be in 1..=4096 per side, got {}x{}",
@@ -134,6 +206,7 @@ fn validate_cameras(cameras: &[CameraImage], config: &BundleConfig, prefix: &str
         let expected = image.height * image.width * 3;
         if image.pixels.len() != expected {
             return Err(Error::invalid(
+                Rule::ByteLength,
                 field,
                 format!(
                     "{}x{}x3 needs {expected} bytes, got {}",
@@ -147,6 +220,7 @@ fn validate_cameras(cameras: &[CameraImage], config: &BundleConfig, prefix: &str
     for name in &config.cameras {
         if !cameras.iter().any(|image| &image.name == name) {
             return Err(Error::invalid(
+                Rule::Camera,
                 format!("{prefix}.{name}"),
                 "camera missing from the observation",
             ));

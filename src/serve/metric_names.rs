@@ -35,3 +35,5 @@ pub const MODEL_INFO: &str = "lps_model_info";
 pub const CONFIDENCE: &str = "lps_confidence_relative_margin";
 /// Answers that carried `fallback` (relative margin below `--fallback-below`), by `method`.
 pub const FALLBACKS: &str = "lps_fallbacks_total";
+/// Requests answered INVALID_ARGUMENT, by `method` and the broken `rule` (`api::rules::Rule`).
+pub const INVALID: &str = "lps_invalid_requests_total";

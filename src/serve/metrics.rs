@@ -66,6 +66,10 @@ pub fn install() -> Result<PrometheusHandle, String> {
         "Relative margin of the best plan's score over the median (0: no preference, 1: alone), by method"
     );
     describe_counter!(
+        INVALID,
+        "Requests answered INVALID_ARGUMENT, by method and the rule they broke"
+    );
+    describe_counter!(
         FALLBACKS,
         "Answers with relative margin below --fallback-below, by method"
     );
@@ -97,6 +101,9 @@ fn export_at_zero() {
     metrics::counter!(PLANS_SCORED).absolute(0);
     for method in ["Score", "Steer"] {
         metrics::counter!(FALLBACKS, "method" => method).absolute(0);
+        for rule in crate::api::rules::Rule::ALL {
+            metrics::counter!(INVALID, "method" => method, "rule" => rule.name()).absolute(0);
+        }
     }
     metrics::counter!(UNAUTHENTICATED).absolute(0);
     metrics::gauge!(QUEUE_DEPTH).set(0.0);

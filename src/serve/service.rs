@@ -29,11 +29,14 @@ pub struct SteeringService {
 
 impl From<EngineError> for Status {
     fn from(e: EngineError) -> Self {
+        if let EngineError::Invalid { rule, message } = e {
+            return super::validate::invalid_status(rule, message);
+        }
         let code = match e {
             EngineError::Overloaded { .. } => Code::ResourceExhausted,
             EngineError::DeadlineExceeded => Code::DeadlineExceeded,
             EngineError::ShuttingDown => Code::Unavailable,
-            EngineError::Invalid(_) => Code::InvalidArgument,
+            EngineError::Invalid { .. } => Code::InvalidArgument,
             EngineError::Internal(_) => Code::Internal,
         };
         Status::new(code, e.to_string())
@@ -106,6 +109,18 @@ fn record<T>(method: &'static str, started: Instant, result: &Result<T, Status>)
     let elapsed = started.elapsed();
     metrics::counter!(m::REQUESTS, "method" => method, "status" => format!("{code:?}"))
         .increment(1);
+    if let Err(status) = result
+        && let Some(rule) = status
+            .metadata()
+            .get(super::validate::RULE_METADATA)
+            .and_then(|v| v.to_str().ok())
+    {
+        let rule = crate::api::rules::Rule::ALL
+            .into_iter()
+            .find(|r| r.name() == rule)
+            .map_or("unknown", |r| r.name());
+        metrics::counter!(m::INVALID, "method" => method, "rule" => rule).increment(1);
+    }
     metrics::histogram!(m::REQUEST_DURATION, "method" => method).record(elapsed.as_secs_f64());
     match result {
         Ok(_) => {

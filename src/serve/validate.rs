@@ -5,7 +5,7 @@
 
 use super::engine::Job;
 use super::proto;
-use crate::api::rules::{validate_observation, validate_plan_shape, validate_plans};
+use crate::api::rules::{Rule, validate_observation, validate_plan_shape, validate_plans};
 use crate::api::{CameraImage, HistoryStep, Observation, Plans};
 use crate::config::BundleConfig;
 use tonic::Status;
@@ -22,8 +22,30 @@ pub struct Limits {
 /// Largest side of an image, raw or encoded (the same bound as the library's).
 pub const MAX_IMAGE_SIDE: u32 = 4096;
 
-fn invalid(field: &str, reason: impl std::fmt::Display) -> Status {
-    Status::invalid_argument(format!("invalid {field}: {reason}"))
+/// The metadata key that carries the broken rule's name with an INVALID_ARGUMENT (clients
+/// read it; the service counts it in `lps_invalid_requests_total{rule}`).
+pub const RULE_METADATA: &str = "lps-rule";
+
+/// INVALID_ARGUMENT with `message`, the rule's name in [`RULE_METADATA`].
+pub fn invalid_status(rule: Rule, message: String) -> Status {
+    let mut status = Status::invalid_argument(message);
+    status.metadata_mut().insert(
+        RULE_METADATA,
+        tonic::metadata::MetadataValue::from_static(rule.name()),
+    );
+    status
+}
+
+fn invalid(rule: Rule, field: &str, reason: impl std::fmt::Display) -> Status {
+    invalid_status(rule, format!("invalid {field}: {reason}"))
+}
+
+/// A library validation error as a status (its rule kept); anything else is a server fault.
+fn from_rule_error(e: crate::Error) -> Status {
+    match e {
+        crate::Error::InvalidInput { rule, .. } => invalid_status(rule, e.to_string()),
+        other => Status::internal(other.to_string()),
+    }
 }
 
 /// A packed float32 `[B, H, A]` tensor -> plans, checked against the model and the limits.
@@ -32,16 +54,23 @@ pub fn plans(
     config: &BundleConfig,
     limits: &Limits,
 ) -> Result<Plans, Status> {
-    let tensor =
-        tensor.ok_or_else(|| invalid("plans", "missing; send a [B, H, A] float32 tensor"))?;
+    let tensor = tensor.ok_or_else(|| {
+        invalid(
+            Rule::Missing,
+            "plans",
+            "missing; send a [B, H, A] float32 tensor",
+        )
+    })?;
     let [b, h, a] = tensor.shape.as_slice() else {
         return Err(invalid(
+            Rule::Shape,
             "plans.shape",
             format!("must be [B, H, A], got {:?}", tensor.shape),
         ));
     };
     if let Some(d) = [b, h, a].iter().find(|&&&d| d < 0) {
         return Err(invalid(
+            Rule::Shape,
             "plans.shape",
             format!("sizes must be >= 0, got {d}"),
         ));
@@ -49,6 +78,7 @@ pub fn plans(
     let (b, h, a) = (*b as usize, *h as usize, *a as usize);
     if b > limits.max_plans_per_request {
         return Err(invalid(
+            Rule::TooManyPlans,
             "plans.shape",
             format!(
                 "B = {b} exceeds the maximum of {} plans per request",
@@ -61,15 +91,17 @@ pub fn plans(
             .map(|d| d.as_str_name().to_string())
             .unwrap_or_else(|_| tensor.dtype.to_string());
         return Err(invalid(
+            Rule::Dtype,
             "plans.dtype",
             format!("must be DTYPE_FLOAT32, got {name}"),
         ));
     }
     // The shape before the bytes, so a wrong action dim is reported as such.
-    validate_plan_shape(b, h, a, config).map_err(|e| Status::invalid_argument(e.to_string()))?;
+    validate_plan_shape(b, h, a, config).map_err(from_rule_error)?;
     let expected = b * h * a * 4;
     if tensor.data.len() != expected {
         return Err(invalid(
+            Rule::ByteLength,
             "plans.data",
             format!(
                 "shape [{b}, {h}, {a}] float32 needs {expected} bytes, got {}",
@@ -88,7 +120,7 @@ pub fn plans(
         action_dim: a,
         values,
     };
-    validate_plans(&plans, config).map_err(|e| Status::invalid_argument(e.to_string()))?;
+    validate_plans(&plans, config).map_err(from_rule_error)?;
     Ok(plans)
 }
 
@@ -102,11 +134,13 @@ fn image_at(prefix: &str, message: &proto::CameraImage) -> Result<CameraImage, S
     let field = format!("{prefix}.{}", message.camera);
     match &message.image {
         None => Err(invalid(
+            Rule::Missing,
             &field,
             "no image: set `encoded` (PNG/JPEG bytes) or `raw`",
         )),
         Some(proto::camera_image::Image::Encoded(bytes)) => {
-            let rgb = decode_bounded(bytes).map_err(|reason| invalid(&field, reason))?;
+            let rgb =
+                decode_bounded(bytes).map_err(|reason| invalid(Rule::Image, &field, reason))?;
             Ok(CameraImage {
                 name: message.camera.clone(),
                 height: rgb.height() as usize,
@@ -121,6 +155,7 @@ fn image_at(prefix: &str, message: &proto::CameraImage) -> Result<CameraImage, S
                 || raw.width > MAX_IMAGE_SIDE
             {
                 return Err(invalid(
+                    Rule::Image,
                     &field,
                     format!(
                         "raw image {}x{} is outside 1..={MAX_IMAGE_SIDE} per side",
@@ -131,6 +166,7 @@ fn image_at(prefix: &str, message: &proto::CameraImage) -> Result<CameraImage, S
             let (h, w) = (raw.height as usize, raw.width as usize);
             if raw.pixels.len() != h * w * 3 {
                 return Err(invalid(
+                    Rule::ByteLength,
                     &field,
                     format!(
                         "raw image {h}x{w}x3 needs {} bytes, got {}",
@@ -187,6 +223,7 @@ pub fn observation(
 ) -> Result<Observation, Status> {
     let message = message.ok_or_else(|| {
         invalid(
+            Rule::Missing,
             "observation",
             format!("missing; send one image per camera {:?}", config.cameras),
         )
@@ -195,6 +232,7 @@ pub fn observation(
     for image in &message.images {
         if !config.cameras.contains(&image.camera) {
             return Err(invalid(
+                Rule::Camera,
                 &format!("observation.{}", image.camera),
                 format!(
                     "unknown camera; the model's cameras are {:?}",
@@ -205,6 +243,7 @@ pub fn observation(
     }
     if message.history.len() > crate::config::MAX_HISTORY {
         return Err(invalid(
+            Rule::History,
             "observation.history",
             format!(
                 "at most {} steps, got {}",
@@ -220,6 +259,7 @@ pub fn observation(
             .find(|i| !config.cameras.contains(&i.camera))
         {
             return Err(invalid(
+                Rule::Camera,
                 &format!("observation.history[{k}].{}", unknown.camera),
                 format!(
                     "unknown camera; the model's cameras are {:?}",
@@ -251,8 +291,7 @@ pub fn observation(
         })
         .collect::<Result<Vec<_>, Status>>()?;
     let observation = Observation { cameras, history };
-    validate_observation(&observation, config)
-        .map_err(|e| Status::invalid_argument(e.to_string()))?;
+    validate_observation(&observation, config).map_err(from_rule_error)?;
     Ok(observation)
 }
 

@@ -50,6 +50,7 @@ pub fn camera_tensors(
                 .find(|image| &image.name == name)
                 .ok_or_else(|| {
                     Error::invalid(
+                        crate::api::rules::Rule::Camera,
                         format!("observation.{name}"),
                         "camera missing from the observation",
                     )

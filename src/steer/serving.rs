@@ -23,10 +23,10 @@ impl DeviceChoice {
             DeviceChoice::Cpu => Ok(Device::Cpu),
             DeviceChoice::Auto => Ok(Device::cuda_if_available()),
             DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-            DeviceChoice::Cuda => Err(Error::invalid(
-                "device",
-                "cuda was asked for but no CUDA device is visible (is this a CPU build of libtorch?)",
-            )),
+            DeviceChoice::Cuda => Err(Error::Unsupported {
+                what: "--device cuda".into(),
+                reason: "no CUDA device is visible (is this a CPU build of libtorch?)".into(),
+            }),
         }
     }
 }

@@ -47,13 +47,37 @@ def test_errors_are_typed_and_carry_the_server_message(server):
         with pytest.raises(InvalidRequest) as wrong_dim:
             client.steer(images(), np.zeros((2, 4, 6)))
         assert "action dim 7, got 6" in wrong_dim.value.message
+        assert wrong_dim.value.rule == "action_dim"
         with pytest.raises(InvalidRequest) as missing:
             client.steer({CAMERAS[0]: images()[CAMERAS[0]]}, plans(b=2))
         assert "camera missing" in missing.value.message
+        assert missing.value.rule == "camera"
+        with pytest.raises(InvalidRequest) as not_finite:
+            bad = plans(b=2)
+            bad[1, 3, 2] = np.nan
+            client.steer(images(), bad)
+        assert not_finite.value.rule == "not_finite"
     with pytest.raises(ValueError):
         Client(server).steer(images(), np.zeros((4, 7)))
     with pytest.raises(Unavailable):
         Client("127.0.0.1:1", timeout=1.0, retries=1, backoff=0.01).model_info()
+
+
+def test_invalid_requests_are_counted_by_the_rule_they_broke(bundle, tmp_path):
+    import json
+    import urllib.request
+
+    with start_server(bundle, tmp_path) as address, Client(address) as client:
+        for _ in range(2):
+            with pytest.raises(InvalidRequest):
+                client.score(images(), np.zeros((2, 4, 6)))
+        with pytest.raises(InvalidRequest):
+            client.steer(images(), np.zeros((2, 0, 7)))
+        metrics = json.loads((tmp_path / "ready.json").read_text())["metrics"]
+        text = urllib.request.urlopen(f"http://{metrics}/metrics", timeout=10).read().decode()
+    assert 'lps_invalid_requests_total{method="Score",rule="action_dim"} 2' in text, text
+    assert 'lps_invalid_requests_total{method="Steer",rule="horizon"} 1' in text, text
+    assert 'lps_invalid_requests_total{method="Steer",rule="camera"} 0' in text, text
 
 
 def test_the_asyncio_client_matches_the_sync_one(server):

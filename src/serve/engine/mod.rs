@@ -102,8 +102,13 @@ pub enum EngineError {
     #[error("server is shutting down")]
     ShuttingDown,
     /// The request broke a model rule found only at scoring time.
-    #[error("{0}")]
-    Invalid(String),
+    #[error("{message}")]
+    Invalid {
+        /// Which rule.
+        rule: crate::api::rules::Rule,
+        /// The message naming the field and the value.
+        message: String,
+    },
     /// libtorch failed (the server keeps serving).
     #[error("model failure: {0}")]
     Internal(String),
@@ -325,9 +330,14 @@ fn model_thread<B: Backend, F: FnOnce() -> Result<B, String>>(
 fn guarded<T>(f: impl FnOnce() -> crate::Result<T>) -> Result<T, EngineError> {
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(Ok(value)) => Ok(value),
-        Ok(Err(crate::Error::InvalidInput { field, reason })) => {
-            Err(EngineError::Invalid(format!("invalid {field}: {reason}")))
-        }
+        Ok(Err(crate::Error::InvalidInput {
+            rule,
+            field,
+            reason,
+        })) => Err(EngineError::Invalid {
+            rule,
+            message: format!("invalid {field}: {reason}"),
+        }),
         Ok(Err(e)) => Err(EngineError::Internal(e.to_string())),
         Err(panic) => {
             let message = panic

@@ -7,10 +7,15 @@ use crate::config::{BundleConfig, Preset};
 /// thread, libtorch, a panic) is the server's: INTERNAL, never blamed on the client.
 #[test]
 fn only_input_errors_are_the_clients_fault() {
-    let invalid =
-        guarded::<()>(|| Err(crate::Error::invalid("plans.shape", "H must be in 1..=64")));
+    let invalid = guarded::<()>(|| {
+        Err(crate::Error::invalid(
+            crate::api::rules::Rule::Horizon,
+            "plans.shape",
+            "H must be in 1..=64",
+        ))
+    });
     assert!(
-        matches!(invalid, Err(EngineError::Invalid(ref m)) if m.contains("plans.shape")),
+        matches!(invalid, Err(EngineError::Invalid { rule: crate::api::rules::Rule::Horizon, ref message }) if message.contains("plans.shape")),
         "{invalid:?}"
     );
     let stopped = guarded::<()>(|| {

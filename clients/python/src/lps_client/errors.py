@@ -15,7 +15,11 @@ class LpsError(Exception):
 
 
 class InvalidRequest(LpsError):
-    """INVALID_ARGUMENT: the request broke a rule; the message names the field and the bound."""
+    """INVALID_ARGUMENT: the request broke a rule; the message names the field and the bound,
+    ``rule`` names the rule (``shape``, ``action_dim``, ``horizon``, ``not_finite``, ``camera``,
+    ``image``... as the server's ``lps-rule`` metadata says; None from older servers)."""
+
+    rule: str | None = None
 
 
 class Overloaded(LpsError):
@@ -51,4 +55,20 @@ def from_rpc_error(error: grpc.RpcError) -> LpsError:
     """The typed exception for a grpc error (``grpc.RpcError`` from sync or aio calls)."""
     code = error.code() if hasattr(error, "code") else grpc.StatusCode.UNKNOWN
     details = error.details() if hasattr(error, "details") else str(error)
-    return _BY_CODE.get(code, ServerError)(code, details or "")
+    typed = _BY_CODE.get(code, ServerError)(code, details or "")
+    if isinstance(typed, InvalidRequest):
+        typed.rule = _rule_of(error)
+    return typed
+
+
+def _rule_of(error: grpc.RpcError) -> str | None:
+    """The ``lps-rule`` trailing metadata of an INVALID_ARGUMENT (sync calls return a sequence,
+    aio calls an awaitable's result already gathered into ``trailing_metadata()``)."""
+    try:
+        metadata = error.trailing_metadata() if hasattr(error, "trailing_metadata") else None
+    except Exception:  # an aio error whose call is gone
+        return None
+    for key, value in metadata or ():
+        if key == "lps-rule":
+            return value
+    return None
