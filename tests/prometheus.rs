@@ -63,6 +63,26 @@ fn promtool_accepts_the_rules() {
     );
 }
 
+/// Unit tests of the alerts (`deploy/prometheus/rules_test.yml`): each fires on the traffic it is
+/// for, after its `for`, and stays quiet on healthy traffic and on an idle server at zero.
+#[test]
+fn the_alerts_fire_on_their_traffic_and_not_on_a_quiet_server() {
+    let tests = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/prometheus/rules_test.yml"
+    );
+    let out = Command::new("promtool")
+        .args(["test", "rules", tests])
+        .output()
+        .expect("promtool (scripts/setup.sh installs prometheus)");
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
     let server = Server::start(&[
