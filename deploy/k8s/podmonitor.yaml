@@ -1,4 +1,5 @@
-# Prometheus Operator scrape of every lps pod's /metrics.
+# Prometheus Operator scrape of every lps pod's /metrics, with the scraper's own bearer token
+# (Secret lps-metrics-token, key `token`: the file lps reads with --metrics-token-file).
 apiVersion: monitoring.coreos.com/v1
 kind: PodMonitor
 metadata:
@@ -8,4 +9,9 @@ spec:
   selector:
     matchLabels: {app: lps}
   podMetricsEndpoints:
-    - {port: metrics, path: /metrics, interval: 5s}
+    - port: metrics
+      path: /metrics
+      interval: 5s
+      authorization:
+        type: Bearer
+        credentials: {name: lps-metrics-token, key: token}

@@ -88,6 +88,14 @@ pub struct ServeArgs {
     /// Require a bearer token on /metrics as well (by default it is open but bound to loopback).
     #[arg(long, env = "LPS_METRICS_REQUIRE_TOKEN")]
     pub metrics_require_token: bool,
+    /// File of tokens for /metrics only (a Prometheus scraper's, not the robots'); implies
+    /// requiring a token there. Robots' tokens then do not open /metrics.
+    #[arg(long, env = "LPS_METRICS_TOKEN_FILE")]
+    pub metrics_token_file: Option<PathBuf>,
+    /// Also serve grpc.health.v1 alone, plaintext and without tokens, here (e.g. 0.0.0.0:50052):
+    /// for probes and load balancers when the main port has TLS or tokens.
+    #[arg(long, env = "LPS_HEALTH_ADDR")]
+    pub health_addr: Option<String>,
     /// Most client connections open at once; more are closed at accept.
     #[arg(long, env = "LPS_MAX_CONNECTIONS", default_value_t = 256)]
     pub max_connections: usize,
@@ -194,6 +202,16 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             std::env::var("LPS_TOKENS").ok().as_deref(),
         )?,
         metrics_require_token: args.metrics_require_token,
+        metrics_tokens: match &args.metrics_token_file {
+            Some(path) => {
+                let tokens = lps::serve::security::Tokens::load(Some(path), None)?;
+                if !tokens.enabled() {
+                    anyhow::bail!("--metrics-token-file {} holds no token", path.display());
+                }
+                Some(tokens)
+            }
+            None => None,
+        },
         connections: lps::serve::connections::ConnectionLimits {
             max_connections: args.max_connections.max(1),
             idle_timeout: seconds("--idle-timeout-s", args.idle_timeout_s)?,
@@ -231,14 +249,25 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         let metrics = tokio::net::TcpListener::bind(&args.metrics_addr)
             .await
             .with_context(|| format!("binding --metrics-addr {}", args.metrics_addr))?;
+        let health = match &args.health_addr {
+            Some(addr) => Some(
+                tokio::net::TcpListener::bind(addr)
+                    .await
+                    .with_context(|| format!("binding --health-addr {addr}"))?,
+            ),
+            None => None,
+        };
         let recorder =
             lps::serve::metrics::install().map_err(|e| anyhow::anyhow!("metrics recorder: {e}"))?;
         lps::serve::run(
             options,
             lps::steer::Scorer::load_for_serving,
             recorder,
-            grpc,
-            metrics,
+            lps::serve::Listeners {
+                grpc,
+                metrics,
+                health,
+            },
             termination(),
         )
         .await

@@ -28,8 +28,17 @@ pub fn health_service(
     stop: watch::Receiver<bool>,
 ) -> (HealthReporter, HealthServer<StoppableHealth>) {
     let reporter = HealthReporter::new();
+    let server = health_server(&reporter, stop);
+    (reporter, server)
+}
+
+/// Another service answering from the same `reporter` (the plaintext health-only port).
+pub fn health_server(
+    reporter: &HealthReporter,
+    stop: watch::Receiver<bool>,
+) -> HealthServer<StoppableHealth> {
     let inner = HealthService::from_health_reporter(reporter.clone());
-    (reporter, HealthServer::new(StoppableHealth { inner, stop }))
+    HealthServer::new(StoppableHealth { inner, stop })
 }
 
 type WatchStream = Pin<Box<dyn Stream<Item = Result<HealthCheckResponse, Status>> + Send>>;

@@ -27,6 +27,17 @@ use tokio_stream::StreamExt;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic::codegen::http;
 
+/// The sockets `lps serve` answers on, bound by the caller (port 0 works).
+#[derive(Debug)]
+pub struct Listeners {
+    /// The gRPC API (TLS and tokens when configured).
+    pub grpc: TcpListener,
+    /// `GET /metrics`.
+    pub metrics: TcpListener,
+    /// Optional plaintext `grpc.health.v1` only, with no token (for probes).
+    pub health: Option<TcpListener>,
+}
+
 /// Everything `lps serve` needs.
 #[derive(Debug, Clone)]
 pub struct ServeOptions {
@@ -44,6 +55,9 @@ pub struct ServeOptions {
     pub tokens: security::Tokens,
     /// Require a bearer token on `/metrics` too.
     pub metrics_require_token: bool,
+    /// Tokens for `/metrics` only (a scraper's, not the robots'); implies requiring one. `None`:
+    /// `/metrics` takes the robots' tokens when `metrics_require_token`.
+    pub metrics_tokens: Option<security::Tokens>,
     /// Connection bounds.
     pub connections: connections::ConnectionLimits,
     /// Longest any one RPC may take, body upload included (a stalled upload ends CANCELLED).
@@ -127,20 +141,32 @@ pub async fn run<B, L>(
     options: ServeOptions,
     load: L,
     recorder: metrics_exporter_prometheus::PrometheusHandle,
-    grpc: TcpListener,
-    metrics_listener: TcpListener,
+    listeners: Listeners,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()>
 where
     B: crate::api::Backend + 'static,
     L: FnOnce(&crate::api::LoadOptions) -> Result<B, String> + Send + 'static,
 {
+    let Listeners {
+        grpc,
+        metrics: metrics_listener,
+        health: health_listener,
+    } = listeners;
     let handle = recorder;
     let grpc_addr = grpc.local_addr()?;
     let metrics_addr = metrics_listener.local_addr()?;
-    tracing::info!(%grpc_addr, %metrics_addr, tls = options.tls.is_some(), mutual_tls = options.tls.as_ref().is_some_and(|t| t.client_ca.is_some()), tokens = options.tokens.enabled(), "lps listening");
+    let health_addr = health_listener
+        .as_ref()
+        .map(TcpListener::local_addr)
+        .transpose()?;
+    tracing::info!(%grpc_addr, %metrics_addr, health_addr = ?health_addr, tls = options.tls.is_some(), mutual_tls = options.tls.as_ref().is_some_and(|t| t.client_ca.is_some()), tokens = options.tokens.enabled(), "lps listening");
     if let Some(path) = &options.ready_file {
-        let text = serde_json::json!({ "grpc": grpc_addr.to_string(), "metrics": metrics_addr.to_string() }).to_string();
+        let mut ready = serde_json::json!({ "grpc": grpc_addr.to_string(), "metrics": metrics_addr.to_string() });
+        if let Some(addr) = health_addr {
+            ready["health"] = serde_json::json!(addr.to_string());
+        }
+        let text = ready.to_string();
         let tmp = path.with_extension("tmp");
         std::fs::write(&tmp, text)
             .and_then(|_| std::fs::rename(&tmp, path))
@@ -151,10 +177,16 @@ where
     let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|stop| *stop).await;
     };
-    let metrics_tokens = options
-        .metrics_require_token
-        .then(|| options.tokens.clone());
-    if options.metrics_require_token && !options.tokens.enabled() {
+    let metrics_tokens = match &options.metrics_tokens {
+        Some(tokens) => Some(tokens.clone()),
+        None => options
+            .metrics_require_token
+            .then(|| options.tokens.clone()),
+    };
+    if options.metrics_tokens.is_none()
+        && options.metrics_require_token
+        && !options.tokens.enabled()
+    {
         anyhow::bail!("--metrics-require-token needs tokens (--token-file or LPS_TOKENS)");
     }
     let tls = options
@@ -170,6 +202,19 @@ where
     ));
 
     let (health, health_service) = health::health_service(stop_rx.clone());
+    // The plaintext health-only port: probes and load balancers that cannot present the
+    // robots' TLS client certificate or token still see SERVING / NOT_SERVING.
+    let health_task = health_listener.map(|listener| {
+        let service = health::health_server(&health, stop_rx.clone());
+        tokio::spawn(
+            tonic::transport::Server::builder()
+                .add_service(service)
+                .serve_with_incoming_shutdown(
+                    TcpListenerStream::new(listener),
+                    stopped(stop_rx.clone()),
+                ),
+        )
+    });
     health
         .set_not_serving::<SteeringServer<SteeringService>>()
         .await;
@@ -320,6 +365,9 @@ where
         }
     }
     metrics_task.await??;
+    if let Some(task) = health_task {
+        task.await??;
+    }
     // The last engine handle goes with the service: the batcher drains, the model thread ends.
     drop(service);
     tokio::task::spawn_blocking(move || model_thread.join()).await?;

@@ -78,3 +78,35 @@ def test_mutual_tls_and_a_token_are_what_the_client_needs(bundle, tmp_path):
     log = (tmp_path / "server.log").read_text()
     assert TOKEN not in log
     assert json.loads((tmp_path / "ready.json").read_text())["grpc"]
+
+
+def test_a_secured_server_keeps_a_plaintext_health_port_and_its_own_metrics_token(bundle, tmp_path):
+    """With TLS and robot tokens on the API, --health-addr still answers probes in plaintext
+    without a token, and /metrics opens to the scraper's token only, not to a robot's."""
+    import urllib.error
+    import urllib.request
+
+    from conftest import LPS
+
+    make_pki(tmp_path)
+    (tmp_path / "tokens").write_text(f"{TOKEN}\n")
+    scraper = "prometheus-scraper-0123456789abcdef"
+    (tmp_path / "metrics-tokens").write_text(f"{scraper}\n")
+    flags = ["--tls-cert", str(tmp_path / "server.pem"), "--tls-key", str(tmp_path / "server.key"), "--token-file", str(tmp_path / "tokens"),
+             "--metrics-token-file", str(tmp_path / "metrics-tokens"), "--health-addr", "127.0.0.1:0"]
+    with start_server(bundle, tmp_path, *flags):
+        ready = json.loads((tmp_path / "ready.json").read_text())
+        probe = subprocess.run([LPS, "health", "--addr", f"http://{ready['health']}"], capture_output=True, text=True)
+        assert probe.returncode == 0, probe.stderr
+        whole = subprocess.run([LPS, "health", "--addr", f"http://{ready['health']}", "--service", ""], capture_output=True, text=True)
+        assert whole.returncode == 0, whole.stderr
+
+        def scrape(token):
+            request = urllib.request.Request(f"http://{ready['metrics']}/metrics", headers={"authorization": f"Bearer {token}"})
+            try:
+                return urllib.request.urlopen(request, timeout=10).status
+            except urllib.error.HTTPError as error:
+                return error.code
+
+        assert scrape(scraper) == 200
+        assert scrape(TOKEN) == 401, "a robot's token must not open /metrics"
