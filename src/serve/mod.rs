@@ -328,6 +328,9 @@ where
         },
         engine,
         fallback_below: options.fallback_below,
+        decode_slots: std::sync::Arc::new(tokio::sync::Semaphore::new(
+            std::thread::available_parallelism().map_or(2, |n| n.get()),
+        )),
     });
     health
         .set_serving::<SteeringServer<SteeringService>>()

@@ -19,6 +19,9 @@ pub struct Ready {
     pub info: proto::ModelInfo,
     /// Relative margin below which answers carry `fallback` (0: never).
     pub fallback_below: f32,
+    /// Bounds the requests decoded and validated at once. Decoding runs on tokio's blocking
+    /// pool, off the IO threads, so one large image cannot stall other RPCs (health included).
+    pub decode_slots: Arc<tokio::sync::Semaphore>,
 }
 
 /// The service; UNAVAILABLE until [`SteeringService::set_ready`] is called.
@@ -146,20 +149,32 @@ impl SteeringService {
 
     async fn run(
         &self,
-        observation: Option<&proto::Observation>,
-        plans: Option<&proto::Tensor>,
+        observation: Option<proto::Observation>,
+        plans: Option<proto::Tensor>,
         step_values: bool,
         deadline: Option<tokio::time::Instant>,
         inject_fault: bool,
     ) -> Result<JobDone, Status> {
         let ready = self.ready()?;
-        let mut job = validate::job(
-            observation,
-            plans,
-            step_values,
-            &ready.engine.summary().config,
-            &ready.limits,
-        )?;
+        let slot = ready
+            .decode_slots
+            .acquire()
+            .await
+            .map_err(|_| Status::unavailable("server is shutting down"))?;
+        let config = ready.engine.summary().config.clone();
+        let limits = ready.limits.clone();
+        let mut job = tokio::task::spawn_blocking(move || {
+            validate::job(
+                observation.as_ref(),
+                plans.as_ref(),
+                step_values,
+                &config,
+                &limits,
+            )
+        })
+        .await
+        .map_err(|e| Status::internal(format!("request decoding failed: {e}")))??;
+        drop(slot);
         job.inject_fault = inject_fault && ready.limits.allow_fault_injection;
         let submitted = ready.engine.submit(job, deadline);
         match deadline {
@@ -182,8 +197,8 @@ impl SteeringService {
         let body = request.into_inner();
         let done = self
             .run(
-                body.observation.as_ref(),
-                body.plans.as_ref(),
+                body.observation,
+                body.plans,
                 body.return_step_values,
                 deadline,
                 inject_fault,
@@ -213,13 +228,7 @@ impl SteeringService {
         let inject_fault = wants_fault(&request);
         let body = request.into_inner();
         let done = self
-            .run(
-                body.observation.as_ref(),
-                body.plans.as_ref(),
-                false,
-                deadline,
-                inject_fault,
-            )
+            .run(body.observation, body.plans, false, deadline, inject_fault)
             .await?;
         let best = done.output.best_index;
         let confidence = self.confidence("Steer", &done.output.scores)?;
