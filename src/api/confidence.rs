@@ -7,7 +7,7 @@
 //!   Near 0 the best plan is barely above the typical one; near 1 it stands alone.
 //! * `fallback`: `relative_margin < fallback_below` (the server's `--fallback-below`, default 0:
 //!   never). A client may then execute the base policy's own first sample instead of lps's
-//!   choice (`SteeredPolicy(..., fallback=True)`, the openpi proxy's `--fallback`).
+//!   choice (`SteeredPolicy(..., fallback=True)` in the Python client).
 
 /// The confidence of one request's choice.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -25,7 +25,8 @@ What a step costs (two routes):
   Use it to try steering without touching the policy server.
 * **Batched in the policy's process.** ``lps_client.steered.SteeredPolicy`` wraps the policy
   object where it runs and draws the K samples in one batched call (K noises, one forward), so
-  a step costs about one (larger-batch) policy call plus the Steer time.
+  a step should cost about one (larger-batch) policy call plus the Steer time (not measured
+  yet against a real policy).
 
     python -m lps_client.openpi_proxy --openpi ws://GPU_HOST:8000 --lps LPS_HOST:50051 \\
         --listen 0.0.0.0:8001 --samples 16 --mapping pi05_libero
