@@ -24,7 +24,9 @@ def plans(seed=0, b=24, h=16, dtype=np.float64):
 def test_steer_picks_the_argmax_of_score_and_returns_that_plan(server):
     with Client(server) as client:
         info = client.model_info()
+        assert isinstance(info, lps_client.ModelInfo)
         assert list(info.cameras) == CAMERAS and info.action_dim == 7
+        assert info.normalization_scale.shape == (7,) and info.preset == "tiny" and not info.trained
         candidates = plans()
         scored = client.score(images(), candidates, step_values=True)
         steered = client.steer(images(), candidates)

@@ -11,7 +11,7 @@ import numpy as np
 
 from lps_client._proto.lps.v1 import lps_pb2 as pb
 from lps_client._proto.lps.v1 import lps_pb2_grpc as pb_grpc
-from lps_client.convert import Confidence, History, Image, Timing, observation, plans_tensor, unpack
+from lps_client.convert import Confidence, History, Image, ModelInfo, Timing, observation, plans_tensor, unpack
 from lps_client.errors import DeadlineExceeded, Unavailable, from_rpc_error
 
 
@@ -124,9 +124,9 @@ class Client:
                 delay *= 2
         raise AssertionError("unreachable")
 
-    def model_info(self, timeout: Optional[float] = None) -> pb.ModelInfo:
+    def model_info(self, timeout: Optional[float] = None) -> ModelInfo:
         """Everything needed to build a valid request (cameras, action dim, horizons...)."""
-        return self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout)
+        return ModelInfo.of(self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout))
 
     def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None) -> SteerResult:
         """The best of ``plans`` ``[B, H, A]`` (raw action units) for this observation."""
@@ -174,8 +174,9 @@ class AsyncClient:
                 delay *= 2
         raise AssertionError("unreachable")
 
-    async def model_info(self, timeout: Optional[float] = None) -> pb.ModelInfo:
-        return await self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout)
+    async def model_info(self, timeout: Optional[float] = None) -> ModelInfo:
+        """See :meth:`Client.model_info`."""
+        return ModelInfo.of(await self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout))
 
     async def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None) -> SteerResult:
         request = pb.SteerRequest(observation=observation(images, history), plans=plans_tensor(plans))

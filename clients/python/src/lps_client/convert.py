@@ -98,3 +98,41 @@ class Confidence:
     @staticmethod
     def of(message: pb.Confidence) -> "Confidence":
         return Confidence(message.margin, message.relative_margin, message.fallback)
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What the served bundle accepts and how it was made (``GetModelInfo``), as plain Python:
+    cameras in encoder order, the action dim, the horizons, the action normalization
+    (``normalized = (raw - shift) / scale``), the history steps a request may carry
+    (``context - 1``), and the bundle's identity."""
+
+    action_dim: int
+    horizon: int
+    max_horizon: int
+    cameras: tuple
+    image_size: int
+    max_plans_per_request: int
+    normalization_method: str
+    normalization_shift: np.ndarray
+    normalization_scale: np.ndarray
+    preset: str
+    parameter_count: int
+    bundle_format_version: int
+    trained: bool
+    training: str
+    plan_discount: float
+    precision: str
+    device: str
+    max_message_bytes: int
+    context: int
+
+    @staticmethod
+    def of(message: pb.ModelInfo) -> "ModelInfo":
+        n = message.normalization
+        return ModelInfo(
+            message.action_dim, message.horizon, message.max_horizon, tuple(message.cameras), message.image_size,
+            message.max_plans_per_request, n.method, np.asarray(n.shift, dtype=np.float32), np.asarray(n.scale, dtype=np.float32),
+            message.preset, message.parameter_count, message.bundle_format_version, message.trained, message.training,
+            message.plan_discount, message.precision, message.device, message.max_message_bytes, message.context,
+        )
