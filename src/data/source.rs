@@ -68,6 +68,20 @@ pub struct LoadOptions {
     pub flow_cache: PathBuf,
 }
 
+impl LoadOptions {
+    /// A bundle's cameras and image size with actions, rewards and dones and no flow: what value
+    /// training, the gates and the value preview read.
+    pub fn actions_for(config: &crate::config::BundleConfig) -> Self {
+        Self {
+            cameras: config.cameras.clone(),
+            image_size: config.model.image_size,
+            with_actions: true,
+            with_flow: false,
+            flow_cache: PathBuf::new(),
+        }
+    }
+}
+
 /// The default flow cache folder (`$LPS_DEPS` or `~/.cache/lps`, then `flow/`).
 pub fn default_flow_cache() -> PathBuf {
     let base = std::env::var_os("LPS_DEPS")

@@ -142,14 +142,7 @@ fn measure(
     options: &GateOptions,
 ) -> anyhow::Result<Measured> {
     let device = Device::Cpu;
-    let load = LoadOptions {
-        cameras: config.cameras.clone(),
-        image_size: config.model.image_size,
-        with_actions: true,
-        with_flow: false,
-        flow_cache: PathBuf::new(),
-    };
-    let (source, _) = source::load(spec, &load)?;
+    let (source, _) = source::load(spec, &LoadOptions::actions_for(config))?;
     // The probe's targets; a dataset without them still gets the image gates.
     let eef = read_low_dim(&spec.path, "robot0_eef_pos").ok();
     let object = read_low_dim(&spec.path, "object").ok();

@@ -40,14 +40,7 @@ pub fn preview(
 ) -> anyhow::Result<PreviewSummary> {
     let bundle = Bundle::load(model, Device::Cpu)?;
     let config = bundle.config.clone();
-    let load = LoadOptions {
-        cameras: config.cameras.clone(),
-        image_size: config.model.image_size,
-        with_actions: true,
-        with_flow: false,
-        flow_cache: Default::default(),
-    };
-    let (source, _) = source::load(data, &load)?;
+    let (source, _) = source::load(data, &LoadOptions::actions_for(&config))?;
     let policy = samples
         .map(|p| crate::data::samples::read(p, &source.episodes, config.action_dim))
         .transpose()?;

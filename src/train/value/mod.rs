@@ -140,14 +140,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         None
     };
     let mut config = bundle::read_config(&options.model)?;
-    let load = LoadOptions {
-        cameras: config.cameras.clone(),
-        image_size: config.model.image_size,
-        with_actions: true,
-        with_flow: false,
-        flow_cache: PathBuf::new(),
-    };
-    let (source, _) = source::load(&options.data, &load)?;
+    let (source, _) = source::load(&options.data, &LoadOptions::actions_for(&config))?;
     let mut policy = match &options.policy {
         PolicySource::File(path) => {
             let file = samples::read(path, &source.episodes, config.action_dim)?;
