@@ -71,28 +71,29 @@ if [ ! -f "$LIBTORCH_DIR/.complete" ]; then
   log "libtorch ready ($(du -sh "$LIBTORCH_DIR" | cut -f1))"
 fi
 
+# venv DIR WHAT REQUIREMENTS: (re)creates the venv DIR with exactly REQUIREMENTS, unless it
+# already holds them (recorded in DIR/.requirements).
+venv() {
+  local dir="$1" what="$2" requirements="$3"
+  if [ "$(cat "$dir/.requirements" 2>/dev/null)" != "$requirements" ]; then
+    log "creating the $what venv $dir ($requirements)"
+    rm -rf "$dir"
+    python3 -m venv "$dir" >&2
+    "$dir/bin/pip" install -q $requirements >&2
+    echo "$requirements" > "$dir/.requirements"
+  fi
+}
+
 # Python for the client tests: grpcio (the real Python client stack) in a venv of our own.
 VENV="$DEPS/venv"
 PY_REQUIREMENTS="grpcio==1.86.0 grpcio-tools==1.86.0 grpcio-reflection==1.85.1 numpy==2.4.6 h5py==3.16.0 pytest==9.2.0 websockets==17.4 msgpack==1.2.4 kubernetes-validate==1.37.0"
-if [ "$(cat "$VENV/.requirements" 2>/dev/null)" != "$PY_REQUIREMENTS" ]; then
-  log "creating the Python venv $VENV ($PY_REQUIREMENTS)"
-  rm -rf "$VENV"
-  python3 -m venv "$VENV" >&2
-  "$VENV/bin/pip" install -q $PY_REQUIREMENTS >&2
-  echo "$PY_REQUIREMENTS" > "$VENV/.requirements"
-fi
+venv "$VENV" Python "$PY_REQUIREMENTS"
 # openpi's real robot-side client for the proxy's tests, in a venv of its own: openpi-client
 # 0.1.2 pins numpy < 2 (the main venv has numpy 2), and imports typing_extensions without
 # declaring it, so that is pinned here too.
 OPENPI_VENV="$DEPS/openpi-venv"
 OPENPI_REQUIREMENTS="openpi-client==0.1.2 numpy==1.26.4 websockets==15.0.1 msgpack==1.1.1 dm-tree==0.1.9 pillow==11.3.0 typing_extensions==4.15.0"
-if [ "$(cat "$OPENPI_VENV/.requirements" 2>/dev/null)" != "$OPENPI_REQUIREMENTS" ]; then
-  log "creating the openpi client venv $OPENPI_VENV ($OPENPI_REQUIREMENTS)"
-  rm -rf "$OPENPI_VENV"
-  python3 -m venv "$OPENPI_VENV" >&2
-  "$OPENPI_VENV/bin/pip" install -q $OPENPI_REQUIREMENTS >&2
-  echo "$OPENPI_REQUIREMENTS" > "$OPENPI_VENV/.requirements"
-fi
+venv "$OPENPI_VENV" "openpi client" "$OPENPI_REQUIREMENTS"
 echo "export LIBTORCH=$LIBTORCH_DIR"
 echo "export LPS_OPENPI_PYTHON=$OPENPI_VENV/bin/python"
 echo "export LPS_PYTHON=$VENV/bin/python"

@@ -48,11 +48,12 @@ fn json_of(body: &str) -> Option<serde_json::Value> {
     serde_json::from_str(&body[start..=end]).ok()
 }
 
-#[test]
-fn promtool_accepts_the_rules() {
-    let rules = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/prometheus/rules.yml");
+/// Runs `promtool ARGS... FILE` on a file under deploy/prometheus and fails with its output.
+fn promtool(args: &[&str], file: &str) {
+    let path = format!("{}/deploy/prometheus/{file}", env!("CARGO_MANIFEST_DIR"));
     let out = Command::new("promtool")
-        .args(["check", "rules", rules])
+        .args(args)
+        .arg(&path)
         .output()
         .expect("promtool (scripts/setup.sh installs prometheus)");
     assert!(
@@ -63,24 +64,16 @@ fn promtool_accepts_the_rules() {
     );
 }
 
+#[test]
+fn promtool_accepts_the_rules() {
+    promtool(&["check", "rules"], "rules.yml");
+}
+
 /// Unit tests of the alerts (`deploy/prometheus/rules_test.yml`): each fires on the traffic it is
 /// for, after its `for`, and stays quiet on healthy traffic and on an idle server at zero.
 #[test]
 fn the_alerts_fire_on_their_traffic_and_not_on_a_quiet_server() {
-    let tests = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/deploy/prometheus/rules_test.yml"
-    );
-    let out = Command::new("promtool")
-        .args(["test", "rules", tests])
-        .output()
-        .expect("promtool (scripts/setup.sh installs prometheus)");
-    assert!(
-        out.status.success(),
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    promtool(&["test", "rules"], "rules_test.yml");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -328,6 +328,7 @@ where
         },
         engine,
         fallback_below: options.fallback_below,
+        config: std::sync::Arc::new(summary.config.clone()),
         decode_slots: std::sync::Arc::new(tokio::sync::Semaphore::new(
             std::thread::available_parallelism().map_or(2, |n| n.get()),
         )),

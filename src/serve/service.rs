@@ -19,6 +19,8 @@ pub struct Ready {
     pub info: proto::ModelInfo,
     /// Relative margin below which answers carry `fallback` (0: never).
     pub fallback_below: f32,
+    /// The bundle's config, shared with the decoding tasks without a copy per request.
+    pub config: Arc<crate::config::BundleConfig>,
     /// Bounds the requests decoded and validated at once. Decoding runs on tokio's blocking
     /// pool, off the IO threads, so one large image cannot stall other RPCs (health included).
     pub decode_slots: Arc<tokio::sync::Semaphore>,
@@ -161,7 +163,7 @@ impl SteeringService {
             .acquire()
             .await
             .map_err(|_| Status::unavailable("server is shutting down"))?;
-        let config = ready.engine.summary().config.clone();
+        let config = Arc::clone(&ready.config);
         let limits = ready.limits.clone();
         let mut job = tokio::task::spawn_blocking(move || {
             validate::job(

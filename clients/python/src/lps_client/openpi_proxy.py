@@ -124,10 +124,10 @@ class OpenpiProxy:
             await robot.send(errors[0])
             await robot.close(code=INTERNAL_ERROR, reason="upstream policy server error (traceback in the previous frame)")
             return False
-        decoded = [unpackb(r) for r in replies]
         if isinstance(observation, Mapping) and "__ctrl__" in observation:
             await robot.send(replies[0])
             return True
+        decoded = [unpackb(r) for r in replies]
         plans = np.stack([np.asarray(r["actions"], dtype=np.float32) for r in decoded])
         images = self.images(observation)
         steer_started = time.monotonic()
