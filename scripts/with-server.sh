@@ -2,7 +2,7 @@
 # Runs a command against a temporary `lps serve`.
 #   scripts/with-server.sh BUNDLE [serve flags...] -- COMMAND [ARGS...]
 # The server binds free loopback ports; COMMAND sees LPS_CLIENT_ADDR (the gRPC URL, which
-# `lps client` reads) and LPS_METRICS_URL. The server is stopped with SIGTERM afterwards and
+# `lps client` reads), LPS_METRICS_URL and LPS_SERVER_PID. The server is stopped with SIGTERM afterwards and
 # its log printed to stderr when LPS_SHOW_SERVER_LOG=1. Exits with COMMAND's status, or the
 # server's if COMMAND succeeded and the server did not exit 0.
 set -euo pipefail
@@ -22,6 +22,7 @@ for _ in $(seq 1 1200); do
 done
 export LPS_CLIENT_ADDR="http://$(sed -E 's/.*"grpc":"([^"]+)".*/\1/' "$work/ready.json")"
 export LPS_METRICS_URL="http://$(sed -E 's/.*"metrics":"([^"]+)".*/\1/' "$work/ready.json")/metrics"
+export LPS_SERVER_PID="$pid"
 echo "lps serve (pid $pid) on $LPS_CLIENT_ADDR, metrics at $LPS_METRICS_URL" >&2
 status=0
 "$@" || status=$?

@@ -455,3 +455,130 @@ async fn size_bombs_are_refused_before_allocating_and_the_server_keeps_serving()
     }
     client.steer(request(3, 16)).await.expect("still serving");
 }
+
+/// A real PNG of `side x side` noise-free pixels: a few KB that decode to `side^2 x 3` bytes.
+fn blank_png(side: u32) -> Vec<u8> {
+    let mut png = Vec::new();
+    image::RgbImage::new(side, side)
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .expect("png");
+    png
+}
+
+fn png_request(side: u32, plans: usize) -> proto::SteerRequest {
+    let (tensor, _) = common::plans(1, plans, 16);
+    proto::SteerRequest {
+        observation: Some(proto::Observation {
+            images: common::CAMERAS
+                .iter()
+                .map(|camera| proto::CameraImage {
+                    camera: camera.to_string(),
+                    image: Some(proto::camera_image::Image::Encoded(blank_png(side))),
+                })
+                .collect(),
+            history: Vec::new(),
+        }),
+        plans: Some(tensor),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn memory_is_bounded_by_bytes_declared_before_decoding() {
+    // A request of 2 cameras x side^2 RGB PNG pixels is charged 2 x side^2 x 6 bytes (the
+    // decoder's buffer and the kept RGB copy): 1536 px -> 27 MiB, one fits in 40 MiB.
+    let server = Server::start(&[
+        "--memory-budget-mb",
+        "40",
+        "--max-request-pixels",
+        "9000000",
+    ]);
+    server.wait_serving().await;
+    let mut client = server.client().await;
+    let info = client
+        .get_model_info(proto::GetModelInfoRequest {})
+        .await
+        .expect("info")
+        .into_inner();
+    assert_eq!(info.memory_budget_bytes, 40 << 20);
+    assert_eq!(info.max_request_pixels, 9_000_000);
+
+    // More pixels than a request may carry: the client's fault, named, before decoding.
+    let status = client
+        .steer(png_request(2200, 4))
+        .await
+        .expect_err("2 x 2200^2 pixels > 9e6");
+    assert_eq!(status.code(), tonic::Code::InvalidArgument, "{status:?}");
+    assert!(
+        status.message().contains("9680000 pixels"),
+        "{}",
+        status.message()
+    );
+    assert_eq!(
+        status
+            .metadata()
+            .get("lps-rule")
+            .and_then(|v| v.to_str().ok()),
+        Some("too_many_pixels")
+    );
+
+    // Within the pixel bound but larger than the whole budget (2 x 2048^2 x 6 = 48 MiB): it
+    // can never fit, and says so.
+    let status = client
+        .steer(png_request(2048, 4))
+        .await
+        .expect_err("48 MiB > 40 MiB");
+    assert_eq!(status.code(), tonic::Code::ResourceExhausted, "{status:?}");
+    assert!(
+        status
+            .message()
+            .contains("too large for the server's memory budget"),
+        "{}",
+        status.message()
+    );
+
+    // Many large requests at once: each is admitted or refused at once by its declared bytes,
+    // none fails otherwise, and every charge is back when they are done.
+    let mut calls = Vec::new();
+    for _ in 0..8 {
+        let mut client = server.client().await;
+        calls.push(tokio::spawn(async move {
+            client.steer(png_request(1536, 4)).await
+        }));
+    }
+    let (mut served, mut refused) = (0, 0);
+    for call in calls {
+        match call.await.expect("join") {
+            Ok(_) => served += 1,
+            Err(status) => {
+                assert_eq!(status.code(), tonic::Code::ResourceExhausted, "{status:?}");
+                assert!(
+                    status.message().contains("memory budget exhausted")
+                        && status.message().contains("retry later"),
+                    "{}",
+                    status.message()
+                );
+                refused += 1;
+            }
+        }
+    }
+    eprintln!(
+        "memory budget: 8 concurrent 2 x 1536^2 PNG requests: {served} served, {refused} refused"
+    );
+    assert!(served >= 1, "the budget admits what fits");
+    let text = server.scrape();
+    assert_eq!(
+        metric(&text, "lps_memory_charged_bytes"),
+        0.0,
+        "every charge given back"
+    );
+    // The refusals counted, plus the request larger than the budget.
+    assert_eq!(
+        metric(&text, "lps_requests_dropped_total{reason=\"memory\"}"),
+        (refused + 1) as f64
+    );
+    assert_eq!(
+        metric(&text, "lps_memory_budget_bytes"),
+        (40u64 << 20) as f64
+    );
+    client.steer(request(3, 16)).await.expect("still serving");
+}

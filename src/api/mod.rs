@@ -10,6 +10,6 @@ pub mod rules;
 pub mod synthetic;
 
 pub use confidence::{Confidence, confidence};
-pub use model::{Backend, DeviceChoice, DtypeChoice, LoadOptions, ModelSummary, Precision};
+pub use model::{Backend, DeviceChoice, DtypeChoice, LoadOptions, ModelSummary, Precision, Shrink};
 pub use request::{CameraImage, HistoryStep, Observation, Plans, ScoreJob, ScoreOutput};
 pub use synthetic::{argmax, noise, noise_image, synthetic_inputs};

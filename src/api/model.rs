@@ -89,4 +89,13 @@ pub trait Backend {
     ) -> crate::Result<Vec<ScoreOutput>>;
     /// Fails as a device or kernel fault would (the server's fault drills only).
     fn provoke_fault(&self) -> crate::Result<()>;
+    /// A stateless function that shrinks an observation's images larger than the model's
+    /// input (its second argument) to it, exactly as `score_many` would: the server runs it
+    /// while decoding, off the model thread. `None`: images are kept as sent.
+    fn shrinker(&self) -> Option<Shrink> {
+        None
+    }
 }
+
+/// See [`Backend::shrinker`].
+pub type Shrink = fn(&mut super::Observation, usize) -> crate::Result<()>;

@@ -31,6 +31,8 @@ pub enum Rule {
     Image,
     /// The history is longer than the model's context, or malformed.
     History,
+    /// The request's images declare more pixels in all than the server allows per request.
+    TooManyPixels,
 }
 
 impl Rule {
@@ -48,11 +50,12 @@ impl Rule {
             Rule::Camera => "camera",
             Rule::Image => "image",
             Rule::History => "history",
+            Rule::TooManyPixels => "too_many_pixels",
         }
     }
 
     /// Every rule (for zero-initialized metrics).
-    pub const ALL: [Rule; 11] = [
+    pub const ALL: [Rule; 12] = [
         Rule::Missing,
         Rule::Shape,
         Rule::TooManyPlans,
@@ -64,6 +67,7 @@ impl Rule {
         Rule::Camera,
         Rule::Image,
         Rule::History,
+        Rule::TooManyPixels,
     ];
 }
 

@@ -53,6 +53,17 @@ pub struct ServeArgs {
     /// Largest request message in bytes (more: RESOURCE_EXHAUSTED).
     #[arg(long, env = "LPS_MAX_MESSAGE_BYTES", default_value_t = 32 << 20)]
     pub max_message_bytes: usize,
+    /// Most pixels over all images of one request, current frame and history, as their
+    /// headers declare them (more: INVALID_ARGUMENT, rule too_many_pixels). Default: two
+    /// cameras of 4096 x 4096.
+    #[arg(long, env = "LPS_MAX_REQUEST_PIXELS", default_value_t = lps::serve::validate::DEFAULT_MAX_REQUEST_PIXELS)]
+    pub max_request_pixels: u64,
+    /// Memory, in MiB, that all requests together may hold: decoded images, their message
+    /// bytes and plans, charged from the declared sizes before decoding (a request that does
+    /// not fit: RESOURCE_EXHAUSTED at once). 0: an eighth of the machine's memory, at most
+    /// 1024.
+    #[arg(long, env = "LPS_MEMORY_BUDGET_MB", default_value_t = 0)]
+    pub memory_budget_mb: u64,
     /// Total plans in one model call, all requests together; a larger request runs alone.
     #[arg(long, env = "LPS_MAX_BATCH_PLANS", default_value_t = 1024)]
     pub max_batch_plans: usize,
@@ -187,6 +198,11 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         },
         max_plans_per_request: args.max_plans_per_request,
         max_message_bytes: args.max_message_bytes,
+        max_request_pixels: args.max_request_pixels,
+        memory_budget_bytes: match args.memory_budget_mb {
+            0 => lps::serve::budget::default_budget_bytes(),
+            mb => mb.saturating_mul(1 << 20),
+        },
         ready_file: args.ready_file,
         tls: args
             .tls_cert

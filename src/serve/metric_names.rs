@@ -15,7 +15,8 @@ pub const BATCH_PLANS: &str = "lps_batch_plans";
 pub const BATCH_REQUESTS: &str = "lps_batch_requests";
 /// Requests waiting for the model.
 pub const QUEUE_DEPTH: &str = "lps_queue_depth";
-/// Requests dropped uncomputed, by `reason` (`deadline`, `cancelled`).
+/// Requests dropped uncomputed, by `reason` (`deadline`, `cancelled`, `memory`: refused by the
+/// byte budget).
 pub const DROPPED: &str = "lps_requests_dropped_total";
 /// Plans scored.
 pub const PLANS_SCORED: &str = "lps_plans_scored_total";
@@ -37,3 +38,7 @@ pub const CONFIDENCE: &str = "lps_confidence_relative_margin";
 pub const FALLBACKS: &str = "lps_fallbacks_total";
 /// Requests answered INVALID_ARGUMENT, by `method` and the broken `rule` (`api::rules::Rule`).
 pub const INVALID: &str = "lps_invalid_requests_total";
+/// Bytes charged to requests now by the memory budget (`serve::budget`).
+pub const MEMORY_CHARGED: &str = "lps_memory_charged_bytes";
+/// The memory budget, bytes.
+pub const MEMORY_BUDGET: &str = "lps_memory_budget_bytes";

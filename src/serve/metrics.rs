@@ -45,6 +45,16 @@ pub fn install() -> Result<PrometheusHandle, String> {
     describe_histogram!(BATCH_PLANS, Unit::Count, "Plans per model call");
     describe_histogram!(BATCH_REQUESTS, Unit::Count, "Requests per model call");
     describe_gauge!(QUEUE_DEPTH, Unit::Count, "Requests waiting for the model");
+    describe_gauge!(
+        MEMORY_CHARGED,
+        Unit::Bytes,
+        "Bytes of decoded images, messages and plans charged to requests now"
+    );
+    describe_gauge!(
+        MEMORY_BUDGET,
+        Unit::Bytes,
+        "The memory budget requests are charged against"
+    );
     describe_counter!(DROPPED, "Requests dropped before computing, by reason");
     describe_counter!(PLANS_SCORED, "Plans scored");
     describe_counter!(
@@ -89,7 +99,7 @@ fn export_at_zero() {
     for method in METHODS {
         metrics::counter!(REQUESTS, "method" => method, "status" => "Ok").absolute(0);
     }
-    for reason in ["deadline", "cancelled"] {
+    for reason in ["deadline", "cancelled", "memory"] {
         metrics::counter!(DROPPED, "reason" => reason).absolute(0);
     }
     for scope in ["batch", "request"] {
@@ -108,6 +118,7 @@ fn export_at_zero() {
     metrics::counter!(UNAUTHENTICATED).absolute(0);
     metrics::gauge!(QUEUE_DEPTH).set(0.0);
     metrics::gauge!(OPEN_CONNECTIONS).set(0.0);
+    metrics::gauge!(MEMORY_CHARGED).set(0.0);
 }
 
 /// Serves `GET /metrics` on `listener` until `shutdown` resolves; with `tokens`, only to

@@ -6,7 +6,9 @@
 //! accepting, finish every request in flight, then let the model thread drain and exit.
 
 pub mod batch;
+pub mod budget;
 pub mod connections;
+pub mod decoders;
 pub mod engine;
 pub mod health;
 pub mod metric_names;
@@ -47,6 +49,10 @@ pub struct ServeOptions {
     pub max_plans_per_request: usize,
     /// Largest request message accepted, bytes (larger: RESOURCE_EXHAUSTED).
     pub max_message_bytes: usize,
+    /// Most pixels over all of one request's images (more: INVALID_ARGUMENT).
+    pub max_request_pixels: u64,
+    /// Bytes all requests together may hold decoded (see [`budget`]).
+    pub memory_budget_bytes: u64,
     /// Where to write `{"grpc": ADDR, "metrics": ADDR}` once bound (for tests and scripts).
     pub ready_file: Option<PathBuf>,
     /// TLS for the gRPC listener (plaintext when `None`).
@@ -130,6 +136,8 @@ fn model_info(engine: &Engine, options: &ServeOptions) -> proto::ModelInfo {
         device: summary.device.clone(),
         max_message_bytes: options.max_message_bytes as u64,
         context: c.context as u32,
+        max_request_pixels: options.max_request_pixels,
+        memory_budget_bytes: options.memory_budget_bytes,
     }
 }
 
@@ -325,13 +333,21 @@ where
         limits: validate::Limits {
             max_plans_per_request: options.max_plans_per_request,
             allow_fault_injection: options.allow_fault_injection,
+            max_request_pixels: options.max_request_pixels,
+        },
+        budget: {
+            let budget = budget::MemoryBudget::new(options.memory_budget_bytes);
+            budget.export();
+            budget
         },
         engine,
         fallback_below: options.fallback_below,
         config: std::sync::Arc::new(summary.config.clone()),
-        decode_slots: std::sync::Arc::new(tokio::sync::Semaphore::new(
-            std::thread::available_parallelism().map_or(2, |n| n.get()),
-        )),
+        // Half the cores for large decodes, so the model keeps at least one.
+        large_decoders: decoders::LargeDecoders::start(
+            (std::thread::available_parallelism().map_or(2, |n| n.get()) / 2).max(1),
+        )
+        .map_err(|e| anyhow::anyhow!(e))?,
     });
     health
         .set_serving::<SteeringServer<SteeringService>>()

@@ -21,9 +21,12 @@ pub struct Ready {
     pub fallback_below: f32,
     /// The bundle's config, shared with the decoding tasks without a copy per request.
     pub config: Arc<crate::config::BundleConfig>,
-    /// Bounds the requests decoded and validated at once. Decoding runs on tokio's blocking
-    /// pool, off the IO threads, so one large image cannot stall other RPCs (health included).
-    pub decode_slots: Arc<tokio::sync::Semaphore>,
+    /// Admission by bytes: every request's declared sizes are charged here before decoding.
+    pub budget: super::budget::MemoryBudget,
+    /// Where requests over [`LARGE_DECODE_BYTES`] are decoded (a few background-priority
+    /// threads). Smaller ones decode on tokio's blocking pool. Both are off the IO threads, so
+    /// one large image cannot stall other RPCs (health included).
+    pub large_decoders: super::decoders::LargeDecoders,
 }
 
 /// The service; UNAVAILABLE until [`SteeringService::set_ready`] is called.
@@ -47,6 +50,10 @@ impl From<EngineError> for Status {
         Status::new(code, e.to_string())
     }
 }
+
+/// Requests charged more than this decode on [`Ready::large_decoders`]; smaller ones decode
+/// at once on the blocking pool.
+pub const LARGE_DECODE_BYTES: u64 = 4 << 20;
 
 /// How much earlier than the client's deadline the handler answers DEADLINE_EXCEEDED itself.
 /// tonic's own timeout layer answers CANCELLED at the exact deadline (and it polls the handler
@@ -158,29 +165,71 @@ impl SteeringService {
         inject_fault: bool,
     ) -> Result<JobDone, Status> {
         let ready = self.ready()?;
-        let slot = ready
-            .decode_slots
-            .acquire()
-            .await
-            .map_err(|_| Status::unavailable("server is shutting down"))?;
+        // Charged from the headers before any pixel is decoded; the charge then lives with the
+        // job (freed the moment a queued job's request gives up) and with the decoding task if
+        // that outlives a cancelled handler.
+        let declared = super::budget::declared(observation.as_ref(), plans.as_ref());
+        if declared.pixels > ready.limits.max_request_pixels {
+            return Err(validate::invalid_status(
+                crate::api::rules::Rule::TooManyPixels,
+                format!(
+                    "invalid observation: its images declare {} pixels in all (current frame and history), more than the {} allowed per request",
+                    declared.pixels, ready.limits.max_request_pixels
+                ),
+            ));
+        }
+        let charge = ready.budget.try_charge(declared.bytes).map_err(|e| {
+            metrics::counter!(m::DROPPED, "reason" => "memory").increment(1);
+            Status::resource_exhausted(e.to_string())
+        })?;
         let config = Arc::clone(&ready.config);
         let limits = ready.limits.clone();
-        let mut job = tokio::task::spawn_blocking(move || {
-            validate::job(
+        let shrink = ready.engine.shrinker();
+        // The charge travels with the decoding work, so a handler cancelled meanwhile does not
+        // give back bytes that the decoder still holds.
+        let decode = move || {
+            let job = validate::job(
                 observation.as_ref(),
                 plans.as_ref(),
                 step_values,
                 &config,
                 &limits,
             )
-        })
-        .await
-        .map_err(|e| Status::internal(format!("request decoding failed: {e}")))??;
-        drop(slot);
+            .and_then(|mut job| {
+                if let Some(shrink) = shrink {
+                    shrink(&mut job.observation, config.model.image_size as usize).map_err(
+                        |e| Status::internal(format!("shrinking the request's images: {e}")),
+                    )?;
+                }
+                Ok(job)
+            });
+            drop(observation);
+            drop(plans);
+            (job, charge)
+        };
+        // Large decodes run on the few background-priority decoding threads, so they cannot
+        // take every core; small ones (a model-size frame) never wait behind them.
+        let decoded = if declared.bytes > LARGE_DECODE_BYTES {
+            ready
+                .large_decoders
+                .run(decode)
+                .await
+                .map_err(|e| Status::internal(format!("request decoding failed: {e}")))?
+        } else {
+            tokio::task::spawn_blocking(decode)
+                .await
+                .map_err(|e| Status::internal(format!("request decoding failed: {e}")))?
+        };
+        let (job, mut charge) = decoded;
+        let mut job = job?;
+        // What the queued job holds from now on: model-size frames and the plans.
+        charge.shrink_to(super::budget::retained_bytes(&job));
         job.inject_fault = inject_fault && ready.limits.allow_fault_injection;
+        job.charge = Some(Arc::new(charge));
         let submitted = ready.engine.submit(job, deadline);
         match deadline {
-            // Giving up drops the request's reply channel: the batcher then skips it uncomputed.
+            // Giving up drops the request's reply channel and frees its queued job: the
+            // batcher then skips it uncomputed.
             Some(deadline) => match tokio::time::timeout_at(deadline, submitted).await {
                 Ok(result) => Ok(result?),
                 Err(_) => Err(EngineError::DeadlineExceeded.into()),

@@ -17,7 +17,12 @@ pub struct Limits {
     pub max_plans_per_request: usize,
     /// Honour the `lps-inject-fault` request metadata (fault drills only).
     pub allow_fault_injection: bool,
+    /// Most pixels over all of one request's images (current frame and history).
+    pub max_request_pixels: u64,
 }
+
+/// The default of [`Limits::max_request_pixels`]: two cameras at the largest side.
+pub const DEFAULT_MAX_REQUEST_PIXELS: u64 = 2 * (MAX_IMAGE_SIDE as u64) * (MAX_IMAGE_SIDE as u64);
 
 /// Largest side of an image, raw or encoded (the same bound as the library's).
 pub const MAX_IMAGE_SIDE: u32 = 4096;
@@ -310,6 +315,7 @@ pub fn job(
         plans,
         step_values,
         inject_fault: false,
+        charge: None,
     })
 }
 
@@ -332,6 +338,7 @@ mod tests {
     const LIMITS: Limits = Limits {
         max_plans_per_request: 32,
         allow_fault_injection: false,
+        max_request_pixels: DEFAULT_MAX_REQUEST_PIXELS,
     };
 
     fn raw_request(

@@ -7,8 +7,17 @@ use crate::config::BundleConfig;
 use crate::error::{Error, Result};
 use tch::{Device, Kind, Tensor};
 
-/// One image -> `[1, 3, size, size]` float in [-0.5, 0.5] (bilinear, antialiased when shrinking).
+/// One image -> `[1, 3, size, size]` float in [-0.5, 0.5]. An image larger than the model's
+/// input on either side is first shrunk in uint8 ([`shrink_image`], as training's frames are);
+/// a smaller one is upsampled bilinearly in float.
 pub fn image_tensor(image: &CameraImage, size: i64, device: Device) -> Result<Tensor> {
+    let shrunk;
+    let image = if needs_shrinking(image, size) {
+        shrunk = shrink_image(image, size)?;
+        &shrunk
+    } else {
+        image
+    };
     let (h, w) = (image.height as i64, image.width as i64);
     let pixels = Tensor::f_from_slice(&image.pixels)?
         .f_reshape([1, h, w, 3])?
@@ -16,13 +25,55 @@ pub fn image_tensor(image: &CameraImage, size: i64, device: Device) -> Result<Te
         .to_device(device);
     let mut x = pixels.to_kind(Kind::Float) / 255.0;
     if h != size || w != size {
-        x = if h > size || w > size {
-            x.f_internal_upsample_bilinear2d_aa([size, size], false, None, None)?
-        } else {
-            x.f_upsample_bilinear2d([size, size], false, None, None)?
-        };
+        x = x.f_upsample_bilinear2d([size, size], false, None, None)?;
     }
     Ok(x - 0.5)
+}
+
+fn needs_shrinking(image: &CameraImage, size: i64) -> bool {
+    image.height as i64 > size || image.width as i64 > size
+}
+
+/// An image larger than `size` on either side -> `size x size`, antialiased bilinear on the
+/// uint8 pixels (libtorch's channels-last uint8 kernel: no float copy of a large frame, ~8x
+/// faster than the float path, within one grey level of it). Other images are returned as
+/// they are.
+pub fn shrink_image(image: &CameraImage, size: i64) -> Result<CameraImage> {
+    if !needs_shrinking(image, size) {
+        return Ok(image.clone());
+    }
+    let (h, w) = (image.height as i64, image.width as i64);
+    let small = Tensor::f_from_slice(&image.pixels)?
+        .f_reshape([1, h, w, 3])?
+        .permute([0, 3, 1, 2])
+        .f_internal_upsample_bilinear2d_aa([size, size], false, None, None)?
+        .permute([0, 2, 3, 1])
+        .contiguous();
+    Ok(CameraImage {
+        name: image.name.clone(),
+        height: size as usize,
+        width: size as usize,
+        pixels: Vec::<u8>::try_from(small.f_view([-1])?)?,
+    })
+}
+
+/// Shrinks every image of `observation` (current frame and history) that is larger than the
+/// model's `size` to it, with [`shrink_image`]: what scoring would do, done ahead (the server
+/// calls it while decoding, off the model thread, so a queued job holds model-size frames).
+pub fn shrink_observation(observation: &mut Observation, size: usize) -> Result<()> {
+    let size = size as i64;
+    let images = observation.cameras.iter_mut().chain(
+        observation
+            .history
+            .iter_mut()
+            .flat_map(|s| s.cameras.iter_mut()),
+    );
+    for image in images {
+        if needs_shrinking(image, size) {
+            *image = shrink_image(image, size)?;
+        }
+    }
+    Ok(())
 }
 
 /// The model's cameras of one observation's current frame, each `[1, 3, S, S]`, in the model's

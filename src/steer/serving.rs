@@ -130,6 +130,10 @@ impl crate::api::Backend for Scorer {
     fn provoke_fault(&self) -> Result<()> {
         provoke_libtorch_error()
     }
+
+    fn shrinker(&self) -> Option<crate::api::Shrink> {
+        Some(super::input::shrink_observation)
+    }
 }
 
 /// Fails with a genuine libtorch error (a view to an impossible shape): the server's fault

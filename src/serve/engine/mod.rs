@@ -13,7 +13,8 @@
 
 use super::batch::{BatchPolicy, BatchQueue, Queued};
 use crate::api::{
-    Backend, LoadOptions, ModelSummary, Observation, Plans, ScoreJob, ScoreOutput, synthetic_inputs,
+    Backend, LoadOptions, ModelSummary, Observation, Plans, ScoreJob, ScoreOutput, Shrink,
+    synthetic_inputs,
 };
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::Arc;
@@ -47,6 +48,10 @@ pub struct Job {
     /// `lps-inject-fault` metadata): the model call that contains this job fails with a real
     /// libtorch error, as a corrupted input or a device fault would.
     pub inject_fault: bool,
+    /// The request's memory-budget charge: it lives exactly as long as the job's decoded
+    /// images and plans (freed with a queued job its request gave up, handed back with the
+    /// answer otherwise).
+    pub charge: Option<Arc<super::budget::Charge>>,
 }
 
 /// Scores `jobs` in one call, failing first if any of them asks for an injected fault.
@@ -84,6 +89,8 @@ pub struct JobDone {
     pub timing: BatchTiming,
     /// The request's plans, handed back (Steer returns the best one).
     pub plans: Plans,
+    /// The request's charge, handed back with its plans.
+    pub charge: Option<Arc<super::budget::Charge>>,
 }
 
 /// Why the engine did not answer with scores.
@@ -114,16 +121,46 @@ pub enum EngineError {
     Internal(String),
 }
 
+/// A queued job, shared between the queue and its request's handler: the handler takes it back
+/// (freeing its decoded images and plans at once) when the request is cancelled or expires
+/// while queued; the batcher takes it out when its batch starts.
+type JobSlot = Arc<std::sync::Mutex<Option<Job>>>;
+
+/// Takes the job out of `slot` (`None`: its request already gave it up).
+fn take_job(slot: &JobSlot) -> Option<Job> {
+    slot.lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+        .take()
+}
+
+/// Held by [`Engine::submit`]'s future: dropping it (the request finished, was cancelled or
+/// expired) frees the job if it is still queued.
+struct Reclaim(JobSlot);
+
+impl Drop for Reclaim {
+    fn drop(&mut self) {
+        drop(take_job(&self.0));
+    }
+}
+
 struct Pending {
-    job: Job,
+    job: JobSlot,
+    plans: usize,
     enqueued: Instant,
     deadline: Option<Instant>,
     reply: oneshot::Sender<Result<JobDone, EngineError>>,
 }
 
+/// A job of a batch the model runs, taken out of its slot.
+struct Running {
+    job: Job,
+    enqueued: Instant,
+    reply: oneshot::Sender<Result<JobDone, EngineError>>,
+}
+
 impl Queued for Pending {
     fn plans(&self) -> usize {
-        self.job.plans.count
+        self.plans
     }
     fn enqueued(&self) -> Instant {
         self.enqueued
@@ -133,6 +170,11 @@ impl Queued for Pending {
     }
     fn abandoned(&self) -> bool {
         self.reply.is_closed()
+            || self
+                .job
+                .lock()
+                .unwrap_or_else(|poisoned| poisoned.into_inner())
+                .is_none()
     }
 }
 
@@ -143,6 +185,7 @@ pub struct Engine {
     admission: Arc<Semaphore>,
     limit: usize,
     summary: Arc<ModelSummary>,
+    shrink: Option<Shrink>,
 }
 
 /// Joins the model thread once every [`Engine`] handle is gone and the queue is drained.
@@ -169,7 +212,7 @@ impl Engine {
         F: FnOnce() -> Result<B, String> + Send + 'static,
     {
         let (ready_tx, ready_rx) = oneshot::channel();
-        let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<Pending>>(1);
+        let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<Running>>(1);
         let (done_tx, done_rx) = mpsc::unbounded_channel();
         let warmup = Warmup {
             requests: warmup_requests.max(1),
@@ -179,7 +222,7 @@ impl Engine {
             .name("lps-model".into())
             .spawn(move || model_thread(load, warmup, ready_tx, batch_rx, done_tx))
             .map_err(|e| format!("cannot start the model thread: {e}"))?;
-        let summary = ready_rx
+        let (summary, shrink) = ready_rx
             .await
             .map_err(|_| "the model thread died while loading".to_string())??;
         let limit = max_queued_requests.max(1);
@@ -190,6 +233,7 @@ impl Engine {
             admission: Arc::new(Semaphore::new(limit)),
             limit,
             summary: Arc::new(summary),
+            shrink,
         };
         Ok((engine, EngineThread(thread)))
     }
@@ -197,6 +241,11 @@ impl Engine {
     /// The loaded model's summary.
     pub fn summary(&self) -> &ModelSummary {
         &self.summary
+    }
+
+    /// The model's image shrinker ([`Backend::shrinker`]), for decoding tasks.
+    pub fn shrinker(&self) -> Option<Shrink> {
+        self.shrink
     }
 
     /// Admits `job` (or refuses it at once when full) and waits for its scores. Dropping the
@@ -212,8 +261,12 @@ impl Engine {
             .try_acquire_owned()
             .map_err(|_| EngineError::Overloaded { limit: self.limit })?;
         let (reply, answer) = oneshot::channel();
+        let plans = job.plans.count;
+        let slot: JobSlot = Arc::new(std::sync::Mutex::new(Some(job)));
+        let _reclaim = Reclaim(Arc::clone(&slot));
         let pending = Pending {
-            job,
+            job: slot,
+            plans,
             enqueued: Instant::now(),
             deadline,
             reply,
@@ -232,7 +285,7 @@ impl Engine {
 
 async fn batcher(
     mut incoming: mpsc::Receiver<Pending>,
-    model: std::sync::mpsc::SyncSender<Vec<Pending>>,
+    model: std::sync::mpsc::SyncSender<Vec<Running>>,
     mut done: mpsc::UnboundedReceiver<()>,
     policy: BatchPolicy,
 ) {
@@ -268,8 +321,21 @@ async fn batcher(
                 metrics::counter!(super::metrics::DROPPED, "reason" => "cancelled")
                     .increment(taken.abandoned.len() as u64);
             }
-            if !taken.batch.is_empty() {
-                if model.send(taken.batch).is_err() {
+            // Out of their slots: a request that gave up between `take` and here has already
+            // freed its job and is skipped too.
+            let batch: Vec<Running> = taken
+                .batch
+                .into_iter()
+                .filter_map(|p| {
+                    take_job(&p.job).map(|job| Running {
+                        job,
+                        enqueued: p.enqueued,
+                        reply: p.reply,
+                    })
+                })
+                .collect();
+            if !batch.is_empty() {
+                if model.send(batch).is_err() {
                     break; // the model thread is gone; replies are dropped, handlers see Internal
                 }
                 idle = false;
@@ -291,8 +357,8 @@ struct Warmup {
 fn model_thread<B: Backend, F: FnOnce() -> Result<B, String>>(
     load: F,
     warmup: Warmup,
-    ready: oneshot::Sender<Result<ModelSummary, String>>,
-    batches: std::sync::mpsc::Receiver<Vec<Pending>>,
+    ready: oneshot::Sender<Result<(ModelSummary, Option<Shrink>), String>>,
+    batches: std::sync::mpsc::Receiver<Vec<Running>>,
     done: mpsc::UnboundedSender<()>,
 ) {
     let backend = match load() {
@@ -315,7 +381,7 @@ fn model_thread<B: Backend, F: FnOnce() -> Result<B, String>>(
             return;
         }
     }
-    if ready.send(Ok(summary)).is_err() {
+    if ready.send(Ok((summary, backend.shrinker()))).is_err() {
         return;
     }
     while let Ok(batch) = batches.recv() {
@@ -350,7 +416,7 @@ fn guarded<T>(f: impl FnOnce() -> crate::Result<T>) -> Result<T, EngineError> {
     }
 }
 
-fn run_batch<B: Backend>(backend: &B, batch: Vec<Pending>) {
+fn run_batch<B: Backend>(backend: &B, batch: Vec<Running>) {
     let started = Instant::now();
     let batch_plans: usize = batch.iter().map(|p| p.job.plans.count).sum();
     let batch_requests = batch.len();
@@ -411,7 +477,7 @@ fn run_batch<B: Backend>(backend: &B, batch: Vec<Pending>) {
             batch_plans,
             batch_requests,
         };
-        let Pending { job, reply, .. } = pending;
+        let Running { job, reply, .. } = pending;
         let _ = reply.send(result.map(|mut output| {
             if !job.step_values {
                 output.step_values = None;
@@ -420,6 +486,7 @@ fn run_batch<B: Backend>(backend: &B, batch: Vec<Pending>) {
                 output,
                 timing,
                 plans: job.plans,
+                charge: job.charge,
             }
         }));
     }

@@ -150,6 +150,7 @@ impl Harness {
             plans,
             step_values: false,
             inject_fault: false,
+            charge: None,
         }
     }
 
@@ -297,6 +298,33 @@ async fn a_failing_batch_is_retried_request_by_request_and_only_the_bad_one_fail
     assert!(
         matches!(bad, Err(EngineError::Internal(ref m)) if m.contains("poisoned")),
         "{bad:?}"
+    );
+    h.stop().await;
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_queued_request_that_gives_up_frees_its_job_at_once() {
+    let mut h = Harness::start(16).await;
+    let budget = crate::serve::budget::MemoryBudget::new(64 << 20);
+    let blocker = h.submit(h.job(&[1.0]), None);
+    assert_eq!(h.calls.recv().await, Some(vec![1]), "the model is busy");
+    let mut queued = h.job(&[2.0, 3.0]);
+    queued.charge = Some(Arc::new(budget.try_charge(10 << 20).expect("charge")));
+    let waiting = h.submit(queued, None);
+    tokio::task::yield_now().await;
+    assert_eq!(budget.charged_bytes(), 10 << 20, "held while queued");
+    waiting.abort();
+    let _ = waiting.await;
+    assert_eq!(
+        budget.charged_bytes(),
+        0,
+        "freed when its request gave up, while the model is still busy with the blocker"
+    );
+    h.release.send(()).expect("release the blocker");
+    blocker.await.expect("join").expect("blocker");
+    assert!(
+        h.calls.try_recv().is_err(),
+        "the abandoned request never reached the model"
     );
     h.stop().await;
 }

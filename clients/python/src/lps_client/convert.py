@@ -105,7 +105,8 @@ class ModelInfo:
     """What the served bundle accepts and how it was made (``GetModelInfo``), as plain Python:
     cameras in encoder order, the action dim, the horizons, the action normalization
     (``normalized = (raw - shift) / scale``), the history steps a request may carry
-    (``context - 1``), and the bundle's identity."""
+    (``context - 1``), the request bounds (plans, message bytes, pixels over all images, the
+    server's memory budget), and the bundle's identity."""
 
     action_dim: int
     horizon: int
@@ -126,6 +127,8 @@ class ModelInfo:
     device: str
     max_message_bytes: int
     context: int
+    max_request_pixels: int
+    memory_budget_bytes: int
 
     @staticmethod
     def of(message: pb.ModelInfo) -> "ModelInfo":
@@ -135,4 +138,5 @@ class ModelInfo:
             message.max_plans_per_request, n.method, np.asarray(n.shift, dtype=np.float32), np.asarray(n.scale, dtype=np.float32),
             message.preset, message.parameter_count, message.bundle_format_version, message.trained, message.training,
             message.plan_discount, message.precision, message.device, message.max_message_bytes, message.context,
+            message.max_request_pixels, message.memory_budget_bytes,
         )
