@@ -11,5 +11,5 @@ pub mod synthetic;
 
 pub use confidence::{Confidence, confidence};
 pub use model::{Backend, DeviceChoice, DtypeChoice, LoadOptions, ModelSummary, Precision, Shrink};
-pub use request::{CameraImage, HistoryStep, Observation, Plans, ScoreJob, ScoreOutput};
+pub use request::{CameraImage, Checked, HistoryStep, Observation, Plans, ScoreJob, ScoreOutput};
 pub use synthetic::{argmax, noise, noise_image, synthetic_inputs};

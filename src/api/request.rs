@@ -1,5 +1,7 @@
 //! What a client asks to have scored and what it gets back, in plain Rust types (no tensors).
 
+use crate::config::BundleConfig;
+
 /// One camera's image: `height x width x 3` RGB bytes, row-major. Any size: it is resized to
 /// the model's square input.
 #[derive(Debug, Clone, PartialEq)]
@@ -66,13 +68,85 @@ impl Plans {
     }
 }
 
-/// One observation and its candidate plans.
+/// One observation and its candidate plans, checked against a model's input rules
+/// (`api::rules`). The only ways to make one are [`ScoreJob::check`] and [`Checked::job`], so
+/// a [`super::Backend`] trusts it and never checks again.
 #[derive(Debug, Clone, Copy)]
 pub struct ScoreJob<'a> {
+    observation: &'a Observation,
+    plans: &'a Plans,
+}
+
+impl<'a> ScoreJob<'a> {
+    /// Checks `observation` and `plans` against `config`'s rules.
+    pub fn check(
+        observation: &'a Observation,
+        plans: &'a Plans,
+        config: &BundleConfig,
+    ) -> crate::Result<Self> {
+        super::rules::validate_observation(observation, config)?;
+        super::rules::validate_plans(plans, config)?;
+        Ok(Self { observation, plans })
+    }
+
     /// The current observation.
-    pub observation: &'a Observation,
+    pub fn observation(&self) -> &'a Observation {
+        self.observation
+    }
+
     /// The candidate plans for it.
-    pub plans: &'a Plans,
+    pub fn plans(&self) -> &'a Plans {
+        self.plans
+    }
+}
+
+/// An owned observation and plans that passed the input rules once: what the server's
+/// decoding produces and its engine queues; [`Checked::job`] lends it to a backend.
+#[derive(Debug)]
+pub struct Checked {
+    observation: Observation,
+    plans: Plans,
+}
+
+impl Checked {
+    /// Checks `observation` and `plans` against `config`'s rules, taking them.
+    pub fn new(
+        observation: Observation,
+        plans: Plans,
+        config: &BundleConfig,
+    ) -> crate::Result<Self> {
+        ScoreJob::check(&observation, &plans, config)?;
+        Ok(Self { observation, plans })
+    }
+
+    /// The job to score.
+    pub fn job(&self) -> ScoreJob<'_> {
+        ScoreJob {
+            observation: &self.observation,
+            plans: &self.plans,
+        }
+    }
+
+    /// The observation.
+    pub fn observation(&self) -> &Observation {
+        &self.observation
+    }
+
+    /// The plans.
+    pub fn plans(&self) -> &Plans {
+        &self.plans
+    }
+
+    /// Applies a backend's [`super::Shrink`] to the images (they stay valid: the rules bound
+    /// no image size, and a shrinker keeps every camera).
+    pub fn shrink_images(&mut self, shrink: super::Shrink, size: usize) -> crate::Result<()> {
+        shrink(&mut self.observation, size)
+    }
+
+    /// The plans, handed back.
+    pub fn into_plans(self) -> Plans {
+        self.plans
+    }
 }
 
 /// The scores of one job's plans.

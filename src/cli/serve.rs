@@ -60,8 +60,8 @@ pub struct ServeArgs {
     pub max_request_pixels: u64,
     /// Memory, in MiB, that all requests together may hold: decoded images, their message
     /// bytes and plans, charged from the declared sizes before decoding (a request that does
-    /// not fit: RESOURCE_EXHAUSTED at once). 0: an eighth of the machine's memory, at most
-    /// 1024.
+    /// not fit: RESOURCE_EXHAUSTED at once). 0: an eighth of the machine's memory (or of the
+    /// container's cgroup limit when lower), at most 1024.
     #[arg(long, env = "LPS_MEMORY_BUDGET_MB", default_value_t = 0)]
     pub memory_budget_mb: u64,
     /// Total plans in one model call, all requests together; a larger request runs alone.

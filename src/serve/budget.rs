@@ -21,9 +21,11 @@ const UNIT: u64 = 1024;
 /// decoded structs, the reply).
 pub const REQUEST_OVERHEAD_BYTES: u64 = 64 * 1024;
 
-/// The default budget: an eighth of the machine's memory, at most 1 GiB, at least 64 MiB.
+/// The default budget: an eighth of the memory this process may use (the machine's, or its
+/// container's cgroup limit when lower), at most 1 GiB, at least 64 MiB.
 pub fn default_budget_bytes() -> u64 {
-    let total = machine_memory_bytes().unwrap_or(8 << 30);
+    let machine = machine_memory_bytes().unwrap_or(8 << 30);
+    let total = cgroup_limit_bytes().map_or(machine, |limit| limit.min(machine));
     (total / 8).clamp(64 << 20, 1 << 30)
 }
 
@@ -33,6 +35,24 @@ fn machine_memory_bytes() -> Option<u64> {
     let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
     let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib * 1024)
+}
+
+/// The memory limit of this process's cgroup (v2 `memory.max`, else v1
+/// `memory.limit_in_bytes`), or `None` when unlimited or unreadable: a container's limit, which
+/// /proc/meminfo does not show.
+fn cgroup_limit_bytes() -> Option<u64> {
+    [
+        "/sys/fs/cgroup/memory.max",
+        "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+    ]
+    .iter()
+    .find_map(|path| parse_limit(&std::fs::read_to_string(path).ok()?))
+}
+
+/// A cgroup limit file's value; `max` (v2) and v1's huge "no limit" value are `None`.
+fn parse_limit(text: &str) -> Option<u64> {
+    let bytes: u64 = text.trim().parse().ok()?;
+    (bytes < 1 << 60).then_some(bytes)
 }
 
 /// What a request declares it will hold once decoded.
@@ -134,15 +154,14 @@ fn within_sides(width: u32, height: u32) -> bool {
 /// What a decoded job still holds: its images' RGB bytes and its plans' f32 values, plus
 /// [`REQUEST_OVERHEAD_BYTES`].
 pub fn retained_bytes(job: &super::engine::Job) -> u64 {
-    let images = job.observation.cameras.iter().chain(
-        job.observation
-            .history
-            .iter()
-            .flat_map(|s| s.cameras.iter()),
-    );
+    let observation = job.input.observation();
+    let images = observation
+        .cameras
+        .iter()
+        .chain(observation.history.iter().flat_map(|s| s.cameras.iter()));
     REQUEST_OVERHEAD_BYTES
         + images.map(|i| i.pixels.len() as u64).sum::<u64>()
-        + 4 * job.plans.values.len() as u64
+        + 4 * job.input.plans().values.len() as u64
 }
 
 /// Why a request was not charged.
@@ -362,6 +381,14 @@ mod tests {
         );
         drop(charge);
         assert_eq!(budget.charged_bytes(), 0);
+    }
+
+    #[test]
+    fn cgroup_limits_are_read_and_no_limit_is_none() {
+        assert_eq!(parse_limit("2147483648\n"), Some(2 << 30));
+        assert_eq!(parse_limit("max\n"), None);
+        assert_eq!(parse_limit("9223372036854771712\n"), None);
+        assert_eq!(parse_limit(""), None);
     }
 
     #[test]

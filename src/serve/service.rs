@@ -197,9 +197,11 @@ impl SteeringService {
             )
             .and_then(|mut job| {
                 if let Some(shrink) = shrink {
-                    shrink(&mut job.observation, config.model.image_size as usize).map_err(
-                        |e| Status::internal(format!("shrinking the request's images: {e}")),
-                    )?;
+                    job.input
+                        .shrink_images(shrink, config.model.image_size as usize)
+                        .map_err(|e| {
+                            Status::internal(format!("shrinking the request's images: {e}"))
+                        })?;
                 }
                 Ok(job)
             });

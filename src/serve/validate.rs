@@ -5,8 +5,8 @@
 
 use super::engine::Job;
 use super::proto;
-use crate::api::rules::{Rule, validate_observation, validate_plan_shape, validate_plans};
-use crate::api::{CameraImage, HistoryStep, Observation, Plans};
+use crate::api::rules::{Rule, validate_plan_shape};
+use crate::api::{CameraImage, Checked, HistoryStep, Observation, Plans};
 use crate::config::BundleConfig;
 use tonic::Status;
 
@@ -53,8 +53,9 @@ fn from_rule_error(e: crate::Error) -> Status {
     }
 }
 
-/// A packed float32 `[B, H, A]` tensor -> plans, checked against the model and the limits.
-pub fn plans(
+/// A packed float32 `[B, H, A]` tensor -> plans: the shape against the model and the limits
+/// before any byte is read (the values are checked with the rest in [`job`]).
+fn plans(
     tensor: Option<&proto::Tensor>,
     config: &BundleConfig,
     limits: &Limits,
@@ -119,14 +120,12 @@ pub fn plans(
         .chunks_exact(4)
         .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
         .collect();
-    let plans = Plans {
+    Ok(Plans {
         count: b,
         horizon: h,
         action_dim: a,
         values,
-    };
-    validate_plans(&plans, config).map_err(from_rule_error)?;
-    Ok(plans)
+    })
 }
 
 /// One camera image of the current frame (encoded PNG/JPEG or raw HxWx3) -> RGB bytes.
@@ -221,8 +220,9 @@ pub fn decode_bounded(bytes: &[u8]) -> Result<image::RgbImage, String> {
     Ok(decoder.decode().map_err(corrupt)?.to_rgb8())
 }
 
-/// An observation message -> validated images for every model camera.
-pub fn observation(
+/// An observation message -> decoded images (camera names and history length checked before
+/// any image is decoded; the rest in [`job`]).
+fn observation(
     message: Option<&proto::Observation>,
     config: &BundleConfig,
 ) -> Result<Observation, Status> {
@@ -295,12 +295,11 @@ pub fn observation(
             })
         })
         .collect::<Result<Vec<_>, Status>>()?;
-    let observation = Observation { cameras, history };
-    validate_observation(&observation, config).map_err(from_rule_error)?;
-    Ok(observation)
+    Ok(Observation { cameras, history })
 }
 
-/// A Score or Steer request's parts -> a job for the engine.
+/// A Score or Steer request's parts -> a job for the engine: decoded, then checked against
+/// the model's input rules once ([`Checked::new`]), which the backend trusts.
 pub fn job(
     observation_msg: Option<&proto::Observation>,
     plans_msg: Option<&proto::Tensor>,
@@ -311,8 +310,7 @@ pub fn job(
     let plans = plans(plans_msg, config, limits)?;
     let observation = observation(observation_msg, config)?;
     Ok(Job {
-        observation,
-        plans,
+        input: Checked::new(observation, plans, config).map_err(from_rule_error)?,
         step_values,
         inject_fault: false,
         charge: None,

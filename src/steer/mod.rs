@@ -151,7 +151,8 @@ impl Scorer {
         plans: &Plans,
         with_step_values: bool,
     ) -> Result<ScoreOutput> {
-        let mut outputs = self.score_many(&[ScoreJob { observation, plans }], with_step_values)?;
+        let job = ScoreJob::check(observation, plans, &self.bundle.config)?;
+        let mut outputs = self.score_many(&[job], with_step_values)?;
         outputs
             .pop()
             .ok_or_else(|| Error::internal("scorer", "no output produced"))
@@ -159,8 +160,8 @@ impl Scorer {
 
     /// Scores several observations' plan sets in one model call: each observation is encoded
     /// once and all plans are rolled out together. Jobs may have different horizons (shorter
-    /// plans are padded and their padded steps get weight 0). Every job is validated before
-    /// anything is computed.
+    /// plans are padded and their padded steps get weight 0). The jobs were checked when they
+    /// were made ([`ScoreJob::check`]), so nothing is checked again here.
     pub fn score_many(
         &self,
         jobs: &[ScoreJob<'_>],
@@ -170,16 +171,12 @@ impl Scorer {
         if jobs.is_empty() {
             return Ok(Vec::new());
         }
-        for job in jobs {
-            input::validate_observation(job.observation, config)?;
-            input::validate_plans(job.plans, config)?;
-        }
         let values = inference(|| self.imagine_values(jobs))?;
-        let max_h = jobs.iter().map(|j| j.plans.horizon).max().unwrap_or(1);
+        let max_h = jobs.iter().map(|j| j.plans().horizon).max().unwrap_or(1);
         let mut outputs = Vec::with_capacity(jobs.len());
         let mut row = 0;
         for job in jobs {
-            let (b, h) = (job.plans.count, job.plans.horizon);
+            let (b, h) = (job.plans().count, job.plans().horizon);
             let w = weights::plan_weights(h, config.plan_discount);
             let mut scores = Vec::with_capacity(b);
             let mut steps = with_step_values.then(|| Vec::with_capacity(b * h));
@@ -288,14 +285,14 @@ impl Scorer {
         let config = &self.bundle.config;
         let model = &self.bundle.model;
         let a = config.action_dim;
-        let max_h = jobs.iter().map(|j| j.plans.horizon).max().unwrap_or(1);
-        let total: usize = jobs.iter().map(|j| j.plans.count).sum();
+        let max_h = jobs.iter().map(|j| j.plans().horizon).max().unwrap_or(1);
+        let total: usize = jobs.iter().map(|j| j.plans().count).sum();
 
         // Observations: per camera, [J, 3, S, S], converted on the host and copied to the
         // device once per batch and camera (pinned memory on a GPU, so the copy is DMA).
         let per_job: Vec<Vec<Tensor>> = jobs
             .iter()
-            .map(|j| input::observation_tensors(j.observation, config, Device::Cpu))
+            .map(|j| input::observation_tensors(j.observation(), config, Device::Cpu))
             .collect::<Result<_>>()?;
         let kind = self.precision.kind();
         let cameras: Vec<Tensor> = (0..config.cameras.len())
@@ -308,7 +305,7 @@ impl Scorer {
             })
             .collect();
         let embed = model.encoder.forward(&cameras);
-        let observations: Vec<&Observation> = jobs.iter().map(|job| job.observation).collect();
+        let observations: Vec<&Observation> = jobs.iter().map(|job| job.observation()).collect();
         let posterior = self.start_states(&observations, &embed)?;
 
         // Plans: normalized, padded to max_h, [N, max_h, A]; owner[i] = job of plan i.
@@ -316,7 +313,7 @@ impl Scorer {
         let mut owner = Vec::with_capacity(total);
         let mut row = 0;
         for (j, job) in jobs.iter().enumerate() {
-            let p = job.plans;
+            let p = job.plans();
             for plan in 0..p.count {
                 let dst = &mut actions[(row + plan) * max_h * a..][..p.horizon * a];
                 dst.copy_from_slice(p.plan(plan));

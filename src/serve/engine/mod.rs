@@ -13,7 +13,7 @@
 
 use super::batch::{BatchPolicy, BatchQueue, Queued};
 use crate::api::{
-    Backend, LoadOptions, ModelSummary, Observation, Plans, ScoreJob, ScoreOutput, Shrink,
+    Backend, Checked, LoadOptions, ModelSummary, Plans, ScoreJob, ScoreOutput, Shrink,
     synthetic_inputs,
 };
 use std::panic::{AssertUnwindSafe, catch_unwind};
@@ -35,13 +35,11 @@ pub struct EngineOptions {
     pub warmup_requests: usize,
 }
 
-/// One request's work, validated.
+/// One request's work.
 #[derive(Debug)]
 pub struct Job {
-    /// The observation.
-    pub observation: Observation,
-    /// Its candidate plans.
-    pub plans: Plans,
+    /// The observation and its candidate plans, checked once at the edge.
+    pub input: Checked,
     /// Return per-step values too.
     pub step_values: bool,
     /// Fault drill only (`lps serve --allow-fault-injection` and the request's
@@ -261,7 +259,7 @@ impl Engine {
             .try_acquire_owned()
             .map_err(|_| EngineError::Overloaded { limit: self.limit })?;
         let (reply, answer) = oneshot::channel();
-        let plans = job.plans.count;
+        let plans = job.input.plans().count;
         let slot: JobSlot = Arc::new(std::sync::Mutex::new(Some(job)));
         let _reclaim = Reclaim(Arc::clone(&slot));
         let pending = Pending {
@@ -371,9 +369,12 @@ fn model_thread<B: Backend, F: FnOnce() -> Result<B, String>>(
     let summary = backend.summary();
     let (observation, plans) =
         synthetic_inputs(&summary.config, warmup.plans, summary.config.horizon);
-    let job = ScoreJob {
-        observation: &observation,
-        plans: &plans,
+    let job = match ScoreJob::check(&observation, &plans, &summary.config) {
+        Ok(job) => job,
+        Err(e) => {
+            let _ = ready.send(Err(format!("warm-up request: {e}")));
+            return;
+        }
     };
     for _ in 0..warmup.requests {
         if let Err(e) = guarded(|| backend.score_many(std::slice::from_ref(&job), false)) {
@@ -418,16 +419,10 @@ fn guarded<T>(f: impl FnOnce() -> crate::Result<T>) -> Result<T, EngineError> {
 
 fn run_batch<B: Backend>(backend: &B, batch: Vec<Running>) {
     let started = Instant::now();
-    let batch_plans: usize = batch.iter().map(|p| p.job.plans.count).sum();
+    let batch_plans: usize = batch.iter().map(|p| p.job.input.plans().count).sum();
     let batch_requests = batch.len();
     let with_steps = batch.iter().any(|p| p.job.step_values);
-    let jobs: Vec<ScoreJob<'_>> = batch
-        .iter()
-        .map(|p| ScoreJob {
-            observation: &p.job.observation,
-            plans: &p.job.plans,
-        })
-        .collect();
+    let jobs: Vec<ScoreJob<'_>> = batch.iter().map(|p| p.job.input.job()).collect();
     let any_fault = batch.iter().any(|p| p.job.inject_fault);
     let results: Vec<Result<ScoreOutput, EngineError>> = match guarded(|| {
         score_jobs(backend, &jobs, any_fault, with_steps)
@@ -485,7 +480,7 @@ fn run_batch<B: Backend>(backend: &B, batch: Vec<Running>) {
             JobDone {
                 output,
                 timing,
-                plans: job.plans,
+                plans: job.input.into_plans(),
                 charge: job.charge,
             }
         }));

@@ -65,20 +65,20 @@ impl Backend for Fake {
     ) -> crate::Result<Vec<ScoreOutput>> {
         let _ = self
             .calls
-            .send(jobs.iter().map(|j| j.plans.count).collect());
+            .send(jobs.iter().map(|j| j.plans().count).collect());
         let released = self.release.lock().is_ok_and(|r| r.recv().is_ok());
         if !released {
             return Err(crate::Error::internal("fake", "the test went away"));
         }
-        if jobs.iter().any(|j| j.plans.values[0] == POISON) {
+        if jobs.iter().any(|j| j.plans().values[0] == POISON) {
             return Err(crate::Error::internal("fake", "poisoned batch"));
         }
         Ok(jobs
             .iter()
             .map(|j| {
-                let len = j.plans.horizon * j.plans.action_dim;
-                let scores: Vec<f32> = (0..j.plans.count)
-                    .map(|i| j.plans.values[i * len])
+                let len = j.plans().horizon * j.plans().action_dim;
+                let scores: Vec<f32> = (0..j.plans().count)
+                    .map(|i| j.plans().values[i * len])
                     .collect();
                 ScoreOutput {
                     best_index: crate::api::argmax(&scores),
@@ -146,8 +146,7 @@ impl Harness {
             plans.values[i * len] = *score;
         }
         Job {
-            observation,
-            plans,
+            input: Checked::new(observation, plans, &self.config).expect("valid job"),
             step_values: false,
             inject_fault: false,
             charge: None,

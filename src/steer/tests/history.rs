@@ -63,14 +63,8 @@ fn history_filters_the_start_state_over_frames_and_actions() {
     let together = scorer
         .score_many(
             &[
-                ScoreJob {
-                    observation: &obs,
-                    plans: &pa,
-                },
-                ScoreJob {
-                    observation: &plain,
-                    plans: &pb,
-                },
+                ScoreJob::check(&obs, &pa, &scorer.bundle.config).expect("valid job"),
+                ScoreJob::check(&plain, &pb, &scorer.bundle.config).expect("valid job"),
             ],
             false,
         )

@@ -121,14 +121,8 @@ fn two_observations_together_score_like_each_alone() {
     let together = scorer
         .score_many(
             &[
-                ScoreJob {
-                    observation: &obs_a,
-                    plans: &plans_a,
-                },
-                ScoreJob {
-                    observation: &obs_b,
-                    plans: &plans_b,
-                },
+                ScoreJob::check(&obs_a, &plans_a, &scorer.bundle.config).expect("valid job"),
+                ScoreJob::check(&obs_b, &plans_b, &scorer.bundle.config).expect("valid job"),
             ],
             true,
         )

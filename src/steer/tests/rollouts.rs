@@ -81,14 +81,8 @@ fn the_fused_rollout_matches_the_op_by_op_one() {
         let (obs_a, obs_b) = (observation(3, size), observation(4, size));
         let (plans_a, plans_b) = (plans(3, 48, 16), plans(4, 17, 5));
         let jobs = [
-            ScoreJob {
-                observation: &obs_a,
-                plans: &plans_a,
-            },
-            ScoreJob {
-                observation: &obs_b,
-                plans: &plans_b,
-            },
+            ScoreJob::check(&obs_a, &plans_a, &scorer.bundle.config).expect("valid job"),
+            ScoreJob::check(&obs_b, &plans_b, &scorer.bundle.config).expect("valid job"),
         ];
         assert_eq!(scorer.rollout_name(), "fused");
         let got = scorer.score_many(&jobs, true).expect("fused");
