@@ -35,6 +35,8 @@ import h5py
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
+# Observation entries stored per candidate where its chunk ends (`chunk_end/KEY`, `[C, D]`).
+CHUNK_END_KEYS = ("robot0_eef_pos", "robot0_gripper_qpos", "cube_pos", "Can_pos")
 
 
 def average_ranks(x: np.ndarray) -> np.ndarray:
@@ -183,6 +185,9 @@ def label(args) -> None:
                     # The shaped reward where each chunk ends: deterministic (no DP noise after it),
                     # and what the headroom oracle maximizes.
                     chunk_end = np.array([b.rewards[-1] if b.rewards else 0.0 for b in futures], dtype=np.float32)
+                    # Where each chunk leaves the robot and the object (before any carrying on):
+                    # what `resolution.py` asks the imagined states to tell apart.
+                    ends = {k: np.stack([np.asarray(b.obs[k], np.float32) for b in futures]) for k in CHUNK_END_KEYS if k in futures[0].obs}
                     # --continuations R: each chunk's end carried on R times independently
                     # (the first run is the label; all R measure how much of it is the DP's noise).
                     runs = [futures] + [[dataclasses.replace(b, rewards=list(b.rewards)) for b in futures] for _ in range(args.continuations - 1)]
@@ -199,6 +204,8 @@ def label(args) -> None:
                     g.create_dataset("success", data=np.array([int(b.success) for b in futures], dtype=np.int8))
                     g.create_dataset("shaped", data=np.array([b.shaped_return(args.return_steps) for b in futures], dtype=np.float32))
                     g.create_dataset("chunk_shaped", data=chunk_end)
+                    for k, v in ends.items():
+                        g.create_dataset(f"chunk_end/{k}", data=v)
                     if args.continuations > 1:
                         g.create_dataset("success_runs", data=np.array([[int(b.success) for b in run] for run in runs], dtype=np.int8).T)
                     s = np.array([b.success for b in futures])
@@ -233,6 +240,7 @@ def read_states(path: str) -> tuple[dict, list[dict]]:
                 "history_actions": np.asarray(g["history/actions"]) if "history" in g else np.zeros((0, 0), np.float32),
                 "success": np.asarray(g["success"]).astype(np.float64), "shaped": np.asarray(g["shaped"]).astype(np.float64),
                 "chunk_shaped": np.asarray(g["chunk_shaped"]).astype(np.float64) if "chunk_shaped" in g else None,
+                "chunk_end": {k: np.asarray(v, np.float64) for k, v in g["chunk_end"].items()} if "chunk_end" in g else {},
             })
     return meta, states
 
@@ -245,6 +253,8 @@ def rank(args) -> None:
     for path in args.labels:
         meta, more = read_states(path)
         metas.append(meta)
+        for s in more:
+            s["key"] = f"{pathlib.Path(path).name}:{s['name']}"
         states += more
     if not states:
         raise SystemExit(f"{args.labels} hold no states")
@@ -277,6 +287,48 @@ def rank(args) -> None:
             **chunk_metrics(states, "score"), **fallback_metrics(states, "score", "relative_margin"),
             "reference_shaped_return": {k: v for k, v in metrics(states, "shaped").items() if k in ("auc", "top1_minus_mean_points")},
             "wall_s": round(time.time() - started, 1)}
+    text = json.dumps(line)
+    print(text)
+    if args.out:
+        with open(args.out, "a") as f:
+            f.write(text + "\n")
+    if args.scores_out:
+        # Per-state scores, so that two bundles ranked on the same states can be compared
+        # state by state (`paired`).
+        pathlib.Path(args.scores_out).write_text(json.dumps({"bundle": args.bundle, "labels": args.labels,
+                                                             "scores": {s["key"]: s["score"].tolist() for s in states}}))
+
+
+def paired(args) -> None:
+    """Two bundles' per-state scores (`rank --scores-out`) on the same label files: per state whose
+    chunk rewards differ, the difference (B - A) in Spearman with the chunk-end reward and in the
+    chunk reward of the top-scored candidate; mean, 95% bootstrap interval over states, and a
+    two-sided sign-flip permutation p-value (states are the pairing unit)."""
+    a, b = (json.loads(pathlib.Path(p).read_text()) for p in (args.a, args.b))
+    if sorted(a["labels"]) != sorted(b["labels"]):
+        raise SystemExit(f"{args.a} and {args.b} were ranked on different label files")
+    states = []
+    for path in a["labels"]:
+        for s in read_states(path)[1]:
+            key = f"{pathlib.Path(path).name}:{s['name']}"
+            if key not in a["scores"] or key not in b["scores"]:
+                raise SystemExit(f"state {key} is missing from one of the score files")
+            if s["chunk_shaped"] is not None and np.ptp(s["chunk_shaped"]) > 0:
+                s["a"], s["b"] = np.asarray(a["scores"][key]), np.asarray(b["scores"][key])
+                states.append(s)
+    if not states:
+        raise SystemExit("no state with chunk-end rewards that differ")
+    rng = np.random.default_rng(0)
+    top = lambda s, k: float(s["chunk_shaped"][s[k] == s[k].max()].mean() - s["chunk_shaped"].mean())  # noqa: E731
+    line = {"kind": "paired", "a": a["bundle"], "b": b["bundle"], "labels": a["labels"], "states": len(states)}
+    for name, diff in (("spearman_chunk", [spearman(s["b"], s["chunk_shaped"]) - spearman(s["a"], s["chunk_shaped"]) for s in states]),
+                       ("chunk_top1_minus_mean", [top(s, "b") - top(s, "a") for s in states])):
+        d = np.asarray(diff)
+        flips = rng.choice([-1.0, 1.0], size=(20000, len(d)))
+        p = float(((np.abs((flips * d).mean(1)) >= abs(d.mean()) - 1e-12).sum() + 1) / (len(flips) + 1))
+        line[f"{name}_b_minus_a"] = round(float(d.mean()), 4)
+        line[f"{name}_b_minus_a_ci95"] = bootstrap(list(d), rng)
+        line[f"{name}_p_two_sided"] = round(p, 4)
     text = json.dumps(line)
     print(text)
     if args.out:
@@ -343,6 +395,33 @@ def report(args) -> None:
             name = r["bundle"] + (f" (+{r['history_steps']} history steps)" if r.get("history_steps") else "")
             print(f"| {r['task']} | {name} | {', '.join(str(x) for x in r['label_seeds'])} | {r['chunk_states']} | "
                   f"{fmt(r['spearman_chunk'], r['spearman_chunk_ci95'])} | {fmt(r['chunk_top1_minus_mean'], r['chunk_top1_minus_mean_ci95'])} |")
+        print()
+    resolved = [r for r in rows if r.get("kind") == "resolution"]
+    if resolved:
+        # resolution.py: probes of the imagined chunk-end state (fit on the tuning seed,
+        # evaluated on the reported one); `within` = differences between one state's candidates.
+        print("| bundle | target | R^2 pooled | R^2 within a state (imagined) | R^2 within a state (executed actions only) | spread within a state / probe error (RMS) |")
+        print("|---|---|---|---|---|---|")
+        for r in resolved:
+            for target, t in r["targets"].items():
+                w = t["within"]
+                print(f"| {r['bundle']} | {target} | {t['pooled']['r2']:.3f} | {w['r2']:.3f} | {t['within_from_actions']['r2']:.3f} | "
+                      f"{w['truth_within_rms']:.4f} / {w['error_within_rms']:.4f} |")
+        print()
+        print("| bundle | eval states | ranker | Spearman with chunk-end shaped reward | chunk reward of top-1 minus mean |\n|---|---|---|---|---|")
+        for r in resolved:
+            for ranker, m in (("the bundle's plan score", r["ranking"]["bundle_score"]), ("linear probe of the imagined state (fit on the tuning seed)", r["ranking"]["reward_probe"])):
+                print(f"| {r['bundle']} | {m['chunk_states']} | {ranker} | {fmt(m['spearman_chunk'], m['spearman_chunk_ci95'])} | "
+                      f"{fmt(m['chunk_top1_minus_mean'], m['chunk_top1_minus_mean_ci95'])} |")
+        print()
+    pairs = [r for r in rows if r.get("kind") == "paired"]
+    if pairs:
+        print("| B against A | labels | states | Spearman B - A (p) | top-1 chunk reward B - A (p) |\n|---|---|---|---|---|")
+        for r in pairs:
+            files = ", ".join(pathlib.Path(p).name for p in r["labels"])
+            print(f"| {r['b']} against {r['a']} | {files} | {r['states']} | {fmt(r['spearman_chunk_b_minus_a'], r['spearman_chunk_b_minus_a_ci95'])} "
+                  f"({r['spearman_chunk_p_two_sided']:.3f}) | {fmt(r['chunk_top1_minus_mean_b_minus_a'], r['chunk_top1_minus_mean_b_minus_a_ci95'])} "
+                  f"({r['chunk_top1_minus_mean_p_two_sided']:.3f}) |")
         print()
     if ranking:
         print("| task | bundle | label seed | states (mixed) | AUC score vs success | top-1 minus mean, points | Spearman with shaped return | shaped return as score: AUC, top-1 gain |")
@@ -422,13 +501,18 @@ def main() -> None:
     rk.add_argument("--bundle", required=True, help="the bundle's name in the results")
     rk.add_argument("--history", type=int, default=-1, help="history steps sent with each state (-1: the bundle's context - 1)")
     rk.add_argument("--out")
+    rk.add_argument("--scores-out", help="write every state's scores here (JSON), for `paired`")
     nz = sub.add_parser("noise", help="label noise: the ranking ceiling of files labelled with --continuations R")
     nz.add_argument("--labels", required=True, nargs="+")
     nz.add_argument("--out")
+    pr = sub.add_parser("paired", help="two bundles' per-state scores on the same labels, compared state by state")
+    pr.add_argument("--a", required=True, help="the baseline's `rank --scores-out` file")
+    pr.add_argument("--b", required=True, help="the other bundle's")
+    pr.add_argument("--out")
     rp = sub.add_parser("report", help="Markdown tables of a results file")
     rp.add_argument("results")
     args = parser.parse_args()
-    {"label": label, "rank": rank, "noise": noise, "report": report}[args.command](args)
+    {"label": label, "rank": rank, "noise": noise, "paired": paired, "report": report}[args.command](args)
 
 
 if __name__ == "__main__":

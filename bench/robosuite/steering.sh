@@ -14,8 +14,9 @@
 #    Label noise on seeds 7300+ (ranking.py label --continuations R, then ranking.py noise): how
 #    much of a single run's outcome the candidate decides, and the AUC ceiling it leaves; and
 #    chunk labels on 7000 (tuning) and 7100 (reported): the shaped reward where each chunk ends;
-# 4. every bundle scores the same candidates through a real server (ranking.py rank), and the
-#    world-model gates on held-out demos (lps gates);
+# 4. every bundle scores the same candidates through a real server (ranking.py rank), the
+#    world-model gates on held-out demos (lps gates), and the within-state probes of its
+#    imagination (resolution.py);
 # Results: $OUT/results.jsonl and $OUT/results.md (ranking.py report). `smoke` checks that every
 # stage runs (a minute or two; CI); `cpu` is sized for this 2-core machine (hours).
 set -euo pipefail
@@ -116,6 +117,9 @@ for task in $tasks; do
     done
     gates=$("$lps" gates --model "$bundle" --data "$d/heldout.hdf5" --probe-data "$d/panda.hdf5" --windows "$gate_windows" --json)
     echo "{\"kind\": \"gates\", \"task\": \"$task\", \"bundle\": \"$name\", \"gates\": $gates}" >> "$out/results.jsonl"
+    # Can the imagination tell one state's candidates apart (resolution.py)? Probes fitted on
+    # the first chunk-label seed, evaluated on the last (the same file at smoke scale).
+    "$py" "$here/resolution.py" --bundle "$bundle" --name "$name" --fit "${chunks[0]}" --eval "${chunks[-1]}" --out "$out/results.jsonl"
   done
 done
 "$py" "$here/ranking.py" report "$out/results.jsonl" > "$out/results.md"

@@ -102,3 +102,45 @@ def test_fallback_metrics_measure_steering_against_the_base_policys_first_sample
     assert curve[0.1]["gain_vs_base"] == pytest.approx(0.5) and curve[0.1]["fallback_rate"] == 0.5
     # At 0.5 still only state B (margin 0.05) falls back; A (0.8) is steered.
     assert curve[0.5]["fallback_rate"] == 0.5
+
+
+def _labels(path, chunk_rewards):
+    """A label file of states whose candidates' chunk-end rewards are `chunk_rewards[s]`."""
+    import h5py
+
+    with h5py.File(path, "w") as f:
+        f.attrs.update({"task": "Lift", "robot": "Panda", "seed": 1, "candidates": len(chunk_rewards[0])})
+        for k, rewards in enumerate(chunk_rewards):
+            g = f.create_group(f"states/state_{k:05d}")
+            g.create_dataset("images/cam", data=np.zeros((4, 4, 3), np.uint8))
+            g.create_dataset("plans", data=np.zeros((len(rewards), 2, 1), np.float32))
+            g.create_dataset("success", data=np.zeros(len(rewards), np.int8))
+            g.create_dataset("shaped", data=np.zeros(len(rewards), np.float32))
+            g.create_dataset("chunk_shaped", data=np.asarray(rewards, np.float32))
+
+
+def test_paired_comparison_finds_the_better_ranker_state_by_state(tmp_path, capsys):
+    import argparse
+    import json
+
+    rng = np.random.default_rng(3)
+    rewards = [rng.permutation(6).astype(float) for _ in range(12)]
+    labels = tmp_path / "labels.hdf5"
+    _labels(labels, rewards)
+    key = lambda k: f"labels.hdf5:state_{k:05d}"  # noqa: E731
+    # B orders every state's chunks right, A backwards.
+    for name, sign in (("a", -1.0), ("b", 1.0)):
+        (tmp_path / f"{name}.json").write_text(json.dumps({"bundle": name, "labels": [str(labels)],
+                                                           "scores": {key(k): (sign * r).tolist() for k, r in enumerate(rewards)}}))
+    out = tmp_path / "paired.jsonl"
+    ranking.paired(argparse.Namespace(a=str(tmp_path / "a.json"), b=str(tmp_path / "b.json"), out=str(out)))
+    line = json.loads(out.read_text())
+    assert line["states"] == 12
+    assert line["spearman_chunk_b_minus_a"] == pytest.approx(2.0)
+    assert line["chunk_top1_minus_mean_b_minus_a"] == pytest.approx(5.0)
+    assert line["spearman_chunk_p_two_sided"] < 0.001
+    # The same scores on both sides: no difference, p = 1.
+    ranking.paired(argparse.Namespace(a=str(tmp_path / "b.json"), b=str(tmp_path / "b.json"), out=None))
+    same = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert same["spearman_chunk_b_minus_a"] == 0.0
+    assert same["spearman_chunk_p_two_sided"] == pytest.approx(1.0)
