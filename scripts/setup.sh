@@ -14,6 +14,10 @@
 #     that drive the server from Python.
 #   * A second venv, $LPS_DEPS/openpi-venv, with PyPI's openpi-client 0.1.2 (the real openpi
 #     robot client the proxy's tests drive; it needs numpy < 2).
+#   * With --lerobot (the tests do it): a third venv, $LPS_DEPS/lerobot-venv, with PyPI's
+#     lerobot 0.4.4 (it wants torch < 2.11: torch 2.10 with its CUDA wheels, ~8 GB, ~5 min on
+#     first use), plus the client's grpcio and protobuf (installed over lerobot's protobuf 6:
+#     only wandb, which steering does not import, declares protobuf < 7).
 #   * protoc comes from the protoc-bin-vendored crate at build time; nothing to install.
 #
 # A second run finds everything in place and does nothing. Prints `export LIBTORCH=...` lines
@@ -73,14 +77,17 @@ fi
 
 # venv DIR WHAT REQUIREMENTS: (re)creates the venv DIR with exactly REQUIREMENTS, unless it
 # already holds them (recorded in DIR/.requirements).
+# OVERRIDES, if given, are installed after REQUIREMENTS without their dependencies.
 venv() {
-  local dir="$1" what="$2" requirements="$3"
-  if [ "$(cat "$dir/.requirements" 2>/dev/null)" != "$requirements" ]; then
-    log "creating the $what venv $dir ($requirements)"
+  local dir="$1" what="$2" requirements="$3" overrides="${4:-}"
+  local record="$requirements${overrides:+ $overrides}"
+  if [ "$(cat "$dir/.requirements" 2>/dev/null)" != "$record" ]; then
+    log "creating the $what venv $dir ($requirements${overrides:+; then $overrides})"
     rm -rf "$dir"
     python3 -m venv "$dir" >&2
     "$dir/bin/pip" install -q $requirements >&2
-    echo "$requirements" > "$dir/.requirements"
+    [ -z "$overrides" ] || "$dir/bin/pip" install -q --no-deps $overrides >&2
+    echo "$record" > "$dir/.requirements"
   fi
 }
 
@@ -94,6 +101,11 @@ venv "$VENV" Python "$PY_REQUIREMENTS"
 OPENPI_VENV="$DEPS/openpi-venv"
 OPENPI_REQUIREMENTS="openpi-client==0.1.2 numpy==1.26.4 websockets==15.0.1 msgpack==1.1.1 dm-tree==0.1.9 pillow==11.3.0 typing_extensions==4.15.0"
 venv "$OPENPI_VENV" "openpi client" "$OPENPI_REQUIREMENTS"
+if [ "${1:-}" = --lerobot ]; then
+  LEROBOT_VENV="$DEPS/lerobot-venv"
+  venv "$LEROBOT_VENV" LeRobot "lerobot==0.4.4" "grpcio==1.86.0 protobuf==7.37.0"
+  echo "export LPS_LEROBOT_PYTHON=$LEROBOT_VENV/bin/python"
+fi
 echo "export LIBTORCH=$LIBTORCH_DIR"
 echo "export LPS_OPENPI_PYTHON=$OPENPI_VENV/bin/python"
 echo "export LPS_PYTHON=$VENV/bin/python"
