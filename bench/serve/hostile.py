@@ -221,10 +221,12 @@ def bombers(args) -> None:
     print(json.dumps(out.snapshot()))
 
 
-# The soak's intended outcomes: anything else is an error.
+# The soak's intended outcomes: anything else is an error. A bomb may also meet its 30 s
+# deadline: its decode waits on the background-priority decoding threads, which yield to
+# everything else on a saturated machine, and DEADLINE_EXCEEDED is then the right answer.
 INTENDED = {
     "steady": {"ok"}, "burst": {"ok", "Overloaded"}, "churn": {"ok"}, "cancel": {"ok", "cancelled"},
-    "deadline": {"ok", "DeadlineExceeded"}, "bomb": {"ok", "Overloaded"}, "oversized": {"Overloaded"},
+    "deadline": {"ok", "DeadlineExceeded"}, "bomb": {"ok", "Overloaded", "DeadlineExceeded"}, "oversized": {"Overloaded"},
     "malformed": {"InvalidRequest"},
 }
 

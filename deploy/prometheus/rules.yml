@@ -27,3 +27,9 @@ groups:
         labels: {severity: critical}
         annotations:
           summary: "lps admission queue near its bound or refusing requests (scale out)"
+      - alert: LpsMemoryBudgetNearFull
+        expr: max_over_time(lps_memory_charged_bytes[5m]) > 0.9 * on() group_left() max(lps_memory_budget_bytes)
+        for: 5m
+        labels: {severity: warning}
+        annotations:
+          summary: "lps requests hold over 90% of the memory budget (large images: raise --memory-budget-mb or shrink frames client-side)"

@@ -78,6 +78,32 @@ tests:
         exp_alerts:
           - exp_labels: {severity: critical}
             exp_annotations: {summary: "lps admission queue near its bound or refusing requests (scale out)"}
+  # Requests holding most of the memory budget for minutes, then a server whose charges stay low.
+  - interval: 1m
+    input_series:
+      - series: 'lps_memory_budget_bytes'
+        values: '1000x20'
+      - series: 'lps_memory_charged_bytes'
+        values: '950x20'
+    alert_rule_test:
+      - eval_time: 3m
+        alertname: LpsMemoryBudgetNearFull
+        exp_alerts: []
+      - eval_time: 10m
+        alertname: LpsMemoryBudgetNearFull
+        exp_alerts:
+          - exp_labels: {severity: warning}
+            exp_annotations: {summary: "lps requests hold over 90% of the memory budget (large images: raise --memory-budget-mb or shrink frames client-side)"}
+  - interval: 1m
+    input_series:
+      - series: 'lps_memory_budget_bytes'
+        values: '1000x20'
+      - series: 'lps_memory_charged_bytes'
+        values: '300x20'
+    alert_rule_test:
+      - eval_time: 15m
+        alertname: LpsMemoryBudgetNearFull
+        exp_alerts: []
   # A fresh, idle server: every series exported at zero (as lps does from start), no alert.
   - interval: 1m
     input_series:
@@ -96,4 +122,7 @@ tests:
         exp_alerts: []
       - eval_time: 15m
         alertname: LpsHighP99Latency
+        exp_alerts: []
+      - eval_time: 15m
+        alertname: LpsMemoryBudgetNearFull
         exp_alerts: []
