@@ -62,9 +62,9 @@ class OpenpiStandIn:
                 return
 
 
-@pytest.mark.parametrize("mapping", sorted(MAPPINGS))
-def test_the_real_openpi_client_gets_lps_argmax_through_the_proxy(server, tmp_path, mapping):
-    samples, steps = 6, 3
+def drive(server, tmp_path, mapping, samples, steps, fallback=False):
+    """The real openpi client through the proxy to the stand-in; returns (stand-in, proxy,
+    cameras, the robot's record)."""
     out = tmp_path / "robot.json"
 
     async def run():
@@ -73,7 +73,7 @@ def test_the_real_openpi_client_gets_lps_argmax_through_the_proxy(server, tmp_pa
         up_port = upstream.sockets[0].getsockname()[1]
         lps = AsyncClient(server)
         cameras = list((await lps.model_info()).cameras)
-        proxy = OpenpiProxy(f"ws://127.0.0.1:{up_port}", lps, images_by_path(mapping_for(mapping, cameras)), samples=samples)
+        proxy = OpenpiProxy(f"ws://127.0.0.1:{up_port}", lps, images_by_path(mapping_for(mapping, cameras)), samples=samples, fallback=fallback)
         listener = await proxy.serve("127.0.0.1", 0)
         port = listener.sockets[0].getsockname()[1]
         args = ["--url", f"ws://127.0.0.1:{port}", "--state-key", STATE_KEYS[mapping], "--steps", str(steps), "--fail", "--out", str(out)]
@@ -87,7 +87,13 @@ def test_the_real_openpi_client_gets_lps_argmax_through_the_proxy(server, tmp_pa
         return stand_in, proxy, cameras
 
     stand_in, proxy, cameras = asyncio.run(run())
-    record = json.loads(out.read_text())
+    return stand_in, proxy, cameras, json.loads(out.read_text())
+
+
+@pytest.mark.parametrize("mapping", sorted(MAPPINGS))
+def test_the_real_openpi_client_gets_lps_argmax_through_the_proxy(server, tmp_path, mapping):
+    samples, steps = 6, 3
+    stand_in, proxy, cameras, record = drive(server, tmp_path, mapping, samples, steps)
     assert record["metadata"]["policy"] == "stand-in", "openpi's metadata passes through"
     assert record["ack"] == {"__ack__": "episode_start"}, "control messages pass through"
     assert len(stand_in.generated) == samples * steps, "K upstream samples per step"
@@ -105,6 +111,7 @@ def test_the_real_openpi_client_gets_lps_argmax_through_the_proxy(server, tmp_pa
             np.testing.assert_array_equal(np.asarray(step["actions"], dtype=np.float32), plans[choice])
             timing = step["server_timing"]
             assert timing["infer_ms"] > 0 and timing["lps_ms"] > 0 and timing["proxy_ms"] >= timing["lps_ms"]
+            assert timing["lps_fallback"] == 0.0
     assert record["error"] is not None and "the stand-in policy failed on purpose" in record["error"], "openpi's error frame reaches the robot's client"
 
 
@@ -118,3 +125,21 @@ def test_key_paths_take_flat_keys_and_nested_dicts_and_name_what_is_missing():
     assert images_by_path({"cam": "observation/image"})({"observation/image": chw})["cam"].shape == (5, 6, 3)
     with pytest.raises(ValueError, match="2 images"):
         mapping_for("pi05_libero", ["only_one_camera"])
+
+
+def test_with_fallback_the_proxy_returns_the_first_chunk_when_lps_cannot_tell_them_apart(bundle, tmp_path):
+    # --fallback-below 1: every answer whose relative margin is below 1 (the median is not the
+    # worst plan: always, with 6 distinct random chunks) falls back.
+    from conftest import start_server
+
+    samples, steps = 6, 4
+    with start_server(bundle, tmp_path, "--fallback-below", "1") as server:
+        _, proxy, cameras, record = drive(server, tmp_path, "pi05_libero", samples, steps, fallback=True)
+        argmax_elsewhere = 0
+        with Client(server) as client:
+            for step, (images, plans, choice) in zip(record["steps"], list(proxy.decisions)):
+                assert choice == 0
+                np.testing.assert_array_equal(np.asarray(step["actions"], dtype=np.float32), plans[0])
+                assert step["server_timing"]["lps_fallback"] == 1.0
+                argmax_elsewhere += int(np.argmax(client.score(images, plans).scores)) != 0
+    assert argmax_elsewhere > 0, "at some step lps's argmax was another chunk, so the fallback changed the answer"

@@ -99,12 +99,16 @@ class OpenpiProxy:
     """Serves the openpi websocket protocol, steering with lps.
 
     ``decisions`` keeps the last ``keep`` steps as ``(images, plans, choice)`` (for debugging
-    a deployment and for tests that check the choice against lps's own scores)."""
+    a deployment and for tests that check the choice against lps's own scores). With
+    ``fallback=True``, a step whose answer carries ``confidence.fallback`` (the server's
+    ``--fallback-below``: lps cannot tell the chunks apart) returns the first upstream chunk, as
+    the unsteered policy would, and says so in ``server_timing["lps_fallback"]`` (1.0; 0.0 otherwise)."""
 
-    def __init__(self, openpi_url: str, lps: AsyncClient, images: Callable[[dict], dict], samples: int = 16, keep: int = 64) -> None:
+    def __init__(self, openpi_url: str, lps: AsyncClient, images: Callable[[dict], dict], samples: int = 16, keep: int = 64, fallback: bool = False) -> None:
         if samples < 1:
             raise ValueError(f"samples must be >= 1, got {samples}")
         self.openpi_url, self.lps, self.images, self.samples = openpi_url, lps, images, samples
+        self.fallback = fallback
         self.decisions: deque = deque(maxlen=keep)
 
     async def _upstream(self):
@@ -133,10 +137,13 @@ class OpenpiProxy:
         steer_started = time.monotonic()
         result = await self.lps.steer(images, plans)
         lps_ms = (time.monotonic() - steer_started) * 1000
-        self.decisions.append((images, plans, result.best_index))
-        chosen = dict(decoded[result.best_index])
+        fell_back = self.fallback and result.confidence.fallback
+        choice = 0 if fell_back else result.best_index
+        self.decisions.append((images, plans, choice))
+        chosen = dict(decoded[choice])
         timing = dict(chosen.get("server_timing") or {})
         timing["lps_ms"] = lps_ms
+        timing["lps_fallback"] = float(fell_back)  # server_timing holds numbers, as openpi's does
         timing["proxy_ms"] = (time.monotonic() - started) * 1000
         chosen["server_timing"] = timing
         await robot.send(packb(chosen))
@@ -171,6 +178,7 @@ def main() -> None:
     parser.add_argument("--lps", required=True, help="host:port of lps serve")
     parser.add_argument("--listen", default="0.0.0.0:8001", help="where robots connect")
     parser.add_argument("--samples", type=int, default=16, help="K chunks per step (the paper: 16 for Pi0.5)")
+    parser.add_argument("--fallback", action="store_true", help="return the first upstream chunk when lps answers `fallback` (see lps serve --fallback-below)")
     parser.add_argument("--mapping", choices=sorted(MAPPINGS), help="a ready mapping of openpi's image keys onto the bundle's cameras")
     parser.add_argument("--camera", action="append", default=[], help="LPS_CAMERA=KEY/PATH, once per model camera (instead of --mapping)")
     args = parser.parse_args()
@@ -185,7 +193,7 @@ def main() -> None:
             if not args.camera:
                 parser.error("give --mapping or --camera")
             mapping = dict(item.split("=", 1) for item in args.camera)
-        proxy = OpenpiProxy(args.openpi, lps, images_by_path(mapping), args.samples)
+        proxy = OpenpiProxy(args.openpi, lps, images_by_path(mapping), args.samples, fallback=args.fallback)
         server = await proxy.serve(host, int(port))
         await server.wait_closed()
 
