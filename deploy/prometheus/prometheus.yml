@@ -7,5 +7,8 @@ rule_files:
   - /etc/prometheus/rules.yml
 scrape_configs:
   - job_name: lps
+    # lps serves /metrics behind --metrics-token-file (compose mounts the same secret here).
+    authorization:
+      credentials_file: /run/secrets/lps_metrics_token
     static_configs:
       - targets: ["lps:9464"]
