@@ -326,23 +326,41 @@ def soak(args) -> None:
         side_client.close()
         if sink:
             sink.close()
-    final = out.snapshot()
-    unintended = {k: n for k, n in final.items() if k.split(":")[1] not in INTENDED[k.split(":")[0]]}
-    # The last 20 minutes of a run of 25 minutes or more, else its last two thirds.
-    span = samples[-1]["t_s"]
-    tail_from = span - 20 * 60 if span >= 25 * 60 else span / 3
-    tail = [s for s in samples if s["t_s"] >= tail_from]
-    drift = lambda key: round(100.0 * (tail[-1][key] - tail[0][key]) / tail[0][key], 2)  # noqa: E731
-    line = {"kind": "soak", "minutes": args.minutes, "samples": len(samples), "outcomes": final, "unintended": unintended,
+    line = {"kind": "soak", "minutes": args.minutes, **soak_summary(samples, out.snapshot()),
             "health_checks": len(probes), "health_failed": sum(1 for _, ok in probes if not ok),
-            "tail_from_s": tail_from, "rss_mib_tail": [round(tail[0]["rss_mib"], 1), round(tail[-1]["rss_mib"], 1)], "rss_drift_pct": drift("rss_mib"),
-            "rss_tail_max_over_min_pct": round(100.0 * (max(s["rss_mib"] for s in tail) / min(s["rss_mib"] for s in tail) - 1), 2),
-            "fds_tail": [tail[0]["fds"], tail[-1]["fds"], min(s["fds"] for s in tail), max(s["fds"] for s in tail)],
-            "threads_tail": [tail[0]["threads"], tail[-1]["threads"], min(s["threads"] for s in tail), max(s["threads"] for s in tail)],
             "steady": percentiles(out.latencies["steady"])}
     print(json.dumps(line))
     if args.png:
         draw(samples, args.png)
+
+
+def soak_summary(samples: list[dict], final: dict) -> dict:
+    """Outcomes outside INTENDED, and how RSS, fds and threads moved over the last 20 minutes
+    (the last two thirds of a run under 25 minutes). RSS drift compares the medians of the
+    window's first and last quarters: single samples swing with the large requests in flight
+    at that instant (a bomb holds ~100 MB while it decodes)."""
+    unintended = {k: n for k, n in final.items() if k.split(":")[1] not in INTENDED[k.split(":")[0]]}
+    span = samples[-1]["t_s"]
+    tail_from = span - 20 * 60 if span >= 25 * 60 else span / 3
+    tail = [s for s in samples if s["t_s"] >= tail_from]
+    quarter = max(1, len(tail) // 4)
+    first, last = (float(np.median([s["rss_mib"] for s in part])) for part in (tail[:quarter], tail[-quarter:]))
+    # And the least-squares trend over the window, as a share of its mean RSS.
+    t = np.array([s["t_s"] for s in tail])
+    rss = np.array([s["rss_mib"] for s in tail])
+    slope = float(np.polyfit(t, rss, 1)[0]) if len(tail) > 1 else 0.0
+    return {"samples": len(samples), "outcomes": final, "unintended": unintended, "tail_from_s": round(tail_from, 1),
+            "rss_trend_pct_over_window": round(100.0 * slope * (t[-1] - t[0]) / float(rss.mean()), 2),
+            "rss_median_mib_first_last_quarter": [round(first, 1), round(last, 1)], "rss_drift_pct": round(100.0 * (last - first) / first, 2),
+            "rss_tail_min_max_mib": [round(min(s["rss_mib"] for s in tail), 1), round(max(s["rss_mib"] for s in tail), 1)],
+            "fds_tail_min_max": [min(s["fds"] for s in tail), max(s["fds"] for s in tail)],
+            "threads_tail_min_max": [min(s["threads"] for s in tail), max(s["threads"] for s in tail)]}
+
+
+def summary(args) -> None:
+    """The soak's summary line again, from its samples file (e.g. after INTENDED changed)."""
+    samples = [json.loads(l) for l in open(args.samples) if l.strip()]
+    print(json.dumps({"kind": "soak_summary", "samples_file": args.samples, **soak_summary(samples, samples[-1]["outcomes"])}))
 
 
 def _try(fn) -> str:
@@ -414,8 +432,10 @@ def main() -> None:
     s.add_argument("--sample-s", type=float, default=10.0)
     s.add_argument("--out")
     s.add_argument("--png")
+    sm = sub.add_parser("summary", help="a soak's summary from its samples file")
+    sm.add_argument("samples")
     args = parser.parse_args()
-    {"bombs": bombs, "bombers": bombers, "soak": soak}[args.command](args)
+    {"bombs": bombs, "bombers": bombers, "soak": soak, "summary": summary}[args.command](args)
 
 
 if __name__ == "__main__":
