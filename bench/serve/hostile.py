@@ -241,11 +241,12 @@ def soak(args) -> None:
     def every(kind: str, pause: float, body) -> threading.Thread:
         def run() -> None:
             while not stop.is_set():
+                started = time.perf_counter()
                 try:
                     result = body()
                 except Exception as e:  # noqa: BLE001 - every outcome is counted
                     result = result_of(e)
-                out.add(kind, result)
+                out.add(kind, result, time.perf_counter() - started)
                 stop.wait(pause)
         return threading.Thread(target=run, name=kind)
 
