@@ -35,6 +35,22 @@ impl Observation {
             history: Vec::new(),
         }
     }
+
+    /// Every image: the current frame's, then the history's, oldest first.
+    pub fn images(&self) -> impl Iterator<Item = &CameraImage> {
+        self.cameras
+            .iter()
+            .chain(self.history.iter().flat_map(|step| step.cameras.iter()))
+    }
+
+    /// Every image, mutably, in the order of [`Observation::images`].
+    pub fn images_mut(&mut self) -> impl Iterator<Item = &mut CameraImage> {
+        self.cameras.iter_mut().chain(
+            self.history
+                .iter_mut()
+                .flat_map(|step| step.cameras.iter_mut()),
+        )
+    }
 }
 
 /// One earlier step: an image per model camera and the action then executed (raw units).

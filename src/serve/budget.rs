@@ -154,13 +154,10 @@ fn within_sides(width: u32, height: u32) -> bool {
 /// What a decoded job still holds: its images' RGB bytes and its plans' f32 values, plus
 /// [`REQUEST_OVERHEAD_BYTES`].
 pub fn retained_bytes(job: &super::engine::Job) -> u64 {
-    let observation = job.input.observation();
-    let images = observation
-        .cameras
-        .iter()
-        .chain(observation.history.iter().flat_map(|s| s.cameras.iter()));
     REQUEST_OVERHEAD_BYTES
-        + images.map(|i| i.pixels.len() as u64).sum::<u64>()
+        + (job.input.observation().images())
+            .map(|i| i.pixels.len() as u64)
+            .sum::<u64>()
         + 4 * job.input.plans().values.len() as u64
 }
 

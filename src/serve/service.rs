@@ -216,13 +216,14 @@ impl SteeringService {
                 .large_decoders
                 .run(decode)
                 .await
-                .map_err(|e| Status::internal(format!("request decoding failed: {e}")))?
+                .map_err(|e| e.to_string())
         } else {
             tokio::task::spawn_blocking(decode)
                 .await
-                .map_err(|e| Status::internal(format!("request decoding failed: {e}")))?
+                .map_err(|e| e.to_string())
         };
-        let (job, mut charge) = decoded;
+        let (job, mut charge) =
+            decoded.map_err(|e| Status::internal(format!("request decoding failed: {e}")))?;
         let mut job = job?;
         // What the queued job holds from now on: model-size frames and the plans.
         charge.shrink_to(super::budget::retained_bytes(&job));

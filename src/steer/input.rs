@@ -62,13 +62,7 @@ pub fn shrink_image(image: &CameraImage, size: i64) -> Result<CameraImage> {
 /// calls it while decoding, off the model thread, so a queued job holds model-size frames).
 pub fn shrink_observation(observation: &mut Observation, size: usize) -> Result<()> {
     let size = size as i64;
-    let images = observation.cameras.iter_mut().chain(
-        observation
-            .history
-            .iter_mut()
-            .flat_map(|s| s.cameras.iter_mut()),
-    );
-    for image in images {
+    for image in observation.images_mut() {
         if needs_shrinking(image, size) {
             *image = shrink_image(image, size)?;
         }

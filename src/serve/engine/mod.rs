@@ -124,11 +124,15 @@ pub enum EngineError {
 /// while queued; the batcher takes it out when its batch starts.
 type JobSlot = Arc<std::sync::Mutex<Option<Job>>>;
 
+/// The slot's content (a poisoned lock still holds a valid `Option`: nothing panics while
+/// holding it but `take`).
+fn slot_content(slot: &JobSlot) -> std::sync::MutexGuard<'_, Option<Job>> {
+    slot.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 /// Takes the job out of `slot` (`None`: its request already gave it up).
 fn take_job(slot: &JobSlot) -> Option<Job> {
-    slot.lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
-        .take()
+    slot_content(slot).take()
 }
 
 /// Held by [`Engine::submit`]'s future: dropping it (the request finished, was cancelled or
@@ -167,12 +171,7 @@ impl Queued for Pending {
         self.deadline
     }
     fn abandoned(&self) -> bool {
-        self.reply.is_closed()
-            || self
-                .job
-                .lock()
-                .unwrap_or_else(|poisoned| poisoned.into_inner())
-                .is_none()
+        self.reply.is_closed() || slot_content(&self.job).is_none()
     }
 }
 
