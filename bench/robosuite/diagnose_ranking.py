@@ -41,6 +41,23 @@ def two_hot_mean(net, prefix: str, feat: torch.Tensor) -> torch.Tensor:
     return torch.sign(y) * (torch.exp(torch.abs(y)) - 1.0)
 
 
+def imagined(net, state: dict) -> torch.Tensor:
+    """`[C, H, F]` imagined features of a label state's C plans from the one-frame posterior of
+    its frames (resized to the bundle's input as the server does, antialiased)."""
+    size = net.m["image_size"]
+    images = [F.interpolate(net.image(state["images"][c]), size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+              for c in net.config["cameras"]]
+    deter, stoch = net.posterior(images)
+    actions = net.actions(state["plans"].astype(np.float32))
+    b, h = actions.shape[:2]
+    d, z = deter.expand(b, -1), stoch.expand(b, -1)
+    feats = []
+    for k in range(h):
+        d, z = net.img_step(d, z, actions[:, k])
+        feats.append(torch.cat([d, z], -1))
+    return torch.stack(feats, 1)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--bundle", required=True)
@@ -48,23 +65,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     net = side_by_side.Network(pathlib.Path(args.bundle))
-    size = net.m["image_size"]
-    cameras = net.config["cameras"]
     states = []
     for path in args.labels:
         states += ranking.read_states(path)[1]
     with torch.inference_mode():
         for s in states:
-            images = [F.interpolate(net.image(s["images"][c]), size=(size, size), mode="bilinear", antialias=True, align_corners=False) for c in cameras]
-            deter, stoch = net.posterior(images)
-            actions = net.actions(s["plans"].astype(np.float32))
-            b, h = actions.shape[:2]
-            d, z = deter.expand(b, -1), stoch.expand(b, -1)
-            feats = []
-            for k in range(h):
-                d, z = net.img_step(d, z, actions[:, k])
-                feats.append(torch.cat([d, z], -1))
-            feat = torch.stack(feats, 1)
+            feat = imagined(net, s)
+            h = feat.shape[1]
             values = two_hot_mean(net, "value", feat)
             weights = torch.tensor([net.config["plan_discount"] ** (h - k) for k in range(1, h + 1)])
             s["value"] = ((values * weights).sum(-1) / weights.sum()).numpy().astype(np.float64)

@@ -39,6 +39,15 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 CHUNK_END_KEYS = ("robot0_eef_pos", "robot0_gripper_qpos", "cube_pos", "Can_pos")
 
 
+def emit(line: dict, out: str | None) -> None:
+    """Prints one result line as JSON and appends it to `out` when given."""
+    text = json.dumps(line)
+    print(text)
+    if out:
+        with open(out, "a") as f:
+            f.write(text + "\n")
+
+
 def average_ranks(x: np.ndarray) -> np.ndarray:
     """Ranks 0..n-1 with ties given their mean rank."""
     order = np.argsort(x, kind="stable")
@@ -287,11 +296,7 @@ def rank(args) -> None:
             **chunk_metrics(states, "score"), **fallback_metrics(states, "score", "relative_margin"),
             "reference_shaped_return": {k: v for k, v in metrics(states, "shaped").items() if k in ("auc", "top1_minus_mean_points")},
             "wall_s": round(time.time() - started, 1)}
-    text = json.dumps(line)
-    print(text)
-    if args.out:
-        with open(args.out, "a") as f:
-            f.write(text + "\n")
+    emit(line, args.out)
     if args.scores_out:
         # Per-state scores, so that two bundles ranked on the same states can be compared
         # state by state (`paired`).
@@ -329,11 +334,7 @@ def paired(args) -> None:
         line[f"{name}_b_minus_a"] = round(float(d.mean()), 4)
         line[f"{name}_b_minus_a_ci95"] = bootstrap(list(d), rng)
         line[f"{name}_p_two_sided"] = round(p, 4)
-    text = json.dumps(line)
-    print(text)
-    if args.out:
-        with open(args.out, "a") as f:
-            f.write(text + "\n")
+    emit(line, args.out)
 
 
 def report(args) -> None:
@@ -469,10 +470,7 @@ def noise(args) -> None:
     if not runs:
         raise SystemExit("no labelled states in " + ", ".join(args.labels))
     line = {"kind": "label_noise", "labels": args.labels, **noise_figures(runs)}
-    print(json.dumps(line))
-    if args.out:
-        with open(args.out, "a") as f:
-            f.write(json.dumps(line) + "\n")
+    emit(line, args.out)
 
 
 def main() -> None:

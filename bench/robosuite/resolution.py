@@ -35,10 +35,10 @@ import sys
 import h5py
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1] / "bench" / "pytorch"))
+import diagnose_ranking  # noqa: E402
 import ranking  # noqa: E402
 import side_by_side  # noqa: E402
 
@@ -49,20 +49,10 @@ RIDGE_GRID = (1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)
 def imagine(net, states: list[dict], execute: int) -> None:
     """Adds `feat` (the imagined feature after `execute` steps, `[C, F]`) and `score` (the
     bundle's plan score, as the server computes it) to every state."""
-    size = net.m["image_size"]
-    cameras = net.config["cameras"]
     with torch.inference_mode():
         for s in states:
-            images = [F.interpolate(net.image(s["images"][c]), size=(size, size), mode="bilinear", antialias=True, align_corners=False) for c in cameras]
-            deter, stoch = net.posterior(images)
-            actions = net.actions(s["plans"].astype(np.float32))
-            b, h = actions.shape[:2]
-            d, z = deter.expand(b, -1), stoch.expand(b, -1)
-            feats = []
-            for k in range(h):
-                d, z = net.img_step(d, z, actions[:, k])
-                feats.append(torch.cat([d, z], -1))
-            feat = torch.stack(feats, 1)
+            feat = diagnose_ranking.imagined(net, s)
+            h = feat.shape[1]
             s["feat"] = feat[:, min(execute, h) - 1].numpy().astype(np.float64)
             values = net.value(feat)
             weights = torch.tensor([net.config["plan_discount"] ** (h - k) for k in range(1, h + 1)])
@@ -195,11 +185,7 @@ def main() -> None:
             for s in held:
                 s["probe"] = ridge_predict(model, s["feat"] - s["feat"].mean(0))[:, 0]
     line["ranking"] = {"bundle_score": ranking_by(held, "score"), "reward_probe": ranking_by(held, "probe")}
-    text = json.dumps(line)
-    print(text)
-    if args.out:
-        with open(args.out, "a") as f:
-            f.write(text + "\n")
+    ranking.emit(line, args.out)
 
 
 if __name__ == "__main__":
