@@ -349,6 +349,7 @@ async fn size_bombs_are_refused_before_allocating_and_the_server_keeps_serving()
             observation: Some(proto::Observation {
                 images,
                 history: Vec::new(),
+                proprio: Vec::new(),
             }),
             plans: Some(plans),
         }
@@ -477,6 +478,7 @@ fn png_request(side: u32, plans: usize) -> proto::SteerRequest {
                 })
                 .collect(),
             history: Vec::new(),
+            proprio: Vec::new(),
         }),
         plans: Some(tensor),
     }

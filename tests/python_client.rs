@@ -57,6 +57,7 @@ async fn python_grpcio_steer_matches_the_rust_client() {
             })
             .collect(),
         history: Vec::new(),
+        proprio: Vec::new(),
     };
     let tensor = proto::Tensor {
         shape: shape.iter().map(|&d| d as i64).collect(),

@@ -98,6 +98,7 @@ async fn every_rpc_answers_and_steer_agrees_with_score() {
             })
             .collect(),
         history: Vec::new(),
+        proprio: Vec::new(),
     };
     let png_score = client
         .score(score_request(&png_obs, &tensor))

@@ -43,6 +43,7 @@ fn options(
         progress: false,
         precision: lps::api::Precision::F32,
         profile: false,
+        proprio_weight: 1.0,
     }
 }
 
@@ -181,6 +182,14 @@ fn lps_train(args: &[&str]) -> std::process::Child {
         .stderr(std::process::Stdio::null())
         .spawn()
         .expect("spawn lps")
+}
+
+/// Runs `lps ARGS` to the end; its output, stderr included.
+fn lps_output(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_lps"))
+        .args(args)
+        .output()
+        .expect("run lps")
 }
 
 fn finetune_args<'a>(data: &'a str, out: &'a str, cache: &'a str, resume: bool) -> Vec<&'a str> {
@@ -405,6 +414,7 @@ fn load_error(path: &Path, with_actions: bool) -> String {
         with_actions,
         with_flow: !with_actions,
         flow_cache: path.with_extension("flowcache"),
+        proprio: Vec::new(),
     };
     match lps::data::source::load(&spec(path), &options) {
         Ok(_) => panic!("{} should be refused", path.display()),
@@ -582,6 +592,7 @@ fn frame_folders_and_weighted_sources_pretrain_together() {
                     with_actions: false,
                     with_flow: true,
                     flow_cache: dir.path().join("flow"),
+                    proprio: Vec::new(),
                 },
             )
             .expect("load")
@@ -622,6 +633,7 @@ fn the_shared_robosuite_datasets_read_flow_and_train() {
         with_actions: true,
         with_flow: true,
         flow_cache: dir.path().join("flow"),
+        proprio: Vec::new(),
     };
     let (source, computed) =
         lps::data::source::load(&spec(&panda), &options).expect("read the real robomimic layout");
@@ -760,4 +772,117 @@ fn bf16_training_learns_what_f32_learns() {
         );
     }
     assert!(bf16_out.join("profile.json").exists());
+}
+
+/// Finetuning with proprioception (`--proprio pos:2`, the blob's recorded position): the
+/// statistics are the data's mean and spread, the proprioception loss falls by 3x, a file
+/// without the key is refused naming it, and the bundle records what it reads.
+#[test]
+fn finetuning_with_proprioception_learns_to_reconstruct_it() {
+    let _serial = common::training_lock();
+    let data = data();
+    let out = data.dir.path().join("proprio");
+    let target = data.target.display().to_string();
+    let cache = data.dir.path().join("flow").display().to_string();
+    let run = lps_output(&[
+        "finetune",
+        "--from-scratch",
+        "--preset",
+        "tiny",
+        "--camera",
+        "cam",
+        "--image-size",
+        "16",
+        "--action-dim",
+        "2",
+        "--proprio",
+        "pos:2",
+        "--proprio-weight",
+        "10",
+        "--data",
+        &target,
+        "--out",
+        out.to_str().expect("utf-8 path"),
+        "--steps",
+        "200",
+        "--batch",
+        "8",
+        "--seq-len",
+        "8",
+        "--lr",
+        "1e-3",
+        "--log-every",
+        "20",
+        "--flow-cache",
+        &cache,
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let config: BundleConfig =
+        serde_json::from_slice(&std::fs::read(out.join("config.json")).expect("config.json"))
+            .expect("config");
+    let proprio = config
+        .proprio
+        .expect("the bundle records its proprioception");
+    assert_eq!(
+        (proprio.keys, proprio.dims),
+        (vec!["pos".to_string()], vec![2])
+    );
+    assert_eq!(proprio.normalization.method, "meanstd");
+    // The blob stays within 2..=13 px: its mean is mid-canvas, its spread a few pixels.
+    for (shift, scale) in proprio
+        .normalization
+        .shift
+        .iter()
+        .zip(&proprio.normalization.scale)
+    {
+        assert!(
+            (5.0..10.0).contains(shift) && (1.0..5.0).contains(scale),
+            "{shift} {scale}"
+        );
+    }
+    let losses: Vec<f64> = std::fs::read_to_string(out.join("losses.jsonl"))
+        .expect("losses")
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["proprio"].as_f64())
+        .collect();
+    let (first, last) = (losses[0], losses[losses.len() - 1]);
+    assert!(last < first / 3.0, "proprio loss {first} -> {last}");
+
+    // Data without the key: refused, naming the file, the key and the expected shape.
+    let lacking = data.dir.path().join("embodiment_0.hdf5");
+    let run = lps_output(&[
+        "finetune",
+        "--from-scratch",
+        "--preset",
+        "tiny",
+        "--camera",
+        "cam",
+        "--image-size",
+        "16",
+        "--action-dim",
+        "2",
+        "--proprio",
+        "pos:2",
+        "--data",
+        lacking.to_str().expect("utf-8 path"),
+        "--out",
+        data.dir
+            .path()
+            .join("lacking")
+            .to_str()
+            .expect("utf-8 path"),
+        "--steps",
+        "1",
+    ]);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success());
+    assert!(
+        stderr.contains("embodiment_0.hdf5") && stderr.contains("obs/pos"),
+        "{stderr}"
+    );
 }

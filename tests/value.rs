@@ -121,6 +121,7 @@ fn trained() -> Trained {
         progress: false,
         precision: lps::api::Precision::F32,
         profile: false,
+        proprio_weight: 1.0,
     };
     train(&wm).expect("world model");
     let value = |out: PathBuf, shift_penalty: bool| {
@@ -404,6 +405,7 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
                         image: Some(proto::camera_image::Image::Raw(raw)),
                     }],
                     history: Vec::new(),
+                    proprio: Vec::new(),
                 }),
                 plans: Some(lps::wire::pack(&[6, H, 2], &values)),
             };
@@ -460,6 +462,7 @@ fn samples_that_disagree_with_the_dataset_are_refused_by_name() {
         with_actions: true,
         with_flow: false,
         flow_cache: PathBuf::new(),
+        proprio: Vec::new(),
     };
     let (source, _) = lps::data::source::load(
         &SourceSpec {
@@ -569,6 +572,7 @@ async fn value_training_can_query_a_live_policy_server() {
         progress: false,
         precision: lps::api::Precision::F32,
         profile: false,
+        proprio_weight: 1.0,
     };
     tokio::task::spawn_blocking(move || train(&options).map(|_| ()))
         .await

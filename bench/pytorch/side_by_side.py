@@ -74,7 +74,21 @@ class Network:
     def linear(self, name: str, x: torch.Tensor) -> torch.Tensor:
         return x @ self.w[f"{name}.weight"].t() + self.w[f"{name}.bias"]
 
-    def encode(self, images: list[torch.Tensor]) -> torch.Tensor:
+    def proprio_keys(self) -> list[str]:
+        """The bundle's proprioception keys, in the order the encoder concatenates them."""
+        return list((self.config.get("proprio") or {}).get("keys", []))
+
+    def proprio_embed(self, proprio: np.ndarray) -> torch.Tensor:
+        """Raw proprioception `[N, P]` -> the encoder's MLP embedding `[N, units]`."""
+        norm = self.config["proprio"]["normalization"]
+        x = (torch.from_numpy(np.asarray(proprio, np.float32)).to(self.device) - torch.tensor(norm["shift"], device=self.device)) / torch.tensor(norm["scale"], device=self.device)
+        x, i = x.to(self.dtype), 0
+        while f"encoder.proprio.layer{i}.linear.weight" in self.w:
+            x = self.lna(f"encoder.proprio.layer{i}", x)
+            i += 1
+        return self.linear("encoder.proprio.out", x)
+
+    def encode(self, images: list[torch.Tensor], proprio: np.ndarray | None = None) -> torch.Tensor:
         parts = []
         for c, x in enumerate(images):
             stage = 0
@@ -85,6 +99,10 @@ class Network:
                 x = F.silu(x)
                 stage += 1
             parts.append(x.flatten(1))
+        if self.proprio_keys():
+            if proprio is None:
+                raise ValueError("this bundle reads proprioception: pass proprio [N, P]")
+            parts.append(self.proprio_embed(proprio))
         return torch.cat(parts, 1)
 
     def mode(self, logits: torch.Tensor) -> torch.Tensor:
@@ -105,12 +123,12 @@ class Network:
         stoch = self.mode(self.linear("rssm.img_logits", self.lna("rssm.img_out", deter)))
         return deter, stoch
 
-    def posterior(self, images: list[torch.Tensor]):
+    def posterior(self, images: list[torch.Tensor], proprio: np.ndarray | None = None):
         n = images[0].shape[0]
         deter = torch.tanh(self.w["rssm.initial_deter"]).expand(n, -1)
         stoch = self.mode(self.linear("rssm.img_logits", self.lna("rssm.img_out", deter)))
         deter, _ = self.img_step(deter, stoch, torch.zeros(n, self.config["action_dim"], dtype=self.dtype, device=self.device))
-        embed = self.encode(images)
+        embed = self.encode(images, proprio)
         stoch = self.mode(self.linear("rssm.obs_logits", self.lna("rssm.obs_out", torch.cat([deter, embed], -1))))
         return deter, stoch
 

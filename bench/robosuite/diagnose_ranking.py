@@ -47,7 +47,9 @@ def imagined(net, state: dict) -> torch.Tensor:
     size = net.m["image_size"]
     images = [F.interpolate(net.image(state["images"][c]), size=(size, size), mode="bilinear", antialias=True, align_corners=False)
               for c in net.config["cameras"]]
-    deter, stoch = net.posterior(images)
+    keys = net.proprio_keys()
+    proprio = np.concatenate([state["proprio"][k] for k in keys])[None] if keys else None
+    deter, stoch = net.posterior(images, proprio)
     actions = net.actions(state["plans"].astype(np.float32))
     b, h = actions.shape[:2]
     d, z = deter.expand(b, -1), stoch.expand(b, -1)

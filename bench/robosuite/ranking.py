@@ -37,6 +37,14 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 # Observation entries stored per candidate where its chunk ends (`chunk_end/KEY`, `[C, D]`).
 CHUNK_END_KEYS = ("robot0_eef_pos", "robot0_gripper_qpos", "cube_pos", "Can_pos")
+# The robot's proprioception stored with every state and history step, for bundles whose
+# world model reads it (robomimic's low-dim keys; GetModelInfo.proprio names what a bundle takes).
+PROPRIO_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
+
+
+def proprio(obs: dict) -> dict[str, np.ndarray]:
+    """The robot's own state in `obs`, float32 per low-dim key."""
+    return {k: np.asarray(obs[k], np.float32) for k in PROPRIO_KEYS if k in obs}
 
 
 def emit(line: dict, out: str | None) -> None:
@@ -179,11 +187,11 @@ def label(args) -> None:
             pose = sim.object_pose(env, args.task)
             replan, t, over = 0, 0, False
             taken = 0
-            recent: list[tuple[dict, np.ndarray]] = []
+            recent: list[tuple[dict, np.ndarray, dict]] = []
             while not over and t < horizon:
                 if replan >= args.first_replan and (replan - args.first_replan) % args.every == 0 and taken < args.states_per_episode:
                     here = sim.save(env)
-                    seen = sim.images(obs)
+                    seen, felt = sim.images(obs), proprio(obs)
                     sim.cameras(env, policy.obs_mode == "image")
                     # The policy sees the state as restore gives it (kinematics recomputed by
                     # mj_forward), as every branch's start does.
@@ -207,8 +215,11 @@ def label(args) -> None:
                         g.create_dataset(f"images/{k}", data=v)
                     past = recent[-args.history :] if args.history > 0 else []
                     for k in seen:
-                        g.create_dataset(f"history/images/{k}", data=np.stack([frames[k] for frames, _ in past]) if past else np.zeros((0,) + seen[k].shape, np.uint8))
-                    g.create_dataset("history/actions", data=np.stack([a for _, a in past]).astype(np.float32) if past else np.zeros((0, candidates.shape[-1]), np.float32))
+                        g.create_dataset(f"history/images/{k}", data=np.stack([frames[k] for frames, _, _ in past]) if past else np.zeros((0,) + seen[k].shape, np.uint8))
+                    g.create_dataset("history/actions", data=np.stack([a for _, a, _ in past]).astype(np.float32) if past else np.zeros((0, candidates.shape[-1]), np.float32))
+                    for k, v in felt.items():
+                        g.create_dataset(f"proprio/{k}", data=v)
+                        g.create_dataset(f"history/proprio/{k}", data=np.stack([p[k] for _, _, p in past]) if past else np.zeros((0,) + v.shape, np.float32))
                     g.create_dataset("plans", data=candidates.astype(np.float32))
                     g.create_dataset("success", data=np.array([int(b.success) for b in futures], dtype=np.int8))
                     g.create_dataset("shaped", data=np.array([b.shaped_return(args.return_steps) for b in futures], dtype=np.float32))
@@ -226,9 +237,9 @@ def label(args) -> None:
                 images, lows = branch.policy_inputs(policy, [obs])
                 plan = policy.sample_many(images, lows, 1, generator=generator)[0, 0]
                 for action in plan[: args.execute]:
-                    frames = sim.images(obs)
+                    frames, felt_then = sim.images(obs), proprio(obs)
                     success, over, rewards, obs = branch.run_actions(env, action[None])
-                    recent = (recent + [(frames, np.asarray(action, np.float32))])[-max(args.history, 1) :]
+                    recent = (recent + [(frames, np.asarray(action, np.float32), felt_then)])[-max(args.history, 1) :]
                     t += 1
                     if over:
                         break
@@ -247,6 +258,8 @@ def read_states(path: str) -> tuple[dict, list[dict]]:
                 "name": name, "images": {k: np.asarray(v) for k, v in g["images"].items()}, "plans": np.asarray(g["plans"]),
                 "history_images": {k: np.asarray(v) for k, v in g["history/images"].items()} if "history" in g else {},
                 "history_actions": np.asarray(g["history/actions"]) if "history" in g else np.zeros((0, 0), np.float32),
+                "proprio": {k: np.asarray(v, np.float32) for k, v in g["proprio"].items()} if "proprio" in g else {},
+                "history_proprio": {k: np.asarray(v, np.float32) for k, v in g["history/proprio"].items()} if "history/proprio" in g else {},
                 "success": np.asarray(g["success"]).astype(np.float64), "shaped": np.asarray(g["shaped"]).astype(np.float64),
                 "chunk_shaped": np.asarray(g["chunk_shaped"]).astype(np.float64) if "chunk_shaped" in g else None,
                 "chunk_end": {k: np.asarray(v, np.float64) for k, v in g["chunk_end"].items()} if "chunk_end" in g else {},
@@ -280,13 +293,20 @@ def rank(args) -> None:
             missing = [c for c in cameras if c not in s["images"]]
             if missing:
                 raise SystemExit(f"{args.labels}: state {s['name']} has no frames for the bundle's cameras {missing}")
+            keys = [k for k, _ in info.proprio]
+            lacking = [k for k in keys if k not in s["proprio"]]
+            if lacking:
+                raise SystemExit(f"{args.labels}: state {s['name']} stores no {lacking} (the bundle's proprio); relabel with this ranking.py")
+            proprio = np.concatenate([s["proprio"][k] for k in keys]) if keys else None
             history = None
             if steps > 0:
                 have = len(s["history_actions"])
                 if have < steps:
                     raise SystemExit(f"{args.labels}: state {s['name']} stores {have} history steps, {steps} requested")
-                history = [({c: s["history_images"][c][k] for c in cameras}, s["history_actions"][k]) for k in range(have - steps, have)]
-            scored = client.score({c: s["images"][c] for c in cameras}, s["plans"], history=history)
+                history = [({c: s["history_images"][c][k] for c in cameras}, s["history_actions"][k])
+                           + ((np.concatenate([s["history_proprio"][key][k] for key in keys]),) if keys else ())
+                           for k in range(have - steps, have)]
+            scored = client.score({c: s["images"][c] for c in cameras}, s["plans"], history=history, proprio=proprio)
             s["score"] = np.asarray(scored.scores, dtype=np.float64)
             s["relative_margin"] = float(scored.confidence.relative_margin)
             if len(s["score"]) != len(s["plans"]):

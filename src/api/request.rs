@@ -25,6 +25,9 @@ pub struct Observation {
     /// Recent steps, oldest first, ending with the step just before `cameras`; the start state
     /// of imagination is filtered over them (empty: the current frame alone).
     pub history: Vec<HistoryStep>,
+    /// The robot's proprioception now, raw units, the bundle's keys concatenated (empty for a
+    /// bundle of cameras alone).
+    pub proprio: Vec<f32>,
 }
 
 impl Observation {
@@ -33,6 +36,7 @@ impl Observation {
         Self {
             cameras,
             history: Vec::new(),
+            proprio: Vec::new(),
         }
     }
 
@@ -60,6 +64,8 @@ pub struct HistoryStep {
     pub cameras: Vec<CameraImage>,
     /// The executed action, `action_dim` values in the policy's raw units.
     pub action: Vec<f32>,
+    /// The proprioception at that step (like [`Observation::proprio`]).
+    pub proprio: Vec<f32>,
 }
 
 /// B candidate plans of H actions of A dims in the policy's raw action units, row-major

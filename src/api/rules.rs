@@ -33,6 +33,9 @@ pub enum Rule {
     History,
     /// The request's images declare more pixels in all than the server allows per request.
     TooManyPixels,
+    /// Proprioception is missing, has the wrong number of values, or was sent to a bundle
+    /// that reads none.
+    Proprio,
 }
 
 impl Rule {
@@ -51,11 +54,12 @@ impl Rule {
             Rule::Image => "image",
             Rule::History => "history",
             Rule::TooManyPixels => "too_many_pixels",
+            Rule::Proprio => "proprio",
         }
     }
 
     /// Every rule (for zero-initialized metrics).
-    pub const ALL: [Rule; 12] = [
+    pub const ALL: [Rule; 13] = [
         Rule::Missing,
         Rule::Shape,
         Rule::TooManyPlans,
@@ -68,6 +72,7 @@ impl Rule {
         Rule::Image,
         Rule::History,
         Rule::TooManyPixels,
+        Rule::Proprio,
     ];
 }
 
@@ -144,6 +149,7 @@ pub fn validate_plans(plans: &Plans, config: &BundleConfig) -> Result<()> {
 /// finite values.
 pub fn validate_observation(observation: &Observation, config: &BundleConfig) -> Result<()> {
     validate_cameras(&observation.cameras, config, "observation")?;
+    validate_proprio(&observation.proprio, config, "observation.proprio")?;
     if observation.history.len() > crate::config::MAX_HISTORY {
         return Err(Error::invalid(
             Rule::History,
@@ -158,6 +164,7 @@ pub fn validate_observation(observation: &Observation, config: &BundleConfig) ->
     for (k, step) in observation.history.iter().enumerate() {
         let prefix = format!("observation.history[{k}]");
         validate_cameras(&step.cameras, config, &prefix)?;
+        validate_proprio(&step.proprio, config, &format!("{prefix}.proprio"))?;
         if step.action.len() != config.action_dim {
             return Err(Error::invalid(
                 Rule::History,
@@ -176,6 +183,51 @@ pub fn validate_observation(observation: &Observation, config: &BundleConfig) ->
                 format!("value {} at dim {i} is not finite", step.action[i]),
             ));
         }
+    }
+    Ok(())
+}
+
+/// Checks one step's proprioception: exactly the bundle's values, all finite (none for a
+/// bundle of cameras alone).
+fn validate_proprio(values: &[f32], config: &BundleConfig, field: &str) -> Result<()> {
+    let Some(proprio) = &config.proprio else {
+        if values.is_empty() {
+            return Ok(());
+        }
+        return Err(Error::invalid(
+            Rule::Proprio,
+            field,
+            format!(
+                "this bundle reads no proprioception (cameras {:?} alone), got {} values",
+                config.cameras,
+                values.len()
+            ),
+        ));
+    };
+    if values.len() != proprio.dim() {
+        let layout: Vec<String> = proprio
+            .keys
+            .iter()
+            .zip(&proprio.dims)
+            .map(|(k, d)| format!("{k}:{d}"))
+            .collect();
+        return Err(Error::invalid(
+            Rule::Proprio,
+            field,
+            format!(
+                "needs the bundle's {} values ({}), got {}",
+                proprio.dim(),
+                layout.join(", "),
+                values.len()
+            ),
+        ));
+    }
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        return Err(Error::invalid(
+            Rule::NotFinite,
+            field,
+            format!("value {} at index {i} is not finite", values[i]),
+        ));
     }
     Ok(())
 }

@@ -56,6 +56,49 @@ pub struct LoopArgs {
     /// optimizer) and write OUT/profile.json.
     #[arg(long)]
     pub profile: bool,
+    /// Weight of the proprioception reconstruction (squared error summed over its normalized
+    /// values) beside the images' (summed over pixels); bundles with --proprio only.
+    #[arg(long, default_value_t = 1.0)]
+    pub proprio_weight: f64,
+}
+
+/// One `--proprio KEY:DIM`: a low-dimensional observation key and its width.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProprioKey {
+    pub key: String,
+    pub dim: usize,
+}
+
+impl std::str::FromStr for ProprioKey {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        let (key, dim) = text.rsplit_once(':').ok_or_else(|| {
+            format!("--proprio {text:?}: expected KEY:DIM, e.g. robot0_eef_pos:3")
+        })?;
+        let dim = dim
+            .parse::<usize>()
+            .ok()
+            .filter(|d| *d > 0)
+            .ok_or_else(|| format!("--proprio {text:?}: DIM must be a positive integer"))?;
+        if key.is_empty() {
+            return Err(format!("--proprio {text:?}: KEY is empty"));
+        }
+        Ok(Self {
+            key: key.to_string(),
+            dim,
+        })
+    }
+}
+
+/// The bundle proprioception of `keys` (none when empty).
+fn proprio_of(keys: &[ProprioKey]) -> Option<lps::config::Proprio> {
+    (!keys.is_empty()).then(|| {
+        lps::config::Proprio::new(
+            keys.iter().map(|k| k.key.clone()).collect(),
+            keys.iter().map(|k| k.dim).collect(),
+        )
+    })
 }
 
 #[derive(Debug, clap::Args)]
@@ -72,6 +115,11 @@ pub struct ModelArgs {
     /// The target robot's action dim: the flow encoder's output size (7 for OSC_POSE + gripper).
     #[arg(long, default_value_t = 7)]
     pub action_dim: usize,
+    /// Proprioception the world model reads and reconstructs, `KEY:DIM` (robomimic
+    /// `obs/<KEY>`, e.g. `robot0_eef_pos:3`); repeat in order. Pretraining data without it
+    /// reads zeros; finetuning data must have it. None: cameras alone.
+    #[arg(long = "proprio")]
+    pub proprio: Vec<ProprioKey>,
 }
 
 impl ModelArgs {
@@ -80,13 +128,16 @@ impl ModelArgs {
         if let Some(size) = self.image_size {
             sizes.image_size = size;
         }
-        BundleConfig::untrained(
-            self.preset,
-            sizes,
-            self.cameras.clone(),
-            self.action_dim,
-            seed,
-        )
+        BundleConfig {
+            proprio: proprio_of(&self.proprio),
+            ..BundleConfig::untrained(
+                self.preset,
+                sizes,
+                self.cameras.clone(),
+                self.action_dim,
+                seed,
+            )
+        }
     }
 }
 
@@ -129,6 +180,9 @@ pub struct FinetuneArgs {
     /// Action dim (for --from-scratch).
     #[arg(long, default_value_t = 7)]
     pub action_dim: usize,
+    /// Proprioception `KEY:DIM` (for --from-scratch; a --from bundle keeps its own).
+    #[arg(long = "proprio")]
+    pub proprio: Vec<ProprioKey>,
     #[command(flatten)]
     pub run: LoopArgs,
 }
@@ -181,6 +235,7 @@ pub fn train_options(
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         precision: run.precision,
         profile: run.profile,
+        proprio_weight: run.proprio_weight,
     })
 }
 
@@ -235,6 +290,11 @@ pub fn pretrain(args: PretrainArgs) -> Result<()> {
 }
 
 pub fn finetune(args: FinetuneArgs) -> Result<()> {
+    if args.from.is_some() && !args.proprio.is_empty() {
+        anyhow::bail!(
+            "--proprio sets a fresh model's inputs (--from-scratch); the --from bundle keeps its own"
+        );
+    }
     let start = match (&args.from, args.from_scratch) {
         (Some(dir), _) => lps::train::run::Start::From(dir.clone()),
         (None, _) => {
@@ -246,6 +306,7 @@ pub fn finetune(args: FinetuneArgs) -> Result<()> {
                 cameras: args.cameras.clone(),
                 image_size: args.image_size,
                 action_dim: args.action_dim,
+                proprio: args.proprio.clone(),
             };
             lps::train::run::Start::Fresh(Box::new(model.config(args.run.seed)))
         }
@@ -271,6 +332,7 @@ pub fn flow(args: FlowArgs) -> Result<()> {
         with_actions: false,
         with_flow: true,
         flow_cache: cache.clone(),
+        proprio: Vec::new(),
     };
     for spec in &args.data {
         let started = std::time::Instant::now();

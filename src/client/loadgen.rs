@@ -183,6 +183,11 @@ pub fn synthetic_request(
         observation: Some(proto::Observation {
             images,
             history: Vec::new(),
+            // The proprioception's normalization centre: a valid, typical state.
+            proprio: info
+                .proprio_normalization
+                .as_ref()
+                .map_or_else(Vec::new, |n| n.shift.clone()),
         }),
         plans: Some(pack(&[plans, horizon, a], &values)),
     }

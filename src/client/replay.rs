@@ -17,6 +17,8 @@ struct Demo {
     frames: Vec<Vec<CameraImage>>,
     /// `[T, A]` raw actions, row-major.
     actions: Vec<f32>,
+    /// `[T, P]` raw proprioception, row-major (empty for a bundle of cameras alone).
+    proprio: Vec<f32>,
 }
 
 /// The demos of one dataset, resized to a model's image size.
@@ -37,6 +39,14 @@ pub struct DemoRequest {
     pub label: String,
 }
 
+impl Demo {
+    /// The proprioception of step `t` (empty when the demos carry none).
+    fn proprio_at(&self, t: usize) -> Vec<f32> {
+        let width = self.proprio.len() / self.frames.len().max(1);
+        self.proprio[t * width..(t + 1) * width].to_vec()
+    }
+}
+
 impl DemoObservations {
     /// Reads every demo of `path` with `info`'s cameras, image size and action dim.
     pub fn load(path: &Path, info: &proto::ModelInfo) -> Result<Self, String> {
@@ -44,6 +54,11 @@ impl DemoObservations {
             cameras: info.cameras.clone(),
             image_size: info.image_size as i64,
             with_actions: true,
+            proprio: info
+                .proprio
+                .iter()
+                .map(|p| (p.key.clone(), p.dim as usize))
+                .collect(),
         };
         let episodes = robomimic::read(path, &options).map_err(|e| e.to_string())?;
         let action_dim = info.action_dim as usize;
@@ -65,10 +80,16 @@ impl DemoObservations {
             let frames = (0..episode.len() as i64)
                 .map(|t| crate::data::frame_images(&episode.frames.get(t), &info.cameras))
                 .collect();
+            let proprio = match &episode.proprio {
+                Some(values) => Vec::<f32>::try_from(values.contiguous().view([-1]))
+                    .map_err(|e| format!("{}: {}: proprio: {e}", path.display(), episode.name))?,
+                None => Vec::new(),
+            };
             demos.push(Demo {
                 name: episode.name.clone(),
                 frames,
                 actions,
+                proprio,
             });
         }
         let (shift, scale) = crate::wire::normalization(info);
@@ -127,6 +148,7 @@ impl DemoObservations {
                 observation: Some(proto::Observation {
                     images,
                     history: Vec::new(),
+                    proprio: demo.proprio_at(t),
                 }),
                 plans: Some(pack(&[plans, horizon, a], &values)),
             },

@@ -43,3 +43,54 @@ fn validate_names_the_bad_field() {
     cfg.normalization = ActionNormalization::identity(2);
     assert!(cfg.validate().unwrap_err().contains("action_dim is 3"));
 }
+
+#[test]
+fn proprioception_is_optional_and_checked() {
+    let mut config = BundleConfig::untrained(
+        Preset::Tiny,
+        Preset::Tiny.config(),
+        vec!["agentview_image".into()],
+        7,
+        1,
+    );
+    // A config.json written before the field reads as cameras alone.
+    let mut json = serde_json::to_value(&config).expect("json");
+    assert!(json.get("proprio").is_none(), "no key written when absent");
+    json.as_object_mut().expect("object").remove("proprio");
+    let read: BundleConfig = serde_json::from_value(json).expect("old config");
+    assert_eq!(read.proprio, None);
+    assert_eq!(read.proprio_dim(), 0);
+
+    config.proprio = Some(Proprio::new(
+        vec!["robot0_eef_pos".into(), "robot0_gripper_qpos".into()],
+        vec![3, 2],
+    ));
+    config.validate().expect("valid proprio");
+    assert_eq!(config.proprio_dim(), 5);
+    let mut bad = config.clone();
+    bad.proprio.as_mut().expect("set").dims = vec![3];
+    assert!(
+        bad.validate()
+            .expect_err("mismatch")
+            .contains("2 keys and 1 dims")
+    );
+    let mut bad = config.clone();
+    bad.proprio.as_mut().expect("set").keys[1] = "robot0_eef_pos".into();
+    assert!(bad.validate().expect_err("repeat").contains("repeated"));
+    let mut bad = config.clone();
+    bad.proprio.as_mut().expect("set").normalization.scale[4] = 0.0;
+    assert!(bad.validate().expect_err("scale").contains("scale[4]"));
+}
+
+#[test]
+fn proprioception_statistics_are_mean_and_floored_spread() {
+    // Two rows of (x, constant): mean (2, 5), spread (1, floored to 0.5).
+    let n = Proprio::mean_std(2, &[1.0, 5.0, 3.0, 5.0], 0.5);
+    assert_eq!(n.method, "meanstd");
+    assert_eq!(n.shift, vec![2.0, 5.0]);
+    assert!(
+        (n.scale[0] - 1.0).abs() < 1e-6 && n.scale[1] == 0.5,
+        "{:?}",
+        n.scale
+    );
+}

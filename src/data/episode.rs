@@ -12,6 +12,9 @@ pub struct Episode {
     /// Normalizable actions `[T, A]` float32 in raw units (robomimic: action t leads from
     /// frame t to t+1), when the source has them.
     pub actions: Option<Tensor>,
+    /// The robot's proprioception `[T, P]` float32 in raw units (the bundle's keys
+    /// concatenated), when it was asked for.
+    pub proprio: Option<Tensor>,
     /// Rewards `[T]` float32, when the source has them.
     pub rewards: Option<Tensor>,
     /// Episode-end flags `[T]` float32 (1 at the last step), when the source has them.

@@ -128,6 +128,7 @@ pub fn read(root: &Path, cameras: &[String], image_size: i64) -> Result<Vec<Epis
             name: dir.display().to_string(),
             frames: Tensor::stack(&per_camera, 1),
             actions: None,
+            proprio: None,
             rewards: None,
             dones: None,
             flow: None,

@@ -19,6 +19,9 @@ pub struct ReadOptions {
     pub image_size: i64,
     /// Read `actions`, `rewards` and `dones` (finetuning) or ignore them (pretraining).
     pub with_actions: bool,
+    /// Low-dimensional keys under `obs/` with their widths, concatenated into
+    /// [`Episode::proprio`] (empty: none).
+    pub proprio: Vec<(String, usize)>,
 }
 
 fn numbered(name: &str) -> Option<u64> {
@@ -234,6 +237,20 @@ fn read_episode(
     } else {
         None
     };
+    let proprio = if options.proprio.is_empty() {
+        None
+    } else {
+        let mut parts = Vec::with_capacity(options.proprio.len());
+        for (key, dim) in &options.proprio {
+            let (values, _) = reader.floats(
+                &format!("obs/{key}"),
+                &format!("[{t}, {dim}] floats (the bundle's proprio)"),
+                |s| s == [t, *dim],
+            )?;
+            parts.push(Tensor::from_slice(&values).reshape([t as i64, *dim as i64]));
+        }
+        Some(Tensor::cat(&parts, 1))
+    };
     let (mut actions, mut rewards, mut dones) = (None, None, None);
     if options.with_actions {
         let (a, shape) = reader.floats("actions", &format!("[{t}, A] float actions"), |s| {
@@ -248,6 +265,7 @@ fn read_episode(
     Ok(Episode {
         name: format!("{}:{demo}", reader.file),
         frames,
+        proprio,
         actions,
         rewards,
         dones,

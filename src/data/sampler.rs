@@ -45,6 +45,8 @@ pub struct Batch {
     pub images: Vec<Tensor>,
     /// `[B, L, A]` raw actions (finetuning).
     pub actions: Option<Tensor>,
+    /// `[B, L, P]` raw proprioception, when every window's episode has it.
+    pub proprio: Option<Tensor>,
     /// `[B, L - 1, 2 * cameras, S, S]` flow between consecutive frames (pretraining).
     pub flow: Option<Tensor>,
     /// `[B, L]` rewards, 0 where the source has none.
@@ -131,6 +133,7 @@ impl<'a> Sampler<'a> {
         let mut images: Vec<Vec<Tensor>> = Vec::new();
         let (mut actions, mut flows, mut rewards, mut continues, mut labelled) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut proprio = Vec::new();
         for index in 0..batch {
             let (s, e, start) = self.window(step, index);
             let episode = &self.sources[s].episodes[e];
@@ -144,6 +147,9 @@ impl<'a> Sampler<'a> {
             }
             if let Some(a) = &episode.actions {
                 actions.push(a.narrow(0, start as i64, l));
+            }
+            if let Some(p) = &episode.proprio {
+                proprio.push(p.narrow(0, start as i64, l));
             }
             if let Some(f) = &episode.flow {
                 flows.push(f.narrow(0, start as i64, l - 1));
@@ -168,6 +174,7 @@ impl<'a> Sampler<'a> {
                 .map(|list| to_model_pixels(&stack(list)))
                 .collect(),
             actions: (actions.len() == batch).then(|| stack(&actions)),
+            proprio: (proprio.len() == batch).then(|| stack(&proprio)),
             flow: (flows.len() == batch).then(|| stack(&flows)),
             rewards: stack(&rewards),
             continues: stack(&continues),

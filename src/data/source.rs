@@ -66,6 +66,8 @@ pub struct LoadOptions {
     pub with_flow: bool,
     /// Where computed flow is cached.
     pub flow_cache: PathBuf,
+    /// Proprioception keys and widths to read (robomimic files only; empty: none).
+    pub proprio: Vec<(String, usize)>,
 }
 
 impl LoadOptions {
@@ -78,11 +80,19 @@ impl LoadOptions {
             with_actions: true,
             with_flow: false,
             flow_cache: PathBuf::new(),
+            proprio: proprio_keys(config),
         }
     }
 }
 
 /// The default flow cache folder (`$LPS_DEPS` or `~/.cache/lps`, then `flow/`).
+/// The proprioception keys and widths of `config` (empty for a bundle of cameras alone).
+pub fn proprio_keys(config: &crate::config::BundleConfig) -> Vec<(String, usize)> {
+    config.proprio.as_ref().map_or_else(Vec::new, |p| {
+        p.keys.iter().cloned().zip(p.dims.iter().copied()).collect()
+    })
+}
+
 pub fn default_flow_cache() -> PathBuf {
     let base = std::env::var_os("LPS_DEPS")
         .map(PathBuf::from)
@@ -119,11 +129,11 @@ fn cache_path(spec_path: &Path, options: &LoadOptions) -> Result<PathBuf, DataEr
 pub fn load(spec: &SourceSpec, options: &LoadOptions) -> Result<(Source, usize), DataError> {
     let path = &spec.path;
     let mut episodes = if path.is_dir() {
-        if options.with_actions {
+        if options.with_actions || !options.proprio.is_empty() {
             return Err(DataError::new(
                 path.display().to_string(),
                 ".",
-                "a frame folder has no actions; finetuning needs a robomimic HDF5 file",
+                "a frame folder has no actions or proprioception; finetuning needs a robomimic HDF5 file",
             ));
         }
         frames::read(path, &options.cameras, options.image_size)?
@@ -134,6 +144,7 @@ pub fn load(spec: &SourceSpec, options: &LoadOptions) -> Result<(Source, usize),
                 cameras: options.cameras.clone(),
                 image_size: options.image_size,
                 with_actions: options.with_actions,
+                proprio: options.proprio.clone(),
             },
         )?
     };

@@ -102,3 +102,24 @@ impl ImageDecoder {
             .collect()
     }
 }
+
+/// Model state -> the robot's normalized proprioception (training only; MSE against the
+/// recorded values): the reconstruction that makes the latent carry where the arm is.
+#[derive(Debug)]
+pub struct ProprioDecoder {
+    mlp: super::layers::Mlp,
+}
+
+impl ProprioDecoder {
+    /// A decoder of `dim` values from features of size `feat`.
+    pub fn new(path: &nn::Path, feat: i64, dim: usize, cfg: &ModelConfig) -> Self {
+        Self {
+            mlp: super::layers::Mlp::new(path, feat, dim as i64, cfg),
+        }
+    }
+
+    /// Features `[N, feat]` -> normalized proprioception `[N, P]`.
+    pub fn forward(&self, feat: &Tensor) -> Tensor {
+        tch::nn::Module::forward(&self.mlp, feat)
+    }
+}

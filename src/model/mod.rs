@@ -17,7 +17,7 @@ use crate::config::BundleConfig;
 use std::collections::BTreeMap;
 use tch::nn;
 
-pub use decoder::ImageDecoder;
+pub use decoder::{ImageDecoder, ProprioDecoder};
 pub use encoder::ImageEncoder;
 pub use flow_encoder::FlowEncoder;
 pub use heads::{ContinueHead, TwoHotHead};
@@ -54,6 +54,9 @@ pub struct WorldModel {
     pub rssm: Rssm,
     /// State -> images (training only).
     pub decoder: ImageDecoder,
+    /// State -> proprioception (training only; bundles with proprioception), under
+    /// `decoder.proprio`.
+    pub proprio_decoder: Option<ProprioDecoder>,
     /// State -> reward distribution.
     pub reward: TwoHotHead,
     /// State -> continue logit.
@@ -73,10 +76,14 @@ impl WorldModel {
         let cameras = config.cameras.len();
         let action_dim = config.action_dim as i64;
         let feat = cfg.feat_size();
-        let encoder = ImageEncoder::new(&(root / "encoder"), cameras, cfg);
+        let proprio_dim = config.proprio_dim();
+        let encoder = ImageEncoder::new(&(root / "encoder"), cameras, proprio_dim, cfg);
         let rssm = Rssm::new(&(root / "rssm"), action_dim, encoder.embed_size, cfg);
         let mut model = Self {
             decoder: ImageDecoder::new(&(root / "decoder"), cameras, feat, cfg),
+            proprio_decoder: (proprio_dim > 0).then(|| {
+                ProprioDecoder::new(&(root / "decoder" / "proprio"), feat, proprio_dim, cfg)
+            }),
             reward: TwoHotHead::new(&(root / "reward"), feat, cfg),
             cont: ContinueHead::new(&(root / "cont"), feat, cfg),
             flow_encoder: FlowEncoder::new(&(root / "flow_encoder"), cameras, action_dim, cfg),

@@ -32,7 +32,7 @@ fn encoder_posterior_prior_and_heads_have_the_documented_shapes() {
         let (_vs, model, config) = tiny(size);
         let cfg = config.model;
         let n = 3;
-        let embed = model.encoder.forward(&images(n, size));
+        let embed = model.encoder.forward(&images(n, size), None);
         assert_eq!(embed.size(), vec![n, model.encoder.embed_size]);
         let start = model.rssm.initial(n);
         assert_eq!(start.deter.size(), vec![n, cfg.deter]);
@@ -137,7 +137,7 @@ fn the_channels_last_encoder_gives_the_same_embedding() {
             let (mut vs, mut model, _) = tiny(32);
             vs.set_kind(kind);
             let input: Vec<Tensor> = images(n, 32).iter().map(|t| t.to_kind(kind)).collect();
-            let default = tch::no_grad(|| model.encoder.forward(&input)).to_kind(Kind::Float);
+            let default = tch::no_grad(|| model.encoder.forward(&input, None)).to_kind(Kind::Float);
             model.encoder.use_channels_last();
             let conv = vs
                 .variables()
@@ -150,7 +150,8 @@ fn the_channels_last_encoder_gives_the_same_embedding() {
                 1,
                 "{kind:?}: the weights are channels-last"
             );
-            let channels_last = tch::no_grad(|| model.encoder.forward(&input)).to_kind(Kind::Float);
+            let channels_last =
+                tch::no_grad(|| model.encoder.forward(&input, None)).to_kind(Kind::Float);
             let scale = default.abs().max().double_value(&[]);
             let gap = (&default - &channels_last).abs().max().double_value(&[]);
             // bf16: a different summation order moves a value by a few of its 8-bit roundings.

@@ -305,6 +305,7 @@ mod tests {
         let observation = proto::Observation {
             images: vec![camera(proto::camera_image::Image::Encoded(bytes))],
             history: Vec::new(),
+            proprio: Vec::new(),
         };
         let d = declared(Some(&observation), None);
         assert_eq!(d.pixels, 500_000);
@@ -330,7 +331,9 @@ mod tests {
             history: vec![proto::HistoryStep {
                 images: vec![raw(20, 10)],
                 action: vec![0.0; 2],
+                proprio: Vec::new(),
             }],
+            proprio: Vec::new(),
         };
         let plans = proto::Tensor {
             shape: vec![4, 2, 2],

@@ -138,6 +138,21 @@ fn model_info(engine: &Engine, options: &ServeOptions) -> proto::ModelInfo {
         context: c.context as u32,
         max_request_pixels: options.max_request_pixels,
         memory_budget_bytes: options.memory_budget_bytes,
+        proprio: c.proprio.as_ref().map_or_else(Vec::new, |p| {
+            p.keys
+                .iter()
+                .zip(&p.dims)
+                .map(|(key, dim)| proto::ProprioKey {
+                    key: key.clone(),
+                    dim: *dim as u32,
+                })
+                .collect()
+        }),
+        proprio_normalization: c.proprio.as_ref().map(|p| proto::Normalization {
+            method: p.normalization.method.clone(),
+            shift: p.normalization.shift.clone(),
+            scale: p.normalization.scale.clone(),
+        }),
     }
 }
 

@@ -292,10 +292,15 @@ fn observation(
             Ok(HistoryStep {
                 cameras,
                 action: step.action.clone(),
+                proprio: step.proprio.clone(),
             })
         })
         .collect::<Result<Vec<_>, Status>>()?;
-    Ok(Observation { cameras, history })
+    Ok(Observation {
+        cameras,
+        history,
+        proprio: message.proprio.clone(),
+    })
 }
 
 /// A Score or Steer request's parts -> a job for the engine: decoded, then checked against
@@ -358,6 +363,7 @@ mod tests {
             observation: Some(proto::Observation {
                 images: vec![image],
                 history: Vec::new(),
+                proprio: Vec::new(),
             }),
             plans: Some(proto::Tensor {
                 shape,

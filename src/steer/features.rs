@@ -24,7 +24,13 @@ impl Scorer {
                     .into_iter()
                     .map(|t| t.to_kind(kind))
                     .collect();
-            let embed = model.encoder.forward(&cameras);
+            let proprio = input::proprio_rows(
+                std::iter::once(observation.proprio.as_slice()),
+                config,
+                self.device,
+                kind,
+            )?;
+            let embed = model.encoder.forward(&cameras, proprio.as_ref());
             let post = self.start_states(&[observation], &embed)?;
             let mut raw = plans.values.clone();
             config.normalization.normalize(&mut raw);

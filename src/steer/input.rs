@@ -104,3 +104,36 @@ pub fn camera_tensors(
         })
         .collect()
 }
+
+/// One step's proprioception (checked by the rules: the bundle's width) -> `[1, P]` in model
+/// units; `None` for a bundle of cameras alone.
+pub fn proprio_tensor(values: &[f32], config: &BundleConfig) -> Result<Option<Tensor>> {
+    let Some(proprio) = &config.proprio else {
+        return Ok(None);
+    };
+    let mut normalized = values.to_vec();
+    proprio.normalization.normalize(&mut normalized);
+    Ok(Some(
+        Tensor::f_from_slice(&normalized)?.f_reshape([1, proprio.dim() as i64])?,
+    ))
+}
+
+/// Rows of proprioception (one per step) -> `[N, P]` in model units on `device` in `kind`;
+/// `None` for a bundle of cameras alone.
+pub fn proprio_rows<'a>(
+    rows: impl Iterator<Item = &'a [f32]>,
+    config: &BundleConfig,
+    device: Device,
+    kind: Kind,
+) -> Result<Option<Tensor>> {
+    if config.proprio.is_none() {
+        return Ok(None);
+    }
+    let parts: Vec<Tensor> = rows
+        .map(|values| proprio_tensor(values, config))
+        .collect::<Result<Vec<_>>>()?
+        .into_iter()
+        .flatten()
+        .collect();
+    Ok(Some(Tensor::cat(&parts, 0).to_device(device).to_kind(kind)))
+}

@@ -264,7 +264,16 @@ impl Scorer {
                     .to_kind(kind)
             })
             .collect();
-        let embeds = model.encoder.forward(&cameras);
+        let proprio = input::proprio_rows(
+            observation
+                .history
+                .iter()
+                .map(|step| step.proprio.as_slice()),
+            config,
+            self.device,
+            kind,
+        )?;
+        let embeds = model.encoder.forward(&cameras, proprio.as_ref());
         for (k, step) in observation.history.iter().enumerate() {
             let post = model
                 .rssm
@@ -304,7 +313,13 @@ impl Scorer {
                 .to_kind(kind)
             })
             .collect();
-        let embed = model.encoder.forward(&cameras);
+        let proprio = input::proprio_rows(
+            jobs.iter().map(|job| job.observation().proprio.as_slice()),
+            config,
+            self.device,
+            kind,
+        )?;
+        let embed = model.encoder.forward(&cameras, proprio.as_ref());
         let observations: Vec<&Observation> = jobs.iter().map(|job| job.observation()).collect();
         let posterior = self.start_states(&observations, &embed)?;
 

@@ -164,7 +164,13 @@ fn measure(
         tch::no_grad(|| {
             let inputs =
                 transition_inputs(model, &batch, Transition::Actions, &config.normalization);
-            let (posts, _) = observe(model, &embed(model, &batch), &inputs, c, Draw::Mode);
+            let (posts, _) = observe(
+                model,
+                &embed(model, &batch, config.proprio.as_ref()),
+                &inputs,
+                c,
+                Draw::Mode,
+            );
             let start = posts.last().expect("context >= 1");
             let future_inputs = inputs.narrow(1, c - 1, h);
             let real: Vec<Tensor> = batch.images.iter().map(|i| i.narrow(1, c, h)).collect();

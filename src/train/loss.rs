@@ -4,7 +4,7 @@
 //! sg(prior)))`.
 
 use super::profile::Phases;
-use crate::config::ActionNormalization;
+use crate::config::{ActionNormalization, BundleConfig, Proprio};
 use crate::data::sampler::Batch;
 use crate::model::dist::categorical_kl;
 use crate::model::{Draw, State, WorldModel};
@@ -66,11 +66,25 @@ pub fn transition_inputs(
     }
 }
 
-/// Embeddings `[B, L, E]` of every frame of the batch.
-pub fn embed(model: &WorldModel, batch: &Batch) -> Tensor {
+/// Embeddings `[B, L, E]` of every frame of the batch (with its proprioception, normalized by
+/// `proprio`, where the bundle and the batch have it).
+pub fn embed(model: &WorldModel, batch: &Batch, proprio: Option<&Proprio>) -> Tensor {
     let (b, l) = (batch.images[0].size()[0], batch.images[0].size()[1]);
     let flat: Vec<Tensor> = batch.images.iter().map(|i| i.flatten(0, 1)).collect();
-    model.encoder.forward(&flat).reshape([b, l, -1])
+    let values = normalized_proprio(batch, proprio).map(|p| p.flatten(0, 1));
+    model
+        .encoder
+        .forward(&flat, values.as_ref())
+        .reshape([b, l, -1])
+}
+
+/// The batch's proprioception `[B, L, P]` in model units, when the bundle reads it and the
+/// batch carries it.
+pub fn normalized_proprio(batch: &Batch, proprio: Option<&Proprio>) -> Option<Tensor> {
+    Some(normalize_actions(
+        &proprio?.normalization,
+        batch.proprio.as_ref()?,
+    ))
 }
 
 /// Runs the posterior over `steps` frames: `(posteriors, priors)` per step.
@@ -110,25 +124,37 @@ pub fn world_model_loss(
     model: &WorldModel,
     batch: &Batch,
     transition: Transition,
-    normalization: &ActionNormalization,
+    config: &BundleConfig,
+    proprio_weight: f64,
 ) -> Losses {
-    world_model_loss_profiled(model, batch, transition, normalization, &mut Phases::off())
+    world_model_loss_profiled(
+        model,
+        batch,
+        transition,
+        config,
+        proprio_weight,
+        &mut Phases::off(),
+    )
 }
 
 /// [`world_model_loss`], charging its phases to `phases`: `transition` (flow encoder or
 /// action normalization), `encoder`, `observe` (the posterior scan), `decoder` (with the
-/// reconstruction loss) and `heads_kl` (reward, continue, KL).
+/// reconstruction loss) and `heads_kl` (reward, continue, KL). Where the bundle and the batch
+/// have proprioception, its reconstruction (squared error summed over the normalized values)
+/// is added to the image reconstruction with weight `proprio_weight`.
 pub fn world_model_loss_profiled(
     model: &WorldModel,
     batch: &Batch,
     transition: Transition,
-    normalization: &ActionNormalization,
+    config: &BundleConfig,
+    proprio_weight: f64,
     phases: &mut Phases,
 ) -> Losses {
     let l = batch.images[0].size()[1];
-    let inputs = transition_inputs(model, batch, transition, normalization);
+    let inputs = transition_inputs(model, batch, transition, &config.normalization);
     phases.mark("transition");
-    let embedded = embed(model, batch);
+    let proprio = normalized_proprio(batch, config.proprio.as_ref());
+    let embedded = embed(model, batch, config.proprio.as_ref());
     phases.mark("encoder");
     let (posts, priors) = observe(model, &embedded, &inputs, l, Draw::Sample);
     let feat = Tensor::stack(&posts.iter().map(State::feat).collect::<Vec<_>>(), 1);
@@ -148,6 +174,13 @@ pub fn world_model_loss_profiled(
         .fold(Tensor::zeros([], (Kind::Float, feat.device())), |acc, x| {
             acc + x
         });
+    let proprio_rec = match (&model.proprio_decoder, &proprio) {
+        (Some(decoder), Some(target)) => (decoder.forward(&flat) - target.flatten(0, 1))
+            .square()
+            .sum_dim_intlist([1].as_slice(), false, Kind::Float)
+            .mean(Kind::Float),
+        _ => Tensor::zeros([], (Kind::Float, feat.device())),
+    };
     phases.mark("decoder");
 
     let mask = batch.labelled.flatten(0, 1);
@@ -188,13 +221,15 @@ pub fn world_model_loss_profiled(
     let rep_kl = categorical_kl(&post, &prior.detach())
         .clamp_min(1.0)
         .mean(Kind::Float);
-    let total = &rec + &reward + &cont + &dyn_kl * 0.5 + &rep_kl * 0.1;
+    let total =
+        &rec + &proprio_rec * proprio_weight + &reward + &cont + &dyn_kl * 0.5 + &rep_kl * 0.1;
     phases.mark("heads_kl");
     let value = |t: &Tensor| t.double_value(&[]);
     Losses {
         parts: vec![
             ("loss", value(&total)),
             ("rec", value(&rec)),
+            ("proprio", value(&proprio_rec)),
             ("reward", value(&reward)),
             ("cont", value(&cont)),
             ("kl_dyn", value(&dyn_kl)),

@@ -3,7 +3,7 @@
 //! (and with the copy-the-last-context-frame baseline). Also drawn as a PNG.
 
 use super::loss::{Transition, embed, observe, transition_inputs};
-use crate::config::ActionNormalization;
+use crate::config::BundleConfig;
 use crate::data::sampler::Batch;
 use crate::model::{Draw, WorldModel};
 use std::path::Path;
@@ -25,13 +25,13 @@ pub fn open_loop(
     batch: &Batch,
     context: i64,
     transition: Transition,
-    normalization: &ActionNormalization,
+    config: &BundleConfig,
 ) -> (OpenLoop, Vec<Tensor>) {
     tch::no_grad(|| {
         let (b, l) = (batch.images[0].size()[0], batch.images[0].size()[1]);
         let context = context.clamp(1, l - 1);
-        let inputs = transition_inputs(model, batch, transition, normalization);
-        let embedded = embed(model, batch);
+        let inputs = transition_inputs(model, batch, transition, &config.normalization);
+        let embedded = embed(model, batch, config.proprio.as_ref());
         let (posts, _) = observe(model, &embedded, &inputs, context, Draw::Mode);
         let mut feats: Vec<Tensor> = posts.iter().map(|s| s.feat()).collect();
         let mut state = posts.into_iter().last().expect("context >= 1");

@@ -58,7 +58,15 @@ pub fn preview(
             let images: Vec<Tensor> = (0..config.cameras.len() as i64)
                 .map(|c| crate::data::to_model_pixels(&episode.frames.select(1, c)))
                 .collect();
-            let embed = m.encoder.forward(&images);
+            let proprio =
+                config
+                    .proprio
+                    .as_ref()
+                    .zip(episode.proprio.as_ref())
+                    .map(|(proprio, values)| {
+                        super::loss::normalize_actions(&proprio.normalization, values)
+                    });
+            let embed = m.encoder.forward(&images, proprio.as_ref());
             let mut state = m.rssm.initial(1);
             let mut demo = Vec::new();
             let mut first: Option<State> = None;

@@ -92,6 +92,9 @@ pub struct TrainOptions {
     pub precision: Precision,
     /// Time each phase of every step after the first and write `profile.json`.
     pub profile: bool,
+    /// Weight of the proprioception reconstruction beside the images' (bundles with
+    /// proprioception; see [`super::loss::world_model_loss`]).
+    pub proprio_weight: f64,
 }
 
 /// The kind the model computes in for a training precision. Both run in a
@@ -191,6 +194,12 @@ fn load_sources(options: &TrainOptions, config: &BundleConfig) -> anyhow::Result
         with_actions: options.phase == Phase::Finetune,
         with_flow: options.phase == Phase::Pretrain,
         flow_cache: options.flow_cache.clone(),
+        // Pretraining video has no proprioception: its encoder reads zeros (the mean).
+        proprio: if options.phase == Phase::Finetune {
+            source::proprio_keys(config)
+        } else {
+            Vec::new()
+        },
     };
     let mut sources = Vec::new();
     for spec in &options.sources {
@@ -240,6 +249,18 @@ fn action_statistics(sources: &[Source], dim: usize) -> ActionNormalization {
     ActionNormalization::min_max(&low, &high)
 }
 
+/// Mean/std statistics of every proprioception step in the finetuning data (a floor of 1e-3
+/// raw units on the spread: a quaternion component or a gripper at rest barely moves).
+fn proprio_statistics(sources: &[Source], dim: usize) -> ActionNormalization {
+    let mut values = Vec::new();
+    for episode in sources.iter().flat_map(|s| &s.episodes) {
+        if let Some(p) = &episode.proprio {
+            values.extend(Vec::<f32>::try_from(p.contiguous().view([-1])).unwrap_or_default());
+        }
+    }
+    crate::config::Proprio::mean_std(dim, &values, 1e-3)
+}
+
 /// Runs (or resumes) a training run.
 pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
     crate::heap::keep_every_freed_block();
@@ -271,6 +292,13 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
     if resume_state.is_none() {
         if options.phase == Phase::Finetune {
             config.normalization = action_statistics(&sources, config.action_dim);
+            // Proprioception is normalized once, by the first finetuning that sees it; a
+            // bundle that already has its statistics keeps them (its weights learned them).
+            if let Some(proprio) = config.proprio.as_mut()
+                && proprio.normalization.method == "identity"
+            {
+                proprio.normalization = proprio_statistics(&sources, proprio.dim());
+            }
         }
         io(&ckpt, std::fs::create_dir_all(&ckpt))?;
         let text = serde_json::to_vec_pretty(&config)?;
@@ -367,7 +395,8 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
                 &model,
                 &batch,
                 transition,
-                &config.normalization,
+                &config,
+                options.proprio_weight,
                 &mut phases,
             )
         });
@@ -430,8 +459,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
             )?;
             let probe = sampler.batch(u64::MAX - 1, 4.min(options.batch), options.device);
             let context = (options.seq_len as i64 / 2).max(1);
-            let (errors, predicted) =
-                open_loop(&model, &probe, context, transition, &config.normalization);
+            let (errors, predicted) = open_loop(&model, &probe, context, transition, &config);
             save_picture(
                 &options.out.join(format!("openloop-{:08}.png", report.step)),
                 &probe.images[0],

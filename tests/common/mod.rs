@@ -236,6 +236,7 @@ pub fn observation(seed: u64, size: u32) -> proto::Observation {
             })
             .collect(),
         history: Vec::new(),
+        proprio: Vec::new(),
     }
 }
 

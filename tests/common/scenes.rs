@@ -48,6 +48,9 @@ pub struct Scene {
     pub frames: Vec<u8>,
     /// `[T, 2]` actions (target only).
     pub actions: Option<Vec<f64>>,
+    /// `[T, 2]` the blob's position at each frame, in pixels: its "proprioception", written
+    /// as `obs/pos` beside the actions.
+    pub positions: Vec<f64>,
     /// Steps.
     pub steps: usize,
 }
@@ -85,8 +88,10 @@ pub fn scene(look: Look, steps: usize, seed: u64, actions: bool) -> Scene {
     let (mut vx, mut vy) = (rng.unit() * 2.0 - 1.0, rng.unit() * 2.0 - 1.0);
     let mut frames = Vec::with_capacity(steps * SIZE * SIZE * 3);
     let mut recorded = Vec::new();
+    let mut positions = Vec::new();
     for _ in 0..steps {
         render(look, x, y, &mut frames);
+        positions.extend([x as f64, y as f64]);
         vx = (0.8 * vx + 0.5 * (rng.unit() * 2.0 - 1.0)).clamp(-1.0, 1.0);
         vy = (0.8 * vy + 0.5 * (rng.unit() * 2.0 - 1.0)).clamp(-1.0, 1.0);
         // Bounce off the walls so the blob stays in view.
@@ -104,6 +109,7 @@ pub fn scene(look: Look, steps: usize, seed: u64, actions: bool) -> Scene {
     Scene {
         frames,
         actions: actions.then_some(recorded),
+        positions,
         steps,
     }
 }
@@ -123,6 +129,12 @@ pub fn write_robomimic(path: &Path, scenes: &[Scene]) {
             .write_raw(&scene.frames)
             .expect("write frames");
         if let Some(actions) = &scene.actions {
+            obs.new_dataset::<f64>()
+                .shape([scene.steps, 2])
+                .create("pos")
+                .expect("pos")
+                .write_raw(&scene.positions)
+                .expect("write positions");
             demo.new_dataset::<f64>()
                 .shape([scene.steps, 2])
                 .create("actions")
@@ -193,8 +205,10 @@ pub fn expert_scene(steps: usize, seed: u64) -> Scene {
     let (mut x, mut y) = (2.0 + rng.unit() * 3.0, 3.0 + rng.unit() * 10.0);
     let mut frames = Vec::with_capacity(steps * SIZE * SIZE * 3);
     let mut actions = Vec::new();
+    let mut positions = Vec::new();
     for _ in 0..steps {
         render(TARGET_LOOK, x, y, &mut frames);
+        positions.extend([x as f64, y as f64]);
         let vx = 0.7 + 0.2 * (rng.unit() * 2.0 - 1.0);
         let vy = 0.3 * (rng.unit() * 2.0 - 1.0);
         actions.push(vx as f64);
@@ -205,6 +219,7 @@ pub fn expert_scene(steps: usize, seed: u64) -> Scene {
     Scene {
         frames,
         actions: Some(actions),
+        positions,
         steps,
     }
 }

@@ -9,6 +9,7 @@ fn with_history(seed: u64, steps: usize) -> Observation {
         .map(|k| HistoryStep {
             cameras: observation(seed * 100 + k as u64, 16).cameras,
             action: (0..7).map(|_| noise.next() * 2.0 - 1.0).collect(),
+            proprio: Vec::new(),
         })
         .collect();
     obs
@@ -28,9 +29,10 @@ fn history_filters_the_start_state_over_frames_and_actions() {
     let model = &scorer.bundle().model;
     let expect = tch::no_grad(|| {
         let embed = |cams: &[CameraImage]| {
-            model
-                .encoder
-                .forward(&input::camera_tensors(cams, config, Device::Cpu).expect("tensors"))
+            model.encoder.forward(
+                &input::camera_tensors(cams, config, Device::Cpu).expect("tensors"),
+                None,
+            )
         };
         let mut state = model.rssm.initial(1);
         let mut action = Tensor::zeros([1, 7], (Kind::Float, Device::Cpu));

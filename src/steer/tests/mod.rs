@@ -52,6 +52,7 @@ pub(super) fn observation(seed: u64, size: usize) -> Observation {
             })
             .collect(),
         history: Vec::new(),
+        proprio: Vec::new(),
     }
 }
 
@@ -246,4 +247,5 @@ fn flops_per_step_count_the_prior_and_the_value_head() {
 }
 
 mod history;
+mod proprio;
 mod rollouts;

@@ -46,6 +46,7 @@ impl LivePolicy {
             observation: Some(proto::Observation {
                 images,
                 history: Vec::new(),
+                proprio: Vec::new(),
             }),
             num_plans: 1,
             horizon: horizon as u32,

@@ -250,6 +250,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             &config.cameras,
             config.action_dim,
             &normalize,
+            config.proprio.as_ref(),
         )?;
         let kind = crate::train::run::compute_kind(options.precision);
         let (states, targets) = crate::model::mixed::compute_in(kind, || {

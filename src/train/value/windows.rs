@@ -14,6 +14,8 @@ pub struct Windows {
     pub images: Vec<Tensor>,
     /// `[B, context - 1, A]` normalized: the actions executed between those frames.
     pub context_actions: Tensor,
+    /// `[B, context, P]` normalized proprioception at those frames (bundles with it).
+    pub proprio: Option<Tensor>,
     pub actions: Tensor,
     pub plans: Tensor,
     pub rewards: Tensor,
@@ -28,7 +30,11 @@ pub struct Windows {
 pub fn start_state(model: &WorldModel, w: &Windows, action_dim: usize, device: Device) -> State {
     let (b, c) = (w.images[0].size()[0], w.images[0].size()[1]);
     let flat: Vec<Tensor> = w.images.iter().map(|i| i.flatten(0, 1)).collect();
-    let embed = model.encoder.forward(&flat).reshape([b, c, -1]);
+    let proprio = w.proprio.as_ref().map(|p| p.flatten(0, 1));
+    let embed = model
+        .encoder
+        .forward(&flat, proprio.as_ref())
+        .reshape([b, c, -1]);
     let mut action = Tensor::zeros([b, action_dim as i64], (Kind::Float, device));
     let mut state = model.rssm.initial(b);
     for t in 0..c {
@@ -54,10 +60,12 @@ pub fn windows(
     cameras: &[String],
     action_dim: usize,
     normalize: &dyn Fn(&Tensor) -> Tensor,
+    proprio: Option<&crate::config::Proprio>,
 ) -> anyhow::Result<Windows> {
     let h = options.horizon as i64;
     let context = options.context as i64;
     let mut images: Vec<Vec<Tensor>> = Vec::new();
+    let mut proprio_rows = Vec::new();
     let (mut context_actions, mut actions, mut plans, mut rewards, mut episode_returns) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..options.batch {
@@ -79,6 +87,13 @@ pub fn windows(
             .as_ref()
             .ok_or_else(|| anyhow::anyhow!("{}: no actions", episode.name))?;
         context_actions.push(ep_actions.narrow(0, first as i64, context - 1));
+        if proprio.is_some() {
+            let values = episode
+                .proprio
+                .as_ref()
+                .ok_or_else(|| anyhow::anyhow!("{}: no proprioception", episode.name))?;
+            proprio_rows.push(values.narrow(0, first as i64, context));
+        }
         actions.push(ep_actions.narrow(0, start as i64, h));
         rewards.push(
             episode
@@ -109,6 +124,9 @@ pub fn windows(
             .map(|list| to_model_pixels(&stack(list)))
             .collect(),
         context_actions: normalize(&stack(&context_actions)),
+        proprio: proprio.map(|p| {
+            crate::train::loss::normalize_actions(&p.normalization, &stack(&proprio_rows))
+        }),
         actions: normalize(&stack(&actions)),
         plans: normalize(&stack(&plans)),
         rewards: stack(&rewards),

@@ -128,14 +128,14 @@ class Client:
         """Everything needed to build a valid request (cameras, action dim, horizons...)."""
         return ModelInfo.of(self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout))
 
-    def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None) -> SteerResult:
+    def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> SteerResult:
         """The best of ``plans`` ``[B, H, A]`` (raw action units) for this observation."""
-        request = pb.SteerRequest(observation=observation(images, history), plans=plans_tensor(plans))
+        request = pb.SteerRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans))
         return _steer_result(self._call(self.stub.Steer, request, timeout))
 
-    def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None) -> ScoreResult:
+    def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> ScoreResult:
         """A score per plan, in order."""
-        request = pb.ScoreRequest(observation=observation(images, history), plans=plans_tensor(plans), return_step_values=step_values)
+        request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values)
         return _score_result(self._call(self.stub.Score, request, timeout))
 
     def close(self) -> None:
@@ -178,12 +178,12 @@ class AsyncClient:
         """See :meth:`Client.model_info`."""
         return ModelInfo.of(await self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout))
 
-    async def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None) -> SteerResult:
-        request = pb.SteerRequest(observation=observation(images, history), plans=plans_tensor(plans))
+    async def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> SteerResult:
+        request = pb.SteerRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans))
         return _steer_result(await self._call(self.stub.Steer, request, timeout))
 
-    async def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None) -> ScoreResult:
-        request = pb.ScoreRequest(observation=observation(images, history), plans=plans_tensor(plans), return_step_values=step_values)
+    async def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> ScoreResult:
+        request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values)
         return _score_result(await self._call(self.stub.Score, request, timeout))
 
     async def close(self) -> None:

@@ -12,7 +12,9 @@ from lps_client._proto.lps.v1 import lps_pb2 as pb
 Image = Union[np.ndarray, bytes]
 """An HxWx3 uint8 array, or PNG/JPEG file bytes."""
 
-History = Sequence[Tuple[Mapping[str, Image], np.ndarray]]
+# Each history step: ({camera: image}, executed action [A]) or, for a bundle with
+# proprioception, ({camera: image}, executed action [A], proprioception [P]).
+History = Sequence[Tuple]
 """Recent steps, oldest first: ``({camera: image}, executed action [A])`` each."""
 
 
@@ -29,21 +31,38 @@ def unpack(tensor: pb.Tensor) -> np.ndarray:
     return np.frombuffer(tensor.data, dtype="<f4").reshape(tuple(tensor.shape))
 
 
-def observation(images: Mapping[str, Image], history: Optional[History] = None) -> pb.Observation:
+def observation(images: Mapping[str, Image], history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> pb.Observation:
     """``{camera: image}`` -> an observation message. ``history``: the steps just before it,
-    oldest first, each ``({camera: image}, executed action [A])`` in raw action units; the
+    oldest first, each ``({camera: image}, executed action [A])`` in raw action units, or
+    ``({camera: image}, action [A], proprio [P])`` for a bundle with proprioception; the
     server then filters the world model's state over them (``ModelInfo.context`` says how many
-    the bundle was trained with)."""
+    the bundle was trained with). ``proprio``: the robot's state now, raw units, the values of
+    ``ModelInfo.proprio``'s keys concatenated in order (required by a bundle that lists keys)."""
     out = pb.Observation()
     _add_images(out.images, images)
-    for k, (frames, action) in enumerate(history or ()):
+    out.proprio.extend(_vector(proprio, "proprio"))
+    for k, entry in enumerate(history or ()):
+        if len(entry) not in (2, 3):
+            raise ValueError(f"history[{k}]: expected (images, action) or (images, action, proprio), got {len(entry)} items")
+        frames, action = entry[0], entry[1]
         a = np.asarray(action, dtype=np.float32)
         if a.ndim != 1:
             raise ValueError(f"history[{k}]: the action must be one [A] vector, got shape {a.shape}")
         step = out.history.add()
         _add_images(step.images, frames)
         step.action.extend(a.tolist())
+        step.proprio.extend(_vector(entry[2] if len(entry) == 3 else None, f"history[{k}].proprio"))
     return out
+
+
+def _vector(values: Optional[np.ndarray], name: str) -> list:
+    """One [P] vector as floats (empty for None)."""
+    if values is None:
+        return []
+    v = np.asarray(values, dtype=np.float32)
+    if v.ndim != 1:
+        raise ValueError(f"{name}: expected one [P] vector, got shape {v.shape}")
+    return v.tolist()
 
 
 def _add_images(repeated, images: Mapping[str, Image]) -> None:
@@ -129,6 +148,9 @@ class ModelInfo:
     context: int
     max_request_pixels: int
     memory_budget_bytes: int
+    # ((key, dim), ...): the proprioception Observation.proprio concatenates, in order (empty:
+    # cameras alone).
+    proprio: tuple = ()
 
     @staticmethod
     def of(message: pb.ModelInfo) -> "ModelInfo":
@@ -139,4 +161,5 @@ class ModelInfo:
             message.preset, message.parameter_count, message.bundle_format_version, message.trained, message.training,
             message.plan_discount, message.precision, message.device, message.max_message_bytes, message.context,
             message.max_request_pixels, message.memory_budget_bytes,
+            tuple((p.key, p.dim) for p in message.proprio),
         )
