@@ -4,7 +4,8 @@ use super::{CameraImage, Observation, Plans};
 use crate::config::BundleConfig;
 
 /// A deterministic observation (noise images of the model's size) and `batch` plans of
-/// `horizon` steps in [-1, 1], for benchmarks and warm-up.
+/// `horizon` steps in [-1, 1], for benchmarks and warm-up; a bundle with proprioception gets
+/// its normalization's centre (a typical robot state).
 pub fn synthetic_inputs(
     config: &BundleConfig,
     batch: usize,
@@ -25,7 +26,14 @@ pub fn synthetic_inputs(
             .map(|_| next() * 2.0 - 1.0)
             .collect(),
     };
-    (Observation::current(cameras), plans)
+    let observation = Observation {
+        proprio: config
+            .proprio
+            .as_ref()
+            .map_or_else(Vec::new, |p| p.normalization.shift.clone()),
+        ..Observation::current(cameras)
+    };
+    (observation, plans)
 }
 
 /// A `size x size` camera image of uniform noise bytes drawn from `next`.

@@ -33,6 +33,10 @@ pub struct InitArgs {
     /// Seed of the random weights.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Proprioception the model reads, `KEY:DIM` (repeat in order); untrained, so its
+    /// normalization is the identity.
+    #[arg(long = "proprio")]
+    pub proprio: Vec<super::train::ProprioKey>,
     /// Output directory (created; existing bundle files are replaced).
     #[arg(long)]
     pub out: PathBuf,
@@ -48,6 +52,7 @@ pub fn init(args: InitArgs) -> Result<()> {
     config.horizon = args.horizon;
     config.max_horizon = config.max_horizon.max(args.horizon);
     config.plan_discount = args.plan_discount;
+    config.proprio = super::train::proprio_of(&args.proprio);
     let bundle = Bundle::untrained(config, args.seed, Device::Cpu)?;
     bundle
         .save(&args.out)

@@ -92,7 +92,7 @@ impl std::str::FromStr for ProprioKey {
 }
 
 /// The bundle proprioception of `keys` (none when empty).
-fn proprio_of(keys: &[ProprioKey]) -> Option<lps::config::Proprio> {
+pub fn proprio_of(keys: &[ProprioKey]) -> Option<lps::config::Proprio> {
     (!keys.is_empty()).then(|| {
         lps::config::Proprio::new(
             keys.iter().map(|k| k.key.clone()).collect(),

@@ -241,6 +241,29 @@ def test_history_changes_the_start_state_and_bad_history_names_its_field(server)
         assert "observation.history[0].nope" in camera.value.message
 
 
+def test_proprioception_reaches_the_model_and_bad_proprioception_names_its_field(tmp_path):
+    bundle = tmp_path / "proprio"
+    lps("init", "--preset", "tiny", "--action-dim", "7", "--camera", CAMERAS[0], "--camera", CAMERAS[1],
+        "--proprio", "robot0_eef_pos:3", "--proprio", "robot0_gripper_qpos:2", "--out", str(bundle))
+    with start_server(bundle, tmp_path) as address, Client(address) as client:
+        assert client.model_info().proprio == (("robot0_eef_pos", 3), ("robot0_gripper_qpos", 2))
+        candidates = plans(6)
+        # An untrained bundle's normalization is the identity and its latent categorical: robot
+        # states a few units apart must move some score (a tiny change may flip no category).
+        states = np.random.default_rng(6).normal(0, 3, size=(4, 5))
+        scores = [client.score(images(6), candidates, proprio=p).scores for p in states]
+        assert any(not np.allclose(scores[0], other) for other in scores[1:]), "the robot state changed nothing"
+        np.testing.assert_array_equal(client.score(images(6), candidates, proprio=states[0]).scores, scores[0])
+        step = (images(7), np.zeros(7), np.array([0.0, 0.0, 1.0, 0.03, -0.03]))
+        assert np.isfinite(client.score(images(6), candidates, history=[step], proprio=np.zeros(5)).scores).all()
+        with pytest.raises(InvalidRequest) as missing:
+            client.score(images(6), candidates)
+        assert "observation.proprio" in missing.value.message and "robot0_gripper_qpos:2" in missing.value.message
+        with pytest.raises(InvalidRequest) as history:
+            client.score(images(6), candidates, history=[step[:2]], proprio=np.zeros(5))
+        assert "observation.history[0].proprio" in history.value.message
+
+
 def test_reflection_v1alpha_lists_the_services_to_pythons_grpcio_reflection_client(server):
     """grpcio-reflection's descriptor database speaks v1alpha only; lps serves it beside v1."""
     import grpc
