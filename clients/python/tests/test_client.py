@@ -262,6 +262,10 @@ def test_proprioception_reaches_the_model_and_bad_proprioception_names_its_field
         with pytest.raises(InvalidRequest) as history:
             client.score(images(6), candidates, history=[step[:2]], proprio=np.zeros(5))
         assert "observation.history[0].proprio" in history.value.message
+        # SteeredPolicy hands the robot state over through proprio_fn.
+        observation = {"images": images(6), "state": states[1]}
+        policy = SteeredPolicy(lambda o: candidates, client, batched=True, images_fn=lambda o: o["images"], proprio_fn=lambda o: o["state"])
+        np.testing.assert_array_equal(policy(observation), candidates[int(np.argmax(scores[1]))].astype(np.float32))
 
 
 def test_reflection_v1alpha_lists_the_services_to_pythons_grpcio_reflection_client(server):

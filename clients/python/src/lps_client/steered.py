@@ -18,11 +18,14 @@ class SteeredPolicy:
     it returns the base policy's first sample instead when the answer carries ``fallback`` (the
     server's ``--fallback-below``: the model cannot tell the plans apart). The last
     :class:`SteerResult` is kept in ``last``, and ``fell_back`` says whether the last call fell
-    back."""
+    back. For a bundle with proprioception (``ModelInfo.proprio``), ``proprio_fn`` maps the
+    observation to its ``[P]`` robot state in the bundle's key order."""
 
-    def __init__(self, sample_fn: Callable, client: Client, num_samples: int = 16, images_fn: Optional[Callable[[object], Mapping[str, Image]]] = None, batched: bool = False, fallback: bool = False) -> None:
+    def __init__(self, sample_fn: Callable, client: Client, num_samples: int = 16, images_fn: Optional[Callable[[object], Mapping[str, Image]]] = None, batched: bool = False, fallback: bool = False,
+                 proprio_fn: Optional[Callable[[object], np.ndarray]] = None) -> None:
         self.sample_fn, self.client = sample_fn, client
         self.images_fn = images_fn if images_fn is not None else (lambda observation: observation)
+        self.proprio_fn = proprio_fn
         self.num_samples, self.batched, self.fallback = num_samples, batched, fallback
         self.last: SteerResult | None = None
         self.fell_back = False
@@ -38,6 +41,7 @@ class SteeredPolicy:
 
     def __call__(self, observation) -> np.ndarray:
         plans = self.sample(observation)
-        self.last = self.client.steer(self.images_fn(observation), plans)
+        proprio = self.proprio_fn(observation) if self.proprio_fn is not None else None
+        self.last = self.client.steer(self.images_fn(observation), plans, proprio=proprio)
         self.fell_back = self.fallback and self.last.confidence.fallback
         return np.asarray(plans[0], dtype=np.float32) if self.fell_back else self.last.best_plan
