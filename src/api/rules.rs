@@ -76,6 +76,16 @@ impl Rule {
     ];
 }
 
+/// Largest side of an image, raw or encoded, in pixels: the one bound the library's rules, the
+/// server's decoding and its memory admission all apply.
+pub const MAX_IMAGE_SIDE: u32 = 4096;
+
+/// Whether a `width x height` image is within `1..=MAX_IMAGE_SIDE` on both sides.
+pub fn sides_within_bounds(width: u64, height: u64) -> bool {
+    let side = 1..=u64::from(MAX_IMAGE_SIDE);
+    side.contains(&width) && side.contains(&height)
+}
+
 /// Checks a `[count, horizon, action_dim]` plan shape against the model.
 pub fn validate_plan_shape(
     count: usize,
@@ -249,12 +259,12 @@ fn validate_cameras(cameras: &[CameraImage], config: &BundleConfig, prefix: &str
         if cameras[..i].iter().any(|other| other.name == image.name) {
             return Err(Error::invalid(Rule::Camera, field, "camera given twice"));
         }
-        if image.height == 0 || image.width == 0 || image.height > 4096 || image.width > 4096 {
+        if !sides_within_bounds(image.width as u64, image.height as u64) {
             return Err(Error::invalid(
                 Rule::Image,
                 field,
                 format!(
-                    "image size must be in 1..=4096 per side, got {}x{}",
+                    "image size must be in 1..={MAX_IMAGE_SIDE} per side, got {}x{}",
                     image.height, image.width
                 ),
             ));

@@ -147,8 +147,7 @@ fn image_bytes(message: &proto::CameraImage) -> Declared {
 }
 
 fn within_sides(width: u32, height: u32) -> bool {
-    let side = 1..=super::validate::MAX_IMAGE_SIDE;
-    side.contains(&width) && side.contains(&height)
+    super::validate::sides_within_bounds(width.into(), height.into())
 }
 
 /// What a decoded job still holds: its images' RGB bytes and its plans' f32 values, plus

@@ -169,15 +169,7 @@ impl SteeringService {
         // job (freed the moment a queued job's request gives up) and with the decoding task if
         // that outlives a cancelled handler.
         let declared = super::budget::declared(observation.as_ref(), plans.as_ref());
-        if declared.pixels > ready.limits.max_request_pixels {
-            return Err(validate::invalid_status(
-                crate::api::rules::Rule::TooManyPixels,
-                format!(
-                    "invalid observation: its images declare {} pixels in all (current frame and history), more than the {} allowed per request",
-                    declared.pixels, ready.limits.max_request_pixels
-                ),
-            ));
-        }
+        validate::check_declared_pixels(declared.pixels, &ready.limits)?;
         let charge = ready.budget.try_charge(declared.bytes).map_err(|e| {
             metrics::counter!(m::DROPPED, "reason" => "memory").increment(1);
             Status::resource_exhausted(e.to_string())

@@ -24,8 +24,7 @@ pub struct Limits {
 /// The default of [`Limits::max_request_pixels`]: two cameras at the largest side.
 pub const DEFAULT_MAX_REQUEST_PIXELS: u64 = 2 * (MAX_IMAGE_SIDE as u64) * (MAX_IMAGE_SIDE as u64);
 
-/// Largest side of an image, raw or encoded (the same bound as the library's).
-pub const MAX_IMAGE_SIDE: u32 = 4096;
+pub use crate::api::rules::{MAX_IMAGE_SIDE, sides_within_bounds};
 
 /// The metadata key that carries the broken rule's name with an INVALID_ARGUMENT (clients
 /// read it; the service counts it in `lps_invalid_requests_total{rule}`).
@@ -133,6 +132,22 @@ fn image(message: &proto::CameraImage) -> Result<CameraImage, Status> {
     image_at("observation", message)
 }
 
+/// Refuses a request whose images declare more pixels in all (current frame and history, from
+/// their headers, before any decoding) than `limits` allow: INVALID_ARGUMENT, rule
+/// `too_many_pixels`.
+pub fn check_declared_pixels(pixels: u64, limits: &Limits) -> Result<(), Status> {
+    if pixels <= limits.max_request_pixels {
+        return Ok(());
+    }
+    Err(invalid_status(
+        Rule::TooManyPixels,
+        format!(
+            "invalid observation: its images declare {pixels} pixels in all (current frame and history), more than the {} allowed per request",
+            limits.max_request_pixels
+        ),
+    ))
+}
+
 /// One camera image -> RGB bytes; errors name `prefix.camera`.
 fn image_at(prefix: &str, message: &proto::CameraImage) -> Result<CameraImage, Status> {
     let field = format!("{prefix}.{}", message.camera);
@@ -153,11 +168,7 @@ fn image_at(prefix: &str, message: &proto::CameraImage) -> Result<CameraImage, S
             })
         }
         Some(proto::camera_image::Image::Raw(raw)) => {
-            if raw.height == 0
-                || raw.width == 0
-                || raw.height > MAX_IMAGE_SIDE
-                || raw.width > MAX_IMAGE_SIDE
-            {
+            if !sides_within_bounds(raw.width.into(), raw.height.into()) {
                 return Err(invalid(
                     Rule::Image,
                     &field,
@@ -206,7 +217,7 @@ pub fn decode_bounded(bytes: &[u8]) -> Result<image::RgbImage, String> {
             .map_err(|e| format!("unreadable image bytes: {e}"))
     };
     let (w, h) = reader()?.into_dimensions().map_err(corrupt)?;
-    if w == 0 || h == 0 || w > MAX_IMAGE_SIDE || h > MAX_IMAGE_SIDE {
+    if !sides_within_bounds(w.into(), h.into()) {
         return Err(format!(
             "the image declares {w}x{h} pixels; each side must be in 1..={MAX_IMAGE_SIDE}"
         ));

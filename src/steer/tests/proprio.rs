@@ -152,11 +152,18 @@ fn requests_that_do_not_fit_the_proprioception_are_refused_by_name() {
 fn bf16_scoring_reads_the_robot_state() {
     let scorer = proprio_scorer_in(Precision::Bf16);
     let all = plans(6, 8, 6);
-    let a = scorer.score(&with_proprio(6, 0.9), &all, false).expect("low");
-    let b = scorer.score(&with_proprio(6, 1.1), &all, false).expect("high");
+    let a = scorer
+        .score(&with_proprio(6, 0.9), &all, false)
+        .expect("low");
+    let b = scorer
+        .score(&with_proprio(6, 1.1), &all, false)
+        .expect("high");
     assert!(a.scores.iter().all(|v| v.is_finite()));
     assert!(
-        a.scores.iter().zip(&b.scores).any(|(x, y)| (x - y).abs() > 1e-3),
+        a.scores
+            .iter()
+            .zip(&b.scores)
+            .any(|(x, y)| (x - y).abs() > 1e-3),
         "bf16 ignored the robot state"
     );
 }
