@@ -28,9 +28,9 @@ pub struct Losses {
     pub parts: Vec<(&'static str, f64)>,
 }
 
-/// Raw actions `[.., A]` -> model units, `(raw - shift) / scale` on the actions' device (the
-/// tensor twin of `ActionNormalization::normalize`).
-pub fn normalize_actions(normalization: &ActionNormalization, actions: &Tensor) -> Tensor {
+/// Raw values `[.., D]` (actions, or proprioception) -> model units, `(raw - shift) / scale`
+/// on the values' device (the tensor twin of `ActionNormalization::normalize`).
+pub fn normalize_values(normalization: &ActionNormalization, actions: &Tensor) -> Tensor {
     let shift = Tensor::from_slice(&normalization.shift).to_device(actions.device());
     let scale = Tensor::from_slice(&normalization.scale).to_device(actions.device());
     (actions - shift) / scale
@@ -59,7 +59,7 @@ pub fn transition_inputs(
                 .as_ref()
                 .expect("finetuning batches carry actions (checked when loading)");
             let (b, l) = (actions.size()[0], actions.size()[1]);
-            normalize_actions(normalization, actions)
+            normalize_values(normalization, actions)
                 .narrow(1, 0, l - 1)
                 .reshape([b, l - 1, -1])
         }
@@ -81,7 +81,7 @@ pub fn embed(model: &WorldModel, batch: &Batch, proprio: Option<&Proprio>) -> Te
 /// The batch's proprioception `[B, L, P]` in model units, when the bundle reads it and the
 /// batch carries it.
 pub fn normalized_proprio(batch: &Batch, proprio: Option<&Proprio>) -> Option<Tensor> {
-    Some(normalize_actions(
+    Some(normalize_values(
         &proprio?.normalization,
         batch.proprio.as_ref()?,
     ))

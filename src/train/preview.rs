@@ -53,7 +53,7 @@ pub fn preview(
             let Some(actions) = episode.actions.as_ref() else {
                 continue;
             };
-            let normalized = super::loss::normalize_actions(&config.normalization, actions);
+            let normalized = super::loss::normalize_values(&config.normalization, actions);
             let t = episode.len() as i64;
             let images: Vec<Tensor> = (0..config.cameras.len() as i64)
                 .map(|c| crate::data::to_model_pixels(&episode.frames.select(1, c)))
@@ -64,7 +64,7 @@ pub fn preview(
                     .as_ref()
                     .zip(episode.proprio.as_ref())
                     .map(|(proprio, values)| {
-                        super::loss::normalize_actions(&proprio.normalization, values)
+                        super::loss::normalize_values(&proprio.normalization, values)
                     });
             let embed = m.encoder.forward(&images, proprio.as_ref());
             let mut state = m.rssm.initial(1);

@@ -213,7 +213,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         .filter(|(name, _)| name.starts_with("value."))
         .collect();
     let normalization = config.normalization.clone();
-    let normalize = |raw: &Tensor| super::loss::normalize_actions(&normalization, raw);
+    let normalize = |raw: &Tensor| super::loss::normalize_values(&normalization, raw);
 
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

@@ -124,9 +124,8 @@ pub fn windows(
             .map(|list| to_model_pixels(&stack(list)))
             .collect(),
         context_actions: normalize(&stack(&context_actions)),
-        proprio: proprio.map(|p| {
-            crate::train::loss::normalize_actions(&p.normalization, &stack(&proprio_rows))
-        }),
+        proprio: proprio
+            .map(|p| crate::train::loss::normalize_values(&p.normalization, &stack(&proprio_rows))),
         actions: normalize(&stack(&actions)),
         plans: normalize(&stack(&plans)),
         rewards: stack(&rewards),
