@@ -105,8 +105,17 @@ class Network:
             parts.append(self.proprio_embed(proprio))
         return torch.cat(parts, 1)
 
+    # How the stochastic state is read from its logits: "mode" (one-hot argmax, what lps
+    # serves) or "probs" (the unimix'd class probabilities: an experiment of issue 18's fifth
+    # pass, which keeps differences smaller than a class flip).
+    stoch = "mode"
+
     def mode(self, logits: torch.Tensor) -> torch.Tensor:
         logits = logits.reshape(-1, self.groups, self.classes)
+        if self.stoch == "probs":
+            mix = self.m["unimix"]
+            probs = (1.0 - mix) * torch.softmax(logits.float(), -1) + mix / self.classes
+            return probs.to(logits.dtype).flatten(1)
         return F.one_hot(logits.argmax(-1), self.classes).to(logits.dtype).flatten(1)
 
     def gru(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:

@@ -12,7 +12,9 @@
 # 2. resolution.py on each (the world-model gate: imagined state after the 8 executed steps ->
 #    where the end effector ends, within a state), twice: fitted on 7100 and evaluated on the
 #    tuning seed 7000 (the choice between the weights is made on this), and fitted on 7000 and
-#    evaluated on 7100 (reported);
+#    evaluated on 7100 (reported); then, as an experiment, the same probes with imagination
+#    reading the stochastic state's class probabilities instead of its mode (resolution.py
+#    --stoch probs), on the chosen model and on the default bundle;
 # 3. on the chosen world model, the robust value head with the default bundle's value recipe
 #    (episode-absorbing returns-to-go on demos + the 3-demo DP's 80 rollouts when
 #    panda+rollouts.hdf5 is there, gamma 0.95, 1000 updates, shift penalty on), else Alg. 1's TD
@@ -64,9 +66,14 @@ done
 chosen=$("$py" -c '
 import json, sys
 lines = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-best = max(lines, key=lambda l: l["targets"]["eef"]["within"]["r2"])
+best = max((l for l in lines if l.get("stoch", "mode") == "mode"), key=lambda l: l["targets"]["eef"]["within"]["r2"])
 print(best["bundle"])' "$tuning")
 echo "chosen on the tuning seed 7000 (within-state end-effector R^2): $chosen"
+for entry in "$chosen=$P/$chosen" "lift-panda-small=$root/bundles/lift-panda-small"; do
+  "$py" "$here/resolution.py" --bundle "${entry#*=}" --name "${entry%%=*}" --stoch probs --fit "$L/chunk-pos-7100.hdf5" --eval "$L/chunk-pos-7000.hdf5" --out "$tuning"
+  "$py" "$here/resolution.py" --bundle "${entry#*=}" --name "${entry%%=*}" --stoch probs --fit "$L/chunk-pos-7000.hdf5" --eval "$L/chunk-pos-7100.hdf5" --out "$results"
+done
+"$py" "$here/ranking.py" report "$tuning" > "${tuning%.jsonl}.md"
 echo "== value head on $chosen ($(date +%T))"
 value="$P/v-$chosen"
 if [ ! -f "$value/model.safetensors" ]; then

@@ -421,18 +421,23 @@ def report(args) -> None:
     if resolved:
         # resolution.py: probes of the imagined chunk-end state (fit on the tuning seed,
         # evaluated on the reported one); `within` = differences between one state's candidates.
-        print("| bundle | target | R^2 pooled | R^2 within a state (imagined) | R^2 within a state (executed actions only) | spread within a state / probe error (RMS) |")
-        print("|---|---|---|---|---|---|")
+        def probed(r: dict) -> str:
+            """The bundle, how its imagination read the stochastic state, and the eval labels."""
+            files = ", ".join(pathlib.Path(p).stem for p in r["eval"])
+            return f"{r['bundle']} | {r.get('stoch', 'mode')} | {files}"
+
+        print("| bundle | stochastic state | evaluated on | target | R^2 pooled | R^2 within a state (imagined) | R^2 within a state (executed actions only) | spread within a state / probe error (RMS) |")
+        print("|---|---|---|---|---|---|---|---|")
         for r in resolved:
             for target, t in r["targets"].items():
                 w = t["within"]
-                print(f"| {r['bundle']} | {target} | {t['pooled']['r2']:.3f} | {w['r2']:.3f} | {t['within_from_actions']['r2']:.3f} | "
+                print(f"| {probed(r)} | {target} | {t['pooled']['r2']:.3f} | {w['r2']:.3f} | {t['within_from_actions']['r2']:.3f} | "
                       f"{w['truth_within_rms']:.4f} / {w['error_within_rms']:.4f} |")
         print()
-        print("| bundle | eval states | ranker | Spearman with chunk-end shaped reward | chunk reward of top-1 minus mean |\n|---|---|---|---|---|")
+        print("| bundle | stochastic state | evaluated on | eval states | ranker | Spearman with chunk-end shaped reward | chunk reward of top-1 minus mean |\n|---|---|---|---|---|---|---|")
         for r in resolved:
-            for ranker, m in (("the bundle's plan score", r["ranking"]["bundle_score"]), ("linear probe of the imagined state (fit on the tuning seed)", r["ranking"]["reward_probe"])):
-                print(f"| {r['bundle']} | {m['chunk_states']} | {ranker} | {fmt(m['spearman_chunk'], m['spearman_chunk_ci95'])} | "
+            for ranker, m in (("the bundle's plan score", r["ranking"]["bundle_score"]), ("linear probe of the imagined state (fit on the other seed)", r["ranking"]["reward_probe"])):
+                print(f"| {probed(r)} | {m['chunk_states']} | {ranker} | {fmt(m['spearman_chunk'], m['spearman_chunk_ci95'])} | "
                       f"{fmt(m['chunk_top1_minus_mean'], m['chunk_top1_minus_mean_ci95'])} |")
         print()
     pairs = [r for r in rows if r.get("kind") == "paired"]

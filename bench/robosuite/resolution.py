@@ -166,15 +166,18 @@ def main() -> None:
     parser.add_argument("--fit", required=True, nargs="+", help="chunk label files the probes are fitted on (tuning seeds)")
     parser.add_argument("--eval", required=True, nargs="+", help="chunk label files they are evaluated on (reported seeds)")
     parser.add_argument("--out")
+    parser.add_argument("--stoch", choices=("mode", "probs"), default="mode",
+                        help="imagine with the stochastic state's mode (what lps serves) or its class probabilities (an experiment)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     net = side_by_side.Network(pathlib.Path(args.bundle))
+    net.stoch = args.stoch
     fit, execute = read(args.fit)
     held, execute_held = read(args.eval)
     if execute != execute_held:
         raise SystemExit(f"the fit files executed {execute} steps per chunk, the eval files {execute_held}")
     imagine(net, fit + held, execute)
-    line = {"kind": "resolution", "bundle": args.name or pathlib.Path(args.bundle).name, "fit": args.fit, "eval": args.eval,
+    line = {"kind": "resolution", "bundle": args.name or pathlib.Path(args.bundle).name, "stoch": args.stoch, "fit": args.fit, "eval": args.eval,
             "fit_states": len(fit), "eval_states": len(held), "execute": execute, "targets": {}}
     for target in ("eef", "object", "gripper", "reward"):
         pooled, _ = probe(fit, held, "feat", target, within=False)
