@@ -19,8 +19,9 @@
 #    (episode-absorbing returns-to-go on demos + the 3-demo DP's 80 rollouts when
 #    panda+rollouts.hdf5 is there, gamma 0.95, 1000 updates, shift penalty on), else Alg. 1's TD
 #    targets on the demos;
-# 4. that bundle ranked through a real server on 7000 and 7100, and paired with the default
-#    bundle on 7100 (sign-flip test over states).
+# 4. that bundle ranked through a real server on 7000 and 7100, and so is the default bundle,
+#    served as it is (mode) and with soft imagination (lps serve --imagine probs); both paired
+#    with the default on 7100 (sign-flip test over states).
 # Results: FILE (JSON lines) and its .md.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -87,15 +88,20 @@ if [ ! -f "$value/model.safetensors" ]; then
   fi
 fi
 echo "== ranking ($(date +%T))"
-for entry in "v-$chosen=$value" "lift-panda-small=$root/bundles/lift-panda-small"; do
-  name="${entry%%=*}"; bundle="${entry#*=}"
+# NAME=BUNDLE[=SERVE FLAG]: the default bundle also served with soft imagination (--imagine probs).
+for entry in "v-$chosen=$value" "lift-panda-small=$root/bundles/lift-panda-small" "lift-panda-small-probs=$root/bundles/lift-panda-small=--imagine probs"; do
+  name="${entry%%=*}"; rest="${entry#*=}"; bundle="${rest%%=*}"; flags=""
+  [ "$rest" != "$bundle" ] && flags="${rest#*=}"
   for seed in 7000 7100; do
-    LPS="$lps" bash scripts/with-server.sh "$bundle" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
+    # shellcheck disable=SC2086 # the flags are words
+    LPS="$lps" bash scripts/with-server.sh "$bundle" $flags -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
       "$py" "$here/ranking.py" --labels "$L/chunk-pos-$seed.hdf5" --bundle "$name" --history 0 --out "$results" \
       --scores-out "$P/scores-$name-$seed.json"
   done
 done
 "$py" "$here/resolution.py" --bundle "$value" --name "v-$chosen" --fit "$L/chunk-pos-7000.hdf5" --eval "$L/chunk-pos-7100.hdf5" --out "$results"
-"$py" "$here/ranking.py" paired --a "$P/scores-lift-panda-small-7100.json" --b "$P/scores-v-$chosen-7100.json" --out "$results"
+for b in "v-$chosen" lift-panda-small-probs; do
+  "$py" "$here/ranking.py" paired --a "$P/scores-lift-panda-small-7100.json" --b "$P/scores-$b-7100.json" --out "$results"
+done
 "$py" "$here/ranking.py" report "$results" > "${results%.jsonl}.md"
 cat "${results%.jsonl}.md"

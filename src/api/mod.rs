@@ -10,6 +10,8 @@ pub mod rules;
 pub mod synthetic;
 
 pub use confidence::{Confidence, confidence};
-pub use model::{Backend, DeviceChoice, DtypeChoice, LoadOptions, ModelSummary, Precision, Shrink};
+pub use model::{
+    Backend, DeviceChoice, DtypeChoice, Imagination, LoadOptions, ModelSummary, Precision, Shrink,
+};
 pub use request::{CameraImage, Checked, HistoryStep, Observation, Plans, ScoreJob, ScoreOutput};
 pub use synthetic::{argmax, noise, noise_image, synthetic_inputs};

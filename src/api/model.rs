@@ -49,6 +49,31 @@ pub struct ModelSummary {
     pub precision: Precision,
     /// `cpu` or `cuda:N`.
     pub device: String,
+    /// How imagination reads the stochastic state (`mode` or `probs`).
+    pub imagination: &'static str,
+}
+
+/// How steering's imagination reads the world model's stochastic state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Imagination {
+    /// The most likely class of each categorical (what value training imagines with); the
+    /// fused CPU rollout.
+    #[default]
+    Mode,
+    /// The classes' probabilities: imagination keeps differences smaller than a class flip
+    /// (it ranked the default bundle's candidates better, BENCHMARKS.md "Issue 18, fifth
+    /// pass"); the op-by-op rollout.
+    Probs,
+}
+
+impl Imagination {
+    /// `mode` or `probs`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Imagination::Mode => "mode",
+            Imagination::Probs => "probs",
+        }
+    }
 }
 
 /// The number format as the user asks for it.
@@ -73,6 +98,8 @@ pub struct LoadOptions {
     pub dtype: DtypeChoice,
     /// libtorch intra-op threads (0 = libtorch's default).
     pub threads: i32,
+    /// How imagination reads the stochastic state.
+    pub imagination: Imagination,
 }
 
 /// A model that scores plans: what the serving engine owns on its model thread. The tch

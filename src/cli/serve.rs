@@ -44,6 +44,12 @@ pub struct ServeArgs {
     /// intra-op threads. 0 = every core.
     #[arg(long, env = "LPS_THREADS", default_value_t = 1)]
     pub threads: i32,
+    /// How imagination reads the world model's stochastic state: `mode` (the most likely
+    /// class; the fused CPU rollout) or `probs` (the class probabilities, which keep
+    /// differences smaller than a class flip; the op-by-op rollout, slower). GetModelInfo
+    /// reports it.
+    #[arg(long, value_enum, default_value = "mode")]
+    pub imagine: lps::api::Imagination,
     /// Threads of the async runtime that runs gRPC and the batcher.
     #[arg(long, env = "LPS_IO_THREADS", default_value_t = 1)]
     pub io_threads: usize,
@@ -188,6 +194,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
                 device: args.device,
                 dtype: args.dtype,
                 threads: args.threads,
+                imagination: args.imagine,
             },
             policy: lps::serve::batch::BatchPolicy {
                 max_batch_plans: args.max_batch_plans.max(1),

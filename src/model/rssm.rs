@@ -19,6 +19,9 @@ pub enum Draw {
     Sample,
     /// The most likely class (deterministic imagination for steering).
     Mode,
+    /// The unimix class probabilities themselves (deterministic "soft" imagination: keeps
+    /// differences smaller than a class flip; BENCHMARKS.md, "Issue 18, fifth pass").
+    Probs,
 }
 
 /// One model state.
@@ -166,12 +169,18 @@ impl Rssm {
         let one_hot = match how {
             Draw::Sample => straight_through_sample(&unimix_probs(&logits, self.unimix)),
             Draw::Mode => mode_one_hot(&logits),
+            Draw::Probs => unimix_probs(&logits, self.unimix),
         };
         (one_hot.flatten(1, -1), logits)
     }
 
     /// The learned initial state for a batch of `n`: `h = tanh(param)`, z = prior mode from h.
     pub fn initial(&self, n: i64) -> State {
+        self.initial_drawn(n, Draw::Mode)
+    }
+
+    /// [`Rssm::initial`] with z drawn `how` from the prior of h.
+    pub fn initial_drawn(&self, n: i64, how: Draw) -> State {
         let deter = self
             .initial_deter
             .tanh()
@@ -183,7 +192,7 @@ impl Rssm {
                 &self.img_logits,
                 &self.img_out.forward(&deter),
             )),
-            Draw::Mode,
+            how,
         );
         State {
             deter,

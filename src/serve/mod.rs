@@ -148,6 +148,7 @@ fn model_info(engine: &Engine, options: &ServeOptions) -> proto::ModelInfo {
                 })
                 .collect()
         }),
+        imagination: summary.imagination.to_string(),
         proprio_normalization: c.proprio.as_ref().map(|p| proto::Normalization {
             method: p.normalization.method.clone(),
             shift: p.normalization.shift.clone(),

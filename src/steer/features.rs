@@ -2,7 +2,7 @@
 
 use super::{Observation, Plans, Scorer, input};
 use crate::error::Result;
-use crate::model::{Draw, inference};
+use crate::model::inference;
 use tch::{Device, Kind, Tensor};
 
 impl Scorer {
@@ -47,7 +47,7 @@ impl Scorer {
             for k in 0..plans.horizon as i64 {
                 state = model
                     .rssm
-                    .img_step(&state, &actions.select(1, k), Draw::Mode);
+                    .img_step(&state, &actions.select(1, k), self.imagination);
             }
             let to_vec = |t: Tensor| -> Result<Vec<f32>> {
                 let t = t.to_kind(Kind::Float).to_device(Device::Cpu).contiguous();

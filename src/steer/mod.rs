@@ -28,6 +28,7 @@ pub use crate::api::{
     argmax, synthetic_inputs,
 };
 
+pub use crate::api::Imagination;
 use crate::bundle::Bundle;
 use crate::config::BundleConfig;
 use crate::error::{Error, Result};
@@ -48,6 +49,30 @@ pub struct Scorer {
     /// The prior of the first step (from the learned initial state with a zero action, one
     /// row): the same for every observation, so it is computed once.
     first_prior: State,
+    /// How imagination reads the stochastic state: [`Draw::Mode`] (served by default, fused on
+    /// the CPU) or [`Draw::Probs`] (soft; the op-by-op rollout).
+    imagination: Draw,
+}
+
+/// The draw an [`Imagination`] stands for.
+fn draw_of(imagination: Imagination) -> Draw {
+    match imagination {
+        Imagination::Mode => Draw::Mode,
+        Imagination::Probs => Draw::Probs,
+    }
+}
+
+/// The first step's prior of every request without history: the learned initial state with a
+/// zero action, drawn `how`.
+fn first_prior(bundle: &Bundle, device: Device, precision: Precision, how: Draw) -> State {
+    tch::no_grad(|| {
+        let zero = Tensor::zeros(
+            [1, bundle.config.action_dim as i64],
+            (precision.kind(), device),
+        );
+        let rssm = &bundle.model.rssm;
+        rssm.img_step(&rssm.initial_drawn(1, how), &zero, how)
+    })
 }
 
 impl Scorer {
@@ -62,16 +87,7 @@ impl Scorer {
             bundle.model.encoder.use_channels_last();
         }
         let fused = fused_rollout(&bundle, device, precision);
-        let first_prior = tch::no_grad(|| {
-            let zero = Tensor::zeros(
-                [1, bundle.config.action_dim as i64],
-                (precision.kind(), device),
-            );
-            bundle
-                .model
-                .rssm
-                .img_step(&bundle.model.rssm.initial(1), &zero, Draw::Mode)
-        });
+        let first_prior = first_prior(&bundle, device, precision, Draw::Mode);
         Self {
             bundle,
             device,
@@ -79,6 +95,28 @@ impl Scorer {
             fused,
             rollout_threads: 1,
             first_prior,
+            imagination: Draw::Mode,
+        }
+    }
+
+    /// Sets how imagination reads the stochastic state (every draw of steering: the start
+    /// state, the history filter and the imagined steps). [`Imagination::Probs`] runs the
+    /// op-by-op rollout; [`Imagination::Mode`] brings the fused one back where there is one.
+    pub fn set_imagination(&mut self, imagination: Imagination) {
+        self.imagination = draw_of(imagination);
+        self.first_prior = first_prior(&self.bundle, self.device, self.precision, self.imagination);
+        match imagination {
+            Imagination::Probs => self.fused = None,
+            Imagination::Mode => self.use_fused_rollout(),
+        }
+    }
+
+    /// How imagination reads the stochastic state.
+    pub fn imagination(&self) -> Imagination {
+        if self.imagination == Draw::Probs {
+            Imagination::Probs
+        } else {
+            Imagination::Mode
         }
     }
 
@@ -90,7 +128,7 @@ impl Scorer {
 
     /// Switches (back) to the fused rollout where there is one (on the CPU).
     pub fn use_fused_rollout(&mut self) {
-        if self.fused.is_none() {
+        if self.fused.is_none() && self.imagination == Draw::Mode {
             self.fused = fused_rollout(&self.bundle, self.device, self.precision);
         }
     }
@@ -215,16 +253,16 @@ impl Scorer {
                 stoch: first.stoch.expand([j, -1], false),
                 logits: first.logits.expand([j, -1, -1], false),
             };
-            return Ok(model.rssm.posterior(&prior, embed, Draw::Mode));
+            return Ok(model.rssm.posterior(&prior, embed, self.imagination));
         }
         let mut rows = Vec::with_capacity(observations.len());
         for (i, observation) in observations.iter().enumerate() {
             let prior = self.history_prior(observation)?;
-            rows.push(
-                model
-                    .rssm
-                    .posterior(&prior, &embed.narrow(0, i as i64, 1), Draw::Mode),
-            );
+            rows.push(model.rssm.posterior(
+                &prior,
+                &embed.narrow(0, i as i64, 1),
+                self.imagination,
+            ));
         }
         let cat = |part: fn(&State) -> &Tensor| {
             Tensor::cat(&rows.iter().map(part).collect::<Vec<_>>(), 0)
@@ -275,16 +313,17 @@ impl Scorer {
         )?;
         let embeds = model.encoder.forward(&cameras, proprio.as_ref());
         for (k, step) in observation.history.iter().enumerate() {
-            let post = model
-                .rssm
-                .posterior(&prior, &embeds.narrow(0, k as i64, 1), Draw::Mode);
+            let post =
+                model
+                    .rssm
+                    .posterior(&prior, &embeds.narrow(0, k as i64, 1), self.imagination);
             let mut action = step.action.clone();
             config.normalization.normalize(&mut action);
             let action = Tensor::f_from_slice(&action)?
                 .f_reshape([1, config.action_dim as i64])?
                 .to_device(self.device)
                 .to_kind(kind);
-            prior = model.rssm.img_step(&post, &action, Draw::Mode);
+            prior = model.rssm.img_step(&post, &action, self.imagination);
         }
         Ok(prior)
     }
@@ -376,7 +415,7 @@ impl Scorer {
         for k in 0..max_h as i64 {
             state = model
                 .rssm
-                .img_step(&state, &actions.select(1, k), Draw::Mode);
+                .img_step(&state, &actions.select(1, k), self.imagination);
             feats.push(state.feat());
         }
         // One value-head call over every imagined state: [N, max_h, feat] -> [N, max_h].

@@ -81,6 +81,7 @@ impl Scorer {
             parameters,
             precision: self.precision,
             device,
+            imagination: self.imagination().name(),
         }
     }
 }
@@ -91,7 +92,7 @@ impl Scorer {
     pub fn load_for_serving(
         options: &crate::api::LoadOptions,
     ) -> std::result::Result<Self, String> {
-        let (scorer, reason) = Self::load_with_dtype(
+        let (mut scorer, reason) = Self::load_with_dtype(
             &options.model_dir,
             options.device,
             options.dtype,
@@ -103,11 +104,13 @@ impl Scorer {
                 options.model_dir.display()
             )
         })?;
+        scorer.set_imagination(options.imagination);
         tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");
         tracing::info!(
             rollout = scorer.rollout_name(),
             rollout_threads = scorer.rollout_threads(),
             packed_products = scorer.packed_products(),
+            imagination = scorer.imagination().name(),
             "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads; packed: bf16 per-step products on weights packed once)"
         );
         Ok(scorer)

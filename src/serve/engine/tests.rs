@@ -55,6 +55,7 @@ impl Backend for Fake {
             parameters: 0,
             precision: crate::api::Precision::F32,
             device: "fake".into(),
+            imagination: "mode",
         }
     }
 

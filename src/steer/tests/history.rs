@@ -121,3 +121,43 @@ fn bad_history_is_refused_naming_the_step_and_field() {
             .contains("at most 64")
     );
 }
+
+/// `Imagination::Probs` reads every stochastic state as its class probabilities: the start state
+/// matches one computed with the model's own steps drawn `Draw::Probs`, the scores differ from
+/// the mode's, the op-by-op rollout runs, and switching back restores the fused mode scores.
+#[test]
+fn soft_imagination_reads_the_class_probabilities() {
+    let mut scorer = scorer();
+    let obs = observation(12, 16);
+    let p = plans(12, 6, 5);
+    let mode = scorer.score(&obs, &p, false).expect("mode").scores;
+    assert_eq!(scorer.rollout_name(), "fused");
+    scorer.set_imagination(crate::api::Imagination::Probs);
+    assert_eq!(scorer.rollout_name(), "reference");
+    let (start, _, _) = scorer.features(&obs, &p).expect("features");
+    let config = scorer.config().clone();
+    let model = &scorer.bundle().model;
+    let expect = tch::no_grad(|| {
+        let rssm = &model.rssm;
+        let zero = Tensor::zeros([1, 7], (Kind::Float, Device::Cpu));
+        let first = rssm.img_step(&rssm.initial_drawn(1, Draw::Probs), &zero, Draw::Probs);
+        let embed = model.encoder.forward(
+            &input::camera_tensors(&obs.cameras, &config, Device::Cpu).expect("tensors"),
+            None,
+        );
+        rssm.posterior(&first, &embed, Draw::Probs).feat()
+    });
+    let expect: Vec<f32> = Vec::try_from(expect.flatten(0, -1)).expect("vec");
+    assert_close(&start, &expect);
+    let soft = scorer.score(&obs, &p, false).expect("probs").scores;
+    assert!(
+        soft.iter().zip(&mode).any(|(a, b)| (a - b).abs() > 1e-4),
+        "probabilities scored like the mode"
+    );
+    scorer.set_imagination(crate::api::Imagination::Mode);
+    assert_eq!(scorer.rollout_name(), "fused");
+    assert_close(
+        &scorer.score(&obs, &p, false).expect("mode again").scores,
+        &mode,
+    );
+}

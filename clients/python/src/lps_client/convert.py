@@ -151,6 +151,8 @@ class ModelInfo:
     # ((key, dim), ...): the proprioception Observation.proprio concatenates, in order (empty:
     # cameras alone).
     proprio: tuple = ()
+    # "mode" or "probs": how the server's imagination reads the stochastic state.
+    imagination: str = "mode"
 
     @staticmethod
     def of(message: pb.ModelInfo) -> "ModelInfo":
@@ -161,5 +163,5 @@ class ModelInfo:
             message.preset, message.parameter_count, message.bundle_format_version, message.trained, message.training,
             message.plan_discount, message.precision, message.device, message.max_message_bytes, message.context,
             message.max_request_pixels, message.memory_budget_bytes,
-            tuple((p.key, p.dim) for p in message.proprio),
+            tuple((p.key, p.dim) for p in message.proprio), message.imagination or "mode",
         )
