@@ -87,9 +87,17 @@ if [ ! -f "$value/model.safetensors" ]; then
       --out "$value" --horizon 16 --threads 2 --steps 1000 --gamma 0.95
   fi
 fi
+# The same value head trained with soft imagination (lps train-value --imagine probs), served
+# the same way: does a head that learned on the probabilities read them better?
+soft="$value-probs"
+if [ ! -f "$soft/model.safetensors" ]; then
+  [ -f "$L/samples-dp3.hdf5" ] || "$py" "$here/dp.py" samples --policy "$L/dp3.pt" --data "$L/panda.hdf5" --out "$L/samples-dp3.hdf5" --per-step 4
+  "$lps" train-value --model "$P/$chosen" --data "$L/panda.hdf5" --samples "$L/samples-dp3.hdf5" \
+    --out "$soft" --horizon 16 --threads 1 --steps 1000 --gamma 0.95 --imagine probs
+fi
 echo "== ranking ($(date +%T))"
 # NAME=BUNDLE[=SERVE FLAG]: the default bundle also served with soft imagination (--imagine probs).
-for entry in "v-$chosen=$value" "lift-panda-small=$root/bundles/lift-panda-small" "lift-panda-small-probs=$root/bundles/lift-panda-small=--imagine probs"; do
+for entry in "v-$chosen=$value" "v-$chosen-probs=$soft=--imagine probs" "lift-panda-small=$root/bundles/lift-panda-small" "lift-panda-small-probs=$root/bundles/lift-panda-small=--imagine probs"; do
   name="${entry%%=*}"; rest="${entry#*=}"; bundle="${rest%%=*}"; flags=""
   [ "$rest" != "$bundle" ] && flags="${rest#*=}"
   for seed in 7000 7100; do
@@ -103,5 +111,6 @@ done
 for b in "v-$chosen" lift-panda-small-probs; do
   "$py" "$here/ranking.py" paired --a "$P/scores-lift-panda-small-7100.json" --b "$P/scores-$b-7100.json" --out "$results"
 done
+"$py" "$here/ranking.py" paired --a "$P/scores-v-$chosen-7100.json" --b "$P/scores-v-$chosen-probs-7100.json" --out "$results"
 "$py" "$here/ranking.py" report "$results" > "${results%.jsonl}.md"
 cat "${results%.jsonl}.md"

@@ -57,6 +57,10 @@ pub struct TrainValueArgs {
     /// Ablation: r' = r (no penalty for drifting from the data).
     #[arg(long)]
     pub no_shift_penalty: bool,
+    /// How imagination reads the stochastic state while training: `mode` (Alg. 1 as served by
+    /// default) or `probs` (the class probabilities; serve the bundle with `--imagine probs`).
+    #[arg(long, value_enum, default_value = "mode")]
+    pub imagine: lps::api::Imagination,
     /// Targets of the dataset's imagined states: `imagined` (Alg. 1: lambda-returns inside the
     /// window), `episode` (the recorded episode's discounted return-to-go, for data that holds the
     /// policy's own episodes, failures included) or `episode-absorbing` (the same, each
@@ -113,6 +117,7 @@ pub fn train_value(args: TrainValueArgs) -> Result<()> {
         seed: args.seed,
         robust: !args.no_robust,
         shift_penalty: !args.no_shift_penalty,
+        imagination: args.imagine,
         data_returns: match args.data_returns {
             DataReturnsChoice::Imagined => lps::train::value::DataReturns::Imagined,
             DataReturnsChoice::Episode => lps::train::value::DataReturns::Episode,

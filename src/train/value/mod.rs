@@ -59,6 +59,9 @@ pub struct ValueOptions {
     pub seed: u64,
     /// Train on the policy's states too (Alg. 1); false = the no-robust ablation.
     pub robust: bool,
+    /// How imagination reads the stochastic state (serve the head with the same
+    /// `lps serve --imagine`).
+    pub imagination: crate::api::Imagination,
     /// Penalise drift from the data (`r'`); false = the no-shift-penalty ablation.
     pub shift_penalty: bool,
     /// The targets of the dataset's imagined states.
@@ -255,9 +258,13 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         let kind = crate::train::run::compute_kind(options.precision);
         let (states, targets) = crate::model::mixed::compute_in(kind, || {
             tch::no_grad(|| {
-                let start = start_state(&model, &w, config.action_dim, options.device);
-                let data_feat = imagine(&model, &start, &w.actions);
-                let policy_feat = imagine(&model, &start, &w.plans);
+                let how = match options.imagination {
+                    crate::api::Imagination::Mode => crate::model::Draw::Mode,
+                    crate::api::Imagination::Probs => crate::model::Draw::Probs,
+                };
+                let start = start_state(&model, &w, config.action_dim, options.device, how);
+                let data_feat = imagine_drawn(&model, &start, &w.actions, how);
+                let policy_feat = imagine_drawn(&model, &start, &w.plans, how);
                 let shifted = if options.shift_penalty {
                     &w.rewards
                         + (Tensor::cosine_similarity(&data_feat, &policy_feat, -1, 1e-8) - 1.0)
@@ -353,7 +360,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         "data": format!("{}", options.data.path.display()),
         "samples": options.policy.describe(),
         "flags": { "horizon": options.horizon, "context": options.context, "gamma": options.gamma, "lambda": options.lambda, "ema": options.ema, "lr": options.lr,
-                   "robust": options.robust, "shift_penalty": options.shift_penalty,
+                   "robust": options.robust, "shift_penalty": options.shift_penalty, "imagination": options.imagination.name(),
                    "data_returns": format!("{:?}", options.data_returns).to_lowercase(), "batch": options.batch, "seed": options.seed,
                    "precision": options.precision.name() },
         "steps": report.step,
@@ -376,7 +383,7 @@ mod returns;
 mod windows;
 
 use live::LivePolicy;
-pub use returns::{imagine, lambda_returns, returns_to_go};
+pub use returns::{imagine, imagine_drawn, lambda_returns, returns_to_go};
 use windows::{start_state, windows};
 
 #[cfg(test)]

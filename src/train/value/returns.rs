@@ -42,8 +42,15 @@ pub fn lambda_returns(rewards: &Tensor, values: &Tensor, gamma: f64, lambda: f64
     Tensor::stack(&out, 1)
 }
 
-/// Rolls `state` through `actions` `[B, h, A]` (normalized) with the prior; features `[B, h, F]`.
+/// Rolls `state` through `actions` `[B, h, A]` (normalized) with the prior, each step's
+/// stochastic state its mode; features `[B, h, F]`.
 pub fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> Tensor {
+    imagine_drawn(model, start, actions, Draw::Mode)
+}
+
+/// [`imagine`] with each step's stochastic state drawn `how` (`Draw::Probs`: the soft
+/// imagination of `lps serve --imagine probs`).
+pub fn imagine_drawn(model: &WorldModel, start: &State, actions: &Tensor, how: Draw) -> Tensor {
     let mut state = State {
         deter: start.deter.shallow_clone(),
         stoch: start.stoch.shallow_clone(),
@@ -51,9 +58,7 @@ pub fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> Tensor {
     };
     let mut feats = Vec::new();
     for k in 0..actions.size()[1] {
-        state = model
-            .rssm
-            .img_step(&state, &actions.select(1, k), Draw::Mode);
+        state = model.rssm.img_step(&state, &actions.select(1, k), how);
         feats.push(state.feat());
     }
     Tensor::stack(&feats, 1)

@@ -27,7 +27,13 @@ pub struct Windows {
 /// The start state of each window: the posterior filtered over its context frames and actions
 /// (`context = 1`: the learned initial state corrected by the one frame, as at inference
 /// without history).
-pub fn start_state(model: &WorldModel, w: &Windows, action_dim: usize, device: Device) -> State {
+pub fn start_state(
+    model: &WorldModel,
+    w: &Windows,
+    action_dim: usize,
+    device: Device,
+    how: Draw,
+) -> State {
     let (b, c) = (w.images[0].size()[0], w.images[0].size()[1]);
     let flat: Vec<Tensor> = w.images.iter().map(|i| i.flatten(0, 1)).collect();
     let proprio = w.proprio.as_ref().map(|p| p.flatten(0, 1));
@@ -36,14 +42,14 @@ pub fn start_state(model: &WorldModel, w: &Windows, action_dim: usize, device: D
         .forward(&flat, proprio.as_ref())
         .reshape([b, c, -1]);
     let mut action = Tensor::zeros([b, action_dim as i64], (Kind::Float, device));
-    let mut state = model.rssm.initial(b);
+    let mut state = model.rssm.initial_drawn(b, how);
     for t in 0..c {
         if t > 0 {
             action = w.context_actions.select(1, t - 1);
         }
         state = model
             .rssm
-            .obs_step(&state, &action, &embed.select(1, t), Draw::Mode)
+            .obs_step(&state, &action, &embed.select(1, t), how)
             .0;
     }
     state
