@@ -192,8 +192,10 @@ fn lps_output(args: &[&str]) -> std::process::Output {
         .expect("run lps")
 }
 
-fn finetune_args<'a>(data: &'a str, out: &'a str, cache: &'a str, resume: bool) -> Vec<&'a str> {
-    let mut args = vec![
+/// `lps finetune` of a fresh tiny model reading the blob data's 16 px `cam` with 2-d actions:
+/// the words every finetuning test here starts with.
+fn tiny_finetune<'a>() -> Vec<&'a str> {
+    vec![
         "finetune",
         "--from-scratch",
         "--preset",
@@ -204,6 +206,12 @@ fn finetune_args<'a>(data: &'a str, out: &'a str, cache: &'a str, resume: bool) 
         "16",
         "--action-dim",
         "2",
+    ]
+}
+
+fn finetune_args<'a>(data: &'a str, out: &'a str, cache: &'a str, resume: bool) -> Vec<&'a str> {
+    let mut args = tiny_finetune();
+    args.extend([
         "--data",
         data,
         "--out",
@@ -222,7 +230,7 @@ fn finetune_args<'a>(data: &'a str, out: &'a str, cache: &'a str, resume: bool) 
         "5",
         "--flow-cache",
         cache,
-    ];
+    ]);
     if resume {
         args.push("--resume");
     }
@@ -784,17 +792,8 @@ fn finetuning_with_proprioception_learns_to_reconstruct_it() {
     let out = data.dir.path().join("proprio");
     let target = data.target.display().to_string();
     let cache = data.dir.path().join("flow").display().to_string();
-    let run = lps_output(&[
-        "finetune",
-        "--from-scratch",
-        "--preset",
-        "tiny",
-        "--camera",
-        "cam",
-        "--image-size",
-        "16",
-        "--action-dim",
-        "2",
+    let mut args = tiny_finetune();
+    args.extend([
         "--proprio",
         "pos:2",
         "--proprio-weight",
@@ -816,6 +815,7 @@ fn finetuning_with_proprioception_learns_to_reconstruct_it() {
         "--flow-cache",
         &cache,
     ]);
+    let run = lps_output(&args);
     assert!(
         run.status.success(),
         "{}",
@@ -855,30 +855,19 @@ fn finetuning_with_proprioception_learns_to_reconstruct_it() {
 
     // Data without the key: refused, naming the file, the key and the expected shape.
     let lacking = data.dir.path().join("embodiment_0.hdf5");
-    let run = lps_output(&[
-        "finetune",
-        "--from-scratch",
-        "--preset",
-        "tiny",
-        "--camera",
-        "cam",
-        "--image-size",
-        "16",
-        "--action-dim",
-        "2",
+    let lacking_out = data.dir.path().join("lacking");
+    let mut args = tiny_finetune();
+    args.extend([
         "--proprio",
         "pos:2",
         "--data",
         lacking.to_str().expect("utf-8 path"),
         "--out",
-        data.dir
-            .path()
-            .join("lacking")
-            .to_str()
-            .expect("utf-8 path"),
+        lacking_out.to_str().expect("utf-8 path"),
         "--steps",
         "1",
     ]);
+    let run = lps_output(&args);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success());
     assert!(

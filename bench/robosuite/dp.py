@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 
@@ -241,10 +242,12 @@ def main() -> None:
 
 
 def write_samples(policy_path: str, data: str, out: str, per_step: int) -> None:
-    """samples/demo_N [T, K, 16, 7] drawn by the DP at each demo observation."""
+    """samples/demo_N [T, K, 16, 7] drawn by the DP at each demo observation; written to
+    `out`.part and renamed when complete, so that a killed run leaves no `out` behind."""
     policy = load(policy_path)
     gen = torch.Generator().manual_seed(0)
-    with h5py.File(data, "r") as f, h5py.File(out, "w") as g:
+    part = out + ".part"
+    with h5py.File(data, "r") as f, h5py.File(part, "w") as g:
         group = g.create_group("samples")
         for name, demo in f["data"].items():
             obs = demo["obs"]
@@ -254,6 +257,7 @@ def write_samples(policy_path: str, data: str, out: str, per_step: int) -> None:
             for t in range(steps):
                 plans.append(policy.sample({k: np.asarray(obs[k][t]) for k in sim.IMAGE_KEYS}, lows[t], per_step, generator=gen))
             group.create_dataset(name, data=np.stack(plans))
+    os.replace(part, out)
     print(f"dp samples: {out}", file=sys.stderr)
 
 

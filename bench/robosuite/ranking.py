@@ -47,6 +47,11 @@ def proprio(obs: dict) -> dict[str, np.ndarray]:
     return {k: np.asarray(obs[k], np.float32) for k in PROPRIO_KEYS if k in obs}
 
 
+def proprio_of(values: dict[str, np.ndarray], keys: list[str]) -> np.ndarray | None:
+    """The bundle's proprioception vector: `values` of its `keys`, in its order (None: it reads none)."""
+    return np.concatenate([values[k] for k in keys]) if keys else None
+
+
 def emit(line: dict, out: str | None) -> None:
     """Prints one result line as JSON and appends it to `out` when given."""
     text = json.dumps(line)
@@ -297,14 +302,14 @@ def rank(args) -> None:
             lacking = [k for k in keys if k not in s["proprio"]]
             if lacking:
                 raise SystemExit(f"{args.labels}: state {s['name']} stores no {lacking} (the bundle's proprio); relabel with this ranking.py")
-            proprio = np.concatenate([s["proprio"][k] for k in keys]) if keys else None
+            proprio = proprio_of(s["proprio"], keys)
             history = None
             if steps > 0:
                 have = len(s["history_actions"])
                 if have < steps:
                     raise SystemExit(f"{args.labels}: state {s['name']} stores {have} history steps, {steps} requested")
                 history = [({c: s["history_images"][c][k] for c in cameras}, s["history_actions"][k])
-                           + ((np.concatenate([s["history_proprio"][key][k] for key in keys]),) if keys else ())
+                           + ((proprio_of({key: v[k] for key, v in s["history_proprio"].items()}, keys),) if keys else ())
                            for k in range(have - steps, have)]
             scored = client.score({c: s["images"][c] for c in cameras}, s["plans"], history=history, proprio=proprio)
             s["score"] = np.asarray(scored.scores, dtype=np.float64)

@@ -198,19 +198,22 @@ impl Preset {
     }
 }
 
-/// Affine map between the policy's raw action units and the model's normalized actions:
-/// `normalized = (raw - shift) / scale`, per action dimension.
+/// Affine map between raw values (a policy's actions, a robot's proprioception) and the
+/// model's normalized units: `normalized = (raw - shift) / scale`, per dimension.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ActionNormalization {
+pub struct Normalization {
     /// How the statistics were made: `identity`, `minmax` (to [-1, 1]) or `meanstd`.
     pub method: String,
-    /// Subtracted from each raw action dimension.
+    /// Subtracted from each raw dimension.
     pub shift: Vec<f32>,
     /// Each shifted dimension is divided by this (always > 0).
     pub scale: Vec<f32>,
 }
 
-impl ActionNormalization {
+/// The normalization of a bundle's actions (the name its older callers know).
+pub type ActionNormalization = Normalization;
+
+impl Normalization {
     /// The identity map for `dim` action dimensions (an untrained bundle's default).
     pub fn identity(dim: usize) -> Self {
         Self {
@@ -292,7 +295,7 @@ pub struct Proprio {
     /// Values per key.
     pub dims: Vec<usize>,
     /// Raw values -> model units (`meanstd` over the finetuning data; `identity` until then).
-    pub normalization: ActionNormalization,
+    pub normalization: Normalization,
 }
 
 /// Most values a bundle's proprioception may declare.
@@ -305,7 +308,7 @@ impl Proprio {
         Self {
             keys,
             dims,
-            normalization: ActionNormalization::identity(total),
+            normalization: Normalization::identity(total),
         }
     }
 
@@ -316,7 +319,7 @@ impl Proprio {
 
     /// Mean/std statistics of `values` (rows of [`Self::dim`]); a dimension whose spread is
     /// below `floor` gets scale `floor`, so a near-constant value does not blow up.
-    pub fn mean_std(dim: usize, values: &[f32], floor: f32) -> ActionNormalization {
+    pub fn mean_std(dim: usize, values: &[f32], floor: f32) -> Normalization {
         let rows = (values.len() / dim.max(1)).max(1) as f64;
         let mut mean = vec![0f64; dim];
         let mut square = vec![0f64; dim];
@@ -324,7 +327,7 @@ impl Proprio {
             mean[i % dim] += *v as f64 / rows;
             square[i % dim] += (*v as f64).powi(2) / rows;
         }
-        ActionNormalization {
+        Normalization {
             method: "meanstd".into(),
             shift: mean.iter().map(|m| *m as f32).collect(),
             scale: mean

@@ -54,14 +54,6 @@ pub struct Scorer {
     imagination: Draw,
 }
 
-/// The draw an [`Imagination`] stands for.
-fn draw_of(imagination: Imagination) -> Draw {
-    match imagination {
-        Imagination::Mode => Draw::Mode,
-        Imagination::Probs => Draw::Probs,
-    }
-}
-
 /// The first step's prior of every request without history: the learned initial state with a
 /// zero action, drawn `how`.
 fn first_prior(bundle: &Bundle, device: Device, precision: Precision, how: Draw) -> State {
@@ -103,7 +95,7 @@ impl Scorer {
     /// state, the history filter and the imagined steps). [`Imagination::Probs`] runs the
     /// op-by-op rollout; [`Imagination::Mode`] brings the fused one back where there is one.
     pub fn set_imagination(&mut self, imagination: Imagination) {
-        self.imagination = draw_of(imagination);
+        self.imagination = imagination.into();
         self.first_prior = first_prior(&self.bundle, self.device, self.precision, self.imagination);
         match imagination {
             Imagination::Probs => self.fused = None,

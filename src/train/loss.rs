@@ -4,7 +4,7 @@
 //! sg(prior)))`.
 
 use super::profile::Phases;
-use crate::config::{ActionNormalization, BundleConfig, Proprio};
+use crate::config::{BundleConfig, Normalization, Proprio};
 use crate::data::sampler::Batch;
 use crate::model::dist::categorical_kl;
 use crate::model::{Draw, State, WorldModel};
@@ -29,8 +29,8 @@ pub struct Losses {
 }
 
 /// Raw values `[.., D]` (actions, or proprioception) -> model units, `(raw - shift) / scale`
-/// on the values' device (the tensor twin of `ActionNormalization::normalize`).
-pub fn normalize_values(normalization: &ActionNormalization, actions: &Tensor) -> Tensor {
+/// on the values' device (the tensor twin of `Normalization::normalize`).
+pub fn normalize_values(normalization: &Normalization, actions: &Tensor) -> Tensor {
     let shift = Tensor::from_slice(&normalization.shift).to_device(actions.device());
     let scale = Tensor::from_slice(&normalization.scale).to_device(actions.device());
     (actions - shift) / scale
@@ -41,7 +41,7 @@ pub fn transition_inputs(
     model: &WorldModel,
     batch: &Batch,
     transition: Transition,
-    normalization: &ActionNormalization,
+    normalization: &Normalization,
 ) -> Tensor {
     match transition {
         Transition::Flow => {

@@ -23,7 +23,7 @@ use super::optim::Adam;
 use super::profile::Phases;
 use crate::api::Precision;
 use crate::bundle::{self, Bundle};
-use crate::config::{ActionNormalization, BundleConfig, Training};
+use crate::config::{ActionNormalization, BundleConfig, Normalization, Training};
 use crate::data::sampler::Sampler;
 use crate::data::source::{self, LoadOptions, Source, SourceSpec};
 use crate::model::{Init, WorldModel, mixed};
@@ -251,7 +251,7 @@ fn action_statistics(sources: &[Source], dim: usize) -> ActionNormalization {
 
 /// Mean/std statistics of every proprioception step in the finetuning data (a floor of 1e-3
 /// raw units on the spread: a quaternion component or a gripper at rest barely moves).
-fn proprio_statistics(sources: &[Source], dim: usize) -> ActionNormalization {
+fn proprio_statistics(sources: &[Source], dim: usize) -> Normalization {
     let mut values = Vec::new();
     for episode in sources.iter().flat_map(|s| &s.episodes) {
         if let Some(p) = &episode.proprio {

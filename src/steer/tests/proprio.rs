@@ -3,7 +3,7 @@
 //! and every request that does not fit the bundle's proprioception is refused by name.
 
 use super::*;
-use crate::config::Proprio;
+use crate::config::{Normalization, Proprio};
 
 /// The tiny bundle of [`scorer`] reading an end-effector position (3) and a gripper (2).
 fn proprio_scorer() -> Scorer {
@@ -22,7 +22,7 @@ fn proprio_scorer_in(precision: Precision) -> Scorer {
         vec!["robot0_eef_pos".into(), "robot0_gripper_qpos".into()],
         vec![3, 2],
     );
-    proprio.normalization = ActionNormalization {
+    proprio.normalization = Normalization {
         method: "meanstd".into(),
         shift: vec![0.0, 0.0, 1.0, 0.02, -0.02],
         scale: vec![0.1, 0.1, 0.1, 0.01, 0.01],

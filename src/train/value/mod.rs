@@ -258,10 +258,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         let kind = crate::train::run::compute_kind(options.precision);
         let (states, targets) = crate::model::mixed::compute_in(kind, || {
             tch::no_grad(|| {
-                let how = match options.imagination {
-                    crate::api::Imagination::Mode => crate::model::Draw::Mode,
-                    crate::api::Imagination::Probs => crate::model::Draw::Probs,
-                };
+                let how = crate::model::Draw::from(options.imagination);
                 let start = start_state(&model, &w, config.action_dim, options.device, how);
                 let data_feat = imagine_drawn(&model, &start, &w.actions, how);
                 let policy_feat = imagine_drawn(&model, &start, &w.plans, how);
