@@ -123,6 +123,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
         let (tensor, _) = plans(round, 32, 16);
         client
             .steer(proto::SteerRequest {
+                work_fraction: 0.0,
                 observation: Some(obs.clone()),
                 plans: Some(tensor.clone()),
             })
@@ -130,6 +131,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
             .expect("steer");
         client
             .score(proto::ScoreRequest {
+                work_fraction: 0.0,
                 observation: Some(obs.clone()),
                 plans: Some(tensor),
                 return_step_values: false,
@@ -140,6 +142,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
             let bad = lps::wire::pack(&[1, 2, 3], &[0.0; 6]);
             let _ = client
                 .steer(proto::SteerRequest {
+                    work_fraction: 0.0,
                     observation: Some(obs.clone()),
                     plans: Some(bad),
                 })
@@ -151,6 +154,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
                 async move {
                     blocker_client
                         .steer(proto::SteerRequest {
+                            work_fraction: 0.0,
                             observation: Some(obs),
                             plans: Some(big),
                         })
@@ -161,6 +165,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
             tokio::time::sleep(Duration::from_millis(150)).await;
             let mut late = server.client().await;
             let mut request = tonic::Request::new(proto::SteerRequest {
+                work_fraction: 0.0,
                 observation: Some(obs.clone()),
                 plans: Some(plans(round + 2, 4, 16).0),
             });

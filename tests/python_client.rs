@@ -67,6 +67,7 @@ async fn python_grpcio_steer_matches_the_rust_client() {
     let mut client = server.client().await;
     let rust = client
         .score(proto::ScoreRequest {
+            work_fraction: 0.0,
             observation: Some(observation),
             plans: Some(tensor),
             return_step_values: false,

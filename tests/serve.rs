@@ -9,6 +9,7 @@ use tonic::Code;
 
 fn score_request(obs: &proto::Observation, tensor: &proto::Tensor) -> proto::ScoreRequest {
     proto::ScoreRequest {
+        work_fraction: 0.0,
         observation: Some(obs.clone()),
         plans: Some(tensor.clone()),
         return_step_values: true,
@@ -51,6 +52,7 @@ async fn every_rpc_answers_and_steer_agrees_with_score() {
 
     let steer = client
         .steer(proto::SteerRequest {
+            work_fraction: 0.0,
             observation: Some(obs.clone()),
             plans: Some(tensor.clone()),
         })
@@ -143,6 +145,52 @@ async fn every_rpc_answers_and_steer_agrees_with_score() {
     assert_eq!(scored, 120.0);
 }
 
+/// A Steer within half the work: the answer says what it imagined, the chosen plan reached the
+/// full horizon and carries its exact score, and the work fits the budget.
+#[tokio::test]
+async fn steering_within_a_budget_reports_its_work_and_chooses_among_exact_scores() {
+    let server = Server::start(&[]);
+    server.wait_serving().await;
+    let mut client = server.client().await;
+    let obs = observation(3, 24);
+    let (tensor, _) = plans(3, 40, 16);
+    let exact = client
+        .score(score_request(&obs, &tensor))
+        .await
+        .expect("exact score")
+        .into_inner();
+    assert!(exact.work.is_none(), "an exact answer reports no budget");
+    let steer = client
+        .steer(proto::SteerRequest {
+            work_fraction: 0.5,
+            observation: Some(obs.clone()),
+            plans: Some(tensor.clone()),
+        })
+        .await
+        .expect("budgeted steer")
+        .into_inner();
+    let work = steer.work.expect("a budgeted answer reports its work");
+    assert!(work.fraction > 0.0 && work.fraction <= 0.5, "{work:?}");
+    assert_eq!(work.steps_imagined.len(), 40);
+    let best = steer.best_index as usize;
+    assert_eq!(work.steps_imagined[best], 16);
+    assert!(work.steps_imagined.iter().any(|&s| s < 16));
+    assert!(
+        (steer.best_score - exact.scores[best]).abs() <= 1e-5 * (1.0 + exact.scores[best].abs())
+    );
+    // Among the plans that reached the end, the chosen one is the exact best.
+    let finished_best = (0..40)
+        .filter(|&p| work.steps_imagined[p] == 16)
+        .fold(best, |q, p| {
+            if exact.scores[p] > exact.scores[q] {
+                p
+            } else {
+                q
+            }
+        });
+    assert_eq!(best, finished_best);
+}
+
 #[tokio::test]
 async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
     let server = Server::start(&["--max-plans-per-request", "64"]);
@@ -220,6 +268,7 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
         (
             "no plans",
             proto::ScoreRequest {
+                work_fraction: 0.0,
                 observation: Some(obs.clone()),
                 plans: None,
                 return_step_values: false,
@@ -259,11 +308,28 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
         (
             "no observation",
             proto::ScoreRequest {
+                work_fraction: 0.0,
                 observation: None,
                 plans: Some(good.clone()),
                 return_step_values: false,
             },
             "invalid observation: missing",
+        ),
+        (
+            "negative budget",
+            proto::ScoreRequest {
+                work_fraction: -0.5,
+                ..score_request(&obs, &good)
+            },
+            "invalid work_fraction: must be 0 (exact) or in (0, 1], got -0.5",
+        ),
+        (
+            "NaN budget",
+            proto::ScoreRequest {
+                work_fraction: f32::NAN,
+                ..score_request(&obs, &good)
+            },
+            "invalid work_fraction: must be 0 (exact) or in (0, 1], got NaN",
         ),
     ];
     for (name, request, needle) in cases {
@@ -283,7 +349,7 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
     }
     let text = server.scrape();
     assert!(
-        text.contains("lps_requests_total{method=\"Score\",status=\"InvalidArgument\"} 15"),
+        text.contains("lps_requests_total{method=\"Score\",status=\"InvalidArgument\"} 17"),
         "{text}"
     );
 }

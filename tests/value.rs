@@ -400,6 +400,7 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
                 pixels: obs.cameras[0].pixels.clone(),
             };
             let request = proto::SteerRequest {
+                work_fraction: 0.0,
                 observation: Some(proto::Observation {
                     images: vec![proto::CameraImage {
                         camera: "cam".into(),

@@ -311,13 +311,19 @@ def rank(args) -> None:
                 history = [({c: s["history_images"][c][k] for c in cameras}, s["history_actions"][k])
                            + ((proprio_of({key: v[k] for key, v in s["history_proprio"].items()}, keys),) if keys else ())
                            for k in range(have - steps, have)]
-            scored = client.score({c: s["images"][c] for c in cameras}, s["plans"], history=history, proprio=proprio)
+            scored = client.score({c: s["images"][c] for c in cameras}, s["plans"], history=history, proprio=proprio, work_fraction=args.work_fraction)
             s["score"] = np.asarray(scored.scores, dtype=np.float64)
+            if args.work_fraction > 0:
+                # The budgeted choice is the best of the plans imagined to the end: rank it first.
+                finished = scored.work.steps_imagined == len(s["plans"][0])
+                s["score"] = np.where(finished, s["score"], s["score"] - 1e6)
+                s["work_done"] = float(scored.work.fraction)
             s["relative_margin"] = float(scored.confidence.relative_margin)
             if len(s["score"]) != len(s["plans"]):
                 raise SystemExit(f"the server returned {len(s['score'])} scores for {len(s['plans'])} plans")
     line = {"kind": "ranking", "task": str(meta["task"]), "robot": str(meta["robot"]), "bundle": args.bundle, "labels": args.labels,
-            "label_seeds": [int(m["seed"]) for m in metas], "history_steps": steps, "max_steps": int(meta.get("max_steps", 0)), "candidates": int(meta["candidates"]), **metrics(states, "score"),
+            "label_seeds": [int(m["seed"]) for m in metas], "history_steps": steps, "work_fraction": args.work_fraction,
+            **({"work_done": float(np.mean([s["work_done"] for s in states]))} if args.work_fraction > 0 else {}), "max_steps": int(meta.get("max_steps", 0)), "candidates": int(meta["candidates"]), **metrics(states, "score"),
             **chunk_metrics(states, "score"), **fallback_metrics(states, "score", "relative_margin"),
             "reference_shaped_return": {k: v for k, v in metrics(states, "shaped").items() if k in ("auc", "top1_minus_mean_points")},
             "wall_s": round(time.time() - started, 1)}
@@ -530,6 +536,7 @@ def main() -> None:
     rk.add_argument("--history", type=int, default=-1, help="history steps sent with each state (-1: the bundle's context - 1)")
     rk.add_argument("--out")
     rk.add_argument("--scores-out", help="write every state's scores here (JSON), for `paired`")
+    rk.add_argument("--work-fraction", type=float, default=0.0, help="score within this fraction of the exact work (0: exact); dropped plans rank below the finished ones")
     nz = sub.add_parser("noise", help="label noise: the ranking ceiling of files labelled with --continuations R")
     nz.add_argument("--labels", required=True, nargs="+")
     nz.add_argument("--out")

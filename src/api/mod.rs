@@ -13,5 +13,8 @@ pub use confidence::{Confidence, confidence};
 pub use model::{
     Backend, DeviceChoice, DtypeChoice, Imagination, LoadOptions, ModelSummary, Precision, Shrink,
 };
-pub use request::{CameraImage, Checked, HistoryStep, Observation, Plans, ScoreJob, ScoreOutput};
+pub use request::{
+    CameraImage, Checked, HistoryStep, Observation, Plans, ScoreJob, ScoreOutput, Work,
+    WorkFraction,
+};
 pub use synthetic::{argmax, noise, noise_image, synthetic_inputs};

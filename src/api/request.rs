@@ -97,6 +97,33 @@ impl Plans {
 pub struct ScoreJob<'a> {
     observation: &'a Observation,
     plans: &'a Plans,
+    work_fraction: Option<WorkFraction>,
+}
+
+/// A request's compute budget: a fraction in (0, 1) of the exact rollout's work (`B x H`
+/// imagined plan-steps), honoured by successive halving over the horizon
+/// ([`crate::steer::budget`]). Made only by [`WorkFraction::new`], which checks the range.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorkFraction(f64);
+
+impl WorkFraction {
+    /// The budget `fraction` of a request: `None` for 0 (the field's default) and 1 or more
+    /// (exact scoring: nothing to save); rule `work_fraction` for a negative or non-finite one.
+    pub fn new(fraction: f32) -> crate::Result<Option<Self>> {
+        if !fraction.is_finite() || fraction < 0.0 {
+            return Err(crate::Error::invalid(
+                super::rules::Rule::WorkFraction,
+                "work_fraction",
+                format!("must be 0 (exact) or in (0, 1], got {fraction}"),
+            ));
+        }
+        Ok((fraction > 0.0 && fraction < 1.0).then_some(Self(f64::from(fraction))))
+    }
+
+    /// The fraction, in (0, 1).
+    pub fn get(self) -> f64 {
+        self.0
+    }
 }
 
 impl<'a> ScoreJob<'a> {
@@ -108,7 +135,19 @@ impl<'a> ScoreJob<'a> {
     ) -> crate::Result<Self> {
         super::rules::validate_observation(observation, config)?;
         super::rules::validate_plans(plans, config)?;
-        Ok(Self { observation, plans })
+        Ok(Self {
+            observation,
+            plans,
+            work_fraction: None,
+        })
+    }
+
+    /// The same job scored within `budget` (`None`: exactly).
+    pub fn within(self, budget: Option<WorkFraction>) -> Self {
+        Self {
+            work_fraction: budget,
+            ..self
+        }
     }
 
     /// The current observation.
@@ -120,6 +159,11 @@ impl<'a> ScoreJob<'a> {
     pub fn plans(&self) -> &'a Plans {
         self.plans
     }
+
+    /// Its compute budget, if it has one (else it is scored exactly).
+    pub fn work_fraction(&self) -> Option<WorkFraction> {
+        self.work_fraction
+    }
 }
 
 /// An owned observation and plans that passed the input rules once: what the server's
@@ -128,6 +172,7 @@ impl<'a> ScoreJob<'a> {
 pub struct Checked {
     observation: Observation,
     plans: Plans,
+    work_fraction: Option<WorkFraction>,
 }
 
 impl Checked {
@@ -138,7 +183,19 @@ impl Checked {
         config: &BundleConfig,
     ) -> crate::Result<Self> {
         ScoreJob::check(&observation, &plans, config)?;
-        Ok(Self { observation, plans })
+        Ok(Self {
+            observation,
+            plans,
+            work_fraction: None,
+        })
+    }
+
+    /// The same input scored within `budget` (`None`: exactly).
+    pub fn within(self, budget: Option<WorkFraction>) -> Self {
+        Self {
+            work_fraction: budget,
+            ..self
+        }
     }
 
     /// The job to score.
@@ -146,6 +203,7 @@ impl Checked {
         ScoreJob {
             observation: &self.observation,
             plans: &self.plans,
+            work_fraction: self.work_fraction,
         }
     }
 
@@ -178,6 +236,20 @@ pub struct ScoreOutput {
     pub scores: Vec<f32>,
     /// Index of the highest score (the first one on ties).
     pub best_index: usize,
-    /// Per plan, the value of each imagined state, row-major `[B, H]`, when asked for.
+    /// Per plan, the value of each imagined state, row-major `[B, H]`, when asked for (NaN for
+    /// the steps a budgeted job did not imagine).
     pub step_values: Option<Vec<f32>>,
+    /// What a budgeted job imagined (`None`: scored exactly).
+    pub work: Option<Work>,
+}
+
+/// The work a budgeted job did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Work {
+    /// Imagined plan-steps over the exact rollout's (`B x H`).
+    pub fraction: f32,
+    /// Per plan, the horizon steps imagined: `H` for the plans that reached the end (the chosen
+    /// one is among them), fewer for those dropped on the way, whose score is their weighted
+    /// value over the steps imagined.
+    pub steps_imagined: Vec<u32>,
 }

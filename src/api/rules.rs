@@ -36,6 +36,8 @@ pub enum Rule {
     /// Proprioception is missing, has the wrong number of values, or was sent to a bundle
     /// that reads none.
     Proprio,
+    /// A compute budget (`work_fraction`) is negative or not finite.
+    WorkFraction,
 }
 
 impl Rule {
@@ -55,11 +57,12 @@ impl Rule {
             Rule::History => "history",
             Rule::TooManyPixels => "too_many_pixels",
             Rule::Proprio => "proprio",
+            Rule::WorkFraction => "work_fraction",
         }
     }
 
     /// Every rule (for zero-initialized metrics).
-    pub const ALL: [Rule; 13] = [
+    pub const ALL: [Rule; 14] = [
         Rule::Missing,
         Rule::Shape,
         Rule::TooManyPlans,
@@ -73,6 +76,7 @@ impl Rule {
         Rule::History,
         Rule::TooManyPixels,
         Rule::Proprio,
+        Rule::WorkFraction,
     ];
 }
 

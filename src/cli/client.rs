@@ -39,6 +39,10 @@ pub struct ClientArgs {
     /// one (default: synthetic noise observations and uniform plans).
     #[arg(long, env = "LPS_CLIENT_OBSERVATIONS")]
     pub observations: Option<PathBuf>,
+    /// Each Steer's compute budget: a fraction in (0, 1) of the exact rollout's work, honoured
+    /// by successive halving over the horizon (0 = exact).
+    #[arg(long, default_value_t = 0.0)]
+    pub work_fraction: f32,
     /// TLS and token.
     #[command(flatten)]
     pub access: AccessArgs,
@@ -55,6 +59,7 @@ pub fn client(args: ClientArgs) -> Result<()> {
         timeout: std::time::Duration::from_millis(args.timeout_ms),
         access: args.access.access(),
         observations: args.observations,
+        work_fraction: args.work_fraction,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)

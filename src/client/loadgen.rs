@@ -41,6 +41,8 @@ pub struct LoadOptions {
     pub access: crate::client::access::ClientAccess,
     /// A robomimic dataset to take observations and demonstrated plans from (none = synthetic).
     pub observations: Option<PathBuf>,
+    /// Each request's compute budget (`SteerRequest.work_fraction`; 0 = exact).
+    pub work_fraction: f32,
 }
 
 /// Where the model ranked the demonstrated chunk, over the requests made from a dataset.
@@ -180,6 +182,7 @@ pub fn synthetic_request(
         .map(|i| (next() * 2.0 - 1.0) * scale[i % a] + shift[i % a])
         .collect();
     proto::SteerRequest {
+        work_fraction: 0.0,
         observation: Some(proto::Observation {
             images,
             history: Vec::new(),
@@ -275,7 +278,10 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
                     None if options.print_steps && worker == 0 => (synthetic_request(&info, options.plans, horizon, 1000 + step as u64), None),
                     None => (request.clone(), None),
                 };
-                let mut call = tonic::Request::new(body);
+                let mut call = tonic::Request::new(proto::SteerRequest {
+                    work_fraction: options.work_fraction,
+                    ..body
+                });
                 if let Err(e) = options.access.authorize(&mut call) {
                     *errors.entry(e).or_default() += 1;
                     continue;

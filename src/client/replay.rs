@@ -145,6 +145,7 @@ impl DemoObservations {
         let images = demo.frames[t].iter().cloned().map(raw_image).collect();
         DemoRequest {
             request: proto::SteerRequest {
+                work_fraction: 0.0,
                 observation: Some(proto::Observation {
                     images,
                     history: Vec::new(),

@@ -161,10 +161,12 @@ impl SteeringService {
         observation: Option<proto::Observation>,
         plans: Option<proto::Tensor>,
         step_values: bool,
+        work_fraction: f32,
         deadline: Option<tokio::time::Instant>,
         inject_fault: bool,
     ) -> Result<JobDone, Status> {
         let ready = self.ready()?;
+        let budget = validate::work_fraction(work_fraction)?;
         // Charged from the headers before any pixel is decoded; the charge then lives with the
         // job (freed the moment a queued job's request gives up) and with the decoding task if
         // that outlives a cancelled handler.
@@ -184,6 +186,7 @@ impl SteeringService {
                 observation.as_ref(),
                 plans.as_ref(),
                 step_values,
+                budget,
                 &config,
                 &limits,
             )
@@ -246,6 +249,7 @@ impl SteeringService {
                 body.observation,
                 body.plans,
                 body.return_step_values,
+                body.work_fraction,
                 deadline,
                 inject_fault,
             )
@@ -262,6 +266,7 @@ impl SteeringService {
             step_values,
             scores: done.output.scores,
             confidence: Some(confidence),
+            work: done.output.work.map(work_message),
         }))
     }
 
@@ -274,7 +279,14 @@ impl SteeringService {
         let inject_fault = wants_fault(&request);
         let body = request.into_inner();
         let done = self
-            .run(body.observation, body.plans, false, deadline, inject_fault)
+            .run(
+                body.observation,
+                body.plans,
+                false,
+                body.work_fraction,
+                deadline,
+                inject_fault,
+            )
             .await?;
         let best = done.output.best_index;
         let confidence = self.confidence("Steer", &done.output.scores)?;
@@ -288,6 +300,7 @@ impl SteeringService {
             timing: Some(timing(&done, started)),
             scores: done.output.scores,
             confidence: Some(confidence),
+            work: done.output.work.map(work_message),
         }))
     }
 
@@ -340,5 +353,13 @@ impl Steering for SteeringService {
         let result = self.ready().map(|ready| Response::new(ready.info.clone()));
         record("GetModelInfo", started, &result);
         result
+    }
+}
+
+/// A budgeted answer's work, as the proto says it.
+fn work_message(work: crate::api::Work) -> proto::Work {
+    proto::Work {
+        fraction: work.fraction,
+        steps_imagined: work.steps_imagined,
     }
 }

@@ -16,9 +16,14 @@ pub mod kernels;
 pub mod rollout;
 pub mod weights;
 
+pub mod budget;
 mod features;
 mod flops;
+mod frontier;
 mod serving;
+mod within;
+
+use frontier::{Frontier, Prepared};
 
 pub use flops::rollout_flops_per_step;
 pub use serving::provoke_libtorch_error;
@@ -188,11 +193,38 @@ impl Scorer {
             .ok_or_else(|| Error::internal("scorer", "no output produced"))
     }
 
-    /// Scores several observations' plan sets in one model call: each observation is encoded
-    /// once and all plans are rolled out together. Jobs may have different horizons (shorter
-    /// plans are padded and their padded steps get weight 0). The jobs were checked when they
-    /// were made ([`ScoreJob::check`]), so nothing is checked again here.
+    /// Scores several observations' plan sets: the jobs without a compute budget in one model
+    /// call (each observation is encoded once and all plans are rolled out together; jobs may
+    /// have different horizons: shorter plans are padded and their padded steps get weight 0),
+    /// each budgeted one alone by successive halving ([`budget`]). Outputs are in job order.
+    /// The jobs were checked when they were made ([`ScoreJob::check`]), so nothing is checked
+    /// again here.
     pub fn score_many(
+        &self,
+        jobs: &[ScoreJob<'_>],
+        with_step_values: bool,
+    ) -> Result<Vec<ScoreOutput>> {
+        if jobs.iter().all(|job| job.work_fraction().is_none()) {
+            return self.score_exact(jobs, with_step_values);
+        }
+        let exact: Vec<ScoreJob<'_>> = jobs
+            .iter()
+            .filter(|job| job.work_fraction().is_none())
+            .copied()
+            .collect();
+        let mut exact = self.score_exact(&exact, with_step_values)?.into_iter();
+        jobs.iter()
+            .map(|job| match job.work_fraction() {
+                Some(budget) => self.score_within(job, budget, with_step_values),
+                None => exact
+                    .next()
+                    .ok_or_else(|| Error::internal("scorer", "an exact job got no output")),
+            })
+            .collect()
+    }
+
+    /// Scores jobs exactly, all in one model call (see [`Self::score_many`]).
+    fn score_exact(
         &self,
         jobs: &[ScoreJob<'_>],
         with_step_values: bool,
@@ -227,6 +259,7 @@ impl Scorer {
                 best_index: argmax(&scores),
                 scores,
                 step_values: steps,
+                work: None,
             });
         }
         Ok(outputs)
@@ -322,6 +355,13 @@ impl Scorer {
 
     /// The value of every imagined state, row-major `[total plans, max H]`.
     fn imagine_values(&self, jobs: &[ScoreJob<'_>]) -> Result<Vec<f32>> {
+        let prepared = self.prepare(jobs)?;
+        Ok(self.roll(prepared.start, &prepared.actions)?.0)
+    }
+
+    /// Every plan of `jobs` ready to imagine: where it starts (its observation's filtered
+    /// state, fanned out) and its normalized actions padded to the longest horizon.
+    fn prepare(&self, jobs: &[ScoreJob<'_>]) -> Result<Prepared> {
         let config = &self.bundle.config;
         let model = &self.bundle.model;
         let a = config.action_dim;
@@ -375,7 +415,7 @@ impl Scorer {
         let owner_index = owner;
         let owner = to_device_once(Tensor::f_from_slice(&owner_index)?, self.device);
 
-        if let Some(fused) = &self.fused {
+        let start = if self.fused.is_some() {
             // Start states as the fused rollout wants them: h per plan, z as class indices.
             let (groups, classes) = (config.model.stoch_groups, config.model.stoch_classes);
             let classes_of_job = posterior
@@ -394,32 +434,57 @@ impl Scorer {
                         .map(|&c| c as i32)
                 })
                 .collect();
-            return fused.imagine(
-                &posterior.deter.index_select(0, &owner),
-                &index,
-                &actions,
-                self.rollout_threads,
-            );
+            Frontier::Fused {
+                deter: posterior.deter.index_select(0, &owner),
+                index,
+            }
+        } else {
+            Frontier::Ops(posterior.index_select(&owner))
+        };
+        Ok(Prepared { start, actions })
+    }
+
+    /// Imagines each plan of `from` under its `actions` (`[N, steps, A]`, normalized): every
+    /// imagined state's value, row-major `[N, steps]`, and where each plan ended.
+    fn roll(&self, from: Frontier, actions: &Tensor) -> Result<(Vec<f32>, Frontier)> {
+        let model = &self.bundle.model;
+        let (n, steps) = (actions.size()[0], actions.size()[1]);
+        match (from, &self.fused) {
+            (Frontier::Fused { deter, index }, Some(fused)) => {
+                let imagined = fused.imagine_from(&deter, &index, actions, self.rollout_threads)?;
+                Ok((
+                    imagined.values,
+                    Frontier::Fused {
+                        deter: imagined.deter,
+                        index: imagined.index,
+                    },
+                ))
+            }
+            (Frontier::Ops(mut state), _) => {
+                let actions = actions.to_kind(self.precision.kind());
+                let mut feats = Vec::with_capacity(steps as usize);
+                for k in 0..steps {
+                    state = model
+                        .rssm
+                        .img_step(&state, &actions.select(1, k), self.imagination);
+                    feats.push(state.feat());
+                }
+                // One value-head call over every imagined state: [N, steps, feat] -> [N, steps].
+                let values = model
+                    .value
+                    .mean(&Tensor::stack(&feats, 1))
+                    .to_kind(Kind::Float)
+                    .to_device(Device::Cpu)
+                    .contiguous();
+                let mut out = vec![0f32; (n * steps) as usize];
+                values.f_copy_data(&mut out, (n * steps) as usize)?;
+                Ok((out, Frontier::Ops(state)))
+            }
+            (Frontier::Fused { .. }, None) => Err(Error::internal(
+                "scorer",
+                "a fused start state reached the op-by-op rollout",
+            )),
         }
-        let actions = actions.to_kind(kind);
-        let mut state = posterior.index_select(&owner);
-        let mut feats = Vec::with_capacity(max_h);
-        for k in 0..max_h as i64 {
-            state = model
-                .rssm
-                .img_step(&state, &actions.select(1, k), self.imagination);
-            feats.push(state.feat());
-        }
-        // One value-head call over every imagined state: [N, max_h, feat] -> [N, max_h].
-        let values = model
-            .value
-            .mean(&Tensor::stack(&feats, 1))
-            .to_kind(Kind::Float)
-            .to_device(Device::Cpu)
-            .contiguous();
-        let mut out = vec![0f32; total * max_h];
-        values.f_copy_data(&mut out, total * max_h)?;
-        Ok(out)
     }
 }
 

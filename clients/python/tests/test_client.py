@@ -304,3 +304,23 @@ def test_every_answer_carries_the_confidence_of_its_choice_and_a_fallback_flag(b
             assert policy.fell_back == expect_fallback
             expected = candidates[0] if expect_fallback else candidates[steered.best_index]
             np.testing.assert_array_equal(chosen, expected.astype(np.float32))
+
+
+def test_a_budgeted_steer_reports_its_work_and_chooses_among_the_exact_scores(server):
+    with Client(server) as client:
+        candidates = plans(7, b=32)
+        exact = client.score(images(7), candidates, step_values=True)
+        assert exact.work is None
+        steered = client.steer(images(7), candidates, work_fraction=0.5)
+        assert isinstance(steered.work, lps_client.Work)
+        assert 0 < steered.work.fraction <= 0.5
+        finished = np.flatnonzero(steered.work.steps_imagined == 16)
+        assert 0 < len(finished) < 32 and steered.best_index in finished
+        assert steered.best_index == finished[np.argmax(exact.scores[finished])]
+        np.testing.assert_allclose(steered.scores[steered.best_index], exact.scores[steered.best_index], rtol=1e-5)
+        scored = client.score(images(7), candidates, step_values=True, work_fraction=0.5)
+        dropped = np.flatnonzero(scored.work.steps_imagined < 16)
+        assert np.isnan(scored.step_values[dropped[0], -1])
+        with pytest.raises(InvalidRequest) as bad:
+            client.steer(images(7), candidates, work_fraction=-1.0)
+        assert bad.value.rule == "work_fraction" and "work_fraction" in bad.value.message

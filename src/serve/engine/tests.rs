@@ -85,6 +85,7 @@ impl Backend for Fake {
                     best_index: crate::api::argmax(&scores),
                     scores,
                     step_values: None,
+                    work: None,
                 }
             })
             .collect())

@@ -3,7 +3,7 @@
 
 use super::super::brgemm::PackedWeight;
 use super::super::kernels::{self, Bf16, Element, Rows};
-use super::{Packed, Plain, Weights};
+use super::{Imagined, Packed, Plain, Weights};
 use crate::error::Result;
 use tch::{Device, Kind, Tensor};
 
@@ -48,7 +48,7 @@ pub(super) fn imagine_block(
     deter: &Tensor,
     index: &[i32],
     actions: &Tensor,
-) -> Result<Vec<f32>> {
+) -> Result<Imagined> {
     match (p.kind, packed) {
         (Kind::BFloat16, Some(_)) => imagine_as::<Bf16, f32>(p, w, packed, deter, index, actions),
         (Kind::BFloat16, None) => imagine_as::<Bf16, Bf16>(p, w, None, deter, index, actions),
@@ -101,7 +101,7 @@ fn imagine_as<T: Element, P: Element>(
     deter: &Tensor,
     index: &[i32],
     actions: &Tensor,
-) -> Result<Vec<f32>> {
+) -> Result<Imagined> {
     let (n, h) = (actions.size()[0] as usize, actions.size()[1] as usize);
     let (g, hid, d, u) = (p.groups, p.hidden, p.deter, p.units);
     let options = (p.kind, Device::Cpu);
@@ -239,5 +239,10 @@ fn imagine_as<T: Element, P: Element>(
         &p.bins,
         &mut values,
     );
-    Ok(values)
+    // `state` and `index` hold the last step's deterministic state and classes.
+    Ok(Imagined {
+        values,
+        deter: state,
+        index,
+    })
 }

@@ -34,6 +34,18 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::{Arc, mpsc};
 use tch::{Device, Kind, Tensor};
 
+/// What one rollout imagined: every state's value and where each plan ended (the state a
+/// further rollout of the same plans continues from; [`FastRollout::imagine_from`]).
+#[derive(Debug)]
+pub struct Imagined {
+    /// The value of every imagined state, row-major `[N, H]`.
+    pub values: Vec<f32>,
+    /// The last deterministic state, `[N, deter]` in the serving precision.
+    pub deter: Tensor,
+    /// The last stochastic classes, `[N, groups]` flat indices (as `imagine` takes them).
+    pub index: Vec<i32>,
+}
+
 /// Sizes and the plain (thread-shareable) parameters.
 #[derive(Debug)]
 struct Plain {
@@ -282,6 +294,18 @@ impl FastRollout {
         actions: &Tensor,
         threads: usize,
     ) -> Result<Vec<f32>> {
+        self.imagine_from(deter, index, actions, threads)
+            .map(|imagined| imagined.values)
+    }
+
+    /// [`Self::imagine`], also returning where each plan ended.
+    pub fn imagine_from(
+        &self,
+        deter: &Tensor,
+        index: &[i32],
+        actions: &Tensor,
+        threads: usize,
+    ) -> Result<Imagined> {
         let p = &self.plain;
         let (n, _) = match actions.size().as_slice() {
             [n, h, a] if *a as usize == p.action_dim => (*n as usize, *h as usize),
@@ -325,7 +349,7 @@ impl FastRollout {
             *pool = Some(Pool::new(starts.len())?);
         }
         let senders = pool.as_ref().map(|p| p.senders.clone()).unwrap_or_default();
-        let (done, results) = mpsc::channel::<(usize, Result<Vec<f32>>)>();
+        let (done, results) = mpsc::channel::<(usize, Result<Imagined>)>();
         for (i, (&start, sender)) in starts.iter().zip(&senders).enumerate() {
             let len = block.min(n - start);
             // Each task owns its inputs and weight handles (tensors are Send, not Sync).
@@ -360,7 +384,7 @@ impl FastRollout {
             }
         }
         drop(done);
-        let mut blocks: Vec<Option<Vec<f32>>> = vec![None; starts.len()];
+        let mut blocks: Vec<Option<Imagined>> = (0..starts.len()).map(|_| None).collect();
         for _ in 0..starts.len() {
             match results.recv() {
                 Ok((i, result)) => blocks[i] = Some(result?),
@@ -373,7 +397,16 @@ impl FastRollout {
                 }
             }
         }
-        Ok(blocks.into_iter().flatten().flatten().collect())
+        let blocks: Vec<Imagined> = blocks.into_iter().flatten().collect();
+        let deters: Vec<&Tensor> = blocks.iter().map(|b| &b.deter).collect();
+        Ok(Imagined {
+            deter: Tensor::f_cat(&deters, 0)?,
+            index: blocks
+                .iter()
+                .flat_map(|b| b.index.iter().copied())
+                .collect(),
+            values: blocks.into_iter().flat_map(|b| b.values).collect(),
+        })
     }
 }
 

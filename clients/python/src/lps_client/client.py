@@ -11,7 +11,7 @@ import numpy as np
 
 from lps_client._proto.lps.v1 import lps_pb2 as pb
 from lps_client._proto.lps.v1 import lps_pb2_grpc as pb_grpc
-from lps_client.convert import Confidence, History, Image, ModelInfo, Timing, observation, plans_tensor, unpack
+from lps_client.convert import Confidence, History, Image, ModelInfo, Timing, Work, observation, plans_tensor, unpack
 from lps_client.errors import DeadlineExceeded, Unavailable, from_rpc_error
 
 
@@ -75,26 +75,33 @@ class SteerResult:
     scores: np.ndarray
     timing: Timing
     confidence: Confidence
+    work: Optional[Work] = None
 
 
 @dataclass(frozen=True)
 class ScoreResult:
-    """A score per plan (and per-step values when asked for)."""
+    """A score per plan (and per-step values when asked for; NaN for steps a budgeted request
+    did not imagine)."""
 
     scores: np.ndarray
     best_index: int
     step_values: Optional[np.ndarray]
     timing: Timing
     confidence: Confidence
+    work: Optional[Work] = None
+
+
+def _work(reply) -> Optional[Work]:
+    return Work.of(reply.work) if reply.HasField("work") else None
 
 
 def _steer_result(reply: pb.SteerResponse) -> SteerResult:
-    return SteerResult(reply.best_index, unpack(reply.best_plan), np.asarray(reply.scores, dtype=np.float32), Timing.of(reply.timing), Confidence.of(reply.confidence))
+    return SteerResult(reply.best_index, unpack(reply.best_plan), np.asarray(reply.scores, dtype=np.float32), Timing.of(reply.timing), Confidence.of(reply.confidence), _work(reply))
 
 
 def _score_result(reply: pb.ScoreResponse) -> ScoreResult:
     steps = unpack(reply.step_values) if reply.HasField("step_values") else None
-    return ScoreResult(np.asarray(reply.scores, dtype=np.float32), reply.best_index, steps, Timing.of(reply.timing), Confidence.of(reply.confidence))
+    return ScoreResult(np.asarray(reply.scores, dtype=np.float32), reply.best_index, steps, Timing.of(reply.timing), Confidence.of(reply.confidence), _work(reply))
 
 
 class Client:
@@ -128,14 +135,16 @@ class Client:
         """Everything needed to build a valid request (cameras, action dim, horizons...)."""
         return ModelInfo.of(self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout))
 
-    def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> SteerResult:
-        """The best of ``plans`` ``[B, H, A]`` (raw action units) for this observation."""
-        request = pb.SteerRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans))
+    def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0) -> SteerResult:
+        """The best of ``plans`` ``[B, H, A]`` (raw action units) for this observation;
+        ``work_fraction`` in (0, 1) bounds the work to that fraction of exact scoring
+        (successive halving over the horizon; the result's ``work`` says what was done)."""
+        request = pb.SteerRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), work_fraction=work_fraction)
         return _steer_result(self._call(self.stub.Steer, request, timeout))
 
-    def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> ScoreResult:
+    def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0) -> ScoreResult:
         """A score per plan, in order."""
-        request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values)
+        request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values, work_fraction=work_fraction)
         return _score_result(self._call(self.stub.Score, request, timeout))
 
     def close(self) -> None:
@@ -178,12 +187,12 @@ class AsyncClient:
         """See :meth:`Client.model_info`."""
         return ModelInfo.of(await self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout))
 
-    async def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> SteerResult:
-        request = pb.SteerRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans))
+    async def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0) -> SteerResult:
+        request = pb.SteerRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), work_fraction=work_fraction)
         return _steer_result(await self._call(self.stub.Steer, request, timeout))
 
-    async def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> ScoreResult:
-        request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values)
+    async def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0) -> ScoreResult:
+        request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values, work_fraction=work_fraction)
         return _score_result(await self._call(self.stub.Score, request, timeout))
 
     async def close(self) -> None:

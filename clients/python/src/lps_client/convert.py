@@ -120,6 +120,21 @@ class Confidence:
 
 
 @dataclass(frozen=True)
+class Work:
+    """What a request with a compute budget (``work_fraction``) imagined: ``fraction`` of the
+    exact rollout's plan-steps, and per plan the horizon steps imagined (``H`` for the plans that
+    reached the end, the chosen one among them; a dropped plan's score is its weighted value over
+    its steps)."""
+
+    fraction: float
+    steps_imagined: np.ndarray
+
+    @staticmethod
+    def of(message: pb.Work) -> "Work":
+        return Work(message.fraction, np.asarray(message.steps_imagined, dtype=np.int64))
+
+
+@dataclass(frozen=True)
 class ModelInfo:
     """What the served bundle accepts and how it was made (``GetModelInfo``), as plain Python:
     cameras in encoder order, the action dim, the horizons, the action normalization
