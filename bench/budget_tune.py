@@ -1,6 +1,7 @@
 """Which statistic should successive halving keep plans by? Replays the budgeted choice offline
 on exact step values fetched from a real server (one Score with step values per request), for
-three statistics of a plan's imagined prefix:
+three statistics of a plan's imagined prefix (and, with the first, two-stage schedules: all
+plans for the first 2, 4 or 6 steps, then as many as the budget allows to the end):
 
   prefix:      its weighted value over the steps imagined (what the server shipped first);
   last:        the value of its last imagined state;
@@ -61,10 +62,19 @@ def statistic(name: str, values: np.ndarray, m: int, w: np.ndarray) -> np.ndarra
     return (done + values[:, m - 1] * w[m:].sum()) / w.sum()
 
 
-def choose(values: np.ndarray, w: np.ndarray, fraction: float, stat: str) -> int:
+def two_stage(plans: int, horizon: int, fraction: float, first: int):
+    """All plans for `first` steps, then as many as fit the budget for the rest."""
+    kept = int((fraction * plans * horizon - plans * first) // (horizon - first))
+    return [(plans, first), (max(1, min(plans, kept)), horizon - first)]
+
+
+SCHEDULES = {"halving": schedule, **{f"two-stage-{k}": (lambda k: lambda b, h, f: two_stage(b, h, f, k))(k) for k in (2, 4, 6)}}
+
+
+def choose(values: np.ndarray, w: np.ndarray, fraction: float, stat: str, rule: str = "halving") -> int:
     b, h = values.shape
     alive, done = np.arange(b), 0
-    plan = schedule(b, h, fraction)
+    plan = SCHEDULES[rule](b, h, fraction)
     for i, (_, steps) in enumerate(plan):
         done += steps
         if i + 1 < len(plan):
@@ -106,13 +116,13 @@ def main() -> None:
             exact = (values * w).sum(1) / w.sum()
             spread = exact.max() - exact.min()
             for f in args.fractions:
-                for stat in ("prefix", "last", "extrapolate"):
-                    c = choose(values, w, f, stat)
-                    t = tallies.setdefault((f, stat), {"agree": [], "regret": []})
+                for stat, rule in [(s, "halving") for s in ("prefix", "last", "extrapolate")] + [("prefix", r) for r in SCHEDULES if r != "halving"]:
+                    c = choose(values, w, f, stat, rule)
+                    t = tallies.setdefault((f, stat, rule), {"agree": [], "regret": []})
                     t["agree"].append(c == int(np.argmax(exact)))
                     t["regret"].append((exact.max() - exact[c]) / spread if spread > 0 else 0.0)
-        for (f, stat), t in tallies.items():
-            line = {"kind": "budget_tuning", "set": name, "requests": len(t["agree"]), "work_fraction": f, "statistic": stat,
+        for (f, stat, rule), t in tallies.items():
+            line = {"kind": "budget_tuning", "set": name, "requests": len(t["agree"]), "work_fraction": f, "statistic": stat, "schedule": rule,
                     "agreement": float(np.mean(t["agree"])), "regret_mean": float(np.mean(t["regret"]))}
             print(json.dumps(line), flush=True)
             if args.out:
