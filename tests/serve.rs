@@ -615,3 +615,103 @@ async fn the_demo_loop_replays_a_robomimic_dataset_and_reports_the_demonstrated_
         "{stderr}"
     );
 }
+
+/// Imagine: every imagined step of every plan as one PNG per camera at the model's size, the
+/// exact scores beside them, different plans imagined differently; more than 16 plans refused
+/// by rule; and `lps imagine` draws a real dataset state's filmstrip through it.
+#[tokio::test]
+async fn imagine_returns_a_picture_of_every_step_and_lps_imagine_draws_the_filmstrip() {
+    let server = Server::start(&[]);
+    server.wait_serving().await;
+    let mut client = server.client().await;
+    let obs = observation(4, 24);
+    let (tensor, _) = plans(4, 3, 5);
+    let exact = client
+        .score(score_request(&obs, &tensor))
+        .await
+        .expect("score")
+        .into_inner();
+    let imagined = client
+        .imagine(proto::ImagineRequest {
+            observation: Some(obs.clone()),
+            plans: Some(tensor.clone()),
+        })
+        .await
+        .expect("imagine")
+        .into_inner();
+    assert_eq!(imagined.frames.len(), 3 * 5 * CAMERAS.len());
+    let mut by_plan = vec![Vec::new(); 3];
+    for (i, frame) in imagined.frames.iter().enumerate() {
+        let (plan, rest) = (i / (5 * CAMERAS.len()), i % (5 * CAMERAS.len()));
+        assert_eq!(
+            (
+                frame.plan as usize,
+                frame.step as usize,
+                frame.camera.as_str()
+            ),
+            (plan, rest / CAMERAS.len(), CAMERAS[rest % CAMERAS.len()])
+        );
+        let picture = image::load_from_memory(&frame.png)
+            .expect("a PNG")
+            .to_rgb8();
+        assert_eq!(picture.dimensions(), (16, 16), "the model's image size");
+        by_plan[plan].extend(picture.into_raw());
+    }
+    assert!(
+        by_plan[0] != by_plan[1] && by_plan[1] != by_plan[2],
+        "different plans, different imagination"
+    );
+    for (a, b) in imagined.scores.iter().zip(&exact.scores) {
+        assert!((a - b).abs() <= 1e-4 * (1.0 + b.abs()), "{a} vs exact {b}");
+    }
+    assert_eq!(
+        imagined.step_values.as_ref().map(|t| t.shape.clone()),
+        Some(vec![3, 5])
+    );
+    let status = client
+        .imagine(proto::ImagineRequest {
+            observation: Some(obs.clone()),
+            plans: Some(plans(5, 17, 2).0),
+        })
+        .await
+        .expect_err("17 plans");
+    assert_eq!(status.code(), Code::InvalidArgument);
+    assert!(
+        status.message().contains("at most 16 plans, got 17"),
+        "{status:?}"
+    );
+
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/robosuite/lift_panda_5.hdf5");
+    let film = server.dir.path().join("film.png");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
+        .args([
+            "imagine",
+            "--addr",
+            &server.grpc,
+            "--plans",
+            "3",
+            "--step",
+            "2",
+        ])
+        .arg("--observations")
+        .arg(&data)
+        .arg("--out")
+        .arg(&film)
+        .output()
+        .expect("run lps imagine");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(stdout.matches("(demonstrated)").count(), 1, "{stdout}");
+    assert_eq!(stdout.matches("imagined vs real frames MSE").count(), 3);
+    let picture = image::open(&film).expect("the filmstrip").to_rgb8();
+    // Per camera a row of real frames and one per plan; 16 steps of 16 px zoomed 2x, 2 px gaps.
+    assert_eq!(
+        picture.dimensions(),
+        ((6 + 2 + 16 * 34) as u32, (CAMERAS.len() * 4 * 34) as u32)
+    );
+}

@@ -98,6 +98,7 @@ pub struct ScoreJob<'a> {
     observation: &'a Observation,
     plans: &'a Plans,
     work_fraction: Option<WorkFraction>,
+    frames: bool,
 }
 
 /// A request's compute budget: a fraction in (0, 1) of the exact rollout's work (`B x H`
@@ -139,6 +140,7 @@ impl<'a> ScoreJob<'a> {
             observation,
             plans,
             work_fraction: None,
+            frames: false,
         })
     }
 
@@ -148,6 +150,20 @@ impl<'a> ScoreJob<'a> {
             work_fraction: budget,
             ..self
         }
+    }
+
+    /// The same job, also returning the world model's decoded frames of every imagined step
+    /// (scored exactly, alone).
+    pub fn with_frames(self) -> Self {
+        Self {
+            frames: true,
+            ..self
+        }
+    }
+
+    /// Whether it asks for the imagined frames.
+    pub fn wants_frames(&self) -> bool {
+        self.frames
     }
 
     /// The current observation.
@@ -173,6 +189,7 @@ pub struct Checked {
     observation: Observation,
     plans: Plans,
     work_fraction: Option<WorkFraction>,
+    frames: bool,
 }
 
 impl Checked {
@@ -187,6 +204,7 @@ impl Checked {
             observation,
             plans,
             work_fraction: None,
+            frames: false,
         })
     }
 
@@ -198,12 +216,21 @@ impl Checked {
         }
     }
 
+    /// The same input, also returning the imagined frames ([`ScoreJob::with_frames`]).
+    pub fn with_frames(self) -> Self {
+        Self {
+            frames: true,
+            ..self
+        }
+    }
+
     /// The job to score.
     pub fn job(&self) -> ScoreJob<'_> {
         ScoreJob {
             observation: &self.observation,
             plans: &self.plans,
             work_fraction: self.work_fraction,
+            frames: self.frames,
         }
     }
 
@@ -241,6 +268,30 @@ pub struct ScoreOutput {
     pub step_values: Option<Vec<f32>>,
     /// What a budgeted job imagined (`None`: scored exactly).
     pub work: Option<Work>,
+    /// The decoded imagined frames, per camera in the model's order, for a job that asked
+    /// ([`ScoreJob::with_frames`]).
+    pub frames: Option<Vec<ImaginedFrames>>,
+}
+
+/// One camera's decoded imagination: what the world model expects that camera to see after
+/// each step of each plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImaginedFrames {
+    /// The camera.
+    pub camera: String,
+    /// Side of each (square) frame: the model's image size.
+    pub size: usize,
+    /// `[B, H, size, size, 3]` RGB bytes, row-major.
+    pub pixels: Vec<u8>,
+}
+
+impl ImaginedFrames {
+    /// The `size x size x 3` bytes of plan `plan`'s step `step` (`horizon` steps per plan).
+    pub fn frame(&self, plan: usize, step: usize, horizon: usize) -> &[u8] {
+        let len = self.size * self.size * 3;
+        let at = (plan * horizon + step) * len;
+        &self.pixels[at..at + len]
+    }
 }
 
 /// The work a budgeted job did.

@@ -48,6 +48,74 @@ pub struct ClientArgs {
     pub access: AccessArgs,
 }
 
+/// `lps imagine`.
+#[derive(Debug, clap::Args)]
+pub struct ImagineArgs {
+    /// Server address.
+    #[arg(
+        long,
+        env = "LPS_CLIENT_ADDR",
+        default_value = "http://127.0.0.1:50051"
+    )]
+    pub addr: String,
+    /// A robomimic dataset whose demos give the state, its demonstrated chunk and the frames
+    /// the cameras really saw over it.
+    #[arg(long)]
+    pub observations: PathBuf,
+    /// Which state: the demo loop's step (demo `step % demos`, as `lps client --observations`).
+    #[arg(long, default_value_t = 0)]
+    pub step: usize,
+    /// Plans: the demonstrated chunk and perturbed copies (at most 16).
+    #[arg(long, default_value_t = 4)]
+    pub plans: usize,
+    /// The filmstrip PNG to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Screen pixels per model pixel in the filmstrip.
+    #[arg(long, default_value_t = 2)]
+    pub zoom: usize,
+    /// TLS and token.
+    #[command(flatten)]
+    pub access: AccessArgs,
+}
+
+pub fn imagine(args: ImagineArgs) -> Result<()> {
+    let options = lps::client::imagine::ImagineOptions {
+        addr: args.addr,
+        access: args.access.access(),
+        observations: args.observations,
+        step: args.step,
+        plans: args.plans,
+        out: args.out,
+        zoom: args.zoom,
+    };
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let report = runtime
+        .block_on(lps::client::imagine::imagine(&options))
+        .map_err(anyhow::Error::msg)?;
+    println!(
+        "{}: {} plans imagined, filmstrip {} (rows per camera: the real frames, then each plan; green: the demonstrated chunk)",
+        report.label,
+        report.plans.len(),
+        options.out.display()
+    );
+    for (i, plan) in report.plans.iter().enumerate() {
+        println!(
+            "plan {i:2}{}: score {:+.4}, imagined vs real frames MSE {:.5}",
+            if plan.demonstrated {
+                " (demonstrated)"
+            } else {
+                ""
+            },
+            plan.score,
+            plan.mse_to_real
+        );
+    }
+    Ok(())
+}
+
 pub fn client(args: ClientArgs) -> Result<()> {
     let options = lps::client::loadgen::LoadOptions {
         addr: args.addr,

@@ -12,8 +12,10 @@ use bundle::inspect;
 use clap::Parser;
 use clap::Subcommand;
 use client::ClientArgs;
+use client::ImagineArgs;
 use client::client;
 use client::health;
+use client::imagine;
 use serve::ServeArgs;
 use serve::serve;
 use std::path::PathBuf;
@@ -98,6 +100,10 @@ pub enum Command {
     /// Drive a running server with Steer calls from C concurrent clients and report latency
     /// and throughput (the main job's demo loop and the load generator of the benchmarks).
     Client(ClientArgs),
+    /// Ask a running server what its world model imagines for a recorded state: the
+    /// demonstrated chunk and perturbed copies, drawn as one filmstrip (real frames above the
+    /// imagined ones).
+    Imagine(ImagineArgs),
 }
 
 pub fn device_of(choice: lps::steer::DeviceChoice) -> Result<Device> {
@@ -132,6 +138,7 @@ pub fn run() -> Result<()> {
             | Command::Inspect { .. }
             | Command::Bench(_)
             | Command::Client(_)
+            | Command::Imagine(_)
             | Command::Health { .. }
             | Command::Flow(_)
             | Command::ValuePreview(_)
@@ -145,6 +152,7 @@ pub fn run() -> Result<()> {
         Command::Bench(args) => run_bench(args),
         Command::Serve(args) => serve(args),
         Command::Client(args) => client(args),
+        Command::Imagine(args) => imagine(args),
         Command::Health {
             addr,
             service,

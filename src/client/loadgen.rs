@@ -196,7 +196,8 @@ pub fn synthetic_request(
     }
 }
 
-async fn connect(
+/// A steering client for `addr`, with the large message bounds steering requests need.
+pub async fn connect(
     addr: &str,
     access: &crate::client::access::ClientAccess,
 ) -> Result<SteeringClient<Channel>, String> {
@@ -213,16 +214,18 @@ async fn connect(
         .max_encoding_message_size(256 << 20))
 }
 
-/// Runs the load and gathers the report.
-pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
-    let mut probe = connect(&options.addr, &options.access).await?;
-    // A server still warming up answers UNAVAILABLE: wait for it (at most a minute).
+/// The served model's info; a server still warming up answers UNAVAILABLE, so this waits
+/// for it (at most a minute).
+pub async fn model_info(
+    client: &mut SteeringClient<Channel>,
+    access: &crate::client::access::ClientAccess,
+) -> Result<proto::ModelInfo, String> {
     let waiting = Instant::now();
-    let info = loop {
+    loop {
         let mut ask = tonic::Request::new(proto::GetModelInfoRequest {});
-        options.access.authorize(&mut ask)?;
-        match probe.get_model_info(ask).await {
-            Ok(reply) => break reply.into_inner(),
+        access.authorize(&mut ask)?;
+        match client.get_model_info(ask).await {
+            Ok(reply) => return Ok(reply.into_inner()),
             Err(s)
                 if s.code() == tonic::Code::Unavailable
                     && waiting.elapsed() < Duration::from_secs(60) =>
@@ -231,7 +234,13 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
             }
             Err(s) => return Err(format!("GetModelInfo: {s}")),
         }
-    };
+    }
+}
+
+/// Runs the load and gathers the report.
+pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
+    let mut probe = connect(&options.addr, &options.access).await?;
+    let info = model_info(&mut probe, &options.access).await?;
     if !info.trained {
         eprintln!(
             "note: the server's model is UNTRAINED (random weights): the chosen plans mean nothing"

@@ -101,6 +101,23 @@ impl DemoObservations {
         })
     }
 
+    /// The demo and time step of demo loop step `step`.
+    fn locate(&self, step: usize) -> (&Demo, usize) {
+        let demo = &self.demos[step % self.demos.len()];
+        let t = (step / self.demos.len() * 7 + step * 3) % demo.frames.len();
+        (demo, t)
+    }
+
+    /// The frames the demonstrator's cameras saw after each of the `horizon` steps of
+    /// [`Self::request`]`(step, ..)`'s demonstrated chunk (the last frame repeated past the
+    /// demo's end): what the world model should imagine for that chunk.
+    pub fn future_frames(&self, step: usize, horizon: usize) -> Vec<Vec<CameraImage>> {
+        let (demo, t) = self.locate(step);
+        (1..=horizon)
+            .map(|k| demo.frames[(t + k).min(demo.frames.len() - 1)].clone())
+            .collect()
+    }
+
     /// Number of demos read.
     pub fn len(&self) -> usize {
         self.demos.len()
@@ -117,9 +134,8 @@ impl DemoObservations {
     /// chunk plus uniform noise of amplitude growing from 5% to 100% of the model's
     /// normalization range, clamped to it.
     pub fn request(&self, step: usize, plans: usize, horizon: usize) -> DemoRequest {
-        let demo = &self.demos[step % self.demos.len()];
+        let (demo, t) = self.locate(step);
         let steps = demo.frames.len();
-        let t = (step / self.demos.len() * 7 + step * 3) % steps;
         let a = self.action_dim;
         let chunk: Vec<f32> = (0..horizon)
             .flat_map(|k| {

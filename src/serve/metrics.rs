@@ -88,7 +88,7 @@ pub fn install() -> Result<PrometheusHandle, String> {
 }
 
 /// The RPC methods, as the `method` label names them.
-pub const METHODS: [&str; 3] = ["Score", "Steer", "GetModelInfo"];
+pub const METHODS: [&str; 4] = ["Score", "Steer", "Imagine", "GetModelInfo"];
 
 /// Registers every lps_* series with its known label values at zero, so a live server's
 /// `/metrics` has them from the start: dashboards and alert rules then read 0, not "no data",

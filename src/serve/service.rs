@@ -160,13 +160,12 @@ impl SteeringService {
         &self,
         observation: Option<proto::Observation>,
         plans: Option<proto::Tensor>,
-        step_values: bool,
-        work_fraction: f32,
+        asked: Asked,
         deadline: Option<tokio::time::Instant>,
         inject_fault: bool,
     ) -> Result<JobDone, Status> {
         let ready = self.ready()?;
-        let budget = validate::work_fraction(work_fraction)?;
+        let budget = validate::work_fraction(asked.work_fraction)?;
         // Charged from the headers before any pixel is decoded; the charge then lives with the
         // job (freed the moment a queued job's request gives up) and with the decoding task if
         // that outlives a cancelled handler.
@@ -185,12 +184,15 @@ impl SteeringService {
             let job = validate::job(
                 observation.as_ref(),
                 plans.as_ref(),
-                step_values,
+                asked.step_values,
                 budget,
                 &config,
                 &limits,
             )
             .and_then(|mut job| {
+                if asked.frames {
+                    job.input = job.input.with_frames();
+                }
                 if let Some(shrink) = shrink {
                     job.input
                         .shrink_images(shrink, config.model.image_size as usize)
@@ -248,8 +250,11 @@ impl SteeringService {
             .run(
                 body.observation,
                 body.plans,
-                body.return_step_values,
-                body.work_fraction,
+                Asked {
+                    step_values: body.return_step_values,
+                    work_fraction: body.work_fraction,
+                    frames: false,
+                },
                 deadline,
                 inject_fault,
             )
@@ -282,8 +287,11 @@ impl SteeringService {
             .run(
                 body.observation,
                 body.plans,
-                false,
-                body.work_fraction,
+                Asked {
+                    step_values: false,
+                    work_fraction: body.work_fraction,
+                    frames: false,
+                },
                 deadline,
                 inject_fault,
             )
@@ -301,6 +309,59 @@ impl SteeringService {
             scores: done.output.scores,
             confidence: Some(confidence),
             work: done.output.work.map(work_message),
+        }))
+    }
+
+    async fn imagine_inner(
+        &self,
+        request: Request<proto::ImagineRequest>,
+        started: Instant,
+    ) -> Result<Response<proto::ImagineResponse>, Status> {
+        let deadline = deadline_of(&request);
+        let inject_fault = wants_fault(&request);
+        let body = request.into_inner();
+        if let Some(&count) = body.plans.as_ref().and_then(|t| t.shape.first())
+            && count > MAX_IMAGINE_PLANS as i64
+        {
+            return Err(validate::invalid_status(
+                crate::api::rules::Rule::TooManyPlans,
+                format!(
+                    "invalid plans: Imagine returns a picture of every step, at most {MAX_IMAGINE_PLANS} plans, got {count}"
+                ),
+            ));
+        }
+        let done = self
+            .run(
+                body.observation,
+                body.plans,
+                Asked {
+                    step_values: true,
+                    work_fraction: 0.0,
+                    frames: true,
+                },
+                deadline,
+                inject_fault,
+            )
+            .await?;
+        let (b, h) = (done.plans.count, done.plans.horizon);
+        let step_values = done
+            .output
+            .step_values
+            .as_ref()
+            .map(|v| crate::wire::pack(&[b, h], v));
+        let imagined = done
+            .output
+            .frames
+            .clone()
+            .ok_or_else(|| Status::internal("the model returned no imagined frames"))?;
+        let frames = tokio::task::spawn_blocking(move || encode_frames(&imagined, b, h))
+            .await
+            .map_err(|e| Status::internal(format!("encoding the imagined frames failed: {e}")))??;
+        Ok(Response::new(proto::ImagineResponse {
+            frames,
+            step_values,
+            timing: Some(timing(&done, started)),
+            scores: done.output.scores,
         }))
     }
 
@@ -345,6 +406,16 @@ impl Steering for SteeringService {
         result
     }
 
+    async fn imagine(
+        &self,
+        request: Request<proto::ImagineRequest>,
+    ) -> Result<Response<proto::ImagineResponse>, Status> {
+        let started = Instant::now();
+        let result = self.imagine_inner(request, started).await;
+        record("Imagine", started, &result);
+        result
+    }
+
     async fn get_model_info(
         &self,
         _request: Request<proto::GetModelInfoRequest>,
@@ -362,4 +433,51 @@ fn work_message(work: crate::api::Work) -> proto::Work {
         fraction: work.fraction,
         steps_imagined: work.steps_imagined,
     }
+}
+
+/// Most plans one `Imagine` request may carry (each comes back as `H x cameras` pictures).
+pub const MAX_IMAGINE_PLANS: usize = 16;
+
+/// What a request asks of the model beside the scores.
+#[derive(Debug, Clone, Copy)]
+struct Asked {
+    /// The value of every imagined state.
+    step_values: bool,
+    /// The compute budget as sent (0: exact).
+    work_fraction: f32,
+    /// The decoded imagined frames (`Imagine`).
+    frames: bool,
+}
+
+/// Every imagined frame as PNG, plan-major, then step, then camera.
+fn encode_frames(
+    imagined: &[crate::api::ImaginedFrames],
+    plans: usize,
+    horizon: usize,
+) -> Result<Vec<proto::ImaginedFrame>, Status> {
+    use image::ImageEncoder;
+    let mut frames = Vec::with_capacity(plans * horizon * imagined.len());
+    for plan in 0..plans {
+        for step in 0..horizon {
+            for camera in imagined {
+                let mut png = Vec::new();
+                let size = camera.size as u32;
+                image::codecs::png::PngEncoder::new(&mut png)
+                    .write_image(
+                        camera.frame(plan, step, horizon),
+                        size,
+                        size,
+                        image::ExtendedColorType::Rgb8,
+                    )
+                    .map_err(|e| Status::internal(format!("PNG encoding failed: {e}")))?;
+                frames.push(proto::ImaginedFrame {
+                    plan: plan as u32,
+                    step: step as u32,
+                    camera: camera.camera.clone(),
+                    png,
+                });
+            }
+        }
+    }
+    Ok(frames)
 }

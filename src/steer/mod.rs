@@ -19,6 +19,7 @@ pub mod weights;
 pub mod budget;
 mod features;
 mod flops;
+mod frames;
 mod frontier;
 mod serving;
 mod within;
@@ -196,27 +197,26 @@ impl Scorer {
     /// Scores several observations' plan sets: the jobs without a compute budget in one model
     /// call (each observation is encoded once and all plans are rolled out together; jobs may
     /// have different horizons: shorter plans are padded and their padded steps get weight 0),
-    /// each budgeted one alone by successive halving ([`budget`]). Outputs are in job order.
-    /// The jobs were checked when they were made ([`ScoreJob::check`]), so nothing is checked
-    /// again here.
+    /// each budgeted one alone by successive halving ([`budget`]) and each that asks for its
+    /// imagined frames alone on the op-by-op rollout ([`ScoreJob::with_frames`]). Outputs are
+    /// in job order. The jobs were checked when they were made ([`ScoreJob::check`]), so
+    /// nothing is checked again here.
     pub fn score_many(
         &self,
         jobs: &[ScoreJob<'_>],
         with_step_values: bool,
     ) -> Result<Vec<ScoreOutput>> {
-        if jobs.iter().all(|job| job.work_fraction().is_none()) {
+        let alone = |job: &ScoreJob<'_>| job.work_fraction().is_some() || job.wants_frames();
+        if !jobs.iter().any(alone) {
             return self.score_exact(jobs, with_step_values);
         }
-        let exact: Vec<ScoreJob<'_>> = jobs
-            .iter()
-            .filter(|job| job.work_fraction().is_none())
-            .copied()
-            .collect();
-        let mut exact = self.score_exact(&exact, with_step_values)?.into_iter();
+        let together: Vec<ScoreJob<'_>> = jobs.iter().filter(|j| !alone(j)).copied().collect();
+        let mut together = self.score_exact(&together, with_step_values)?.into_iter();
         jobs.iter()
-            .map(|job| match job.work_fraction() {
-                Some(budget) => self.score_within(job, budget, with_step_values),
-                None => exact
+            .map(|job| match (job.wants_frames(), job.work_fraction()) {
+                (true, _) => self.imagine_frames(job, with_step_values),
+                (false, Some(budget)) => self.score_within(job, budget, with_step_values),
+                (false, None) => together
                     .next()
                     .ok_or_else(|| Error::internal("scorer", "an exact job got no output")),
             })
@@ -260,6 +260,7 @@ impl Scorer {
                 scores,
                 step_values: steps,
                 work: None,
+                frames: None,
             });
         }
         Ok(outputs)
@@ -362,6 +363,11 @@ impl Scorer {
     /// Every plan of `jobs` ready to imagine: where it starts (its observation's filtered
     /// state, fanned out) and its normalized actions padded to the longest horizon.
     fn prepare(&self, jobs: &[ScoreJob<'_>]) -> Result<Prepared> {
+        self.prepare_for(jobs, self.fused.is_some())
+    }
+
+    /// [`Self::prepare`] for the fused rollout (`fused`) or the op-by-op one.
+    fn prepare_for(&self, jobs: &[ScoreJob<'_>], fused: bool) -> Result<Prepared> {
         let config = &self.bundle.config;
         let model = &self.bundle.model;
         let a = config.action_dim;
@@ -415,7 +421,7 @@ impl Scorer {
         let owner_index = owner;
         let owner = to_device_once(Tensor::f_from_slice(&owner_index)?, self.device);
 
-        let start = if self.fused.is_some() {
+        let start = if fused {
             // Start states as the fused rollout wants them: h per plan, z as class indices.
             let (groups, classes) = (config.model.stoch_groups, config.model.stoch_classes);
             let classes_of_job = posterior

@@ -87,6 +87,7 @@ impl Scorer {
                 fraction: (budget::work(&schedule) as f64 / (b * h) as f64) as f32,
                 steps_imagined: imagined.iter().map(|&s| s as u32).collect(),
             }),
+            frames: None,
         })
     }
 }

@@ -86,6 +86,7 @@ impl Backend for Fake {
                     scores,
                     step_values: None,
                     work: None,
+                    frames: None,
                 }
             })
             .collect())
