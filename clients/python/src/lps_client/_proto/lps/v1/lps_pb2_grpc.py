@@ -49,6 +49,11 @@ class SteeringStub:
                 request_serializer=lps_dot_v1_dot_lps__pb2.GetModelInfoRequest.SerializeToString,
                 response_deserializer=lps_dot_v1_dot_lps__pb2.ModelInfo.FromString,
                 _registered_method=True)
+        self.Imagine = channel.unary_unary(
+                '/lps.v1.Steering/Imagine',
+                request_serializer=lps_dot_v1_dot_lps__pb2.ImagineRequest.SerializeToString,
+                response_deserializer=lps_dot_v1_dot_lps__pb2.ImagineResponse.FromString,
+                _registered_method=True)
 
 
 class SteeringServicer:
@@ -74,6 +79,13 @@ class SteeringServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def Imagine(self, request, context):
+        """The world model's decoded imagination of each plan (op-by-op rollout, runs alone).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_SteeringServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -91,6 +103,11 @@ def add_SteeringServicer_to_server(servicer, server):
                     servicer.GetModelInfo,
                     request_deserializer=lps_dot_v1_dot_lps__pb2.GetModelInfoRequest.FromString,
                     response_serializer=lps_dot_v1_dot_lps__pb2.ModelInfo.SerializeToString,
+            ),
+            'Imagine': grpc.unary_unary_rpc_method_handler(
+                    servicer.Imagine,
+                    request_deserializer=lps_dot_v1_dot_lps__pb2.ImagineRequest.FromString,
+                    response_serializer=lps_dot_v1_dot_lps__pb2.ImagineResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -174,6 +191,33 @@ class Steering:
             '/lps.v1.Steering/GetModelInfo',
             lps_dot_v1_dot_lps__pb2.GetModelInfoRequest.SerializeToString,
             lps_dot_v1_dot_lps__pb2.ModelInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Imagine(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/lps.v1.Steering/Imagine',
+            lps_dot_v1_dot_lps__pb2.ImagineRequest.SerializeToString,
+            lps_dot_v1_dot_lps__pb2.ImagineResponse.FromString,
             options,
             channel_credentials,
             insecure,
