@@ -33,6 +33,7 @@ def main() -> None:
         reply = policy.infer(obs)
         record["steps"].append({
             "images": {key: obs[key].tolist() for key in args.image_key},
+            "state": obs[args.state_key].tolist(),
             "actions": np.asarray(reply["actions"]).tolist(),
             "server_timing": {k: float(v) for k, v in reply["server_timing"].items()},
         })

@@ -21,7 +21,7 @@ import websockets
 
 from lps_client import AsyncClient, Client
 from lps_client.msgpack_numpy import packb, unpackb
-from lps_client.openpi_proxy import INTERNAL_ERROR, MAPPINGS, OpenpiProxy, images_by_path, lookup, mapping_for
+from lps_client.openpi_proxy import INTERNAL_ERROR, MAPPINGS, OpenpiProxy, images_by_path, lookup, mapping_for, proprio_by_path
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 STATE_KEYS = {"pi05_libero": "observation/state", "pi05_droid": "observation/joint_position"}
@@ -62,7 +62,7 @@ class OpenpiStandIn:
                 return
 
 
-def drive(server, tmp_path, mapping, samples, steps, fallback=False):
+def drive(server, tmp_path, mapping, samples, steps, fallback=False, proprio=(), work_fraction=0.0):
     """The real openpi client through the proxy to the stand-in; returns (stand-in, proxy,
     cameras, the robot's record)."""
     out = tmp_path / "robot.json"
@@ -72,8 +72,10 @@ def drive(server, tmp_path, mapping, samples, steps, fallback=False):
         upstream = await websockets.serve(stand_in.handler, "127.0.0.1", 0, max_size=None, compression=None)
         up_port = upstream.sockets[0].getsockname()[1]
         lps = AsyncClient(server)
-        cameras = list((await lps.model_info()).cameras)
-        proxy = OpenpiProxy(f"ws://127.0.0.1:{up_port}", lps, images_by_path(mapping_for(mapping, cameras)), samples=samples, fallback=fallback)
+        info = await lps.model_info()
+        cameras = list(info.cameras)
+        proxy = OpenpiProxy(f"ws://127.0.0.1:{up_port}", lps, images_by_path(mapping_for(mapping, cameras)), samples=samples, fallback=fallback,
+                            proprio=proprio_by_path(proprio, info.proprio), work_fraction=work_fraction)
         listener = await proxy.serve("127.0.0.1", 0)
         port = listener.sockets[0].getsockname()[1]
         args = ["--url", f"ws://127.0.0.1:{port}", "--state-key", STATE_KEYS[mapping], "--steps", str(steps), "--fail", "--out", str(out)]
@@ -100,7 +102,7 @@ def test_the_real_openpi_client_gets_lps_argmax_through_the_proxy(server, tmp_pa
     decisions = list(proxy.decisions)
     assert len(decisions) == steps
     with Client(server) as client:
-        for step, (images, plans, choice) in zip(record["steps"], decisions):
+        for step, (images, plans, choice, _) in zip(record["steps"], decisions):
             assert len({p.tobytes() for p in plans}) == samples, "the K candidates are distinct"
             sent = {camera: np.asarray(step["images"][key], dtype=np.uint8) for camera, key in zip(cameras, MAPPINGS[mapping])}
             for camera in cameras:
@@ -137,9 +139,38 @@ def test_with_fallback_the_proxy_returns_the_first_chunk_when_lps_cannot_tell_th
         _, proxy, cameras, record = drive(server, tmp_path, "pi05_libero", samples, steps, fallback=True)
         argmax_elsewhere = 0
         with Client(server) as client:
-            for step, (images, plans, choice) in zip(record["steps"], list(proxy.decisions)):
+            for step, (images, plans, choice, _) in zip(record["steps"], list(proxy.decisions)):
                 assert choice == 0
                 np.testing.assert_array_equal(np.asarray(step["actions"], dtype=np.float32), plans[0])
                 assert step["server_timing"]["lps_fallback"] == 1.0
                 argmax_elsewhere += int(np.argmax(client.score(images, plans).scores)) != 0
     assert argmax_elsewhere > 0, "at some step lps's argmax was another chunk, so the fallback changed the answer"
+
+
+def test_the_robot_state_reaches_a_proprioceptive_bundle_through_the_proxy_within_a_budget(tmp_path):
+    """pi05_libero's 8-value state sliced onto the bundle's keys: lps scores with it (the choice
+    is lps's argmax given that state, under the same budget), and bad mappings name the key."""
+    from conftest import CAMERAS, lps, start_server
+
+    bundle = tmp_path / "proprio"
+    lps("init", "--preset", "tiny", "--action-dim", "7", "--camera", CAMERAS[0], "--camera", CAMERAS[1],
+        "--proprio", "robot0_eef_pos:3", "--proprio", "robot0_gripper_qpos:2", "--out", str(bundle))
+    specs = ("robot0_eef_pos=observation/state[0:3]", "robot0_gripper_qpos=observation/state[6:8]")
+    with start_server(bundle, tmp_path) as server:
+        _, proxy, cameras, record = drive(server, tmp_path, "pi05_libero", 8, 3, proprio=specs, work_fraction=0.5)
+        with Client(server) as client:
+            for step, (images, plans, choice, state) in zip(record["steps"], list(proxy.decisions)):
+                sent = np.asarray(step["state"], dtype=np.float32)
+                np.testing.assert_array_equal(state, np.concatenate([sent[0:3], sent[6:8]]))
+                steered = client.steer(images, plans, proprio=state, work_fraction=0.5)
+                assert steered.work is not None and choice == steered.best_index
+                other = client.score(images, plans, proprio=np.zeros(5)).scores
+                assert not np.allclose(client.score(images, plans, proprio=state).scores, other), "the state reached the model"
+    layout = (("robot0_eef_pos", 3), ("robot0_gripper_qpos", 2))
+    with pytest.raises(ValueError, match="missing"):
+        proprio_by_path(specs[:1], layout)
+    with pytest.raises(ValueError, match="slice has 2 values, the bundle reads 3"):
+        proprio_by_path(("robot0_eef_pos=observation/state[0:2]", specs[1]), layout)
+    with pytest.raises(ValueError, match="unknown"):
+        proprio_by_path(specs + ("joints=observation/state[0:7]",), layout)
+    assert proprio_by_path((), ()) is None

@@ -30,6 +30,12 @@ What a step costs (two routes):
 
     python -m lps_client.openpi_proxy --openpi ws://GPU_HOST:8000 --lps LPS_HOST:50051 \\
         --listen 0.0.0.0:8001 --samples 16 --mapping pi05_libero
+
+Bundles with proprioception (``GetModelInfo.proprio``) get the robot's state from the
+observation: ``--proprio KEY=PATH[START:STOP]`` once per bundle key, e.g. ``--proprio
+robot0_eef_pos=observation/state[0:3] --proprio robot0_gripper_qpos=observation/state[6:8]``
+for pi05_libero's 8-value state (the proxy concatenates them in the bundle's order and checks
+each width). ``--work-fraction F`` steers each step within that share of the exact work.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ import argparse
 import asyncio
 import time
 from collections import deque
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Mapping, Optional, Sequence
 
 import numpy as np
 import websockets
@@ -85,6 +91,52 @@ def images_by_path(mapping: Mapping[str, str]) -> Callable[[dict], dict]:
     return pull
 
 
+def proprio_by_path(specs: Sequence[str], layout: Sequence[tuple[str, int]]) -> Optional[Callable[[dict], np.ndarray]]:
+    """``KEY=PATH`` or ``KEY=PATH[START:STOP]`` per key of a bundle's proprioception ``layout``
+    (``ModelInfo.proprio``: ``(key, width)`` pairs) -> a function building the bundle's state
+    vector from an openpi observation (``None`` for a bundle that reads none). Raises
+    ``ValueError`` naming a key that is missing, unknown or given twice, or a slice of the wrong
+    width."""
+    sources: dict[str, tuple[str, Optional[slice]]] = {}
+    for spec in specs:
+        key, sep, where = spec.partition("=")
+        if not sep or not key or not where:
+            raise ValueError(f"--proprio {spec!r}: expected KEY=PATH or KEY=PATH[START:STOP]")
+        part = None
+        if where.endswith("]") and "[" in where:
+            where, bounds = where[:-1].split("[", 1)
+            start, colon, stop = bounds.partition(":")
+            if not colon or not start.isdigit() or not stop.isdigit() or int(stop) <= int(start):
+                raise ValueError(f"--proprio {spec!r}: the slice must be [START:STOP] with STOP > START")
+            part = slice(int(start), int(stop))
+        if key in sources:
+            raise ValueError(f"--proprio: {key} given twice")
+        sources[key] = (where, part)
+    widths = dict(layout)
+    unknown = sorted(set(sources) - set(widths))
+    missing = [k for k, _ in layout if k not in sources]
+    if unknown or missing:
+        raise ValueError(f"--proprio must map exactly the bundle's keys {[f'{k}:{w}' for k, w in layout]}; unknown {unknown}, missing {missing}")
+    for key, (_, part) in sources.items():
+        if part is not None and part.stop - part.start != widths[key]:
+            raise ValueError(f"--proprio {key}: the slice has {part.stop - part.start} values, the bundle reads {widths[key]}")
+    if not layout:
+        return None
+
+    def pull(observation: dict) -> np.ndarray:
+        parts = []
+        for key, width in layout:
+            where, part = sources[key]
+            values = np.asarray(lookup(observation, where), dtype=np.float32).reshape(-1)
+            values = values[part] if part is not None else values
+            if values.shape != (width,):
+                raise ValueError(f"proprio {key} from {where!r}: {values.shape[0]} values, the bundle reads {width}")
+            parts.append(values)
+        return np.concatenate(parts)
+
+    return pull
+
+
 def mapping_for(name: str, cameras: Sequence[str]) -> dict[str, str]:
     """A ready mapping by name, zipped with the bundle's cameras in encoder order."""
     if name not in MAPPINGS:
@@ -98,17 +150,20 @@ def mapping_for(name: str, cameras: Sequence[str]) -> dict[str, str]:
 class OpenpiProxy:
     """Serves the openpi websocket protocol, steering with lps.
 
-    ``decisions`` keeps the last ``keep`` steps as ``(images, plans, choice)`` (for debugging
+    ``proprio`` builds the bundle's robot state from an observation (:func:`proprio_by_path`);
+    ``work_fraction`` bounds each Steer's work. ``decisions`` keeps the last ``keep`` steps as
+    ``(images, plans, choice, robot state or None)`` (for debugging
     a deployment and for tests that check the choice against lps's own scores). With
     ``fallback=True``, a step whose answer carries ``confidence.fallback`` (the server's
     ``--fallback-below``: lps cannot tell the chunks apart) returns the first upstream chunk, as
     the unsteered policy would, and says so in ``server_timing["lps_fallback"]`` (1.0; 0.0 otherwise)."""
 
-    def __init__(self, openpi_url: str, lps: AsyncClient, images: Callable[[dict], dict], samples: int = 16, keep: int = 64, fallback: bool = False) -> None:
+    def __init__(self, openpi_url: str, lps: AsyncClient, images: Callable[[dict], dict], samples: int = 16, keep: int = 64, fallback: bool = False,
+                 proprio: Optional[Callable[[dict], np.ndarray]] = None, work_fraction: float = 0.0) -> None:
         if samples < 1:
             raise ValueError(f"samples must be >= 1, got {samples}")
         self.openpi_url, self.lps, self.images, self.samples = openpi_url, lps, images, samples
-        self.fallback = fallback
+        self.fallback, self.proprio, self.work_fraction = fallback, proprio, work_fraction
         self.decisions: deque = deque(maxlen=keep)
 
     async def _upstream(self):
@@ -135,11 +190,12 @@ class OpenpiProxy:
         plans = np.stack([np.asarray(r["actions"], dtype=np.float32) for r in decoded])
         images = self.images(observation)
         steer_started = time.monotonic()
-        result = await self.lps.steer(images, plans)
+        state = self.proprio(observation) if self.proprio is not None else None
+        result = await self.lps.steer(images, plans, proprio=state, work_fraction=self.work_fraction)
         lps_ms = (time.monotonic() - steer_started) * 1000
         fell_back = self.fallback and result.confidence.fallback
         choice = 0 if fell_back else result.best_index
-        self.decisions.append((images, plans, choice))
+        self.decisions.append((images, plans, choice, state))
         chosen = dict(decoded[choice])
         timing = dict(chosen.get("server_timing") or {})
         timing["lps_ms"] = lps_ms
@@ -181,19 +237,25 @@ def main() -> None:
     parser.add_argument("--fallback", action="store_true", help="return the first upstream chunk when lps answers `fallback` (see lps serve --fallback-below)")
     parser.add_argument("--mapping", choices=sorted(MAPPINGS), help="a ready mapping of openpi's image keys onto the bundle's cameras")
     parser.add_argument("--camera", action="append", default=[], help="LPS_CAMERA=KEY/PATH, once per model camera (instead of --mapping)")
+    parser.add_argument("--proprio", action="append", default=[], help="BUNDLE_KEY=KEY/PATH[START:STOP], once per key of a bundle with proprioception")
+    parser.add_argument("--work-fraction", type=float, default=0.0, help="steer within this share of the exact work (0: exact)")
     args = parser.parse_args()
     host, port = args.listen.rsplit(":", 1)
 
     async def run():
         lps = AsyncClient(args.lps)
+        info = await lps.model_info()
+        try:
+            proprio = proprio_by_path(args.proprio, info.proprio)
+        except ValueError as error:
+            parser.error(str(error))
         if args.mapping:
-            info = await lps.model_info()
             mapping = mapping_for(args.mapping, list(info.cameras))
         else:
             if not args.camera:
                 parser.error("give --mapping or --camera")
             mapping = dict(item.split("=", 1) for item in args.camera)
-        proxy = OpenpiProxy(args.openpi, lps, images_by_path(mapping), args.samples, fallback=args.fallback)
+        proxy = OpenpiProxy(args.openpi, lps, images_by_path(mapping), args.samples, fallback=args.fallback, proprio=proprio, work_fraction=args.work_fraction)
         server = await proxy.serve(host, int(port))
         await server.wait_closed()
 
