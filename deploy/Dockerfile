@@ -17,9 +17,20 @@ COPY --from=build /out/lib /opt/lps/lib
 COPY --from=build /out/lps /opt/lps/bin/lps
 ENV LD_LIBRARY_PATH=/opt/lps/lib
 USER lps
-EXPOSE 50051 9464
-# grpc.health.v1 through the binary itself (`lps health` exits 0 only when SERVING).
-HEALTHCHECK --interval=10s --timeout=3s --start-period=30s CMD ["/opt/lps/bin/lps", "health", "--addr", "http://127.0.0.1:50051"]
+# Secure by default, as deploy/compose.yaml and deploy/k8s: gRPC over TLS with bearer tokens,
+# /metrics behind its own scraper token, and a plaintext health-only port (50052) for probes
+# that cannot speak TLS. The four files are mounted at /run/secrets (docker/podman secrets,
+# compose `secrets:`, a k8s Secret volume); without them the server refuses to start, naming
+# the missing file. For a local plaintext trial, override the command:
+#   docker run ... lps:latest serve --model /models/bundle --addr 0.0.0.0:50051
+EXPOSE 50051 50052 9464
+# grpc.health.v1 through the binary itself on the health-only port (`lps health` exits 0 only
+# when SERVING).
+HEALTHCHECK --interval=10s --timeout=3s --start-period=30s CMD ["/opt/lps/bin/lps", "health", "--addr", "http://127.0.0.1:50052"]
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["/opt/lps/bin/lps"]
-CMD ["serve", "--model", "/models/bundle", "--addr", "0.0.0.0:50051", "--metrics-addr", "0.0.0.0:9464"]
+CMD ["serve", "--model", "/models/bundle", "--addr", "0.0.0.0:50051", "--metrics-addr", "0.0.0.0:9464", \
+     "--health-addr", "0.0.0.0:50052", \
+     "--tls-cert", "/run/secrets/lps_tls_cert", "--tls-key", "/run/secrets/lps_tls_key", \
+     "--token-file", "/run/secrets/lps_tokens", "--metrics-token-file", "/run/secrets/lps_metrics_token", \
+     "--drain-delay-s", "5", "--drain-timeout-s", "20"]

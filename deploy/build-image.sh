@@ -5,8 +5,12 @@
 #      as lps-base:bookworm (once; cached in target/image);
 #   3. builds lps:latest from deploy/Dockerfile.runtime (the binary + libtorch's libraries, a
 #      non-root user, health check, SIGTERM as the stop signal);
-#   4. runs it with a bundle mounted read-only, checks grpc health and a real Steer from the
-#      host, then `podman stop`s it (SIGTERM) and checks it drained and exited 0.
+#   4. runs its default command (secure by default) with a bundle mounted read-only and fresh
+#      secrets at /run/secrets (a CA and a server certificate for 127.0.0.1, the robots' token,
+#      a separate scraper token): health on the plaintext health-only port, a real Steer over TLS
+#      with the token, the same Steer refused without it, /metrics refused without the scraper
+#      token and served with it; then `podman stop`s it (SIGTERM) and checks it drained and
+#      exited 0.
 # Elsewhere `docker build -f deploy/Dockerfile .` does the whole build in containers instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,16 +37,33 @@ cp -a "$LIBTORCH/lib/." "$ctx/lib/"
 bundle="$work/bundle"
 [ -f "$bundle/config.json" ] || ./target/release/lps init --preset tiny --action-dim 7 --camera agentview_image --camera robot0_eye_in_hand_image --out "$bundle"
 chmod -R a+rX "$bundle"
-port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-metrics=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+# Fresh secrets: a CA, a server certificate for 127.0.0.1 signed by it, two tokens.
+secrets="$work/secrets"
+rm -rf "$secrets" && mkdir -p "$secrets"
+openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj "/CN=lps check CA" -keyout "$secrets/ca.key" -out "$secrets/ca.pem" 2>/dev/null
+openssl req -newkey rsa:2048 -nodes -subj "/CN=127.0.0.1" -keyout "$secrets/lps_tls_key" -out "$secrets/server.csr" 2>/dev/null
+printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\nbasicConstraints=CA:FALSE\n' > "$secrets/ext"
+openssl x509 -req -in "$secrets/server.csr" -CA "$secrets/ca.pem" -CAkey "$secrets/ca.key" -CAcreateserial -days 2 -extfile "$secrets/ext" -out "$secrets/lps_tls_cert" 2>/dev/null
+robot_token=$(openssl rand -hex 16); scraper_token=$(openssl rand -hex 16)
+echo "$robot_token" > "$secrets/lps_tokens"
+echo "$scraper_token" > "$secrets/lps_metrics_token"
+chmod a+r "$secrets"/*
 name="lps-check-$$"
-"${PODMAN[@]}" run -d --name "$name" --network host --ulimit nofile=1024:1024 --ulimit nproc=4096:4096 -v "$PWD/$bundle:/models/bundle:ro" lps:latest \
-  serve --model /models/bundle --addr "127.0.0.1:$port" --metrics-addr "127.0.0.1:$metrics" >/dev/null
+# The image's own command: TLS + tokens on 50051, /metrics with its token on 9464, health on 50052.
+"${PODMAN[@]}" run -d --name "$name" --network host --ulimit nofile=1024:1024 --ulimit nproc=4096:4096 \
+  -v "$PWD/$bundle:/models/bundle:ro" -v "$PWD/$secrets:/run/secrets:ro" lps:latest >/dev/null
 trap '"${PODMAN[@]}" rm -f "$name" >/dev/null 2>&1 || true' EXIT
-for _ in $(seq 1 100); do ./target/release/lps health --addr "http://127.0.0.1:$port" >/dev/null 2>&1 && break; sleep 0.2; done
-./target/release/lps health --addr "http://127.0.0.1:$port"
-./target/release/lps client --addr "http://127.0.0.1:$port" --plans 64 --requests 5
-"${PODMAN[@]}" exec "$name" /opt/lps/bin/lps health --addr "http://127.0.0.1:$port"
+for _ in $(seq 1 100); do ./target/release/lps health --addr http://127.0.0.1:50052 >/dev/null 2>&1 && break; sleep 0.2; done
+./target/release/lps health --addr http://127.0.0.1:50052
+LPS_TOKEN="$robot_token" ./target/release/lps client --addr https://127.0.0.1:50051 --tls-ca "$secrets/ca.pem" --plans 64 --requests 5
+if ./target/release/lps client --addr https://127.0.0.1:50051 --tls-ca "$secrets/ca.pem" --plans 4 --requests 1 >/dev/null 2>&1; then
+  echo "a Steer without the token was served" >&2; exit 1
+fi
+echo "a Steer without the token was refused"
+[ "$(curl -s -o /dev/null -w '%{http_code}' http://127.0.0.1:9464/metrics)" = 401 ] || { echo "/metrics answered without the scraper token" >&2; exit 1; }
+[ "$(curl -s -o /dev/null -w '%{http_code}' -H "Authorization: Bearer $robot_token" http://127.0.0.1:9464/metrics)" = 401 ] || { echo "/metrics opened with a robot's token" >&2; exit 1; }
+curl -sf -H "Authorization: Bearer $scraper_token" http://127.0.0.1:9464/metrics | grep '^lps_requests_total{method="Steer",status="Ok"}'
+"${PODMAN[@]}" exec "$name" /opt/lps/bin/lps health --addr http://127.0.0.1:50052
 "${PODMAN[@]}" stop -t 30 "$name" >/dev/null
 code=$("${PODMAN[@]}" inspect -f '{{.State.ExitCode}}' "$name")
 user=$("${PODMAN[@]}" inspect -f '{{.Config.User}}' lps:latest)
