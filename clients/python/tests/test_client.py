@@ -324,3 +324,18 @@ def test_a_budgeted_steer_reports_its_work_and_chooses_among_the_exact_scores(se
         with pytest.raises(InvalidRequest) as bad:
             client.steer(images(7), candidates, work_fraction=-1.0)
         assert bad.value.rule == "work_fraction" and "work_fraction" in bad.value.message
+
+
+def test_imagine_returns_a_png_of_every_step_of_every_plan_beside_the_exact_scores(server):
+    with Client(server) as client:
+        candidates = plans(8, b=3, h=5)
+        imagined = client.imagine(images(8), candidates)
+        assert isinstance(imagined, lps_client.ImagineResult)
+        assert sorted(imagined.frames) == sorted((p, k, c) for p in range(3) for k in range(5) for c in CAMERAS)
+        assert all(png.startswith(b"\x89PNG\r\n\x1a\n") for png in imagined.frames.values())
+        assert imagined.frames[(0, 4, CAMERAS[0])] != imagined.frames[(1, 4, CAMERAS[0])], "different plans, different imagination"
+        np.testing.assert_allclose(imagined.scores, client.score(images(8), candidates).scores, rtol=1e-4, atol=1e-5)
+        assert imagined.step_values.shape == (3, 5)
+        with pytest.raises(InvalidRequest) as too_many:
+            client.imagine(images(8), plans(8, b=17, h=2))
+        assert too_many.value.rule == "too_many_plans"

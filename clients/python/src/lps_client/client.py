@@ -91,6 +91,24 @@ class ScoreResult:
     work: Optional[Work] = None
 
 
+@dataclass(frozen=True)
+class ImagineResult:
+    """What the world model imagines each plan leads to (``Imagine``): ``frames[(plan, step,
+    camera)]`` is the PNG of that camera's decoded imagined view after the plan's ``step + 1``-th
+    action (the model's image size; decode with any PNG reader), beside the exact scores and
+    the ``[B, H]`` step values."""
+
+    scores: np.ndarray
+    step_values: np.ndarray
+    frames: dict
+    timing: Timing
+
+
+def _imagine_result(reply: pb.ImagineResponse) -> ImagineResult:
+    frames = {(f.plan, f.step, f.camera): f.png for f in reply.frames}
+    return ImagineResult(np.asarray(reply.scores, dtype=np.float32), unpack(reply.step_values), frames, Timing.of(reply.timing))
+
+
 def _work(reply) -> Optional[Work]:
     return Work.of(reply.work) if reply.HasField("work") else None
 
@@ -146,6 +164,11 @@ class Client:
         """A score per plan, in order."""
         request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values, work_fraction=work_fraction)
         return _score_result(self._call(self.stub.Score, request, timeout))
+
+    def imagine(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> ImagineResult:
+        """The world model's decoded imagination of each of ``plans`` (at most 16)."""
+        request = pb.ImagineRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans))
+        return _imagine_result(self._call(self.stub.Imagine, request, timeout))
 
     def close(self) -> None:
         self.channel.close()
