@@ -110,6 +110,7 @@ impl Scorer {
             rollout = scorer.rollout_name(),
             rollout_threads = scorer.rollout_threads(),
             packed_products = scorer.packed_products(),
+            kernels = super::kernels::simd::active().name(),
             imagination = scorer.imagination().name(),
             "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads; packed: bf16 per-step products on weights packed once)"
         );

@@ -22,11 +22,10 @@ pub fn argmax_groups<T: Element>(
     #[cfg(target_arch = "x86_64")]
     if classes.is_multiple_of(16)
         && classes <= 64
-        && std::arch::is_x86_feature_detected!("avx512f")
-        && std::arch::is_x86_feature_detected!("avx512bw")
-        && std::arch::is_x86_feature_detected!("avx512vl")
+        && super::simd::active() == super::simd::Simd::Avx512
     {
-        // SAFETY: the CPU has every feature the function was compiled for.
+        // SAFETY: the CPU has every feature the function was compiled for (`active` is at most
+        // what it has).
         return unsafe {
             argmax_groups_avx512(
                 rows,

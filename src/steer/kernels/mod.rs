@@ -13,7 +13,8 @@
 //! `r` in `[-ln2/2, ln2/2]` and a degree-6 polynomial (the classic `expf` scheme of the Cephes
 //! library), written branch-free so the compiler vectorizes it. Its relative error is about
 //! 2e-7 (tested against `f32::exp`). Every kernel is compiled three times, plain, for AVX2+FMA
-//! and for AVX-512, and the widest the CPU has is picked at run time.
+//! and for AVX-512, and the widest the CPU has is picked at run time, unless capped
+//! ([`simd`]: `LPS_SIMD=plain|avx2`).
 
 /// Generates a public kernel that picks, once per call, the widest compiled variant of `body`.
 macro_rules! dispatched {
@@ -29,13 +30,12 @@ macro_rules! dispatched {
                 #[target_feature(enable = "avx2,fma")]
                 #[allow(clippy::too_many_arguments)]
                 unsafe fn avx2<$($g: Element),*>($($arg: $ty),*) { $body::<$($g,)* Fused>($($arg),*) }
-                if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") && std::arch::is_x86_feature_detected!("avx512vl") {
-                    // SAFETY: the CPU has every feature `wide` was compiled for.
-                    return unsafe { wide::<$($g),*>($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                    // SAFETY: the CPU has every feature `avx2` was compiled for.
-                    return unsafe { avx2::<$($g),*>($($arg),*) };
+                match $crate::steer::kernels::simd::active() {
+                    // SAFETY: `active` is at most what the CPU has (`Simd::detected`).
+                    $crate::steer::kernels::simd::Simd::Avx512 => return unsafe { wide::<$($g),*>($($arg),*) },
+                    // SAFETY: as above.
+                    $crate::steer::kernels::simd::Simd::Avx2 => return unsafe { avx2::<$($g),*>($($arg),*) },
+                    $crate::steer::kernels::simd::Simd::Plain => {}
                 }
             }
             $body::<$($g,)* Separate>($($arg),*)
@@ -47,6 +47,7 @@ mod argmax;
 mod element;
 mod math;
 mod rows;
+pub mod simd;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]

@@ -111,3 +111,54 @@ fn the_fused_rollout_matches_the_op_by_op_one() {
         }
     }
 }
+
+/// Restores the kernels' width ceiling when dropped (also when a check fails).
+struct Uncapped;
+
+impl Drop for Uncapped {
+    fn drop(&mut self) {
+        crate::steer::kernels::simd::cap(crate::steer::kernels::simd::Simd::Avx512);
+    }
+}
+
+/// Every compiled kernel width this CPU runs (plain, AVX2, AVX-512) gives the op-by-op
+/// rollout's values in f32 (other tests may run meanwhile at a capped width: their
+/// results are the same maths).
+#[test]
+fn every_kernel_width_matches_the_op_by_op_rollout() {
+    use crate::steer::kernels::simd::{self, Simd};
+    let _restore = Uncapped;
+    let config = BundleConfig::untrained(
+        Preset::Small,
+        Preset::Small.config(),
+        CAMERAS.iter().map(|c| c.to_string()).collect(),
+        7,
+        9,
+    );
+    let size = config.model.image_size as usize;
+    let mut scorer = Scorer::new(
+        Bundle::untrained(config, 9, Device::Cpu).expect("bundle"),
+        Device::Cpu,
+        Precision::F32,
+    );
+    let obs = observation(9, size);
+    let candidates = plans(9, 20, 16);
+    let job = [ScoreJob::check(&obs, &candidates, &scorer.bundle.config).expect("valid job")];
+    scorer.use_reference_rollout();
+    let want = scorer.score_many(&job, true).expect("reference");
+    scorer.use_fused_rollout();
+    let widths: Vec<Simd> = [Simd::Plain, Simd::Avx2, Simd::Avx512]
+        .into_iter()
+        .filter(|w| *w <= Simd::detected())
+        .collect();
+    for width in widths {
+        simd::cap(width);
+        assert_eq!(simd::active(), width);
+        let got = scorer.score_many(&job, true).expect("fused");
+        assert_close(
+            got[0].step_values.as_deref().expect("steps"),
+            want[0].step_values.as_deref().expect("steps"),
+        );
+        assert_eq!(got[0].best_index, want[0].best_index, "{}", width.name());
+    }
+}
