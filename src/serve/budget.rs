@@ -160,6 +160,18 @@ pub fn retained_bytes(job: &super::engine::Job) -> u64 {
         + 4 * job.input.plans().values.len() as u64
 }
 
+/// What an `Imagine` answer holds beyond its request, from the plans' declared shape: every
+/// imagined frame decoded (`[B, H, S, S, 3]` bytes per camera) and, at most as large, its PNG
+/// (0 when the shape is absent or malformed: the request is then refused by its rules).
+pub fn imagined_bytes(plans: Option<&proto::Tensor>, cameras: usize, image_size: usize) -> u64 {
+    match plans.map(|t| t.shape.as_slice()) {
+        Some([b, h, _]) if *b > 0 && *h > 0 => (*b as u64)
+            .saturating_mul(*h as u64)
+            .saturating_mul((cameras * image_size * image_size * 3 * 2) as u64),
+        _ => 0,
+    }
+}
+
 /// Why a request was not charged.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum BudgetError {
@@ -394,5 +406,25 @@ mod tests {
     fn the_default_budget_is_bounded() {
         let b = default_budget_bytes();
         assert!((64 << 20..=1 << 30).contains(&b), "{b}");
+    }
+
+    #[test]
+    fn an_imagine_answer_is_charged_its_frames_and_their_pngs() {
+        let plans = proto::Tensor {
+            shape: vec![16, 64, 7],
+            dtype: proto::DType::DtypeFloat32 as i32,
+            data: Vec::new(),
+        };
+        // 16 plans x 64 steps x 2 cameras x 64 x 64 x 3 bytes, twice (raw and PNG).
+        assert_eq!(
+            imagined_bytes(Some(&plans), 2, 64),
+            16 * 64 * 2 * 64 * 64 * 3 * 2
+        );
+        let malformed = proto::Tensor {
+            shape: vec![16, 64],
+            ..plans
+        };
+        assert_eq!(imagined_bytes(Some(&malformed), 2, 64), 0);
+        assert_eq!(imagined_bytes(None, 2, 64), 0);
     }
 }

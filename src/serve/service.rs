@@ -171,10 +171,23 @@ impl SteeringService {
         // that outlives a cancelled handler.
         let declared = super::budget::declared(observation.as_ref(), plans.as_ref());
         validate::check_declared_pixels(declared.pixels, &ready.limits)?;
-        let charge = ready.budget.try_charge(declared.bytes).map_err(|e| {
-            metrics::counter!(m::DROPPED, "reason" => "memory").increment(1);
-            Status::resource_exhausted(e.to_string())
-        })?;
+        // An Imagine answer's frames are charged with the request, before anything is decoded.
+        let answer_bytes = if asked.frames {
+            super::budget::imagined_bytes(
+                plans.as_ref(),
+                ready.config.cameras.len(),
+                ready.config.model.image_size as usize,
+            )
+        } else {
+            0
+        };
+        let charge = ready
+            .budget
+            .try_charge(declared.bytes + answer_bytes)
+            .map_err(|e| {
+                metrics::counter!(m::DROPPED, "reason" => "memory").increment(1);
+                Status::resource_exhausted(e.to_string())
+            })?;
         let config = Arc::clone(&ready.config);
         let limits = ready.limits.clone();
         let shrink = ready.engine.shrinker();
@@ -223,7 +236,7 @@ impl SteeringService {
             decoded.map_err(|e| Status::internal(format!("request decoding failed: {e}")))?;
         let mut job = job?;
         // What the queued job holds from now on: model-size frames and the plans.
-        charge.shrink_to(super::budget::retained_bytes(&job));
+        charge.shrink_to(super::budget::retained_bytes(&job) + answer_bytes);
         job.inject_fault = inject_fault && ready.limits.allow_fault_injection;
         job.charge = Some(Arc::new(charge));
         let submitted = ready.engine.submit(job, deadline);
@@ -330,7 +343,7 @@ impl SteeringService {
                 ),
             ));
         }
-        let done = self
+        let mut done = self
             .run(
                 body.observation,
                 body.plans,
@@ -352,7 +365,7 @@ impl SteeringService {
         let imagined = done
             .output
             .frames
-            .clone()
+            .take()
             .ok_or_else(|| Status::internal("the model returned no imagined frames"))?;
         let frames = tokio::task::spawn_blocking(move || encode_frames(&imagined, b, h))
             .await
