@@ -21,22 +21,13 @@ impl Scorer {
         let (b, h) = (job.plans().count, job.plans().horizon);
         let (values, images) = inference(|| -> Result<(Tensor, Vec<Tensor>)> {
             let prepared = self.prepare_for(std::slice::from_ref(job), false)?;
-            let Frontier::Ops(mut state) = prepared.start else {
+            let Frontier::Ops(state) = prepared.start else {
                 return Err(Error::internal(
                     "scorer",
                     "the op-by-op start state was not made",
                 ));
             };
-            let actions = prepared.actions.to_kind(self.precision.kind());
-            let mut feats = Vec::with_capacity(h);
-            for k in 0..h as i64 {
-                state = model
-                    .rssm
-                    .img_step(&state, &actions.select(1, k), self.imagination);
-                feats.push(state.feat());
-            }
-            let feats = Tensor::stack(&feats, 1);
-            let values = model.value.mean(&feats).to_kind(Kind::Float);
+            let (values, feats, _) = self.roll_ops(state, &prepared.actions);
             let images = model.decoder.forward(&feats.flatten(0, 1));
             Ok((values, images))
         })?;

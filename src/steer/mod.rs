@@ -453,7 +453,6 @@ impl Scorer {
     /// Imagines each plan of `from` under its `actions` (`[N, steps, A]`, normalized): every
     /// imagined state's value, row-major `[N, steps]`, and where each plan ended.
     fn roll(&self, from: Frontier, actions: &Tensor) -> Result<(Vec<f32>, Frontier)> {
-        let model = &self.bundle.model;
         let (n, steps) = (actions.size()[0], actions.size()[1]);
         match (from, &self.fused) {
             (Frontier::Fused { deter, index }, Some(fused)) => {
@@ -466,31 +465,38 @@ impl Scorer {
                     },
                 ))
             }
-            (Frontier::Ops(mut state), _) => {
-                let actions = actions.to_kind(self.precision.kind());
-                let mut feats = Vec::with_capacity(steps as usize);
-                for k in 0..steps {
-                    state = model
-                        .rssm
-                        .img_step(&state, &actions.select(1, k), self.imagination);
-                    feats.push(state.feat());
-                }
-                // One value-head call over every imagined state: [N, steps, feat] -> [N, steps].
-                let values = model
-                    .value
-                    .mean(&Tensor::stack(&feats, 1))
-                    .to_kind(Kind::Float)
-                    .to_device(Device::Cpu)
-                    .contiguous();
+            (Frontier::Ops(state), _) => {
+                let (values, _, end) = self.roll_ops(state, actions);
+                let values = values.to_device(Device::Cpu).contiguous();
                 let mut out = vec![0f32; (n * steps) as usize];
                 values.f_copy_data(&mut out, (n * steps) as usize)?;
-                Ok((out, Frontier::Ops(state)))
+                Ok((out, Frontier::Ops(end)))
             }
             (Frontier::Fused { .. }, None) => Err(Error::internal(
                 "scorer",
                 "a fused start state reached the op-by-op rollout",
             )),
         }
+    }
+
+    /// The op-by-op rollout of `state` under `actions` (`[N, steps, A]`, normalized): every
+    /// imagined state's value `[N, steps]` (f32, on the model's device), their features
+    /// `[N, steps, feat]`, and the last state.
+    fn roll_ops(&self, mut state: State, actions: &Tensor) -> (Tensor, Tensor, State) {
+        let model = &self.bundle.model;
+        let actions = actions.to_kind(self.precision.kind());
+        let steps = actions.size()[1];
+        let mut feats = Vec::with_capacity(steps as usize);
+        for k in 0..steps {
+            state = model
+                .rssm
+                .img_step(&state, &actions.select(1, k), self.imagination);
+            feats.push(state.feat());
+        }
+        // One value-head call over every imagined state: [N, steps, feat] -> [N, steps].
+        let feats = Tensor::stack(&feats, 1);
+        let values = model.value.mean(&feats).to_kind(Kind::Float);
+        (values, feats, state)
     }
 }
 
