@@ -44,7 +44,11 @@ fn with_proprio(seed: u64, eef_z: f32) -> Observation {
 
 #[test]
 fn the_robot_state_changes_the_scores_and_batches_like_alone() {
-    let scorer = proprio_scorer();
+    // Soft imagination: a change of the start state moves every score, whereas with the mode it
+    // shows only where it flips a class, which for an untrained bundle depends on weights drawn
+    // from libtorch's global generator that tests running beside this one also draw from.
+    let mut scorer = proprio_scorer();
+    scorer.set_imagination(crate::api::Imagination::Probs);
     let (low, high) = (with_proprio(1, 0.9), with_proprio(1, 1.1));
     let all = plans(1, 8, 6);
     let a = scorer.score(&low, &all, false).expect("low");
@@ -76,7 +80,9 @@ fn the_robot_state_changes_the_scores_and_batches_like_alone() {
 
 #[test]
 fn history_steps_carry_their_own_robot_state() {
-    let scorer = proprio_scorer();
+    // Soft imagination, for the reason in the test above.
+    let mut scorer = proprio_scorer();
+    scorer.set_imagination(crate::api::Imagination::Probs);
     let step = |z: f32| HistoryStep {
         cameras: observation(2, 16).cameras,
         action: vec![0.1; 7],
@@ -150,7 +156,9 @@ fn requests_that_do_not_fit_the_proprioception_are_refused_by_name() {
 /// accuracy"), and two untrained bundles do not share weights under parallel tests.
 #[test]
 fn bf16_scoring_reads_the_robot_state() {
-    let scorer = proprio_scorer_in(Precision::Bf16);
+    // Soft imagination, for the reason in the first test.
+    let mut scorer = proprio_scorer_in(Precision::Bf16);
+    scorer.set_imagination(crate::api::Imagination::Probs);
     let all = plans(6, 8, 6);
     let a = scorer
         .score(&with_proprio(6, 0.9), &all, false)
