@@ -169,7 +169,9 @@ impl Rssm {
         let one_hot = match how {
             Draw::Sample => straight_through_sample(&unimix_probs(&logits, self.unimix)),
             Draw::Mode => mode_one_hot(&logits),
-            Draw::Probs => unimix_probs(&logits, self.unimix),
+            // In the logits' number format, as the one-hot draws are (bf16 serving feeds the
+            // stochastic state to bf16 weights).
+            Draw::Probs => unimix_probs(&logits, self.unimix).to_kind(logits.kind()),
         };
         (one_hot.flatten(1, -1), logits)
     }
