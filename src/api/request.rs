@@ -97,8 +97,16 @@ impl Plans {
 pub struct ScoreJob<'a> {
     observation: &'a Observation,
     plans: &'a Plans,
-    work_fraction: Option<WorkFraction>,
-    frames: bool,
+    asks: Asks,
+}
+
+/// What a job asks of the scorer beyond exact scores.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Asks {
+    /// Score within this compute budget (`None`: exactly).
+    pub work_fraction: Option<WorkFraction>,
+    /// Also return the decoded imagined frames (scored exactly, alone).
+    pub frames: bool,
 }
 
 /// A request's compute budget: a fraction in (0, 1) of the exact rollout's work (`B x H`
@@ -139,31 +147,35 @@ impl<'a> ScoreJob<'a> {
         Ok(Self {
             observation,
             plans,
-            work_fraction: None,
-            frames: false,
+            asks: Asks::default(),
         })
     }
 
     /// The same job scored within `budget` (`None`: exactly).
     pub fn within(self, budget: Option<WorkFraction>) -> Self {
-        Self {
+        self.asking(Asks {
             work_fraction: budget,
-            ..self
-        }
+            ..self.asks
+        })
     }
 
     /// The same job, also returning the world model's decoded frames of every imagined step
     /// (scored exactly, alone).
     pub fn with_frames(self) -> Self {
-        Self {
+        self.asking(Asks {
             frames: true,
-            ..self
-        }
+            ..self.asks
+        })
+    }
+
+    /// The same job asking `asks`.
+    pub fn asking(self, asks: Asks) -> Self {
+        Self { asks, ..self }
     }
 
     /// Whether it asks for the imagined frames.
     pub fn wants_frames(&self) -> bool {
-        self.frames
+        self.asks.frames
     }
 
     /// The current observation.
@@ -178,7 +190,7 @@ impl<'a> ScoreJob<'a> {
 
     /// Its compute budget, if it has one (else it is scored exactly).
     pub fn work_fraction(&self) -> Option<WorkFraction> {
-        self.work_fraction
+        self.asks.work_fraction
     }
 }
 
@@ -188,8 +200,7 @@ impl<'a> ScoreJob<'a> {
 pub struct Checked {
     observation: Observation,
     plans: Plans,
-    work_fraction: Option<WorkFraction>,
-    frames: bool,
+    asks: Asks,
 }
 
 impl Checked {
@@ -203,25 +214,13 @@ impl Checked {
         Ok(Self {
             observation,
             plans,
-            work_fraction: None,
-            frames: false,
+            asks: Asks::default(),
         })
     }
 
-    /// The same input scored within `budget` (`None`: exactly).
-    pub fn within(self, budget: Option<WorkFraction>) -> Self {
-        Self {
-            work_fraction: budget,
-            ..self
-        }
-    }
-
-    /// The same input, also returning the imagined frames ([`ScoreJob::with_frames`]).
-    pub fn with_frames(self) -> Self {
-        Self {
-            frames: true,
-            ..self
-        }
+    /// The same input asking `asks` ([`ScoreJob::asking`]).
+    pub fn asking(self, asks: Asks) -> Self {
+        Self { asks, ..self }
     }
 
     /// The job to score.
@@ -229,8 +228,7 @@ impl Checked {
         ScoreJob {
             observation: &self.observation,
             plans: &self.plans,
-            work_fraction: self.work_fraction,
-            frames: self.frames,
+            asks: self.asks,
         }
     }
 

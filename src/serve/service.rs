@@ -165,7 +165,10 @@ impl SteeringService {
         inject_fault: bool,
     ) -> Result<JobDone, Status> {
         let ready = self.ready()?;
-        let budget = validate::work_fraction(asked.work_fraction)?;
+        let asks = crate::api::Asks {
+            work_fraction: validate::work_fraction(asked.work_fraction)?,
+            frames: asked.frames,
+        };
         // Charged from the headers before any pixel is decoded; the charge then lives with the
         // job (freed the moment a queued job's request gives up) and with the decoding task if
         // that outlives a cancelled handler.
@@ -198,14 +201,11 @@ impl SteeringService {
                 observation.as_ref(),
                 plans.as_ref(),
                 asked.step_values,
-                budget,
+                asks,
                 &config,
                 &limits,
             )
             .and_then(|mut job| {
-                if asked.frames {
-                    job.input = job.input.with_frames();
-                }
                 if let Some(shrink) = shrink {
                     job.input
                         .shrink_images(shrink, config.model.image_size as usize)

@@ -6,7 +6,7 @@
 use super::engine::Job;
 use super::proto;
 use crate::api::rules::{Rule, validate_plan_shape};
-use crate::api::{CameraImage, Checked, HistoryStep, Observation, Plans, WorkFraction};
+use crate::api::{Asks, CameraImage, Checked, HistoryStep, Observation, Plans, WorkFraction};
 use crate::config::BundleConfig;
 use tonic::Status;
 
@@ -321,13 +321,13 @@ pub fn work_fraction(fraction: f32) -> Result<Option<WorkFraction>, Status> {
 }
 
 /// A Score or Steer request's parts -> a job for the engine: decoded, then checked against
-/// the model's input rules once ([`Checked::new`]), which the backend trusts; scored within
-/// `budget` when it has one.
+/// the model's input rules once ([`Checked::new`]), which the backend trusts; asking `asks`
+/// of the scorer.
 pub fn job(
     observation_msg: Option<&proto::Observation>,
     plans_msg: Option<&proto::Tensor>,
     step_values: bool,
-    budget: Option<WorkFraction>,
+    asks: Asks,
     config: &BundleConfig,
     limits: &Limits,
 ) -> Result<Job, Status> {
@@ -336,7 +336,7 @@ pub fn job(
     Ok(Job {
         input: Checked::new(observation, plans, config)
             .map_err(from_rule_error)?
-            .within(budget),
+            .asking(asks),
         step_values,
         inject_fault: false,
         charge: None,
@@ -402,7 +402,7 @@ mod tests {
         #[test]
         fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
             if let Ok(request) = <proto::SteerRequest as prost::Message>::decode(bytes.as_slice()) {
-                let _ = job(request.observation.as_ref(), request.plans.as_ref(), false, None, &config(), &LIMITS);
+                let _ = job(request.observation.as_ref(), request.plans.as_ref(), false, Asks::default(), &config(), &LIMITS);
             }
         }
 
@@ -419,7 +419,7 @@ mod tests {
             let data_len = product.filter(|&p| p <= 1 << 16).map(|p| (p as i64 * 4 + byte_delta).max(0) as usize).unwrap_or(8);
             let pixels = if side <= 64 { ((side * side * 3) as i64 + pixel_delta).max(0) as usize } else { 12 };
             let request = raw_request(shape.clone(), data_len, side, side, pixels);
-            let result = job(request.observation.as_ref(), request.plans.as_ref(), false, None, &config, &LIMITS);
+            let result = job(request.observation.as_ref(), request.plans.as_ref(), false, Asks::default(), &config, &LIMITS);
             let shape_ok = matches!(shape.as_slice(), [b, h, a] if (1..=32).contains(b) && *h >= 1 && *h as usize <= config.max_horizon && *a as usize == config.action_dim);
             let consistent = shape_ok && product.is_some_and(|p| data_len == p * 4) && (1..=64).contains(&side) && pixels == (side * side * 3) as usize;
             prop_assert_eq!(result.is_ok(), consistent, "shape {:?} bytes {} side {} pixels {}: {:?}", shape, data_len, side, pixels, result.as_ref().err());
