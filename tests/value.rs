@@ -140,7 +140,7 @@ fn trained() -> Trained {
             lr: 1e-3,
             seed: 4,
             robust: true,
-            shift_penalty,
+            shift_weight: if shift_penalty { 1.0 } else { 0.0 },
             imagination: lps::api::Imagination::Mode,
             data_returns: lps::train::value::DataReturns::Imagined,
             checkpoint_every: 300,
@@ -328,6 +328,7 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
         "the value loss plot is a PNG"
     );
     assert_eq!(last["flags"]["shift_penalty"], true);
+    assert_eq!(last["flags"]["shift_weight"], 1.0);
     assert!(last["samples"].as_str().unwrap_or("").starts_with("file:"));
 
     // Steer through the real server: from a mixed set, the chosen plan's imagined end state is
@@ -611,7 +612,7 @@ async fn value_training_can_query_a_live_policy_server() {
         lr: 1e-3,
         seed: 1,
         robust: true,
-        shift_penalty: true,
+        shift_weight: 1.0,
         imagination: lps::api::Imagination::Mode,
         data_returns: lps::train::value::DataReturns::Imagined,
         checkpoint_every: 10,
@@ -651,4 +652,36 @@ async fn value_training_can_query_a_live_policy_server() {
         Some(Some(3))
     );
     server.abort();
+}
+
+#[test]
+fn a_negative_or_non_finite_shift_weight_is_refused_by_name() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for weight in ["-1", "NaN", "inf"] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
+            .args(["train-value", "--model"])
+            .arg(dir.path().join("absent-model"))
+            .arg("--data")
+            .arg(dir.path().join("absent.hdf5"))
+            .arg("--samples")
+            .arg(dir.path().join("absent-samples.hdf5"))
+            .arg("--out")
+            .arg(dir.path().join("out"))
+            .arg(format!("--shift-weight={weight}"))
+            .output()
+            .expect("run lps");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success(),
+            "--shift-weight {weight} was accepted"
+        );
+        assert!(
+            stderr.contains("--shift-weight"),
+            "the error names the flag: {stderr}"
+        );
+        assert!(
+            !dir.path().join("out").exists(),
+            "nothing written for {weight}"
+        );
+    }
 }

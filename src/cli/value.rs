@@ -54,9 +54,12 @@ pub struct TrainValueArgs {
     /// Ablation: train V on the dataset's imagined states and returns only.
     #[arg(long)]
     pub no_robust: bool,
-    /// Ablation: r' = r (no penalty for drifting from the data).
-    #[arg(long)]
+    /// Ablation: r' = r (no penalty for drifting from the data; = `--shift-weight 0`).
+    #[arg(long, conflicts_with = "shift_weight")]
     pub no_shift_penalty: bool,
+    /// Weight w of the drift penalty, r' = r + w (cos(s, s') - 1) / 2 (Alg. 1: 1).
+    #[arg(long, default_value_t = 1.0)]
+    pub shift_weight: f64,
     /// How imagination reads the stochastic state while training: `mode` (Alg. 1 as served by
     /// default) or `probs` (the class probabilities; serve the bundle with `--imagine probs`).
     #[arg(long, value_enum, default_value = "mode")]
@@ -116,7 +119,11 @@ pub fn train_value(args: TrainValueArgs) -> Result<()> {
         lr: args.lr,
         seed: args.seed,
         robust: !args.no_robust,
-        shift_penalty: !args.no_shift_penalty,
+        shift_weight: if args.no_shift_penalty {
+            0.0
+        } else {
+            args.shift_weight
+        },
         imagination: args.imagine,
         data_returns: match args.data_returns {
             DataReturnsChoice::Imagined => lps::train::value::DataReturns::Imagined,

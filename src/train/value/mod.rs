@@ -62,8 +62,10 @@ pub struct ValueOptions {
     /// How imagination reads the stochastic state (serve the head with the same
     /// `lps serve --imagine`).
     pub imagination: crate::api::Imagination,
-    /// Penalise drift from the data (`r'`); false = the no-shift-penalty ablation.
-    pub shift_penalty: bool,
+    /// Weight of the penalty for drifting from the data: `r' = r + w (cos(s, s') - 1) / 2`.
+    /// 1 is Alg. 1 as the paper writes it; 0 is the no-shift-penalty ablation (`r' = r`);
+    /// larger weights make the robust value prefer plans that stay near the data more strongly.
+    pub shift_weight: f64,
     /// The targets of the dataset's imagined states.
     pub data_returns: DataReturns,
     /// Steps between checkpoints.
@@ -133,6 +135,12 @@ pub struct ValueReport {
 
 /// Trains the value head of `options.model` and writes the bundle to `options.out`.
 pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
+    if !(options.shift_weight.is_finite() && options.shift_weight >= 0.0) {
+        anyhow::bail!(
+            "--shift-weight {} must be a finite number at least 0",
+            options.shift_weight
+        );
+    }
     crate::heap::keep_every_freed_block();
     let ckpt = checkpoint_dir(&options.out);
     let resume: Option<CheckpointState> = if options.resume && ckpt.join("state.json").exists() {
@@ -262,10 +270,10 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
                 let start = start_state(&model, &w, config.action_dim, options.device, how);
                 let data_feat = imagine_drawn(&model, &start, &w.actions, how);
                 let policy_feat = imagine_drawn(&model, &start, &w.plans, how);
-                let shifted = if options.shift_penalty {
+                let shifted = if options.shift_weight > 0.0 {
                     &w.rewards
                         + (Tensor::cosine_similarity(&data_feat, &policy_feat, -1, 1e-8) - 1.0)
-                            / 2.0
+                            * (options.shift_weight / 2.0)
                 } else {
                     w.rewards.shallow_clone()
                 };
@@ -357,7 +365,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         "data": format!("{}", options.data.path.display()),
         "samples": options.policy.describe(),
         "flags": { "horizon": options.horizon, "context": options.context, "gamma": options.gamma, "lambda": options.lambda, "ema": options.ema, "lr": options.lr,
-                   "robust": options.robust, "shift_penalty": options.shift_penalty, "imagination": options.imagination.name(),
+                   "robust": options.robust, "shift_penalty": options.shift_weight > 0.0, "shift_weight": options.shift_weight, "imagination": options.imagination.name(),
                    "data_returns": format!("{:?}", options.data_returns).to_lowercase(), "batch": options.batch, "seed": options.seed,
                    "precision": options.precision.name() },
         "steps": report.step,
