@@ -603,6 +603,21 @@ async fn the_demo_loop_replays_a_robomimic_dataset_and_reports_the_demonstrated_
     assert_eq!(json["replay"]["requests"], 7);
     let share = json["replay"]["mean_rank_share"].as_f64().expect("share");
     assert!((0.0..=1.0).contains(&share), "{share}");
+    // Per request, in the demo loop's order, averaging to the summary.
+    let per_request = json["replay"]["per_request"]
+        .as_array()
+        .expect("per_request");
+    let steps: Vec<u64> = per_request
+        .iter()
+        .filter_map(|r| r["step"].as_u64())
+        .collect();
+    assert_eq!(steps, (0..7).collect::<Vec<u64>>(), "{per_request:?}");
+    let mean = per_request
+        .iter()
+        .filter_map(|r| r["rank_share"].as_f64())
+        .sum::<f64>()
+        / 7.0;
+    assert!((mean - share).abs() < 1e-9, "{mean} vs {share}");
 
     let not_a_dataset = server.dir.path().join("notes.hdf5");
     std::fs::write(&not_a_dataset, b"not hdf5").expect("write");

@@ -56,6 +56,9 @@ pub struct ReplayTally {
     pub top_tenth: usize,
     /// Sum of its rank as a share of B (0 = best, 1 = worst), for the mean.
     pub rank_share_sum: f64,
+    /// Each answered request's demo loop step and the rank share there, for paired comparisons
+    /// of two bundles on the same requests.
+    pub per_request: Vec<(usize, f64)>,
 }
 
 impl ReplayTally {
@@ -65,6 +68,8 @@ impl ReplayTally {
         self.chosen += other.chosen;
         self.top_tenth += other.top_tenth;
         self.rank_share_sum += other.rank_share_sum;
+        self.per_request.extend_from_slice(&other.per_request);
+        self.per_request.sort_by_key(|(step, _)| *step);
     }
 
     /// The demonstrated chunk's mean rank as a share of B (0 = best, 1 = worst).
@@ -317,7 +322,9 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
                             tally.requests += 1;
                             tally.chosen += usize::from(reply.best_index as usize == demonstrated);
                             tally.top_tenth += usize::from(rank * 10.0 < options.plans as f64);
-                            tally.rank_share_sum += rank / options.plans.max(2).saturating_sub(1) as f64;
+                            let share = rank / options.plans.max(2).saturating_sub(1) as f64;
+                            tally.rank_share_sum += share;
+                            tally.per_request.push((worker * options.requests + step, share));
                             if options.print_steps && worker == 0 {
                                 println!("        {}: the demonstrated chunk (plan {demonstrated}) ranked {} of {}", label, rank + 1.0, options.plans);
                             }
