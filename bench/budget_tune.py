@@ -17,8 +17,11 @@ here is then measured on the reported states by bench/budget.py.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import os
 import pathlib
+import subprocess
 import sys
 
 import numpy as np
@@ -30,26 +33,15 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "clients" / "python" / "src"))
 
 
-def halving(plans: int, horizon: int, segments: int):
-    base, longer = divmod(horizon, segments)
-    kept, out = plans, []
-    for i in range(segments):
-        out.append((kept, base + (1 if i >= segments - longer else 0)))
-        kept = -(-kept // 2)
-    return out
+LPS = os.environ.get("LPS", str(ROOT / "target" / "release" / "lps"))
 
 
+@functools.lru_cache(maxsize=None)
 def schedule(plans: int, horizon: int, fraction: float):
-    """The server's rule (src/steer/budget.rs): the fewest halving segments that fit."""
-    least = [(plans, horizon)]
-    for s in range(2, horizon + 1):
-        c = halving(plans, horizon, s)
-        work = sum(p * k for p, k in c)
-        if work < sum(p * k for p, k in least):
-            least = c
-        if work <= fraction * plans * horizon:
-            break
-    return least
+    """The server's own rule, asked of the binary (`lps schedule`): [(plans, steps)] segments."""
+    out = subprocess.run([LPS, "schedule", "--plans", str(plans), "--horizon", str(horizon), f"--work-fraction={fraction}"],
+                         check=True, capture_output=True, text=True).stdout
+    return [tuple(segment) for segment in json.loads(out)["segments"]]
 
 
 def statistic(name: str, values: np.ndarray, m: int, w: np.ndarray) -> np.ndarray:

@@ -300,3 +300,73 @@ fn the_main_jobs_small_bundle_is_trained_and_loads() {
         assert!(stdout.contains(needle), "no {needle} in {stdout}");
     }
 }
+
+#[test]
+fn schedule_prints_the_servers_own_halving_rule() {
+    for (plans, horizon, fraction) in [
+        (400, 16, 0.5f32),
+        (64, 16, 0.25),
+        (16, 8, 0.9),
+        (3, 16, 0.1),
+    ] {
+        let out = lps(&[
+            "schedule",
+            "--plans",
+            &plans.to_string(),
+            "--horizon",
+            &horizon.to_string(),
+            &format!("--work-fraction={fraction}"),
+        ]);
+        assert!(out.status.success(), "{out:?}");
+        let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+        let want = lps::steer::budget::schedule(plans, horizon, f64::from(fraction));
+        let got: Vec<(usize, usize)> = json["segments"]
+            .as_array()
+            .expect("segments")
+            .iter()
+            .map(|s| {
+                (
+                    s[0].as_u64().unwrap_or(0) as usize,
+                    s[1].as_u64().unwrap_or(0) as usize,
+                )
+            })
+            .collect();
+        let want_pairs: Vec<(usize, usize)> = want.iter().map(|s| (s.plans, s.steps)).collect();
+        assert_eq!(got, want_pairs, "B={plans} H={horizon} f={fraction}");
+        assert_eq!(json["work"], lps::steer::budget::work(&want));
+        assert_eq!(json["exact"], plans * horizon);
+        assert!(got.len() > 1, "a budget below 1 halves: {got:?}");
+        assert_eq!(got.iter().map(|s| s.1).sum::<usize>(), horizon);
+    }
+    // 0 and 1 are exact, as on the wire.
+    for fraction in ["0", "1"] {
+        let out = lps(&[
+            "schedule",
+            "--plans",
+            "64",
+            "--horizon",
+            "16",
+            "--work-fraction",
+            fraction,
+        ]);
+        let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+        assert_eq!(
+            json["segments"],
+            serde_json::json!([[64, 16]]),
+            "{fraction}"
+        );
+    }
+    let out = lps(&[
+        "schedule",
+        "--plans",
+        "64",
+        "--horizon",
+        "16",
+        "--work-fraction=-0.5",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("work_fraction"),
+        "{stderr}"
+    );
+}

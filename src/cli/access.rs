@@ -1,6 +1,22 @@
-//! The TLS and token flags shared by the commands that reach a server.
+//! The address, TLS and token flags shared by the commands that reach a server (`lps client`,
+//! `lps imagine`, `lps health`).
 
 use std::path::PathBuf;
+
+/// Where a server is and how to reach it.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServerArgs {
+    /// Server address.
+    #[arg(
+        long,
+        env = "LPS_CLIENT_ADDR",
+        default_value = "http://127.0.0.1:50051"
+    )]
+    pub addr: String,
+    /// TLS and token.
+    #[command(flatten)]
+    pub access: AccessArgs,
+}
 
 /// How a client reaches a server: TLS and the bearer token.
 #[derive(Debug, Clone, clap::Args)]

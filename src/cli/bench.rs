@@ -129,3 +129,45 @@ pub fn run_bench(args: BenchArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// `lps schedule`: the successive-halving schedule a server follows for a work fraction.
+#[derive(Debug, clap::Args)]
+pub struct ScheduleArgs {
+    /// Plans (B).
+    #[arg(long)]
+    pub plans: usize,
+    /// Steps per plan (H).
+    #[arg(long)]
+    pub horizon: usize,
+    /// The request's `work_fraction` (0 or at least 1 = exact).
+    #[arg(long)]
+    pub work_fraction: f32,
+}
+
+/// Prints the schedule as one JSON object: `segments` as `[plans, steps]` pairs, the work they
+/// do and the exact rollout's, in imagined plan-steps. Offline replays (`bench/budget_tune.py`)
+/// read it instead of re-implementing the rule.
+pub fn schedule(args: ScheduleArgs) -> Result<()> {
+    if args.plans == 0 || args.horizon == 0 {
+        anyhow::bail!("--plans and --horizon must be at least 1");
+    }
+    let segments = match lps::api::WorkFraction::new(args.work_fraction)? {
+        Some(fraction) => lps::steer::budget::schedule(args.plans, args.horizon, fraction.get()),
+        None => vec![lps::steer::budget::Segment {
+            plans: args.plans,
+            steps: args.horizon,
+        }],
+    };
+    println!(
+        "{}",
+        serde_json::json!({
+            "plans": args.plans,
+            "horizon": args.horizon,
+            "work_fraction": args.work_fraction,
+            "segments": segments.iter().map(|s| [s.plans, s.steps]).collect::<Vec<_>>(),
+            "work": lps::steer::budget::work(&segments),
+            "exact": args.plans * args.horizon,
+        })
+    );
+    Ok(())
+}

@@ -1,18 +1,14 @@
 //! `lps client` (the Steer loop and load generator) and `lps health`.
 
-use super::access::AccessArgs;
+use super::access::ServerArgs;
 use anyhow::Result;
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
 pub struct ClientArgs {
-    /// Server address.
-    #[arg(
-        long,
-        env = "LPS_CLIENT_ADDR",
-        default_value = "http://127.0.0.1:50051"
-    )]
-    pub addr: String,
+    /// Server address, TLS and token.
+    #[command(flatten)]
+    pub server: ServerArgs,
     /// Plans per request (B).
     #[arg(long, default_value_t = 400)]
     pub plans: usize,
@@ -43,21 +39,14 @@ pub struct ClientArgs {
     /// by successive halving over the horizon (0 = exact).
     #[arg(long, default_value_t = 0.0)]
     pub work_fraction: f32,
-    /// TLS and token.
-    #[command(flatten)]
-    pub access: AccessArgs,
 }
 
 /// `lps imagine`.
 #[derive(Debug, clap::Args)]
 pub struct ImagineArgs {
-    /// Server address.
-    #[arg(
-        long,
-        env = "LPS_CLIENT_ADDR",
-        default_value = "http://127.0.0.1:50051"
-    )]
-    pub addr: String,
+    /// Server address, TLS and token.
+    #[command(flatten)]
+    pub server: ServerArgs,
     /// A robomimic dataset whose demos give the state, its demonstrated chunk and the frames
     /// the cameras really saw over it.
     #[arg(long)]
@@ -74,15 +63,12 @@ pub struct ImagineArgs {
     /// Screen pixels per model pixel in the filmstrip.
     #[arg(long, default_value_t = 2)]
     pub zoom: usize,
-    /// TLS and token.
-    #[command(flatten)]
-    pub access: AccessArgs,
 }
 
 pub fn imagine(args: ImagineArgs) -> Result<()> {
     let options = lps::client::imagine::ImagineOptions {
-        addr: args.addr,
-        access: args.access.access(),
+        addr: args.server.addr,
+        access: args.server.access.access(),
         observations: args.observations,
         step: args.step,
         plans: args.plans,
@@ -118,14 +104,14 @@ pub fn imagine(args: ImagineArgs) -> Result<()> {
 
 pub fn client(args: ClientArgs) -> Result<()> {
     let options = lps::client::loadgen::LoadOptions {
-        addr: args.addr,
+        addr: args.server.addr.clone(),
         plans: args.plans,
         horizon: args.horizon,
         requests: args.requests,
         concurrency: args.concurrency,
         print_steps: args.print_steps,
         timeout: std::time::Duration::from_millis(args.timeout_ms),
-        access: args.access.access(),
+        access: args.server.access.access(),
         observations: args.observations,
         work_fraction: args.work_fraction,
     };
@@ -155,7 +141,8 @@ pub fn client(args: ClientArgs) -> Result<()> {
                 "p50_ms": q(&report.latencies_ms, 0.5), "p95_ms": q(&report.latencies_ms, 0.95), "p99_ms": q(&report.latencies_ms, 0.99),
                 "model_p50_ms": q(&report.model_ms, 0.5), "queue_p50_ms": q(&report.queue_ms, 0.5),
                 "mean_batch_requests": report.mean_batch_requests, "overhead_share": report.overhead_share(),
-                "replay": report.replay.as_ref().map(|t| serde_json::json!({"requests": t.requests, "chosen": t.chosen, "top_tenth": t.top_tenth, "mean_rank_share": t.mean_rank_share()})),
+                "replay": report.replay.as_ref().map(|t| serde_json::json!({"requests": t.requests, "chosen": t.chosen, "top_tenth": t.top_tenth, "mean_rank_share": t.mean_rank_share(),
+                    "per_request": t.per_request.iter().map(|(step, share)| serde_json::json!({"step": step, "rank_share": share})).collect::<Vec<_>>()})),
             })
         );
     }

@@ -2,10 +2,12 @@
 //! command group: `bundle` (init, inspect), `bench`, `serve`, `client` (client, health),
 //! `train` (pretrain, finetune, flow), `value` (train-value, value-preview, gates).
 
-use access::AccessArgs;
+use access::ServerArgs;
 use anyhow::Result;
 use bench::BenchArgs;
+use bench::ScheduleArgs;
 use bench::run_bench;
+use bench::schedule;
 use bundle::InitArgs;
 use bundle::init;
 use bundle::inspect;
@@ -83,19 +85,12 @@ pub enum Command {
     Flow(FlowArgs),
     /// Ask a server's grpc.health.v1 service; exit 0 when SERVING (container health checks).
     Health {
-        /// Server address.
-        #[arg(
-            long,
-            env = "LPS_CLIENT_ADDR",
-            default_value = "http://127.0.0.1:50051"
-        )]
-        addr: String,
         /// Service name to check ("" = the whole server).
         #[arg(long, default_value = "lps.v1.Steering")]
         service: String,
-        /// TLS (health needs no token).
+        /// Server address and TLS (health needs no token).
         #[command(flatten)]
-        access: AccessArgs,
+        server: ServerArgs,
     },
     /// Drive a running server with Steer calls from C concurrent clients and report latency
     /// and throughput (the main job's demo loop and the load generator of the benchmarks).
@@ -104,6 +99,9 @@ pub enum Command {
     /// demonstrated chunk and perturbed copies, drawn as one filmstrip (real frames above the
     /// imagined ones).
     Imagine(ImagineArgs),
+    /// Print the successive-halving schedule a server follows for a Steer's `work_fraction`
+    /// (segments of plans and steps, and the work they do), as JSON.
+    Schedule(ScheduleArgs),
 }
 
 pub fn device_of(choice: lps::steer::DeviceChoice) -> Result<Device> {
@@ -139,6 +137,7 @@ pub fn run() -> Result<()> {
             | Command::Bench(_)
             | Command::Client(_)
             | Command::Imagine(_)
+            | Command::Schedule(_)
             | Command::Health { .. }
             | Command::Flow(_)
             | Command::ValuePreview(_)
@@ -153,11 +152,8 @@ pub fn run() -> Result<()> {
         Command::Serve(args) => serve(args),
         Command::Client(args) => client(args),
         Command::Imagine(args) => imagine(args),
-        Command::Health {
-            addr,
-            service,
-            access,
-        } => health(addr, service, access.access()),
+        Command::Schedule(args) => schedule(args),
+        Command::Health { service, server } => health(server.addr, service, server.access.access()),
         Command::Pretrain(args) => pretrain(args),
         Command::Finetune(args) => finetune(args),
         Command::Flow(args) => flow(args),

@@ -25,6 +25,8 @@ impl Scorer {
         let groups = self.bundle.config.model.stoch_groups as usize;
         let mut sums = vec![0f64; b];
         let mut imagined = vec![0usize; b];
+        // Plan-steps the rollouts answered for: the work done, counted rather than planned.
+        let mut rolled = 0usize;
         let mut step_values = with_step_values.then(|| vec![f32::NAN; b * h]);
         inference(|| -> Result<()> {
             let prepared = self.prepare(std::slice::from_ref(job))?;
@@ -43,6 +45,18 @@ impl Scorer {
                     .narrow(1, offset as i64, segment.steps as i64)
                     .contiguous();
                 let (values, end) = self.roll(frontier, &actions)?;
+                if values.len() != alive.len() * segment.steps {
+                    return Err(Error::internal(
+                        "scorer",
+                        format!(
+                            "a budgeted segment of {} plans x {} steps answered {} values",
+                            alive.len(),
+                            segment.steps,
+                            values.len()
+                        ),
+                    ));
+                }
+                rolled += values.len();
                 for (r, &plan) in alive.iter().enumerate() {
                     for k in 0..segment.steps {
                         let v = values[r * segment.steps + k];
@@ -84,7 +98,7 @@ impl Scorer {
             best_index,
             step_values,
             work: Some(Work {
-                fraction: (budget::work(&schedule) as f64 / (b * h) as f64) as f32,
+                fraction: (rolled as f64 / (b * h) as f64) as f32,
                 steps_imagined: imagined.iter().map(|&s| s as u32).collect(),
             }),
             frames: None,
