@@ -13,13 +13,8 @@ cd "$(dirname "$0")/../.."
 root=$(pwd)
 out=target/steer
 threads=1
-while [ $# -gt 0 ]; do
-  case "$1" in
-    --out) out="$2"; shift 2 ;;
-    --threads) threads="$2"; shift 2 ;;
-    *) echo "unknown argument $1" >&2; exit 2 ;;
-  esac
-done
+source bench/robosuite/args.sh
+bench_args out threads -- "$@"
 source bench/robosuite/common.sh
 L="$out/Lift"
 results="$out/longer-wm.jsonl"

@@ -32,14 +32,8 @@ root=$(pwd)
 out=target/steer
 steps=1200
 results=""
-while [ $# -gt 0 ]; do
-  case "$1" in
-    --out) out="$2"; shift 2 ;;
-    --steps) steps="$2"; shift 2 ;;
-    --results) results="$2"; shift 2 ;;
-    *) echo "unknown argument $1" >&2; exit 2 ;;
-  esac
-done
+source bench/robosuite/args.sh
+bench_args out steps results -- "$@"
 results="${results:-$out/proprio-ro.jsonl}"
 source bench/robosuite/common.sh
 L="$out/Lift"

@@ -18,14 +18,8 @@ root=$(pwd)
 out=target/steer
 bundles="lift-panda-small=$root/bundles/lift-panda-small lift-panda-tiny=$root/bundles/lift-panda-tiny"
 results=""
-while [ $# -gt 0 ]; do
-  case "$1" in
-    --out) out="$2"; shift 2 ;;
-    --bundles) bundles="$2"; shift 2 ;;
-    --results) results="$2"; shift 2 ;;
-    *) echo "unknown argument $1" >&2; exit 2 ;;
-  esac
-done
+source bench/robosuite/args.sh
+bench_args out bundles results -- "$@"
 results="${results:-$out/resolution.jsonl}"
 source bench/robosuite/common.sh
 L="$out/Lift"

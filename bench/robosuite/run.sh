@@ -24,17 +24,8 @@ only_tasks=""
 dp_demos=0   # the DP trains on the first N Panda demos (0 = all); the world models use all
 only_episodes=""
 only_seeds=""
-while [ $# -gt 0 ]; do
-  case "$1" in
-    --scale) scale="$2"; shift 2 ;;
-    --out) out="$2"; shift 2 ;;
-    --tasks) only_tasks="$2"; shift 2 ;;
-    --dp-demos) dp_demos="$2"; shift 2 ;;
-    --episodes) only_episodes="$2"; shift 2 ;;
-    --seeds) only_seeds="$2"; shift 2 ;;
-    *) echo "unknown argument $1" >&2; exit 2 ;;
-  esac
-done
+source bench/robosuite/args.sh
+bench_args scale out tasks=only_tasks dp-demos episodes=only_episodes seeds=only_seeds -- "$@"
 out="${out:-$root/target/robosuite-$scale}"
 case "$scale" in
   smoke) tasks="Lift"; pre_demos=2; play=1; target_demos=3; preset=tiny; image=32; pre_steps=20; wm_steps=20; wm_batch=4; seq=16

@@ -27,16 +27,8 @@ out=""
 tasks="Lift"
 bundles="lift-panda-tiny=$root/bundles/lift-panda-tiny"
 headroom=1
-while [ $# -gt 0 ]; do
-  case "$1" in
-    --scale) scale="$2"; shift 2 ;;
-    --out) out="$2"; shift 2 ;;
-    --tasks) tasks="$2"; shift 2 ;;
-    --bundles) bundles="$2"; shift 2 ;;
-    --skip-headroom) headroom=0; shift ;;
-    *) echo "unknown argument $1" >&2; exit 2 ;;
-  esac
-done
+source bench/robosuite/args.sh
+bench_args scale out tasks bundles skip-headroom:headroom=0 -- "$@"
 out="${out:-$root/target/steering-$scale}"
 case "$scale" in
   smoke) demos=3; dp_sets="3"; dp_steps=30; head_episodes=1; head_plans="4"; label_seeds="7000"; label_episodes=1; states=2; first=0; candidates=4; max_steps=0; horizon=40; gate_windows=8

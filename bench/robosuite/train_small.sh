@@ -14,15 +14,8 @@ out=target/steer
 wm_steps=2000
 device=cpu
 threads=1
-while [ $# -gt 0 ]; do
-  case "$1" in
-    --out) out="$2"; shift 2 ;;
-    --wm-steps) wm_steps="$2"; shift 2 ;;
-    --device) device="$2"; shift 2 ;;
-    --threads) threads="$2"; shift 2 ;;
-    *) echo "unknown argument $1" >&2; exit 2 ;;
-  esac
-done
+source bench/robosuite/args.sh
+bench_args out wm-steps device threads -- "$@"
 root=$(pwd)
 source bench/robosuite/common.sh
 data="${DATA:-$out/Lift/panda.hdf5}"

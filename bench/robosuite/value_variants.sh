@@ -21,13 +21,8 @@ cd "$(dirname "$0")/../.."
 root=$(pwd)
 out=target/steer
 results=""
-while [ $# -gt 0 ]; do
-  case "$1" in
-    --out) out="$2"; shift 2 ;;
-    --results) results="$2"; shift 2 ;;
-    *) echo "unknown argument $1" >&2; exit 2 ;;
-  esac
-done
+source bench/robosuite/args.sh
+bench_args out results -- "$@"
 results="${results:-$out/value-variants.jsonl}"
 source bench/robosuite/common.sh
 L="$out/Lift"
