@@ -14,6 +14,7 @@ fn request(seed: u64, plans: usize) -> proto::SteerRequest {
     let (tensor, _) = common::plans(seed, plans, 16);
     proto::SteerRequest {
         work_fraction: 0.0,
+        compute_budget_ms: 0.0,
         observation: Some(common::observation(seed, 32)),
         plans: Some(tensor),
     }
@@ -348,6 +349,7 @@ async fn size_bombs_are_refused_before_allocating_and_the_server_keeps_serving()
         let (plans, _) = common::plans(1, 4, 16);
         proto::SteerRequest {
             work_fraction: 0.0,
+            compute_budget_ms: 0.0,
             observation: Some(proto::Observation {
                 images,
                 history: Vec::new(),
@@ -408,6 +410,7 @@ async fn size_bombs_are_refused_before_allocating_and_the_server_keeps_serving()
             "plans declaring 2^40 steps",
             proto::SteerRequest {
                 work_fraction: 0.0,
+                compute_budget_ms: 0.0,
                 observation: Some(common::observation(1, 32)),
                 plans: Some(proto::Tensor {
                     shape: vec![1, 1 << 40, 7],
@@ -422,6 +425,7 @@ async fn size_bombs_are_refused_before_allocating_and_the_server_keeps_serving()
             "plans declaring 2^62 x 2^62 x 7",
             proto::SteerRequest {
                 work_fraction: 0.0,
+                compute_budget_ms: 0.0,
                 observation: Some(common::observation(1, 32)),
                 plans: Some(proto::Tensor {
                     shape: vec![1 << 62, 1 << 62, 7],
@@ -474,6 +478,7 @@ fn png_request(side: u32, plans: usize) -> proto::SteerRequest {
     let (tensor, _) = common::plans(1, plans, 16);
     proto::SteerRequest {
         work_fraction: 0.0,
+        compute_budget_ms: 0.0,
         observation: Some(proto::Observation {
             images: common::CAMERAS
                 .iter()

@@ -15,6 +15,7 @@ static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 fn steer(obs: &proto::Observation, tensor: &proto::Tensor) -> proto::SteerRequest {
     proto::SteerRequest {
         work_fraction: 0.0,
+        compute_budget_ms: 0.0,
         observation: Some(obs.clone()),
         plans: Some(tensor.clone()),
     }

@@ -124,6 +124,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
         client
             .steer(proto::SteerRequest {
                 work_fraction: 0.0,
+                compute_budget_ms: 0.0,
                 observation: Some(obs.clone()),
                 plans: Some(tensor.clone()),
             })
@@ -132,6 +133,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
         client
             .score(proto::ScoreRequest {
                 work_fraction: 0.0,
+                compute_budget_ms: 0.0,
                 observation: Some(obs.clone()),
                 plans: Some(tensor),
                 return_step_values: false,
@@ -143,6 +145,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
             let _ = client
                 .steer(proto::SteerRequest {
                     work_fraction: 0.0,
+                    compute_budget_ms: 0.0,
                     observation: Some(obs.clone()),
                     plans: Some(bad),
                 })
@@ -155,6 +158,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
                     blocker_client
                         .steer(proto::SteerRequest {
                             work_fraction: 0.0,
+                            compute_budget_ms: 0.0,
                             observation: Some(obs),
                             plans: Some(big),
                         })
@@ -166,6 +170,7 @@ async fn every_dashboard_query_returns_data_from_a_real_prometheus() {
             let mut late = server.client().await;
             let mut request = tonic::Request::new(proto::SteerRequest {
                 work_fraction: 0.0,
+                compute_budget_ms: 0.0,
                 observation: Some(obs.clone()),
                 plans: Some(plans(round + 2, 4, 16).0),
             });

@@ -68,6 +68,7 @@ async fn python_grpcio_steer_matches_the_rust_client() {
     let rust = client
         .score(proto::ScoreRequest {
             work_fraction: 0.0,
+            compute_budget_ms: 0.0,
             observation: Some(observation),
             plans: Some(tensor),
             return_step_values: false,

@@ -105,6 +105,7 @@ fn steer_request(token: Option<&str>) -> tonic::Request<proto::SteerRequest> {
     let (plans, _) = common::plans(1, 8, 16);
     let mut request = tonic::Request::new(proto::SteerRequest {
         work_fraction: 0.0,
+        compute_budget_ms: 0.0,
         observation: Some(common::observation(1, 32)),
         plans: Some(plans),
     });

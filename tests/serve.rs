@@ -10,6 +10,7 @@ use tonic::Code;
 fn score_request(obs: &proto::Observation, tensor: &proto::Tensor) -> proto::ScoreRequest {
     proto::ScoreRequest {
         work_fraction: 0.0,
+        compute_budget_ms: 0.0,
         observation: Some(obs.clone()),
         plans: Some(tensor.clone()),
         return_step_values: true,
@@ -53,6 +54,7 @@ async fn every_rpc_answers_and_steer_agrees_with_score() {
     let steer = client
         .steer(proto::SteerRequest {
             work_fraction: 0.0,
+            compute_budget_ms: 0.0,
             observation: Some(obs.clone()),
             plans: Some(tensor.clone()),
         })
@@ -163,6 +165,7 @@ async fn steering_within_a_budget_reports_its_work_and_chooses_among_exact_score
     let steer = client
         .steer(proto::SteerRequest {
             work_fraction: 0.5,
+            compute_budget_ms: 0.0,
             observation: Some(obs.clone()),
             plans: Some(tensor.clone()),
         })
@@ -189,6 +192,71 @@ async fn steering_within_a_budget_reports_its_work_and_chooses_among_exact_score
             }
         });
     assert_eq!(best, finished_best);
+}
+
+/// A budget in milliseconds: one far below the exact call's measured cost is honoured by
+/// successive halving (the answer reports the work and the model time predicted for it, within
+/// the budget), and one far above it scores exactly, as the plain request does.
+#[tokio::test]
+async fn a_budget_in_milliseconds_halves_when_it_must_and_is_exact_when_it_can() {
+    let server = Server::start(&[]);
+    server.wait_serving().await;
+    let mut client = server.client().await;
+    let obs = observation(3, 24);
+    let (tensor, _) = plans(3, 200, 16);
+    let steer = |budget_ms: f32| proto::SteerRequest {
+        work_fraction: 0.0,
+        compute_budget_ms: budget_ms,
+        observation: Some(obs.clone()),
+        plans: Some(tensor.clone()),
+    };
+    // Exact calls of this size first, and of another, so the cost model has seen both.
+    let mut exact_ms = Vec::new();
+    for _ in 0..3 {
+        let answer = client.steer(steer(0.0)).await.expect("exact").into_inner();
+        assert!(answer.work.is_none());
+        exact_ms.push(answer.timing.expect("timing").model_seconds * 1e3);
+    }
+    let small = proto::SteerRequest {
+        plans: Some(plans(3, 20, 16).0),
+        ..steer(0.0)
+    };
+    client.steer(small).await.expect("exact, small");
+    let exact = client.steer(steer(0.0)).await.expect("exact").into_inner();
+    let exact_best = exact.best_index;
+    let fastest = exact_ms.iter().cloned().fold(f64::INFINITY, f64::min);
+
+    let generous = client
+        .steer(steer((fastest * 1000.0) as f32))
+        .await
+        .expect("generous budget")
+        .into_inner();
+    assert!(
+        generous.work.is_none(),
+        "a budget above the exact cost is exact: {:?}",
+        generous.work
+    );
+    assert_eq!(generous.best_index, exact_best);
+
+    let budget = (fastest / 3.0) as f32;
+    let tight = client
+        .steer(steer(budget))
+        .await
+        .expect("tight budget")
+        .into_inner();
+    let work = tight.work.expect("a budget below the exact cost halves");
+    assert!(work.fraction > 0.0 && work.fraction < 1.0, "{work:?}");
+    // Within the budget, unless even the least work the schedule can do does not fit it.
+    let least =
+        lps::steer::budget::work(&lps::steer::budget::schedule(200, 16, 1e-6)) as f32 / 3200.0;
+    assert!(
+        work.predicted_ms > 0.0
+            && (work.predicted_ms <= budget * 1.0001 || (work.fraction - least).abs() < 1e-6),
+        "predicted {} ms for a budget of {budget} ms at work {}",
+        work.predicted_ms,
+        work.fraction
+    );
+    assert_eq!(work.steps_imagined[tight.best_index as usize], 16);
 }
 
 #[tokio::test]
@@ -269,6 +337,7 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
             "no plans",
             proto::ScoreRequest {
                 work_fraction: 0.0,
+                compute_budget_ms: 0.0,
                 observation: Some(obs.clone()),
                 plans: None,
                 return_step_values: false,
@@ -309,6 +378,7 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
             "no observation",
             proto::ScoreRequest {
                 work_fraction: 0.0,
+                compute_budget_ms: 0.0,
                 observation: None,
                 plans: Some(good.clone()),
                 return_step_values: false,
@@ -319,6 +389,7 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
             "negative budget",
             proto::ScoreRequest {
                 work_fraction: -0.5,
+                compute_budget_ms: 0.0,
                 ..score_request(&obs, &good)
             },
             "invalid work_fraction: must be 0 (exact) or in (0, 1], got -0.5",
@@ -327,9 +398,27 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
             "NaN budget",
             proto::ScoreRequest {
                 work_fraction: f32::NAN,
+                compute_budget_ms: 0.0,
                 ..score_request(&obs, &good)
             },
             "invalid work_fraction: must be 0 (exact) or in (0, 1], got NaN",
+        ),
+        (
+            "negative budget in milliseconds",
+            proto::ScoreRequest {
+                compute_budget_ms: -3.0,
+                ..score_request(&obs, &good)
+            },
+            "invalid compute_budget_ms: must be 0 (none) or a positive number of milliseconds, got -3",
+        ),
+        (
+            "two budgets",
+            proto::ScoreRequest {
+                work_fraction: 0.5,
+                compute_budget_ms: 20.0,
+                ..score_request(&obs, &good)
+            },
+            "invalid compute_budget_ms: 20 was sent together with work_fraction 0.5",
         ),
     ];
     for (name, request, needle) in cases {

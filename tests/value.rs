@@ -402,6 +402,7 @@ async fn the_robust_value_prefers_expert_plans_and_steering_stays_near_the_data(
             };
             let request = proto::SteerRequest {
                 work_fraction: 0.0,
+                compute_budget_ms: 0.0,
                 observation: Some(proto::Observation {
                     images: vec![proto::CameraImage {
                         camera: "cam".into(),

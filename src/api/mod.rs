@@ -14,7 +14,7 @@ pub use model::{
     Backend, DeviceChoice, DtypeChoice, Imagination, LoadOptions, ModelSummary, Precision, Shrink,
 };
 pub use request::{
-    Asks, CameraImage, Checked, HistoryStep, ImaginedFrames, Observation, Plans, ScoreJob,
-    ScoreOutput, Work, WorkFraction,
+    Asks, BudgetMs, CameraImage, Checked, HistoryStep, ImaginedFrames, Observation, Plans,
+    ScoreJob, ScoreOutput, Work, WorkFraction,
 };
 pub use synthetic::{argmax, noise, noise_image, synthetic_inputs};

@@ -133,6 +133,48 @@ impl WorkFraction {
     pub fn get(self) -> f64 {
         self.0
     }
+
+    /// A fraction the engine computed from a budget in milliseconds; `None` outside (0, 1).
+    pub fn computed(fraction: f64) -> Option<Self> {
+        (fraction > 0.0 && fraction < 1.0).then_some(Self(fraction))
+    }
+}
+
+/// A request's compute budget in milliseconds of model time: the server turns it into a
+/// [`WorkFraction`] from what its own recent exact calls cost (`serve::engine::cost`). Made
+/// only by [`BudgetMs::new`], which checks it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BudgetMs(f64);
+
+impl BudgetMs {
+    /// The budget `ms` of a request that also sent `work_fraction`: `None` for 0 (the field's
+    /// default); rule `compute_budget_ms` for a negative or non-finite budget, or a positive one
+    /// beside a positive `work_fraction` (one budget per request).
+    pub fn new(ms: f32, work_fraction: f32) -> crate::Result<Option<Self>> {
+        let refuse = |reason: String| {
+            Err(crate::Error::invalid(
+                super::rules::Rule::ComputeBudget,
+                "compute_budget_ms",
+                reason,
+            ))
+        };
+        if !ms.is_finite() || ms < 0.0 {
+            return refuse(format!(
+                "must be 0 (none) or a positive number of milliseconds, got {ms}"
+            ));
+        }
+        if ms > 0.0 && work_fraction > 0.0 {
+            return refuse(format!(
+                "{ms} was sent together with work_fraction {work_fraction}: set one budget, not both"
+            ));
+        }
+        Ok((ms > 0.0).then_some(Self(f64::from(ms))))
+    }
+
+    /// The budget in seconds.
+    pub fn seconds(self) -> f64 {
+        self.0 / 1e3
+    }
 }
 
 impl<'a> ScoreJob<'a> {
@@ -223,6 +265,16 @@ impl Checked {
         Self { asks, ..self }
     }
 
+    /// What it asks of the scorer.
+    pub fn asks(&self) -> Asks {
+        self.asks
+    }
+
+    /// Scores it within `budget` from now on (a budget in milliseconds resolved by the engine).
+    pub fn set_work_fraction(&mut self, budget: Option<WorkFraction>) {
+        self.asks.work_fraction = budget;
+    }
+
     /// The job to score.
     pub fn job(&self) -> ScoreJob<'_> {
         ScoreJob {
@@ -301,4 +353,6 @@ pub struct Work {
     /// one is among them), fewer for those dropped on the way, whose score is their weighted
     /// value over the steps imagined.
     pub steps_imagined: Vec<u32>,
+    /// With a budget in milliseconds: the model time the server predicted for this work, ms.
+    pub predicted_ms: Option<f32>,
 }

@@ -38,6 +38,9 @@ pub enum Rule {
     Proprio,
     /// A compute budget (`work_fraction`) is negative or not finite.
     WorkFraction,
+    /// A compute budget in milliseconds (`compute_budget_ms`) is negative or not finite, or
+    /// was sent together with a `work_fraction`.
+    ComputeBudget,
 }
 
 impl Rule {
@@ -58,11 +61,12 @@ impl Rule {
             Rule::TooManyPixels => "too_many_pixels",
             Rule::Proprio => "proprio",
             Rule::WorkFraction => "work_fraction",
+            Rule::ComputeBudget => "compute_budget_ms",
         }
     }
 
     /// Every rule (for zero-initialized metrics).
-    pub const ALL: [Rule; 14] = [
+    pub const ALL: [Rule; 15] = [
         Rule::Missing,
         Rule::Shape,
         Rule::TooManyPlans,
@@ -77,6 +81,7 @@ impl Rule {
         Rule::TooManyPixels,
         Rule::Proprio,
         Rule::WorkFraction,
+        Rule::ComputeBudget,
     ];
 }
 

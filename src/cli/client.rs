@@ -39,6 +39,10 @@ pub struct ClientArgs {
     /// by successive halving over the horizon (0 = exact).
     #[arg(long, default_value_t = 0.0)]
     pub work_fraction: f32,
+    /// Each Steer's compute budget in milliseconds of model time, which the server turns into
+    /// a work fraction from what its recent exact calls cost (0 = none).
+    #[arg(long, default_value_t = 0.0, conflicts_with = "work_fraction")]
+    pub budget_ms: f32,
 }
 
 /// `lps imagine`.
@@ -114,6 +118,7 @@ pub fn client(args: ClientArgs) -> Result<()> {
         access: args.server.access.access(),
         observations: args.observations,
         work_fraction: args.work_fraction,
+        budget_ms: args.budget_ms,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)

@@ -43,6 +43,9 @@ pub struct LoadOptions {
     pub observations: Option<PathBuf>,
     /// Each request's compute budget (`SteerRequest.work_fraction`; 0 = exact).
     pub work_fraction: f32,
+    /// Each request's compute budget in milliseconds (`SteerRequest.compute_budget_ms`; 0 =
+    /// none).
+    pub budget_ms: f32,
 }
 
 /// Where the model ranked the demonstrated chunk, over the requests made from a dataset.
@@ -188,6 +191,7 @@ pub fn synthetic_request(
         .collect();
     proto::SteerRequest {
         work_fraction: 0.0,
+        compute_budget_ms: 0.0,
         observation: Some(proto::Observation {
             images,
             history: Vec::new(),
@@ -294,6 +298,7 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
                 };
                 let mut call = tonic::Request::new(proto::SteerRequest {
                     work_fraction: options.work_fraction,
+                    compute_budget_ms: options.budget_ms,
                     ..body
                 });
                 if let Err(e) = options.access.authorize(&mut call) {

@@ -162,6 +162,7 @@ impl DemoObservations {
         DemoRequest {
             request: proto::SteerRequest {
                 work_fraction: 0.0,
+                compute_budget_ms: 0.0,
                 observation: Some(proto::Observation {
                     images,
                     history: Vec::new(),

@@ -169,6 +169,7 @@ impl SteeringService {
             work_fraction: validate::work_fraction(asked.work_fraction)?,
             frames: asked.frames,
         };
+        let budget_ms = validate::budget_ms(asked.budget_ms, asked.work_fraction)?;
         // Charged from the headers before any pixel is decoded; the charge then lives with the
         // job (freed the moment a queued job's request gives up) and with the decoding task if
         // that outlives a cancelled handler.
@@ -238,6 +239,7 @@ impl SteeringService {
         // What the queued job holds from now on: model-size frames and the plans.
         charge.shrink_to(super::budget::retained_bytes(&job) + answer_bytes);
         job.inject_fault = inject_fault && ready.limits.allow_fault_injection;
+        job.budget_ms = budget_ms;
         job.charge = Some(Arc::new(charge));
         let submitted = ready.engine.submit(job, deadline);
         match deadline {
@@ -266,6 +268,7 @@ impl SteeringService {
                 Asked {
                     step_values: body.return_step_values,
                     work_fraction: body.work_fraction,
+                    budget_ms: body.compute_budget_ms,
                     frames: false,
                 },
                 deadline,
@@ -303,6 +306,7 @@ impl SteeringService {
                 Asked {
                     step_values: false,
                     work_fraction: body.work_fraction,
+                    budget_ms: body.compute_budget_ms,
                     frames: false,
                 },
                 deadline,
@@ -350,6 +354,7 @@ impl SteeringService {
                 Asked {
                     step_values: true,
                     work_fraction: 0.0,
+                    budget_ms: 0.0,
                     frames: true,
                 },
                 deadline,
@@ -445,6 +450,7 @@ fn work_message(work: crate::api::Work) -> proto::Work {
     proto::Work {
         fraction: work.fraction,
         steps_imagined: work.steps_imagined,
+        predicted_ms: work.predicted_ms.unwrap_or(0.0),
     }
 }
 
@@ -458,6 +464,8 @@ struct Asked {
     step_values: bool,
     /// The compute budget as sent (0: exact).
     work_fraction: f32,
+    /// The compute budget in milliseconds as sent (0: none).
+    budget_ms: f32,
     /// The decoded imagined frames (`Imagine`).
     frames: bool,
 }

@@ -6,7 +6,9 @@
 use super::engine::Job;
 use super::proto;
 use crate::api::rules::{Rule, validate_plan_shape};
-use crate::api::{Asks, CameraImage, Checked, HistoryStep, Observation, Plans, WorkFraction};
+use crate::api::{
+    Asks, BudgetMs, CameraImage, Checked, HistoryStep, Observation, Plans, WorkFraction,
+};
 use crate::config::BundleConfig;
 use tonic::Status;
 
@@ -320,6 +322,13 @@ pub fn work_fraction(fraction: f32) -> Result<Option<WorkFraction>, Status> {
     WorkFraction::new(fraction).map_err(from_rule_error)
 }
 
+/// A request's `compute_budget_ms` (beside its `work_fraction`) -> its budget in milliseconds
+/// (`None`: none); INVALID_ARGUMENT with rule `compute_budget_ms` for a negative or non-finite
+/// one, or one sent together with a work fraction.
+pub fn budget_ms(ms: f32, work_fraction: f32) -> Result<Option<BudgetMs>, Status> {
+    BudgetMs::new(ms, work_fraction).map_err(from_rule_error)
+}
+
 /// A Score or Steer request's parts -> a job for the engine: decoded, then checked against
 /// the model's input rules once ([`Checked::new`]), which the backend trusts; asking `asks`
 /// of the scorer.
@@ -338,6 +347,7 @@ pub fn job(
             .map_err(from_rule_error)?
             .asking(asks),
         step_values,
+        budget_ms: None,
         inject_fault: false,
         charge: None,
     })
@@ -382,6 +392,7 @@ mod tests {
         };
         proto::SteerRequest {
             work_fraction: 0.0,
+            compute_budget_ms: 0.0,
             observation: Some(proto::Observation {
                 images: vec![image],
                 history: Vec::new(),

@@ -100,6 +100,7 @@ impl Scorer {
             work: Some(Work {
                 fraction: (rolled as f64 / (b * h) as f64) as f32,
                 steps_imagined: imagined.iter().map(|&s| s as u32).collect(),
+                predicted_ms: None,
             }),
             frames: None,
         })

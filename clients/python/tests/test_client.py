@@ -326,6 +326,23 @@ def test_a_budgeted_steer_reports_its_work_and_chooses_among_the_exact_scores(se
         assert bad.value.rule == "work_fraction" and "work_fraction" in bad.value.message
 
 
+def test_a_budget_in_milliseconds_halves_below_the_exact_cost_and_is_exact_above_it(server):
+    with Client(server) as client:
+        candidates = plans(7, b=200)
+        exact_ms = [client.steer(images(7), candidates).timing.model_seconds * 1e3 for _ in range(3)]
+        client.steer(images(7), plans(7, b=20))  # a second size for the server's cost fit
+        exact = client.score(images(7), candidates)
+        generous = client.steer(images(7), candidates, budget_ms=1000 * min(exact_ms))
+        assert generous.work is None and generous.best_index == exact.best_index
+        tight = client.steer(images(7), candidates, budget_ms=min(exact_ms) / 3)
+        assert tight.work is not None and 0 < tight.work.fraction < 1
+        assert tight.work.predicted_ms is not None and tight.work.predicted_ms > 0
+        assert tight.work.steps_imagined[tight.best_index] == 16
+        with pytest.raises(InvalidRequest) as both:
+            client.steer(images(7), candidates, work_fraction=0.5, budget_ms=10.0)
+        assert both.value.rule == "compute_budget_ms" and "not both" in both.value.message
+
+
 def test_imagine_returns_a_png_of_every_step_of_every_plan_beside_the_exact_scores(server):
     with Client(server) as client:
         candidates = plans(8, b=3, h=5)

@@ -11,9 +11,11 @@
 //! running, so memory stays bounded under any load. While the model runs one batch, new
 //! requests queue up and form the next batch, which starts the moment the model is free.
 
+mod cost;
+
 use super::batch::{BatchPolicy, BatchQueue, Queued};
 use crate::api::{
-    Backend, Checked, LoadOptions, ModelSummary, Plans, ScoreJob, ScoreOutput, Shrink,
+    Backend, BudgetMs, Checked, LoadOptions, ModelSummary, Plans, ScoreJob, ScoreOutput, Shrink,
     synthetic_inputs,
 };
 use std::panic::{AssertUnwindSafe, catch_unwind};
@@ -42,6 +44,9 @@ pub struct Job {
     pub input: Checked,
     /// Return per-step values too.
     pub step_values: bool,
+    /// A compute budget in milliseconds of model time, turned into a work fraction by the
+    /// model thread from what its recent exact calls cost ([`cost`]).
+    pub budget_ms: Option<BudgetMs>,
     /// Fault drill only (`lps serve --allow-fault-injection` and the request's
     /// `lps-inject-fault` metadata): the model call that contains this job fails with a real
     /// libtorch error, as a corrupted input or a device fault would.
@@ -375,17 +380,20 @@ fn model_thread<B: Backend, F: FnOnce() -> Result<B, String>>(
             return;
         }
     };
+    let mut costs = cost::CostModel::default();
     for _ in 0..warmup.requests {
+        let started = Instant::now();
         if let Err(e) = guarded(|| backend.score_many(std::slice::from_ref(&job), false)) {
             let _ = ready.send(Err(format!("warm-up request failed: {e}")));
             return;
         }
+        costs.observe(plans.count * plans.horizon, started.elapsed().as_secs_f64());
     }
     if ready.send(Ok((summary, backend.shrinker()))).is_err() {
         return;
     }
     while let Ok(batch) = batches.recv() {
-        run_batch(&backend, batch);
+        run_batch(&backend, batch, &mut costs);
         if done.send(()).is_err() {
             break;
         }
@@ -416,7 +424,43 @@ fn guarded<T>(f: impl FnOnce() -> crate::Result<T>) -> Result<T, EngineError> {
     }
 }
 
-fn run_batch<B: Backend>(backend: &B, batch: Vec<Running>) {
+/// Turns each job's budget in milliseconds into the work fraction that fits it under `costs`
+/// (none: exact, when the exact rollout fits); returns, per job, the model time predicted for
+/// the work chosen (ms), for the answer.
+fn resolve_budgets(batch: &mut [Running], costs: &cost::CostModel) -> Vec<Option<f32>> {
+    batch
+        .iter_mut()
+        .map(|pending| {
+            let budget = pending.job.budget_ms?;
+            let plans = pending.job.input.plans();
+            let (b, h) = (plans.count, plans.horizon);
+            let exact = (b * h) as f64;
+            // Before any call was timed (a server with no warm-up), the budget cannot be
+            // judged: score exactly, predicting nothing.
+            let cost = costs.cost()?;
+            let fraction = cost
+                .fraction_within(budget.seconds(), exact)
+                .and_then(crate::api::WorkFraction::computed);
+            pending.job.input.set_work_fraction(fraction);
+            let work = fraction.map_or(exact, |f| {
+                crate::steer::budget::work(&crate::steer::budget::schedule(b, h, f.get())) as f64
+            });
+            Some((cost.seconds(work) * 1e3) as f32)
+        })
+        .collect()
+}
+
+fn run_batch<B: Backend>(backend: &B, mut batch: Vec<Running>, costs: &mut cost::CostModel) {
+    let predicted = resolve_budgets(&mut batch, costs);
+    // Only calls that scored every job exactly teach the cost model what exact work costs.
+    let all_exact = batch.iter().all(|p| {
+        let asks = p.job.input.asks();
+        asks.work_fraction.is_none() && !asks.frames
+    });
+    let plan_steps: usize = batch
+        .iter()
+        .map(|p| p.job.input.plans().count * p.job.input.plans().horizon)
+        .sum();
     let started = Instant::now();
     let batch_plans: usize = batch.iter().map(|p| p.job.input.plans().count).sum();
     let batch_requests = batch.len();
@@ -458,11 +502,14 @@ fn run_batch<B: Backend>(backend: &B, batch: Vec<Running>) {
         }
     };
     let model = started.elapsed();
+    if all_exact && results.iter().all(Result::is_ok) {
+        costs.observe(plan_steps, model.as_secs_f64());
+    }
     metrics::histogram!(super::metrics::INFERENCE_DURATION).record(model.as_secs_f64());
     metrics::histogram!(super::metrics::BATCH_PLANS).record(batch_plans as f64);
     metrics::histogram!(super::metrics::BATCH_REQUESTS).record(batch_requests as f64);
     metrics::counter!(super::metrics::PLANS_SCORED).increment(batch_plans as u64);
-    for (pending, result) in batch.into_iter().zip(results) {
+    for ((pending, result), predicted_ms) in batch.into_iter().zip(results).zip(predicted) {
         let queue = started.duration_since(pending.enqueued);
         metrics::histogram!(super::metrics::QUEUE_DURATION).record(queue.as_secs_f64());
         let timing = BatchTiming {
@@ -475,6 +522,9 @@ fn run_batch<B: Backend>(backend: &B, batch: Vec<Running>) {
         let _ = reply.send(result.map(|mut output| {
             if !job.step_values {
                 output.step_values = None;
+            }
+            if let Some(work) = output.work.as_mut() {
+                work.predicted_ms = predicted_ms;
             }
             JobDone {
                 output,

@@ -151,6 +151,7 @@ impl Harness {
         Job {
             input: Checked::new(observation, plans, &self.config).expect("valid job"),
             step_values: false,
+            budget_ms: None,
             inject_fault: false,
             charge: None,
         }

@@ -153,16 +153,18 @@ class Client:
         """Everything needed to build a valid request (cameras, action dim, horizons...)."""
         return ModelInfo.of(self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout))
 
-    def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0) -> SteerResult:
+    def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0, budget_ms: float = 0.0) -> SteerResult:
         """The best of ``plans`` ``[B, H, A]`` (raw action units) for this observation;
         ``work_fraction`` in (0, 1) bounds the work to that fraction of exact scoring
-        (successive halving over the horizon; the result's ``work`` says what was done)."""
-        request = pb.SteerRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), work_fraction=work_fraction)
+        (successive halving over the horizon; the result's ``work`` says what was done);
+        ``budget_ms`` instead bounds the model time in milliseconds, which the server turns into
+        such a fraction from what its recent exact calls cost (exact when the budget covers it)."""
+        request = pb.SteerRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), work_fraction=work_fraction, compute_budget_ms=budget_ms)
         return _steer_result(self._call(self.stub.Steer, request, timeout))
 
-    def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0) -> ScoreResult:
+    def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0, budget_ms: float = 0.0) -> ScoreResult:
         """A score per plan, in order."""
-        request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values, work_fraction=work_fraction)
+        request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values, work_fraction=work_fraction, compute_budget_ms=budget_ms)
         return _score_result(self._call(self.stub.Score, request, timeout))
 
     def imagine(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None) -> ImagineResult:
@@ -210,12 +212,12 @@ class AsyncClient:
         """See :meth:`Client.model_info`."""
         return ModelInfo.of(await self._call(self.stub.GetModelInfo, pb.GetModelInfoRequest(), timeout))
 
-    async def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0) -> SteerResult:
-        request = pb.SteerRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), work_fraction=work_fraction)
+    async def steer(self, images: Mapping[str, Image], plans: np.ndarray, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0, budget_ms: float = 0.0) -> SteerResult:
+        request = pb.SteerRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), work_fraction=work_fraction, compute_budget_ms=budget_ms)
         return _steer_result(await self._call(self.stub.Steer, request, timeout))
 
-    async def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0) -> ScoreResult:
-        request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values, work_fraction=work_fraction)
+    async def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0, budget_ms: float = 0.0) -> ScoreResult:
+        request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values, work_fraction=work_fraction, compute_budget_ms=budget_ms)
         return _score_result(await self._call(self.stub.Score, request, timeout))
 
     async def close(self) -> None:

@@ -124,14 +124,17 @@ class Work:
     """What a request with a compute budget (``work_fraction``) imagined: ``fraction`` of the
     exact rollout's plan-steps, and per plan the horizon steps imagined (``H`` for the plans that
     reached the end, the chosen one among them; a dropped plan's score is its weighted value over
-    its steps)."""
+    its steps). With ``budget_ms``, ``predicted_ms`` is the model time the server predicted for
+    that work (else None)."""
 
     fraction: float
     steps_imagined: np.ndarray
+    predicted_ms: Optional[float] = None
 
     @staticmethod
     def of(message: pb.Work) -> "Work":
-        return Work(message.fraction, np.asarray(message.steps_imagined, dtype=np.int64))
+        predicted = message.predicted_ms if message.predicted_ms > 0 else None
+        return Work(message.fraction, np.asarray(message.steps_imagined, dtype=np.int64), predicted)
 
 
 @dataclass(frozen=True)
