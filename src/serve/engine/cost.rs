@@ -7,7 +7,9 @@
 //! forgetting over the recent exact batches. While the batches seen all had about the same
 //! size, the fixed part cannot be told apart and the cost runs through the origin: that
 //! overestimates the per-step cost of larger calls, so budgets come out conservative until
-//! other sizes have been seen.
+//! other sizes have been seen. A budgeted call does the same plan-steps in segments, which costs
+//! more per step than one exact call; the ratio of what budgeted calls took to what the fit
+//! predicted for them is kept too (forgotten the same way) and scales their predictions.
 
 /// Weight kept by past observations at each new one (an effective memory of ~20 batches).
 const FORGET: f64 = 0.95;
@@ -19,7 +21,11 @@ const MIN_RELATIVE_SPREAD: f64 = 0.05;
 /// schedule then does the least work it can.
 const FLOOR_FRACTION: f64 = 1e-6;
 
-/// Weighted sums of the recent (plan-steps, seconds) observations.
+/// The bounds of the budgeted calls' overrun ratio (a few odd calls cannot make it absurd).
+const OVERRUN_RANGE: (f64, f64) = (0.5, 4.0);
+
+/// Weighted sums of the recent (plan-steps, seconds) observations of exact calls, and of the
+/// budgeted calls' (taken, predicted) seconds.
 #[derive(Debug, Clone, Default)]
 pub struct CostModel {
     weight: f64,
@@ -27,6 +33,8 @@ pub struct CostModel {
     y: f64,
     xx: f64,
     xy: f64,
+    taken: f64,
+    predicted: f64,
 }
 
 /// A fitted cost: `fixed + per_step * plan_steps` seconds.
@@ -68,6 +76,24 @@ impl CostModel {
         self.y = self.y * FORGET + seconds;
         self.xx = self.xx * FORGET + x * x;
         self.xy = self.xy * FORGET + x * seconds;
+    }
+
+    /// Records that a budgeted call predicted to take `predicted` seconds (by the exact fit,
+    /// unscaled) took `seconds`.
+    pub fn observe_budgeted(&mut self, predicted: f64, seconds: f64) {
+        if !(predicted.is_finite() && predicted > 0.0 && seconds.is_finite() && seconds > 0.0) {
+            return;
+        }
+        self.taken = self.taken * FORGET + seconds;
+        self.predicted = self.predicted * FORGET + predicted;
+    }
+
+    /// How much longer budgeted calls take than the exact fit predicts (1 before any was seen).
+    pub fn overrun(&self) -> f64 {
+        if self.predicted <= 0.0 {
+            return 1.0;
+        }
+        (self.taken / self.predicted).clamp(OVERRUN_RANGE.0, OVERRUN_RANGE.1)
     }
 
     /// The current fit, `None` before the first observation.
@@ -152,6 +178,23 @@ mod tests {
         assert!((cost.seconds(half * 6400.0) - 0.042).abs() < 1e-12);
         // Not even the fixed cost: the least work.
         assert_eq!(cost.fraction_within(0.005, 6400.0), Some(FLOOR_FRACTION));
+    }
+
+    #[test]
+    fn budgeted_calls_learn_their_overrun_within_bounds() {
+        let mut model = CostModel::default();
+        assert_eq!(model.overrun(), 1.0);
+        for _ in 0..100 {
+            model.observe_budgeted(0.010, 0.012);
+        }
+        assert!((model.overrun() - 1.2).abs() < 1e-9, "{}", model.overrun());
+        for _ in 0..100 {
+            model.observe_budgeted(0.010, 1.0);
+        }
+        assert_eq!(model.overrun(), OVERRUN_RANGE.1);
+        model.observe_budgeted(f64::NAN, 1.0);
+        model.observe_budgeted(0.0, 1.0);
+        assert_eq!(model.overrun(), OVERRUN_RANGE.1);
     }
 
     #[test]

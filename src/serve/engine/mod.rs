@@ -425,9 +425,10 @@ fn guarded<T>(f: impl FnOnce() -> crate::Result<T>) -> Result<T, EngineError> {
 }
 
 /// Turns each job's budget in milliseconds into the work fraction that fits it under `costs`
-/// (none: exact, when the exact rollout fits); returns, per job, the model time predicted for
-/// the work chosen (ms), for the answer.
-fn resolve_budgets(batch: &mut [Running], costs: &cost::CostModel) -> Vec<Option<f32>> {
+/// (none: exact, when the exact rollout fits); returns, per job, the model time the exact fit
+/// predicts for the work chosen (seconds, unscaled by the budgeted calls' overrun).
+fn resolve_budgets(batch: &mut [Running], costs: &cost::CostModel) -> Vec<Option<f64>> {
+    let overrun = costs.overrun();
     batch
         .iter_mut()
         .map(|pending| {
@@ -438,14 +439,19 @@ fn resolve_budgets(batch: &mut [Running], costs: &cost::CostModel) -> Vec<Option
             // Before any call was timed (a server with no warm-up), the budget cannot be
             // judged: score exactly, predicting nothing.
             let cost = costs.cost()?;
-            let fraction = cost
-                .fraction_within(budget.seconds(), exact)
-                .and_then(crate::api::WorkFraction::computed);
+            // A budget that covers the exact call is exact; a smaller one is shared out as
+            // budgeted calls really run (`overrun` times the fit).
+            let fraction = if cost.seconds(exact) <= budget.seconds() {
+                None
+            } else {
+                cost.fraction_within(budget.seconds() / overrun, exact)
+                    .and_then(crate::api::WorkFraction::computed)
+            };
             pending.job.input.set_work_fraction(fraction);
             let work = fraction.map_or(exact, |f| {
                 crate::steer::budget::work(&crate::steer::budget::schedule(b, h, f.get())) as f64
             });
-            Some((cost.seconds(work) * 1e3) as f32)
+            Some(cost.seconds(work))
         })
         .collect()
 }
@@ -502,14 +508,23 @@ fn run_batch<B: Backend>(backend: &B, mut batch: Vec<Running>, costs: &mut cost:
         }
     };
     let model = started.elapsed();
-    if all_exact && results.iter().all(Result::is_ok) {
-        costs.observe(plan_steps, model.as_secs_f64());
+    // The overrun the budgets were shared out by, for the answers' predictions.
+    let overrun = costs.overrun();
+    if results.iter().all(Result::is_ok) {
+        if all_exact {
+            costs.observe(plan_steps, model.as_secs_f64());
+        } else if let ([pending], [Some(predicted)]) = (batch.as_slice(), predicted.as_slice()) {
+            // A budgeted call alone: what it took against what the exact fit predicted.
+            if pending.job.input.asks().work_fraction.is_some() {
+                costs.observe_budgeted(*predicted, model.as_secs_f64());
+            }
+        }
     }
     metrics::histogram!(super::metrics::INFERENCE_DURATION).record(model.as_secs_f64());
     metrics::histogram!(super::metrics::BATCH_PLANS).record(batch_plans as f64);
     metrics::histogram!(super::metrics::BATCH_REQUESTS).record(batch_requests as f64);
     metrics::counter!(super::metrics::PLANS_SCORED).increment(batch_plans as u64);
-    for ((pending, result), predicted_ms) in batch.into_iter().zip(results).zip(predicted) {
+    for ((pending, result), predicted_s) in batch.into_iter().zip(results).zip(predicted) {
         let queue = started.duration_since(pending.enqueued);
         metrics::histogram!(super::metrics::QUEUE_DURATION).record(queue.as_secs_f64());
         let timing = BatchTiming {
@@ -524,7 +539,7 @@ fn run_batch<B: Backend>(backend: &B, mut batch: Vec<Running>, costs: &mut cost:
                 output.step_values = None;
             }
             if let Some(work) = output.work.as_mut() {
-                work.predicted_ms = predicted_ms;
+                work.predicted_ms = predicted_s.map(|s| (s * overrun * 1e3) as f32);
             }
             JobDone {
                 output,
