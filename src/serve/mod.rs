@@ -7,6 +7,7 @@
 
 pub mod batch;
 pub mod budget;
+pub mod call;
 pub mod connections;
 pub mod decoders;
 pub mod engine;
@@ -290,7 +291,7 @@ where
         .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
         .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION))
         .timeout(options.request_timeout)
-        .layer(tower::util::MapRequestLayer::new(service::stamp_arrival))
+        .layer(tower::util::MapRequestLayer::new(call::stamp_arrival))
         .layer(tower::util::MapResponseLayer::new(
             oversized_is_resource_exhausted,
         ))

@@ -1,12 +1,13 @@
 //! The `lps.v1.Steering` gRPC service: validation at the edge, the engine behind it, timing
 //! and metrics on every answer. Nothing here touches tch.
 
+use super::call::{deadline_of, record, wants_fault};
 use super::engine::{Engine, EngineError, JobDone};
 use super::metrics as m;
 use super::proto::{self, steering_server::Steering};
 use super::validate::{self, Limits};
 use std::sync::{Arc, OnceLock};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 use tonic::{Code, Request, Response, Status};
 
 /// What the service needs once the model is loaded.
@@ -55,54 +56,6 @@ impl From<EngineError> for Status {
 /// at once on the blocking pool.
 pub const LARGE_DECODE_BYTES: u64 = 4 << 20;
 
-/// How much earlier than the client's deadline the handler answers DEADLINE_EXCEEDED itself.
-/// tonic's own timeout layer answers CANCELLED at the exact deadline (and it polls the handler
-/// first), so answering a little earlier gives the client the right status code.
-pub const DEADLINE_MARGIN: Duration = Duration::from_millis(2);
-
-/// When the request's headers reached the server (set by a layer in front of the service), so
-/// a deadline counts from the same moment tonic's own timer does, not from the end of decoding.
-#[derive(Debug, Clone, Copy)]
-pub struct Arrival(pub tokio::time::Instant);
-
-/// Stamps every HTTP request with its [`Arrival`].
-pub fn stamp_arrival<B>(
-    mut request: tonic::codegen::http::Request<B>,
-) -> tonic::codegen::http::Request<B> {
-    request
-        .extensions_mut()
-        .insert(Arrival(tokio::time::Instant::now()));
-    request
-}
-
-/// The handler's deadline: arrival + the `grpc-timeout` header (`<digits><H|M|S|m|u|n>`),
-/// less [`DEADLINE_MARGIN`].
-pub fn deadline_of<T>(request: &Request<T>) -> Option<tokio::time::Instant> {
-    let value = request.metadata().get("grpc-timeout")?.to_str().ok()?;
-    let (digits, unit) = value.split_at(value.len().checked_sub(1)?);
-    let amount: u64 = digits.parse().ok()?;
-    let timeout = match unit {
-        "H" => Duration::from_secs(amount.saturating_mul(3600)),
-        "M" => Duration::from_secs(amount.saturating_mul(60)),
-        "S" => Duration::from_secs(amount),
-        "m" => Duration::from_millis(amount),
-        "u" => Duration::from_micros(amount),
-        "n" => Duration::from_nanos(amount),
-        _ => return None,
-    };
-    let arrival = request
-        .extensions()
-        .get::<Arrival>()
-        .map(|a| a.0)
-        .unwrap_or_else(tokio::time::Instant::now);
-    arrival.checked_add(timeout.saturating_sub(DEADLINE_MARGIN))
-}
-
-/// Whether the request carries the fault-drill metadata (honoured only when the server allows it).
-fn wants_fault<T>(request: &Request<T>) -> bool {
-    request.metadata().contains_key("lps-inject-fault")
-}
-
 fn timing(done: &JobDone, started: Instant) -> proto::Timing {
     proto::Timing {
         queue_seconds: done.timing.queue.as_secs_f64(),
@@ -110,37 +63,6 @@ fn timing(done: &JobDone, started: Instant) -> proto::Timing {
         total_seconds: started.elapsed().as_secs_f64(),
         batch_plans: done.timing.batch_plans as u32,
         batch_requests: done.timing.batch_requests as u32,
-    }
-}
-
-fn record<T>(method: &'static str, started: Instant, result: &Result<T, Status>) {
-    let code = match result {
-        Ok(_) => Code::Ok,
-        Err(status) => status.code(),
-    };
-    let elapsed = started.elapsed();
-    metrics::counter!(m::REQUESTS, "method" => method, "status" => format!("{code:?}"))
-        .increment(1);
-    if let Err(status) = result
-        && let Some(rule) = status
-            .metadata()
-            .get(super::validate::RULE_METADATA)
-            .and_then(|v| v.to_str().ok())
-    {
-        let rule = crate::api::rules::Rule::ALL
-            .into_iter()
-            .find(|r| r.name() == rule)
-            .map_or("unknown", |r| r.name());
-        metrics::counter!(m::INVALID, "method" => method, "rule" => rule).increment(1);
-    }
-    metrics::histogram!(m::REQUEST_DURATION, "method" => method).record(elapsed.as_secs_f64());
-    match result {
-        Ok(_) => {
-            tracing::debug!(method, status = ?code, ms = elapsed.as_secs_f64() * 1e3, "request")
-        }
-        Err(status) => {
-            tracing::warn!(method, status = ?code, reason = status.message(), "request failed")
-        }
     }
 }
 

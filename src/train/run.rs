@@ -17,6 +17,7 @@
 //! and the RNG of step k are functions of (seed, k), so a resumed run continues exactly where an
 //! uninterrupted one would be. SIGINT/SIGTERM save a checkpoint and stop.
 
+use super::checkpoint::{CheckpointState, checkpoint_dir, io, restore_checkpoint, save_checkpoint};
 use super::loss::{Transition, world_model_loss_profiled};
 use super::openloop::{OpenLoop, open_loop, save_picture};
 use super::optim::Adam;
@@ -29,7 +30,7 @@ use crate::data::source::{self, LoadOptions, Source, SourceSpec};
 use crate::model::{Init, WorldModel, mixed};
 use std::collections::BTreeMap;
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -118,73 +119,6 @@ pub struct TrainReport {
     pub open_loop: Option<OpenLoop>,
     /// The per-phase profile (`--profile`).
     pub profile: Option<serde_json::Value>,
-}
-
-fn io<T>(path: &Path, r: std::io::Result<T>) -> anyhow::Result<T> {
-    r.map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
-}
-
-pub(crate) fn checkpoint_dir(out: &Path) -> PathBuf {
-    out.join("checkpoint")
-}
-
-#[derive(serde::Serialize, serde::Deserialize)]
-pub(crate) struct CheckpointState {
-    pub(crate) step: u64,
-    pub(crate) phase: String,
-}
-
-pub(crate) fn save_checkpoint(
-    out: &Path,
-    step: u64,
-    vs: &nn::VarStore,
-    adam: &Adam,
-    phase: &str,
-) -> anyhow::Result<()> {
-    let dir = checkpoint_dir(out);
-    io(&dir, std::fs::create_dir_all(&dir))?;
-    bundle::write_tensors(
-        &dir.join(format!("model-{step:08}.safetensors")),
-        &vs.variables().into_iter().collect(),
-    )?;
-    bundle::write_tensors(
-        &dir.join(format!("optimizer-{step:08}.safetensors")),
-        &adam.state(),
-    )?;
-    let state = serde_json::to_vec(&CheckpointState {
-        step,
-        phase: phase.to_string(),
-    })?;
-    let tmp = dir.join("state.json.tmp");
-    io(&tmp, std::fs::write(&tmp, state))?;
-    io(&dir, std::fs::rename(&tmp, dir.join("state.json")))?;
-    for entry in io(&dir, std::fs::read_dir(&dir))?.flatten() {
-        let name = entry.file_name().to_string_lossy().to_string();
-        let stale = (name.starts_with("model-") || name.starts_with("optimizer-"))
-            && !name.contains(&format!("{step:08}"));
-        if stale {
-            let _ = std::fs::remove_file(entry.path());
-        }
-    }
-    Ok(())
-}
-
-/// Restores the weights and optimizer state that `save_checkpoint` wrote for `step`.
-pub(crate) fn restore_checkpoint(
-    out: &Path,
-    step: u64,
-    vs: &nn::VarStore,
-    adam: &mut Adam,
-    device: Device,
-) -> anyhow::Result<()> {
-    let dir = checkpoint_dir(out);
-    bundle::load_weights(&dir.join(format!("model-{step:08}.safetensors")), vs)?;
-    adam.restore(
-        bundle::read_tensors(&dir.join(format!("optimizer-{step:08}.safetensors")))?,
-        step,
-        device,
-    );
-    Ok(())
 }
 
 fn load_sources(options: &TrainOptions, config: &BundleConfig) -> anyhow::Result<Vec<Source>> {

@@ -1,6 +1,7 @@
 //! Tests of the parent module.
 
 use super::*;
+use crate::api::{ScoreJob, synthetic_inputs};
 use crate::config::{BundleConfig, Preset};
 
 /// The request's faults are INVALID_ARGUMENT material, everything else (a stopped rollout

@@ -25,7 +25,7 @@
 //! for CPU tensors: on a GPU the op-by-op path is used.
 
 use super::brgemm::PackedWeight;
-use super::kernels::{Bf16, Norm};
+use super::kernels::Norm;
 use crate::config::ModelConfig;
 use crate::error::{Error, Result};
 use std::cell::RefCell;
@@ -410,53 +410,8 @@ impl FastRollout {
     }
 }
 
-/// Columns a product's output is padded to: a multiple of 16 (libtorch's bf16 `mm` took
-/// 0.97 ms for `[3200, 512] x [512, 255]` and 0.67-0.75 ms with 256 columns, PyTorch 2.13, one
-/// thread, this AMX VM).
-const PADDED_MULTIPLE: usize = 16;
-
-/// `t` (`[K, N]`) with zero columns appended up to the next multiple of [`PADDED_MULTIPLE`].
-fn padded_columns(t: &Tensor) -> Tensor {
-    let n = t.size()[1] as usize;
-    let extra = (n.next_multiple_of(PADDED_MULTIPLE) - n) as i64;
-    if extra == 0 {
-        return t.shallow_clone();
-    }
-    Tensor::cat(
-        &[
-            t.shallow_clone(),
-            Tensor::zeros([t.size()[0], extra], (t.kind(), t.device())),
-        ],
-        1,
-    )
-    .contiguous()
-}
-
-/// The three per-step weights packed, if the CPU and their shapes allow (all or none).
-fn pack(w: &Weights) -> Result<Option<Packed>> {
-    let one = |t: &Tensor| -> Result<Option<PackedWeight>> {
-        let (k, n) = match t.size().as_slice() {
-            [k, n] => (*k as usize, *n as usize),
-            other => {
-                return Err(Error::internal(
-                    "bundle",
-                    format!("a rollout weight has shape {other:?}, not [K, N]"),
-                ));
-            }
-        };
-        PackedWeight::new(elements::<Bf16>(t), k, n)
-    };
-    Ok(match (one(&w.gru_t)?, one(&w.out_t)?, one(&w.logits_t)?) {
-        (Some(gru), Some(out), Some(logits)) => Some(Packed {
-            gru,
-            out,
-            logits,
-            logits_bias: to_f32_vec(&w.logits_bias)?,
-        }),
-        _ => None,
-    })
-}
-
 mod block;
+mod packing;
 
-use block::{elements, imagine_block};
+use block::imagine_block;
+use packing::{pack, padded_columns};

@@ -13,8 +13,8 @@
 //! the dataset branch's targets from the recorded episodes' returns-to-go, so data with the
 //! policy's failed episodes teaches the value what failure looks like.
 
+use super::checkpoint::{CheckpointState, checkpoint_dir, restore_checkpoint, save_checkpoint};
 use super::optim::Adam;
-use super::run::{CheckpointState, checkpoint_dir, restore_checkpoint, save_checkpoint};
 use crate::bundle::{self, Bundle};
 use crate::config::Training;
 use crate::data::sampler::Sampler;
