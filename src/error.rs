@@ -35,7 +35,7 @@ pub enum Error {
     #[error("invalid {field}: {reason}")]
     InvalidInput {
         /// Which rule.
-        rule: crate::api::rules::Rule,
+        rule: Rule,
         /// The offending field, e.g. `plans.shape` or `observation.agentview_image`.
         field: String,
         /// The rule it broke and the value received.
@@ -65,11 +65,7 @@ pub enum Error {
 
 impl Error {
     /// Shorthand for an [`Error::InvalidInput`].
-    pub fn invalid(
-        rule: crate::api::rules::Rule,
-        field: impl Into<String>,
-        reason: impl Into<String>,
-    ) -> Self {
+    pub fn invalid(rule: Rule, field: impl Into<String>, reason: impl Into<String>) -> Self {
         Error::InvalidInput {
             rule,
             field: field.into(),
@@ -90,3 +86,83 @@ impl Error {
 
 /// The crate's result type.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Which rule a request broke: one variant per rule, named in errors and counted in
+/// `lps_invalid_requests_total{rule}`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Rule {
+    /// A required field is absent.
+    Missing,
+    /// A shape is malformed (wrong rank, negative or zero sizes).
+    Shape,
+    /// More plans than the server allows per request.
+    TooManyPlans,
+    /// The plan horizon H is outside the model's range.
+    Horizon,
+    /// The action dim A is not the model's.
+    ActionDim,
+    /// A tensor's dtype is not float32.
+    Dtype,
+    /// A tensor's or image's byte length does not match its shape.
+    ByteLength,
+    /// A value is NaN or infinite.
+    NotFinite,
+    /// A camera is unknown, given twice or missing.
+    Camera,
+    /// An image is undecodable, or its size is out of bounds.
+    Image,
+    /// The history is longer than the model's context, or malformed.
+    History,
+    /// The request's images declare more pixels in all than the server allows per request.
+    TooManyPixels,
+    /// Proprioception is missing, has the wrong number of values, or was sent to a bundle
+    /// that reads none.
+    Proprio,
+    /// A compute budget (`work_fraction`) is negative or not finite.
+    WorkFraction,
+    /// A compute budget in milliseconds (`compute_budget_ms`) is negative or not finite, or
+    /// was sent together with a `work_fraction`.
+    ComputeBudget,
+}
+
+impl Rule {
+    /// The snake_case name used in error messages and the metric label.
+    pub fn name(self) -> &'static str {
+        match self {
+            Rule::Missing => "missing",
+            Rule::Shape => "shape",
+            Rule::TooManyPlans => "too_many_plans",
+            Rule::Horizon => "horizon",
+            Rule::ActionDim => "action_dim",
+            Rule::Dtype => "dtype",
+            Rule::ByteLength => "byte_length",
+            Rule::NotFinite => "not_finite",
+            Rule::Camera => "camera",
+            Rule::Image => "image",
+            Rule::History => "history",
+            Rule::TooManyPixels => "too_many_pixels",
+            Rule::Proprio => "proprio",
+            Rule::WorkFraction => "work_fraction",
+            Rule::ComputeBudget => "compute_budget_ms",
+        }
+    }
+
+    /// Every rule (for zero-initialized metrics).
+    pub const ALL: [Rule; 15] = [
+        Rule::Missing,
+        Rule::Shape,
+        Rule::TooManyPlans,
+        Rule::Horizon,
+        Rule::ActionDim,
+        Rule::Dtype,
+        Rule::ByteLength,
+        Rule::NotFinite,
+        Rule::Camera,
+        Rule::Image,
+        Rule::History,
+        Rule::TooManyPixels,
+        Rule::Proprio,
+        Rule::WorkFraction,
+        Rule::ComputeBudget,
+    ];
+}

@@ -3,6 +3,7 @@
 //! clients depend on this module; only `steer` (the tch scorer, which implements [`Backend`])
 //! and training touch tensors.
 
+pub mod budget;
 pub mod confidence;
 pub mod model;
 pub mod request;

@@ -66,15 +66,6 @@ pub enum Imagination {
     Probs,
 }
 
-impl From<Imagination> for crate::model::Draw {
-    fn from(imagination: Imagination) -> Self {
-        match imagination {
-            Imagination::Mode => Self::Mode,
-            Imagination::Probs => Self::Probs,
-        }
-    }
-}
-
 impl Imagination {
     /// `mode` or `probs`.
     pub fn name(self) -> &'static str {

@@ -111,7 +111,7 @@ pub struct Asks {
 
 /// A request's compute budget: a fraction in (0, 1) of the exact rollout's work (`B x H`
 /// imagined plan-steps), honoured by successive halving over the horizon
-/// ([`crate::steer::budget`]). Made only by [`WorkFraction::new`], which checks the range.
+/// ([`crate::api::budget`]). Made only by [`WorkFraction::new`], which checks the range.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WorkFraction(f64);
 

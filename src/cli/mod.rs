@@ -108,6 +108,21 @@ pub fn device_of(choice: lps::steer::DeviceChoice) -> Result<Device> {
     Ok(choice.resolve()?)
 }
 
+/// Warns when a training command asks for bf16 on a CPU that has no bf16 instructions: libtorch
+/// then emulates it, and a `small` training step measured ~10x slower than f32 on such a VM
+/// (BENCHMARKS.md, "Issue 19, second pass").
+pub fn warn_if_bf16_is_emulated(precision: lps::api::Precision, device: Device) {
+    if precision == lps::api::Precision::Bf16
+        && device == Device::Cpu
+        && lps::steer::dtype::cpu_bf16_features().is_empty()
+    {
+        eprintln!(
+            "warning: --precision bf16 on a CPU without AVX512-BF16 or AMX-BF16: bf16 is emulated \
+             here and training runs several times slower than with --precision f32"
+        );
+    }
+}
+
 /// A positive, finite number of seconds from a flag.
 pub fn seconds(flag: &str, value: f64) -> Result<std::time::Duration> {
     if !(value.is_finite() && value > 0.0) {

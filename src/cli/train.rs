@@ -213,6 +213,7 @@ pub fn train_options(
     run: &LoopArgs,
 ) -> Result<lps::train::run::TrainOptions> {
     tch::set_num_threads(run.threads.max(1));
+    super::warn_if_bf16_is_emulated(run.precision, device_of(run.device)?);
     Ok(lps::train::run::TrainOptions {
         phase,
         sources: data,

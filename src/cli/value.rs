@@ -100,6 +100,7 @@ pub enum DataReturnsChoice {
 
 pub fn train_value(args: TrainValueArgs) -> Result<()> {
     tch::set_num_threads(args.threads.max(1));
+    super::warn_if_bf16_is_emulated(args.precision, device_of(args.device)?);
     let options = lps::train::value::ValueOptions {
         model: args.model,
         data: args.data,

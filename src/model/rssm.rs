@@ -24,6 +24,15 @@ pub enum Draw {
     Probs,
 }
 
+impl From<crate::api::Imagination> for Draw {
+    fn from(imagination: crate::api::Imagination) -> Self {
+        match imagination {
+            crate::api::Imagination::Mode => Self::Mode,
+            crate::api::Imagination::Probs => Self::Probs,
+        }
+    }
+}
+
 /// One model state.
 #[derive(Debug)]
 pub struct State {

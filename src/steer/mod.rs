@@ -16,7 +16,7 @@ pub mod kernels;
 pub mod rollout;
 pub mod weights;
 
-pub mod budget;
+pub use crate::api::budget;
 mod features;
 mod flops;
 mod frames;

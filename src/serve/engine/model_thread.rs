@@ -121,7 +121,7 @@ fn resolve_budgets(batch: &mut [Running], costs: &cost::CostModel) -> Vec<Option
             };
             pending.job.input.set_work_fraction(fraction);
             let work = fraction.map_or(exact, |f| {
-                crate::steer::budget::work(&crate::steer::budget::schedule(b, h, f.get())) as f64
+                crate::api::budget::work(&crate::api::budget::schedule(b, h, f.get())) as f64
             });
             Some(cost.seconds(work))
         })
