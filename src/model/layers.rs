@@ -1,6 +1,7 @@
 //! Building blocks shared by the world model's parts: Dreamer's bias-free Linear + LayerNorm +
 //! SiLU, an MLP of them, and the stride-2 convolution stack with channel LayerNorm.
 
+use super::layout::{channels_last, is_channels_last};
 use super::mixed;
 use crate::config::ModelConfig;
 use tch::Tensor;
@@ -202,16 +203,6 @@ impl ConvStack {
             .first()
             .is_some_and(|(conv, _)| is_channels_last(&conv.ws))
     }
-}
-
-/// `x` (`[N, C, H, W]`) with the same shape and values, laid out channels-last in memory.
-pub(crate) fn channels_last(x: &Tensor) -> Tensor {
-    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
-}
-
-/// Whether a 4-d tensor is laid out channels-last (the channel stride is 1).
-pub(crate) fn is_channels_last(x: &Tensor) -> bool {
-    x.dim() == 4 && x.stride().get(1) == Some(&1) && x.size().get(1).is_some_and(|&c| c > 1)
 }
 
 impl Module for ConvStack {

@@ -13,7 +13,7 @@
 //! inside libtorch's kernel. Outside a scope (serving, tests, f32 training) the helpers are
 //! the plain f32 layers.
 
-use super::layers::{channels_last, is_channels_last};
+use super::layout::{channels_last, is_channels_last};
 use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
 use tch::nn::{self, Module};

@@ -9,6 +9,7 @@ pub mod encoder;
 pub mod flow_encoder;
 pub mod heads;
 pub mod layers;
+pub mod layout;
 pub mod mixed;
 pub mod norm_silu;
 pub mod rssm;

@@ -147,17 +147,17 @@ fn image_bytes(message: &proto::CameraImage) -> Declared {
 }
 
 fn within_sides(width: u32, height: u32) -> bool {
-    super::validate::sides_within_bounds(width.into(), height.into())
+    crate::api::rules::sides_within_bounds(width.into(), height.into())
 }
 
-/// What a decoded job still holds: its images' RGB bytes and its plans' f32 values, plus
-/// [`REQUEST_OVERHEAD_BYTES`].
-pub fn retained_bytes(job: &super::engine::Job) -> u64 {
+/// What a decoded job's input still holds: its images' RGB bytes and its plans' f32 values,
+/// plus [`REQUEST_OVERHEAD_BYTES`].
+pub fn retained_bytes(input: &crate::api::Checked) -> u64 {
     REQUEST_OVERHEAD_BYTES
-        + (job.input.observation().images())
+        + (input.observation().images())
             .map(|i| i.pixels.len() as u64)
             .sum::<u64>()
-        + 4 * job.input.plans().values.len() as u64
+        + 4 * input.plans().values.len() as u64
 }
 
 /// What an `Imagine` answer holds beyond its request, from the plans' declared shape: every

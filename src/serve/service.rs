@@ -159,7 +159,7 @@ impl SteeringService {
             decoded.map_err(|e| Status::internal(format!("request decoding failed: {e}")))?;
         let mut job = job?;
         // What the queued job holds from now on: model-size frames and the plans.
-        charge.shrink_to(super::budget::retained_bytes(&job) + answer_bytes);
+        charge.shrink_to(super::budget::retained_bytes(&job.input) + answer_bytes);
         job.inject_fault = inject_fault && ready.limits.allow_fault_injection;
         job.budget_ms = budget_ms;
         job.charge = Some(Arc::new(charge));
