@@ -18,7 +18,7 @@ run: build
 
 test:
 	@$(ENV) && cargo test --release --locked
-	@eval "$$(bash scripts/setup.sh --lerobot)" && "$$LPS_PYTHON" -m pytest -q clients/python/tests tests/deploy tests/bench tests/packaging
+	@eval "$$(bash scripts/setup.sh --lerobot)" && "$$LPS_PYTHON" -m pytest -q clients/python/tests tests/deploy tests/bench tests/packaging tests/layout
 
 # rustfmt and clippy, warnings as errors (CI runs it after `make test`).
 lint:
