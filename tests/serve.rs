@@ -438,7 +438,7 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
     }
     let text = server.scrape();
     assert!(
-        text.contains("lps_requests_total{method=\"Score\",status=\"InvalidArgument\"} 17"),
+        text.contains("lps_requests_total{method=\"Score\",status=\"InvalidArgument\"} 19"),
         "{text}"
     );
 }
