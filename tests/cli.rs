@@ -303,20 +303,23 @@ fn the_main_jobs_small_bundle_is_trained_and_loads() {
 
 #[test]
 fn schedule_prints_the_servers_own_halving_rule() {
-    for (plans, horizon, fraction) in [
-        (400, 16, 0.5f32),
-        (64, 16, 0.25),
-        (16, 8, 0.9),
-        (3, 16, 0.1),
-    ] {
-        let out = lps(&[
+    let schedule = |plans: usize, horizon: usize, fraction: &str| {
+        lps(&[
             "schedule",
             "--plans",
             &plans.to_string(),
             "--horizon",
             &horizon.to_string(),
             &format!("--work-fraction={fraction}"),
-        ]);
+        ])
+    };
+    for (plans, horizon, fraction) in [
+        (400, 16, 0.5f32),
+        (64, 16, 0.25),
+        (16, 8, 0.9),
+        (3, 16, 0.1),
+    ] {
+        let out = schedule(plans, horizon, &fraction.to_string());
         assert!(out.status.success(), "{out:?}");
         let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
         let want = lps::steer::budget::schedule(plans, horizon, f64::from(fraction));
@@ -340,15 +343,7 @@ fn schedule_prints_the_servers_own_halving_rule() {
     }
     // 0 and 1 are exact, as on the wire.
     for fraction in ["0", "1"] {
-        let out = lps(&[
-            "schedule",
-            "--plans",
-            "64",
-            "--horizon",
-            "16",
-            "--work-fraction",
-            fraction,
-        ]);
+        let out = schedule(64, 16, fraction);
         let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
         assert_eq!(
             json["segments"],
@@ -356,14 +351,7 @@ fn schedule_prints_the_servers_own_halving_rule() {
             "{fraction}"
         );
     }
-    let out = lps(&[
-        "schedule",
-        "--plans",
-        "64",
-        "--horizon",
-        "16",
-        "--work-fraction=-0.5",
-    ]);
+    let out = schedule(64, 16, "-0.5");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         !out.status.success() && stderr.contains("work_fraction"),

@@ -11,6 +11,7 @@ own samples of each step (same demos, same steps), so the value sees both.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 
 import h5py
@@ -31,8 +32,10 @@ def main() -> None:
     amplitudes = np.array([float(a) for a in args.amplitudes.split(",")], dtype=np.float32)
     rng = np.random.default_rng(args.seed)
     part = args.out + ".part"
-    with h5py.File(args.data, "r") as f, h5py.File(part, "w") as g:
-        base = h5py.File(args.base, "r")["samples"] if args.base else None
+    with contextlib.ExitStack() as files:
+        f = files.enter_context(h5py.File(args.data, "r"))
+        g = files.enter_context(h5py.File(part, "w"))
+        base = files.enter_context(h5py.File(args.base, "r"))["samples"] if args.base else None
         group = g.create_group("samples")
         for name, demo in f["data"].items():
             actions = np.asarray(demo["actions"], dtype=np.float32)

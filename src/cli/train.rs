@@ -213,7 +213,8 @@ pub fn train_options(
     run: &LoopArgs,
 ) -> Result<lps::train::run::TrainOptions> {
     tch::set_num_threads(run.threads.max(1));
-    super::warn_if_bf16_is_emulated(run.precision, device_of(run.device)?);
+    let device = device_of(run.device)?;
+    super::warn_if_bf16_is_emulated(run.precision, device);
     Ok(lps::train::run::TrainOptions {
         phase,
         sources: data,
@@ -232,7 +233,7 @@ pub fn train_options(
             .flow_cache
             .clone()
             .unwrap_or_else(lps::data::source::default_flow_cache),
-        device: device_of(run.device)?,
+        device,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         precision: run.precision,
         profile: run.profile,

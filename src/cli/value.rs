@@ -100,7 +100,8 @@ pub enum DataReturnsChoice {
 
 pub fn train_value(args: TrainValueArgs) -> Result<()> {
     tch::set_num_threads(args.threads.max(1));
-    super::warn_if_bf16_is_emulated(args.precision, device_of(args.device)?);
+    let device = device_of(args.device)?;
+    super::warn_if_bf16_is_emulated(args.precision, device);
     let options = lps::train::value::ValueOptions {
         model: args.model,
         data: args.data,
@@ -134,7 +135,7 @@ pub fn train_value(args: TrainValueArgs) -> Result<()> {
         checkpoint_every: args.checkpoint_every,
         log_every: args.log_every,
         resume: args.resume,
-        device: device_of(args.device)?,
+        device,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         precision: args.precision,
     };
