@@ -123,6 +123,11 @@ pub enum Rule {
     /// A compute budget in milliseconds (`compute_budget_ms`) is negative or not finite, or
     /// was sent together with a `work_fraction`.
     ComputeBudget,
+    /// A `ReportOutcome` names a decision this server did not log.
+    UnknownDecision,
+    /// A `ReportOutcome`'s reward is not finite, or its executed plan is not one of the
+    /// decision's.
+    Outcome,
 }
 
 impl Rule {
@@ -144,11 +149,13 @@ impl Rule {
             Rule::Proprio => "proprio",
             Rule::WorkFraction => "work_fraction",
             Rule::ComputeBudget => "compute_budget_ms",
+            Rule::UnknownDecision => "unknown_decision",
+            Rule::Outcome => "outcome",
         }
     }
 
     /// Every rule (for zero-initialized metrics).
-    pub const ALL: [Rule; 15] = [
+    pub const ALL: [Rule; 17] = [
         Rule::Missing,
         Rule::Shape,
         Rule::TooManyPlans,
@@ -164,5 +171,7 @@ impl Rule {
         Rule::Proprio,
         Rule::WorkFraction,
         Rule::ComputeBudget,
+        Rule::UnknownDecision,
+        Rule::Outcome,
     ];
 }

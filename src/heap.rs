@@ -9,6 +9,12 @@
 //! [`keep_freed_memory`] raises the thresholds once at start-up, so the process keeps its peak
 //! working set and reuses it.
 //!
+//! Arenas (issue 22): glibc gives threads heaps of their own (up to 8 per core), and with the
+//! thresholds above each keeps its own peak of freed blocks. A server's threads come and go
+//! (tokio's blocking pool, the decoders), so over a long mixed load more heaps each keep a peak
+//! and the resident size creeps up. [`keep_freed_memory`] can cap the heaps (`lps serve
+//! --malloc-arenas`), so the freed blocks every thread reuses are the same few heaps'.
+//!
 //! Training (issue 19): a step allocates and frees activations far above the 32 MB mmap
 //! threshold cap (a `small` step at 16 x 64 has 64 MB ones), so raising the threshold is not
 //! enough: every step page-faulted its working set in again, about 8% of a bf16 step in the
@@ -23,9 +29,10 @@ const MMAP_THRESHOLD_BYTES: i32 = 32 * 1024 * 1024;
 /// Free space at the top of a heap that glibc may keep before trimming it.
 const TRIM_THRESHOLD_BYTES: i32 = 1 << 30;
 
-/// Sets glibc's mmap and trim thresholds (see the module docs); true where both took. Without
+/// Sets glibc's mmap and trim thresholds (see the module docs) and, when `arenas > 0`, caps
+/// its heaps at `arenas` (0 keeps glibc's own cap); true where every setting took. Without
 /// glibc (another libc) this does nothing and returns false.
-pub fn keep_freed_memory() -> bool {
+pub fn keep_freed_memory(arenas: i32) -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         // SAFETY: mallopt only changes allocator tuning; it is called before the server's
@@ -33,10 +40,12 @@ pub fn keep_freed_memory() -> bool {
         unsafe {
             libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
                 && libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) == 1
+                && (arenas <= 0 || libc::mallopt(libc::M_ARENA_MAX, arenas) == 1)
         }
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
     {
+        let _ = arenas;
         false
     }
 }
@@ -65,7 +74,7 @@ mod tests {
     #[test]
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     fn glibc_takes_both_thresholds() {
-        assert!(super::keep_freed_memory());
+        assert!(super::keep_freed_memory(2));
         assert!(super::keep_every_freed_block());
     }
 }

@@ -141,6 +141,20 @@ pub struct ServeArgs {
     /// policy's first sample instead. 0 (default): never.
     #[arg(long, env = "LPS_FALLBACK_BELOW", default_value_t = 0.0)]
     pub fallback_below: f32,
+    /// Log every answered Score and Steer (frame, candidates, scores, choice, confidence) and
+    /// every ReportOutcome into this folder, as data `lps train-value --decisions` reads back.
+    /// Off by default.
+    #[arg(long, env = "LPS_DECISION_LOG")]
+    pub decision_log: Option<std::path::PathBuf>,
+    /// Decisions per decision-log segment file (a segment also closes after a minute, and at
+    /// shutdown).
+    #[arg(long, default_value_t = 256)]
+    pub decision_log_segment: usize,
+    /// Most glibc heaps (arenas) the server's threads share (0: glibc's own cap, 8 per core).
+    /// Each heap keeps its own peak of freed memory for reuse, so fewer heaps bound the
+    /// resident size under long mixed loads (`lps::heap`).
+    #[arg(long, env = "LPS_MALLOC_ARENAS", default_value_t = 2)]
+    pub malloc_arenas: i32,
 }
 
 pub fn init_logging(format: LogFormat) {
@@ -174,8 +188,9 @@ pub async fn termination() {
 pub fn serve(args: ServeArgs) -> Result<()> {
     init_logging(args.log_format);
     // Before any thread allocates: freed blocks stay in the process for the next request.
-    if lps::heap::keep_freed_memory() {
+    if lps::heap::keep_freed_memory(args.malloc_arenas) {
         tracing::info!(
+            arenas = args.malloc_arenas,
             "allocator: freed memory kept for reuse (glibc mmap and trim thresholds raised; no fresh page faults per request)"
         );
     } else {
@@ -255,6 +270,12 @@ pub fn serve(args: ServeArgs) -> Result<()> {
                 args.fallback_below
             )
         },
+        decision_log: args
+            .decision_log
+            .map(|dir| lps::serve::decision_log::LogOptions {
+                dir,
+                segment_decisions: args.decision_log_segment.max(1),
+            }),
     };
     if options.allow_fault_injection {
         tracing::warn!(

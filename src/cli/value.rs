@@ -11,14 +11,20 @@ pub struct TrainValueArgs {
     #[arg(long)]
     pub model: PathBuf,
     /// The target data E (robomimic .hdf5 with actions, rewards, dones).
-    #[arg(long)]
-    pub data: lps::data::source::SourceSpec,
+    #[arg(long, required_unless_present = "decisions")]
+    pub data: Option<lps::data::source::SourceSpec>,
     /// The policy-samples file (samples/demo_N: [T, K, h, A] in raw action units).
-    #[arg(long, conflicts_with = "policy", required_unless_present = "policy")]
+    #[arg(long, conflicts_with_all = ["policy", "decisions"], required_unless_present_any = ["policy", "decisions"])]
     pub samples: Option<PathBuf>,
     /// Or a live policy: the URL of an lps.v1.PolicySampler server (http://host:port).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "decisions")]
     pub policy: Option<String>,
+    /// Or a decision log folder (`lps serve --decision-log DIR`): each decision with a reported
+    /// outcome is a window from its frame, the executed plan as the data's actions, its reward
+    /// at the window's end and its candidates as the policy's plans (instead of --data and
+    /// --samples; --context 1).
+    #[arg(long, conflicts_with = "data")]
+    pub decisions: Option<PathBuf>,
     /// Output bundle directory.
     #[arg(long)]
     pub out: PathBuf,
@@ -104,11 +110,21 @@ pub fn train_value(args: TrainValueArgs) -> Result<()> {
     super::warn_if_bf16_is_emulated(args.precision, device);
     let options = lps::train::value::ValueOptions {
         model: args.model,
-        data: args.data,
-        policy: match (args.samples, args.policy) {
-            (Some(path), _) => lps::train::value::PolicySource::File(path),
-            (None, Some(addr)) => lps::train::value::PolicySource::Live(addr),
-            (None, None) => anyhow::bail!("give --samples FILE or --policy ADDR"),
+        data: match (&args.data, &args.decisions) {
+            (Some(data), _) => data.clone(),
+            (None, Some(dir)) => lps::data::source::SourceSpec {
+                path: dir.clone(),
+                weight: 1.0,
+            },
+            (None, None) => anyhow::bail!("give --data FILE (or --decisions DIR)"),
+        },
+        policy: match (args.samples, args.policy, args.decisions) {
+            (_, _, Some(dir)) => lps::train::value::PolicySource::Decisions(dir),
+            (Some(path), _, _) => lps::train::value::PolicySource::File(path),
+            (None, Some(addr), _) => lps::train::value::PolicySource::Live(addr),
+            (None, None, None) => {
+                anyhow::bail!("give --samples FILE, --policy ADDR or --decisions DIR")
+            }
         },
         out: args.out.clone(),
         steps: args.steps,

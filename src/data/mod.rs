@@ -2,6 +2,7 @@
 //! done flags) from robomimic HDF5 files and from folders of numbered frames, resized to the
 //! model's image size on load; optical flow attached from the dataset, the cache or `flow`.
 
+pub mod decisions;
 pub mod episode;
 pub mod error;
 pub mod frames;

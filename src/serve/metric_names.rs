@@ -42,3 +42,10 @@ pub const INVALID: &str = "lps_invalid_requests_total";
 pub const MEMORY_CHARGED: &str = "lps_memory_charged_bytes";
 /// The memory budget, bytes.
 pub const MEMORY_BUDGET: &str = "lps_memory_budget_bytes";
+/// Decisions written to the decision log (`lps serve --decision-log`).
+pub const DECISIONS_LOGGED: &str = "lps_decisions_logged_total";
+/// Decisions not logged, by `reason` (`queue_full`: the writer fell behind; `write`: the file
+/// could not be written).
+pub const DECISIONS_DROPPED: &str = "lps_decisions_dropped_total";
+/// Outcomes accepted by `ReportOutcome`.
+pub const OUTCOMES_REPORTED: &str = "lps_outcomes_reported_total";

@@ -79,6 +79,12 @@ pub fn install() -> Result<PrometheusHandle, String> {
         INVALID,
         "Requests answered INVALID_ARGUMENT, by method and the rule they broke"
     );
+    describe_counter!(DECISIONS_LOGGED, "Decisions written to the decision log");
+    describe_counter!(
+        DECISIONS_DROPPED,
+        "Decisions not logged, by reason (queue_full, write)"
+    );
+    describe_counter!(OUTCOMES_REPORTED, "Outcomes accepted by ReportOutcome");
     describe_counter!(
         FALLBACKS,
         "Answers with relative margin below --fallback-below, by method"
@@ -88,7 +94,7 @@ pub fn install() -> Result<PrometheusHandle, String> {
 }
 
 /// The RPC methods, as the `method` label names them.
-pub const METHODS: [&str; 4] = ["Score", "Steer", "Imagine", "GetModelInfo"];
+pub const METHODS: [&str; 5] = ["Score", "Steer", "Imagine", "GetModelInfo", "ReportOutcome"];
 
 /// Registers every lps_* series with its known label values at zero, so a live server's
 /// `/metrics` has them from the start: dashboards and alert rules then read 0, not "no data",
@@ -109,6 +115,11 @@ fn export_at_zero() {
         metrics::counter!(CONNECTIONS_CLOSED, "reason" => reason).absolute(0);
     }
     metrics::counter!(PLANS_SCORED).absolute(0);
+    metrics::counter!(DECISIONS_LOGGED).absolute(0);
+    metrics::counter!(OUTCOMES_REPORTED).absolute(0);
+    for reason in ["queue_full", "write"] {
+        metrics::counter!(DECISIONS_DROPPED, "reason" => reason).absolute(0);
+    }
     for method in ["Score", "Steer"] {
         metrics::counter!(FALLBACKS, "method" => method).absolute(0);
         for rule in crate::api::rules::Rule::ALL {

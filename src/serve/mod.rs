@@ -9,9 +9,11 @@ pub mod batch;
 pub mod budget;
 pub mod call;
 pub mod connections;
+pub mod decision_log;
 pub mod decoders;
 pub mod engine;
 pub mod health;
+pub mod imagined_png;
 pub mod metric_names;
 pub mod metrics;
 pub mod security;
@@ -80,6 +82,8 @@ pub struct ServeOptions {
     /// Answers whose relative margin is below this carry `fallback` (0: never; see
     /// `api::confidence`).
     pub fallback_below: f32,
+    /// The decision log, when on (`decision_log`).
+    pub decision_log: Option<decision_log::LogOptions>,
 }
 
 /// Server-side HTTP/2 keep-alive: healthy idle clients answer these pings, so they stay well
@@ -198,6 +202,13 @@ where
             .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
     }
 
+    // Opened first, so an unwritable folder fails the start, not the first request.
+    let decisions = options
+        .decision_log
+        .clone()
+        .map(decision_log::DecisionLog::open)
+        .transpose()?
+        .map(std::sync::Arc::new);
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|stop| *stop).await;
@@ -359,6 +370,7 @@ where
         },
         engine,
         fallback_below: options.fallback_below,
+        decisions: decisions.clone(),
         config: std::sync::Arc::new(summary.config.clone()),
         // Half the cores for large decodes, so the model keeps at least one.
         large_decoders: decoders::LargeDecoders::start(
@@ -408,6 +420,9 @@ where
     // The last engine handle goes with the service: the batcher drains, the model thread ends.
     drop(service);
     tokio::task::spawn_blocking(move || model_thread.join()).await?;
+    if let Some(log) = decisions {
+        tokio::task::spawn_blocking(move || log.close()).await?;
+    }
     tracing::info!("drained; bye");
     Ok(())
 }

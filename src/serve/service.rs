@@ -2,6 +2,7 @@
 //! and metrics on every answer. Nothing here touches tch.
 
 use super::call::{deadline_of, record, wants_fault};
+use super::decision_log::Snapshot;
 use super::engine::{Engine, EngineError, JobDone};
 use super::metrics as m;
 use super::proto::{self, steering_server::Steering};
@@ -28,6 +29,8 @@ pub struct Ready {
     /// threads). Smaller ones decode on tokio's blocking pool. Both are off the IO threads, so
     /// one large image cannot stall other RPCs (health included).
     pub large_decoders: super::decoders::LargeDecoders,
+    /// The decision log (`--decision-log`), when on.
+    pub decisions: Option<Arc<super::decision_log::DecisionLog>>,
 }
 
 /// The service; UNAVAILABLE until [`SteeringService::set_ready`] is called.
@@ -85,7 +88,7 @@ impl SteeringService {
         asked: Asked,
         deadline: Option<tokio::time::Instant>,
         inject_fault: bool,
-    ) -> Result<JobDone, Status> {
+    ) -> Result<(JobDone, Option<Snapshot>), Status> {
         let ready = self.ready()?;
         let asks = crate::api::Asks {
             work_fraction: validate::work_fraction(asked.work_fraction)?,
@@ -163,16 +166,23 @@ impl SteeringService {
         job.inject_fault = inject_fault && ready.limits.allow_fault_injection;
         job.budget_ms = budget_ms;
         job.charge = Some(Arc::new(charge));
+        // The frame as the model sees it, for the decision log (Imagine answers are not logged).
+        let snapshot = ready
+            .decisions
+            .as_ref()
+            .filter(|_| !asked.frames)
+            .map(|_| Snapshot::of(job.input.observation()));
         let submitted = ready.engine.submit(job, deadline);
-        match deadline {
+        let done = match deadline {
             // Giving up drops the request's reply channel and frees its queued job: the
             // batcher then skips it uncomputed.
             Some(deadline) => match tokio::time::timeout_at(deadline, submitted).await {
-                Ok(result) => Ok(result?),
-                Err(_) => Err(EngineError::DeadlineExceeded.into()),
+                Ok(result) => result?,
+                Err(_) => return Err(EngineError::DeadlineExceeded.into()),
             },
-            None => Ok(submitted.await?),
-        }
+            None => submitted.await?,
+        };
+        Ok((done, snapshot))
     }
 
     async fn score_inner(
@@ -183,7 +193,7 @@ impl SteeringService {
         let deadline = deadline_of(&request);
         let inject_fault = wants_fault(&request);
         let body = request.into_inner();
-        let done = self
+        let (done, snapshot) = self
             .run(
                 body.observation,
                 body.plans,
@@ -198,6 +208,7 @@ impl SteeringService {
             )
             .await?;
         let confidence = self.confidence("Score", &done.output.scores)?;
+        let decision_id = self.log(snapshot, &done, &confidence);
         let step_values = done
             .output
             .step_values
@@ -210,6 +221,7 @@ impl SteeringService {
             scores: done.output.scores,
             confidence: Some(confidence),
             work: done.output.work.map(work_message),
+            decision_id,
         }))
     }
 
@@ -221,7 +233,7 @@ impl SteeringService {
         let deadline = deadline_of(&request);
         let inject_fault = wants_fault(&request);
         let body = request.into_inner();
-        let done = self
+        let (done, snapshot) = self
             .run(
                 body.observation,
                 body.plans,
@@ -237,6 +249,7 @@ impl SteeringService {
             .await?;
         let best = done.output.best_index;
         let confidence = self.confidence("Steer", &done.output.scores)?;
+        let decision_id = self.log(snapshot, &done, &confidence);
         Ok(Response::new(proto::SteerResponse {
             best_index: best as u32,
             best_plan: Some(crate::wire::pack(
@@ -248,6 +261,7 @@ impl SteeringService {
             scores: done.output.scores,
             confidence: Some(confidence),
             work: done.output.work.map(work_message),
+            decision_id,
         }))
     }
 
@@ -269,7 +283,7 @@ impl SteeringService {
                 ),
             ));
         }
-        let mut done = self
+        let (mut done, _) = self
             .run(
                 body.observation,
                 body.plans,
@@ -294,15 +308,39 @@ impl SteeringService {
             .frames
             .take()
             .ok_or_else(|| Status::internal("the model returned no imagined frames"))?;
-        let frames = tokio::task::spawn_blocking(move || encode_frames(&imagined, b, h))
-            .await
-            .map_err(|e| Status::internal(format!("encoding the imagined frames failed: {e}")))??;
+        let frames = tokio::task::spawn_blocking(move || {
+            super::imagined_png::encode_frames(&imagined, b, h)
+        })
+        .await
+        .map_err(|e| Status::internal(format!("encoding the imagined frames failed: {e}")))??;
         Ok(Response::new(proto::ImagineResponse {
             frames,
             step_values,
             timing: Some(timing(&done, started)),
             scores: done.output.scores,
         }))
+    }
+
+    /// Logs an answered decision when the log is on; its id, else 0.
+    fn log(
+        &self,
+        snapshot: Option<Snapshot>,
+        done: &JobDone,
+        confidence: &proto::Confidence,
+    ) -> u64 {
+        match (
+            self.ready.get().and_then(|r| r.decisions.as_ref()),
+            snapshot,
+        ) {
+            (Some(log), Some(snapshot)) => log.record(
+                snapshot,
+                &done.plans,
+                &done.output.scores,
+                done.output.best_index,
+                confidence,
+            ),
+            _ => 0,
+        }
     }
 
     /// The answer's confidence, recorded in the confidence histogram and the fallback counter.
@@ -356,6 +394,23 @@ impl Steering for SteeringService {
         result
     }
 
+    async fn report_outcome(
+        &self,
+        request: Request<proto::OutcomeReport>,
+    ) -> Result<Response<proto::OutcomeAck>, Status> {
+        let started = Instant::now();
+        let result = self.ready().and_then(|ready| match &ready.decisions {
+            Some(log) => log
+                .report(request.get_ref())
+                .map(|()| Response::new(proto::OutcomeAck {})),
+            None => Err(Status::failed_precondition(
+                "this server keeps no decision log (start it with --decision-log DIR)",
+            )),
+        });
+        record("ReportOutcome", started, &result);
+        result
+    }
+
     async fn get_model_info(
         &self,
         _request: Request<proto::GetModelInfoRequest>,
@@ -390,37 +445,4 @@ struct Asked {
     budget_ms: f32,
     /// The decoded imagined frames (`Imagine`).
     frames: bool,
-}
-
-/// Every imagined frame as PNG, plan-major, then step, then camera.
-fn encode_frames(
-    imagined: &[crate::api::ImaginedFrames],
-    plans: usize,
-    horizon: usize,
-) -> Result<Vec<proto::ImaginedFrame>, Status> {
-    use image::ImageEncoder;
-    let mut frames = Vec::with_capacity(plans * horizon * imagined.len());
-    for plan in 0..plans {
-        for step in 0..horizon {
-            for camera in imagined {
-                let mut png = Vec::new();
-                let size = camera.size as u32;
-                image::codecs::png::PngEncoder::new(&mut png)
-                    .write_image(
-                        camera.frame(plan, step, horizon),
-                        size,
-                        size,
-                        image::ExtendedColorType::Rgb8,
-                    )
-                    .map_err(|e| Status::internal(format!("PNG encoding failed: {e}")))?;
-                frames.push(proto::ImaginedFrame {
-                    plan: plan as u32,
-                    step: step as u32,
-                    camera: camera.camera.clone(),
-                    png,
-                });
-            }
-        }
-    }
-    Ok(frames)
 }

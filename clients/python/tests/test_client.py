@@ -356,3 +356,38 @@ def test_imagine_returns_a_png_of_every_step_of_every_plan_beside_the_exact_scor
         with pytest.raises(InvalidRequest) as too_many:
             client.imagine(images(8), plans(8, b=17, h=2))
         assert too_many.value.rule == "too_many_plans"
+
+
+def test_the_decision_log_keeps_what_the_client_was_told_and_the_outcome_it_reported(bundle, tmp_path):
+    """A server with --decision-log names every decision; SteeredPolicy reports the outcome of
+    the plan it returned (plan 0 after a fallback); a bad report is InvalidRequest naming its
+    rule; after SIGTERM the closed segment and the outcomes file hold exactly those answers."""
+    import h5py
+
+    log = tmp_path / "decisions"
+    candidates = plans(11, b=9)
+    with start_server(bundle, tmp_path, "--decision-log", str(log), "--fallback-below", "1") as address, Client(address) as client:
+        policy = SteeredPolicy(lambda obs: candidates, client, images_fn=lambda obs: images(11), batched=True, fallback=True)
+        policy(None)
+        assert policy.fell_back and policy.last.decision_id != 0
+        policy.report_outcome(1.0)
+        scored = client.score(images(12), plans(12, b=5))
+        assert scored.decision_id not in (0, policy.last.decision_id)
+        with pytest.raises(InvalidRequest) as refused:
+            client.report_outcome(scored.decision_id, 1.0, executed_index=5)
+        assert refused.value.rule == "outcome"
+        first, told = policy.last.decision_id, policy.last
+    outcomes = [line for line in (log / "outcomes.jsonl").read_text().splitlines() if line]
+    assert len(outcomes) == 1 and f'"decision":{first}' in outcomes[0] and '"executed":0' in outcomes[0]
+    segments = sorted(p.name for p in log.iterdir() if p.name.startswith("decisions-"))
+    assert len(segments) == 1 and segments[0].endswith(".hdf5"), segments
+    with h5py.File(log / segments[0]) as f:
+        assert sorted(f["decisions"]) == sorted([str(first), str(scored.decision_id)])
+        logged = f["decisions"][str(first)]
+        np.testing.assert_array_equal(logged["scores"][()], told.scores)
+        np.testing.assert_array_equal(logged["plans"][()], candidates.astype(np.float32))
+        assert logged.attrs["chosen"] == told.best_index and logged.attrs["fallback"] == 1
+        assert logged[CAMERAS[0]].shape == (16, 16, 3)
+    out = tmp_path / "value"
+    lps("train-value", "--model", str(bundle), "--decisions", str(log), "--out", str(out), "--steps", "2", "--batch", "2", "--horizon", "8")
+    assert (out / "config.json").exists()

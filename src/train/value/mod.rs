@@ -104,6 +104,9 @@ pub enum PolicySource {
     /// A live `lps.v1.PolicySampler` server at this URL (`http://host:port`); it receives each
     /// window's first observation at the model's image size and returns plans.
     Live(String),
+    /// A decision log folder (`lps serve --decision-log`): the data and the plans both come
+    /// from it ([`from_decisions`]); `data` names the same folder.
+    Decisions(PathBuf),
 }
 
 impl PolicySource {
@@ -111,6 +114,7 @@ impl PolicySource {
         match self {
             PolicySource::File(path) => format!("file:{}", path.display()),
             PolicySource::Live(addr) => format!("policy:{addr}"),
+            PolicySource::Decisions(dir) => format!("decisions:{}", dir.display()),
         }
     }
 }
@@ -151,9 +155,29 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         None
     };
     let mut config = bundle::read_config(&options.model)?;
-    let (source, _) = source::load(&options.data, &LoadOptions::actions_for(&config))?;
-    let mut policy = match &options.policy {
+    let (source, mut policy) = match &options.policy {
+        PolicySource::Decisions(dir) => {
+            if options.context != 1 {
+                anyhow::bail!(
+                    "--context {} with --decisions: a decision log keeps only each decision's own frame, so the context must be 1",
+                    options.context
+                );
+            }
+            if options.horizon < 2 {
+                anyhow::bail!("--horizon {} must be at least 2", options.horizon);
+            }
+            let log = from_decisions::load(dir, &config, options.horizon)?;
+            eprintln!(
+                "decision log {}: {} decisions used, {} without an outcome and {} shorter than the horizon skipped",
+                dir.display(),
+                log.used,
+                log.without_outcome,
+                log.too_short
+            );
+            (log.source, Plans::File(log.samples))
+        }
         PolicySource::File(path) => {
+            let (source, _) = source::load(&options.data, &LoadOptions::actions_for(&config))?;
             let file = samples::read(path, &source.episodes, config.action_dim)?;
             if options.horizon < 2 || options.horizon > file.horizon {
                 anyhow::bail!(
@@ -162,13 +186,14 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
                     file.horizon
                 );
             }
-            Plans::File(file)
+            (source, Plans::File(file))
         }
         PolicySource::Live(addr) => {
             if options.horizon < 2 {
                 anyhow::bail!("--horizon {} must be at least 2", options.horizon);
             }
-            Plans::Live(Box::new(LivePolicy::connect(addr)?))
+            let (source, _) = source::load(&options.data, &LoadOptions::actions_for(&config))?;
+            (source, Plans::Live(Box::new(LivePolicy::connect(addr)?)))
         }
     };
     let to_go: Vec<Tensor> = match options.data_returns {
@@ -383,6 +408,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     Ok(report)
 }
 
+pub mod from_decisions;
 mod live;
 mod returns;
 mod windows;

@@ -72,3 +72,104 @@ fn soft_imagination_imagines_probabilities_and_the_mode_one_hot_classes() {
         );
     }
 }
+
+/// A logged decision becomes one window: the plan the robot executed (not the chosen one, when
+/// the client says so) as the data's actions, the reported reward at the window's last step,
+/// its frame resized to the model's, and every candidate as a policy plan.
+#[test]
+fn a_decision_with_an_outcome_is_a_window_of_its_executed_plan_and_reward() {
+    use crate::data::decisions::{self, Decision, Frame, Outcome, Segment};
+    let config = crate::config::BundleConfig::untrained(
+        crate::config::Preset::Tiny,
+        crate::config::Preset::Tiny.config(),
+        vec!["cam".into()],
+        2,
+        3,
+    );
+    let dir = tempfile::tempdir().expect("tempdir");
+    // Three distinct plans of h = 4, A = 2: plan k's values are 10 k + t.
+    let plans: Vec<f32> = (0..3)
+        .flat_map(|k| (0..4).flat_map(move |t| [10.0 * k as f32 + t as f32; 2]))
+        .collect();
+    let decision = |id: u64| Decision {
+        id,
+        frames: vec![Frame {
+            camera: "cam".into(),
+            height: 32,
+            width: 32,
+            pixels: vec![200; 32 * 32 * 3],
+        }],
+        proprio: Vec::new(),
+        count: 3,
+        horizon: 4,
+        action_dim: 2,
+        plans: plans.clone(),
+        scores: vec![0.1, 0.9, 0.5],
+        chosen: 1,
+        margin: 0.4,
+        relative_margin: 0.5,
+        fallback: false,
+        unix_time_s: 1.0,
+    };
+    let mut segment = Segment::create(dir.path(), 7).expect("segment");
+    for id in [7, 8] {
+        segment.append(&decision(id)).expect("append");
+    }
+    segment.finish().expect("finish");
+    let mut outcomes =
+        std::fs::File::create(dir.path().join(decisions::OUTCOMES_FILE)).expect("outcomes");
+    decisions::append_outcome(
+        &mut outcomes,
+        &Outcome {
+            decision: 7,
+            reward: 1.0,
+            executed: Some(2),
+        },
+    )
+    .expect("outcome");
+    let data = from_decisions::load(dir.path(), &config, 3).expect("load");
+    assert_eq!((data.used, data.without_outcome, data.too_short), (1, 1, 0));
+    let episode = &data.source.episodes[0];
+    let size = config.model.image_size;
+    assert_eq!(episode.frames.size(), vec![3, 1, 3, size, size]);
+    let actions = floats(episode.actions.as_ref().expect("actions"));
+    assert_eq!(
+        actions,
+        vec![20.0, 20.0, 21.0, 21.0, 22.0, 22.0],
+        "plan 2, the executed one"
+    );
+    assert_eq!(
+        floats(episode.rewards.as_ref().expect("rewards")),
+        vec![0.0, 0.0, 1.0]
+    );
+    assert_eq!(data.samples.plans[0].size(), vec![3, 3, 3, 2]);
+    assert_eq!(
+        floats(&data.samples.plans[0].get(0).get(1).get(0)),
+        vec![10.0, 10.0]
+    );
+    // No outcome at all: refused by name.
+    std::fs::remove_file(dir.path().join(decisions::OUTCOMES_FILE)).expect("rm");
+    let error = from_decisions::load(dir.path(), &config, 3)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(error.contains("2 without a reported outcome"), "{error}");
+    // Plans shorter than the horizon are skipped and counted.
+    decisions::append_outcome(
+        &mut std::fs::File::create(dir.path().join(decisions::OUTCOMES_FILE)).expect("outcomes"),
+        &Outcome {
+            decision: 8,
+            reward: 0.0,
+            executed: None,
+        },
+    )
+    .expect("outcome");
+    let error = from_decisions::load(dir.path(), &config, 5)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        error.contains("1 with plans shorter than --horizon 5"),
+        "{error}"
+    );
+}

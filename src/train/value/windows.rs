@@ -114,7 +114,7 @@ pub fn windows(
         plans.push(match policy {
             Plans::File(file) => {
                 let k = SplitMix::new(options.seed ^ 0x5eed, step.wrapping_mul(1 << 20) + i as u64)
-                    .below(file.per_step);
+                    .below(file.plans[e].size()[1] as usize);
                 file.plans[e]
                     .get(start as i64)
                     .get(k as i64)

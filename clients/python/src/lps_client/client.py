@@ -76,6 +76,9 @@ class SteerResult:
     timing: Timing
     confidence: Confidence
     work: Optional[Work] = None
+    # The decision's id in the server's decision log (``lps serve --decision-log``), for
+    # :meth:`Client.report_outcome`; 0 when the server keeps no log.
+    decision_id: int = 0
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,7 @@ class ScoreResult:
     timing: Timing
     confidence: Confidence
     work: Optional[Work] = None
+    decision_id: int = 0
 
 
 @dataclass(frozen=True)
@@ -114,12 +118,19 @@ def _work(reply) -> Optional[Work]:
 
 
 def _steer_result(reply: pb.SteerResponse) -> SteerResult:
-    return SteerResult(reply.best_index, unpack(reply.best_plan), np.asarray(reply.scores, dtype=np.float32), Timing.of(reply.timing), Confidence.of(reply.confidence), _work(reply))
+    return SteerResult(reply.best_index, unpack(reply.best_plan), np.asarray(reply.scores, dtype=np.float32), Timing.of(reply.timing), Confidence.of(reply.confidence), _work(reply), reply.decision_id)
 
 
 def _score_result(reply: pb.ScoreResponse) -> ScoreResult:
     steps = unpack(reply.step_values) if reply.HasField("step_values") else None
-    return ScoreResult(np.asarray(reply.scores, dtype=np.float32), reply.best_index, steps, Timing.of(reply.timing), Confidence.of(reply.confidence), _work(reply))
+    return ScoreResult(np.asarray(reply.scores, dtype=np.float32), reply.best_index, steps, Timing.of(reply.timing), Confidence.of(reply.confidence), _work(reply), reply.decision_id)
+
+
+def _outcome(decision_id: int, reward: float, executed_index: Optional[int]) -> pb.OutcomeReport:
+    report = pb.OutcomeReport(decision_id=decision_id, reward=reward)
+    if executed_index is not None:
+        report.executed_index = executed_index
+    return report
 
 
 class Client:
@@ -172,6 +183,13 @@ class Client:
         request = pb.ImagineRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans))
         return _imagine_result(self._call(self.stub.Imagine, request, timeout))
 
+    def report_outcome(self, decision_id: int, reward: float, executed_index: Optional[int] = None, timeout: Optional[float] = None) -> None:
+        """What came of a logged decision: ``reward`` after executing the chunk (e.g. 1.0 for
+        success at its end), and ``executed_index`` when the robot ran another of the decision's
+        plans than the chosen one (0 after falling back to the policy's own first sample). The
+        server keeps it beside the decision for ``lps train-value --decisions``."""
+        self._call(self.stub.ReportOutcome, _outcome(decision_id, reward, executed_index), timeout)
+
     def close(self) -> None:
         self.channel.close()
 
@@ -219,6 +237,10 @@ class AsyncClient:
     async def score(self, images: Mapping[str, Image], plans: np.ndarray, step_values: bool = False, timeout: Optional[float] = None, history: Optional[History] = None, proprio: Optional[np.ndarray] = None, work_fraction: float = 0.0, budget_ms: float = 0.0) -> ScoreResult:
         request = pb.ScoreRequest(observation=observation(images, history, proprio), plans=plans_tensor(plans), return_step_values=step_values, work_fraction=work_fraction, compute_budget_ms=budget_ms)
         return _score_result(await self._call(self.stub.Score, request, timeout))
+
+    async def report_outcome(self, decision_id: int, reward: float, executed_index: Optional[int] = None, timeout: Optional[float] = None) -> None:
+        """See :meth:`Client.report_outcome`."""
+        await self._call(self.stub.ReportOutcome, _outcome(decision_id, reward, executed_index), timeout)
 
     async def close(self) -> None:
         await self.channel.close()

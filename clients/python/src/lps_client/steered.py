@@ -18,7 +18,7 @@ class SteeredPolicy:
     it returns the base policy's first sample instead when the answer carries ``fallback`` (the
     server's ``--fallback-below``: the model cannot tell the plans apart). The last
     :class:`SteerResult` is kept in ``last``, and ``fell_back`` says whether the last call fell
-    back. For a bundle with proprioception (``ModelInfo.proprio``), ``proprio_fn`` maps the
+    back; :meth:`report_outcome` tells a logging server what came of it. For a bundle with proprioception (``ModelInfo.proprio``), ``proprio_fn`` maps the
     observation to its ``[P]`` robot state in the bundle's key order."""
 
     def __init__(self, sample_fn: Callable, client: Client, num_samples: int = 16, images_fn: Optional[Callable[[object], Mapping[str, Image]]] = None, batched: bool = False, fallback: bool = False,
@@ -45,3 +45,11 @@ class SteeredPolicy:
         self.last = self.client.steer(self.images_fn(observation), plans, proprio=proprio)
         self.fell_back = self.fallback and self.last.confidence.fallback
         return np.asarray(plans[0], dtype=np.float32) if self.fell_back else self.last.best_plan
+
+    def report_outcome(self, reward: float) -> None:
+        """Reports ``reward`` for the last call's decision to a server with a decision log
+        (``lps serve --decision-log``), naming the plan actually returned (the policy's first
+        sample when it fell back)."""
+        if self.last is None or self.last.decision_id == 0:
+            raise ValueError("no logged decision to report: call the policy first, on a server started with --decision-log")
+        self.client.report_outcome(self.last.decision_id, reward, executed_index=0 if self.fell_back else None)

@@ -54,6 +54,11 @@ class SteeringStub:
                 request_serializer=lps_dot_v1_dot_lps__pb2.ImagineRequest.SerializeToString,
                 response_deserializer=lps_dot_v1_dot_lps__pb2.ImagineResponse.FromString,
                 _registered_method=True)
+        self.ReportOutcome = channel.unary_unary(
+                '/lps.v1.Steering/ReportOutcome',
+                request_serializer=lps_dot_v1_dot_lps__pb2.OutcomeReport.SerializeToString,
+                response_deserializer=lps_dot_v1_dot_lps__pb2.OutcomeAck.FromString,
+                _registered_method=True)
 
 
 class SteeringServicer:
@@ -86,6 +91,14 @@ class SteeringServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ReportOutcome(self, request, context):
+        """What came of a logged decision (issue 23's decision log): the reward the robot received
+        after executing the chunk, kept beside the decision for `lps train-value --decisions`.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_SteeringServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -108,6 +121,11 @@ def add_SteeringServicer_to_server(servicer, server):
                     servicer.Imagine,
                     request_deserializer=lps_dot_v1_dot_lps__pb2.ImagineRequest.FromString,
                     response_serializer=lps_dot_v1_dot_lps__pb2.ImagineResponse.SerializeToString,
+            ),
+            'ReportOutcome': grpc.unary_unary_rpc_method_handler(
+                    servicer.ReportOutcome,
+                    request_deserializer=lps_dot_v1_dot_lps__pb2.OutcomeReport.FromString,
+                    response_serializer=lps_dot_v1_dot_lps__pb2.OutcomeAck.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -218,6 +236,33 @@ class Steering:
             '/lps.v1.Steering/Imagine',
             lps_dot_v1_dot_lps__pb2.ImagineRequest.SerializeToString,
             lps_dot_v1_dot_lps__pb2.ImagineResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ReportOutcome(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/lps.v1.Steering/ReportOutcome',
+            lps_dot_v1_dot_lps__pb2.OutcomeReport.SerializeToString,
+            lps_dot_v1_dot_lps__pb2.OutcomeAck.FromString,
             options,
             channel_credentials,
             insecure,
