@@ -20,6 +20,9 @@ use tch::{Device, Kind, Tensor, nn};
 pub const CONFIG_FILE: &str = "config.json";
 /// File name of the weights inside a bundle directory.
 pub const WEIGHTS_FILE: &str = "model.safetensors";
+/// The optional data bank (`lps data-bank`): `features` `[M, feat]` L2-normalized imagined end
+/// states of the training data, `horizon` `[1]` the steps they were imagined over.
+pub const DATA_BANK_FILE: &str = "data_bank.safetensors";
 
 /// A loaded (or freshly initialised) model with its config and the store owning its weights.
 #[derive(Debug)]

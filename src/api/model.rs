@@ -100,6 +100,9 @@ pub struct LoadOptions {
     pub threads: i32,
     /// How imagination reads the stochastic state.
     pub imagination: Imagination,
+    /// Scores become `value + weight * (similarity - 1) / 2` against the bundle's data bank
+    /// (0: the values alone; above 0 needs a bank).
+    pub similarity_weight: f32,
 }
 
 /// A model that scores plans: what the serving engine owns on its model thread. The tch

@@ -321,6 +321,9 @@ pub struct ScoreOutput {
     /// The decoded imagined frames, per camera in the model's order, for a job that asked
     /// ([`ScoreJob::with_frames`]).
     pub frames: Option<Vec<ImaginedFrames>>,
+    /// Per plan, its imagined end state's similarity to the data (largest cosine with the
+    /// bundle's data bank), for exact answers of a bundle with one.
+    pub similarity: Option<Vec<f32>>,
 }
 
 /// One camera's decoded imagination: what the world model expects that camera to see after

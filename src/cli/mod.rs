@@ -4,6 +4,8 @@
 
 use access::ServerArgs;
 use anyhow::Result;
+use bank::DataBankArgs;
+use bank::data_bank;
 use bench::BenchArgs;
 use bench::ScheduleArgs;
 use bench::run_bench;
@@ -36,6 +38,7 @@ use value::train_value;
 use value::value_preview;
 
 pub mod access;
+pub mod bank;
 pub mod bench;
 pub mod bundle;
 pub mod client;
@@ -77,6 +80,9 @@ pub enum Command {
     /// Draw how a value head sees the data: V along demos vs perturbed rollouts, and a
     /// histogram of plan scores (one PNG).
     ValuePreview(ValuePreviewArgs),
+    /// Store the imagined states of the training data in a bundle: answers then carry each
+    /// plan's similarity to the data (`--similarity-weight`, `--fallback-similarity-below`).
+    DataBank(DataBankArgs),
     /// The world-model gates on held-out episodes: open-loop error against copying the last
     /// frame, error with shuffled actions over error with the true ones, and a linear probe
     /// from imagined features to the logged end-effector and object positions.
@@ -175,5 +181,6 @@ pub fn run() -> Result<()> {
         Command::TrainValue(args) => train_value(args),
         Command::ValuePreview(args) => value_preview(args),
         Command::Gates(args) => gates(args),
+        Command::DataBank(args) => data_bank(args),
     }
 }

@@ -155,6 +155,15 @@ pub struct ServeArgs {
     /// resident size under long mixed loads (`lps::heap`).
     #[arg(long, env = "LPS_MALLOC_ARENAS", default_value_t = 2)]
     pub malloc_arenas: i32,
+    /// With a bundle data bank (`lps data-bank`): add `W * (similarity - 1) / 2` to each
+    /// plan's score, so plans whose imagined end state lies far from the data rank lower (the
+    /// shift penalty of Alg. 1 at inference). 0 (default): scores are the values.
+    #[arg(long, env = "LPS_SIMILARITY_WEIGHT", default_value_t = 0.0)]
+    pub similarity_weight: f32,
+    /// With a data bank: mark answers `fallback` when every plan's similarity to the data is
+    /// below this (every plan is off-distribution). Default: never.
+    #[arg(long, env = "LPS_FALLBACK_SIMILARITY_BELOW")]
+    pub fallback_similarity_below: Option<f32>,
 }
 
 pub fn init_logging(format: LogFormat) {
@@ -210,6 +219,16 @@ pub fn serve(args: ServeArgs) -> Result<()> {
                 dtype: args.dtype,
                 threads: args.threads,
                 imagination: args.imagine,
+                similarity_weight: if args.similarity_weight.is_finite()
+                    && args.similarity_weight >= 0.0
+                {
+                    args.similarity_weight
+                } else {
+                    anyhow::bail!(
+                        "--similarity-weight must be a finite number >= 0, got {}",
+                        args.similarity_weight
+                    )
+                },
             },
             policy: lps::serve::batch::BatchPolicy {
                 max_batch_plans: args.max_batch_plans.max(1),
@@ -270,6 +289,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
                 args.fallback_below
             )
         },
+        fallback_similarity_below: args.fallback_similarity_below,
         decision_log: args
             .decision_log
             .map(|dir| lps::serve::decision_log::LogOptions {

@@ -82,6 +82,8 @@ pub struct ServeOptions {
     /// Answers whose relative margin is below this carry `fallback` (0: never; see
     /// `api::confidence`).
     pub fallback_below: f32,
+    /// Answers carry `fallback` when every plan's similarity to the data is below this.
+    pub fallback_similarity_below: Option<f32>,
     /// The decision log, when on (`decision_log`).
     pub decision_log: Option<decision_log::LogOptions>,
 }
@@ -370,6 +372,7 @@ where
         },
         engine,
         fallback_below: options.fallback_below,
+        fallback_similarity_below: options.fallback_similarity_below,
         decisions: decisions.clone(),
         config: std::sync::Arc::new(summary.config.clone()),
         // Half the cores for large decodes, so the model keeps at least one.

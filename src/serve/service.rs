@@ -21,6 +21,8 @@ pub struct Ready {
     pub info: proto::ModelInfo,
     /// Relative margin below which answers carry `fallback` (0: never).
     pub fallback_below: f32,
+    /// Similarity to the data below which, for every plan, answers carry `fallback`.
+    pub fallback_similarity_below: Option<f32>,
     /// The bundle's config, shared with the decoding tasks without a copy per request.
     pub config: Arc<crate::config::BundleConfig>,
     /// Admission by bytes: every request's declared sizes are charged here before decoding.
@@ -207,7 +209,7 @@ impl SteeringService {
                 inject_fault,
             )
             .await?;
-        let confidence = self.confidence("Score", &done.output.scores)?;
+        let confidence = self.confidence("Score", &done.output)?;
         let decision_id = self.log(snapshot, &done, &confidence);
         let step_values = done
             .output
@@ -248,7 +250,7 @@ impl SteeringService {
             )
             .await?;
         let best = done.output.best_index;
-        let confidence = self.confidence("Steer", &done.output.scores)?;
+        let confidence = self.confidence("Steer", &done.output)?;
         let decision_id = self.log(snapshot, &done, &confidence);
         Ok(Response::new(proto::SteerResponse {
             best_index: best as u32,
@@ -347,9 +349,14 @@ impl SteeringService {
     fn confidence(
         &self,
         method: &'static str,
-        scores: &[f32],
+        output: &crate::api::ScoreOutput,
     ) -> Result<proto::Confidence, Status> {
-        let c = crate::api::confidence(scores, self.ready()?.fallback_below);
+        let ready = self.ready()?;
+        let mut c = crate::api::confidence(&output.scores, ready.fallback_below);
+        let similarity = output.similarity.as_deref();
+        if let (Some(below), Some(s)) = (ready.fallback_similarity_below, similarity) {
+            c.fallback |= s.iter().all(|&v| v < below);
+        }
         metrics::histogram!(m::CONFIDENCE, "method" => method).record(c.relative_margin as f64);
         if c.fallback {
             metrics::counter!(m::FALLBACKS, "method" => method).increment(1);
@@ -358,6 +365,7 @@ impl SteeringService {
             margin: c.margin,
             relative_margin: c.relative_margin,
             fallback: c.fallback,
+            data_similarity: similarity.and_then(|s| s.get(output.best_index).copied()),
         })
     }
 }

@@ -70,6 +70,7 @@ impl Scorer {
             step_values: with_step_values.then_some(values),
             work: None,
             frames: Some(frames),
+            similarity: None,
         })
     }
 }

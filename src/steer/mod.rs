@@ -9,6 +9,7 @@
 //! `w_k = plan_discount^(H - k)`. No gradients are recorded and no loop runs per plan.
 
 pub mod agreement;
+pub mod bank;
 pub mod brgemm;
 pub mod dtype;
 pub mod input;
@@ -59,6 +60,11 @@ pub struct Scorer {
     /// How imagination reads the stochastic state: [`Draw::Mode`] (served by default, fused on
     /// the CPU) or [`Draw::Probs`] (soft; the op-by-op rollout).
     imagination: Draw,
+    /// The bundle's data bank, when it has one: exact answers then carry each plan's
+    /// similarity to the data ([`bank`]).
+    bank: Option<bank::DataBank>,
+    /// Added to each plan's score: `weight * (similarity - 1) / 2` (0: scores are the values).
+    similarity_weight: f32,
 }
 
 /// The first step's prior of every request without history: the learned initial state with a
@@ -95,7 +101,25 @@ impl Scorer {
             rollout_threads: 1,
             first_prior,
             imagination: Draw::Mode,
+            bank: None,
+            similarity_weight: 0.0,
         }
+    }
+
+    /// Compares every exactly scored plan's imagined end state with `bank`.
+    pub fn set_data_bank(&mut self, bank: Option<bank::DataBank>) {
+        self.bank = bank;
+    }
+
+    /// Whether answers carry the plans' similarity to the data.
+    pub fn has_data_bank(&self) -> bool {
+        self.bank.is_some()
+    }
+
+    /// Scores become `value + weight * (similarity - 1) / 2` (the shift penalty of Alg. 1 at
+    /// inference, against the data bank); 0 leaves them the values. Needs a data bank.
+    pub fn set_similarity_weight(&mut self, weight: f32) {
+        self.similarity_weight = weight;
     }
 
     /// Sets how imagination reads the stochastic state (every draw of steering: the start
@@ -234,8 +258,15 @@ impl Scorer {
         if jobs.is_empty() {
             return Ok(Vec::new());
         }
-        let values = inference(|| self.imagine_values(jobs))?;
+        let (values, end) = inference(|| self.imagine_values(jobs))?;
         let max_h = jobs.iter().map(|j| j.plans().horizon).max().unwrap_or(1);
+        // Similarity to the data where every plan ended at its own horizon (no padded steps).
+        let similarity = match &self.bank {
+            Some(bank) if jobs.iter().all(|j| j.plans().horizon == max_h) => {
+                Some(bank.similarity(&end, config.model.stoch_classes)?)
+            }
+            _ => None,
+        };
         let mut outputs = Vec::with_capacity(jobs.len());
         let mut row = 0;
         for job in jobs {
@@ -243,9 +274,13 @@ impl Scorer {
             let w = weights::plan_weights(h, config.plan_discount);
             let mut scores = Vec::with_capacity(b);
             let mut steps = with_step_values.then(|| Vec::with_capacity(b * h));
+            let job_similarity = similarity.as_ref().map(|s| s[row..row + b].to_vec());
             for plan in 0..b {
                 let plan_values = &values[(row + plan) * max_h..(row + plan) * max_h + h];
-                scores.push(weights::weighted_value(plan_values, &w));
+                let penalty = job_similarity
+                    .as_ref()
+                    .map_or(0.0, |s| self.similarity_weight * (s[plan] - 1.0) / 2.0);
+                scores.push(weights::weighted_value(plan_values, &w) + penalty);
                 if let Some(steps) = steps.as_mut() {
                     steps.extend_from_slice(plan_values);
                 }
@@ -262,15 +297,17 @@ impl Scorer {
                 step_values: steps,
                 work: None,
                 frames: None,
+                similarity: job_similarity,
             });
         }
         Ok(outputs)
     }
 
-    /// The value of every imagined state, row-major `[total plans, max H]`.
-    fn imagine_values(&self, jobs: &[ScoreJob<'_>]) -> Result<Vec<f32>> {
+    /// The value of every imagined state, row-major `[total plans, max H]`, and where each
+    /// plan ended.
+    fn imagine_values(&self, jobs: &[ScoreJob<'_>]) -> Result<(Vec<f32>, Frontier)> {
         let prepared = self.prepare(jobs)?;
-        Ok(self.roll(prepared.start, &prepared.actions)?.0)
+        self.roll(prepared.start, &prepared.actions)
     }
 
     /// Imagines each plan of `from` under its `actions` (`[N, steps, A]`, normalized): every

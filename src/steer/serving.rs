@@ -44,7 +44,10 @@ impl Scorer {
         if threads > 0 {
             tch::set_num_threads(threads);
         }
-        let mut scorer = Self::new(Bundle::load(dir, device)?, device, precision);
+        let bundle = Bundle::load(dir, device)?;
+        let bank = super::bank::DataBank::load(dir, bundle.config.model.feat_size(), device)?;
+        let mut scorer = Self::new(bundle, device, precision);
+        scorer.set_data_bank(bank);
         let rollout_threads = if threads > 0 {
             threads as usize
         } else {
@@ -105,6 +108,22 @@ impl Scorer {
             )
         })?;
         scorer.set_imagination(options.imagination);
+        if options.similarity_weight != 0.0 && !scorer.has_data_bank() {
+            return Err(format!(
+                "--similarity-weight {} needs the bundle's data bank ({}; made by `lps data-bank`)",
+                options.similarity_weight,
+                options
+                    .model_dir
+                    .join(crate::bundle::DATA_BANK_FILE)
+                    .display()
+            ));
+        }
+        scorer.set_similarity_weight(options.similarity_weight);
+        tracing::info!(
+            data_bank = scorer.has_data_bank(),
+            similarity_weight = options.similarity_weight,
+            "similarity to the data"
+        );
         tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");
         tracing::info!(
             rollout = scorer.rollout_name(),

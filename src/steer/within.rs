@@ -103,6 +103,7 @@ impl Scorer {
                 predicted_ms: None,
             }),
             frames: None,
+            similarity: None,
         })
     }
 }

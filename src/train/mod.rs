@@ -2,6 +2,7 @@
 //! open-loop diagnostic (`openloop`), and the resumable loop behind `lps pretrain` and
 //! `lps finetune` (`run`).
 
+pub mod bank;
 mod checkpoint;
 pub mod gates;
 pub mod loss;

@@ -65,9 +65,14 @@ impl Server {
 
     /// Starts `lps serve` on a fresh bundle of `preset`.
     pub fn start_preset(preset: &str, extra: &[&str]) -> Server {
+        Self::start_prepared(|bundle| init_bundle(bundle, preset), extra)
+    }
+
+    /// Starts `lps serve` on the bundle that `make_bundle` writes into the given folder.
+    pub fn start_prepared(make_bundle: impl FnOnce(&Path), extra: &[&str]) -> Server {
         let dir = tempfile::tempdir().expect("tempdir");
         let bundle = dir.path().join("bundle");
-        init_bundle(&bundle, preset);
+        make_bundle(&bundle);
         let ready = dir.path().join("ready.json");
         let log = std::fs::File::create(dir.path().join("server.log")).expect("log file");
         let child = Command::new(env!("CARGO_BIN_EXE_lps"))

@@ -88,6 +88,7 @@ impl Backend for Fake {
                     step_values: None,
                     work: None,
                     frames: None,
+                    similarity: None,
                 }
             })
             .collect())

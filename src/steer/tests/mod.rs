@@ -246,6 +246,7 @@ fn flops_per_step_count_the_prior_and_the_value_head() {
     assert!((7.0e6..9.0e6).contains(&per_step), "{per_step}");
 }
 
+mod bank;
 mod budget;
 mod history;
 mod proprio;

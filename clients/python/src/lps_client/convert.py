@@ -108,15 +108,20 @@ class Confidence:
     """How clearly the scores single out the chosen plan: ``margin`` (best minus median
     score), ``relative_margin`` (margin over best minus worst, in [0, 1]) and ``fallback``
     (relative margin below the server's ``--fallback-below``: the model cannot tell the plans
-    apart)."""
+    apart, or every plan's similarity to the data below ``--fallback-similarity-below``).
+    ``data_similarity``: with a bundle data bank (``lps data-bank``) and an exact answer, the
+    chosen plan's imagined end state's largest cosine with the data's imagined states, in
+    [-1, 1]; None otherwise."""
 
     margin: float
     relative_margin: float
     fallback: bool
+    data_similarity: Optional[float] = None
 
     @staticmethod
     def of(message: pb.Confidence) -> "Confidence":
-        return Confidence(message.margin, message.relative_margin, message.fallback)
+        similarity = message.data_similarity if message.HasField("data_similarity") else None
+        return Confidence(message.margin, message.relative_margin, message.fallback, similarity)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,101 @@
+#!/usr/bin/env bash
+# Issue 18, eighth pass (and issue 23's distance to the data): the shift penalty at inference.
+# The default bundle gets a data bank (`lps data-bank`: 1024 states imagined 16 steps under the
+# recorded actions from frames of the 50 training demos, panda.hdf5), and the server adds
+# W (similarity - 1) / 2 to each plan's score, similarity being the largest cosine of the plan's
+# imagined end state with the bank (`lps serve --similarity-weight W`). Does that rank the
+# demonstrated chunk above perturbed copies (the main job's check) without ranking the DP's own
+# candidates worse (the chunk-end labels)?
+#   bash bench/robosuite/similarity_weight.sh [--out DIR] [--results FILE]
+# Needs shift_weight.sh's data (DIR/Lift: panda.hdf5, heldout.hdf5, chunk-pos-7000/7100.hdf5).
+# Arms: W = 0 (the default as shipped), 1, 4, 16, 64, the same bundle and bank for all.
+# Tuning (chooses): the demonstrated chunk's mean rank among 399 perturbed copies on the 10
+# held-out demos (heldout.hdf5, 40 requests) and the Spearman with the chunk-end reward on seed
+# 7000. Decision rule, fixed before the run: the candidate is the W > 0 with the lowest tuning
+# mean rank among those whose tuning Spearman is at least W = 0's minus 0.03; it is adopted
+# (bank shipped in the default bundle, `make run` serving with it) only if, paired with W = 0 on
+# the same tuning requests, it ranks the demonstrated chunk better with p < 0.05 and its paired
+# Spearman on 7000 is not lower with p < 0.05. Reported, not used to choose: the candidate
+# against W = 0 on the shared lift_panda_5.hdf5 demos (another expert; 40 requests) and on seed
+# 7100. Results: FILE (JSON lines) and its .md.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+root=$(pwd)
+out=target/steer
+results=""
+source bench/robosuite/args.sh
+bench_args out results -- "$@"
+results="${results:-$out/similarity-weight.jsonl}"
+source bench/robosuite/common.sh
+L="$out/Lift"
+P8="$out/p8"
+for f in "$L/panda.hdf5" "$L/heldout.hdf5" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5"; do
+  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/shift_weight.sh first" >&2; exit 1; }
+done
+mkdir -p "$P8"
+bundle="$P8/lift-panda-small+bank"
+if [ ! -f "$bundle/data_bank.safetensors" ]; then
+  rm -rf "$bundle" && mkdir -p "$bundle"
+  cp bundles/lift-panda-small/config.json bundles/lift-panda-small/model.safetensors "$bundle/"
+  "$lps" data-bank --model "$bundle" --data "$L/panda.hdf5" --entries 1024 --horizon 16 --seed 0
+fi
+weights=(0 1 4 16 64)
+: > "$results"
+# demo_rank W DATA TAG: the main job's check, kept per request.
+demo_rank() {
+  local json="$P8/demo-rank-w$1-$3.json"
+  [ -f "$json" ] || LPS="$lps" bash scripts/with-server.sh "$bundle" --similarity-weight "$1" -- "$lps" client --observations "$2" --plans 400 --requests 40 --json > "$json.part"
+  [ -f "$json" ] || mv "$json.part" "$json"
+  "$py" "$here/demo_rank.py" record --client-json "$json" --bundle "w$1" --data "$2" --out "$results" > /dev/null
+}
+# rank W SEED: the chunk-end labels through a real server.
+rank() {
+  LPS="$lps" bash scripts/with-server.sh "$bundle" --similarity-weight "$1" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
+    "$py" "$here/ranking.py" --labels "$L/chunk-pos-$2.hdf5" --bundle "w$1" --history 0 --out "$results" \
+    --scores-out "$P8/scores-w$1-$2.json" > /dev/null
+}
+echo "== tuning: held-out demos of the same expert, seed 7000 ($(date +%T))"
+for w in "${weights[@]}"; do
+  demo_rank "$w" "$L/heldout.hdf5" tune
+  rank "$w" 7000
+done
+for w in "${weights[@]:1}"; do
+  "$py" "$here/demo_rank.py" paired --a "$P8/demo-rank-w0-tune.json" --b "$P8/demo-rank-w$w-tune.json" --out "$results" > /dev/null
+  "$py" "$here/ranking.py" paired --a "$P8/scores-w0-7000.json" --b "$P8/scores-w$w-7000.json" --out "$results" > /dev/null
+done
+echo "== the decision ($(date +%T))"
+candidate=$("$py" - "$results" <<'PY'
+import json, sys
+rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
+tune_rank = {r["bundle"]: r["mean_rank_share"] for r in rows if r["kind"] == "demo_rank"}
+spear = {r["bundle"]: r["spearman_chunk"] for r in rows if r["kind"] == "ranking"}
+eligible = [a for a in tune_rank if a != "w0" and spear[a] >= spear["w0"] - 0.03]
+best = min(eligible, key=lambda a: tune_rank[a]) if eligible else None
+adopt = False
+if best:
+    rank_pair = next(r for r in rows if r["kind"] == "demo_rank_paired" and r["b"].endswith(f"demo-rank-{best}-tune.json"))
+    spear_pair = next(r for r in rows if r["kind"] == "paired" and r["b"] == best and r["labels"][0].endswith("chunk-pos-7000.hdf5"))
+    worse = spear_pair["spearman_chunk_b_minus_a"] < 0 and spear_pair["spearman_chunk_p_two_sided"] < 0.05
+    adopt = rank_pair["b_minus_a"] < 0 and rank_pair["p_two_sided"] < 0.05 and not worse
+decision = {"kind": "decision", "rule": "lowest tuning demo rank among W > 0 within 0.03 of W = 0's tuning Spearman; adopted if paired rank gain p < 0.05 and Spearman not significantly lower",
+            "eligible": eligible, "candidate": best, "adopted": adopt, "tuning_mean_rank": tune_rank, "tuning_spearman": spear}
+with open(sys.argv[1], "a") as f:
+    f.write(json.dumps(decision) + "\n")
+print(json.dumps(decision), file=sys.stderr)
+print(best or "")
+PY
+)
+echo "== reported: lift_panda_5 (another expert), seed 7100 ($(date +%T))"
+shared="$root/../shared/data/robosuite/lift_panda_5.hdf5"
+report=(0)
+[ -n "$candidate" ] && report+=("${candidate#w}")
+for w in "${report[@]}"; do
+  demo_rank "$w" "$shared" report
+  rank "$w" 7100
+done
+if [ -n "$candidate" ]; then
+  "$py" "$here/demo_rank.py" paired --a "$P8/demo-rank-w0-report.json" --b "$P8/demo-rank-$candidate-report.json" --out "$results" > /dev/null
+  "$py" "$here/ranking.py" paired --a "$P8/scores-w0-7100.json" --b "$P8/scores-$candidate-7100.json" --out "$results" > /dev/null
+fi
+{ "$py" "$here/ranking.py" report "$results"; "$py" "$here/demo_rank.py" report "$results"; } > "${results%.jsonl}.md"
+cat "${results%.jsonl}.md"

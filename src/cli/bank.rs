@@ -1,0 +1,45 @@
+//! `lps data-bank`: the imagined states of a bundle's training data, stored in the bundle so
+//! answers carry each plan's similarity to the data (`lps::train::bank`).
+
+use anyhow::Result;
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+pub struct DataBankArgs {
+    /// The bundle (the bank is written into it as `data_bank.safetensors`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// The data it was trained on (robomimic .hdf5 with actions; repeat for several).
+    #[arg(long, required = true)]
+    pub data: Vec<lps::data::source::SourceSpec>,
+    /// Entries: windows of the data, each imagined from its first frame.
+    #[arg(long, default_value_t = 1024)]
+    pub entries: usize,
+    /// Steps imagined from each window's first frame under the recorded actions (the served
+    /// plans' horizon).
+    #[arg(long, default_value_t = 16)]
+    pub horizon: usize,
+    /// Seed of the window draw.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// libtorch threads.
+    #[arg(long, env = "LPS_THREADS", default_value_t = 1)]
+    pub threads: i32,
+}
+
+pub fn data_bank(args: DataBankArgs) -> Result<()> {
+    tch::set_num_threads(args.threads.max(1));
+    let entries = lps::train::bank::build(&lps::train::bank::BankOptions {
+        model: args.model.clone(),
+        data: args.data,
+        entries: args.entries,
+        horizon: args.horizon,
+        seed: args.seed,
+    })?;
+    println!(
+        "wrote {entries} imagined states ({} steps each) to {}",
+        args.horizon,
+        args.model.join(lps::bundle::DATA_BANK_FILE).display()
+    );
+    Ok(())
+}

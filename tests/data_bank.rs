@@ -1,0 +1,134 @@
+//! `lps data-bank` against the real binary and server: the bank is built from a real HDF5
+//! dataset, answers then carry the chosen plan's similarity to the data, every plan below
+//! `--fallback-similarity-below` marks the answer `fallback`, and a similarity weight without a
+//! bank is refused at start.
+
+mod common;
+
+use common::{CAMERAS, Server, lps, observation, plans};
+use lps::wire::proto;
+use std::path::Path;
+
+/// Three episodes of 20 steps for the test cameras with 7-dim actions.
+fn write_data(path: &Path) {
+    let file = hdf5::File::create(path).expect("create");
+    let data = file.create_group("data").expect("data");
+    let mut noise = common::Noise(5);
+    for e in 0..3 {
+        let demo = data.create_group(&format!("demo_{e}")).expect("demo");
+        let obs = demo.create_group("obs").expect("obs");
+        for camera in CAMERAS {
+            let pixels: Vec<u8> = (0..20 * 16 * 16 * 3)
+                .map(|_| (noise.next() * 255.0) as u8)
+                .collect();
+            obs.new_dataset::<u8>()
+                .shape([20, 16, 16, 3])
+                .create(camera)
+                .and_then(|d| d.write_raw(&pixels))
+                .expect("frames");
+        }
+        let actions: Vec<f32> = (0..20 * 7).map(|_| noise.next() * 2.0 - 1.0).collect();
+        demo.new_dataset::<f32>()
+            .shape([20, 7])
+            .create("actions")
+            .and_then(|d| d.write_raw(&actions))
+            .expect("actions");
+        for name in ["rewards", "dones"] {
+            demo.new_dataset::<f32>()
+                .shape([20])
+                .create(name)
+                .and_then(|d| d.write_raw(&[0f32; 20]))
+                .expect(name);
+        }
+    }
+    drop(data);
+    file.close().expect("close");
+}
+
+#[tokio::test]
+async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution() {
+    let scratch = tempfile::tempdir().expect("tempdir");
+    let data = scratch.path().join("data.hdf5");
+    write_data(&data);
+    let data_arg = data.to_str().expect("utf-8").to_string();
+    let server = Server::start_prepared(
+        |bundle| {
+            common::init_bundle(bundle, "tiny");
+            let bundle = bundle.to_str().expect("utf-8");
+            let out = lps(&[
+                "data-bank",
+                "--model",
+                bundle,
+                "--data",
+                &data_arg,
+                "--entries",
+                "40",
+                "--horizon",
+                "16",
+            ]);
+            assert!(out.contains("wrote 40 imagined states"), "{out}");
+        },
+        // Every cosine is at most 1: with this threshold every answer falls back.
+        &[
+            "--fallback-similarity-below",
+            "1.01",
+            "--similarity-weight",
+            "0.5",
+        ],
+    );
+    server.wait_serving().await;
+    let mut client = server.client().await;
+    let (tensor, _) = plans(2, 8, 16);
+    let answer = client
+        .steer(proto::SteerRequest {
+            work_fraction: 0.0,
+            compute_budget_ms: 0.0,
+            observation: Some(observation(2, 16)),
+            plans: Some(tensor.clone()),
+        })
+        .await
+        .expect("steer")
+        .into_inner();
+    let confidence = answer.confidence.expect("confidence");
+    let similarity = confidence
+        .data_similarity
+        .expect("a bundle with a bank reports it");
+    assert!((-1.0..=1.0 + 1e-5).contains(&similarity), "{similarity}");
+    assert!(confidence.fallback, "every plan is below 1.01");
+    // A budgeted answer is not exact: no similarity.
+    let budgeted = client
+        .steer(proto::SteerRequest {
+            work_fraction: 0.5,
+            compute_budget_ms: 0.0,
+            observation: Some(observation(2, 16)),
+            plans: Some(tensor),
+        })
+        .await
+        .expect("steer")
+        .into_inner();
+    assert_eq!(
+        budgeted.confidence.expect("confidence").data_similarity,
+        None
+    );
+
+    // No bank: a similarity weight is refused at start, naming the command that makes one.
+    let bundle = scratch.path().join("plain");
+    common::init_bundle(&bundle, "tiny");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
+        .args([
+            "serve",
+            "--addr",
+            "127.0.0.1:0",
+            "--metrics-addr",
+            "127.0.0.1:0",
+            "--similarity-weight",
+            "1",
+            "--model",
+        ])
+        .arg(&bundle)
+        .output()
+        .expect("run lps");
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("lps data-bank"), "{stderr}");
+}
