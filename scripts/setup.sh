@@ -17,7 +17,8 @@
 #   * With --lerobot (the tests do it): a third venv, $LPS_DEPS/lerobot-venv, with PyPI's
 #     lerobot 0.4.4 (it wants torch < 2.11: torch 2.10 with its CUDA wheels, ~8 GB, ~5 min on
 #     first use), plus the client's grpcio and protobuf (installed over lerobot's protobuf 6:
-#     only wandb, which steering does not import, declares protobuf < 7).
+#     only wandb, which steering does not import, declares protobuf < 7), and h5py for the
+#     LeRobot dataset converter (lps_client.lerobot_dataset).
 #   * protoc comes from the protoc-bin-vendored crate at build time; nothing to install.
 #
 # A second run finds everything in place and does nothing. Prints `export LIBTORCH=...` lines
@@ -103,7 +104,7 @@ OPENPI_REQUIREMENTS="openpi-client==0.1.2 numpy==1.26.4 websockets==15.0.1 msgpa
 venv "$OPENPI_VENV" "openpi client" "$OPENPI_REQUIREMENTS"
 if [ "${1:-}" = --lerobot ]; then
   LEROBOT_VENV="$DEPS/lerobot-venv"
-  venv "$LEROBOT_VENV" LeRobot "lerobot==0.4.4" "grpcio==1.86.0 protobuf==7.37.0"
+  venv "$LEROBOT_VENV" LeRobot "lerobot==0.4.4" "grpcio==1.86.0 protobuf==7.37.0 h5py==3.16.0"
   echo "export LPS_LEROBOT_PYTHON=$LEROBOT_VENV/bin/python"
 fi
 echo "export LIBTORCH=$LIBTORCH_DIR"
