@@ -121,13 +121,14 @@ def chunk_metrics(states: list[dict], key: str, seed: int = 0) -> dict:
 FALLBACK_THRESHOLDS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
 
 
-def fallback_metrics(states: list[dict], key: str, confidence: str, seed: int = 0) -> dict:
+def fallback_metrics(states: list[dict], key: str, confidence: str, seed: int = 0, thresholds=FALLBACK_THRESHOLDS, prefix: str = "") -> dict:
     """Knowing when not to steer (issue 23), on the chunk-end reward: per state, steering's gain
     over the base policy (the chunk reward of the top-scored candidate minus that of candidate 0,
     the base policy's own first sample); the Spearman, across states, of the server's relative
     margin (`confidence`) with that gain (> 0: the signal knows when steering helps); and for
     each threshold t the mean gain of steering with fallback (candidate 0 when the margin is
-    below t), beside the fallback rate. t = 0 is steering blindly."""
+    below t), beside the fallback rate. t = 0 is steering blindly. ``prefix`` names the keys of a
+    second signal's block (the data similarity's)."""
     rng = np.random.default_rng(seed)
     usable = [s for s in states if s.get("chunk_shaped") is not None and confidence in s]
     if not usable:
@@ -135,17 +136,33 @@ def fallback_metrics(states: list[dict], key: str, confidence: str, seed: int = 
     gains = np.array([float(s["chunk_shaped"][s[key] == s[key].max()].mean() - s["chunk_shaped"][0]) for s in usable])
     margins = np.array([float(s[confidence]) for s in usable])
     curve = []
-    for t in FALLBACK_THRESHOLDS:
+    for t in thresholds:
         kept = np.where(margins < t, 0.0, gains)
         curve.append({"threshold": t, "fallback_rate": round(float((margins < t).mean()), 4),
                       "gain_vs_base": round(float(kept.mean()), 5), "gain_vs_base_ci95": bootstrap(list(kept), rng)})
     hurt = gains < 0
+    if prefix:
+        return {f"{prefix}_spearman_with_gain": round(spearman(margins, gains), 4),
+                f"{prefix}_when_steering_hurts": round(float(margins[hurt].mean()), 4) if hurt.any() else None,
+                f"{prefix}_when_steering_helps": round(float(margins[gains > 0].mean()), 4) if (gains > 0).any() else None,
+                f"{prefix}_fallback_curve": curve}
     return {"fallback_states": len(usable), "steer_gain_vs_base": round(float(gains.mean()), 5),
             "steer_hurts_share": round(float(hurt.mean()), 4),
             "margin_spearman_with_gain": round(spearman(margins, gains), 4),
             "margin_when_steering_hurts": round(float(margins[hurt].mean()), 4) if hurt.any() else None,
             "margin_when_steering_helps": round(float(margins[gains > 0].mean()), 4) if (gains > 0).any() else None,
             "fallback_curve": curve}
+
+
+SIMILARITY_THRESHOLDS = (-1.0, 0.5, 0.6, 0.65, 0.7, 0.75, 0.8)
+
+
+def similarity_fallback(states: list[dict], key: str) -> dict:
+    """The same for the data similarity (a bundle with a data bank): fall back to candidate 0
+    when the chosen plan's similarity to the data is below t, at fixed thresholds (-1: never)."""
+    if not any("data_similarity" in s for s in states):
+        return {}
+    return fallback_metrics(states, key, "data_similarity", thresholds=SIMILARITY_THRESHOLDS, prefix="similarity")
 
 
 def metrics(states: list[dict], key: str, seed: int = 0) -> dict:
@@ -319,12 +336,14 @@ def rank(args) -> None:
                 s["score"] = np.where(finished, s["score"], s["score"] - 1e6)
                 s["work_done"] = float(scored.work.fraction)
             s["relative_margin"] = float(scored.confidence.relative_margin)
+            if scored.confidence.data_similarity is not None:
+                s["data_similarity"] = float(scored.confidence.data_similarity)
             if len(s["score"]) != len(s["plans"]):
                 raise SystemExit(f"the server returned {len(s['score'])} scores for {len(s['plans'])} plans")
     line = {"kind": "ranking", "task": str(meta["task"]), "robot": str(meta["robot"]), "bundle": args.bundle, "labels": args.labels,
             "label_seeds": [int(m["seed"]) for m in metas], "history_steps": steps, "work_fraction": args.work_fraction,
             **({"work_done": float(np.mean([s["work_done"] for s in states]))} if args.work_fraction > 0 else {}), "max_steps": int(meta.get("max_steps", 0)), "candidates": int(meta["candidates"]), **metrics(states, "score"),
-            **chunk_metrics(states, "score"), **fallback_metrics(states, "score", "relative_margin"),
+            **chunk_metrics(states, "score"), **fallback_metrics(states, "score", "relative_margin"), **similarity_fallback(states, "score"),
             "reference_shaped_return": {k: v for k, v in metrics(states, "shaped").items() if k in ("auc", "top1_minus_mean_points")},
             "wall_s": round(time.time() - started, 1)}
     emit(line, args.out)

@@ -97,5 +97,24 @@ if [ -n "$candidate" ]; then
   "$py" "$here/demo_rank.py" paired --a "$P8/demo-rank-w0-report.json" --b "$P8/demo-rank-$candidate-report.json" --out "$results" > /dev/null
   "$py" "$here/ranking.py" paired --a "$P8/scores-w0-7100.json" --b "$P8/scores-$candidate-7100.json" --out "$results" > /dev/null
 fi
-{ "$py" "$here/ranking.py" report "$results"; "$py" "$here/demo_rank.py" report "$results"; } > "${results%.jsonl}.md"
+# Knowing when not to steer (issue 23): the W = 0 rankings carry the chosen plan's data
+# similarity per state; fall back to the DP's first sample below a threshold (chosen on 7000,
+# read on 7100 at the same threshold).
+fallback_table() {
+  "$py" - "$results" <<'PY'
+import json, sys
+rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
+print("| bundle | label seed | steering gain vs base | steering hurts | Spearman(similarity, gain) | similarity when it hurts / helps | gain with fallback below 0.6 / 0.65 / 0.7 / 0.75 (fallback rate) |")
+print("|---|---|---|---|---|---|---|")
+for r in rows:
+    if r.get("kind") != "ranking" or r.get("bundle") != "w0" or "similarity_fallback_curve" not in r:
+        continue
+    seed = r["labels"][0].rsplit("-", 1)[-1].removesuffix(".hdf5")
+    curve = {round(c["threshold"], 2): c for c in r["similarity_fallback_curve"]}
+    cells = " / ".join(f'{curve[t]["gain_vs_base"]:+.4f} ({100 * curve[t]["fallback_rate"]:.0f}%)' for t in (0.6, 0.65, 0.7, 0.75))
+    print(f'| w0 | {seed} | {r["steer_gain_vs_base"]:+.4f} | {100 * r["steer_hurts_share"]:.0f}% | {r["similarity_spearman_with_gain"]:+.3f} | '
+          f'{r["similarity_when_steering_hurts"]} / {r["similarity_when_steering_helps"]} | {cells} |')
+PY
+}
+{ "$py" "$here/ranking.py" report "$results"; "$py" "$here/demo_rank.py" report "$results"; echo; fallback_table; } > "${results%.jsonl}.md"
 cat "${results%.jsonl}.md"
