@@ -5,6 +5,7 @@
 //! model and run a warm-up request, flip to SERVING; on shutdown flip to NOT_SERVING, stop
 //! accepting, finish every request in flight, then let the model thread drain and exit.
 
+pub mod answer;
 pub mod batch;
 pub mod budget;
 pub mod call;
@@ -371,8 +372,10 @@ where
             budget
         },
         engine,
-        fallback_below: options.fallback_below,
-        fallback_similarity_below: options.fallback_similarity_below,
+        fallback: answer::FallbackRule {
+            margin_below: options.fallback_below,
+            similarity_below: options.fallback_similarity_below,
+        },
         decisions: decisions.clone(),
         config: std::sync::Arc::new(summary.config.clone()),
         // Half the cores for large decodes, so the model keeps at least one.

@@ -1,6 +1,7 @@
 //! The `lps.v1.Steering` gRPC service: validation at the edge, the engine behind it, timing
 //! and metrics on every answer. Nothing here touches tch.
 
+use super::answer;
 use super::call::{deadline_of, record, wants_fault};
 use super::decision_log::Snapshot;
 use super::engine::{Engine, EngineError, JobDone};
@@ -19,10 +20,8 @@ pub struct Ready {
     pub limits: Limits,
     /// The `GetModelInfo` answer.
     pub info: proto::ModelInfo,
-    /// Relative margin below which answers carry `fallback` (0: never).
-    pub fallback_below: f32,
-    /// Similarity to the data below which, for every plan, answers carry `fallback`.
-    pub fallback_similarity_below: Option<f32>,
+    /// When answers carry `fallback`.
+    pub fallback: super::answer::FallbackRule,
     /// The bundle's config, shared with the decoding tasks without a copy per request.
     pub config: Arc<crate::config::BundleConfig>,
     /// Admission by bytes: every request's declared sizes are charged here before decoding.
@@ -209,8 +208,10 @@ impl SteeringService {
                 inject_fault,
             )
             .await?;
-        let confidence = self.confidence("Score", &done.output)?;
-        let decision_id = self.log(snapshot, &done, &confidence);
+        let ready = self.ready()?;
+        let confidence = answer::confidence(ready.fallback, "Score", &done.output);
+        let decision_id =
+            answer::log_decision(ready.decisions.as_deref(), snapshot, &done, &confidence);
         let step_values = done
             .output
             .step_values
@@ -250,8 +251,10 @@ impl SteeringService {
             )
             .await?;
         let best = done.output.best_index;
-        let confidence = self.confidence("Steer", &done.output)?;
-        let decision_id = self.log(snapshot, &done, &confidence);
+        let ready = self.ready()?;
+        let confidence = answer::confidence(ready.fallback, "Steer", &done.output);
+        let decision_id =
+            answer::log_decision(ready.decisions.as_deref(), snapshot, &done, &confidence);
         Ok(Response::new(proto::SteerResponse {
             best_index: best as u32,
             best_plan: Some(crate::wire::pack(
@@ -321,52 +324,6 @@ impl SteeringService {
             timing: Some(timing(&done, started)),
             scores: done.output.scores,
         }))
-    }
-
-    /// Logs an answered decision when the log is on; its id, else 0.
-    fn log(
-        &self,
-        snapshot: Option<Snapshot>,
-        done: &JobDone,
-        confidence: &proto::Confidence,
-    ) -> u64 {
-        match (
-            self.ready.get().and_then(|r| r.decisions.as_ref()),
-            snapshot,
-        ) {
-            (Some(log), Some(snapshot)) => log.record(
-                snapshot,
-                &done.plans,
-                &done.output.scores,
-                done.output.best_index,
-                confidence,
-            ),
-            _ => 0,
-        }
-    }
-
-    /// The answer's confidence, recorded in the confidence histogram and the fallback counter.
-    fn confidence(
-        &self,
-        method: &'static str,
-        output: &crate::api::ScoreOutput,
-    ) -> Result<proto::Confidence, Status> {
-        let ready = self.ready()?;
-        let mut c = crate::api::confidence(&output.scores, ready.fallback_below);
-        let similarity = output.similarity.as_deref();
-        if let (Some(below), Some(s)) = (ready.fallback_similarity_below, similarity) {
-            c.fallback |= s.iter().all(|&v| v < below);
-        }
-        metrics::histogram!(m::CONFIDENCE, "method" => method).record(c.relative_margin as f64);
-        if c.fallback {
-            metrics::counter!(m::FALLBACKS, "method" => method).increment(1);
-        }
-        Ok(proto::Confidence {
-            margin: c.margin,
-            relative_margin: c.relative_margin,
-            fallback: c.fallback,
-            data_similarity: similarity.and_then(|s| s.get(output.best_index).copied()),
-        })
     }
 }
 
