@@ -48,11 +48,8 @@ impl DataBank {
 
     /// The bank of `features` (`[M, feat]`, normalized here), for tests.
     pub fn from_features(features: &Tensor, horizon: usize) -> Self {
-        let norms = features
-            .norm_scalaropt_dim(2.0, [-1].as_slice(), true)
-            .clamp_min(1e-12);
         Self {
-            features: (features.to_kind(Kind::Float) / norms),
+            features: unit_rows(&features.to_kind(Kind::Float)),
             horizon,
         }
     }
@@ -75,14 +72,19 @@ impl DataBank {
                 Tensor::cat(&[deter.to_kind(Kind::Float), one_hot], 1)
             }
         };
-        let norms = feat
-            .norm_scalaropt_dim(2.0, [-1].as_slice(), true)
-            .clamp_min(1e-12);
-        let best = (feat / norms)
+        let best = unit_rows(&feat)
             .matmul(&self.features.tr())
             .amax([1].as_slice(), false)
             .to_device(Device::Cpu)
             .contiguous();
         Ok(Vec::<f32>::try_from(best)?)
     }
+}
+
+/// Each row of `rows` (`[N, D]`) scaled to length 1 (an all-zero row stays zero): what the bank
+/// stores and what its cosines are taken of.
+pub fn unit_rows(rows: &Tensor) -> Tensor {
+    rows / rows
+        .norm_scalaropt_dim(2.0, [-1].as_slice(), true)
+        .clamp_min(1e-12)
 }

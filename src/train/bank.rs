@@ -89,7 +89,7 @@ pub fn build(options: &BankOptions) -> anyhow::Result<usize> {
                 [n as i64, config.action_dim as i64],
                 (Kind::Float, Device::Cpu),
             );
-            let mut state = model
+            let start = model
                 .rssm
                 .obs_step(
                     &model.rssm.initial_drawn(n as i64, Draw::Mode),
@@ -98,20 +98,13 @@ pub fn build(options: &BankOptions) -> anyhow::Result<usize> {
                     Draw::Mode,
                 )
                 .0;
-            for k in 0..options.horizon as i64 {
-                state = model
-                    .rssm
-                    .img_step(&state, &actions.select(1, k), Draw::Mode);
-            }
-            state.feat().to_kind(Kind::Float)
+            super::value::imagine_drawn(model, &start, &actions, Draw::Mode)
+                .select(1, -1)
+                .to_kind(Kind::Float)
         });
         rows.push(end);
     }
-    let features = Tensor::cat(&rows, 0);
-    let norms = features
-        .norm_scalaropt_dim(2.0, [-1].as_slice(), true)
-        .clamp_min(1e-12);
-    let features = &features / norms;
+    let features = crate::steer::bank::unit_rows(&Tensor::cat(&rows, 0));
     let mut named = BTreeMap::new();
     named.insert("features".to_string(), features);
     named.insert(
