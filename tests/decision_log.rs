@@ -23,6 +23,25 @@ fn steer(seed: u64, b: usize) -> (proto::SteerRequest, Vec<f32>) {
     )
 }
 
+/// `lps train-value` of `bundle` on the decision log `log` into `out`, with `extra` flags.
+fn train_value(
+    bundle: &std::path::Path,
+    log: &std::path::Path,
+    out: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
+        .args(["train-value", "--model"])
+        .arg(bundle)
+        .arg("--decisions")
+        .arg(log)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .expect("run lps")
+}
+
 fn rule(status: &tonic::Status) -> String {
     status
         .metadata()
@@ -170,16 +189,12 @@ async fn decisions_and_outcomes_are_logged_as_answered_and_train_the_value_head(
     // The log trains the value head: two usable decisions, two without outcomes skipped.
     let bundle = server.dir.path().join("bundle");
     let out = logs.path().join("value");
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
-        .args(["train-value", "--model"])
-        .arg(&bundle)
-        .arg("--decisions")
-        .arg(&log_dir)
-        .arg("--out")
-        .arg(&out)
-        .args(["--steps", "3", "--batch", "2", "--horizon", "8"])
-        .output()
-        .expect("run lps");
+    let output = train_value(
+        &bundle,
+        &log_dir,
+        &out,
+        &["--steps", "3", "--batch", "2", "--horizon", "8"],
+    );
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "{stderr}");
     assert!(
@@ -190,16 +205,13 @@ async fn decisions_and_outcomes_are_logged_as_answered_and_train_the_value_head(
     assert!(record.contains("decisions:"), "{record}");
 
     // --context above 1 cannot be served by a log that keeps one frame per decision.
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
-        .args(["train-value", "--model"])
-        .arg(&bundle)
-        .arg("--decisions")
-        .arg(&log_dir)
-        .arg("--out")
-        .arg(logs.path().join("refused"))
-        .args(["--steps", "1", "--context", "2"])
-        .output()
-        .expect("run lps");
+    let refused = logs.path().join("refused");
+    let output = train_value(
+        &bundle,
+        &log_dir,
+        &refused,
+        &["--steps", "1", "--context", "2"],
+    );
     assert!(!output.status.success());
     assert!(String::from_utf8_lossy(&output.stderr).contains("--context 2 with --decisions"));
 }
