@@ -1,7 +1,7 @@
 # Sourced by the simulator scripts of bench/robosuite (run.sh, steering.sh, train_small.sh) from
 # the repository root with $root set: the project's set-up, EGL for offscreen rendering, the
 # release build, the pinned simulator venv, and the lanes that run independent stages side by
-# side. Sets lps, py, here; defines spawn and join.
+# side. Sets lps, py, here; defines spawn, join, served_ranking and served_demo_rank.
 eval "$(bash scripts/setup.sh)"
 # Offscreen rendering on the CPU through EGL (Mesa): Debian's libegl1 + libopengl0.
 if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.so.0'; }; then
@@ -40,4 +40,26 @@ join() {
   for pid in "${pids[@]}"; do wait "$pid" || failed=1; done
   pids=()
   [ "$failed" -eq 0 ] || { echo "a stage run in a lane failed (its error is above)" >&2; exit 1; }
+}
+
+# served_ranking BUNDLE [SERVE FLAGS...] -- RANKING ARGS...: `ranking.py rank` of BUNDLE through a
+# real `lps serve` started with SERVE FLAGS.
+served_ranking() {
+  local bundle="$1" flags=()
+  shift
+  while [ $# -gt 0 ] && [ "$1" != "--" ]; do flags+=("$1"); shift; done
+  shift
+  LPS="$lps" bash scripts/with-server.sh "$bundle" "${flags[@]}" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
+    "$py" "$here/ranking.py" "$@"
+}
+
+# served_demo_rank JSON NAME DATA RESULTS BUNDLE [SERVE FLAGS...]: the main job's check (`lps
+# client --observations DATA --plans 400 --requests 40 --json` against a real server of BUNDLE),
+# kept per request in JSON (reused when it exists) and recorded under NAME in RESULTS.
+served_demo_rank() {
+  local json="$1" name="$2" data="$3" results="$4" bundle="$5"
+  shift 5
+  [ -f "$json" ] || LPS="$lps" bash scripts/with-server.sh "$bundle" "$@" -- "$lps" client --observations "$data" --plans 400 --requests 40 --json > "$json.part"
+  [ -f "$json" ] || mv "$json.part" "$json"
+  "$py" "$here/demo_rank.py" record --client-json "$json" --bundle "$name" --data "$data" --out "$results" > /dev/null
 }

@@ -76,15 +76,11 @@ join
 : > "$results"
 # demo_rank NAME BUNDLE DATA TAG: the main job's check, kept per request.
 demo_rank() {
-  local json="$P7/demo-rank-$1-$4.json"
-  [ -f "$json" ] || LPS="$lps" bash scripts/with-server.sh "$2" -- "$lps" client --observations "$3" --plans 400 --requests 40 --json > "$json.part"
-  [ -f "$json" ] || mv "$json.part" "$json"
-  "$py" "$here/demo_rank.py" record --client-json "$json" --bundle "$1" --data "$3" --out "$results" > /dev/null
+  served_demo_rank "$P7/demo-rank-$1-$4.json" "$1" "$3" "$results" "$2"
 }
 # rank NAME BUNDLE SEED: the chunk-end labels through a real server.
 rank() {
-  LPS="$lps" bash scripts/with-server.sh "$2" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
-    "$py" "$here/ranking.py" --labels "$L/chunk-pos-$3.hdf5" --bundle "$1" --history 0 --out "$results" \
+  served_ranking "$2" -- --labels "$L/chunk-pos-$3.hdf5" --bundle "$1" --history 0 --out "$results" \
     --scores-out "$P7/scores-$1-$3.json" > /dev/null
 }
 echo "== tuning: held-out demos of the same expert, seed 7000 ($(date +%T))"

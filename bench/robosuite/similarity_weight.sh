@@ -43,16 +43,12 @@ weights=(0 1 4 16 64)
 : > "$results"
 # demo_rank W DATA TAG: the main job's check, kept per request.
 demo_rank() {
-  local json="$P8/demo-rank-w$1-$3.json"
-  [ -f "$json" ] || LPS="$lps" bash scripts/with-server.sh "$bundle" --similarity-weight "$1" -- "$lps" client --observations "$2" --plans 400 --requests 40 --json > "$json.part"
-  [ -f "$json" ] || mv "$json.part" "$json"
-  "$py" "$here/demo_rank.py" record --client-json "$json" --bundle "w$1" --data "$2" --out "$results" > /dev/null
+  served_demo_rank "$P8/demo-rank-w$1-$3.json" "w$1" "$2" "$results" "$bundle" --similarity-weight "$1"
 }
 # rank W SEED: the chunk-end labels through a real server.
 rank() {
-  LPS="$lps" bash scripts/with-server.sh "$bundle" --similarity-weight "$1" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
-    "$py" "$here/ranking.py" --labels "$L/chunk-pos-$2.hdf5" --bundle "w$1" --history 0 --out "$results" \
-    --scores-out "$P8/scores-w$1-$2.json" > /dev/null
+  served_ranking "$bundle" --similarity-weight "$1" -- --labels "$L/chunk-pos-$2.hdf5" --bundle "w$1" --history 0 \
+    --out "$results" --scores-out "$P8/scores-w$1-$2.json" > /dev/null
 }
 echo "== tuning: held-out demos of the same expert, seed 7000 ($(date +%T))"
 for w in "${weights[@]}"; do
