@@ -155,29 +155,11 @@ impl Segment {
             .create("scores")
             .and_then(|ds| ds.write_raw(&d.scores))
             .map_err(err)?;
-        let chosen = d.chosen as u32;
-        group
-            .new_attr::<u32>()
-            .create("chosen")
-            .and_then(|a| a.write_scalar(&chosen))
-            .map_err(err)?;
-        for (name, value) in [("margin", d.margin), ("relative_margin", d.relative_margin)] {
-            group
-                .new_attr::<f32>()
-                .create(name)
-                .and_then(|a| a.write_scalar(&value))
-                .map_err(err)?;
-        }
-        group
-            .new_attr::<u8>()
-            .create("fallback")
-            .and_then(|a| a.write_scalar(&u8::from(d.fallback)))
-            .map_err(err)?;
-        group
-            .new_attr::<f64>()
-            .create("unix_time_s")
-            .and_then(|a| a.write_scalar(&d.unix_time_s))
-            .map_err(err)?;
+        write_attr(&group, "chosen", d.chosen as u32).map_err(err)?;
+        write_attr(&group, "margin", d.margin).map_err(err)?;
+        write_attr(&group, "relative_margin", d.relative_margin).map_err(err)?;
+        write_attr(&group, "fallback", u8::from(d.fallback)).map_err(err)?;
+        write_attr(&group, "unix_time_s", d.unix_time_s).map_err(err)?;
         self.written += 1;
         Ok(())
     }
@@ -194,6 +176,19 @@ impl Segment {
         std::fs::rename(&partial, &done).map_err(|e| write_error(&done, "/", e))?;
         Ok(done)
     }
+}
+
+/// Writes the scalar attribute `name` of `group`.
+fn write_attr<T: hdf5::H5Type>(group: &hdf5::Group, name: &str, value: T) -> hdf5::Result<()> {
+    group.new_attr::<T>().create(name)?.write_scalar(&value)
+}
+
+/// Reads the scalar attribute `name` of `group`, naming it in the error.
+fn read_attr<T: hdf5::H5Type>(group: &hdf5::Group, name: &str) -> Result<T, String> {
+    group
+        .attr(name)
+        .and_then(|a| a.read_scalar::<T>())
+        .map_err(|e| format!("attribute {name}: {e}"))
 }
 
 /// Appends `outcome` as one line to `file` (the outcomes file) and flushes it.
@@ -290,15 +285,7 @@ fn read_segment(path: &Path, out: &mut Vec<Decision>) -> Result<(), DataError> {
                 scores.len()
             )));
         }
-        let attr_f32 = |n: &str| {
-            g.attr(n)
-                .and_then(|a| a.read_scalar::<f32>())
-                .map_err(|e| bad(format!("attribute {n}: {e}")))
-        };
-        let chosen = g
-            .attr("chosen")
-            .and_then(|a| a.read_scalar::<u32>())
-            .map_err(|e| bad(format!("attribute chosen: {e}")))? as usize;
+        let chosen = read_attr::<u32>(&g, "chosen").map_err(&bad)? as usize;
         if chosen >= count {
             return Err(bad(format!("chosen {chosen} is not one of {count} plans")));
         }
@@ -339,17 +326,10 @@ fn read_segment(path: &Path, out: &mut Vec<Decision>) -> Result<(), DataError> {
             plans,
             scores,
             chosen,
-            margin: attr_f32("margin")?,
-            relative_margin: attr_f32("relative_margin")?,
-            fallback: g
-                .attr("fallback")
-                .and_then(|a| a.read_scalar::<u8>())
-                .map_err(|e| bad(format!("attribute fallback: {e}")))?
-                != 0,
-            unix_time_s: g
-                .attr("unix_time_s")
-                .and_then(|a| a.read_scalar::<f64>())
-                .map_err(|e| bad(format!("attribute unix_time_s: {e}")))?,
+            margin: read_attr(&g, "margin").map_err(&bad)?,
+            relative_margin: read_attr(&g, "relative_margin").map_err(&bad)?,
+            fallback: read_attr::<u8>(&g, "fallback").map_err(&bad)? != 0,
+            unix_time_s: read_attr(&g, "unix_time_s").map_err(&bad)?,
         });
     }
     Ok(())
