@@ -121,14 +121,15 @@ def chunk_metrics(states: list[dict], key: str, seed: int = 0) -> dict:
 FALLBACK_THRESHOLDS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
 
 
-def fallback_metrics(states: list[dict], key: str, confidence: str, seed: int = 0, thresholds=FALLBACK_THRESHOLDS, prefix: str = "") -> dict:
+def fallback_metrics(states: list[dict], key: str, confidence: str, seed: int = 0, thresholds=FALLBACK_THRESHOLDS, name: str = "margin",
+                     curve_key: str = "fallback_curve", with_gains: bool = True) -> dict:
     """Knowing when not to steer (issue 23), on the chunk-end reward: per state, steering's gain
     over the base policy (the chunk reward of the top-scored candidate minus that of candidate 0,
     the base policy's own first sample); the Spearman, across states, of the server's relative
     margin (`confidence`) with that gain (> 0: the signal knows when steering helps); and for
     each threshold t the mean gain of steering with fallback (candidate 0 when the margin is
-    below t), beside the fallback rate. t = 0 is steering blindly. ``prefix`` names the keys of a
-    second signal's block (the data similarity's)."""
+    below t), beside the fallback rate. t = 0 is steering blindly. ``name`` and ``curve_key``
+    name the signal's keys; ``with_gains`` adds the gain summary (once per ranking line)."""
     rng = np.random.default_rng(seed)
     usable = [s for s in states if s.get("chunk_shaped") is not None and confidence in s]
     if not usable:
@@ -141,17 +142,14 @@ def fallback_metrics(states: list[dict], key: str, confidence: str, seed: int = 
         curve.append({"threshold": t, "fallback_rate": round(float((margins < t).mean()), 4),
                       "gain_vs_base": round(float(kept.mean()), 5), "gain_vs_base_ci95": bootstrap(list(kept), rng)})
     hurt = gains < 0
-    if prefix:
-        return {f"{prefix}_spearman_with_gain": round(spearman(margins, gains), 4),
-                f"{prefix}_when_steering_hurts": round(float(margins[hurt].mean()), 4) if hurt.any() else None,
-                f"{prefix}_when_steering_helps": round(float(margins[gains > 0].mean()), 4) if (gains > 0).any() else None,
-                f"{prefix}_fallback_curve": curve}
+    block = {f"{name}_spearman_with_gain": round(spearman(margins, gains), 4),
+             f"{name}_when_steering_hurts": round(float(margins[hurt].mean()), 4) if hurt.any() else None,
+             f"{name}_when_steering_helps": round(float(margins[gains > 0].mean()), 4) if (gains > 0).any() else None,
+             curve_key: curve}
+    if not with_gains:
+        return block
     return {"fallback_states": len(usable), "steer_gain_vs_base": round(float(gains.mean()), 5),
-            "steer_hurts_share": round(float(hurt.mean()), 4),
-            "margin_spearman_with_gain": round(spearman(margins, gains), 4),
-            "margin_when_steering_hurts": round(float(margins[hurt].mean()), 4) if hurt.any() else None,
-            "margin_when_steering_helps": round(float(margins[gains > 0].mean()), 4) if (gains > 0).any() else None,
-            "fallback_curve": curve}
+            "steer_hurts_share": round(float(hurt.mean()), 4), **block}
 
 
 SIMILARITY_THRESHOLDS = (-1.0, 0.5, 0.6, 0.65, 0.7, 0.75, 0.8)
@@ -162,7 +160,8 @@ def similarity_fallback(states: list[dict], key: str) -> dict:
     when the chosen plan's similarity to the data is below t, at fixed thresholds (-1: never)."""
     if not any("data_similarity" in s for s in states):
         return {}
-    return fallback_metrics(states, key, "data_similarity", thresholds=SIMILARITY_THRESHOLDS, prefix="similarity")
+    return fallback_metrics(states, key, "data_similarity", thresholds=SIMILARITY_THRESHOLDS, name="similarity",
+                            curve_key="similarity_fallback_curve", with_gains=False)
 
 
 def metrics(states: list[dict], key: str, seed: int = 0) -> dict:
