@@ -552,6 +552,23 @@ async fn sigterm_finishes_every_request_in_flight_and_exits_zero() {
 }
 
 #[tokio::test]
+async fn sigterm_while_the_model_loads_waits_for_it_and_exits_zero() {
+    // Many warm-up requests keep the model thread busy well past the moment the listeners
+    // are bound and the ready file appears, so the signal lands while it is still loading
+    // (a process that exits under a running model thread aborts in libtorch's teardown).
+    let mut server = Server::start(&["--warmup-requests", "300"]);
+    server.terminate();
+    let status = server.wait_exit(Duration::from_secs(60));
+    let log = server.log();
+    assert!(status.success(), "exit status {status:?}; log:\n{log}");
+    assert!(
+        log.contains("shutdown requested while loading the model")
+            && log.contains("stopped before serving"),
+        "{log}"
+    );
+}
+
+#[tokio::test]
 async fn reflection_lists_the_services_without_the_proto_file() {
     use tonic_reflection::pb::v1::{
         ServerReflectionRequest, server_reflection_client::ServerReflectionClient,

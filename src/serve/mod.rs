@@ -316,30 +316,41 @@ where
         .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));
     let server_task = tokio::spawn(server);
 
-    // The shutdown signal is watched from the start, so a signal during loading is honoured.
+    // The shutdown signal is watched from the start, so a signal during loading is honoured:
+    // the listeners close at once, and the process exits once the model thread has finished
+    // loading and ended (leaving it running while the process exits tears libtorch down under
+    // it, which aborts).
     tokio::pin!(shutdown);
-    let started = tokio::select! {
-        started = Engine::start_with(
-            {
-                let load_options = options.engine.load.clone();
-                move || load(&load_options)
-            },
-            options.engine.policy,
-            options.engine.max_queued_requests,
-            options.engine.warmup_requests,
-        ) => Some(started),
-        _ = &mut shutdown => None,
+    let start = Engine::start_with(
+        {
+            let load_options = options.engine.load.clone();
+            move || load(&load_options)
+        },
+        options.engine.policy,
+        options.engine.max_queued_requests,
+        options.engine.warmup_requests,
+    );
+    tokio::pin!(start);
+    let (started, stopping) = tokio::select! {
+        started = &mut start => (started, false),
+        _ = &mut shutdown => {
+            tracing::info!("shutdown requested while loading the model: stopping once it has loaded");
+            let _ = stop_tx.send(true);
+            (start.await, true)
+        }
     };
     let (engine, model_thread) = match started {
-        Some(Ok(started)) => started,
+        Ok(started) if !stopping => started,
         other => {
             let _ = stop_tx.send(true);
             let _ = server_task.await;
             let _ = metrics_task.await;
             return match other {
-                Some(Err(e)) => Err(anyhow::anyhow!("{e}")),
-                _ => {
-                    tracing::info!("shutdown requested while loading the model");
+                Err(e) => Err(anyhow::anyhow!("{e}")),
+                Ok((engine, model_thread)) => {
+                    drop(engine);
+                    tokio::task::spawn_blocking(move || model_thread.join()).await?;
+                    tracing::info!("stopped before serving; bye");
                     Ok(())
                 }
             };

@@ -214,9 +214,19 @@ impl Engine {
             .name("lps-model".into())
             .spawn(move || model_thread(load, warmup, ready_tx, batch_rx, done_tx))
             .map_err(|e| format!("cannot start the model thread: {e}"))?;
-        let (summary, shrink) = ready_rx
+        let loaded = ready_rx
             .await
-            .map_err(|_| "the model thread died while loading".to_string())??;
+            .map_err(|_| "the model thread died while loading".to_string())
+            .and_then(|loaded| loaded);
+        let (summary, shrink) = match loaded {
+            Ok(loaded) => loaded,
+            Err(e) => {
+                // The thread has given up (or died): wait until it has ended, so no libtorch
+                // work outlives the caller's return.
+                let _ = tokio::task::spawn_blocking(move || thread.join()).await;
+                return Err(e);
+            }
+        };
         let limit = max_queued_requests.max(1);
         let (queue_tx, queue_rx) = mpsc::channel(limit);
         tokio::spawn(batcher(queue_rx, batch_tx, done_rx, policy));
