@@ -43,7 +43,7 @@ fn options(
         progress: false,
         precision: lps::api::Precision::F32,
         profile: false,
-        proprio_weight: 1.0,
+        weights: lps::train::imagined::LossWeights::default(),
     }
 }
 

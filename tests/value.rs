@@ -121,7 +121,7 @@ fn trained() -> Trained {
         progress: false,
         precision: lps::api::Precision::F32,
         profile: false,
-        proprio_weight: 1.0,
+        weights: lps::train::imagined::LossWeights::default(),
     };
     train(&wm).expect("world model");
     let value = |out: PathBuf, shift_penalty: bool| {
@@ -576,7 +576,7 @@ async fn value_training_can_query_a_live_policy_server() {
         progress: false,
         precision: lps::api::Precision::F32,
         profile: false,
-        proprio_weight: 1.0,
+        weights: lps::train::imagined::LossWeights::default(),
     };
     tokio::task::spawn_blocking(move || train(&options).map(|_| ()))
         .await

@@ -60,6 +60,14 @@ pub struct LoopArgs {
     /// values) beside the images' (summed over pixels); bundles with --proprio only.
     #[arg(long, default_value_t = 1.0)]
     pub proprio_weight: f64,
+    /// Weight of the imagination objective: from every frame's one-frame start state the prior
+    /// runs open loop under the recorded actions and must predict the later frames'
+    /// proprioception and rewards (0: off, DreamerV3's objective alone).
+    #[arg(long, default_value_t = 0.0)]
+    pub imagined_weight: f64,
+    /// Open-loop steps of the imagination objective (clamped to --seq-len minus one).
+    #[arg(long, default_value_t = 16)]
+    pub imagined_horizon: usize,
 }
 
 /// One `--proprio KEY:DIM`: a low-dimensional observation key and its width.
@@ -237,7 +245,11 @@ pub fn train_options(
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         precision: run.precision,
         profile: run.profile,
-        proprio_weight: run.proprio_weight,
+        weights: lps::train::imagined::LossWeights {
+            proprio: run.proprio_weight,
+            imagined: run.imagined_weight,
+            imagined_horizon: run.imagined_horizon.max(1),
+        },
     })
 }
 

@@ -1,8 +1,9 @@
 //! The DreamerV3 world-model objective (SPEC "World model"): reconstruction (MSE summed over
 //! pixels), reward (two-hot, symlog) and continue (Bernoulli) where the source has them, and
 //! KL balancing with free bits: `0.5 max(1, KL(sg(post) || prior)) + 0.1 max(1, KL(post ||
-//! sg(prior)))`.
+//! sg(prior)))`; optionally the imagination objective of [`super::imagined`].
 
+use super::imagined::{LossWeights, imagined_loss};
 use super::profile::Phases;
 use crate::config::{BundleConfig, Normalization, Proprio};
 use crate::data::sampler::Batch;
@@ -125,14 +126,14 @@ pub fn world_model_loss(
     batch: &Batch,
     transition: Transition,
     config: &BundleConfig,
-    proprio_weight: f64,
+    weights: &LossWeights,
 ) -> Losses {
     world_model_loss_profiled(
         model,
         batch,
         transition,
         config,
-        proprio_weight,
+        weights,
         &mut Phases::off(),
     )
 }
@@ -141,13 +142,15 @@ pub fn world_model_loss(
 /// action normalization), `encoder`, `observe` (the posterior scan), `decoder` (with the
 /// reconstruction loss) and `heads_kl` (reward, continue, KL). Where the bundle and the batch
 /// have proprioception, its reconstruction (squared error summed over the normalized values)
-/// is added to the image reconstruction with weight `proprio_weight`.
+/// is added to the image reconstruction with weight `weights.proprio`. With
+/// `weights.imagined > 0` the imagination objective (its proprioception part weighted by
+/// `weights.proprio` too) is added with that weight, charged to `imagined`.
 pub fn world_model_loss_profiled(
     model: &WorldModel,
     batch: &Batch,
     transition: Transition,
     config: &BundleConfig,
-    proprio_weight: f64,
+    weights: &LossWeights,
     phases: &mut Phases,
 ) -> Losses {
     let l = batch.images[0].size()[1];
@@ -221,10 +224,27 @@ pub fn world_model_loss_profiled(
     let rep_kl = categorical_kl(&post, &prior.detach())
         .clamp_min(1.0)
         .mean(Kind::Float);
-    let total =
-        &rec + &proprio_rec * proprio_weight + &reward + &cont + &dyn_kl * 0.5 + &rep_kl * 0.1;
+    let mut total =
+        &rec + &proprio_rec * weights.proprio + &reward + &cont + &dyn_kl * 0.5 + &rep_kl * 0.1;
     phases.mark("heads_kl");
     let value = |t: &Tensor| t.double_value(&[]);
+    let mut imagined_parts = Vec::new();
+    if weights.imagined > 0.0 {
+        let imagined = imagined_loss(
+            model,
+            batch,
+            &embedded,
+            &inputs,
+            proprio.as_ref(),
+            weights.imagined_horizon,
+        );
+        total += (&imagined.proprio * weights.proprio + &imagined.reward) * weights.imagined;
+        imagined_parts = vec![
+            ("imagined_proprio", value(&imagined.proprio)),
+            ("imagined_reward", value(&imagined.reward)),
+        ];
+        phases.mark("imagined");
+    }
     Losses {
         parts: vec![
             ("loss", value(&total)),
@@ -234,7 +254,10 @@ pub fn world_model_loss_profiled(
             ("cont", value(&cont)),
             ("kl_dyn", value(&dyn_kl)),
             ("kl_rep", value(&rep_kl)),
-        ],
+        ]
+        .into_iter()
+        .chain(imagined_parts)
+        .collect(),
         total,
     }
 }

@@ -1,10 +1,11 @@
-//! Training: the world-model objective (`loss`), our checkpointable Adam (`optim`), the
+//! Training: the world-model objective (`loss`, with `imagined`'s open-loop term), our checkpointable Adam (`optim`), the
 //! open-loop diagnostic (`openloop`), and the resumable loop behind `lps pretrain` and
 //! `lps finetune` (`run`).
 
 pub mod bank;
 mod checkpoint;
 pub mod gates;
+pub mod imagined;
 pub mod loss;
 pub mod openloop;
 pub mod optim;

@@ -93,9 +93,9 @@ pub struct TrainOptions {
     pub precision: Precision,
     /// Time each phase of every step after the first and write `profile.json`.
     pub profile: bool,
-    /// Weight of the proprioception reconstruction beside the images' (bundles with
-    /// proprioception; see [`super::loss::world_model_loss`]).
-    pub proprio_weight: f64,
+    /// Weights of the objective's optional parts (proprioception, the imagination objective;
+    /// see [`super::loss::world_model_loss`]).
+    pub weights: super::imagined::LossWeights,
 }
 
 /// The kind the model computes in for a training precision. Both run in a
@@ -330,7 +330,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
                 &batch,
                 transition,
                 &config,
-                options.proprio_weight,
+                &options.weights,
                 &mut phases,
             )
         });
@@ -432,6 +432,9 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
         "from": match &options.start { Start::From(dir) => dir.display().to_string(), Start::Fresh(_) => "scratch".to_string() },
         "steps": report.step, "batch": options.batch, "seq_len": options.seq_len, "lr": options.lr, "seed": options.seed,
         "precision": options.precision.name(),
+        "proprio_weight": options.weights.proprio,
+        "imagined_weight": options.weights.imagined,
+        "imagined_horizon": options.weights.imagined_horizon,
         "final_losses": report.last_losses,
         "open_loop": report.open_loop.map(|o| serde_json::json!({ "model_mse": o.model_mse, "copy_last_mse": o.copy_last_mse })),
     });

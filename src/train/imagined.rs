@@ -1,0 +1,228 @@
+//! The imagination objective (beyond DreamerV3; BENCHMARKS.md "Issue 18, ninth pass"): the
+//! prior rolled open loop under the recorded actions must predict what the data shows later.
+//!
+//! DreamerV3 trains its decoders on posterior states only; the prior learns just to match the
+//! posterior one step ahead (the KL terms). Steering instead reads heads from states the prior
+//! reaches after many steps of a plan, from a start state corrected by one frame. On this
+//! project's small models that prior moved with the actions at the scale of the task but not at
+//! the millimetres that separate one state's candidate plans (within-state end-effector R^2
+//! 0.03-0.39 against 0.79 from the actions alone, fourth and sixth passes). This term asks for
+//! exactly what steering uses: from the one-frame start state of every frame `s` of a window
+//! (the learned initial state, the zero action, the posterior of frame `s`: the start of a
+//! request without history), the prior runs `k = 1..K` steps under the recorded actions, and
+//! at each step its proprioception decoder must give the proprioception of frame `s + k` and
+//! its reward head that frame's reward. Images are not decoded (the expensive part, and not
+//! what ranks plans).
+//!
+//! The open-loop states are drawn with the class probabilities ([`Draw::Probs`]): smooth in the
+//! weights and the actions, and the imagination that ranked best when served (fifth pass).
+
+use crate::data::sampler::Batch;
+use crate::model::{Draw, State, WorldModel};
+use tch::{Kind, Tensor};
+
+/// The weights of the world-model objective's optional parts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossWeights {
+    /// Weight of the proprioception reconstruction (squared error summed over its normalized
+    /// values) beside the images' (summed over pixels); bundles with proprioception only.
+    pub proprio: f64,
+    /// Weight of the imagination objective (0: off, DreamerV3's objective alone).
+    pub imagined: f64,
+    /// Open-loop steps of the imagination objective (at most the window length minus one).
+    pub imagined_horizon: usize,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self {
+            proprio: 1.0,
+            imagined: 0.0,
+            imagined_horizon: 16,
+        }
+    }
+}
+
+/// The imagination objective's parts, each a mean over starts and steps.
+pub struct Imagined {
+    /// Squared error of the decoded proprioception, summed over its normalized values
+    /// (zero when the bundle or the batch has none).
+    pub proprio: Tensor,
+    /// Two-hot reward loss on labelled frames.
+    pub reward: Tensor,
+}
+
+/// The open-loop rollouts of every window's first `L - K` frames, `K` steps each, under the
+/// actions `inputs` `[B, L - 1, A]` (input `t` drives frame `t` to `t + 1`); `embed` `[B, L, E]`
+/// are the frames' embeddings and `proprio` `[B, L, P]` their normalized proprioception.
+/// `K` is `horizon` clamped to `L - 1`.
+pub fn imagined_loss(
+    model: &WorldModel,
+    batch: &Batch,
+    embed: &Tensor,
+    inputs: &Tensor,
+    proprio: Option<&Tensor>,
+    horizon: usize,
+) -> Imagined {
+    let (b, l) = (embed.size()[0], embed.size()[1]);
+    let k_max = (horizon as i64).clamp(1, l - 1);
+    let starts = l - k_max;
+    let n = b * starts;
+    let rows = |t: &Tensor, from: i64| {
+        let width = t.size()[2..].to_vec();
+        let mut shape = vec![n];
+        shape.extend(width);
+        t.narrow(1, from, starts).reshape(shape)
+    };
+    let zero = Tensor::zeros([n, inputs.size()[2]], (Kind::Float, embed.device()));
+    let initial = model.rssm.initial_drawn(n, Draw::Sample);
+    let mut state: State = model
+        .rssm
+        .obs_step(&initial, &zero, &rows(embed, 0), Draw::Sample)
+        .0;
+    let device = embed.device();
+    let mut proprio_sum = Tensor::zeros([], (Kind::Float, device));
+    let mut reward_sum = Tensor::zeros([], (Kind::Float, device));
+    for k in 1..=k_max {
+        state = model
+            .rssm
+            .img_step(&state, &rows(inputs, k - 1), Draw::Probs);
+        let feat = state.feat();
+        if let (Some(decoder), Some(target)) = (&model.proprio_decoder, proprio) {
+            proprio_sum += (decoder.forward(&feat) - rows(target, k))
+                .square()
+                .sum_dim_intlist([1].as_slice(), false, Kind::Float)
+                .mean(Kind::Float);
+        }
+        let mask = batch.labelled.narrow(1, k, starts).reshape([n]);
+        let labelled = mask.sum(Kind::Float).clamp_min(1.0);
+        let rewards = batch.rewards.narrow(1, k, starts).reshape([n]);
+        reward_sum += (model
+            .reward
+            .twohot
+            .loss(&model.reward.logits(&feat), &rewards)
+            * &mask)
+            .sum(Kind::Float)
+            / labelled;
+    }
+    Imagined {
+        proprio: proprio_sum / k_max as f64,
+        reward: reward_sum / k_max as f64,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{BundleConfig, Normalization, Preset, Proprio};
+    use crate::model::Init;
+    use crate::train::loss::{Transition, transition_inputs, world_model_loss};
+    use crate::train::optim::Adam;
+    use std::collections::BTreeMap;
+    use tch::{Device, nn};
+
+    const L: i64 = 12;
+    const HORIZON: usize = 8;
+
+    fn config() -> BundleConfig {
+        let mut sizes = Preset::Tiny.config();
+        sizes.image_size = 16;
+        let mut config = BundleConfig::untrained(Preset::Tiny, sizes, vec!["cam".into()], 2, 0);
+        config.proprio = Some(Proprio::new(vec!["pos".into()], vec![2]));
+        config.normalization = Normalization::identity(2);
+        config
+    }
+
+    /// Windows whose frames say nothing (one grey image) and whose proprioception integrates
+    /// the actions: `pos_t = pos_0 + 0.5 sum_{j < t} a_j`. Only a prior that moves with the
+    /// actions can predict a later frame's position from the first one.
+    fn batch(b: i64, seed: i64) -> Batch {
+        tch::manual_seed(seed);
+        let opts = (Kind::Float, Device::Cpu);
+        let actions = Tensor::rand([b, L, 2], opts) * 2.0 - 1.0;
+        let start = Tensor::randn([b, 1, 2], opts);
+        let steps = (actions.narrow(1, 0, L - 1) * 0.5).cumsum(1, Kind::Float);
+        let proprio = Tensor::cat(&[start.shallow_clone(), &start + steps], 1);
+        Batch {
+            images: vec![Tensor::zeros([b, L, 3, 16, 16], opts)],
+            actions: Some(actions),
+            proprio: Some(proprio),
+            flow: None,
+            rewards: Tensor::zeros([b, L], opts),
+            continues: Tensor::ones([b, L], opts),
+            labelled: Tensor::ones([b, L], opts),
+        }
+    }
+
+    fn open_loop_error(model: &WorldModel, config: &BundleConfig, batch: &Batch) -> f64 {
+        tch::no_grad(|| {
+            let inputs =
+                transition_inputs(model, batch, Transition::Actions, &config.normalization);
+            let proprio = crate::train::loss::normalized_proprio(batch, config.proprio.as_ref());
+            let embed = crate::train::loss::embed(model, batch, config.proprio.as_ref());
+            imagined_loss(model, batch, &embed, &inputs, proprio.as_ref(), HORIZON)
+                .proprio
+                .double_value(&[])
+        })
+    }
+
+    /// Trains a fresh tiny model (same initial weights for every `weights`) for `steps`.
+    fn train(config: &BundleConfig, weights: LossWeights, steps: i64) -> WorldModel {
+        tch::manual_seed(11);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let model = WorldModel::new(&vs.root(), config, Init::Dreamer);
+        let params: BTreeMap<String, Tensor> = vs
+            .variables()
+            .into_iter()
+            .filter(|(name, _)| !name.starts_with("value"))
+            .collect();
+        let mut adam = Adam::new(3e-3, 1000.0);
+        for step in 0..steps {
+            let losses = world_model_loss(
+                &model,
+                &batch(16, 100 + step),
+                Transition::Actions,
+                config,
+                &weights,
+            );
+            losses.total.backward();
+            adam.step(&params);
+        }
+        model
+    }
+
+    #[test]
+    fn the_objective_teaches_the_prior_to_move_with_the_actions() {
+        let config = config();
+        let off = LossWeights {
+            proprio: 10.0,
+            imagined: 0.0,
+            imagined_horizon: HORIZON,
+        };
+        let on = LossWeights {
+            imagined: 1.0,
+            ..off
+        };
+        let (plain, taught) = (train(&config, off, 300), train(&config, on, 300));
+        let held_out = batch(64, 7);
+        let (plain_error, taught_error) = (
+            open_loop_error(&plain, &config, &held_out),
+            open_loop_error(&taught, &config, &held_out),
+        );
+        // Measured: 0.75 with the objective, 1.26 without (predicting no motion at all costs
+        // about 0.75 more than knowing the start: the actions' spread summed over the steps).
+        assert!(
+            taught_error < 0.8 * plain_error,
+            "open-loop error {taught_error} with the objective, {plain_error} without"
+        );
+        // It reads the actions: the same starts under another window's actions do worse
+        // (measured 1.87 against 0.75).
+        let mut shuffled = batch(64, 7);
+        shuffled.actions = shuffled.actions.map(|a| a.roll([1], [0]));
+        let shuffled_error = open_loop_error(&taught, &config, &shuffled);
+        assert!(
+            shuffled_error > 1.8 * taught_error,
+            "shuffled actions {shuffled_error}, recorded {taught_error}"
+        );
+    }
+}
