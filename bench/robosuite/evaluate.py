@@ -3,9 +3,11 @@ plans for the current observation; with `--lps ADDR` the real lps server's Steer
 Python client) picks one, without it the first sample runs (the DP baseline); the chosen plan's
 first `--execute` actions run open loop; repeat until success or the horizon.
 
-Prints one JSON line: variant, episodes, successes, success rate, each episode's outcome (the
-same seed gives every variant the same initial states, so outcomes pair up across variants),
-steering latency p50/p99 as the client saw it, wall time.
+Prints one JSON line: variant, episodes, successes, success rate, each episode's outcome and
+initial object position (the same seed gives every variant the same initial states, so outcomes
+pair up across variants, and the logged positions prove it), steering latency p50/p99 as the
+client saw it, wall time. Bundles whose world model reads proprioception (GetModelInfo.proprio)
+get the robot's state with every request.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import torch
 
 import dp
 import sim
+from ranking import proprio, proprio_of
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "clients" / "python" / "src"))
@@ -47,17 +50,19 @@ def main() -> None:
     client = Client(args.lps, timeout=30.0) if args.lps else None
     env, _ = sim.make(args.task, args.robot, horizon=args.horizon, seed=args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    latencies, outcomes = [], []
+    keys = [k for k, _ in client.model_info().proprio] if client else []
+    latencies, outcomes, poses = [], [], []
     started = time.time()
     for episode in range(args.episodes):
         obs = env.reset()
+        poses.append(sim.object_pose(env, args.task))
         success, t = False, 0
         while t < args.horizon and not success:
             images = sim.images(obs)
             plans = policy.sample(images, dp.low_dim(obs, policy.obs_mode), args.plans if client else 1, generator=generator)
             if client:
                 t0 = time.perf_counter()
-                result = client.steer(images, plans)
+                result = client.steer(images, plans, proprio=proprio_of(proprio(obs), keys))
                 latencies.append((time.perf_counter() - t0) * 1e3)
                 plan = result.best_plan
             else:
@@ -79,7 +84,7 @@ def main() -> None:
     q = lambda p: float(np.percentile(latencies, p)) if latencies else None  # noqa: E731
     print(json.dumps({
         "variant": args.variant, "task": args.task, "robot": args.robot, "episodes": args.episodes, "successes": successes,
-        "success_rate": successes / max(args.episodes, 1), "outcomes": outcomes, "plans": args.plans, "execute": args.execute, "seed": args.seed,
+        "success_rate": successes / max(args.episodes, 1), "outcomes": outcomes, "object_poses": poses, "plans": args.plans, "execute": args.execute, "seed": args.seed,
         "steer_p50_ms": q(50), "steer_p99_ms": q(99), "wall_s": round(time.time() - started, 1),
     }))
 

@@ -1,0 +1,80 @@
+"""Paired closed-loop report (issue 18, item 6): DP against LPS-DP on the same initial states.
+
+Reads evaluate.py's JSON lines (one per arm and seed) from RESULTS, pairs the arms' episodes by
+(seed, episode), refuses pairs whose logged initial object positions differ (the pairing would
+be a claim, not a fact), and writes the one-sided exact McNemar p (H1: the steered arm succeeds
+more often; fixed before the run) as a JSON line and a markdown table.
+
+  python closed_loop.py report RESULTS [--baseline DP] > results.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from math import comb
+
+
+def one_sided_mcnemar(won: int, lost: int) -> float:
+    """P(Binomial(won + lost, 1/2) >= won): the chance of this many wins or more if the arms tie."""
+    n = won + lost
+    return sum(comb(n, i) for i in range(won, n + 1)) / 2**n if n else 1.0
+
+
+def pair(rows: list[dict], baseline: str) -> list[dict]:
+    """One summary per steered variant: its episodes paired with the baseline's."""
+    by_variant: dict[str, dict[tuple[int, int], tuple[int, list[float]]]] = {}
+    meta: dict[str, dict] = {}
+    for r in rows:
+        if "outcomes" not in r:
+            continue
+        episodes = by_variant.setdefault(r["variant"], {})
+        meta.setdefault(r["variant"], r)
+        for i, (outcome, pose) in enumerate(zip(r["outcomes"], r["object_poses"])):
+            episodes[(r["seed"], i)] = (outcome, pose)
+    if baseline not in by_variant:
+        raise SystemExit(f"no {baseline!r} episodes in the results")
+    base = by_variant[baseline]
+    summaries = []
+    for variant, episodes in by_variant.items():
+        if variant == baseline:
+            continue
+        keys = sorted(set(base) & set(episodes))
+        moved = [k for k in keys if max(abs(a - b) for a, b in zip(base[k][1], episodes[k][1])) > 1e-4]
+        if moved:
+            raise SystemExit(f"{variant}: {len(moved)} episodes start from other object positions than {baseline}'s, e.g. {moved[0]}")
+        won = sum(1 for k in keys if episodes[k][0] and not base[k][0])
+        lost = sum(1 for k in keys if base[k][0] and not episodes[k][0])
+        summaries.append({
+            "kind": "closed_loop_paired", "baseline": baseline, "variant": variant, "task": meta[variant]["task"],
+            "plans": meta[variant]["plans"], "pairs": len(keys), "seeds": sorted({k[0] for k in keys}),
+            "baseline_success": sum(base[k][0] for k in keys) / max(len(keys), 1),
+            "variant_success": sum(episodes[k][0] for k in keys) / max(len(keys), 1),
+            "won": won, "lost": lost, "p_one_sided": one_sided_mcnemar(won, lost),
+            "steer_p50_ms": [r["steer_p50_ms"] for r in rows if r.get("variant") == variant],
+        })
+    return summaries
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    report = sub.add_parser("report")
+    report.add_argument("results")
+    report.add_argument("--baseline", default="DP")
+    args = parser.parse_args()
+    rows = [json.loads(line) for line in open(args.results) if line.strip()]
+    summaries = pair(rows, args.baseline)
+    with open(args.results, "a") as f:
+        for s in summaries:
+            f.write(json.dumps(s) + "\n")
+    print("| task | arm | B | pairs (seeds) | DP success | arm success | won / lost | one-sided exact McNemar p | Steer p50 ms |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for s in summaries:
+        latency = "/".join(f"{v:.1f}" for v in s["steer_p50_ms"] if v is not None)
+        print(f"| {s['task']} | {s['variant']} | {s['plans']} | {s['pairs']} ({', '.join(map(str, s['seeds']))}) | "
+              f"{100 * s['baseline_success']:.1f}% | {100 * s['variant_success']:.1f}% | {s['won']} / {s['lost']} | {s['p_one_sided']:.3f} | {latency} |")
+
+
+if __name__ == "__main__":
+    main()

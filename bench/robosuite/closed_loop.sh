@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# Issue 18, item 6: the closed loop at the size the issue asks for. The 3-demo state DP on Lift
+# (the configuration with headroom: DP 60% -> oracle 90%, first pass) alone against the same DP
+# steered by a bundle through a real server (B plans per replanning step, 8 actions executed),
+# EPISODES paired episodes per arm on environment seeds apart from every tuning seed (8000, 8100:
+# half each), the initial object positions logged and checked by the report.
+#   bash bench/robosuite/closed_loop.sh [--out DIR] [--bundle DIR] [--name NAME] [--flags "SERVE FLAGS"]
+#                                       [--episodes N] [--plans B] [--results FILE]
+# Needs steering.sh's DP (DIR/Lift/dp3.pt). Stated before the run (power.py): a +10-point effect
+# needs 100-200 pairs and a +6-point one 190-260 for 80% power at one-sided alpha 0.05; the test
+# is the one-sided exact McNemar (H1: the steered arm succeeds more often), alpha 0.05.
+# Results: FILE (evaluate.py's lines + the paired summary) and its .md.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+root=$(pwd)
+out=target/steer
+bundle="$root/bundles/lift-panda-small"
+name=LPS-DP
+flags=""
+episodes=200
+plans=64
+results=""
+source bench/robosuite/args.sh
+bench_args out bundle name flags episodes plans results -- "$@"
+results="${results:-$out/closed-loop.jsonl}"
+source bench/robosuite/common.sh
+L="$out/Lift"
+[ -f "$L/dp3.pt" ] || { echo "missing $L/dp3.pt: run bench/robosuite/steering.sh first" >&2; exit 1; }
+half=$(( (episodes + 1) / 2 ))
+mkdir -p "$out/closed-loop"
+# arm NAME SEED [BUNDLE]: one evaluate.py run, its JSON line kept in its own file (reused).
+arm() {
+  local line="$out/closed-loop/$1-$2.json" args=(--task Lift --policy "$L/dp3.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute 8 --horizon 200 --variant "$1")
+  [ -s "$line" ] && return 0
+  if [ -z "${3:-}" ]; then
+    "$py" "$here/evaluate.py" "${args[@]}" > "$line.part" 2> "$line.log"
+  else
+    # shellcheck disable=SC2086 # the flags are words
+    LPS="$lps" bash scripts/with-server.sh "$3" $flags -- bash -c '"$0" "$1" --lps "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
+      "$py" "$here/evaluate.py" "${args[@]}" > "$line.part" 2> "$line.log"
+  fi
+  mv "$line.part" "$line"
+}
+echo "== $episodes paired episodes per arm, B = $plans ($(date +%T))"
+for seed in 8000 8100; do
+  spawn arm DP "$seed"
+  spawn arm "$name" "$seed" "$bundle"
+done
+join
+: > "$results"
+for f in "$out"/closed-loop/DP-*.json "$out/closed-loop/$name"-*.json; do tail -n 1 "$f" >> "$results"; done
+"$py" "$here/closed_loop.py" report "$results" > "${results%.jsonl}.md"
+cat "${results%.jsonl}.md"

@@ -1,0 +1,41 @@
+"""The closed-loop report's pairing and test (bench/robosuite/closed_loop.py) on known cases."""
+
+import pathlib
+import sys
+
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "bench" / "robosuite"))
+import closed_loop  # noqa: E402
+
+
+def arm(variant, seed, outcomes, poses=None):
+    poses = poses or [[0.01 * i, 0.0, 0.8] for i in range(len(outcomes))]
+    return {"variant": variant, "task": "Lift", "plans": 64, "seed": seed, "outcomes": outcomes,
+            "object_poses": poses, "steer_p50_ms": None if variant == "DP" else 9.5}
+
+
+def test_the_one_sided_mcnemar_p_is_the_binomial_tail():
+    assert closed_loop.one_sided_mcnemar(6, 0) == pytest.approx(1 / 64)
+    assert closed_loop.one_sided_mcnemar(0, 6) == pytest.approx(1.0)
+    # 3 wins of 4 discordant pairs: P(Bin(4, 1/2) >= 3) = 5/16
+    assert closed_loop.one_sided_mcnemar(3, 1) == pytest.approx(5 / 16)
+    assert closed_loop.one_sided_mcnemar(0, 0) == 1.0
+
+
+def test_episodes_pair_by_seed_and_index_and_only_wins_and_losses_count():
+    rows = [arm("DP", 1, [1, 0, 0, 1]), arm("DP", 2, [0, 0]),
+            arm("LPS", 2, [1, 0]), arm("LPS", 1, [1, 1, 0, 0])]
+    (s,) = closed_loop.pair(rows, "DP")
+    assert (s["variant"], s["pairs"], s["seeds"]) == ("LPS", 6, [1, 2])
+    # seed 1: (1,1) tie, (0,1) won, (0,0) tie, (1,0) lost; seed 2: (0,1) won, (0,0) tie
+    assert (s["won"], s["lost"]) == (2, 1)
+    assert s["baseline_success"] == pytest.approx(2 / 6) and s["variant_success"] == pytest.approx(3 / 6)
+    assert s["p_one_sided"] == pytest.approx(4 / 8)
+
+
+def test_arms_that_started_from_other_object_positions_are_refused():
+    moved = [[0.0, 0.0, 0.8], [0.5, 0.0, 0.8]]
+    rows = [arm("DP", 1, [1, 0]), arm("LPS", 1, [1, 1], poses=moved)]
+    with pytest.raises(SystemExit, match="other object positions"):
+        closed_loop.pair(rows, "DP")
