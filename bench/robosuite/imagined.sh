@@ -12,7 +12,11 @@
 # killed world-model run continues from its checkpoint.
 # The gate: resolution.py's within-state end-effector R^2 of both world models (fit on 7000,
 # read on 7100). The ranking: both heads through a real server on 7000 (tuning) and 7100
-# (reported), each paired with the default bundle and with the sixth pass's v-ro-probs.
+# (reported), each paired with the default bundle as shipped before this pass (w16-dp, the
+# seventh pass's, bundles/lift-panda-small at 6b79616, ranked afresh here) and with the sixth
+# pass's v-ro-probs. (The first run of this script paired with the sixth pass's scores of the
+# default before that, v-ro3k-ab95, by mistake; the rule below was then evaluated again against
+# w16-dp, and both evaluations are in BENCHMARKS.md.)
 # Decision rule, fixed before the run: v-ol-probs replaces the default bundle only if, on the
 # tuning seed 7000, its paired Spearman gain over the default has p < 0.05 and its paired gain
 # over the control v-ctl-probs is positive (so that the gain is the objective's, not the extra
@@ -37,6 +41,14 @@ for f in "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5" "$L/heldout.hdf5" "$P
 done
 mkdir -p "$P9"
 data="$P6/panda+ro6100.hdf5"
+# The reference: the default bundle as shipped before this pass, kept apart from
+# bundles/lift-panda-small, which this pass may replace.
+default="$P9/w16-dp"
+if [ ! -f "$default/model.safetensors" ]; then
+  mkdir -p "$default.part"
+  for f in config.json model.safetensors; do git show "6b79616:bundles/lift-panda-small/$f" > "$default.part/$f"; done
+  mv "$default.part" "$default"
+fi
 echo "== world models, side by side ($(date +%T))"
 # world_model NAME WEIGHT: wm-p100-ro continued N steps with the imagination objective at WEIGHT.
 world_model() {
@@ -66,6 +78,10 @@ for name in ol ctl; do
   done
 done
 echo "== ranking ($(date +%T))"
+for seed in 7000 7100; do
+  served_ranking "$default" -- --labels "$L/chunk-pos-$seed.hdf5" --bundle "lift-panda-small (w16-dp)" \
+    --history 0 --out "$results" --scores-out "$P9/scores-default-$seed.json" > /dev/null
+done
 for name in ol ctl; do
   for seed in 7000 7100; do
     served_ranking "$P9/v-$name-probs" --imagine probs -- --labels "$L/chunk-pos-$seed.hdf5" --bundle "v-$name-probs" \
@@ -73,7 +89,7 @@ for name in ol ctl; do
   done
 done
 for seed in 7000 7100; do
-  for a in "$P6/scores-lift-panda-small-$seed.json" "$P6/scores-v-ro-probs-$seed.json" "$P9/scores-v-ctl-probs-$seed.json"; do
+  for a in "$P9/scores-default-$seed.json" "$P6/scores-v-ro-probs-$seed.json" "$P9/scores-v-ctl-probs-$seed.json"; do
     "$py" "$here/ranking.py" paired --a "$a" --b "$P9/scores-v-ol-probs-$seed.json" --out "$results" > /dev/null
   done
 done
@@ -81,7 +97,7 @@ echo "== the main job's check ($(date +%T))"
 shared="$root/../shared/data/robosuite/lift_panda_5.hdf5"
 for tag in tune report; do
   demos="$L/heldout.hdf5"; [ "$tag" = report ] && demos="$shared"
-  served_demo_rank "$P9/demo-rank-default-$tag.json" "lift-panda-small ($tag)" "$demos" "$results" "$root/bundles/lift-panda-small"
+  served_demo_rank "$P9/demo-rank-default-$tag.json" "lift-panda-small (w16-dp, $tag)" "$demos" "$results" "$default"
   served_demo_rank "$P9/demo-rank-v-ol-probs-$tag.json" "v-ol-probs ($tag)" "$demos" "$results" "$P9/v-ol-probs" --imagine probs
   "$py" "$here/demo_rank.py" paired --a "$P9/demo-rank-default-$tag.json" --b "$P9/demo-rank-v-ol-probs-$tag.json" --out "$results" > /dev/null
 done
@@ -92,7 +108,7 @@ rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
 def pair(a, seed):
     return next(r for r in rows if r["kind"] == "paired" and r["b"] == "v-ol-probs" and r["a"] == a
                 and r["labels"][0].endswith(f"chunk-pos-{seed}.hdf5"))
-default, control = pair("lift-panda-small", 7000), pair("v-ctl-probs", 7000)
+default, control = pair("lift-panda-small (w16-dp)", 7000), pair("v-ctl-probs", 7000)
 adopt = (default["spearman_chunk_b_minus_a"] > 0 and default["spearman_chunk_p_two_sided"] < 0.05
          and control["spearman_chunk_b_minus_a"] > 0)
 decision = {"kind": "decision", "rule": "v-ol-probs replaces the default if on 7000 its paired Spearman gain over the default has p < 0.05 and its gain over v-ctl-probs is positive",

@@ -53,28 +53,7 @@ pub struct ModelSummary {
     pub imagination: &'static str,
 }
 
-/// How steering's imagination reads the world model's stochastic state.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum Imagination {
-    /// The most likely class of each categorical (what value training imagines with); the
-    /// fused CPU rollout.
-    #[default]
-    Mode,
-    /// The classes' probabilities: imagination keeps differences smaller than a class flip
-    /// (it ranked the default bundle's candidates better, BENCHMARKS.md "Issue 18, fifth
-    /// pass"); the op-by-op rollout.
-    Probs,
-}
-
-impl Imagination {
-    /// `mode` or `probs`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Imagination::Mode => "mode",
-            Imagination::Probs => "probs",
-        }
-    }
-}
+pub use crate::config::Imagination;
 
 /// The number format as the user asks for it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -98,8 +77,9 @@ pub struct LoadOptions {
     pub dtype: DtypeChoice,
     /// libtorch intra-op threads (0 = libtorch's default).
     pub threads: i32,
-    /// How imagination reads the stochastic state.
-    pub imagination: Imagination,
+    /// How imagination reads the stochastic state; `None`: as the bundle's value head was
+    /// trained to (its `imagination`, the mode when unrecorded).
+    pub imagination: Option<Imagination>,
     /// Scores become `value + weight * (similarity - 1) / 2` against the bundle's data bank
     /// (0: the values alone; above 0 needs a bank).
     pub similarity_weight: f32,

@@ -47,9 +47,10 @@ pub struct ServeArgs {
     /// How imagination reads the world model's stochastic state: `mode` (the most likely
     /// class; the fused CPU rollout) or `probs` (the class probabilities, which keep
     /// differences smaller than a class flip; the op-by-op rollout, slower). GetModelInfo
-    /// reports it.
-    #[arg(long, value_enum, default_value = "mode")]
-    pub imagine: lps::api::Imagination,
+    /// reports it. Default: as the bundle's value head was trained to imagine (`lps
+    /// train-value --imagine`, recorded in its config), the mode when unrecorded.
+    #[arg(long, value_enum)]
+    pub imagine: Option<lps::api::Imagination>,
     /// Threads of the async runtime that runs gRPC and the batcher.
     #[arg(long, env = "LPS_IO_THREADS", default_value_t = 1)]
     pub io_threads: usize,

@@ -330,6 +330,35 @@ pub struct BundleConfig {
     /// written before this field) = cameras alone.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub proprio: Option<Proprio>,
+    /// How the value head imagined in training (`lps train-value --imagine`); scoring imagines
+    /// the same way unless told otherwise (`lps serve --imagine`). Absent (bundles written
+    /// before this field, and world models without a trained value) = the mode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imagination: Option<Imagination>,
+}
+
+/// How steering's imagination reads the world model's stochastic state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Imagination {
+    /// The most likely class of each categorical (what value training imagines with); the
+    /// fused CPU rollout.
+    #[default]
+    Mode,
+    /// The classes' probabilities: imagination keeps differences smaller than a class flip
+    /// (it ranked the default bundle's candidates better, BENCHMARKS.md "Issue 18, fifth
+    /// pass"); the op-by-op rollout.
+    Probs,
+}
+
+impl Imagination {
+    /// `mode` or `probs`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Imagination::Mode => "mode",
+            Imagination::Probs => "probs",
+        }
+    }
 }
 
 fn one_frame() -> usize {
@@ -358,6 +387,7 @@ impl BundleConfig {
             training: Training::Untrained { seed },
             context: 1,
             proprio: None,
+            imagination: None,
         }
     }
 

@@ -93,7 +93,8 @@ impl Scorer {
         }
         let fused = fused_rollout(&bundle, device, precision);
         let first_prior = first_prior(&bundle, device, precision, Draw::Mode);
-        Self {
+        let trained_with = bundle.config.imagination;
+        let mut scorer = Self {
             bundle,
             device,
             precision,
@@ -103,7 +104,12 @@ impl Scorer {
             imagination: Draw::Mode,
             bank: None,
             similarity_weight: 0.0,
+        };
+        // Imagine as the value head was trained to (the bundle's record), mode when unrecorded.
+        if let Some(imagination) = trained_with.filter(|i| *i != Imagination::Mode) {
+            scorer.set_imagination(imagination);
         }
+        scorer
     }
 
     /// Compares every exactly scored plan's imagined end state with `bank`.

@@ -107,7 +107,9 @@ impl Scorer {
                 options.model_dir.display()
             )
         })?;
-        scorer.set_imagination(options.imagination);
+        if let Some(imagination) = options.imagination {
+            scorer.set_imagination(imagination);
+        }
         if options.similarity_weight != 0.0 && !scorer.has_data_bank() {
             return Err(format!(
                 "--similarity-weight {} needs the bundle's data bank ({}; made by `lps data-bank`)",
@@ -131,6 +133,11 @@ impl Scorer {
             packed_products = scorer.packed_products(),
             kernels = super::kernels::simd::active().name(),
             imagination = scorer.imagination().name(),
+            imagination_from = if options.imagination.is_some() {
+                "--imagine"
+            } else {
+                "the bundle's record"
+            },
             "rollout chosen (fused: CPU kernels between single-threaded GEMMs, plans split over the threads; packed: bf16 per-step products on weights packed once)"
         );
         Ok(scorer)

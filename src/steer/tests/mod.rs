@@ -249,5 +249,6 @@ fn flops_per_step_count_the_prior_and_the_value_head() {
 mod bank;
 mod budget;
 mod history;
+mod imagination;
 mod proprio;
 mod rollouts;

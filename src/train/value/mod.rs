@@ -404,6 +404,7 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
     config.training = Training::Trained { phases };
     config.horizon = options.horizon;
     config.context = options.context;
+    config.imagination = Some(options.imagination);
     Bundle { config, vs, model }.save(&options.out)?;
     Ok(report)
 }
