@@ -657,6 +657,8 @@ async fn value_training_can_query_a_live_policy_server() {
 
 #[test]
 fn a_negative_or_non_finite_shift_weight_is_refused_by_name() {
+    // It spawns `lps`: a child forked while another test has an HDF5 file open inherits its lock.
+    let _serial = common::training_lock();
     let dir = tempfile::tempdir().expect("tempdir");
     for weight in ["-1", "NaN", "inf"] {
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
