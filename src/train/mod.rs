@@ -6,6 +6,8 @@ pub mod bank;
 mod checkpoint;
 pub mod gates;
 pub mod imagined;
+#[cfg(test)]
+mod imagined_tests;
 pub mod loss;
 pub mod openloop;
 pub mod optim;
