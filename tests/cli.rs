@@ -301,6 +301,27 @@ fn the_main_jobs_small_bundle_is_trained_and_loads() {
     }
 }
 
+/// The closed-loop bundle (bundles/lift-panda-small-ol, issue 18's ninth pass and item 6)
+/// loads strictly, reads the robot's state, and records the soft imagination its value head
+/// was trained with, so `lps serve` imagines that way without being told.
+#[test]
+fn the_closed_loop_bundle_records_its_imagination_and_loads() {
+    let stdout = inspect_shipped("lift-panda-small-ol");
+    for needle in [
+        "preset          small",
+        "imagination     probs",
+        "proprio         robot0_eef_pos:3, robot0_eef_quat:4, robot0_gripper_qpos:2",
+        "\"imagined_weight\":1.0",
+        "\"phase\":\"value\"",
+    ] {
+        assert!(stdout.contains(needle), "no {needle} in {stdout}");
+    }
+    assert!(
+        inspect_shipped("lift-panda-small").contains("imagination     mode (unrecorded)"),
+        "the default bundle records no imagination"
+    );
+}
+
 #[test]
 fn schedule_prints_the_servers_own_halving_rule() {
     let schedule = |plans: usize, horizon: usize, fraction: &str| {

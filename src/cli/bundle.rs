@@ -87,6 +87,20 @@ pub fn inspect(dir: PathBuf) -> Result<()> {
     println!("action dim      {}", c.action_dim);
     println!("horizon         {} (max {})", c.horizon, c.max_horizon);
     println!("plan discount   {}", c.plan_discount);
+    println!("context         {} frame(s)", c.context);
+    if let Some(proprio) = &c.proprio {
+        let keys: Vec<String> = proprio
+            .keys
+            .iter()
+            .zip(&proprio.dims)
+            .map(|(k, d)| format!("{k}:{d}"))
+            .collect();
+        println!("proprio         {}", keys.join(", "));
+    }
+    println!(
+        "imagination     {}",
+        c.imagination.map_or("mode (unrecorded)", |i| i.name())
+    );
     println!("sizes           {}", serde_json::to_string(&c.model)?);
     println!(
         "normalization   {} (normalized = (raw - shift) / scale)",
