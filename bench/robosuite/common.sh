@@ -1,7 +1,8 @@
 # Sourced by the simulator scripts of bench/robosuite (run.sh, steering.sh, train_small.sh) from
 # the repository root with $root set: the project's set-up, EGL for offscreen rendering, the
 # release build, the pinned simulator venv, and the lanes that run independent stages side by
-# side. Sets lps, py, here; defines spawn, join, served_ranking and served_demo_rank.
+# side. Sets lps, py, here; defines spawn, join, served_ranking, served_demo_rank and
+# shipped_default.
 eval "$(bash scripts/setup.sh)"
 # Offscreen rendering on the CPU through EGL (Mesa): Debian's libegl1 + libopengl0.
 if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.so.0'; }; then
@@ -62,4 +63,14 @@ served_demo_rank() {
   [ -f "$json" ] || LPS="$lps" bash scripts/with-server.sh "$bundle" "$@" -- "$lps" client --observations "$data" --plans 400 --requests 40 --json > "$json.part"
   [ -f "$json" ] || mv "$json.part" "$json"
   "$py" "$here/demo_rank.py" record --client-json "$json" --bundle "$name" --data "$data" --out "$results" > /dev/null
+}
+
+# shipped_default COMMIT DIR: the default bundle (bundles/lift-panda-small) as it was at COMMIT,
+# written to DIR once (a pass's reference, kept apart from the bundle the pass may replace).
+shipped_default() {
+  local commit="$1" dir="$2" f
+  [ -f "$dir/model.safetensors" ] && return 0
+  mkdir -p "$dir.part"
+  for f in config.json model.safetensors; do git show "$commit:bundles/lift-panda-small/$f" > "$dir.part/$f"; done
+  mv "$dir.part" "$dir"
 }

@@ -44,11 +44,7 @@ data="$P6/panda+ro6100.hdf5"
 # The reference: the default bundle as shipped before this pass, kept apart from
 # bundles/lift-panda-small, which this pass may replace.
 default="$P9/w16-dp"
-if [ ! -f "$default/model.safetensors" ]; then
-  mkdir -p "$default.part"
-  for f in config.json model.safetensors; do git show "6b79616:bundles/lift-panda-small/$f" > "$default.part/$f"; done
-  mv "$default.part" "$default"
-fi
+shipped_default 6b79616 "$default"
 echo "== world models, side by side ($(date +%T))"
 # world_model NAME WEIGHT: wm-p100-ro continued N steps with the imagination objective at WEIGHT.
 world_model() {

@@ -55,11 +55,7 @@ mkdir -p "$P7"
 # The reference: the default bundle as shipped before this pass (commit 935be26), kept apart
 # from bundles/lift-panda-small, which this pass may replace.
 default="$P7/v-ro3k-ab95"
-if [ ! -f "$default/model.safetensors" ]; then
-  mkdir -p "$default.part"
-  for f in config.json model.safetensors; do git show "935be26:bundles/lift-panda-small/$f" > "$default.part/$f"; done
-  mv "$default.part" "$default"
-fi
+shipped_default 935be26 "$default"
 echo "== held-out demos and the perturbed plans ($(date +%T))"
 [ -f "$L/heldout.hdf5" ] || spawn "$py" "$here/expert.py" --task Lift --robot Panda --episodes 10 --seed 17 --horizon 200 --out "$L/heldout.hdf5"
 pert_samples="$P7/samples-dp3+pert.hdf5"

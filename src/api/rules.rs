@@ -146,19 +146,13 @@ fn validate_proprio(values: &[f32], config: &BundleConfig, field: &str) -> Resul
         ));
     };
     if values.len() != proprio.dim() {
-        let layout: Vec<String> = proprio
-            .keys
-            .iter()
-            .zip(&proprio.dims)
-            .map(|(k, d)| format!("{k}:{d}"))
-            .collect();
         return Err(Error::invalid(
             Rule::Proprio,
             field,
             format!(
                 "needs the bundle's {} values ({}), got {}",
                 proprio.dim(),
-                layout.join(", "),
+                proprio.layout(),
                 values.len()
             ),
         ));

@@ -89,13 +89,7 @@ pub fn inspect(dir: PathBuf) -> Result<()> {
     println!("plan discount   {}", c.plan_discount);
     println!("context         {} frame(s)", c.context);
     if let Some(proprio) = &c.proprio {
-        let keys: Vec<String> = proprio
-            .keys
-            .iter()
-            .zip(&proprio.dims)
-            .map(|(k, d)| format!("{k}:{d}"))
-            .collect();
-        println!("proprio         {}", keys.join(", "));
+        println!("proprio         {}", proprio.layout());
     }
     println!(
         "imagination     {}",

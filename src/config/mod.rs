@@ -235,6 +235,17 @@ impl Proprio {
         self.dims.iter().sum()
     }
 
+    /// `KEY:DIM` of every key, in order, joined by ", " (e.g. `robot0_eef_pos:3,
+    /// robot0_gripper_qpos:2`): how errors and `lps inspect` name the layout.
+    pub fn layout(&self) -> String {
+        self.keys
+            .iter()
+            .zip(&self.dims)
+            .map(|(k, d)| format!("{k}:{d}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
     /// Mean/std statistics of `values` (rows of [`Self::dim`]); a dimension whose spread is
     /// below `floor` gets scale `floor`, so a near-constant value does not blow up.
     pub fn mean_std(dim: usize, values: &[f32], floor: f32) -> Normalization {
