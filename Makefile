@@ -16,8 +16,11 @@ build:
 run: build
 	@$(ENV) && bash scripts/run-demo.sh
 
+# The kernel and fused-rollout tests also run once in the dev profile, with debug assertions on
+# (the release run compiles them out).
 test:
 	@$(ENV) && cargo test --release --locked
+	@$(ENV) && cargo test --locked --lib -- steer::kernels:: steer::tests::rollouts::
 	@eval "$$(bash scripts/setup.sh --lerobot)" && "$$LPS_PYTHON" -m pytest -q clients/python/tests tests/deploy tests/bench tests/packaging tests/layout
 
 # rustfmt and clippy, warnings as errors (CI runs it after `make test`).

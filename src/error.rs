@@ -52,6 +52,28 @@ pub enum Error {
     /// libtorch itself failed.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    /// A data file (HDF5, frame folders, a decision log) lacks what was asked for or holds
+    /// something malformed.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// A command's options, or a file an option names, cannot be used: a bound, a combination,
+    /// an empty token file. The operator's to fix; names the option.
+    #[error("{what}: {reason}")]
+    Usage {
+        /// The option or the file, e.g. `--horizon` or `the token file t.txt`.
+        what: String,
+        /// What is wrong and what would do.
+        reason: String,
+    },
+    /// A service lps calls (a policy sampler, a steering server) was unreachable or answered
+    /// with something unusable.
+    #[error("{peer}: {reason}")]
+    Remote {
+        /// The service and its address, e.g. `policy sampler 127.0.0.1:50061`.
+        peer: String,
+        /// What went wrong.
+        reason: String,
+    },
     /// A fault inside lps (a stopped rollout thread, a bundle the fused rollout cannot use, a
     /// broken internal invariant): not the request's fault, so the service answers INTERNAL.
     #[error("internal error in {part}: {reason}")]
@@ -75,10 +97,71 @@ impl Error {
 }
 
 impl Error {
+    /// Shorthand for an [`Error::Usage`].
+    pub fn usage(what: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Usage {
+            what: what.into(),
+            reason: reason.into(),
+        }
+    }
+
+    /// Shorthand for an [`Error::Remote`].
+    pub fn remote(peer: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Remote {
+            peer: peer.into(),
+            reason: reason.into(),
+        }
+    }
+
+    /// An episode lacks data a command needs (`what`: `actions`, `rewards`, ...).
+    pub fn missing(episode: &str, what: &str) -> Self {
+        Error::Data(DataError::new(
+            episode,
+            what,
+            format!("the episode has no {what}"),
+        ))
+    }
+
+    /// An output lps makes (an image, a report) could not be written to `path`.
+    pub fn unwritable(path: &std::path::Path, e: impl std::fmt::Display) -> Self {
+        Error::usage(path.display().to_string(), format!("cannot write: {e}"))
+    }
+
+    /// Shorthand for an [`Error::Io`].
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
     /// Shorthand for an [`Error::Internal`].
     pub fn internal(part: impl Into<String>, reason: impl Into<String>) -> Self {
         Error::Internal {
             part: part.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// The error of every data reader: the file, the key, and what was wrong.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: {key}: {reason}")]
+pub struct DataError {
+    /// The file.
+    pub file: String,
+    /// The key (HDF5 path or frame file).
+    pub key: String,
+    /// What was wrong and what was expected.
+    pub reason: String,
+}
+
+impl DataError {
+    /// Builds an error.
+    pub fn new(file: impl Into<String>, key: impl Into<String>, reason: impl Into<String>) -> Self {
+        Self {
+            file: file.into(),
+            key: key.into(),
             reason: reason.into(),
         }
     }

@@ -2,10 +2,10 @@
 //!
 //! Serving (issue 10): glibc's allocator hands large
 //! freed blocks back to the kernel (`munmap`, heap trimming), so the next request touches
-//! fresh pages again. Measured with `lps serve --threads 1` on `paper`, B = 400, H = 16: 4162
-//! minor page faults per request (~16 MB of first touches: the rollout's per-call buffers and
-//! libtorch's temporaries) where `lps bench` in one process had none per call, and the
-//! server's model time ran 8-15 ms above the in-process Score of the same round.
+//! fresh pages again: thousands of minor page faults per request (the rollout's per-call
+//! buffers and libtorch's temporaries) where `lps bench` in one process had none, and a
+//! server's model time above the in-process Score's (BENCHMARKS.md, "Measurements behind the
+//! code").
 //! [`keep_freed_memory`] raises the thresholds once at start-up, so the process keeps its peak
 //! working set and reuses it.
 //!
@@ -19,8 +19,8 @@
 //! threshold cap (a `small` step at 16 x 64 has 64 MB ones), so raising the threshold is not
 //! enough: every step page-faulted its working set in again, about 8% of a bf16 step in the
 //! kernel's fault path (`perf`). [`keep_every_freed_block`] serves every block from glibc's
-//! heaps and never trims them: 0.56 -> 0.66 steps/s, measured side by side with the same effect
-//! from `MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=16G` (BENCHMARKS.md "Issue 19").
+//! heaps and never trims them, which is as fast as `MALLOC_MMAP_MAX_=0
+//! MALLOC_TRIM_THRESHOLD_=16G` measured side by side (BENCHMARKS.md "Issue 19").
 
 /// Largest block glibc then still takes from its heaps instead of a private `mmap` (its own
 /// cap for this setting is half its 64 MB heap size). The `paper` preset's biggest per-call

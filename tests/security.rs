@@ -313,8 +313,9 @@ fn bad_security_flags_stop_the_server_with_a_named_reason() {
     assert!(serve(&["--tls-cert", &p(&not_pem), "--tls-key", &p(&not_pem)]).contains("not PEM"));
     assert!(serve(&["--token-file", &p(&empty_tokens)]).contains("holds no token"));
     assert!(serve(&["--metrics-require-token"]).contains("needs tokens"));
+    let absent = serve(&["--token-file", &p(&dir.path().join("absent"))]);
     assert!(
-        serve(&["--token-file", &p(&dir.path().join("absent"))])
-            .contains("cannot read the token file")
+        absent.contains("the token file") && absent.contains("absent: cannot read"),
+        "{absent}"
     );
 }

@@ -441,6 +441,15 @@ async fn every_bad_input_is_invalid_argument_and_the_server_keeps_serving() {
         text.contains("lps_requests_total{method=\"Score\",status=\"InvalidArgument\"} 19"),
         "{text}"
     );
+    // The same answers by error type: all the client's input, none the server's fault.
+    assert!(
+        text.contains("lps_errors_total{method=\"Score\",error_type=\"invalid_input\"} 19"),
+        "{text}"
+    );
+    assert!(
+        text.contains("lps_errors_total{method=\"Score\",error_type=\"server_fault\"} 0"),
+        "{text}"
+    );
 }
 
 #[tokio::test]
@@ -654,6 +663,14 @@ async fn a_model_failure_is_internal_spares_its_batch_neighbours_and_the_server_
     let text = server.scrape();
     assert!(
         text.contains("lps_requests_total{method=\"Score\",status=\"Internal\"} 1"),
+        "{text}"
+    );
+    assert!(
+        text.contains("lps_errors_total{method=\"Score\",error_type=\"server_fault\"} 1"),
+        "{text}"
+    );
+    assert!(
+        text.contains("lps_errors_total{method=\"Score\",error_type=\"invalid_input\"} 0"),
         "{text}"
     );
 }

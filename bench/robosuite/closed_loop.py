@@ -5,7 +5,9 @@ Reads evaluate.py's JSON lines (one per arm and seed) from RESULTS, pairs the ar
 be a claim, not a fact), and writes the one-sided exact McNemar p (H1: the steered arm succeeds
 more often; fixed before the run) as a JSON line and a markdown table.
 
-  python closed_loop.py report RESULTS [--baseline DP] > results.md
+  python closed_loop.py report RESULTS [--baseline DP] [--arms A,B] > results.md
+
+--arms keeps only those steered variants (an ablation table pairs each arm with the ablation).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ def one_sided_mcnemar(won: int, lost: int) -> float:
     return sum(comb(n, i) for i in range(won, n + 1)) / 2**n if n else 1.0
 
 
-def pair(rows: list[dict], baseline: str) -> list[dict]:
+def pair(rows: list[dict], baseline: str, arms: set[str] | None = None) -> list[dict]:
     """One summary per steered variant: its episodes paired with the baseline's."""
     by_variant: dict[str, dict[tuple[int, int], tuple[int, list[float]]]] = {}
     meta: dict[str, dict] = {}
@@ -37,7 +39,7 @@ def pair(rows: list[dict], baseline: str) -> list[dict]:
     base = by_variant[baseline]
     summaries = []
     for variant, episodes in by_variant.items():
-        if variant == baseline:
+        if variant == baseline or (arms is not None and variant not in arms):
             continue
         keys = sorted(set(base) & set(episodes))
         moved = [k for k in keys if max(abs(a - b) for a, b in zip(base[k][1], episodes[k][1])) > 1e-4]
@@ -62,13 +64,18 @@ def main() -> None:
     report = sub.add_parser("report")
     report.add_argument("results")
     report.add_argument("--baseline", default="DP")
+    report.add_argument("--arms", help="comma-separated steered variants to pair (default: all)")
     args = parser.parse_args()
     rows = [json.loads(line) for line in open(args.results) if line.strip()]
-    summaries = pair(rows, args.baseline)
+    arms = set(args.arms.split(",")) if args.arms else None
+    summaries = pair(rows, args.baseline, arms)
+    if arms and len(summaries) != len(arms):
+        found = {s["variant"] for s in summaries}
+        raise SystemExit(f"no episodes of {sorted(arms - found)} in the results")
     with open(args.results, "a") as f:
         for s in summaries:
             f.write(json.dumps(s) + "\n")
-    print("| task | arm | B | pairs (seeds) | DP success | arm success | won / lost | one-sided exact McNemar p | Steer p50 ms |")
+    print(f"| task | arm | B | pairs (seeds) | {args.baseline} success | arm success | won / lost | one-sided exact McNemar p | Steer p50 ms |")
     print("|---|---|---|---|---|---|---|---|---|")
     for s in summaries:
         latency = "/".join(f"{v:.1f}" for v in s["steer_p50_ms"] if v is not None)

@@ -10,8 +10,14 @@ if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.s
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -q >&2 && apt-get install -y -q libegl1 libopengl0 libgl1-mesa-dri >&2
 fi
-cargo build --release --locked -q
-lps="$root/target/release/lps"
+# LPS_BIN names a built binary to use instead (a long run keeps its own copy, so a rebuild of
+# the tree meanwhile cannot change it).
+if [ -n "${LPS_BIN:-}" ]; then
+  lps="$LPS_BIN"
+else
+  cargo build --release --locked -q
+  lps="$root/target/release/lps"
+fi
 
 # The simulator + DP venv (torch, robosuite, mujoco 3.3.7, diffusers), pinned.
 # LPS_BENCH_VENV points at an existing venv with these packages instead (no install).

@@ -82,9 +82,7 @@ pub fn imagine(args: ImagineArgs) -> Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    let report = runtime
-        .block_on(lps::client::imagine::imagine(&options))
-        .map_err(anyhow::Error::msg)?;
+    let report = runtime.block_on(lps::client::imagine::imagine(&options))?;
     println!(
         "{}: {} plans imagined, filmstrip {} (rows per camera: the real frames, then each plan; green: the demonstrated chunk)",
         report.label,
@@ -124,9 +122,7 @@ pub fn client(args: ClientArgs) -> Result<()> {
         .worker_threads(1)
         .enable_all()
         .build()?;
-    let report = runtime
-        .block_on(lps::client::loadgen::run(&options))
-        .map_err(anyhow::Error::msg)?;
+    let report = runtime.block_on(lps::client::loadgen::run(&options))?;
     println!(
         "C={} B={}: {}",
         options.concurrency,
@@ -167,8 +163,7 @@ pub fn health(
         .build()?;
     let status = runtime.block_on(async {
         let channel = access
-            .endpoint(&addr)
-            .map_err(anyhow::Error::msg)?
+            .endpoint(&addr)?
             .connect_timeout(std::time::Duration::from_secs(2))
             .connect()
             .await?;

@@ -335,6 +335,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             },
             termination(),
         )
-        .await
+        .await?;
+        Ok(())
     })
 }

@@ -6,6 +6,8 @@ use std::path::PathBuf;
 use tonic::metadata::MetadataValue;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Identity};
 
+use crate::{Error, Result};
+
 /// How a client reaches a server.
 #[derive(Debug, Clone, Default)]
 pub struct ClientAccess {
@@ -19,15 +21,20 @@ pub struct ClientAccess {
     pub token: Option<String>,
 }
 
-fn read(path: &PathBuf, what: &str) -> Result<Vec<u8>, String> {
-    std::fs::read(path).map_err(|e| format!("cannot read the {what} {}: {e}", path.display()))
+fn read(path: &PathBuf, what: &str) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|e| {
+        Error::usage(
+            format!("the {what} {}", path.display()),
+            format!("cannot read: {e}"),
+        )
+    })
 }
 
 impl ClientAccess {
     /// A channel builder for `addr` with this TLS set-up (not yet connected).
-    pub fn endpoint(&self, addr: &str) -> Result<tonic::transport::Endpoint, String> {
+    pub fn endpoint(&self, addr: &str) -> Result<tonic::transport::Endpoint> {
         let mut endpoint = Channel::from_shared(addr.to_string())
-            .map_err(|e| format!("bad address {addr}: {e}"))?;
+            .map_err(|e| Error::usage(format!("the address {addr}"), e.to_string()))?;
         if self.tls_ca.is_some() || self.tls_client_cert.is_some() || addr.starts_with("https://") {
             let mut tls = ClientTlsConfig::new();
             if let Some(ca) = &self.tls_ca {
@@ -44,17 +51,17 @@ impl ClientAccess {
             }
             endpoint = endpoint
                 .tls_config(tls)
-                .map_err(|e| format!("TLS set-up for {addr}: {e}"))?;
+                .map_err(|e| Error::usage(format!("TLS set-up for {addr}"), e.to_string()))?;
         }
         Ok(endpoint)
     }
 
     /// Adds the bearer token (if any) to `request`.
-    pub fn authorize<T>(&self, request: &mut tonic::Request<T>) -> Result<(), String> {
+    pub fn authorize<T>(&self, request: &mut tonic::Request<T>) -> Result<()> {
         if let Some(token) = &self.token {
-            let value: MetadataValue<_> = format!("Bearer {token}")
-                .parse()
-                .map_err(|_| "the token holds characters not allowed in a header".to_string())?;
+            let value: MetadataValue<_> = format!("Bearer {token}").parse().map_err(|_| {
+                Error::usage("the token", "holds characters not allowed in a header")
+            })?;
             request.metadata_mut().insert("authorization", value);
         }
         Ok(())

@@ -52,12 +52,19 @@ pub struct ImagineReport {
 }
 
 /// Asks the server to imagine the plans of one demo state and writes the filmstrip.
-pub async fn imagine(options: &ImagineOptions) -> Result<ImagineReport, String> {
+pub async fn imagine(options: &ImagineOptions) -> crate::Result<ImagineReport> {
+    use crate::Error;
+    // What the answer got wrong is the server's doing.
+    let server =
+        |reason: String| Error::remote(format!("steering server {}", options.addr), reason);
     let mut client = connect(&options.addr, &options.access).await?;
     let info = model_info(&mut client, &options.access).await?;
     let demos = DemoObservations::load(&options.observations, &info)?;
     if demos.is_empty() {
-        return Err(format!("{}: no demos", options.observations.display()));
+        let file = options.observations.display().to_string();
+        return Err(Error::Data(crate::data::DataError::new(
+            file, "data", "no demos",
+        )));
     }
     let horizon = info.horizon as usize;
     let built = demos.request(options.step, options.plans, horizon);
@@ -70,7 +77,7 @@ pub async fn imagine(options: &ImagineOptions) -> Result<ImagineReport, String> 
     let reply = client
         .imagine(call)
         .await
-        .map_err(|s| format!("Imagine: {}: {}", s.code(), s.message()))?
+        .map_err(|s| server(format!("Imagine: {}: {}", s.code(), s.message())))?
         .into_inner();
     let size = info.image_size as usize;
     // imagined[camera][plan][step]: RGB bytes.
@@ -80,38 +87,52 @@ pub async fn imagine(options: &ImagineOptions) -> Result<ImagineReport, String> 
             .cameras
             .iter()
             .position(|c| *c == frame.camera)
-            .ok_or_else(|| format!("the answer has a frame of unknown camera {}", frame.camera))?;
+            .ok_or_else(|| {
+                server(format!(
+                    "the answer has a frame of unknown camera {}",
+                    frame.camera
+                ))
+            })?;
         let (plan, step) = (frame.plan as usize, frame.step as usize);
         if plan >= options.plans || step >= horizon {
-            return Err(format!("the answer has a frame of plan {plan} step {step}"));
+            return Err(server(format!(
+                "the answer has a frame of plan {plan} step {step}"
+            )));
         }
         let picture = image::load_from_memory(&frame.png)
-            .map_err(|e| format!("frame of plan {plan} step {step}: {e}"))?
+            .map_err(|e| server(format!("frame of plan {plan} step {step}: {e}")))?
             .to_rgb8();
         if picture.width() as usize != size || picture.height() as usize != size {
-            return Err(format!(
+            return Err(server(format!(
                 "frame of plan {plan} step {step} is {}x{}, the model's size is {size}",
                 picture.width(),
                 picture.height()
-            ));
+            )));
         }
         imagined[camera][plan][step] = picture.into_raw();
     }
-    let real_of = |camera: &str, step: usize| -> Result<&CameraImage, String> {
+    let real_of = |camera: &str, step: usize| -> crate::Result<&CameraImage> {
         real[step]
             .iter()
             .find(|image| image.name == camera)
-            .ok_or_else(|| format!("the dataset has no {camera} frame"))
+            .ok_or_else(|| {
+                let file = options.observations.display().to_string();
+                Error::Data(crate::data::DataError::new(
+                    file,
+                    camera,
+                    "no frame of this camera",
+                ))
+            })
     };
-    let mse_to_real = |plan: usize| -> Result<f64, String> {
+    let mse_to_real = |plan: usize| -> crate::Result<f64> {
         let (mut sum, mut count) = (0.0, 0usize);
         for (camera, per_plan) in info.cameras.iter().zip(&imagined) {
             for (step, frame) in per_plan[plan].iter().enumerate() {
                 let truth = real_of(camera, step)?;
                 if frame.len() != truth.pixels.len() {
-                    return Err(format!(
+                    return Err(server(format!(
                         "no imagined {camera} frame for plan {plan} step {step}"
-                    ));
+                    )));
                 }
                 sum += frame
                     .iter()
@@ -131,7 +152,7 @@ pub async fn imagine(options: &ImagineOptions) -> Result<ImagineReport, String> 
                 mse_to_real: mse_to_real(plan)?,
             })
         })
-        .collect::<Result<Vec<_>, String>>()?;
+        .collect::<crate::Result<Vec<_>>>()?;
     let mut rows = Vec::new();
     for (c, camera) in info.cameras.iter().enumerate() {
         let truth: Vec<&[u8]> = (0..horizon)
@@ -154,7 +175,7 @@ pub async fn imagine(options: &ImagineOptions) -> Result<ImagineReport, String> 
     }
     filmstrip(&rows, size, options.zoom.max(1))
         .save(&options.out)
-        .map_err(|e| format!("{}: {e}", options.out.display()))?;
+        .map_err(|e| Error::unwritable(&options.out, e))?;
     Ok(ImagineReport {
         label: built.label,
         plans,

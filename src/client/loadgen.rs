@@ -209,7 +209,7 @@ pub fn synthetic_request(
 pub async fn connect(
     addr: &str,
     access: &crate::client::access::ClientAccess,
-) -> Result<SteeringClient<Channel>, String> {
+) -> crate::Result<SteeringClient<Channel>> {
     let channel = access
         .endpoint(addr)?
         .tcp_nodelay(true)
@@ -217,7 +217,12 @@ pub async fn connect(
         .initial_connection_window_size(Some(8 << 20))
         .connect()
         .await
-        .map_err(|e| format!("cannot connect to {addr}: {e}"))?;
+        .map_err(|e| {
+            crate::Error::remote(
+                format!("steering server {addr}"),
+                format!("cannot connect: {e}"),
+            )
+        })?;
     Ok(SteeringClient::new(channel)
         .max_decoding_message_size(256 << 20)
         .max_encoding_message_size(256 << 20))
@@ -228,7 +233,7 @@ pub async fn connect(
 pub async fn model_info(
     client: &mut SteeringClient<Channel>,
     access: &crate::client::access::ClientAccess,
-) -> Result<proto::ModelInfo, String> {
+) -> crate::Result<proto::ModelInfo> {
     let waiting = Instant::now();
     loop {
         let mut ask = tonic::Request::new(proto::GetModelInfoRequest {});
@@ -241,13 +246,18 @@ pub async fn model_info(
             {
                 tokio::time::sleep(Duration::from_millis(50)).await
             }
-            Err(s) => return Err(format!("GetModelInfo: {s}")),
+            Err(s) => {
+                return Err(crate::Error::remote(
+                    "steering server",
+                    format!("GetModelInfo: {s}"),
+                ));
+            }
         }
     }
 }
 
 /// Runs the load and gathers the report.
-pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
+pub async fn run(options: &LoadOptions) -> crate::Result<LoadReport> {
     let mut probe = connect(&options.addr, &options.access).await?;
     let info = model_info(&mut probe, &options.access).await?;
     if !info.trained {
@@ -264,7 +274,10 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
         Some(path) => {
             let demos = DemoObservations::load(path, &info)?;
             if demos.is_empty() {
-                return Err(format!("{}: no demos", path.display()));
+                let file = path.display().to_string();
+                return Err(crate::Error::Data(crate::data::DataError::new(
+                    file, "data", "no demos",
+                )));
             }
             eprintln!(
                 "observations: {} demos of {}; each request holds the demonstrated chunk among {} perturbed copies",
@@ -302,7 +315,7 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
                     ..body
                 });
                 if let Err(e) = options.access.authorize(&mut call) {
-                    *errors.entry(e).or_default() += 1;
+                    *errors.entry(e.to_string()).or_default() += 1;
                     continue;
                 }
                 call.set_timeout(options.timeout);
@@ -346,7 +359,9 @@ pub async fn run(options: &LoadOptions) -> Result<LoadReport, String> {
     let mut errors: BTreeMap<String, usize> = BTreeMap::new();
     let mut tally = ReplayTally::default();
     for task in tasks {
-        let (s, e, t) = task.await.map_err(|e| format!("client task: {e}"))?;
+        let (s, e, t) = task
+            .await
+            .map_err(|e| crate::Error::internal("client task", e.to_string()))?;
         samples.extend(s);
         tally.merge(&t);
         for (code, n) in e {

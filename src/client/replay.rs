@@ -49,7 +49,11 @@ impl Demo {
 
 impl DemoObservations {
     /// Reads every demo of `path` with `info`'s cameras, image size and action dim.
-    pub fn load(path: &Path, info: &proto::ModelInfo) -> Result<Self, String> {
+    pub fn load(path: &Path, info: &proto::ModelInfo) -> crate::Result<Self> {
+        let file = path.display().to_string();
+        let bad = |episode: &str, reason: String| {
+            crate::Error::Data(crate::data::DataError::new(&file, episode, reason))
+        };
         let options = ReadOptions {
             cameras: info.cameras.clone(),
             image_size: info.image_size as i64,
@@ -60,29 +64,29 @@ impl DemoObservations {
                 .map(|p| (p.key.clone(), p.dim as usize))
                 .collect(),
         };
-        let episodes = robomimic::read(path, &options).map_err(|e| e.to_string())?;
+        let episodes = robomimic::read(path, &options)?;
         let action_dim = info.action_dim as usize;
         let mut demos = Vec::with_capacity(episodes.len());
         for episode in episodes {
             let Some(actions) = &episode.actions else {
-                return Err(format!("{}: no actions", episode.name));
+                return Err(crate::Error::missing(&episode.name, "actions"));
             };
             let dims = actions.size();
             if dims.len() != 2 || dims[1] as usize != action_dim {
-                return Err(format!(
-                    "{}: actions have shape {dims:?}, the model wants [T, {action_dim}]",
-                    episode.name
+                return Err(bad(
+                    &episode.name,
+                    format!("actions have shape {dims:?}, the model wants [T, {action_dim}]"),
                 ));
             }
             let actions =
                 Vec::<f32>::try_from(actions.to_kind(tch::Kind::Float).contiguous().view([-1]))
-                    .map_err(|e| format!("{}: {}: actions: {e}", path.display(), episode.name))?;
+                    .map_err(|e| bad(&episode.name, format!("actions: {e}")))?;
             let frames = (0..episode.len() as i64)
                 .map(|t| crate::data::frame_images(&episode.frames.get(t), &info.cameras))
                 .collect();
             let proprio = match &episode.proprio {
                 Some(values) => Vec::<f32>::try_from(values.contiguous().view([-1]))
-                    .map_err(|e| format!("{}: {}: proprio: {e}", path.display(), episode.name))?,
+                    .map_err(|e| bad(&episode.name, format!("proprio: {e}")))?,
                 None => Vec::new(),
             };
             demos.push(Demo {

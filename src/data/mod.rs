@@ -4,12 +4,11 @@
 
 pub mod decisions;
 pub mod episode;
-pub mod error;
 pub mod frames;
 pub mod robomimic;
 pub mod sampler;
 pub mod samples;
 pub mod source;
 
+pub use crate::error::DataError;
 pub use episode::{Episode, frame_images, resize_flow, resize_frames, to_model_pixels};
-pub use error::DataError;

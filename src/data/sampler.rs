@@ -70,7 +70,7 @@ pub struct Sampler<'a> {
 
 impl<'a> Sampler<'a> {
     /// A sampler of windows of `length` steps; fails when no episode is long enough.
-    pub fn new(sources: &'a [Source], length: usize, seed: u64) -> Result<Self, String> {
+    pub fn new(sources: &'a [Source], length: usize, seed: u64) -> crate::Result<Self> {
         let eligible: Vec<Vec<usize>> = sources
             .iter()
             .map(|s| {
@@ -98,8 +98,11 @@ impl<'a> Sampler<'a> {
                 .flat_map(|s| s.episodes.iter().map(Episode::len))
                 .max()
                 .unwrap_or(0);
-            return Err(format!(
-                "no episode has {length} steps (the longest has {longest}); lower --seq-len"
+            return Err(crate::Error::usage(
+                format!("a window of {length} steps"),
+                format!(
+                    "no episode has {length} steps (the longest has {longest}); lower --seq-len"
+                ),
             ));
         }
         Ok(Self {

@@ -2,10 +2,9 @@
 //!
 //! Why: every encoder and decoder stage ends in a channel LayerNorm and SiLU, and a channel
 //! LayerNorm normalizes rows of only 16-128 values (the channels of one pixel). libtorch's
-//! LayerNorm kernels are built for long rows; on the `small` preset's first stage (1M rows of
-//! 16) its forward and backward with SiLU took 131 ms in bf16 and 145 ms in f32 per call
-//! (PyTorch 2.13, 2 threads, this repo's 2-vCPU AMX VM; `bench/pytorch/train_step.py
-//! --profile` shows LayerNorm forward + backward as a third of a training step). The fused
+//! LayerNorm kernels are built for long rows, and on the `small` preset's first stage (1M rows
+//! of 16) they took a third of a training step (BENCHMARKS.md, "Measurements behind the code":
+//! the figures and `bench/pytorch/train_step.py --profile`). The fused
 //! function reads each row once forward and once backward, keeps the statistics in f32, and
 //! recomputes the normalized row instead of storing it.
 //!

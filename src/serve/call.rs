@@ -54,8 +54,25 @@ pub fn wants_fault<T>(request: &Request<T>) -> bool {
     request.metadata().contains_key("lps-inject-fault")
 }
 
-/// Counts and times a finished call of `method`, by status (and by rule for refused input),
-/// and logs it.
+/// The error taxonomy as the metrics see it: whose fault an answer's `code` says it was.
+/// INVALID_ARGUMENT is the client's input; INTERNAL the server's own fault (never the
+/// client's); the rest are limits and states a client can retry against.
+pub fn error_type(code: Code) -> Option<&'static str> {
+    Some(match code {
+        Code::Ok => return None,
+        Code::InvalidArgument | Code::OutOfRange => "invalid_input",
+        Code::Internal | Code::DataLoss | Code::Unknown => "server_fault",
+        Code::ResourceExhausted => "overloaded",
+        Code::DeadlineExceeded => "deadline",
+        Code::Unavailable => "unavailable",
+        Code::Unauthenticated | Code::PermissionDenied => "unauthenticated",
+        Code::Cancelled => "cancelled",
+        _ => "other",
+    })
+}
+
+/// Counts and times a finished call of `method`, by status and error type (and by rule for
+/// refused input), and logs it.
 pub fn record<T>(method: &'static str, started: Instant, result: &Result<T, Status>) {
     let code = match result {
         Ok(_) => Code::Ok,
@@ -64,6 +81,9 @@ pub fn record<T>(method: &'static str, started: Instant, result: &Result<T, Stat
     let elapsed = started.elapsed();
     metrics::counter!(m::REQUESTS, "method" => method, "status" => format!("{code:?}"))
         .increment(1);
+    if let Some(error_type) = error_type(code) {
+        metrics::counter!(m::ERRORS, "method" => method, "error_type" => error_type).increment(1);
+    }
     if let Err(status) = result
         && let Some(rule) = status
             .metadata()

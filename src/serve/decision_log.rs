@@ -84,11 +84,11 @@ pub struct DecisionLog {
 
 impl DecisionLog {
     /// Creates `options.dir` and starts the writer.
-    pub fn open(options: LogOptions) -> anyhow::Result<Self> {
+    pub fn open(options: LogOptions) -> crate::Result<Self> {
         std::fs::create_dir_all(&options.dir).map_err(|e| {
-            anyhow::anyhow!(
-                "--decision-log {}: cannot create: {e}",
-                options.dir.display()
+            crate::Error::usage(
+                format!("--decision-log {}", options.dir.display()),
+                format!("cannot create: {e}"),
             )
         })?;
         let outcomes_path = options.dir.join(decisions::OUTCOMES_FILE);
@@ -96,11 +96,14 @@ impl DecisionLog {
             .create(true)
             .append(true)
             .open(&outcomes_path)
-            .map_err(|e| anyhow::anyhow!("{}: cannot open: {e}", outcomes_path.display()))?;
+            .map_err(|e| crate::Error::io(&outcomes_path, e))?;
         let (sender, receiver) = std::sync::mpsc::sync_channel(QUEUE);
         let writer = std::thread::Builder::new()
             .name("lps-decision-log".into())
-            .spawn(move || write_loop(&options, receiver, outcomes))?;
+            .spawn(move || write_loop(&options, receiver, outcomes))
+            .map_err(|e| {
+                crate::Error::internal("decision log", format!("cannot start its writer: {e}"))
+            })?;
         let start = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_secs());

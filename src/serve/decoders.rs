@@ -26,7 +26,7 @@ pub struct Stopped;
 
 impl LargeDecoders {
     /// Starts `threads` (at least 1) decoding threads.
-    pub fn start(threads: usize) -> Result<Self, String> {
+    pub fn start(threads: usize) -> crate::Result<Self> {
         let (tasks, queue) = mpsc::channel::<Task>();
         let queue = Arc::new(Mutex::new(queue));
         let threads = threads.max(1);
@@ -47,7 +47,9 @@ impl LargeDecoders {
                         }
                     }
                 })
-                .map_err(|e| format!("cannot start a decoding thread: {e}"))?;
+                .map_err(|e| {
+                    crate::Error::internal("image decoders", format!("cannot start a thread: {e}"))
+                })?;
         }
         Ok(Self { tasks, threads })
     }

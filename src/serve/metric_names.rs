@@ -36,6 +36,21 @@ pub const MODEL_INFO: &str = "lps_model_info";
 pub const CONFIDENCE: &str = "lps_confidence_relative_margin";
 /// Answers that carried `fallback` (relative margin below `--fallback-below`), by `method`.
 pub const FALLBACKS: &str = "lps_fallbacks_total";
+/// Requests answered with an error, by `method` and `error_type` (one of [`ERROR_TYPES`], as
+/// `serve::call::error_type` reads the status): whose fault it was (the client's input, the
+/// server's own) or which limit answered.
+pub const ERRORS: &str = "lps_errors_total";
+/// The `error_type` label values of [`ERRORS`].
+pub const ERROR_TYPES: [&str; 8] = [
+    "invalid_input",
+    "server_fault",
+    "overloaded",
+    "deadline",
+    "unavailable",
+    "unauthenticated",
+    "cancelled",
+    "other",
+];
 /// Requests answered INVALID_ARGUMENT, by `method` and the broken `rule` (`api::rules::Rule`).
 pub const INVALID: &str = "lps_invalid_requests_total";
 /// Bytes charged to requests now by the memory budget (`serve::budget`).

@@ -16,7 +16,9 @@ const REQUESTS_BUCKETS: [f64; 9] = [1.0, 2.0, 3.0, 4.0, 8.0, 16.0, 32.0, 64.0, 1
 const FRACTION_BUCKETS: [f64; 10] = [0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0];
 
 /// Installs the global Prometheus recorder and describes every metric. Call once per process.
-pub fn install() -> Result<PrometheusHandle, String> {
+pub fn install() -> crate::Result<PrometheusHandle> {
+    let fault =
+        |e: &dyn std::fmt::Display| crate::Error::internal("metrics recorder", e.to_string());
     let handle = PrometheusBuilder::new()
         .set_buckets_for_metric(Matcher::Suffix("_seconds".into()), &SECONDS_BUCKETS)
         .and_then(|b| b.set_buckets_for_metric(Matcher::Full(BATCH_PLANS.into()), &PLANS_BUCKETS))
@@ -24,9 +26,9 @@ pub fn install() -> Result<PrometheusHandle, String> {
             b.set_buckets_for_metric(Matcher::Full(BATCH_REQUESTS.into()), &REQUESTS_BUCKETS)
         })
         .and_then(|b| b.set_buckets_for_metric(Matcher::Full(CONFIDENCE.into()), &FRACTION_BUCKETS))
-        .map_err(|e| e.to_string())?
+        .map_err(|e| fault(&e))?
         .install_recorder()
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| fault(&e))?;
     describe_counter!(
         REQUESTS,
         "gRPC requests answered, by method and status code"
@@ -76,6 +78,10 @@ pub fn install() -> Result<PrometheusHandle, String> {
         "Relative margin of the best plan's score over the median (0: no preference, 1: alone), by method"
     );
     describe_counter!(
+        ERRORS,
+        "Requests answered with an error, by method and error_type (whose fault, or which limit)"
+    );
+    describe_counter!(
         INVALID,
         "Requests answered INVALID_ARGUMENT, by method and the rule they broke"
     );
@@ -104,6 +110,9 @@ pub const METHODS: [&str; 5] = ["Score", "Steer", "Imagine", "GetModelInfo", "Re
 fn export_at_zero() {
     for method in METHODS {
         metrics::counter!(REQUESTS, "method" => method, "status" => "Ok").absolute(0);
+        for error_type in ERROR_TYPES {
+            metrics::counter!(ERRORS, "method" => method, "error_type" => error_type).absolute(0);
+        }
     }
     for reason in ["deadline", "cancelled", "memory"] {
         metrics::counter!(DROPPED, "reason" => reason).absolute(0);

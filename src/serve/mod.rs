@@ -17,6 +17,7 @@ pub mod health;
 pub mod imagined_png;
 pub mod metric_names;
 pub mod metrics;
+mod model_info;
 pub mod security;
 pub mod service;
 pub mod validate;
@@ -24,6 +25,7 @@ pub mod validate;
 pub use crate::wire::proto;
 
 use engine::{Engine, EngineOptions};
+use model_info::model_info;
 use proto::steering_server::SteeringServer;
 use service::{Ready, SteeringService};
 use std::future::Future;
@@ -114,57 +116,6 @@ fn oversized_is_resource_exhausted<B>(mut response: http::Response<B>) -> http::
     response
 }
 
-fn model_info(engine: &Engine, options: &ServeOptions) -> proto::ModelInfo {
-    let summary = engine.summary();
-    let c = &summary.config;
-    proto::ModelInfo {
-        action_dim: c.action_dim as u32,
-        horizon: c.horizon as u32,
-        max_horizon: c.max_horizon as u32,
-        cameras: c.cameras.clone(),
-        image_size: c.model.image_size as u32,
-        max_plans_per_request: options.max_plans_per_request as u32,
-        normalization: Some(proto::Normalization {
-            method: c.normalization.method.clone(),
-            shift: c.normalization.shift.clone(),
-            scale: c.normalization.scale.clone(),
-        }),
-        preset: c.preset.name().to_string(),
-        parameter_count: summary.parameters as u64,
-        bundle_format_version: c.format_version,
-        trained: c.is_trained(),
-        training: match &c.training {
-            crate::config::Training::Trained { phases } => {
-                serde_json::to_string(phases).unwrap_or_default()
-            }
-            crate::config::Training::Untrained { .. } => String::new(),
-        },
-        plan_discount: c.plan_discount,
-        precision: summary.precision.name().to_string(),
-        device: summary.device.clone(),
-        max_message_bytes: options.max_message_bytes as u64,
-        context: c.context as u32,
-        max_request_pixels: options.max_request_pixels,
-        memory_budget_bytes: options.memory_budget_bytes,
-        proprio: c.proprio.as_ref().map_or_else(Vec::new, |p| {
-            p.keys
-                .iter()
-                .zip(&p.dims)
-                .map(|(key, dim)| proto::ProprioKey {
-                    key: key.clone(),
-                    dim: *dim as u32,
-                })
-                .collect()
-        }),
-        imagination: summary.imagination.to_string(),
-        proprio_normalization: c.proprio.as_ref().map(|p| proto::Normalization {
-            method: p.normalization.method.clone(),
-            shift: p.normalization.shift.clone(),
-            scale: p.normalization.scale.clone(),
-        }),
-    }
-}
-
 /// Serves on the already-bound listeners until `shutdown` resolves, then drains. `/metrics`
 /// renders `recorder` (from [`metrics::install`], once per process: the caller owns it). The
 /// model is whatever `load` builds on the model thread from `options.engine.load` (`lps
@@ -175,23 +126,31 @@ pub async fn run<B, L>(
     recorder: metrics_exporter_prometheus::PrometheusHandle,
     listeners: Listeners,
     shutdown: impl Future<Output = ()> + Send + 'static,
-) -> anyhow::Result<()>
+) -> crate::Result<()>
 where
     B: crate::api::Backend + 'static,
-    L: FnOnce(&crate::api::LoadOptions) -> Result<B, String> + Send + 'static,
+    L: FnOnce(&crate::api::LoadOptions) -> crate::Result<B> + Send + 'static,
 {
+    use crate::Error;
+    // What fails inside the server's own machinery (a socket's address, a task) is a fault.
+    fn fault(part: &'static str) -> impl Fn(&dyn std::fmt::Display) -> Error {
+        move |e| Error::internal(part, e.to_string())
+    }
     let Listeners {
         grpc,
         metrics: metrics_listener,
         health: health_listener,
     } = listeners;
     let handle = recorder;
-    let grpc_addr = grpc.local_addr()?;
-    let metrics_addr = metrics_listener.local_addr()?;
+    let grpc_addr = grpc.local_addr().map_err(|e| fault("listener")(&e))?;
+    let metrics_addr = metrics_listener
+        .local_addr()
+        .map_err(|e| fault("listener")(&e))?;
     let health_addr = health_listener
         .as_ref()
         .map(TcpListener::local_addr)
-        .transpose()?;
+        .transpose()
+        .map_err(|e| fault("listener")(&e))?;
     tracing::info!(%grpc_addr, %metrics_addr, health_addr = ?health_addr, tls = options.tls.is_some(), mutual_tls = options.tls.as_ref().is_some_and(|t| t.client_ca.is_some()), tokens = options.tokens.enabled(), "lps listening");
     if let Some(path) = &options.ready_file {
         let mut ready = serde_json::json!({ "grpc": grpc_addr.to_string(), "metrics": metrics_addr.to_string() });
@@ -202,7 +161,7 @@ where
         let tmp = path.with_extension("tmp");
         std::fs::write(&tmp, text)
             .and_then(|_| std::fs::rename(&tmp, path))
-            .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+            .map_err(|e| Error::io(path, e))?;
     }
 
     // Opened first, so an unwritable folder fails the start, not the first request.
@@ -226,7 +185,10 @@ where
         && options.metrics_require_token
         && !options.tokens.enabled()
     {
-        anyhow::bail!("--metrics-require-token needs tokens (--token-file or LPS_TOKENS)");
+        return Err(Error::usage(
+            "--metrics-require-token",
+            "needs tokens (--token-file or LPS_TOKENS)",
+        ));
     }
     let tls = options
         .tls
@@ -267,8 +229,12 @@ where
             .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
     };
-    let reflection = reflection_config().build_v1()?;
-    let reflection_v1alpha = reflection_config().build_v1alpha()?;
+    let reflection = reflection_config()
+        .build_v1()
+        .map_err(|e| fault("reflection")(&e))?;
+    let reflection_v1alpha = reflection_config()
+        .build_v1alpha()
+        .map_err(|e| fault("reflection")(&e))?;
     let service = SteeringService::default();
     let steering = SteeringServer::new(service.clone())
         .max_decoding_message_size(options.max_message_bytes)
@@ -295,7 +261,10 @@ where
     let mut builder = tonic::transport::Server::builder();
     if let Some(tls) = tls {
         builder = builder.tls_config(tls).map_err(|e| {
-            anyhow::anyhow!("TLS configuration (--tls-cert/--tls-key/--tls-client-ca): {e}")
+            Error::usage(
+                "TLS configuration (--tls-cert/--tls-key/--tls-client-ca)",
+                e.to_string(),
+            )
         })?;
     }
     let server = builder
@@ -346,10 +315,12 @@ where
             let _ = server_task.await;
             let _ = metrics_task.await;
             return match other {
-                Err(e) => Err(anyhow::anyhow!("{e}")),
+                Err(e) => Err(e),
                 Ok((engine, model_thread)) => {
                     drop(engine);
-                    tokio::task::spawn_blocking(move || model_thread.join()).await?;
+                    tokio::task::spawn_blocking(move || model_thread.join())
+                        .await
+                        .map_err(|e| fault("model thread")(&e))?;
                     tracing::info!("stopped before serving; bye");
                     Ok(())
                 }
@@ -393,7 +364,7 @@ where
         large_decoders: decoders::LargeDecoders::start(
             (std::thread::available_parallelism().map_or(2, |n| n.get()) / 2).max(1),
         )
-        .map_err(|e| anyhow::anyhow!(e))?,
+        .map_err(|e| fault("image decoders")(&e))?,
     });
     health
         .set_serving::<SteeringServer<SteeringService>>()
@@ -424,21 +395,32 @@ where
     let _ = stop_tx.send(true);
     let mut server_task = server_task;
     match tokio::time::timeout(options.drain_timeout, &mut server_task).await {
-        Ok(finished) => finished??,
+        Ok(finished) => finished
+            .map_err(|e| fault("gRPC server")(&e))?
+            .map_err(|e| fault("gRPC server")(&e))?,
         Err(_) => {
             tracing::warn!("drain timeout: closing the connections still open");
             server_task.abort();
         }
     }
-    metrics_task.await??;
+    metrics_task
+        .await
+        .map_err(|e| fault("metrics server")(&e))?
+        .map_err(|e| fault("metrics server")(&e))?;
     if let Some(task) = health_task {
-        task.await??;
+        task.await
+            .map_err(|e| fault("health server")(&e))?
+            .map_err(|e| fault("health server")(&e))?;
     }
     // The last engine handle goes with the service: the batcher drains, the model thread ends.
     drop(service);
-    tokio::task::spawn_blocking(move || model_thread.join()).await?;
+    tokio::task::spawn_blocking(move || model_thread.join())
+        .await
+        .map_err(|e| fault("model thread")(&e))?;
     if let Some(log) = decisions {
-        tokio::task::spawn_blocking(move || log.close()).await?;
+        tokio::task::spawn_blocking(move || log.close())
+            .await
+            .map_err(|e| fault("decision log")(&e))?;
     }
     tracing::info!("drained; bye");
     Ok(())

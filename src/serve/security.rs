@@ -12,6 +12,8 @@ use subtle::ConstantTimeEq;
 use tonic::transport::{Certificate, Identity, ServerTlsConfig};
 use tonic::{Request, Status};
 
+use crate::{Error, Result};
+
 /// Where TLS material comes from (PEM files).
 #[derive(Debug, Clone)]
 pub struct TlsFiles {
@@ -26,21 +28,19 @@ pub struct TlsFiles {
 /// How long a client may take to finish the TLS handshake.
 pub const TLS_HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(5);
 
-fn read_pem(path: &Path, what: &str) -> anyhow::Result<Vec<u8>> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| anyhow::anyhow!("cannot read the {what} {}: {e}", path.display()))?;
+fn read_pem(path: &Path, what: &str) -> Result<Vec<u8>> {
+    let named = || format!("the {what} {}", path.display());
+    let bytes =
+        std::fs::read(path).map_err(|e| Error::usage(named(), format!("cannot read: {e}")))?;
     if !String::from_utf8_lossy(&bytes).contains("-----BEGIN ") {
-        anyhow::bail!(
-            "the {what} {} is not PEM (no -----BEGIN line)",
-            path.display()
-        );
+        return Err(Error::usage(named(), "not PEM (no -----BEGIN line)"));
     }
     Ok(bytes)
 }
 
 impl TlsFiles {
     /// The tonic server TLS configuration; the files are read (and their form checked) now.
-    pub fn server_config(&self) -> anyhow::Result<ServerTlsConfig> {
+    pub fn server_config(&self) -> Result<ServerTlsConfig> {
         let identity = Identity::from_pem(
             read_pem(&self.cert, "TLS certificate (--tls-cert)")?,
             read_pem(&self.key, "TLS key (--tls-key)")?,
@@ -74,12 +74,12 @@ impl Tokens {
     /// Tokens from `file` (one per line; blank lines and `#` comments skipped) plus `inline`
     /// (comma-separated, e.g. the `LPS_TOKENS` variable). An empty or unreadable file is an
     /// error, so a typo never silently turns authentication off.
-    pub fn load(file: Option<&Path>, inline: Option<&str>) -> anyhow::Result<Self> {
+    pub fn load(file: Option<&Path>, inline: Option<&str>) -> Result<Self> {
         let mut accepted = Vec::new();
         if let Some(path) = file {
-            let text = std::fs::read_to_string(path).map_err(|e| {
-                anyhow::anyhow!("cannot read the token file {}: {e}", path.display())
-            })?;
+            let named = || format!("the token file {}", path.display());
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| Error::usage(named(), format!("cannot read: {e}")))?;
             let before = accepted.len();
             accepted.extend(
                 text.lines()
@@ -88,7 +88,7 @@ impl Tokens {
                     .map(|l| l.as_bytes().to_vec()),
             );
             if accepted.len() == before {
-                anyhow::bail!("the token file {} holds no token", path.display());
+                return Err(Error::usage(named(), "holds no token"));
             }
         }
         if let Some(list) = inline {
@@ -100,10 +100,13 @@ impl Tokens {
             );
         }
         if let Some(short) = accepted.iter().find(|t| t.len() < 16) {
-            anyhow::bail!(
-                "a bearer token is {} characters long; use at least 16 (e.g. `openssl rand -hex 32`)",
-                short.len()
-            );
+            return Err(Error::usage(
+                "a bearer token",
+                format!(
+                    "{} characters long; use at least 16 (e.g. `openssl rand -hex 32`)",
+                    short.len()
+                ),
+            ));
         }
         Ok(Self {
             accepted: Arc::new(accepted),

@@ -6,8 +6,7 @@
 //! Why not `Tensor::mm`: a bf16 `mm` repacks its right-hand matrix into the micro-kernel's
 //! layout on every call, which for the GRU's `[1024, 1536]` weight is a 3 MB read and write in
 //! front of a product of only 200-400 rows. Packed once here, the `paper` preset's three
-//! per-step products took 0.66 / 0.083 / 0.25 ms instead of 0.92 / 0.115 / 0.354 ms for 200
-//! rows on one thread (AMX VM, PyTorch 2.13; BENCHMARKS.md "Issue 10, third pass" has the
+//! per-step products take about 30% less time (BENCHMARKS.md, "Issue 10, third pass", with the
 //! command). The products are accumulated and returned in f32, which the rollout's kernels
 //! read directly (no bf16 rounding of the GEMM outputs).
 //!
@@ -78,8 +77,8 @@ pub fn available() -> bool {
 struct CacheLine([u16; 32]);
 
 /// bf16 values starting on a cache line. The micro-kernel's tile loads read 64-byte rows: a
-/// panel that starts mid-line makes each of them touch two lines (measured: the `paper` GRU
-/// product took 1.7 ms instead of 0.66 from a plain `Vec<Bf16>`).
+/// panel that starts mid-line makes each of them touch two lines (the `paper` GRU product then
+/// takes over twice as long: BENCHMARKS.md, "Measurements behind the code").
 #[derive(Debug, Clone)]
 pub struct AlignedBf16 {
     lines: Vec<CacheLine>,

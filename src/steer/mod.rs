@@ -87,8 +87,8 @@ impl Scorer {
     pub fn new(mut bundle: Bundle, device: Device, precision: Precision) -> Self {
         bundle.vs.set_kind(precision.kind());
         if device == Device::Cpu {
-            // Measured for this encoder (PyTorch 2.13, one thread, 2 cameras of 64 x 64, depth
-            // 32): fp32 5.4 -> 2.6 ms, bf16 2.1 -> 1.9 ms (BENCHMARKS.md, issue 10).
+            // Channels-last convolutions are faster for this encoder in both number formats
+            // (BENCHMARKS.md, "Measurements behind the code").
             bundle.model.encoder.use_channels_last();
         }
         let fused = fused_rollout(&bundle, device, precision);

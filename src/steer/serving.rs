@@ -92,32 +92,27 @@ impl Scorer {
 impl Scorer {
     /// Loads the bundle as `lps serve` runs it (the backend the server's engine owns), logging
     /// the number format and rollout chosen and why.
-    pub fn load_for_serving(
-        options: &crate::api::LoadOptions,
-    ) -> std::result::Result<Self, String> {
+    pub fn load_for_serving(options: &crate::api::LoadOptions) -> Result<Self> {
+        // The loader's errors name the bundle's file and what is wrong with it.
         let (mut scorer, reason) = Self::load_with_dtype(
             &options.model_dir,
             options.device,
             options.dtype,
             options.threads,
-        )
-        .map_err(|e| {
-            format!(
-                "cannot load the model bundle {}: {e}",
-                options.model_dir.display()
-            )
-        })?;
+        )?;
         if let Some(imagination) = options.imagination {
             scorer.set_imagination(imagination);
         }
         if options.similarity_weight != 0.0 && !scorer.has_data_bank() {
-            return Err(format!(
-                "--similarity-weight {} needs the bundle's data bank ({}; made by `lps data-bank`)",
-                options.similarity_weight,
-                options
-                    .model_dir
-                    .join(crate::bundle::DATA_BANK_FILE)
-                    .display()
+            return Err(Error::usage(
+                format!("--similarity-weight {}", options.similarity_weight),
+                format!(
+                    "needs the bundle's data bank ({}; made by `lps data-bank`)",
+                    options
+                        .model_dir
+                        .join(crate::bundle::DATA_BANK_FILE)
+                        .display()
+                ),
             ));
         }
         scorer.set_similarity_weight(options.similarity_weight);

@@ -38,9 +38,12 @@ pub struct BankOptions {
 }
 
 /// Builds the bank of `options.model` and writes it into the bundle; returns its entries.
-pub fn build(options: &BankOptions) -> anyhow::Result<usize> {
+pub fn build(options: &BankOptions) -> crate::Result<usize> {
     if options.entries == 0 || options.horizon == 0 {
-        anyhow::bail!("--entries and --horizon must be at least 1");
+        return Err(crate::Error::usage(
+            "--entries, --horizon",
+            "must be at least 1",
+        ));
     }
     let bundle = Bundle::load(&options.model, Device::Cpu)?;
     let config = &bundle.config;
@@ -50,8 +53,7 @@ pub fn build(options: &BankOptions) -> anyhow::Result<usize> {
         .iter()
         .map(|spec| source::load(spec, &load).map(|(s, _)| s))
         .collect::<Result<Vec<_>, _>>()?;
-    let sampler =
-        Sampler::new(&sources, options.horizon, options.seed).map_err(anyhow::Error::msg)?;
+    let sampler = Sampler::new(&sources, options.horizon, options.seed)?;
     let normalization = config.normalization.clone();
     let model = &bundle.model;
     let mut rows = Vec::new();
@@ -65,7 +67,7 @@ pub fn build(options: &BankOptions) -> anyhow::Result<usize> {
             let recorded = episode
                 .actions
                 .as_ref()
-                .ok_or_else(|| anyhow::anyhow!("{}: no actions", episode.name))?;
+                .ok_or_else(|| crate::Error::missing(&episode.name, "actions"))?;
             actions.push(recorded.narrow(0, start as i64, options.horizon as i64));
             if let Some(values) = &episode.proprio {
                 proprio.push(values.get(start as i64));

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use tch::{Device, nn};
 
 /// `r`, its error naming `path`.
-pub(crate) fn io<T>(path: &Path, r: std::io::Result<T>) -> anyhow::Result<T> {
-    r.map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+pub(crate) fn io<T>(path: &Path, r: std::io::Result<T>) -> crate::Result<T> {
+    r.map_err(|e| crate::Error::io(path, e))
 }
 
 /// Where a run under `out` keeps its checkpoint.
@@ -24,6 +24,27 @@ pub(crate) struct CheckpointState {
     pub(crate) phase: String,
 }
 
+/// The checkpoint's `state.json` under `out`, when `resume` is asked for and there is one.
+pub(crate) fn resume_state(out: &Path, resume: bool) -> crate::Result<Option<CheckpointState>> {
+    let path = checkpoint_dir(out).join("state.json");
+    if !(resume && path.exists()) {
+        return Ok(None);
+    }
+    let bytes = io(&path, std::fs::read(&path))?;
+    serde_json::from_slice(&bytes).map(Some).map_err(|e| {
+        crate::Error::Data(crate::data::DataError::new(
+            path.display().to_string(),
+            ".",
+            format!("not a checkpoint state: {e}"),
+        ))
+    })
+}
+
+/// Our own JSON: serializing it cannot fail short of a bug.
+pub(crate) fn to_json(value: &impl serde::Serialize) -> crate::Result<Vec<u8>> {
+    serde_json::to_vec_pretty(value).map_err(|e| crate::Error::internal("JSON", e.to_string()))
+}
+
 /// Writes the weights and optimizer state of `step`, then `state.json` naming it (atomically),
 /// then removes older steps' files.
 pub(crate) fn save_checkpoint(
@@ -32,7 +53,7 @@ pub(crate) fn save_checkpoint(
     vs: &nn::VarStore,
     adam: &Adam,
     phase: &str,
-) -> anyhow::Result<()> {
+) -> crate::Result<()> {
     let dir = checkpoint_dir(out);
     io(&dir, std::fs::create_dir_all(&dir))?;
     bundle::write_tensors(
@@ -43,7 +64,7 @@ pub(crate) fn save_checkpoint(
         &dir.join(format!("optimizer-{step:08}.safetensors")),
         &adam.state(),
     )?;
-    let state = serde_json::to_vec(&CheckpointState {
+    let state = to_json(&CheckpointState {
         step,
         phase: phase.to_string(),
     })?;
@@ -68,7 +89,7 @@ pub(crate) fn restore_checkpoint(
     vs: &nn::VarStore,
     adam: &mut Adam,
     device: Device,
-) -> anyhow::Result<()> {
+) -> crate::Result<()> {
     let dir = checkpoint_dir(out);
     bundle::load_weights(&dir.join(format!("model-{step:08}.safetensors")), vs)?;
     adam.restore(

@@ -140,7 +140,7 @@ fn measure(
     config: &crate::config::BundleConfig,
     spec: &SourceSpec,
     options: &GateOptions,
-) -> anyhow::Result<Measured> {
+) -> crate::Result<Measured> {
     let device = Device::Cpu;
     let (source, _) = source::load(spec, &LoadOptions::actions_for(config))?;
     // The probe's targets; a dataset without them still gets the image gates.
@@ -148,8 +148,7 @@ fn measure(
     let object = read_low_dim(&spec.path, "object").ok();
     let sources = vec![source];
     let (c, h) = (options.context as i64, options.horizon as i64);
-    let sampler = Sampler::new(&sources, options.context + options.horizon, options.seed)
-        .map_err(anyhow::Error::msg)?;
+    let sampler = Sampler::new(&sources, options.context + options.horizon, options.seed)?;
     tch::manual_seed(options.seed as i64);
     let (mut model_se, mut copy_se, mut shuffled_se, mut count) = (0.0, 0.0, 0.0, 0.0);
     let mut penalty_sums = [0.0; PERTURBATIONS.len()];
@@ -232,14 +231,15 @@ fn measure(
 }
 
 /// Measures the gates of `options.model` on `options.data`.
-pub fn gates(options: &GateOptions) -> anyhow::Result<Gates> {
+pub fn gates(options: &GateOptions) -> crate::Result<Gates> {
     if options.context < 1 || options.horizon < 1 || options.windows < 4 {
-        anyhow::bail!(
-            "gates need --context >= 1, --horizon >= 1 and --windows >= 4 (got {}, {}, {})",
-            options.context,
-            options.horizon,
-            options.windows
-        );
+        return Err(crate::Error::usage(
+            "--context, --horizon, --windows",
+            format!(
+                "gates need --context >= 1, --horizon >= 1 and --windows >= 4 (got {}, {}, {})",
+                options.context, options.horizon, options.windows
+            ),
+        ));
     }
     let config = bundle::read_config(&options.model)?;
     let vs = nn::VarStore::new(Device::Cpu);
@@ -254,7 +254,7 @@ pub fn gates(options: &GateOptions) -> anyhow::Result<Gates> {
     };
     let split =
         |m: &Measured, parity: i64| m.episodes.remainder(2).eq(parity).nonzero().squeeze_dim(1);
-    let probe = |target: fn(&Measured) -> &Option<Tensor>| -> anyhow::Result<Option<f64>> {
+    let probe = |target: fn(&Measured) -> &Option<Tensor>| -> crate::Result<Option<f64>> {
         let Some(y) = target(&data) else {
             return Ok(None);
         };
@@ -265,10 +265,10 @@ pub fn gates(options: &GateOptions) -> anyhow::Result<Gates> {
             None => {
                 let (train, test) = (split(&data, 0), split(&data, 1));
                 if train.size()[0] == 0 || test.size()[0] == 0 {
-                    anyhow::bail!(
-                        "{}: the probe needs windows from even- and odd-numbered episodes (or --probe-data)",
-                        options.data.path.display()
-                    );
+                    return Err(crate::Error::usage(
+                        options.data.path.display().to_string(),
+                        "the probe needs windows from even- and odd-numbered episodes (or --probe-data)",
+                    ));
                 }
                 Ok(Some(ridge_r2(
                     &data.feats.index_select(0, &train),

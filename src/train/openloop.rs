@@ -79,7 +79,7 @@ pub fn save_picture(
     real: &Tensor,
     predicted: &Tensor,
     context: i64,
-) -> Result<(), String> {
+) -> crate::Result<()> {
     let samples = real.size()[0].min(4);
     let (l, s) = (real.size()[1], real.size()[3]);
     let zoom = 4u32;
@@ -121,5 +121,5 @@ pub fn save_picture(
     }
     canvas
         .save(path)
-        .map_err(|e| format!("{}: {e}", path.display()))
+        .map_err(|e| crate::Error::unwritable(path, e))
 }

@@ -20,7 +20,7 @@ pub fn line(canvas: &mut image::RgbImage, points: &[(f32, f32)], color: [u8; 3])
 }
 
 /// Saves `series` (values, colour) as a 640x320 PNG, each series scaled to its own range.
-pub fn save_curves(path: &Path, series: &[(Vec<f64>, [u8; 3])]) -> Result<(), String> {
+pub fn save_curves(path: &Path, series: &[(Vec<f64>, [u8; 3])]) -> crate::Result<()> {
     let (w, h) = (640u32, 320u32);
     let mut canvas = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
     for (values, color) in series {
@@ -45,7 +45,7 @@ pub fn save_curves(path: &Path, series: &[(Vec<f64>, [u8; 3])]) -> Result<(), St
     }
     canvas
         .save(path)
-        .map_err(|e| format!("{}: {e}", path.display()))
+        .map_err(|e| crate::Error::unwritable(path, e))
 }
 
 /// The values of `key` in a JSONL log, in order.

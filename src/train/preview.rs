@@ -37,7 +37,7 @@ pub fn preview(
     samples: Option<&Path>,
     out: &Path,
     perturb: f32,
-) -> anyhow::Result<PreviewSummary> {
+) -> crate::Result<PreviewSummary> {
     let bundle = Bundle::load(model, Device::Cpu)?;
     let config = bundle.config.clone();
     let (source, _) = source::load(data, &LoadOptions::actions_for(&config))?;
@@ -93,7 +93,7 @@ pub fn preview(
                 state = post;
             }
             let mut imagined =
-                first.ok_or_else(|| anyhow::anyhow!("{}: empty episode", episode.name))?;
+                first.ok_or_else(|| crate::Error::missing(&episode.name, "frames"))?;
             let mut perturbed = vec![demo[0]];
             for k in 0..t - 1 {
                 let noise = (Tensor::rand_like(&normalized.get(k)) * 2.0 - 1.0) * perturb as f64;
@@ -107,7 +107,7 @@ pub fn preview(
             demo_curves.push(demo);
             perturbed_curves.push(perturbed);
         }
-        Ok::<(), anyhow::Error>(())
+        Ok::<(), crate::Error>(())
     })?;
 
     let horizon = config
@@ -218,7 +218,7 @@ pub fn preview(
     }
     canvas
         .save(out)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+        .map_err(|e| crate::Error::unwritable(out, e))?;
     let mean = |curves: &[Vec<f32>]| {
         let v: Vec<f32> = curves.iter().flatten().copied().collect();
         v.iter().map(|x| *x as f64).sum::<f64>() / v.len().max(1) as f64

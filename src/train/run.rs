@@ -17,7 +17,9 @@
 //! and the RNG of step k are functions of (seed, k), so a resumed run continues exactly where an
 //! uninterrupted one would be. SIGINT/SIGTERM save a checkpoint and stop.
 
-use super::checkpoint::{CheckpointState, checkpoint_dir, io, restore_checkpoint, save_checkpoint};
+use super::checkpoint::{
+    checkpoint_dir, io, restore_checkpoint, resume_state, save_checkpoint, to_json,
+};
 use super::loss::{Transition, world_model_loss_profiled};
 use super::openloop::{OpenLoop, open_loop, save_picture};
 use super::optim::Adam;
@@ -121,7 +123,7 @@ pub struct TrainReport {
     pub profile: Option<serde_json::Value>,
 }
 
-fn load_sources(options: &TrainOptions, config: &BundleConfig) -> anyhow::Result<Vec<Source>> {
+fn load_sources(options: &TrainOptions, config: &BundleConfig) -> crate::Result<Vec<Source>> {
     let load = LoadOptions {
         cameras: config.cameras.clone(),
         image_size: config.model.image_size,
@@ -153,11 +155,14 @@ fn load_sources(options: &TrainOptions, config: &BundleConfig) -> anyhow::Result
                     .map(|a| a.size()[1] as usize)
                     .unwrap_or(0);
                 if dim != config.action_dim {
-                    anyhow::bail!(
-                        "{}: actions have {dim} dims, the model's action dim is {}",
-                        episode.name,
-                        config.action_dim
-                    );
+                    return Err(crate::Error::Data(crate::data::DataError::new(
+                        &episode.name,
+                        "actions",
+                        format!(
+                            "{dim} dims, the model's action dim is {}",
+                            config.action_dim
+                        ),
+                    )));
                 }
             }
         }
@@ -196,24 +201,16 @@ fn proprio_statistics(sources: &[Source], dim: usize) -> Normalization {
 }
 
 /// Runs (or resumes) a training run.
-pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
+pub fn train(options: &TrainOptions) -> crate::Result<TrainReport> {
     crate::heap::keep_every_freed_block();
     let ckpt = checkpoint_dir(&options.out);
-    let resume_state: Option<CheckpointState> =
-        if options.resume && ckpt.join("state.json").exists() {
-            Some(serde_json::from_slice(&io(
-                &ckpt,
-                std::fs::read(ckpt.join("state.json")),
-            )?)?)
-        } else {
-            if options.resume {
-                eprintln!(
-                    "--resume: no checkpoint in {}; starting fresh",
-                    ckpt.display()
-                );
-            }
-            None
-        };
+    let resume_state = resume_state(&options.out, options.resume)?;
+    if resume_state.is_none() && options.resume {
+        eprintln!(
+            "--resume: no checkpoint in {}; starting fresh",
+            ckpt.display()
+        );
+    }
     let (mut config, initial_weights) = match (&resume_state, &options.start) {
         (Some(_), _) => (bundle::read_config(&ckpt)?, None),
         (None, Start::Fresh(config)) => ((**config).clone(), None),
@@ -235,7 +232,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
             }
         }
         io(&ckpt, std::fs::create_dir_all(&ckpt))?;
-        let text = serde_json::to_vec_pretty(&config)?;
+        let text = to_json(&config)?;
         io(&ckpt, std::fs::write(ckpt.join(bundle::CONFIG_FILE), text))?;
     }
 
@@ -262,8 +259,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
         .into_iter()
         .filter(|(name, _)| !name.starts_with("value"))
         .collect();
-    let sampler =
-        Sampler::new(&sources, options.seq_len, options.seed).map_err(anyhow::Error::msg)?;
+    let sampler = Sampler::new(&sources, options.seq_len, options.seed)?;
     let transition = match options.phase {
         Phase::Pretrain => Transition::Flow,
         Phase::Finetune => Transition::Actions,
@@ -271,7 +267,8 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
 
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, stop.clone())?;
+        signal_hook::flag::register(signal, stop.clone())
+            .map_err(|e| crate::Error::internal("signals", e.to_string()))?;
     }
     let log_path = options.out.join("losses.jsonl");
     let kept: Vec<String> = std::fs::read_to_string(&log_path)
@@ -374,10 +371,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
         if phases.enabled() && (report.step == options.steps || interrupted) {
             let profile = phases.to_json();
             let path = options.out.join("profile.json");
-            io(
-                &path,
-                std::fs::write(&path, serde_json::to_vec_pretty(&profile)?),
-            )?;
+            io(&path, std::fs::write(&path, to_json(&profile)?))?;
             report.profile = Some(profile);
         }
         if report.step.is_multiple_of(options.checkpoint_every.max(1))
@@ -399,8 +393,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
                 &probe.images[0],
                 &predicted[0],
                 context,
-            )
-            .map_err(anyhow::Error::msg)?;
+            )?;
             report.open_loop = Some(errors);
             // Loss curves so far: total (black), reconstruction (blue), KL dyn (red), reward (green).
             let curves: Vec<(Vec<f64>, [u8; 3])> = [
@@ -412,8 +405,7 @@ pub fn train(options: &TrainOptions) -> anyhow::Result<TrainReport> {
             .into_iter()
             .map(|(key, color)| (super::plot::series_from_log(&log_path, key), color))
             .collect();
-            super::plot::save_curves(&options.out.join("losses.png"), &curves)
-                .map_err(anyhow::Error::msg)?;
+            super::plot::save_curves(&options.out.join("losses.png"), &curves)?;
         }
         if interrupted {
             report.interrupted = true;

@@ -198,10 +198,10 @@ impl Engine {
         policy: BatchPolicy,
         max_queued_requests: usize,
         warmup_requests: usize,
-    ) -> Result<(Engine, EngineThread), String>
+    ) -> crate::Result<(Engine, EngineThread)>
     where
         B: Backend + 'static,
-        F: FnOnce() -> Result<B, String> + Send + 'static,
+        F: FnOnce() -> crate::Result<B> + Send + 'static,
     {
         let (ready_tx, ready_rx) = oneshot::channel();
         let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<Running>>(1);
@@ -213,10 +213,10 @@ impl Engine {
         let thread = std::thread::Builder::new()
             .name("lps-model".into())
             .spawn(move || model_thread(load, warmup, ready_tx, batch_rx, done_tx))
-            .map_err(|e| format!("cannot start the model thread: {e}"))?;
+            .map_err(|e| crate::Error::internal("model thread", format!("cannot start: {e}")))?;
         let loaded = ready_rx
             .await
-            .map_err(|_| "the model thread died while loading".to_string())
+            .map_err(|_| crate::Error::internal("model thread", "died while loading"))
             .and_then(|loaded| loaded);
         let (summary, shrink) = match loaded {
             Ok(loaded) => loaded,

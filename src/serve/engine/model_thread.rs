@@ -28,10 +28,10 @@ pub(super) struct Warmup {
     pub(super) plans: usize,
 }
 
-pub(super) fn model_thread<B: Backend, F: FnOnce() -> Result<B, String>>(
+pub(super) fn model_thread<B: Backend, F: FnOnce() -> crate::Result<B>>(
     load: F,
     warmup: Warmup,
-    ready: oneshot::Sender<Result<(ModelSummary, Option<Shrink>), String>>,
+    ready: oneshot::Sender<crate::Result<(ModelSummary, Option<Shrink>)>>,
     batches: std::sync::mpsc::Receiver<Vec<Running>>,
     done: mpsc::UnboundedSender<()>,
 ) {
@@ -48,7 +48,10 @@ pub(super) fn model_thread<B: Backend, F: FnOnce() -> Result<B, String>>(
     let job = match ScoreJob::check(&observation, &plans, &summary.config) {
         Ok(job) => job,
         Err(e) => {
-            let _ = ready.send(Err(format!("warm-up request: {e}")));
+            let _ = ready.send(Err(crate::Error::internal(
+                "warm-up request",
+                e.to_string(),
+            )));
             return;
         }
     };
@@ -56,7 +59,8 @@ pub(super) fn model_thread<B: Backend, F: FnOnce() -> Result<B, String>>(
     for _ in 0..warmup.requests {
         let started = Instant::now();
         if let Err(e) = guarded(|| backend.score_many(std::slice::from_ref(&job), false)) {
-            let _ = ready.send(Err(format!("warm-up request failed: {e}")));
+            let reason = format!("failed: {e}");
+            let _ = ready.send(Err(crate::Error::internal("warm-up request", reason)));
             return;
         }
         costs.observe(plans.count * plans.horizon, started.elapsed().as_secs_f64());

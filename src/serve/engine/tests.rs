@@ -5,7 +5,7 @@ use crate::api::{ScoreJob, synthetic_inputs};
 use crate::config::{BundleConfig, Preset};
 
 /// The request's faults are INVALID_ARGUMENT material, everything else (a stopped rollout
-/// thread, libtorch, a panic) is the server's: INTERNAL, never blamed on the client.
+/// thread, a libtorch or file failure, a panic) is the server's: INTERNAL, never blamed on the client.
 #[test]
 fn only_input_errors_are_the_clients_fault() {
     let invalid = guarded::<()>(|| {
@@ -29,8 +29,17 @@ fn only_input_errors_are_the_clients_fault() {
         matches!(stopped, Err(EngineError::Internal(ref m)) if m.contains("rollout thread")),
         "{stopped:?}"
     );
-    let torch = guarded::<()>(|| Err(crate::Error::Torch(tch::TchError::Kind("boom".into()))));
-    assert!(matches!(torch, Err(EngineError::Internal(_))), "{torch:?}");
+    // Any other kind of failure (libtorch's, a file's) takes the same branch as this one.
+    let io = guarded::<()>(|| {
+        Err(crate::Error::io(
+            "model.safetensors",
+            std::io::Error::other("boom"),
+        ))
+    });
+    assert!(
+        matches!(io, Err(EngineError::Internal(ref m)) if m.contains("boom")),
+        "{io:?}"
+    );
     let panicked = guarded::<()>(|| panic!("kernel panicked"));
     assert!(
         matches!(panicked, Err(EngineError::Internal(ref m)) if m.contains("kernel panicked")),

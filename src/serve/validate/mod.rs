@@ -206,7 +206,7 @@ fn image_at(prefix: &str, message: &proto::CameraImage) -> Result<CameraImage, S
 /// that declares more than [`MAX_IMAGE_SIDE`] per side is refused before any pixel buffer is
 /// allocated (a few hundred bytes can declare gigapixels), and the decoder itself runs under
 /// allocation limits too.
-pub fn decode_bounded(bytes: &[u8]) -> Result<image::RgbImage, String> {
+fn decode_bounded(bytes: &[u8]) -> Result<image::RgbImage, String> {
     let corrupt = |e: image::ImageError| {
         format!(
             "corrupt or unsupported image bytes ({} bytes): {e}",

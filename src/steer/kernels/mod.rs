@@ -2,9 +2,9 @@
 //! one imagination step, done in one pass per row instead of one libtorch op per tensor.
 //!
 //! libtorch runs every elementwise op as its own pass over memory, and in bf16 each pass also
-//! converts to f32 and back: in a one-off `torch.profiler` run of this rollout in PyTorch
-//! (`paper`, bf16, B = 400, H = 16, one thread, AMX CPU) the ops between the GEMMs took 87 of
-//! 141 ms (BENCHMARKS.md "Issue 10, second pass" has the end-to-end effect). Here each kernel reads a row once
+//! converts to f32 and back: in a `torch.profiler` run of this rollout in PyTorch the ops
+//! between the GEMMs took most of the time (BENCHMARKS.md, "Measurements behind the code";
+//! "Issue 10, second pass" has the end-to-end effect). Here each kernel reads a row once
 //! into an f32 scratch row, does all of its work there (LayerNorm, SiLU, the GRU gates, a
 //! one-hot product as a sum of table rows, the argmax of every categorical, the two-hot mean)
 //! and writes the result once, in f32 or bf16.
@@ -44,14 +44,14 @@ macro_rules! dispatched {
 }
 
 mod argmax;
+#[cfg(test)]
+mod bf16_tests;
 mod element;
 mod math;
 mod rows;
 pub mod simd;
 #[cfg(test)]
 mod tests;
-#[cfg(test)]
-mod timing;
 
 pub use argmax::{argmax_groups, argmax_groups_portable};
 pub use element::{Bf16, Element, Fused, MulAdd, Separate};

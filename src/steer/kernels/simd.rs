@@ -90,6 +90,11 @@ pub fn active() -> Simd {
     Simd::detected().min(ceiling())
 }
 
+/// Tests that cap the width hold this while they run, so that one test's cap (or its
+/// restoring) cannot land between another's cap and its check of what ran.
+#[cfg(test)]
+pub(crate) static CAPPING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[cfg(test)]
 mod tests {
     use super::*;

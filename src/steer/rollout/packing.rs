@@ -9,9 +9,9 @@ use crate::steer::brgemm::PackedWeight;
 use crate::steer::kernels::Bf16;
 use tch::Tensor;
 
-/// Columns a product's output is padded to: a multiple of 16 (libtorch's bf16 `mm` took
-/// 0.97 ms for `[3200, 512] x [512, 255]` and 0.67-0.75 ms with 256 columns, PyTorch 2.13, one
-/// thread, this AMX VM).
+/// Columns a product's output is padded to: a multiple of 16, where libtorch's bf16 `mm` is
+/// fastest (a 255-column product is slower than a 256-column one: BENCHMARKS.md,
+/// "Measurements behind the code").
 const PADDED_MULTIPLE: usize = 16;
 
 /// `t` (`[K, N]`) with zero columns appended up to the next multiple of [`PADDED_MULTIPLE`].

@@ -112,8 +112,9 @@ fn the_fused_rollout_matches_the_op_by_op_one() {
     }
 }
 
-/// Restores the kernels' width ceiling when dropped (also when a check fails).
-struct Uncapped;
+/// Holds the capping lock and restores the kernels' width ceiling when dropped (also when a
+/// check fails).
+struct Uncapped(#[allow(dead_code)] std::sync::MutexGuard<'static, ()>);
 
 impl Drop for Uncapped {
     fn drop(&mut self) {
@@ -127,7 +128,11 @@ impl Drop for Uncapped {
 #[test]
 fn every_kernel_width_matches_the_op_by_op_rollout() {
     use crate::steer::kernels::simd::{self, Simd};
-    let _restore = Uncapped;
+    let _restore = Uncapped(
+        crate::steer::kernels::simd::CAPPING
+            .lock()
+            .unwrap_or_else(|e| e.into_inner()),
+    );
     let config = BundleConfig::untrained(
         Preset::Small,
         Preset::Small.config(),

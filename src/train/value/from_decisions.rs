@@ -33,8 +33,17 @@ pub struct DecisionData {
     pub too_short: usize,
 }
 
+/// A decision log's record `key` is unusable for training.
+fn logged_badly(dir: &Path, key: impl Into<String>, reason: impl Into<String>) -> crate::Error {
+    crate::Error::Data(crate::data::DataError::new(
+        dir.display().to_string(),
+        key,
+        reason,
+    ))
+}
+
 /// Reads the decision log `dir` for training `config`'s value head over `horizon` steps.
-pub fn load(dir: &Path, config: &BundleConfig, horizon: usize) -> anyhow::Result<DecisionData> {
+pub fn load(dir: &Path, config: &BundleConfig, horizon: usize) -> crate::Result<DecisionData> {
     let (logged, outcomes) = decisions::read_dir(dir)?;
     let total = logged.len();
     let (mut episodes, mut plans) = (Vec::new(), Vec::new());
@@ -50,12 +59,14 @@ pub fn load(dir: &Path, config: &BundleConfig, horizon: usize) -> anyhow::Result
         }
         let executed = outcome.executed.map_or(decision.chosen, |k| k as usize);
         if executed >= decision.count {
-            anyhow::bail!(
-                "{}: decision {}: executed plan {executed} is not one of its {} plans",
-                dir.display(),
-                decision.id,
-                decision.count
-            );
+            return Err(logged_badly(
+                dir,
+                format!("decision {}", decision.id),
+                format!(
+                    "executed plan {executed} is not one of its {} plans",
+                    decision.count
+                ),
+            ));
         }
         let (episode, candidates) =
             as_window(dir, decision, executed, outcome.reward, config, horizon)?;
@@ -63,11 +74,14 @@ pub fn load(dir: &Path, config: &BundleConfig, horizon: usize) -> anyhow::Result
         plans.push(candidates);
     }
     if episodes.is_empty() {
-        anyhow::bail!(
-            "{}: no usable decision: {total} logged, {without_outcome} without a reported outcome \
-             (ReportOutcome), {too_short} with plans shorter than --horizon {horizon}",
-            dir.display()
-        );
+        return Err(logged_badly(
+            dir,
+            ".",
+            format!(
+                "no usable decision: {total} logged, {without_outcome} without a reported outcome \
+                 (ReportOutcome), {too_short} with plans shorter than --horizon {horizon}"
+            ),
+        ));
     }
     let per_step = plans
         .iter()
@@ -101,14 +115,14 @@ fn as_window(
     reward: f32,
     config: &BundleConfig,
     horizon: usize,
-) -> anyhow::Result<(Episode, Tensor)> {
+) -> crate::Result<(Episode, Tensor)> {
     let name = format!("{}:decision_{}", dir.display(), d.id);
+    let bad = |reason: String| logged_badly(dir, format!("decision {}", d.id), reason);
     if d.action_dim != config.action_dim {
-        anyhow::bail!(
-            "{name}: plans have action dim {}, the bundle's is {}",
-            d.action_dim,
-            config.action_dim
-        );
+        return Err(bad(format!(
+            "plans have action dim {}, the bundle's is {}",
+            d.action_dim, config.action_dim
+        )));
     }
     let size = config.model.image_size;
     let mut cameras = Vec::with_capacity(config.cameras.len());
@@ -117,7 +131,7 @@ fn as_window(
             .frames
             .iter()
             .find(|f| &f.camera == camera)
-            .ok_or_else(|| anyhow::anyhow!("{name}: no frame of the bundle's camera {camera}"))?;
+            .ok_or_else(|| bad(format!("no frame of the bundle's camera {camera}")))?;
         let hwc = Tensor::from_slice(&frame.pixels).reshape([
             1,
             frame.height as i64,
@@ -134,10 +148,10 @@ fn as_window(
         Some(p) => {
             let width: usize = p.dims.iter().sum();
             if d.proprio.len() != width {
-                anyhow::bail!(
-                    "{name}: {} proprioception values, the bundle reads {width}",
+                return Err(bad(format!(
+                    "{} proprioception values, the bundle reads {width}",
                     d.proprio.len()
-                );
+                )));
             }
             Some(
                 Tensor::from_slice(&d.proprio)

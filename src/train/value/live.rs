@@ -11,17 +11,23 @@ pub struct LivePolicy {
 }
 
 impl LivePolicy {
-    pub fn connect(addr: &str) -> anyhow::Result<Self> {
+    pub fn connect(addr: &str) -> crate::Result<Self> {
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
-            .build()?;
+            .build()
+            .map_err(|e| crate::Error::internal("policy sampler client", e.to_string()))?;
         let client = runtime
             .block_on(
                 crate::wire::proto::policy_sampler_client::PolicySamplerClient::connect(
                     addr.to_string(),
                 ),
             )
-            .map_err(|e| anyhow::anyhow!("cannot reach the policy sampler at {addr}: {e}"))?;
+            .map_err(|e| {
+                crate::Error::remote(
+                    format!("policy sampler {addr}"),
+                    format!("cannot reach it: {e}"),
+                )
+            })?;
         Ok(Self {
             runtime,
             client,
@@ -36,7 +42,7 @@ impl LivePolicy {
         cameras: &[String],
         horizon: usize,
         action_dim: usize,
-    ) -> anyhow::Result<Tensor> {
+    ) -> crate::Result<Tensor> {
         use crate::wire::proto;
         let images = crate::data::frame_images(frame, cameras)
             .into_iter()
@@ -54,11 +60,16 @@ impl LivePolicy {
         let reply = self
             .runtime
             .block_on(self.client.sample(request))
-            .map_err(|status| anyhow::anyhow!("policy sampler {}: {status}", self.addr))?
+            .map_err(|status| {
+                crate::Error::remote(format!("policy sampler {}", self.addr), status.to_string())
+            })?
             .into_inner();
-        let plans = reply
-            .plans
-            .ok_or_else(|| anyhow::anyhow!("policy sampler {}: reply without plans", self.addr))?;
+        let plans = reply.plans.ok_or_else(|| {
+            crate::Error::remote(
+                format!("policy sampler {}", self.addr),
+                "reply without plans",
+            )
+        })?;
         let want = [1, horizon as i64, action_dim as i64];
         if plans.shape.len() != 3
             || plans.shape[0] < 1
@@ -66,21 +77,24 @@ impl LivePolicy {
             || plans.shape[2] != want[2]
             || plans.dtype != proto::DType::DtypeFloat32 as i32
         {
-            anyhow::bail!(
-                "policy sampler {}: expected float32 plans [K >= 1, {horizon}, {action_dim}], got shape {:?} dtype {}",
-                self.addr,
-                plans.shape,
-                plans.dtype
-            );
+            return Err(crate::Error::remote(
+                format!("policy sampler {}", self.addr),
+                format!(
+                    "expected float32 plans [K >= 1, {horizon}, {action_dim}], got shape {:?} dtype {}",
+                    plans.shape, plans.dtype
+                ),
+            ));
         }
         let expected = (plans.shape[0] * want[1] * want[2]) as usize * 4;
         if plans.data.len() != expected {
-            anyhow::bail!(
-                "policy sampler {}: shape {:?} needs {expected} bytes, got {}",
-                self.addr,
-                plans.shape,
-                plans.data.len()
-            );
+            return Err(crate::Error::remote(
+                format!("policy sampler {}", self.addr),
+                format!(
+                    "shape {:?} needs {expected} bytes, got {}",
+                    plans.shape,
+                    plans.data.len()
+                ),
+            ));
         }
         let values: Vec<f32> = plans
             .data
@@ -88,10 +102,10 @@ impl LivePolicy {
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect();
         if values.iter().any(|v| !v.is_finite()) {
-            anyhow::bail!(
-                "policy sampler {}: plans hold NaN or infinite values",
-                self.addr
-            );
+            return Err(crate::Error::remote(
+                format!("policy sampler {}", self.addr),
+                "plans hold NaN or infinite values",
+            ));
         }
         Ok(Tensor::from_slice(&values)
             .reshape([plans.shape[0], want[1], want[2]])

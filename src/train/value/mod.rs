@@ -13,7 +13,9 @@
 //! the dataset branch's targets from the recorded episodes' returns-to-go, so data with the
 //! policy's failed episodes teaches the value what failure looks like.
 
-use super::checkpoint::{CheckpointState, checkpoint_dir, restore_checkpoint, save_checkpoint};
+use super::checkpoint::{
+    checkpoint_dir, io, restore_checkpoint, resume_state, save_checkpoint, to_json,
+};
 use super::optim::Adam;
 use crate::bundle::{self, Bundle};
 use crate::config::Training;
@@ -138,33 +140,30 @@ pub struct ValueReport {
 }
 
 /// Trains the value head of `options.model` and writes the bundle to `options.out`.
-pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
+pub fn train_value(options: &ValueOptions) -> crate::Result<ValueReport> {
     if !(options.shift_weight.is_finite() && options.shift_weight >= 0.0) {
-        anyhow::bail!(
-            "--shift-weight {} must be a finite number at least 0",
-            options.shift_weight
-        );
+        return Err(crate::Error::usage(
+            format!("--shift-weight {}", options.shift_weight),
+            "must be a finite number at least 0",
+        ));
     }
     crate::heap::keep_every_freed_block();
     let ckpt = checkpoint_dir(&options.out);
-    let resume: Option<CheckpointState> = if options.resume && ckpt.join("state.json").exists() {
-        Some(serde_json::from_slice(&std::fs::read(
-            ckpt.join("state.json"),
-        )?)?)
-    } else {
-        None
-    };
+    let resume = resume_state(&options.out, options.resume)?;
     let mut config = bundle::read_config(&options.model)?;
     let (source, mut policy) = match &options.policy {
         PolicySource::Decisions(dir) => {
             if options.context != 1 {
-                anyhow::bail!(
-                    "--context {} with --decisions: a decision log keeps only each decision's own frame, so the context must be 1",
-                    options.context
-                );
+                return Err(crate::Error::usage(
+                    format!("--context {} with --decisions", options.context),
+                    "a decision log keeps only each decision's own frame, so the context must be 1",
+                ));
             }
             if options.horizon < 2 {
-                anyhow::bail!("--horizon {} must be at least 2", options.horizon);
+                return Err(crate::Error::usage(
+                    format!("--horizon {}", options.horizon),
+                    "must be at least 2",
+                ));
             }
             let log = from_decisions::load(dir, &config, options.horizon)?;
             eprintln!(
@@ -180,17 +179,22 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             let (source, _) = source::load(&options.data, &LoadOptions::actions_for(&config))?;
             let file = samples::read(path, &source.episodes, config.action_dim)?;
             if options.horizon < 2 || options.horizon > file.horizon {
-                anyhow::bail!(
-                    "--horizon {} must be in 2..={} (the samples' plan horizon)",
-                    options.horizon,
-                    file.horizon
-                );
+                return Err(crate::Error::usage(
+                    format!("--horizon {}", options.horizon),
+                    format!(
+                        "must be in 2..={} (the samples' plan horizon)",
+                        file.horizon
+                    ),
+                ));
             }
             (source, Plans::File(file))
         }
         PolicySource::Live(addr) => {
             if options.horizon < 2 {
-                anyhow::bail!("--horizon {} must be at least 2", options.horizon);
+                return Err(crate::Error::usage(
+                    format!("--horizon {}", options.horizon),
+                    "must be at least 2",
+                ));
             }
             let (source, _) = source::load(&options.data, &LoadOptions::actions_for(&config))?;
             (source, Plans::Live(Box::new(LivePolicy::connect(addr)?)))
@@ -205,26 +209,24 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
                 let rewards = e
                     .rewards
                     .as_ref()
-                    .ok_or_else(|| anyhow::anyhow!("{}: no rewards", e.name))?;
+                    .ok_or_else(|| crate::Error::missing(&e.name, "rewards"))?;
                 let absorbing = options.data_returns == DataReturns::EpisodeAbsorbing;
                 Ok(returns_to_go(rewards, options.gamma, absorbing)?)
             })
-            .collect::<anyhow::Result<_>>()?,
+            .collect::<crate::Result<_>>()?,
     };
     let sources = vec![source];
     if options.context < 1 || options.context > crate::config::MAX_HISTORY + 1 {
-        anyhow::bail!(
-            "--context {} must be in 1..={}",
-            options.context,
-            crate::config::MAX_HISTORY + 1
-        );
+        return Err(crate::Error::usage(
+            format!("--context {}", options.context),
+            format!("must be in 1..={}", crate::config::MAX_HISTORY + 1),
+        ));
     }
     let sampler = Sampler::new(
         &sources,
         options.context - 1 + options.horizon,
         options.seed,
-    )
-    .map_err(anyhow::Error::msg)?;
+    )?;
 
     tch::manual_seed(options.seed as i64);
     let vs = nn::VarStore::new(options.device);
@@ -253,14 +255,18 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
 
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, stop.clone())?;
+        signal_hook::flag::register(signal, stop.clone())
+            .map_err(|e| crate::Error::internal("signals", e.to_string()))?;
     }
-    std::fs::create_dir_all(&options.out)?;
+    io(&options.out, std::fs::create_dir_all(&options.out))?;
     let log_path = options.out.join("value_losses.jsonl");
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&log_path)?;
+    let mut log = io(
+        &log_path,
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path),
+    )?;
     let bar = if options.progress {
         indicatif::ProgressBar::new(options.steps)
     } else {
@@ -348,10 +354,13 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
         bar.inc(1);
         if report.step.is_multiple_of(options.log_every.max(1)) || report.step == options.steps {
             let mean = window_loss / window_steps as f64;
-            writeln!(
-                log,
-                "{}",
-                serde_json::json!({ "step": report.step, "value_loss": mean })
+            io(
+                &log_path,
+                writeln!(
+                    log,
+                    "{}",
+                    serde_json::json!({ "step": report.step, "value_loss": mean })
+                ),
             )?;
             if report.first_loss.is_nan() {
                 report.first_loss = mean;
@@ -365,19 +374,16 @@ pub fn train_value(options: &ValueOptions) -> anyhow::Result<ValueReport> {
             || interrupted
         {
             if resume.is_none() && !ckpt.join(bundle::CONFIG_FILE).exists() {
-                std::fs::create_dir_all(&ckpt)?;
-                std::fs::write(
-                    ckpt.join(bundle::CONFIG_FILE),
-                    serde_json::to_vec_pretty(&config)?,
-                )?;
+                io(&ckpt, std::fs::create_dir_all(&ckpt))?;
+                let path = ckpt.join(bundle::CONFIG_FILE);
+                io(&path, std::fs::write(&path, to_json(&config)?))?;
             }
             save_checkpoint(&options.out, report.step, &vs, &adam, "value")?;
             let curve = super::plot::series_from_log(&log_path, "value_loss");
             super::plot::save_curves(
                 &options.out.join("value_losses.png"),
                 &[(curve, [40, 80, 200])],
-            )
-            .map_err(anyhow::Error::msg)?;
+            )?;
         }
         if interrupted {
             report.interrupted = true;

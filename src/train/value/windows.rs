@@ -67,7 +67,7 @@ pub fn windows(
     action_dim: usize,
     normalize: &dyn Fn(&Tensor) -> Tensor,
     proprio: Option<&crate::config::Proprio>,
-) -> anyhow::Result<Windows> {
+) -> crate::Result<Windows> {
     let h = options.horizon as i64;
     let context = options.context as i64;
     let mut images: Vec<Vec<Tensor>> = Vec::new();
@@ -91,13 +91,13 @@ pub fn windows(
         let ep_actions = episode
             .actions
             .as_ref()
-            .ok_or_else(|| anyhow::anyhow!("{}: no actions", episode.name))?;
+            .ok_or_else(|| crate::Error::missing(&episode.name, "actions"))?;
         context_actions.push(ep_actions.narrow(0, first as i64, context - 1));
         if proprio.is_some() {
             let values = episode
                 .proprio
                 .as_ref()
-                .ok_or_else(|| anyhow::anyhow!("{}: no proprioception", episode.name))?;
+                .ok_or_else(|| crate::Error::missing(&episode.name, "proprioception"))?;
             proprio_rows.push(values.narrow(0, first as i64, context));
         }
         actions.push(ep_actions.narrow(0, start as i64, h));
@@ -105,7 +105,7 @@ pub fn windows(
             episode
                 .rewards
                 .as_ref()
-                .ok_or_else(|| anyhow::anyhow!("{}: no rewards", episode.name))?
+                .ok_or_else(|| crate::Error::missing(&episode.name, "rewards"))?
                 .narrow(0, start as i64, h),
         );
         if let Some(returns) = to_go.get(e) {
