@@ -4,13 +4,15 @@
 # rounds (this VM drifts within minutes: compare ratios within a round). Prints a Markdown table
 # of the median p50 of each and the median per-round ratio.
 #   bench/compare_builds.sh OLD_LPS NEW_LPS [ROUNDS, default 8] [ITERS, default 8]
+# PRECISIONS=f32 limits the rows to f32 (on a CPU without bf16 instructions the bf16 rows run
+# emulated, ten times slower, and say nothing about the code).
 set -euo pipefail
-old="$1"; new="$2"; rounds="${3:-8}"; iters="${4:-8}"
+old="$1"; new="$2"; rounds="${3:-8}"; iters="${4:-8}"; precisions="${PRECISIONS:-f32,bf16}"
 rows=$(mktemp)
 for round in $(seq "$rounds"); do
   for which in old new; do
     bin="$old"; [ "$which" = new ] && bin="$new"
-    "$bin" bench --presets small,paper --batches 400 --horizons 16 --threads 1 --precisions f32,bf16 --iters "$iters" 2>/dev/null \
+    "$bin" bench --presets small,paper --batches 400 --horizons 16 --threads 1 --precisions "$precisions" --iters "$iters" 2>/dev/null \
       | grep -E '^\| (small|paper)' | awk -F'|' -v w="$which" -v r="$round" '{gsub(/ /,"",$2); gsub(/ /,"",$5); gsub(/ /,"",$9); print w, r, $2, $5, $9}' >> "$rows"
   done
 done

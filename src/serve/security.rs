@@ -216,11 +216,12 @@ mod tests {
                 .to_string()
                 .contains("at least 16")
         );
+        let absent = Tokens::load(Some(&dir.path().join("absent")), None)
+            .unwrap_err()
+            .to_string();
         assert!(
-            Tokens::load(Some(&dir.path().join("absent")), None)
-                .unwrap_err()
-                .to_string()
-                .contains("cannot read the token file")
+            absent.starts_with("the token file") && absent.contains("absent: cannot read"),
+            "{absent}"
         );
     }
 
