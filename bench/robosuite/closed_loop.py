@@ -53,7 +53,7 @@ def pair(rows: list[dict], baseline: str, arms: set[str] | None = None) -> list[
             "baseline_success": sum(base[k][0] for k in keys) / max(len(keys), 1),
             "variant_success": sum(episodes[k][0] for k in keys) / max(len(keys), 1),
             "won": won, "lost": lost, "p_one_sided": one_sided_mcnemar(won, lost),
-            "steer_p50_ms": [r["steer_p50_ms"] for r in rows if r.get("variant") == variant],
+            "steer_p50_ms": [r["steer_p50_ms"] for r in rows if "outcomes" in r and r["variant"] == variant],
         })
     return summaries
 
