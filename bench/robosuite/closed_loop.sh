@@ -5,7 +5,9 @@
 # EPISODES paired episodes per arm on environment seeds apart from every tuning seed (8000, 8100:
 # half each), the initial object positions logged and checked by the report.
 #   bash bench/robosuite/closed_loop.sh [--out DIR] [--bundle DIR] [--name NAME] [--flags "SERVE FLAGS"]
-#                                       [--episodes N] [--plans B] [--results FILE]
+#                                       [--episodes N] [--plans B] [--results FILE] [--fallback]
+# --fallback: the steered arm runs the DP's first sample where the answer says `fallback`
+# (serve with --flags "--fallback-below T").
 # Needs steering.sh's DP (DIR/Lift/dp3.pt). Stated before the run (power.py): a +10-point effect
 # needs 100-200 pairs and a +6-point one 190-260 for 80% power at one-sided alpha 0.05; the test
 # is the one-sided exact McNemar (H1: the steered arm succeeds more often), alpha 0.05.
@@ -20,8 +22,9 @@ flags=""
 episodes=200
 plans=64
 results=""
+fallback=""
 source bench/robosuite/args.sh
-bench_args out bundle name flags episodes plans results -- "$@"
+bench_args out bundle name flags episodes plans results fallback:fallback=--fallback -- "$@"
 results="${results:-$out/closed-loop.jsonl}"
 source bench/robosuite/common.sh
 L="$out/Lift"
@@ -30,7 +33,7 @@ half=$(( (episodes + 1) / 2 ))
 mkdir -p "$out/closed-loop"
 # arm NAME SEED [BUNDLE]: one evaluate.py run, its JSON line kept in its own file (reused).
 arm() {
-  local line="$out/closed-loop/$1-$2.json" args=(--task Lift --policy "$L/dp3.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute 8 --horizon 200 --variant "$1")
+  local line="$out/closed-loop/$1-$2.json" args=(--task Lift --policy "$L/dp3.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute 8 --horizon 200 --variant "$1" ${fallback:+"$fallback"})
   [ -s "$line" ] && return 0
   if [ -z "${3:-}" ]; then
     "$py" "$here/evaluate.py" "${args[@]}" > "$line.part" 2> "$line.log"

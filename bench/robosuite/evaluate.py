@@ -41,6 +41,8 @@ def main() -> None:
     parser.add_argument("--plans", type=int, default=32, help="B, plans sampled per replanning step")
     parser.add_argument("--execute", type=int, default=8, help="actions run open loop per plan")
     parser.add_argument("--horizon", type=int, default=200)
+    parser.add_argument("--fallback", action="store_true",
+                        help="when lps answers `fallback` (lps serve --fallback-below), run the base policy's first sample, as the DP alone would")
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -52,6 +54,7 @@ def main() -> None:
     generator = torch.Generator().manual_seed(args.seed)
     keys = [k for k, _ in client.model_info().proprio] if client else []
     latencies, outcomes, poses = [], [], []
+    decisions, fallbacks = 0, 0
     started = time.time()
     for episode in range(args.episodes):
         obs = env.reset()
@@ -64,7 +67,10 @@ def main() -> None:
                 t0 = time.perf_counter()
                 result = client.steer(images, plans, proprio=proprio_of(proprio(obs), keys))
                 latencies.append((time.perf_counter() - t0) * 1e3)
-                plan = result.best_plan
+                decisions += 1
+                fell_back = args.fallback and result.confidence.fallback
+                fallbacks += int(fell_back)
+                plan = plans[0] if fell_back else result.best_plan
             else:
                 plan = plans[0]
             for action in plan[: args.execute]:
@@ -86,6 +92,7 @@ def main() -> None:
         "variant": args.variant, "task": args.task, "robot": args.robot, "episodes": args.episodes, "successes": successes,
         "success_rate": successes / max(args.episodes, 1), "outcomes": outcomes, "object_poses": poses, "plans": args.plans, "execute": args.execute, "seed": args.seed,
         "steer_p50_ms": q(50), "steer_p99_ms": q(99), "wall_s": round(time.time() - started, 1),
+        "decisions": decisions, "fallbacks": fallbacks,
     }))
 
 

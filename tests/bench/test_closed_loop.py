@@ -39,3 +39,14 @@ def test_arms_that_started_from_other_object_positions_are_refused():
     rows = [arm("DP", 1, [1, 0]), arm("LPS", 1, [1, 1], poses=moved)]
     with pytest.raises(SystemExit, match="other object positions"):
         closed_loop.pair(rows, "DP")
+
+
+def test_arms_filter_the_variants_and_summary_lines_are_not_read_as_episodes():
+    rows = [arm("DP", 1, [1, 0, 0]), arm("LPS", 1, [1, 1, 0]), arm("LPS-ablated", 1, [0, 1, 1])]
+    # A report appends its summaries to the results file; a second report reads them back.
+    rows += closed_loop.pair(rows, "DP")
+    (s,) = closed_loop.pair(rows, "LPS-ablated", arms={"LPS"})
+    assert (s["variant"], s["baseline"], s["pairs"]) == ("LPS", "LPS-ablated", 3)
+    # (0,1) won at episode 0, (1,0) lost at episode 2
+    assert (s["won"], s["lost"]) == (1, 1)
+    assert s["steer_p50_ms"] == [9.5]
