@@ -113,13 +113,18 @@ impl Error {
         }
     }
 
+    /// Shorthand for an [`Error::Data`]: `key` of `file` is unusable for `reason`.
+    pub fn data(
+        file: impl Into<String>,
+        key: impl Into<String>,
+        reason: impl Into<String>,
+    ) -> Self {
+        Error::Data(DataError::new(file, key, reason))
+    }
+
     /// An episode lacks data a command needs (`what`: `actions`, `rewards`, ...).
     pub fn missing(episode: &str, what: &str) -> Self {
-        Error::Data(DataError::new(
-            episode,
-            what,
-            format!("the episode has no {what}"),
-        ))
+        Error::data(episode, what, format!("the episode has no {what}"))
     }
 
     /// An output lps makes (an image, a report) could not be written to `path`.

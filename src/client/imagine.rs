@@ -62,9 +62,7 @@ pub async fn imagine(options: &ImagineOptions) -> crate::Result<ImagineReport> {
     let demos = DemoObservations::load(&options.observations, &info)?;
     if demos.is_empty() {
         let file = options.observations.display().to_string();
-        return Err(Error::Data(crate::data::DataError::new(
-            file, "data", "no demos",
-        )));
+        return Err(Error::data(file, "data", "no demos"));
     }
     let horizon = info.horizon as usize;
     let built = demos.request(options.step, options.plans, horizon);
@@ -117,11 +115,7 @@ pub async fn imagine(options: &ImagineOptions) -> crate::Result<ImagineReport> {
             .find(|image| image.name == camera)
             .ok_or_else(|| {
                 let file = options.observations.display().to_string();
-                Error::Data(crate::data::DataError::new(
-                    file,
-                    camera,
-                    "no frame of this camera",
-                ))
+                Error::data(file, camera, "no frame of this camera")
             })
     };
     let mse_to_real = |plan: usize| -> crate::Result<f64> {

@@ -275,9 +275,7 @@ pub async fn run(options: &LoadOptions) -> crate::Result<LoadReport> {
             let demos = DemoObservations::load(path, &info)?;
             if demos.is_empty() {
                 let file = path.display().to_string();
-                return Err(crate::Error::Data(crate::data::DataError::new(
-                    file, "data", "no demos",
-                )));
+                return Err(crate::Error::data(file, "data", "no demos"));
             }
             eprintln!(
                 "observations: {} demos of {}; each request holds the demonstrated chunk among {} perturbed copies",

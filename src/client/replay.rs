@@ -51,9 +51,7 @@ impl DemoObservations {
     /// Reads every demo of `path` with `info`'s cameras, image size and action dim.
     pub fn load(path: &Path, info: &proto::ModelInfo) -> crate::Result<Self> {
         let file = path.display().to_string();
-        let bad = |episode: &str, reason: String| {
-            crate::Error::Data(crate::data::DataError::new(&file, episode, reason))
-        };
+        let bad = |episode: &str, reason: String| crate::Error::data(&file, episode, reason);
         let options = ReadOptions {
             cameras: info.cameras.clone(),
             image_size: info.image_size as i64,

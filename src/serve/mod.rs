@@ -133,8 +133,8 @@ where
 {
     use crate::Error;
     // What fails inside the server's own machinery (a socket's address, a task) is a fault.
-    fn fault(part: &'static str) -> impl Fn(&dyn std::fmt::Display) -> Error {
-        move |e| Error::internal(part, e.to_string())
+    fn fault(part: &'static str, e: impl std::fmt::Display) -> Error {
+        Error::internal(part, e.to_string())
     }
     let Listeners {
         grpc,
@@ -142,15 +142,15 @@ where
         health: health_listener,
     } = listeners;
     let handle = recorder;
-    let grpc_addr = grpc.local_addr().map_err(|e| fault("listener")(&e))?;
+    let grpc_addr = grpc.local_addr().map_err(|e| fault("listener", e))?;
     let metrics_addr = metrics_listener
         .local_addr()
-        .map_err(|e| fault("listener")(&e))?;
+        .map_err(|e| fault("listener", e))?;
     let health_addr = health_listener
         .as_ref()
         .map(TcpListener::local_addr)
         .transpose()
-        .map_err(|e| fault("listener")(&e))?;
+        .map_err(|e| fault("listener", e))?;
     tracing::info!(%grpc_addr, %metrics_addr, health_addr = ?health_addr, tls = options.tls.is_some(), mutual_tls = options.tls.as_ref().is_some_and(|t| t.client_ca.is_some()), tokens = options.tokens.enabled(), "lps listening");
     if let Some(path) = &options.ready_file {
         let mut ready = serde_json::json!({ "grpc": grpc_addr.to_string(), "metrics": metrics_addr.to_string() });
@@ -231,10 +231,10 @@ where
     };
     let reflection = reflection_config()
         .build_v1()
-        .map_err(|e| fault("reflection")(&e))?;
+        .map_err(|e| fault("reflection", e))?;
     let reflection_v1alpha = reflection_config()
         .build_v1alpha()
-        .map_err(|e| fault("reflection")(&e))?;
+        .map_err(|e| fault("reflection", e))?;
     let service = SteeringService::default();
     let steering = SteeringServer::new(service.clone())
         .max_decoding_message_size(options.max_message_bytes)
@@ -320,7 +320,7 @@ where
                     drop(engine);
                     tokio::task::spawn_blocking(move || model_thread.join())
                         .await
-                        .map_err(|e| fault("model thread")(&e))?;
+                        .map_err(|e| fault("model thread", e))?;
                     tracing::info!("stopped before serving; bye");
                     Ok(())
                 }
@@ -364,7 +364,7 @@ where
         large_decoders: decoders::LargeDecoders::start(
             (std::thread::available_parallelism().map_or(2, |n| n.get()) / 2).max(1),
         )
-        .map_err(|e| fault("image decoders")(&e))?,
+        .map_err(|e| fault("image decoders", e))?,
     });
     health
         .set_serving::<SteeringServer<SteeringService>>()
@@ -396,8 +396,8 @@ where
     let mut server_task = server_task;
     match tokio::time::timeout(options.drain_timeout, &mut server_task).await {
         Ok(finished) => finished
-            .map_err(|e| fault("gRPC server")(&e))?
-            .map_err(|e| fault("gRPC server")(&e))?,
+            .map_err(|e| fault("gRPC server", e))?
+            .map_err(|e| fault("gRPC server", e))?,
         Err(_) => {
             tracing::warn!("drain timeout: closing the connections still open");
             server_task.abort();
@@ -405,22 +405,22 @@ where
     }
     metrics_task
         .await
-        .map_err(|e| fault("metrics server")(&e))?
-        .map_err(|e| fault("metrics server")(&e))?;
+        .map_err(|e| fault("metrics server", e))?
+        .map_err(|e| fault("metrics server", e))?;
     if let Some(task) = health_task {
         task.await
-            .map_err(|e| fault("health server")(&e))?
-            .map_err(|e| fault("health server")(&e))?;
+            .map_err(|e| fault("health server", e))?
+            .map_err(|e| fault("health server", e))?;
     }
     // The last engine handle goes with the service: the batcher drains, the model thread ends.
     drop(service);
     tokio::task::spawn_blocking(move || model_thread.join())
         .await
-        .map_err(|e| fault("model thread")(&e))?;
+        .map_err(|e| fault("model thread", e))?;
     if let Some(log) = decisions {
         tokio::task::spawn_blocking(move || log.close())
             .await
-            .map_err(|e| fault("decision log")(&e))?;
+            .map_err(|e| fault("decision log", e))?;
     }
     tracing::info!("drained; bye");
     Ok(())

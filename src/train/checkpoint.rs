@@ -32,11 +32,11 @@ pub(crate) fn resume_state(out: &Path, resume: bool) -> crate::Result<Option<Che
     }
     let bytes = io(&path, std::fs::read(&path))?;
     serde_json::from_slice(&bytes).map(Some).map_err(|e| {
-        crate::Error::Data(crate::data::DataError::new(
+        crate::Error::data(
             path.display().to_string(),
             ".",
             format!("not a checkpoint state: {e}"),
-        ))
+        )
     })
 }
 

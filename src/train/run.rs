@@ -155,14 +155,14 @@ fn load_sources(options: &TrainOptions, config: &BundleConfig) -> crate::Result<
                     .map(|a| a.size()[1] as usize)
                     .unwrap_or(0);
                 if dim != config.action_dim {
-                    return Err(crate::Error::Data(crate::data::DataError::new(
+                    return Err(crate::Error::data(
                         &episode.name,
                         "actions",
                         format!(
                             "{dim} dims, the model's action dim is {}",
                             config.action_dim
                         ),
-                    )));
+                    ));
                 }
             }
         }

@@ -2,29 +2,13 @@
 //! same maths done in f64 from the same bf16 inputs: each output may differ from the exact one
 //! by its bf16 rounding (at most one unit in the last place, 2^-7 relative, when the f32 result
 //! sits beside a rounding boundary) plus f32 summation order, and by nothing else.
-use super::simd::{self, Simd};
+use super::simd::{self, Simd, Uncapped};
 use super::*;
 
 const ROWS: usize = 5;
 const WIDTH: usize = 72; // one 64-column block and a remainder
 const GROUPS: usize = 3;
 const CLASSES: usize = 4;
-
-/// Holds the capping lock and restores the widest width when dropped (also when a check
-/// fails).
-struct Uncapped(#[allow(dead_code)] std::sync::MutexGuard<'static, ()>);
-
-impl Uncapped {
-    fn hold() -> Self {
-        Uncapped(simd::CAPPING.lock().unwrap_or_else(|e| e.into_inner()))
-    }
-}
-
-impl Drop for Uncapped {
-    fn drop(&mut self) {
-        simd::cap(Simd::Avx512);
-    }
-}
 
 fn widths() -> Vec<Simd> {
     [Simd::Plain, Simd::Avx2, Simd::Avx512]

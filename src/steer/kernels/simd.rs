@@ -93,7 +93,27 @@ pub fn active() -> Simd {
 /// Tests that cap the width hold this while they run, so that one test's cap (or its
 /// restoring) cannot land between another's cap and its check of what ran.
 #[cfg(test)]
-pub(crate) static CAPPING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+static CAPPING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// A test's hold on the width: the capping lock, and the widest width restored when dropped
+/// (also when a check fails).
+#[cfg(test)]
+pub(crate) struct Uncapped(#[allow(dead_code)] std::sync::MutexGuard<'static, ()>);
+
+#[cfg(test)]
+impl Uncapped {
+    /// Waits for the other capping tests, then holds the width until dropped.
+    pub(crate) fn hold() -> Self {
+        Uncapped(CAPPING.lock().unwrap_or_else(|e| e.into_inner()))
+    }
+}
+
+#[cfg(test)]
+impl Drop for Uncapped {
+    fn drop(&mut self) {
+        cap(Simd::Avx512);
+    }
+}
 
 #[cfg(test)]
 mod tests {

@@ -112,27 +112,13 @@ fn the_fused_rollout_matches_the_op_by_op_one() {
     }
 }
 
-/// Holds the capping lock and restores the kernels' width ceiling when dropped (also when a
-/// check fails).
-struct Uncapped(#[allow(dead_code)] std::sync::MutexGuard<'static, ()>);
-
-impl Drop for Uncapped {
-    fn drop(&mut self) {
-        crate::steer::kernels::simd::cap(crate::steer::kernels::simd::Simd::Avx512);
-    }
-}
-
 /// Every compiled kernel width this CPU runs (plain, AVX2, AVX-512) gives the op-by-op
 /// rollout's values in f32 (other tests may run meanwhile at a capped width: their
 /// results are the same maths).
 #[test]
 fn every_kernel_width_matches_the_op_by_op_rollout() {
     use crate::steer::kernels::simd::{self, Simd};
-    let _restore = Uncapped(
-        crate::steer::kernels::simd::CAPPING
-            .lock()
-            .unwrap_or_else(|e| e.into_inner()),
-    );
+    let _restore = simd::Uncapped::hold();
     let config = BundleConfig::untrained(
         Preset::Small,
         Preset::Small.config(),

@@ -35,11 +35,7 @@ pub struct DecisionData {
 
 /// A decision log's record `key` is unusable for training.
 fn logged_badly(dir: &Path, key: impl Into<String>, reason: impl Into<String>) -> crate::Error {
-    crate::Error::Data(crate::data::DataError::new(
-        dir.display().to_string(),
-        key,
-        reason,
-    ))
+    crate::Error::data(dir.display().to_string(), key, reason)
 }
 
 /// Reads the decision log `dir` for training `config`'s value head over `horizon` steps.
