@@ -6,8 +6,10 @@
 # half each), the initial object positions logged and checked by the report.
 #   bash bench/robosuite/closed_loop.sh [--out DIR] [--bundle DIR] [--name NAME] [--flags "SERVE FLAGS"]
 #                                       [--episodes N] [--plans B] [--results FILE] [--fallback]
+#                                       [--seeds "S1 S2"]
 # --fallback: the steered arm runs the DP's first sample where the answer says `fallback`
-# (serve with --flags "--fallback-below T").
+# (serve with --flags "--fallback-below T"). --seeds: the two environment seeds (default 8000
+# 8100; replicate.sh's fresh ones are 8200 8300).
 # Needs steering.sh's DP (DIR/Lift/dp3.pt). Stated before the run (power.py): a +10-point effect
 # needs 100-200 pairs and a +6-point one 190-260 for 80% power at one-sided alpha 0.05; the test
 # is the one-sided exact McNemar (H1: the steered arm succeeds more often), alpha 0.05.
@@ -23,12 +25,15 @@ episodes=200
 plans=64
 results=""
 fallback=""
+seeds="8000 8100"
 source bench/robosuite/args.sh
-bench_args out bundle name flags episodes plans results fallback:fallback=--fallback -- "$@"
+bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds -- "$@"
 results="${results:-$out/closed-loop.jsonl}"
 source bench/robosuite/common.sh
 L="$out/Lift"
 [ -f "$L/dp3.pt" ] || { echo "missing $L/dp3.pt: run bench/robosuite/steering.sh first" >&2; exit 1; }
+read -r -a seed_list <<< "$seeds"
+[ "${#seed_list[@]}" -eq 2 ] || { echo "--seeds needs two environment seeds, got '$seeds'" >&2; exit 2; }
 half=$(( (episodes + 1) / 2 ))
 mkdir -p "$out/closed-loop"
 # arm NAME SEED [BUNDLE]: one evaluate.py run, its JSON line kept in its own file (reused).
@@ -44,13 +49,15 @@ arm() {
   fi
   mv "$line.part" "$line"
 }
-echo "== $episodes paired episodes per arm, B = $plans ($(date +%T))"
-for seed in 8000 8100; do
+echo "== $episodes paired episodes per arm, B = $plans, seeds $seeds ($(date +%T))"
+for seed in "${seed_list[@]}"; do
   spawn arm DP "$seed"
   spawn arm "$name" "$seed" "$bundle"
 done
 join
 : > "$results"
-for f in "$out"/closed-loop/DP-*.json "$out/closed-loop/$name"-*.json; do tail -n 1 "$f" >> "$results"; done
+for seed in "${seed_list[@]}"; do
+  for f in "$out/closed-loop/DP-$seed.json" "$out/closed-loop/$name-$seed.json"; do tail -n 1 "$f" >> "$results"; done
+done
 "$py" "$here/closed_loop.py" report "$results" > "${results%.jsonl}.md"
 cat "${results%.jsonl}.md"
