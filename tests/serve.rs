@@ -677,13 +677,16 @@ async fn a_model_failure_is_internal_spares_its_batch_neighbours_and_the_server_
 
 /// The main job's demo loop on real observations: `lps client --observations` sends frames of
 /// the shared robosuite Panda demos with the demonstrated chunk among perturbed copies and
-/// reports where the server ranked it; a file that is not a dataset is refused by name.
+/// reports where the server ranked it, `--record` keeps each request's plans and scores (what
+/// bench/robosuite/demo_oracle.py replays in the simulator); a file that is not a dataset is
+/// refused by name.
 #[tokio::test]
 async fn the_demo_loop_replays_a_robomimic_dataset_and_reports_the_demonstrated_rank() {
     let server = Server::start(&[]);
     server.wait_serving().await;
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/robosuite/lift_panda_5.hdf5");
+    let record = server.dir.path().join("record.jsonl");
     let run = |path: &std::path::Path| {
         std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
             .args([
@@ -699,6 +702,8 @@ async fn the_demo_loop_replays_a_robomimic_dataset_and_reports_the_demonstrated_
                 "--observations",
             ])
             .arg(path)
+            .arg("--record")
+            .arg(&record)
             .output()
             .expect("run lps client")
     };
@@ -741,6 +746,7 @@ async fn the_demo_loop_replays_a_robomimic_dataset_and_reports_the_demonstrated_
         .sum::<f64>()
         / 7.0;
     assert!((mean - share).abs() < 1e-9, "{mean} vs {share}");
+    check_record(&record, &stdout, per_request);
 
     let not_a_dataset = server.dir.path().join("notes.hdf5");
     std::fs::write(&not_a_dataset, b"not hdf5").expect("write");
@@ -752,6 +758,56 @@ async fn the_demo_loop_replays_a_robomimic_dataset_and_reports_the_demonstrated_
             && stderr.contains("cannot open as HDF5"),
         "{stderr}"
     );
+}
+
+/// `lps client --record`'s file against what the same run printed: a line per request in the
+/// loop's order, each the demo and step it printed, B plans of H steps of 7 actions with the
+/// demonstrated one unlike every copy, and scores that put it where the summary said.
+fn check_record(path: &std::path::Path, stdout: &str, per_request: &[serde_json::Value]) {
+    let text = std::fs::read_to_string(path).expect("the record file");
+    let records: Vec<serde_json::Value> = text
+        .lines()
+        .map(|line| serde_json::from_str(line).expect("a JSON record"))
+        .collect();
+    assert_eq!(records.len(), per_request.len(), "{text:.200}");
+    for (record, summary) in records.iter().zip(per_request) {
+        assert_eq!(record["step"], summary["step"]);
+        let label = format!(
+            "{} t={}:",
+            record["demo"].as_str().expect("demo"),
+            record["t"]
+        );
+        assert!(stdout.contains(&label), "{label} not in {stdout}");
+        let shape: Vec<usize> = record["shape"]
+            .as_array()
+            .expect("shape")
+            .iter()
+            .filter_map(|d| d.as_u64().map(|d| d as usize))
+            .collect();
+        assert_eq!((shape[0], shape[2]), (16, 7), "{shape:?}");
+        let values: Vec<f64> = record["plans"]
+            .as_array()
+            .expect("plans")
+            .iter()
+            .filter_map(|v| v.as_f64())
+            .collect();
+        let scores: Vec<f64> = record["scores"]
+            .as_array()
+            .expect("scores")
+            .iter()
+            .filter_map(|v| v.as_f64())
+            .collect();
+        assert_eq!(values.len(), shape.iter().product::<usize>());
+        assert_eq!(scores.len(), 16);
+        let d = record["demonstrated"].as_u64().expect("demonstrated") as usize;
+        let plan = |j: usize| &values[j * shape[1] * 7..(j + 1) * shape[1] * 7];
+        assert!((0..16).filter(|&j| j != d).all(|j| plan(j) != plan(d)));
+        let better = scores.iter().filter(|s| **s > scores[d]).count() as f64;
+        let tied = scores.iter().filter(|s| **s == scores[d]).count() as f64 - 1.0;
+        let share = (better + tied / 2.0) / 15.0;
+        let printed = summary["rank_share"].as_f64().expect("rank_share");
+        assert!((share - printed).abs() < 1e-9, "{share} vs {printed}");
+    }
 }
 
 /// Imagine: every imagined step of every plan as one PNG per camera at the model's size, the

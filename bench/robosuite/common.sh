@@ -1,8 +1,8 @@
 # Sourced by the simulator scripts of bench/robosuite (run.sh, steering.sh, train_small.sh) from
 # the repository root with $root set: the project's set-up, EGL for offscreen rendering, the
 # release build, the pinned simulator venv, and the lanes that run independent stages side by
-# side. Sets lps, py, here; defines spawn, join, served_ranking, served_demo_rank and
-# shipped_default.
+# side. Sets lps, py, here; defines spawn, join, served_ranking, served_demo_rank,
+# served_demo_oracle and shipped_default.
 eval "$(bash scripts/setup.sh)"
 # Offscreen rendering on the CPU through EGL (Mesa): Debian's libegl1 + libopengl0.
 if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.so.0'; }; then
@@ -69,6 +69,18 @@ served_demo_rank() {
   [ -f "$json" ] || LPS="$lps" bash scripts/with-server.sh "$bundle" "$@" -- "$lps" client --observations "$data" --plans 400 --requests 40 --json > "$json.part"
   [ -f "$json" ] || mv "$json.part" "$json"
   "$py" "$here/demo_rank.py" record --client-json "$json" --bundle "$name" --data "$data" --out "$results" > /dev/null
+}
+
+# served_demo_oracle NAME BUNDLE DATA REQUESTS PLANS SUBSAMPLE RESULTS RECORD: the main job's check
+# (`lps client --observations DATA --plans PLANS`) through a real server of BUNDLE, every request
+# recorded in RECORD (plans and scores) and replayed in the simulator (demo_oracle.py: where the
+# demonstrated chunk ranks by its true outcome, how the served scores order the plans' true
+# outcomes), into RESULTS.
+served_demo_oracle() {
+  local name="$1" bundle="$2" data="$3" requests="$4" plans="$5" subsample="$6" results="$7" record="$8"
+  LPS="$lps" bash scripts/with-server.sh "$bundle" -- "$lps" client --observations "$data" --plans "$plans" \
+    --requests "$requests" --record "$record" > /dev/null
+  "$py" "$here/demo_oracle.py" run --record "$record" --data "$data" --bundle "$name" --subsample "$subsample" --out "$results" > /dev/null
 }
 
 # shipped_default COMMIT DIR: the default bundle (bundles/lift-panda-small) as it was at COMMIT,

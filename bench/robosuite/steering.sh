@@ -17,6 +17,10 @@
 # 4. every bundle scores the same candidates through a real server (ranking.py rank), the
 #    world-model gates on held-out demos (lps gates), and the within-state probes of its
 #    imagination (resolution.py);
+# 5. on Lift, the main job's check (`lps client --observations` on the shared Panda demos) with
+#    every request's plans replayed in the simulator (demo_oracle.py): the demonstrated chunk's
+#    rank by its true outcome beside the served rank, and the Spearman of the served scores with
+#    the true chunk-end reward;
 # Results: $OUT/results.jsonl and $OUT/results.md (ranking.py report). `smoke` checks that every
 # stage runs (a minute or two; CI); `cpu` is sized for this 2-core machine (hours).
 set -euo pipefail
@@ -32,8 +36,10 @@ bench_args scale out tasks bundles skip-headroom:headroom=0 -- "$@"
 out="${out:-$root/target/steering-$scale}"
 case "$scale" in
   smoke) demos=3; dp_sets="3"; dp_steps=30; head_episodes=1; head_plans="4"; label_seeds="7000"; label_episodes=1; states=2; first=0; candidates=4; max_steps=0; horizon=40; gate_windows=8
+         oracle_requests=2; oracle_plans=8; oracle_subsample=3
          noise_seeds="7300"; noise_episodes=1; noise_states=1; noise_candidates=2; noise_runs=2; chunk_seeds="7000"; chunk_episodes=1 ;;
   cpu)   demos=50; dp_sets="3 10 50"; dp_steps=3000; head_episodes=10; head_plans="32 64"; label_seeds="7000 7100 7200"; label_episodes=20; states=5; first=2; candidates=16; max_steps=120; horizon=0; gate_windows=128
+         oracle_requests=40; oracle_plans=400; oracle_subsample=100
          noise_seeds="7300 7400"; noise_episodes=4; noise_states=4; noise_candidates=8; noise_runs=4; chunk_seeds="7000 7100"; chunk_episodes=20 ;;
   *) echo "--scale must be smoke or cpu" >&2; exit 2 ;;
 esac
@@ -112,8 +118,18 @@ for task in $tasks; do
     # Can the imagination tell one state's candidates apart (resolution.py)? Probes fitted on
     # the first chunk-label seed, evaluated on the last (the same file at smoke scale).
     "$py" "$here/resolution.py" --bundle "$bundle" --name "$name" --fit "${chunks[0]}" --eval "${chunks[-1]}" --out "$out/results.jsonl"
+    if [ "$task" = Lift ]; then
+      served_demo_oracle "$name" "$bundle" "$root/../shared/data/robosuite/lift_panda_5.hdf5" "$oracle_requests" "$oracle_plans" \
+        "$oracle_subsample" "$out/results.jsonl" "$d/demo-oracle-$name-record.jsonl"
+    fi
   done
 done
 "$py" "$here/ranking.py" report "$out/results.jsonl" > "$out/results.md"
+if grep -q '"kind": "demo_oracle"' "$out/results.jsonl"; then
+  { echo; "$py" "$here/demo_oracle.py" report "$out/results.jsonl"; } >> "$out/results.md"
+fi
 cat "$out/results.md"
 grep -q '"kind": "ranking"' "$out/results.jsonl" || { echo "no ranking result was written" >&2; exit 1; }
+case " $tasks " in
+  *" Lift "*) grep -q '"kind": "demo_oracle"' "$out/results.jsonl" || { echo "no demo_oracle result was written" >&2; exit 1; } ;;
+esac

@@ -43,6 +43,12 @@ pub struct ClientArgs {
     /// a work fraction from what its recent exact calls cost (0 = none).
     #[arg(long, default_value_t = 0.0, conflicts_with = "work_fraction")]
     pub budget_ms: f32,
+    /// With --observations: write each answered request's plans (raw actions), the
+    /// demonstrated chunk's index, the demo and time step, and the server's scores to this file,
+    /// one JSON object per line (`bench/robosuite/demo_oracle.py` replays them in the
+    /// simulator).
+    #[arg(long, requires = "observations")]
+    pub record: Option<PathBuf>,
 }
 
 /// `lps imagine`.
@@ -117,6 +123,7 @@ pub fn client(args: ClientArgs) -> Result<()> {
         observations: args.observations,
         work_fraction: args.work_fraction,
         budget_ms: args.budget_ms,
+        record: args.record.is_some(),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -131,6 +138,9 @@ pub fn client(args: ClientArgs) -> Result<()> {
     );
     if let Some(tally) = &report.replay {
         println!("{}", tally.summary(options.plans));
+    }
+    if let (Some(path), Some(tally)) = (&args.record, &report.replay) {
+        write_records(path, &tally.records)?;
     }
     if args.json {
         let q = |v: &[f64], p| lps::client::loadgen::quantile(v, p);
@@ -150,6 +160,25 @@ pub fn client(args: ClientArgs) -> Result<()> {
     if report.ok == 0 {
         anyhow::bail!("no request succeeded: {:?}", report.errors);
     }
+    Ok(())
+}
+
+/// Writes `records` to `path`, one JSON object per line.
+fn write_records(
+    path: &std::path::Path,
+    records: &[lps::client::replay::ReplayRecord],
+) -> Result<()> {
+    use anyhow::Context;
+    use std::io::Write;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("--record {}", path.display()))?;
+    let mut out = std::io::BufWriter::new(file);
+    for record in records {
+        serde_json::to_writer(&mut out, record)?;
+        out.write_all(b"\n")?;
+    }
+    out.flush()
+        .with_context(|| format!("--record {}", path.display()))?;
     Ok(())
 }
 

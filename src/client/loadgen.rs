@@ -11,7 +11,7 @@
 
 use crate::api::noise;
 use crate::api::noise_image;
-use crate::client::replay::{DemoObservations, DemoRequest, rank_of};
+use crate::client::replay::{DemoObservations, DemoRequest, ReplayRecord, rank_of};
 use crate::wire::proto::{self, steering_client::SteeringClient};
 use crate::wire::{normalization, pack, raw_image};
 use std::collections::BTreeMap;
@@ -46,6 +46,9 @@ pub struct LoadOptions {
     /// Each request's compute budget in milliseconds (`SteerRequest.compute_budget_ms`; 0 =
     /// none).
     pub budget_ms: f32,
+    /// With `observations`: keep every answered request's plans and scores
+    /// ([`ReplayTally::records`]).
+    pub record: bool,
 }
 
 /// Where the model ranked the demonstrated chunk, over the requests made from a dataset.
@@ -62,6 +65,8 @@ pub struct ReplayTally {
     /// Each answered request's demo loop step and the rank share there, for paired comparisons
     /// of two bundles on the same requests.
     pub per_request: Vec<(usize, f64)>,
+    /// With [`LoadOptions::record`]: each answered request's plans and scores, by step.
+    pub records: Vec<ReplayRecord>,
 }
 
 impl ReplayTally {
@@ -73,6 +78,8 @@ impl ReplayTally {
         self.rank_share_sum += other.rank_share_sum;
         self.per_request.extend_from_slice(&other.per_request);
         self.per_request.sort_by_key(|(step, _)| *step);
+        self.records.extend_from_slice(&other.records);
+        self.records.sort_by_key(|record| record.step);
     }
 
     /// The demonstrated chunk's mean rank as a share of B (0 = best, 1 = worst).
@@ -302,8 +309,9 @@ pub async fn run(options: &LoadOptions) -> crate::Result<LoadReport> {
             for step in 0..options.requests {
                 // The demo loop shows a new observation each step; the load test resends one.
                 // With a dataset, the request is sent as built; its demonstrated index and label stay.
-                let (body, replayed) = match replay.as_ref().map(|demos| demos.request(worker * options.requests + step, options.plans, horizon)) {
-                    Some(DemoRequest { request, demonstrated, label }) => (request, Some((demonstrated, label))),
+                let loop_step = worker * options.requests + step;
+                let (body, replayed) = match replay.as_ref().map(|demos| demos.request(loop_step, options.plans, horizon)) {
+                    Some(DemoRequest { request, demonstrated, label, demo, t, plans }) => (request, Some((demonstrated, label, demo, t, plans))),
                     None if options.print_steps && worker == 0 => (synthetic_request(&info, options.plans, horizon, 1000 + step as u64), None),
                     None => (request.clone(), None),
                 };
@@ -329,7 +337,7 @@ pub async fn run(options: &LoadOptions) -> crate::Result<LoadReport> {
                                 reply.best_index, options.plans, reply.best_score, timing.model_seconds * 1e3, timing.queue_seconds * 1e3, timing.batch_plans, timing.batch_requests
                             );
                         }
-                        if let Some((demonstrated, label)) = &replayed {
+                        if let Some((demonstrated, label, demo, t, plans)) = &replayed {
                             let demonstrated = *demonstrated;
                             let Some(rank) = rank_of(&reply.scores, demonstrated) else {
                                 *errors.entry("reply without a score per plan".into()).or_default() += 1;
@@ -340,7 +348,14 @@ pub async fn run(options: &LoadOptions) -> crate::Result<LoadReport> {
                             tally.top_tenth += usize::from(rank * 10.0 < options.plans as f64);
                             let share = rank / options.plans.max(2).saturating_sub(1) as f64;
                             tally.rank_share_sum += share;
-                            tally.per_request.push((worker * options.requests + step, share));
+                            tally.per_request.push((loop_step, share));
+                            if options.record {
+                                let a = plans.len() / (options.plans * horizon).max(1);
+                                tally.records.push(ReplayRecord {
+                                    step: loop_step, demo: demo.clone(), t: *t, demonstrated, shape: [options.plans, horizon, a],
+                                    plans: plans.clone(), scores: reply.scores.clone(),
+                                });
+                            }
                             if options.print_steps && worker == 0 {
                                 println!("        {}: the demonstrated chunk (plan {demonstrated}) ranked {} of {}", label, rank + 1.0, options.plans);
                             }

@@ -37,6 +37,32 @@ pub struct DemoRequest {
     pub demonstrated: usize,
     /// `demo_N t=K`, for printing.
     pub label: String,
+    /// The demo's name in the dataset (`demo_N`).
+    pub demo: String,
+    /// The demo's time step the observation is from.
+    pub t: usize,
+    /// The plans as sent, `[plans, horizon, action_dim]` raw actions, row-major.
+    pub plans: Vec<f32>,
+}
+
+/// One answered demo request as sent and scored, for replaying its plans elsewhere (the
+/// simulator's outcome of each plan from the same recorded state: `lps client --record`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ReplayRecord {
+    /// The demo loop step.
+    pub step: usize,
+    /// The demo's name in the dataset.
+    pub demo: String,
+    /// The demo's time step the observation is from.
+    pub t: usize,
+    /// Index of the demonstrated chunk among the plans.
+    pub demonstrated: usize,
+    /// `[plans, horizon, action_dim]`.
+    pub shape: [usize; 3],
+    /// The plans as sent (raw actions), row-major.
+    pub plans: Vec<f32>,
+    /// The server's score of each plan.
+    pub scores: Vec<f32>,
 }
 
 impl Demo {
@@ -161,6 +187,12 @@ impl DemoObservations {
             }
         }
         let images = demo.frames[t].iter().cloned().map(raw_image).collect();
+        let name = demo
+            .name
+            .rsplit(':')
+            .next()
+            .unwrap_or(&demo.name)
+            .to_string();
         DemoRequest {
             request: proto::SteerRequest {
                 work_fraction: 0.0,
@@ -173,10 +205,10 @@ impl DemoObservations {
                 plans: Some(pack(&[plans, horizon, a], &values)),
             },
             demonstrated,
-            label: format!(
-                "{} t={t}",
-                demo.name.rsplit(':').next().unwrap_or(&demo.name)
-            ),
+            label: format!("{name} t={t}"),
+            demo: name,
+            t,
+            plans: values,
         }
     }
 }

@@ -1,0 +1,42 @@
+"""The demo oracle's arithmetic (bench/robosuite/demo_oracle.py) on cases with known answers."""
+
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "bench" / "robosuite"))
+import demo_oracle  # noqa: E402
+
+
+def test_rank_share_is_zero_for_the_best_and_one_for_the_worst():
+    values = np.array([0.3, 0.9, 0.1, 0.5])
+    assert demo_oracle.rank_share(values, 1) == 0.0
+    assert demo_oracle.rank_share(values, 2) == 1.0
+    assert demo_oracle.rank_share(values, 3) == 1 / 3
+
+
+def test_rank_share_halves_ties():
+    # Three plans alike: the middle of ranks 0..2, i.e. rank 1 of 0..3.
+    assert demo_oracle.rank_share(np.array([0.5, 0.5, 0.5, 0.1]), 0) == 1 / 3
+    assert demo_oracle.rank_share(np.array([0.2, 0.2]), 1) == 0.5
+
+
+def test_report_prints_one_row_per_summary(tmp_path, capsys):
+    summary = {"kind": "demo_oracle", "bundle": "b", "data": "/x/lift_panda_5.hdf5", "requests": 4, "plans": 400, "plans_simulated": 101,
+               "replay_drift_max": {"cube_pos": 0.001, "robot0_eef_pos": 0.002}}
+    for key in ("oracle_rank_share", "model_rank_share", "spearman_end", "top1_minus_mean_end", "best_minus_mean_end"):
+        summary[key], summary[key + "_ci"] = 0.25, [0.2, 0.3]
+    results = tmp_path / "r.jsonl"
+    results.write_text(json.dumps({"kind": "demo_oracle_request"}) + "\n" + json.dumps(summary) + "\n")
+
+    class Args:
+        pass
+
+    args = Args()
+    args.results = str(results)
+    demo_oracle.report(args)
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| b |")]
+    assert rows == ["| b | lift_panda_5.hdf5 | 4 | 400 (101) | 25.0% [20.0, 30.0] | 25.0% [20.0, 30.0] | +0.250 [+0.200, +0.300] | "
+                    "+0.250 [+0.200, +0.300] | +0.250 [+0.200, +0.300] | 0.0010 / 0.0020 |"]
