@@ -2,7 +2,7 @@
 # the repository root with $root set: the project's set-up, EGL for offscreen rendering, the
 # release build, the pinned simulator venv, and the lanes that run independent stages side by
 # side. Sets lps, py, here; defines spawn, join, served_ranking, served_demo_rank,
-# served_demo_oracle and shipped_default.
+# served_demo_record and shipped_default.
 eval "$(bash scripts/setup.sh)"
 # Offscreen rendering on the CPU through EGL (Mesa): Debian's libegl1 + libopengl0.
 if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.so.0'; }; then
@@ -71,16 +71,13 @@ served_demo_rank() {
   "$py" "$here/demo_rank.py" record --client-json "$json" --bundle "$name" --data "$data" --out "$results" > /dev/null
 }
 
-# served_demo_oracle NAME BUNDLE DATA REQUESTS PLANS SUBSAMPLE RESULTS RECORD: the main job's check
-# (`lps client --observations DATA --plans PLANS`) through a real server of BUNDLE, every request
-# recorded in RECORD (plans and scores) and replayed in the simulator (demo_oracle.py: where the
-# demonstrated chunk ranks by its true outcome, how the served scores order the plans' true
-# outcomes), into RESULTS.
-served_demo_oracle() {
-  local name="$1" bundle="$2" data="$3" requests="$4" plans="$5" subsample="$6" results="$7" record="$8"
+# served_demo_record BUNDLE DATA REQUESTS PLANS RECORD: the main job's check (`lps client
+# --observations DATA --plans PLANS`) through a real server of BUNDLE, every request's plans and
+# scores kept in RECORD, for demo_oracle.py to replay in the simulator.
+served_demo_record() {
+  local bundle="$1" data="$2" requests="$3" plans="$4" record="$5"
   LPS="$lps" bash scripts/with-server.sh "$bundle" -- "$lps" client --observations "$data" --plans "$plans" \
     --requests "$requests" --record "$record" > /dev/null
-  "$py" "$here/demo_oracle.py" run --record "$record" --data "$data" --bundle "$name" --subsample "$subsample" --out "$results" > /dev/null
 }
 
 # shipped_default COMMIT DIR: the default bundle (bundles/lift-panda-small) as it was at COMMIT,

@@ -16,11 +16,12 @@ dense reward where the chunk ends (and its mean over the chunk). Per request it 
 A replay check comes first: the demonstrated chunk run from the recorded state should end where
 the demo did (the cube and end-effector positions against the recorded observation H steps on).
 
-  python demo_oracle.py run --record REC.jsonl --data DATA --bundle NAME [--subsample N] --out results.jsonl
+  python demo_oracle.py run --records NAME=REC.jsonl ... --data DATA [--subsample N] --out results.jsonl
   python demo_oracle.py report results.jsonl          # Markdown table of the summaries
 
 --subsample N simulates the demonstrated chunk and N other plans per request (chosen at random,
-fixed seed): the rank shares are then estimates over those plans.
+seeded by the request's step): the rank shares are then estimates over those plans. A plan that
+several bundles were sent from the same state is simulated once.
 """
 
 from __future__ import annotations
@@ -69,52 +70,61 @@ def run_plan(env, demo, t: int, plan: np.ndarray) -> tuple[float, float, bool, d
     return rewards[-1], float(np.mean(rewards)), success, obs
 
 
-def run(args) -> None:
-    records = [json.loads(line) for line in open(args.record) if line.strip()]
-    if not records:
-        raise SystemExit(f"{args.record}: no records (run lps client with --observations and --record)")
-    env, _ = sim.make(args.task, args.robot, horizon=100_000, seed=0)
-    env.reset()
-    sim.cameras(env, False)
-    rng = np.random.default_rng(0)
-    rows, started = [], time.time()
-    with h5py.File(args.data, "r") as f:
-        for n, rec in enumerate(records):
-            demo = f["data"][rec["demo"]]
-            b, h, a = rec["shape"]
-            plans = np.asarray(rec["plans"], dtype=np.float64).reshape(b, h, a)
-            scores = np.asarray(rec["scores"], dtype=np.float64)
-            d, t = rec["demonstrated"], rec["t"]
-            others = [j for j in range(b) if j != d]
-            if args.subsample and args.subsample < len(others):
-                others = sorted(rng.choice(others, size=args.subsample, replace=False).tolist())
-            chosen = [d] + others
-            end, mean, success = [], [], []
-            for j in chosen:
-                r_end, r_mean, ok, obs = run_plan(env, demo, t, plans[j])
-                end.append(r_end), mean.append(r_mean), success.append(ok)
-                if j == d and t + h <= len(demo["actions"]):
-                    # The replay check: the demonstrated chunk should end where the demo did.
-                    drift = {key: float(np.abs(obs[key] - demo["next_obs"][key][t + h - 1]).max()) for key in CHECK_KEYS}
-                elif j == d:
-                    drift = None  # the chunk runs past the demo's end (padded with its last action)
-            end, mean, picked_scores = np.asarray(end), np.asarray(mean), scores[chosen]
-            top = int(np.argmax(picked_scores))
-            row = {
-                "kind": "demo_oracle_request", "bundle": args.bundle, "step": rec["step"], "demo": rec["demo"], "t": t,
-                "plans_simulated": len(chosen), "plans": b,
-                "oracle_rank_share": rank_share(end, 0), "oracle_rank_share_mean_reward": rank_share(mean, 0),
-                "model_rank_share": rank_share(picked_scores, 0), "model_rank_share_all_plans": rank_share(scores, d),
-                "spearman_end": spearman(picked_scores, end) if end.std() > 0 else None,
-                "top1_minus_mean_end": float(end[top] - end.mean()), "best_minus_mean_end": float(end.max() - end.mean()),
-                "demo_end_reward": float(end[0]), "success_share": float(np.mean(success)), "replay_drift": drift,
-            }
-            rows.append(row)
-            print(f"[{n + 1}/{len(records)} {time.time() - started:.0f}s] {rec['demo']} t={t}: oracle rank {100 * row['oracle_rank_share']:.0f}%, "
-                  f"model {100 * row['model_rank_share']:.0f}%, Spearman {row['spearman_end']}, replay drift {drift}", flush=True)
-    summary = {"kind": "demo_oracle", "bundle": args.bundle, "data": args.data, "requests": len(rows), "plans": rows[0]["plans"],
+def simulate_request(env, demo, rec: dict, subsample: int, cache: dict) -> dict:
+    """Every simulated plan's outcome for one recorded request: the demonstrated chunk first, then
+    `subsample` others drawn with the request's own seed (all when 0). A plan already run from
+    the same state (another bundle sent the same plans) is taken from `cache`."""
+    b, h, a = rec["shape"]
+    plans = np.asarray(rec["plans"], dtype=np.float64).reshape(b, h, a)
+    d, t = rec["demonstrated"], rec["t"]
+    others = [j for j in range(b) if j != d]
+    if subsample and subsample < len(others):
+        others = sorted(np.random.default_rng(rec["step"]).choice(others, size=subsample, replace=False).tolist())
+    chosen = [d] + others
+    outcomes = {"chosen": chosen, "end": [], "mean": [], "success": [], "drift": None}
+    for j in chosen:
+        key = (rec["demo"], t, plans[j].tobytes())
+        if key not in cache:
+            r_end, r_mean, ok, obs = run_plan(env, demo, t, plans[j])
+            drift = None
+            if j == d and t + h <= len(demo["actions"]):
+                # The replay check: the demonstrated chunk should end where the demo did (None
+                # when the chunk runs past the demo's end, padded with its last action).
+                drift = {k: float(np.abs(obs[k] - demo["next_obs"][k][t + h - 1]).max()) for k in CHECK_KEYS}
+            cache[key] = (r_end, r_mean, ok, drift)
+        r_end, r_mean, ok, drift = cache[key]
+        outcomes["end"].append(r_end), outcomes["mean"].append(r_mean), outcomes["success"].append(ok)
+        if j == d:
+            outcomes["drift"] = drift
+    return outcomes
+
+
+def request_row(bundle: str, rec: dict, outcomes: dict) -> dict:
+    """One request's figures: the demonstrated chunk's rank by truth and by the served scores, the
+    scores' Spearman with the truth, and what the served top plan gains over the mean."""
+    chosen = outcomes["chosen"]
+    end, mean = np.asarray(outcomes["end"]), np.asarray(outcomes["mean"])
+    scores = np.asarray(rec["scores"], dtype=np.float64)
+    picked = scores[chosen]
+    top = int(np.argmax(picked))
+    return {
+        "kind": "demo_oracle_request", "bundle": bundle, "step": rec["step"], "demo": rec["demo"], "t": rec["t"],
+        "plans_simulated": len(chosen), "plans": rec["shape"][0],
+        "oracle_rank_share": rank_share(end, 0), "oracle_rank_share_mean_reward": rank_share(mean, 0),
+        "better_than_demo_share": float(np.mean(end[1:] > end[0])), "tied_with_demo_share": float(np.mean(end[1:] == end[0])),
+        "model_rank_share": rank_share(picked, 0), "model_rank_share_all_plans": rank_share(scores, rec["demonstrated"]),
+        "spearman_end": spearman(picked, end) if end.std() > 0 else None,
+        "top1_minus_mean_end": float(end[top] - end.mean()), "best_minus_mean_end": float(end.max() - end.mean()),
+        "demo_end_reward": float(end[0]), "success_share": float(np.mean(outcomes["success"])), "replay_drift": outcomes["drift"],
+        "simulated": chosen, "end_rewards": [round(float(r), 6) for r in end],
+    }
+
+
+def summarize(bundle: str, data: str, rows: list[dict]) -> dict:
+    summary = {"kind": "demo_oracle", "bundle": bundle, "data": data, "requests": len(rows), "plans": rows[0]["plans"],
                "plans_simulated": rows[0]["plans_simulated"]}
-    for key in ("oracle_rank_share", "oracle_rank_share_mean_reward", "model_rank_share", "model_rank_share_all_plans", "top1_minus_mean_end", "best_minus_mean_end"):
+    for key in ("oracle_rank_share", "oracle_rank_share_mean_reward", "better_than_demo_share", "tied_with_demo_share", "model_rank_share",
+                "model_rank_share_all_plans", "top1_minus_mean_end", "best_minus_mean_end"):
         values = [r[key] for r in rows]
         summary[key] = round(float(np.mean(values)), 4)
         summary[key + "_ci"] = bootstrap(values, np.random.default_rng(1))
@@ -123,10 +133,35 @@ def run(args) -> None:
     summary["spearman_end_ci"] = bootstrap(rhos, np.random.default_rng(2))
     drifts = [r["replay_drift"] for r in rows if r["replay_drift"]]
     summary["replay_drift_max"] = {key: round(max(d[key] for d in drifts), 5) for key in CHECK_KEYS} if drifts else None
-    with open(args.out, "a") as f:
-        for r in rows + [summary]:
-            f.write(json.dumps(r) + "\n")
-    print(json.dumps(summary))
+    return summary
+
+
+def run(args) -> None:
+    env, _ = sim.make(args.task, args.robot, horizon=100_000, seed=0)
+    env.reset()
+    sim.cameras(env, False)
+    cache: dict = {}
+    started = time.time()
+    with h5py.File(args.data, "r") as f, open(args.out, "a") as out:
+        for entry in args.records:
+            bundle, _, path = entry.partition("=")
+            if not path:
+                raise SystemExit(f"--records wants NAME=FILE, got {entry!r}")
+            records = [json.loads(line) for line in open(path) if line.strip()]
+            if not records:
+                raise SystemExit(f"{path}: no records (run lps client with --observations and --record)")
+            rows = []
+            for n, rec in enumerate(records):
+                if rec["demo"] not in f["data"]:
+                    raise SystemExit(f"{path}: demo {rec['demo']!r} is not in {args.data}")
+                row = request_row(bundle, rec, simulate_request(env, f["data"][rec["demo"]], rec, args.subsample, cache))
+                rows.append(row)
+                print(f"[{bundle} {n + 1}/{len(records)} {time.time() - started:.0f}s] {rec['demo']} t={rec['t']}: oracle rank "
+                      f"{100 * row['oracle_rank_share']:.0f}%, model {100 * row['model_rank_share']:.0f}%, Spearman {row['spearman_end']}", flush=True)
+            summary = summarize(bundle, args.data, rows)
+            for r in rows + [summary]:
+                out.write(json.dumps(r) + "\n")
+            print(json.dumps(summary), flush=True)
 
 
 def percent(summary: dict, key: str) -> str:
@@ -144,12 +179,13 @@ def report(args) -> None:
     summaries = [r for r in rows if r.get("kind") == "demo_oracle"]
     if not summaries:
         raise SystemExit(f"{args.results}: no demo_oracle summary")
-    print("| bundle | data | requests | plans (simulated) | demonstrated chunk's rank, served model | same, simulator oracle (chunk-end reward) | Spearman, scores vs true chunk-end reward | top-1 chunk-end reward minus mean | best minus mean | replay drift, cube / eef (m) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| bundle | data | requests | plans (simulated) | demonstrated chunk's rank, served model | same, simulator oracle (chunk-end reward) | copies truly better / tied | Spearman, scores vs true chunk-end reward | top-1 chunk-end reward minus mean | best minus mean | replay drift, cube / eef (m) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for s in summaries:
         drift = s["replay_drift_max"] or {}
         print(f"| {s['bundle']} | {s['data'].rsplit('/', 1)[-1]} | {s['requests']} | {s['plans']} ({s['plans_simulated']}) | "
-              f"{percent(s, 'model_rank_share')} | {percent(s, 'oracle_rank_share')} | {interval(s, 'spearman_end')} | "
+              f"{percent(s, 'model_rank_share')} | {percent(s, 'oracle_rank_share')} | "
+              f"{100 * s['better_than_demo_share']:.1f}% / {100 * s['tied_with_demo_share']:.1f}% | {interval(s, 'spearman_end')} | "
               f"{interval(s, 'top1_minus_mean_end')} | {interval(s, 'best_minus_mean_end')} | "
               f"{drift.get('cube_pos', float('nan')):.4f} / {drift.get('robot0_eef_pos', float('nan')):.4f} |")
 
@@ -158,9 +194,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     go = sub.add_parser("run")
-    go.add_argument("--record", required=True, help="lps client --record's JSON lines")
+    go.add_argument("--records", nargs="+", required=True, metavar="NAME=FILE", help="each bundle's name and its lps client --record file")
     go.add_argument("--data", required=True, help="the robomimic dataset the client read")
-    go.add_argument("--bundle", required=True, help="name of the served bundle, for the results")
     go.add_argument("--task", default="Lift")
     go.add_argument("--robot", default="Panda")
     go.add_argument("--subsample", type=int, default=0, help="simulate this many plans besides the demonstrated one (0 = all)")

@@ -24,10 +24,14 @@ data="$root/../shared/data/robosuite/lift_panda_5.hdf5"
 [ -f "$data" ] || { echo "missing $data (../shared beside the checkout)" >&2; exit 1; }
 mkdir -p "$out/demo-oracle"
 : > "$results"
+records=()
 for entry in lift-panda-small=bundles/lift-panda-small lift-panda-small-ol=bundles/lift-panda-small-ol; do
   name="${entry%%=*}"
   echo "== $name ($(date +%T))"
-  served_demo_oracle "$name" "$root/${entry#*=}" "$data" "$requests" 400 "$subsample" "$results" "$out/demo-oracle/$name-record.jsonl"
+  served_demo_record "$root/${entry#*=}" "$data" "$requests" 400 "$out/demo-oracle/$name-record.jsonl"
+  records+=("$name=$out/demo-oracle/$name-record.jsonl")
 done
+echo "== the plans in the simulator ($(date +%T))"
+"$py" "$here/demo_oracle.py" run --records "${records[@]}" --data "$data" --subsample "$subsample" --out "$results" > /dev/null
 "$py" "$here/demo_oracle.py" report "$results" > "${results%.jsonl}.md"
 cat "${results%.jsonl}.md"

@@ -104,6 +104,7 @@ for task in $tasks; do
   make_labels chunk "$chunk_seeds" --episodes "$chunk_episodes" --candidates "$candidates" --states-per-episode "$states" --max-steps 1
   chunks=("${made[@]}")
   echo "== $task: ranking and gates per bundle ($(date +%T))"
+  records=() shared_demos="$root/../shared/data/robosuite/lift_panda_5.hdf5"
   for entry in $bundles; do
     name="${entry%%=*}"; bundle="${entry#*=}"; history=-1
     case "$bundle" in *@*) history="${bundle##*@}"; bundle="${bundle%@*}" ;; esac
@@ -119,10 +120,14 @@ for task in $tasks; do
     # the first chunk-label seed, evaluated on the last (the same file at smoke scale).
     "$py" "$here/resolution.py" --bundle "$bundle" --name "$name" --fit "${chunks[0]}" --eval "${chunks[-1]}" --out "$out/results.jsonl"
     if [ "$task" = Lift ]; then
-      served_demo_oracle "$name" "$bundle" "$root/../shared/data/robosuite/lift_panda_5.hdf5" "$oracle_requests" "$oracle_plans" \
-        "$oracle_subsample" "$out/results.jsonl" "$d/demo-oracle-$name-record.jsonl"
+      served_demo_record "$bundle" "$shared_demos" "$oracle_requests" "$oracle_plans" "$d/demo-oracle-$name-record.jsonl"
+      records+=("$name=$d/demo-oracle-$name-record.jsonl")
     fi
   done
+  if [ "$task" = Lift ]; then
+    echo "== $task: the main job's check in the simulator ($(date +%T))"
+    "$py" "$here/demo_oracle.py" run --records "${records[@]}" --data "$shared_demos" --subsample "$oracle_subsample" --out "$out/results.jsonl" > /dev/null
+  fi
 done
 "$py" "$here/ranking.py" report "$out/results.jsonl" > "$out/results.md"
 if grep -q '"kind": "demo_oracle"' "$out/results.jsonl"; then

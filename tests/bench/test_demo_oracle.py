@@ -26,6 +26,7 @@ def test_rank_share_halves_ties():
 def test_report_prints_one_row_per_summary(tmp_path, capsys):
     summary = {"kind": "demo_oracle", "bundle": "b", "data": "/x/lift_panda_5.hdf5", "requests": 4, "plans": 400, "plans_simulated": 101,
                "replay_drift_max": {"cube_pos": 0.001, "robot0_eef_pos": 0.002}}
+    summary["better_than_demo_share"], summary["tied_with_demo_share"] = 0.1, 0.3
     for key in ("oracle_rank_share", "model_rank_share", "spearman_end", "top1_minus_mean_end", "best_minus_mean_end"):
         summary[key], summary[key + "_ci"] = 0.25, [0.2, 0.3]
     results = tmp_path / "r.jsonl"
@@ -38,5 +39,20 @@ def test_report_prints_one_row_per_summary(tmp_path, capsys):
     args.results = str(results)
     demo_oracle.report(args)
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| b |")]
-    assert rows == ["| b | lift_panda_5.hdf5 | 4 | 400 (101) | 25.0% [20.0, 30.0] | 25.0% [20.0, 30.0] | +0.250 [+0.200, +0.300] | "
+    assert rows == ["| b | lift_panda_5.hdf5 | 4 | 400 (101) | 25.0% [20.0, 30.0] | 25.0% [20.0, 30.0] | 10.0% / 30.0% | +0.250 [+0.200, +0.300] | "
                     "+0.250 [+0.200, +0.300] | +0.250 [+0.200, +0.300] | 0.0010 / 0.0020 |"]
+
+
+def test_a_request_row_ranks_the_demonstrated_plan_by_truth_and_by_score():
+    # Plan 1 is demonstrated; simulated: 1 (first), then 0, 2, 3. Truth: plan 3 best, 2 tied.
+    rec = {"step": 4, "demo": "demo_0", "t": 7, "demonstrated": 1, "shape": [4, 2, 7], "scores": [0.1, 0.3, 0.2, 0.9]}
+    outcomes = {"chosen": [1, 0, 2, 3], "end": [0.5, 0.2, 0.5, 0.8], "mean": [0.5, 0.2, 0.5, 0.8], "success": [0, 0, 0, 1], "drift": None}
+    row = demo_oracle.request_row("b", rec, outcomes)
+    # Truth: one better (0.8), one tied (0.5): rank (1 + 0.5) / 3.
+    assert row["oracle_rank_share"] == 0.5
+    assert (row["better_than_demo_share"], row["tied_with_demo_share"]) == (1 / 3, 1 / 3)
+    # Scores: only plan 3 (0.9) beats the demonstrated 0.3.
+    assert row["model_rank_share"] == 1 / 3
+    # The served top plan is 3, the truly best: its gain over the mean is the best gain.
+    assert row["top1_minus_mean_end"] == row["best_minus_mean_end"] == 0.8 - 0.5
+    assert row["spearman_end"] > 0.9
