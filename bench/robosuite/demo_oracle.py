@@ -188,6 +188,27 @@ def report(args) -> None:
               f"{100 * s['better_than_demo_share']:.1f}% / {100 * s['tied_with_demo_share']:.1f}% | {interval(s, 'spearman_end')} | "
               f"{interval(s, 'top1_minus_mean_end')} | {interval(s, 'best_minus_mean_end')} | "
               f"{drift.get('cube_pos', float('nan')):.4f} / {drift.get('robot0_eef_pos', float('nan')):.4f} |")
+    phase_report(rows)
+
+
+def phase_report(rows: list[dict]) -> None:
+    """The same requests split by the demo's phase: the task already solved where the
+    demonstrated chunk ends (chunk-end reward at its maximum, 1) or not yet."""
+    requests = [r for r in rows if r.get("kind") == "demo_oracle_request"]
+    if not requests:
+        return
+    mean = lambda rs, key: "-" if not [r[key] for r in rs if r[key] is not None] else f"{np.mean([r[key] for r in rs if r[key] is not None]):+.3f}"  # noqa: E731
+    share = lambda rs, key: f"{100 * np.mean([r[key] for r in rs]):.1f}%"  # noqa: E731
+    print()
+    print("| bundle | demo's phase | requests | demonstrated chunk's rank: oracle / served | copies truly better / tied | Spearman | top-1 minus mean | best minus mean |")
+    print("|---|---|---|---|---|---|---|---|")
+    for bundle in dict.fromkeys(r["bundle"] for r in requests):
+        mine = [r for r in requests if r["bundle"] == bundle]
+        for phase, part in (("not yet solved", [r for r in mine if r["demo_end_reward"] < 1.0]), ("solved (chunk-end reward 1)", [r for r in mine if r["demo_end_reward"] >= 1.0])):
+            if part:
+                print(f"| {bundle} | {phase} | {len(part)} | {share(part, 'oracle_rank_share')} / {share(part, 'model_rank_share')} | "
+                      f"{share(part, 'better_than_demo_share')} / {share(part, 'tied_with_demo_share')} | {mean(part, 'spearman_end')} | "
+                      f"{mean(part, 'top1_minus_mean_end')} | {mean(part, 'best_minus_mean_end')} |")
 
 
 def main() -> None:
