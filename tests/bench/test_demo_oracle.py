@@ -29,8 +29,11 @@ def test_report_prints_one_row_per_summary(tmp_path, capsys):
     summary["better_than_demo_share"], summary["tied_with_demo_share"] = 0.1, 0.3
     for key in ("oracle_rank_share", "model_rank_share", "spearman_end", "top1_minus_mean_end", "best_minus_mean_end"):
         summary[key], summary[key + "_ci"] = 0.25, [0.2, 0.3]
+    rec = {"step": 0, "demo": "demo_0", "t": 3, "demonstrated": 0, "shape": [3, 2, 7], "scores": [0.5, 0.1, 0.2]}
+    solved = demo_oracle.request_row("b", rec, {"chosen": [0, 1, 2], "end": [1.0, 1.0, 0.4], "mean": [1.0, 1.0, 0.4], "success": [1, 1, 0], "drift": None})
+    unsolved = demo_oracle.request_row("b", rec, {"chosen": [0, 1, 2], "end": [0.3, 0.6, 0.1], "mean": [0.3, 0.6, 0.1], "success": [0, 0, 0], "drift": None})
     results = tmp_path / "r.jsonl"
-    results.write_text(json.dumps({"kind": "demo_oracle_request"}) + "\n" + json.dumps(summary) + "\n")
+    results.write_text("".join(json.dumps(r) + "\n" for r in (solved, unsolved, summary)))
 
     class Args:
         pass
@@ -39,7 +42,11 @@ def test_report_prints_one_row_per_summary(tmp_path, capsys):
     args.results = str(results)
     demo_oracle.report(args)
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| b |")]
-    assert rows == ["| b | lift_panda_5.hdf5 | 4 | 400 (101) | 25.0% [20.0, 30.0] | 25.0% [20.0, 30.0] | 10.0% / 30.0% | +0.250 [+0.200, +0.300] | "
+    # The phase table: the unsolved request (the demo 2nd of 3 by truth, 1st by score) and the
+    # solved one (tied with one copy, better than the other).
+    assert rows[1:] == ["| b | not yet solved | 1 | 50.0% / 0.0% | 50.0% / 0.0% | -0.500 | -0.033 | +0.267 |",
+                        "| b | solved (chunk-end reward 1) | 1 | 25.0% / 0.0% | 0.0% / 50.0% | +0.000 | +0.200 | +0.200 |"]
+    assert rows[:1] == ["| b | lift_panda_5.hdf5 | 4 | 400 (101) | 25.0% [20.0, 30.0] | 25.0% [20.0, 30.0] | 10.0% / 30.0% | +0.250 [+0.200, +0.300] | "
                     "+0.250 [+0.200, +0.300] | +0.250 [+0.200, +0.300] | 0.0010 / 0.0020 |"]
 
 
