@@ -179,20 +179,20 @@ pub fn init_logging(format: LogFormat) {
     }
 }
 
-/// Resolves on SIGTERM or SIGINT.
-pub async fn termination() {
+/// A future that resolves on SIGTERM or SIGINT. Both handlers are installed here, when it is
+/// made (inside the runtime, before any listener is bound), not when it is first polled: a
+/// signal that arrives as soon as the ready file appears must find them installed, or the
+/// default action kills the process mid-start.
+pub fn termination() -> Result<impl std::future::Future<Output = ()> + Send + 'static> {
     use tokio::signal::unix::{SignalKind, signal};
-    let mut term = match signal(SignalKind::terminate()) {
-        Ok(s) => s,
-        Err(e) => {
-            tracing::error!("cannot watch SIGTERM: {e}");
-            return std::future::pending().await;
+    let mut term = signal(SignalKind::terminate()).context("watching SIGTERM")?;
+    let mut interrupt = signal(SignalKind::interrupt()).context("watching SIGINT")?;
+    Ok(async move {
+        tokio::select! {
+            _ = term.recv() => tracing::info!("SIGTERM"),
+            _ = interrupt.recv() => tracing::info!("SIGINT"),
         }
-    };
-    tokio::select! {
-        _ = term.recv() => tracing::info!("SIGTERM"),
-        _ = tokio::signal::ctrl_c() => tracing::info!("SIGINT"),
-    }
+    })
 }
 
 pub fn serve(args: ServeArgs) -> Result<()> {
@@ -308,6 +308,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         .enable_all()
         .build()?;
     runtime.block_on(async move {
+        let shutdown = termination()?;
         let grpc = tokio::net::TcpListener::bind(&args.addr)
             .await
             .with_context(|| format!("binding --addr {}", args.addr))?;
@@ -333,7 +334,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
                 metrics,
                 health,
             },
-            termination(),
+            shutdown,
         )
         .await?;
         Ok(())
