@@ -28,9 +28,7 @@ for f in "$P9/wm-ol/model.safetensors" "$P6/panda+ro6100.hdf5" "$P6/samples-dp3-
   [ -e "$f" ] || { echo "missing $f: run imagined.sh and closed_loop.sh --bundle bundles/lift-panda-small-ol first" >&2; exit 1; }
 done
 # The whole run uses one copy of the binary (the arms start servers over an hour).
-mkdir -p "$out/ablations"
-cp "$lps" "$out/ablations/lps.part" && mv "$out/ablations/lps.part" "$out/ablations/lps"
-export LPS_BIN="$root/$out/ablations/lps"
+pin_binary "$out/ablations"
 echo "== value heads ($(date +%T))"
 # v-ol-probs's recipe (imagined.sh), which made bundles/lift-panda-small-ol, plus one flag.
 recipe=(--data "$P6/panda+ro6100.hdf5" --samples "$P6/samples-dp3-panda+ro6100.hdf5" --horizon 16 --steps 1000

@@ -2,7 +2,7 @@
 # the repository root with $root set: the project's set-up, EGL for offscreen rendering, the
 # release build, the pinned simulator venv, and the lanes that run independent stages side by
 # side. Sets lps, py, here; defines spawn, join, served_ranking, served_demo_rank,
-# served_demo_record and shipped_default.
+# served_demo_record, pin_binary and shipped_default.
 eval "$(bash scripts/setup.sh)"
 # Offscreen rendering on the CPU through EGL (Mesa): Debian's libegl1 + libopengl0.
 if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.so.0'; }; then
@@ -78,6 +78,16 @@ served_demo_record() {
   local bundle="$1" data="$2" requests="$3" plans="$4" record="$5"
   LPS="$lps" bash scripts/with-server.sh "$bundle" -- "$lps" client --observations "$data" --plans "$plans" \
     --requests "$requests" --record "$record" > /dev/null
+}
+
+# pin_binary DIR: a copy of the binary in use as DIR/lps, exported as LPS_BIN, so that every
+# script a long run starts (servers over an hour) uses this one build, whatever is rebuilt
+# meanwhile.
+pin_binary() {
+  mkdir -p "$1"
+  cp "$lps" "$1/lps.part" && mv "$1/lps.part" "$1/lps"
+  LPS_BIN="$(cd "$1" && pwd)/lps"
+  export LPS_BIN
 }
 
 # shipped_default COMMIT DIR: the default bundle (bundles/lift-panda-small) as it was at COMMIT,

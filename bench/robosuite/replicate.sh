@@ -27,9 +27,7 @@ results="${results:-$out/closed-loop-replicate.jsonl}"
 source bench/robosuite/common.sh
 bundle="$root/bundles/lift-panda-small-ol"
 # The whole run uses one copy of the binary (the arms start servers over an hour).
-mkdir -p "$out/replicate"
-cp "$lps" "$out/replicate/lps.part" && mv "$out/replicate/lps.part" "$out/replicate/lps"
-export LPS_BIN="$root/$out/replicate/lps"
+pin_binary "$out/replicate"
 fresh="8200 8300"
 for arm in LPS-DP:64 LPS-DP-B128:128; do
   name="${arm%%:*}" plans="${arm#*:}"
