@@ -45,23 +45,35 @@ def rank_share(values: np.ndarray, index: int) -> float:
     return float(ranks[index] / max(len(values) - 1, 1))
 
 
-def put_in_state(env, demo, t: int) -> None:
-    """`env` at step t of `demo`: its MuJoCo state and the gripper's smoothed command, which
-    robosuite accumulates from the sign of every gripper action since the reset."""
-    env.sim.set_state_from_flattened(np.asarray(demo["states"][t], dtype=np.float64))
-    env.sim.forward()
-    env.timestep, env.done = t, False
+def recorded_state(env, demo, t: int) -> dict:
+    """Step t of `demo` as `put_in_state` needs it: the flattened MuJoCo state and each
+    gripper's smoothed command, which robosuite accumulates from the sign of every gripper
+    action since the reset (replayed here through the gripper's own `format_action`)."""
     actions = np.asarray(demo["actions"][:t])
+    commands = []
     for robot in env.robots:
         for gripper in (g for g in robot.gripper.values() if g is not None):
             gripper.current_action = np.zeros(gripper.dof)
             for a in actions:
                 gripper.format_action(a[-gripper.dof:])
+            commands.append(np.array(gripper.current_action, copy=True))
+    return {"mujoco": np.asarray(demo["states"][t], dtype=np.float64), "t": t, "grippers": commands}
 
 
-def run_plan(env, demo, t: int, plan: np.ndarray) -> tuple[float, float, bool, dict]:
-    """The chunk-end shaped reward, its mean over the chunk, success on the way, the last obs."""
-    put_in_state(env, demo, t)
+def put_in_state(env, state: dict) -> None:
+    """`env` at a `recorded_state`."""
+    env.sim.set_state_from_flattened(state["mujoco"])
+    env.sim.forward()
+    env.timestep, env.done = state["t"], False
+    grippers = [g for robot in env.robots for g in robot.gripper.values() if g is not None]
+    for gripper, command in zip(grippers, state["grippers"]):
+        gripper.current_action = np.array(command, copy=True)
+
+
+def run_plan(env, state: dict, plan: np.ndarray) -> tuple[float, float, bool, dict]:
+    """From a `recorded_state`: the chunk-end shaped reward, its mean over the chunk, success on
+    the way, the last obs."""
+    put_in_state(env, state)
     rewards, success, obs = [], False, None
     for action in plan:
         obs, _, _, _ = env.step(np.asarray(action, dtype=np.float64))
@@ -82,10 +94,12 @@ def simulate_request(env, demo, rec: dict, subsample: int, cache: dict) -> dict:
         others = sorted(np.random.default_rng(rec["step"]).choice(others, size=subsample, replace=False).tolist())
     chosen = [d] + others
     outcomes = {"chosen": chosen, "end": [], "mean": [], "success": [], "drift": None}
+    state = None
     for j in chosen:
         key = (rec["demo"], t, plans[j].tobytes())
         if key not in cache:
-            r_end, r_mean, ok, obs = run_plan(env, demo, t, plans[j])
+            state = state or recorded_state(env, demo, t)  # read once per request
+            r_end, r_mean, ok, obs = run_plan(env, state, plans[j])
             drift = None
             if j == d and t + h <= len(demo["actions"]):
                 # The replay check: the demonstrated chunk should end where the demo did (None
