@@ -73,6 +73,20 @@ impl Bundle {
     }
 }
 
+/// Rewrites `dir/config.json` with `config` (validated first), atomically.
+pub fn write_config(dir: &Path, config: &BundleConfig) -> Result<()> {
+    let path = dir.join(CONFIG_FILE);
+    config.validate().map_err(|reason| Error::Config {
+        path: path.clone(),
+        reason,
+    })?;
+    let bytes = serde_json::to_vec_pretty(config).map_err(|e| Error::Config {
+        path: path.clone(),
+        reason: e.to_string(),
+    })?;
+    write_atomic(&path, &bytes)
+}
+
 /// Reads and validates `dir/config.json`.
 pub fn read_config(dir: &Path) -> Result<BundleConfig> {
     let path = dir.join(CONFIG_FILE);

@@ -1,7 +1,8 @@
 //! `lps data-bank` against the real binary and server: the bank is built from a real HDF5
 //! dataset, answers then carry the chosen plan's similarity to the data, every plan below
-//! `--fallback-similarity-below` marks the answer `fallback`, and a similarity weight without a
-//! bank is refused at start.
+//! `--fallback-similarity-below` marks the answer `fallback`, the action prior's weight is
+//! recorded in the bundle and served, and a similarity weight or action prior without a bank is
+//! refused at start.
 
 mod common;
 
@@ -65,8 +66,13 @@ async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution
                 "40",
                 "--horizon",
                 "16",
+                "--action-prior-weight",
+                "0.5",
             ]);
             assert!(out.contains("wrote 40 imagined states"), "{out}");
+            // The weight is recorded in the bundle, so `lps serve` runs the prior unasked.
+            let config = lps::bundle::read_config(std::path::Path::new(bundle)).expect("config");
+            assert_eq!(config.action_prior_weight, Some(0.5));
         },
         // Every cosine is at most 1: with this threshold every answer falls back.
         &[
@@ -131,4 +137,26 @@ async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution
     assert!(!output.status.success());
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("lps data-bank"), "{stderr}");
+    // The action prior without a bank, and a negative weight, are refused at start too.
+    for (weight, says) in [("1", "lps data-bank"), ("-1", "finite number >= 0")] {
+        let output = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
+            .args([
+                "serve",
+                "--addr",
+                "127.0.0.1:0",
+                "--metrics-addr",
+                "127.0.0.1:0",
+                "--model",
+            ])
+            .arg(&bundle)
+            .arg(format!("--action-prior-weight={weight}"))
+            .output()
+            .expect("run lps");
+        assert!(!output.status.success(), "weight {weight}");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(
+            stderr.contains("--action-prior-weight") && stderr.contains(says),
+            "{stderr}"
+        );
+    }
 }

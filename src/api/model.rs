@@ -83,6 +83,10 @@ pub struct LoadOptions {
     /// Scores become `value + weight * (similarity - 1) / 2` against the bundle's data bank
     /// (0: the values alone; above 0 needs a bank).
     pub similarity_weight: f32,
+    /// The action prior's weight (scores lose `weight * action distance` to the bank's
+    /// recorded chunks); `None`: the bundle's record (`action_prior_weight`), else 0. Above 0
+    /// needs a data bank with action chunks.
+    pub action_prior_weight: Option<f32>,
 }
 
 /// A model that scores plans: what the serving engine owns on its model thread. The tch

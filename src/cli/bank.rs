@@ -22,6 +22,11 @@ pub struct DataBankArgs {
     /// Seed of the window draw.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Record the action prior's weight in the bundle's config.json (`action_prior_weight`):
+    /// `lps serve` then subtracts `W * action distance` from every plan's score unless told
+    /// otherwise. 0 records it off.
+    #[arg(long)]
+    pub action_prior_weight: Option<f32>,
     /// libtorch threads.
     #[arg(long, env = "LPS_THREADS", default_value_t = 1)]
     pub threads: i32,
@@ -37,9 +42,18 @@ pub fn data_bank(args: DataBankArgs) -> Result<()> {
         seed: args.seed,
     })?;
     println!(
-        "wrote {entries} imagined states ({} steps each) to {}",
+        "wrote {entries} imagined states and their action chunks ({} steps each) to {}",
         args.horizon,
         args.model.join(lps::bundle::DATA_BANK_FILE).display()
     );
+    if let Some(weight) = args.action_prior_weight {
+        let mut config = lps::bundle::read_config(&args.model)?;
+        config.action_prior_weight = (weight != 0.0).then_some(weight);
+        lps::bundle::write_config(&args.model, &config)?;
+        println!(
+            "recorded action_prior_weight {weight} in {}",
+            args.model.join(lps::bundle::CONFIG_FILE).display()
+        );
+    }
     Ok(())
 }

@@ -161,6 +161,12 @@ pub struct ServeArgs {
     /// shift penalty of Alg. 1 at inference). 0 (default): scores are the values.
     #[arg(long, env = "LPS_SIMILARITY_WEIGHT", default_value_t = 0.0)]
     pub similarity_weight: f32,
+    /// With a data bank that keeps action chunks: subtract `W * distance` from each plan's
+    /// score, `distance` its mean squared difference per normalized action value from the
+    /// nearest chunk the data recorded (the action prior). Default: the bundle's recorded
+    /// `action_prior_weight`, else 0 (off).
+    #[arg(long, env = "LPS_ACTION_PRIOR_WEIGHT")]
+    pub action_prior_weight: Option<f32>,
     /// With a data bank: mark answers `fallback` when every plan's similarity to the data is
     /// below this (every plan is off-distribution). Default: never.
     #[arg(long, env = "LPS_FALLBACK_SIMILARITY_BELOW")]
@@ -230,6 +236,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
                         args.similarity_weight
                     )
                 },
+                action_prior_weight: args.action_prior_weight,
             },
             policy: lps::serve::batch::BatchPolicy {
                 max_batch_plans: args.max_batch_plans.max(1),

@@ -257,6 +257,12 @@ pub struct BundleConfig {
     /// before this field, and world models without a trained value) = the mode.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub imagination: Option<Imagination>,
+    /// The action prior's weight this bundle is served with (`lps data-bank
+    /// --action-prior-weight` records it; `lps serve --action-prior-weight` overrides it):
+    /// scores lose `weight * distance`, `distance` a plan's mean squared difference per
+    /// normalized action value from the data bank's nearest recorded chunk. Absent = 0 (off).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_prior_weight: Option<f32>,
 }
 
 /// How steering's imagination reads the world model's stochastic state.
@@ -310,6 +316,7 @@ impl BundleConfig {
             context: 1,
             proprio: None,
             imagination: None,
+            action_prior_weight: None,
         }
     }
 
@@ -365,6 +372,13 @@ impl BundleConfig {
         }
         if let Some(proprio) = &self.proprio {
             proprio.validate()?;
+        }
+        if let Some(w) = self.action_prior_weight
+            && !(w.is_finite() && w >= 0.0)
+        {
+            return Err(format!(
+                "action_prior_weight must be a finite number >= 0, got {w}"
+            ));
         }
         Ok(())
     }

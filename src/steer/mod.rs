@@ -65,6 +65,9 @@ pub struct Scorer {
     bank: Option<bank::DataBank>,
     /// Added to each plan's score: `weight * (similarity - 1) / 2` (0: scores are the values).
     similarity_weight: f32,
+    /// Subtracted from each plan's score, times its action distance to the bank's recorded
+    /// chunks ([`bank::DataBank::action_distance`]): the action prior (0: off).
+    action_prior_weight: f32,
 }
 
 /// The first step's prior of every request without history: the learned initial state with a
@@ -104,6 +107,7 @@ impl Scorer {
             imagination: Draw::Mode,
             bank: None,
             similarity_weight: 0.0,
+            action_prior_weight: 0.0,
         };
         // Imagine as the value head was trained to (the bundle's record), mode when unrecorded.
         if let Some(imagination) = trained_with.filter(|i| *i != Imagination::Mode) {
@@ -126,6 +130,20 @@ impl Scorer {
     /// inference, against the data bank); 0 leaves them the values. Needs a data bank.
     pub fn set_similarity_weight(&mut self, weight: f32) {
         self.similarity_weight = weight;
+    }
+
+    /// Scores become `value - weight * distance` (plus the similarity term), `distance` each
+    /// plan's mean squared difference per normalized action value from the nearest action chunk
+    /// the data recorded: plans unlike anything the data did rank lower, where the world model
+    /// imagines them no worse. 0 turns it off. Needs a data bank with action chunks
+    /// ([`bank::DataBank::has_actions`]).
+    pub fn set_action_prior_weight(&mut self, weight: f32) {
+        self.action_prior_weight = weight;
+    }
+
+    /// Whether the data bank keeps action chunks (the action prior can run).
+    pub fn has_action_bank(&self) -> bool {
+        self.bank.as_ref().is_some_and(bank::DataBank::has_actions)
     }
 
     /// Sets how imagination reads the stochastic state (every draw of steering: the start
@@ -264,7 +282,12 @@ impl Scorer {
         if jobs.is_empty() {
             return Ok(Vec::new());
         }
-        let (values, end) = inference(|| self.imagine_values(jobs))?;
+        let (values, end, distance) = inference(|| -> Result<_> {
+            let prepared = self.prepare(jobs)?;
+            let distance = self.action_distances(jobs, &prepared.actions)?;
+            let (values, end) = self.roll(prepared.start, &prepared.actions)?;
+            Ok((values, end, distance))
+        })?;
         let max_h = jobs.iter().map(|j| j.plans().horizon).max().unwrap_or(1);
         // Similarity to the data where every plan ended at its own horizon (no padded steps).
         let similarity = match &self.bank {
@@ -285,7 +308,10 @@ impl Scorer {
                 let plan_values = &values[(row + plan) * max_h..(row + plan) * max_h + h];
                 let penalty = job_similarity
                     .as_ref()
-                    .map_or(0.0, |s| self.similarity_weight * (s[plan] - 1.0) / 2.0);
+                    .map_or(0.0, |s| self.similarity_weight * (s[plan] - 1.0) / 2.0)
+                    - distance
+                        .as_ref()
+                        .map_or(0.0, |d| self.action_prior_weight * d[row + plan]);
                 scores.push(weights::weighted_value(plan_values, &w) + penalty);
                 if let Some(steps) = steps.as_mut() {
                     steps.extend_from_slice(plan_values);
@@ -309,11 +335,32 @@ impl Scorer {
         Ok(outputs)
     }
 
-    /// The value of every imagined state, row-major `[total plans, max H]`, and where each
-    /// plan ended.
-    fn imagine_values(&self, jobs: &[ScoreJob<'_>]) -> Result<(Vec<f32>, Frontier)> {
-        let prepared = self.prepare(jobs)?;
-        self.roll(prepared.start, &prepared.actions)
+    /// Each plan's action distance to the data bank (`[total plans]`, each over its own
+    /// horizon, not the padding), when the action prior is on; `None` when it is off.
+    fn action_distances(
+        &self,
+        jobs: &[ScoreJob<'_>],
+        actions: &Tensor,
+    ) -> Result<Option<Vec<f32>>> {
+        let Some(bank) = self
+            .bank
+            .as_ref()
+            .filter(|_| self.action_prior_weight != 0.0)
+        else {
+            return Ok(None);
+        };
+        let mut out = Vec::with_capacity(actions.size()[0] as usize);
+        let mut row = 0i64;
+        for job in jobs {
+            let (b, h) = (job.plans().count as i64, job.plans().horizon as i64);
+            let plans = actions.f_narrow(0, row, b)?.f_narrow(1, 0, h)?;
+            match bank.action_distance(&plans)? {
+                Some(d) => out.extend(d),
+                None => return Ok(None),
+            }
+            row += b;
+        }
+        Ok(Some(out))
     }
 
     /// Imagines each plan of `from` under its `actions` (`[N, steps, A]`, normalized): every

@@ -45,7 +45,12 @@ impl Scorer {
             tch::set_num_threads(threads);
         }
         let bundle = Bundle::load(dir, device)?;
-        let bank = super::bank::DataBank::load(dir, bundle.config.model.feat_size(), device)?;
+        let bank = super::bank::DataBank::load(
+            dir,
+            bundle.config.model.feat_size(),
+            bundle.config.action_dim as i64,
+            device,
+        )?;
         let mut scorer = Self::new(bundle, device, precision);
         scorer.set_data_bank(bank);
         let rollout_threads = if threads > 0 {
@@ -116,9 +121,35 @@ impl Scorer {
             ));
         }
         scorer.set_similarity_weight(options.similarity_weight);
+        let action_prior_weight = options
+            .action_prior_weight
+            .or(scorer.config().action_prior_weight)
+            .unwrap_or(0.0);
+        if !(action_prior_weight.is_finite() && action_prior_weight >= 0.0) {
+            return Err(Error::usage(
+                "--action-prior-weight",
+                format!("must be a finite number >= 0, got {action_prior_weight}"),
+            ));
+        }
+        if action_prior_weight != 0.0 && !scorer.has_action_bank() {
+            return Err(Error::usage(
+                format!(
+                    "--action-prior-weight {action_prior_weight} (or the bundle's `action_prior_weight`)"
+                ),
+                format!(
+                    "needs a data bank with recorded action chunks ({}; made by `lps data-bank`)",
+                    options
+                        .model_dir
+                        .join(crate::bundle::DATA_BANK_FILE)
+                        .display()
+                ),
+            ));
+        }
+        scorer.set_action_prior_weight(action_prior_weight);
         tracing::info!(
             data_bank = scorer.has_data_bank(),
             similarity_weight = options.similarity_weight,
+            action_prior_weight,
             "similarity to the data"
         );
         tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");

@@ -9,6 +9,11 @@
 //! cosine of its imagined end state with the bank (`steer::bank`): the shift penalty of Alg. 1
 //! compares `s'` with the data's `s` from the same start, which inference does not have, so the
 //! bank stands in for "the data's states".
+//!
+//! The bank also keeps each entry's recorded action chunk (normalized, `[M, horizon, A]`): the
+//! action prior (`steer::bank`) measures how far a plan's actions lie from anything the data
+//! did, in action space, where the world model's latent cannot tell a perturbed copy from the
+//! demonstration.
 
 use crate::bundle::{self, Bundle};
 use crate::data::sampler::Sampler;
@@ -57,6 +62,7 @@ pub fn build(options: &BankOptions) -> crate::Result<usize> {
     let normalization = config.normalization.clone();
     let model = &bundle.model;
     let mut rows = Vec::new();
+    let mut chunks = Vec::new();
     for chunk_start in (0..options.entries).step_by(CHUNK) {
         let n = CHUNK.min(options.entries - chunk_start);
         let (mut images, mut actions, mut proprio) = (Vec::new(), Vec::new(), Vec::new());
@@ -85,6 +91,7 @@ pub fn build(options: &BankOptions) -> crate::Result<usize> {
             }
         });
         let actions = super::loss::normalize_values(&normalization, &Tensor::stack(&actions, 0));
+        chunks.push(actions.to_kind(Kind::Float));
         let end = tch::no_grad(|| {
             let embed = model.encoder.forward(&cameras, proprio.as_ref());
             let zeros = Tensor::zeros(
@@ -109,6 +116,10 @@ pub fn build(options: &BankOptions) -> crate::Result<usize> {
     let features = crate::steer::bank::unit_rows(&Tensor::cat(&rows, 0));
     let mut named = BTreeMap::new();
     named.insert("features".to_string(), features);
+    named.insert(
+        crate::steer::bank::ACTIONS_TENSOR.to_string(),
+        Tensor::cat(&chunks, 0),
+    );
     named.insert(
         "horizon".to_string(),
         Tensor::from_slice(&[options.horizon as f32]),

@@ -1,0 +1,122 @@
+#!/usr/bin/env bash
+# Issue 18, item 7 (the main job's check) and the off-distribution optimism of item 7's demo
+# oracle: an action prior at inference. The world model imagines the main job's perturbed
+# copies ending about as well as the demonstration (eighth pass: in its latent too), so the
+# default bundle gets a data bank (`lps data-bank`: 1024 windows of the 50 training demos,
+# panda.hdf5, each with its recorded 16-step action chunk) and the server subtracts W * d from
+# each plan's score, d the plan's mean squared difference per normalized action value from the
+# nearest recorded chunk (`lps serve --action-prior-weight W`). Does that rank the demonstrated
+# chunk above its perturbed copies, pick plans that truly end better among them, and leave the
+# ranking of the DP's own candidates (the chunk-end labels) unharmed?
+#   bash bench/robosuite/action_prior.sh [--out DIR] [--results FILE]
+# Needs shift_weight.sh's data (DIR/Lift: panda.hdf5, heldout.hdf5, chunk-pos-7000/7100.hdf5).
+# Arms: W = 0 (the default as shipped), 1, 2, 4, 8, 16, the same bundle and bank for all.
+# Tuning (chooses): the demonstrated chunk's mean rank among 399 perturbed copies on the 10
+# held-out demos of the training expert (heldout.hdf5, 40 requests) and the Spearman with the
+# chunk-end reward on seed 7000. Decision rule, fixed before the run (the eighth pass's rule,
+# its 0.03 margin unchanged): the candidate is the W > 0 with the lowest tuning mean rank among
+# those whose tuning Spearman is at least W = 0's minus 0.03; it is adopted (the bank and the
+# weight recorded in bundles/lift-panda-small, so `make run` serves with it) only if, paired
+# with W = 0 on the same tuning requests, it ranks the demonstrated chunk better with p < 0.05
+# and its paired Spearman on 7000 is not lower with p < 0.05. Reported, not used to choose: the
+# candidate against W = 0 on the shared lift_panda_5.hdf5 demos (40 requests; the main job's
+# check) and on seed 7100, and on lift_panda_5 the plans replayed in robosuite
+# (demo_oracle.py, the demonstrated chunk and 100 other plans per request): Spearman of the
+# served scores with the true chunk-end reward, and the true chunk-end reward of the top pick
+# minus the mean. Results: FILE (JSON lines) and its .md.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+root=$(pwd)
+out=target/steer
+results=""
+source bench/robosuite/args.sh
+bench_args out results -- "$@"
+results="${results:-$out/action-prior.jsonl}"
+source bench/robosuite/common.sh
+L="$out/Lift"
+P="$out/p11"
+for f in "$L/panda.hdf5" "$L/heldout.hdf5" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5"; do
+  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/shift_weight.sh first" >&2; exit 1; }
+done
+mkdir -p "$P"
+bundle="$P/lift-panda-small+actions"
+if [ ! -f "$bundle/data_bank.safetensors" ]; then
+  rm -rf "$bundle" && mkdir -p "$bundle"
+  cp bundles/lift-panda-small/config.json bundles/lift-panda-small/model.safetensors "$bundle/"
+  "$lps" data-bank --model "$bundle" --data "$L/panda.hdf5" --entries 1024 --horizon 16 --seed 0
+fi
+weights=(0 1 2 4 8 16)
+: > "$results"
+# demo_rank W DATA TAG: the main job's check, kept per request.
+demo_rank() {
+  served_demo_rank "$P/demo-rank-w$1-$3.json" "w$1" "$2" "$results" "$bundle" --action-prior-weight "$1"
+}
+# rank W SEED: the chunk-end labels through a real server.
+rank() {
+  served_ranking "$bundle" --action-prior-weight "$1" -- --labels "$L/chunk-pos-$2.hdf5" --bundle "w$1" --history 0 \
+    --out "$results" --scores-out "$P/scores-w$1-$2.json" > /dev/null
+}
+echo "== tuning: held-out demos of the same expert, seed 7000 ($(date +%T))"
+for w in "${weights[@]}"; do
+  demo_rank "$w" "$L/heldout.hdf5" tune
+  rank "$w" 7000
+done
+for w in "${weights[@]:1}"; do
+  "$py" "$here/demo_rank.py" paired --a "$P/demo-rank-w0-tune.json" --b "$P/demo-rank-w$w-tune.json" --out "$results" > /dev/null
+  "$py" "$here/ranking.py" paired --a "$P/scores-w0-7000.json" --b "$P/scores-w$w-7000.json" --out "$results" > /dev/null
+done
+echo "== the decision ($(date +%T))"
+candidate=$("$py" - "$results" <<'PY'
+import json, sys
+rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
+tune_rank = {r["bundle"]: r["mean_rank_share"] for r in rows if r["kind"] == "demo_rank"}
+spear = {r["bundle"]: r["spearman_chunk"] for r in rows if r["kind"] == "ranking"}
+eligible = [a for a in tune_rank if a != "w0" and spear[a] >= spear["w0"] - 0.03]
+best = min(eligible, key=lambda a: tune_rank[a]) if eligible else None
+adopt = False
+if best:
+    rank_pair = next(r for r in rows if r["kind"] == "demo_rank_paired" and r["b"].endswith(f"demo-rank-{best}-tune.json"))
+    spear_pair = next(r for r in rows if r["kind"] == "paired" and r["b"] == best and r["labels"][0].endswith("chunk-pos-7000.hdf5"))
+    worse = spear_pair["spearman_chunk_b_minus_a"] < 0 and spear_pair["spearman_chunk_p_two_sided"] < 0.05
+    adopt = rank_pair["b_minus_a"] < 0 and rank_pair["p_two_sided"] < 0.05 and not worse
+decision = {"kind": "decision", "rule": "lowest tuning demo rank among W > 0 within 0.03 of W = 0's tuning Spearman; adopted if paired rank gain p < 0.05 and Spearman not significantly lower",
+            "eligible": eligible, "candidate": best, "adopted": adopt, "tuning_mean_rank": tune_rank, "tuning_spearman": spear}
+with open(sys.argv[1], "a") as f:
+    f.write(json.dumps(decision) + "\n")
+print(json.dumps(decision), file=sys.stderr)
+print(best or "")
+PY
+)
+echo "== reported: lift_panda_5 (another expert), seed 7100 ($(date +%T))"
+shared="$root/../shared/data/robosuite/lift_panda_5.hdf5"
+report=(0)
+[ -n "$candidate" ] && report+=("${candidate#w}")
+for w in "${report[@]}"; do
+  demo_rank "$w" "$shared" report
+  rank "$w" 7100
+done
+if [ -n "$candidate" ]; then
+  "$py" "$here/demo_rank.py" paired --a "$P/demo-rank-w0-report.json" --b "$P/demo-rank-$candidate-report.json" --out "$results" > /dev/null
+  "$py" "$here/ranking.py" paired --a "$P/scores-w0-7100.json" --b "$P/scores-$candidate-7100.json" --out "$results" > /dev/null
+fi
+if [ -n "$candidate" ]; then
+  echo "== reported: lift_panda_5's plans in the simulator ($(date +%T))"
+  records=()
+  for w in 0 "${candidate#w}"; do
+    record="$P/record-w$w.jsonl"
+    [ -f "$record" ] || LPS="$lps" bash scripts/with-server.sh "$bundle" --action-prior-weight "$w" -- \
+      "$lps" client --observations "$shared" --plans 400 --requests 40 --record "$record.part" > /dev/null
+    [ -f "$record" ] || mv "$record.part" "$record"
+    records+=("prior-w$w=$record")
+  done
+  "$py" "$here/demo_oracle.py" run --records "${records[@]}" --data "$shared" --subsample 100 --out "$P/oracle.jsonl" > /dev/null
+  cat "$P/oracle.jsonl" >> "$results"
+fi
+adopted=$("$py" -c 'import json,sys; print(next(r for r in map(json.loads, open(sys.argv[1])) if r["kind"] == "decision")["adopted"])' "$results")
+if [ "$adopted" = True ]; then
+  echo "== adopted: ${candidate} recorded in bundles/lift-panda-small ($(date +%T))"
+  "$lps" data-bank --model bundles/lift-panda-small --data "$L/panda.hdf5" --entries 1024 --horizon 16 --seed 0 \
+    --action-prior-weight "${candidate#w}"
+fi
+{ "$py" "$here/ranking.py" report "$results"; "$py" "$here/demo_rank.py" report "$results"; echo; if [ -f "$P/oracle.jsonl" ]; then "$py" "$here/demo_oracle.py" report "$P/oracle.jsonl"; fi; } > "${results%.jsonl}.md"
+cat "${results%.jsonl}.md"
