@@ -282,12 +282,18 @@ fn gates_measure_the_shipped_bundle_on_real_demos() {
 
 /// The main job's default bundle (bundles/lift-panda-small) loads strictly and is the one its
 /// recipe describes: a `small` world model finetuned from scratch, then the robust value head
-/// trained from the one-frame start state.
+/// trained from the one-frame start state, served with the action prior its data bank carries
+/// (issue 18, BENCHMARKS.md "an action prior").
 #[test]
 fn the_main_jobs_small_bundle_is_trained_and_loads() {
     let stdout = inspect_shipped("lift-panda-small");
     assert!(
         stdout.contains("preset          small") && !stdout.contains("UNTRAINED"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("data bank       data_bank.safetensors")
+            && stdout.contains("action prior    weight 16 "),
         "{stdout}"
     );
     for needle in [

@@ -2,7 +2,7 @@
 # Issue 18, goal "pretraining beats scratch on the ranking metric": the sixth pass's world model
 # (wm-p100-ro, `small`, trained from scratch) made again from an embodiment-agnostic pretrained
 # start, everything else equal, and both ranked on the same held-out states.
-#   bash bench/robosuite/pretrained.sh [--out DIR] [--pre-steps N] [--steps N] [--results FILE]
+#   bash bench/robosuite/pretrained.sh [--out DIR] [--pre-steps N] [--steps N] [--threads N] [--results FILE]
 # Needs proprio_ro.sh's outputs (DIR/p6: panda+ro6100.hdf5, samples-dp3-panda+ro6100.hdf5,
 # wm-p100-ro, v-ro-probs) and resolution.sh's labels (DIR/Lift/chunk-pos-7000/7100.hdf5).
 # Resumable: every stage skips what exists and a killed training continues from its checkpoint.
@@ -19,8 +19,10 @@
 #    0.95, 1000 updates, shift penalty on, imagining with the class probabilities): v-pre-probs;
 # 5. both heads (v-pre-probs and the scratch v-ro-probs, ranked afresh by this build) through a
 #    real server on the held-out label seeds 7000 and 7100, paired per state.
-# Training runs with two threads (nothing else runs beside it); the scratch arm was trained
-# with one (thread count changes float summation order only).
+# Training runs with --threads libtorch threads (default 1, as the scratch arm was trained; the
+# thread count changes float summation order only). Two threads ran ~9x slower than solo once a
+# simulator shared the 2 vCPUs with them (OpenMP's team waits on a busy core), so this run went
+# on with one from its step-100 checkpoint.
 # The test, fixed before the run: on the reported seed 7100, H1: pretraining raises the Spearman
 # of the served scores with the true chunk-end reward (paired over states, ranking.py paired);
 # one-sided p = half the two-sided p when the gain is positive, alpha 0.05. Seed 7000 is
@@ -32,9 +34,10 @@ root=$(pwd)
 out=target/steer
 pre_steps=600
 steps=1200
+threads=1
 results=""
 source bench/robosuite/args.sh
-bench_args out pre-steps steps results -- "$@"
+bench_args out pre-steps steps threads results -- "$@"
 results="${results:-$out/pretrained.jsonl}"
 source bench/robosuite/common.sh
 L="$out/Lift"
@@ -55,7 +58,7 @@ for robot in IIWA UR5e Kinova3; do
   video+=("$P/$robot.hdf5" "$P/$robot-play.hdf5")
 done
 join
-"$lps" flow "${cams[@]}" --image-size 64 --flow-cache "$P/flow" --threads 2 "${video[@]}"
+"$lps" flow "${cams[@]}" --image-size 64 --flow-cache "$P/flow" --threads "$threads" "${video[@]}"
 echo "== pretraining ($(date +%T))"
 pre="$P/pre"
 if [ ! -f "$pre/model.safetensors" ]; then
@@ -63,19 +66,19 @@ if [ ! -f "$pre/model.safetensors" ]; then
   data=(); for v in "${video[@]}"; do data+=(--data "$v"); done
   "$lps" pretrain "${data[@]}" --preset small "${cams[@]}" --image-size 64 --action-dim 7 "${proprio[@]}" \
     --proprio-weight 100 --out "$pre" --steps "$pre_steps" --batch 16 --seq-len 32 --lr 3e-4 \
-    --flow-cache "$P/flow" --checkpoint-every 100 --log-every 25 --threads 2 "${resume[@]}"
+    --flow-cache "$P/flow" --checkpoint-every 100 --log-every 25 --threads "$threads" "${resume[@]}"
 fi
 echo "== finetuning ($(date +%T))"
 wm="$P/wm-pre-ro"
 if [ ! -f "$wm/model.safetensors" ]; then
   resume=(); [ -f "$wm/checkpoint/state.json" ] && resume=(--resume)
   "$lps" finetune --from "$pre" --proprio-weight 100 --data "$P6/panda+ro6100.hdf5" --out "$wm" \
-    --steps "$steps" --batch 16 --seq-len 32 --lr 3e-4 --checkpoint-every 100 --log-every 25 --threads 2 "${resume[@]}"
+    --steps "$steps" --batch 16 --seq-len 32 --lr 3e-4 --checkpoint-every 100 --log-every 25 --threads "$threads" "${resume[@]}"
 fi
 echo "== value head ($(date +%T))"
 [ -f "$P/v-pre-probs/model.safetensors" ] || "$lps" train-value --model "$wm" --out "$P/v-pre-probs" \
   --data "$P6/panda+ro6100.hdf5" --samples "$P6/samples-dp3-panda+ro6100.hdf5" --horizon 16 --steps 1000 \
-  --gamma 0.95 --data-returns episode-absorbing --imagine probs --threads 2
+  --gamma 0.95 --data-returns episode-absorbing --imagine probs --threads "$threads"
 : > "$results"
 echo "== the gate: within-state resolution ($(date +%T))"
 for name in wm-pre-ro:"$wm" wm-p100-ro:"$P6/wm-p100-ro"; do

@@ -95,6 +95,20 @@ pub fn inspect(dir: PathBuf) -> Result<()> {
         "imagination     {}",
         c.imagination.map_or("mode (unrecorded)", |i| i.name())
     );
+    println!(
+        "data bank       {}",
+        if dir.join(lps::bundle::DATA_BANK_FILE).is_file() {
+            lps::bundle::DATA_BANK_FILE
+        } else {
+            "none"
+        }
+    );
+    println!(
+        "action prior    {}",
+        c.action_prior_weight.map_or("off".to_string(), |w| format!(
+            "weight {w} (served unless --action-prior-weight says otherwise)"
+        ))
+    );
     println!("sizes           {}", serde_json::to_string(&c.model)?);
     println!(
         "normalization   {} (normalized = (raw - shift) / scale)",

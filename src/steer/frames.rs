@@ -6,7 +6,7 @@ use super::frontier::Frontier;
 use crate::api::{ImaginedFrames, ScoreJob, ScoreOutput, argmax};
 use crate::error::{Error, Result};
 use crate::model::inference;
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Kind};
 
 impl Scorer {
     /// Scores `job` exactly on the op-by-op rollout (which keeps every imagined state) and
@@ -19,8 +19,9 @@ impl Scorer {
         let model = &self.bundle.model;
         let config = &self.bundle.config;
         let (b, h) = (job.plans().count, job.plans().horizon);
-        let (values, images) = inference(|| -> Result<(Tensor, Vec<Tensor>)> {
+        let (values, images, distance) = inference(|| -> Result<_> {
             let prepared = self.prepare_for(std::slice::from_ref(job), false)?;
+            let distance = self.action_distances(std::slice::from_ref(job), &prepared.actions)?;
             let Frontier::Ops(state) = prepared.start else {
                 return Err(Error::internal(
                     "scorer",
@@ -29,12 +30,17 @@ impl Scorer {
             };
             let (values, feats, _) = self.roll_ops(state, &prepared.actions);
             let images = model.decoder.forward(&feats.flatten(0, 1));
-            Ok((values, images))
+            Ok((values, images, distance))
         })?;
         let values: Vec<f32> = Vec::try_from(values.to_device(Device::Cpu).flatten(0, -1))?;
         let w = super::weights::plan_weights(h, config.plan_discount);
         let scores: Vec<f32> = (0..b)
-            .map(|p| super::weights::weighted_value(&values[p * h..(p + 1) * h], &w))
+            .map(|p| {
+                super::weights::weighted_value(&values[p * h..(p + 1) * h], &w)
+                    - distance
+                        .as_ref()
+                        .map_or(0.0, |d| self.action_prior_weight * d[p])
+            })
             .collect();
         if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
             return Err(Error::Torch(tch::TchError::Kind(format!(

@@ -337,7 +337,7 @@ impl Scorer {
 
     /// Each plan's action distance to the data bank (`[total plans]`, each over its own
     /// horizon, not the padding), when the action prior is on; `None` when it is off.
-    fn action_distances(
+    pub(super) fn action_distances(
         &self,
         jobs: &[ScoreJob<'_>],
         actions: &Tensor,

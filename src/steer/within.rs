@@ -11,7 +11,8 @@ impl Scorer {
     /// Scores `job` within `budget`: every plan is imagined over the first segment of the
     /// horizon, the better half by its weighted value so far goes on, and so on; the chosen
     /// plan is the best of those that reached the full horizon (their scores are exact). A
-    /// dropped plan's score is its weighted value over the steps it was imagined for.
+    /// dropped plan's score is its weighted value over the steps it was imagined for. The action
+    /// prior (a constant per plan) is subtracted at every comparison and from every score.
     pub(super) fn score_within(
         &self,
         job: &ScoreJob<'_>,
@@ -28,8 +29,16 @@ impl Scorer {
         // Plan-steps the rollouts answered for: the work done, counted rather than planned.
         let mut rolled = 0usize;
         let mut step_values = with_step_values.then(|| vec![f32::NAN; b * h]);
+        // Each plan's action prior (`weight * distance`), 0 when the prior is off.
+        let mut prior = vec![0f64; b];
+        let prefix_weight = |steps: usize| w[..steps].iter().map(|&x| f64::from(x)).sum::<f64>();
         inference(|| -> Result<()> {
             let prepared = self.prepare(std::slice::from_ref(job))?;
+            if let Some(d) = self.action_distances(std::slice::from_ref(job), &prepared.actions)? {
+                for (p, d) in prior.iter_mut().zip(d) {
+                    *p = f64::from(self.action_prior_weight * d);
+                }
+            }
             let mut frontier = prepared.start;
             // `alive[r]`: the plan whose state is row r of the frontier.
             let mut alive: Vec<usize> = (0..b).collect();
@@ -70,16 +79,19 @@ impl Scorer {
                 offset += segment.steps;
                 frontier = end;
                 if let Some(next) = schedule.get(i + 1) {
-                    let kept = best_rows(&alive, &sums, next.plans);
+                    // The live plans share `offset` imagined steps: comparing weighted sums
+                    // less the prior times their common weight compares the scores.
+                    let shared = prefix_weight(offset);
+                    let priced: Vec<f64> = (0..b).map(|p| sums[p] - prior[p] * shared).collect();
+                    let kept = best_rows(&alive, &priced, next.plans);
                     frontier = frontier.select(&kept, groups, self.device)?;
                     alive = kept.iter().map(|&r| alive[r]).collect();
                 }
             }
             Ok(())
         })?;
-        let prefix_weight = |steps: usize| w[..steps].iter().map(|&x| f64::from(x)).sum::<f64>();
         let scores: Vec<f32> = (0..b)
-            .map(|p| (sums[p] / prefix_weight(imagined[p])) as f32)
+            .map(|p| (sums[p] / prefix_weight(imagined[p]) - prior[p]) as f32)
             .collect();
         if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
             return Err(Error::Torch(tch::TchError::Kind(format!(
