@@ -21,8 +21,9 @@
 #    real server on the held-out label seeds 7000 and 7100, paired per state.
 # Training runs with --threads libtorch threads (default 1, as the scratch arm was trained; the
 # thread count changes float summation order only). Two threads ran ~9x slower than solo once a
-# simulator shared the 2 vCPUs with them (OpenMP's team waits on a busy core), so this run went
-# on with one from its step-100 checkpoint.
+# simulator shared the 2 vCPUs with them (OpenMP's team waits on a busy core): the run of
+# 2026-12-18 pretrained steps 100-200 with one thread (resumed from its checkpoint) and the rest
+# with two, on an otherwise quiet machine.
 # The test, fixed before the run: on the reported seed 7100, H1: pretraining raises the Spearman
 # of the served scores with the true chunk-end reward (paired over states, ranking.py paired);
 # one-sided p = half the two-sided p when the gain is positive, alpha 0.05. Seed 7000 is
