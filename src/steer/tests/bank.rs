@@ -189,3 +189,36 @@ fn the_action_prior_subtracts_the_weighted_distance_to_the_nearest_recorded_chun
         .expect("one output");
     assert_ne!(unpriced.best_index, worst);
 }
+
+#[test]
+fn a_bank_whose_action_chunks_do_not_fit_the_bundle_is_refused_naming_them() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let feat = scorer().config().model.feat_size();
+    let write = |actions: Tensor| {
+        let mut named = std::collections::BTreeMap::new();
+        named.insert(
+            "features".to_string(),
+            Tensor::ones([3, feat], (Kind::Float, Device::Cpu)),
+        );
+        named.insert("horizon".to_string(), Tensor::from_slice(&[16f32]));
+        named.insert(crate::steer::bank::ACTIONS_TENSOR.to_string(), actions);
+        crate::bundle::write_tensors(&dir.path().join(crate::bundle::DATA_BANK_FILE), &named)
+            .expect("write");
+    };
+    // Right: one chunk per entry, the bundle's 7 action values.
+    write(Tensor::zeros([3, 16, 7], (Kind::Float, Device::Cpu)));
+    let bank = DataBank::load(dir.path(), feat, 7, Device::Cpu)
+        .expect("loads")
+        .expect("a bank");
+    assert!(bank.has_actions());
+    // Wrong: 6 action values, or fewer chunks than entries.
+    for bad in [[3, 16, 6], [2, 16, 7]] {
+        write(Tensor::zeros(bad, (Kind::Float, Device::Cpu)));
+        let err = DataBank::load(dir.path(), feat, 7, Device::Cpu).expect_err("refused");
+        let text = err.to_string();
+        assert!(
+            text.contains("`actions` must be") && text.contains("data_bank"),
+            "{text}"
+        );
+    }
+}
