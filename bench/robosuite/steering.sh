@@ -2,6 +2,10 @@
 # Does steering pick better plans? The fast signals of issue 18, one command per scale:
 #   bench/robosuite/steering.sh --scale smoke|cpu [--out DIR] [--tasks "Lift PickPlaceCan"]
 #                               [--bundles "NAME=DIR[@HISTORY] ..."] [--skip-headroom]
+#                               [--stop-after headroom] [--head-plans "32 64"]
+# (--stop-after headroom ends each task after stage 2: a new task's headroom before any world
+# model exists for it; --head-plans overrides the scale's B values for the oracle, the first of
+# them for every DP, all of them for the DP with the least data.)
 # (NAME=DIR@0 scores DIR without history even if it was trained with a context.)
 # 1. Panda demos from the scripted expert (expert.py) and state Diffusion Policies trained on
 #    the first 3, 10 and 50 of them (dp.py; `smoke`: one tiny DP);
@@ -31,8 +35,11 @@ out=""
 tasks="Lift"
 bundles="lift-panda-tiny=$root/bundles/lift-panda-tiny"
 headroom=1
+stop_after=""
+head_plans_flag=""
 source bench/robosuite/args.sh
-bench_args scale out tasks bundles skip-headroom:headroom=0 -- "$@"
+bench_args scale out tasks bundles skip-headroom:headroom=0 stop-after head-plans=head_plans_flag -- "$@"
+case "$stop_after" in ""|headroom) ;; *) echo "--stop-after takes only headroom" >&2; exit 2 ;; esac
 out="${out:-$root/target/steering-$scale}"
 case "$scale" in
   smoke) demos=3; dp_sets="3"; dp_steps=30; head_episodes=1; head_plans="4"; label_seeds="7000"; label_episodes=1; states=2; first=0; candidates=4; max_steps=0; horizon=40; gate_windows=8
@@ -43,6 +50,7 @@ case "$scale" in
          noise_seeds="7300 7400"; noise_episodes=4; noise_states=4; noise_candidates=8; noise_runs=4; chunk_seeds="7000 7100"; chunk_episodes=20 ;;
   *) echo "--scale must be smoke or cpu" >&2; exit 2 ;;
 esac
+[ -z "$head_plans_flag" ] || head_plans="$head_plans_flag"
 source bench/robosuite/common.sh
 # make_labels PREFIX "SEEDS" ARGS...: `ranking.py label ARGS` for each seed whose
 # $d/PREFIX-SEED.hdf5 is missing (the task's label DP, states from replanning step $first on,
@@ -86,6 +94,7 @@ for task in $tasks; do
     join
     for n in $dp_sets; do cat "$d/headroom-dp$n.jsonl" >> "$out/results.jsonl"; done
   fi
+  [ "$stop_after" != headroom ] || continue
   # Labels come from the DP with the least training data (the most to gain), on held-out seeds.
   label_dp=$(echo $dp_sets | awk '{print $1}')
   echo "== $task: true-outcome labels, held-out seeds ($(date +%T))"
@@ -134,6 +143,10 @@ if grep -q '"kind": "demo_oracle"' "$out/results.jsonl"; then
   { echo; "$py" "$here/demo_oracle.py" report "$out/results.jsonl"; } >> "$out/results.md"
 fi
 cat "$out/results.md"
+if [ "$stop_after" = headroom ]; then
+  grep -q '"kind": "headroom"' "$out/results.jsonl" || { echo "no headroom result was written" >&2; exit 1; }
+  exit 0
+fi
 grep -q '"kind": "ranking"' "$out/results.jsonl" || { echo "no ranking result was written" >&2; exit 1; }
 case " $tasks " in
   *" Lift "*) grep -q '"kind": "demo_oracle"' "$out/results.jsonl" || { echo "no demo_oracle result was written" >&2; exit 1; } ;;
