@@ -10,8 +10,10 @@ use common::{CAMERAS, Server, lps, observation, plans};
 use lps::wire::proto;
 use std::path::Path;
 
-/// Three episodes of 20 steps for the test cameras with 7-dim actions.
-fn write_data(path: &Path) {
+/// Three episodes of 20 steps for the test cameras with 7-dim actions; returns each episode's
+/// recorded actions (`[20 * 7]`).
+fn write_data(path: &Path) -> Vec<Vec<f32>> {
+    let mut recorded = Vec::new();
     let file = hdf5::File::create(path).expect("create");
     let data = file.create_group("data").expect("data");
     let mut noise = common::Noise(5);
@@ -34,6 +36,7 @@ fn write_data(path: &Path) {
             .create("actions")
             .and_then(|d| d.write_raw(&actions))
             .expect("actions");
+        recorded.push(actions);
         for name in ["rewards", "dones"] {
             demo.new_dataset::<f32>()
                 .shape([20])
@@ -44,13 +47,14 @@ fn write_data(path: &Path) {
     }
     drop(data);
     file.close().expect("close");
+    recorded
 }
 
 #[tokio::test]
 async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution() {
     let scratch = tempfile::tempdir().expect("tempdir");
     let data = scratch.path().join("data.hdf5");
-    write_data(&data);
+    let recorded = write_data(&data);
     let data_arg = data.to_str().expect("utf-8").to_string();
     let server = Server::start_prepared(
         |bundle| {
@@ -62,14 +66,16 @@ async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution
                 bundle,
                 "--data",
                 &data_arg,
+                // 200 draws of the 15 windows: every window is in the bank (each is missed with
+                // probability (14/15)^200, below 1e-5).
                 "--entries",
-                "40",
+                "200",
                 "--horizon",
                 "16",
                 "--action-prior-weight",
                 "0.5",
             ]);
-            assert!(out.contains("wrote 40 imagined states"), "{out}");
+            assert!(out.contains("wrote 200 imagined states"), "{out}");
             // The weight is recorded in the bundle, so `lps serve` runs the prior unasked.
             let config = lps::bundle::read_config(std::path::Path::new(bundle)).expect("config");
             assert_eq!(config.action_prior_weight, Some(0.5));
@@ -101,6 +107,48 @@ async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution
         .expect("a bundle with a bank reports it");
     assert!((-1.0..=1.0 + 1e-5).contains(&similarity), "{similarity}");
     assert!(confidence.fallback, "every plan is below 1.01");
+    // The action prior is on (the bundle's 0.5): random plans lie away from every recorded chunk.
+    let distance = confidence
+        .action_distance
+        .expect("the action prior reports the chosen plan's distance");
+    assert!(distance.is_finite() && distance > 0.01, "{distance}");
+    // One random plan, then the 15 recorded chunks: the distance reported is the chosen plan's
+    // (0 for a recorded chunk; the random plan's is far from 0).
+    let (random, random_values) = plans(3, 1, 16);
+    assert_eq!(random.shape, vec![1, 16, 7]);
+    let mut mixed = random_values;
+    for actions in &recorded {
+        for start in 0..5 {
+            mixed.extend_from_slice(&actions[start * 7..(start + 16) * 7]);
+        }
+    }
+    let replayed = client
+        .steer(proto::SteerRequest {
+            work_fraction: 0.0,
+            compute_budget_ms: 0.0,
+            observation: Some(observation(2, 16)),
+            plans: Some(lps::wire::pack(&[16, 16, 7], &mixed)),
+        })
+        .await
+        .expect("steer")
+        .into_inner();
+    let distance = replayed
+        .confidence
+        .expect("confidence")
+        .action_distance
+        .expect("distance");
+    if replayed.best_index == 0 {
+        assert!(
+            distance > 0.01,
+            "the random plan chosen at distance {distance}"
+        );
+    } else {
+        assert!(
+            distance.abs() < 1e-5,
+            "recorded chunk {} chosen at distance {distance}",
+            replayed.best_index
+        );
+    }
     // A budgeted answer is not exact: no similarity.
     let budgeted = client
         .steer(proto::SteerRequest {
@@ -112,10 +160,10 @@ async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution
         .await
         .expect("steer")
         .into_inner();
-    assert_eq!(
-        budgeted.confidence.expect("confidence").data_similarity,
-        None
-    );
+    let budgeted = budgeted.confidence.expect("confidence");
+    assert_eq!(budgeted.data_similarity, None);
+    // The prior still counts in a budgeted answer, and its distance is reported.
+    assert!(budgeted.action_distance.is_some_and(|d| d > 0.01));
 
     // No bank: a similarity weight is refused at start, naming the command that makes one.
     let bundle = scratch.path().join("plain");

@@ -324,6 +324,9 @@ pub struct ScoreOutput {
     /// Per plan, its imagined end state's similarity to the data (largest cosine with the
     /// bundle's data bank), for exact answers of a bundle with one.
     pub similarity: Option<Vec<f32>>,
+    /// Per plan, its mean squared difference per normalized action value from the nearest
+    /// chunk the data bank recorded, when the action prior is on (`None` otherwise).
+    pub action_distance: Option<Vec<f32>>,
 }
 
 /// One camera's decoded imagination: what the world model expects that camera to see after

@@ -1,6 +1,7 @@
 //! What every Score and Steer answer carries beside its scores: the confidence of its choice
-//! (`api::confidence`, plus the data similarity of a bundle with a data bank) and its id in
-//! the decision log.
+//! (`api::confidence`, plus the data similarity of a bundle with a data bank and the chosen
+//! plan's distance to the recorded actions under the action prior) and its id in the
+//! decision log.
 
 use super::decision_log::Snapshot;
 use super::engine::JobDone;
@@ -37,6 +38,10 @@ pub fn confidence(
         relative_margin: c.relative_margin,
         fallback: c.fallback,
         data_similarity: similarity.and_then(|s| s.get(output.best_index).copied()),
+        action_distance: output
+            .action_distance
+            .as_deref()
+            .and_then(|d| d.get(output.best_index).copied()),
     }
 }
 

@@ -77,6 +77,7 @@ impl Scorer {
             work: None,
             frames: Some(frames),
             similarity: None,
+            action_distance: distance,
         })
     }
 }

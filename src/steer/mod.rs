@@ -304,14 +304,15 @@ impl Scorer {
             let mut scores = Vec::with_capacity(b);
             let mut steps = with_step_values.then(|| Vec::with_capacity(b * h));
             let job_similarity = similarity.as_ref().map(|s| s[row..row + b].to_vec());
+            let job_distance = distance.as_ref().map(|d| d[row..row + b].to_vec());
             for plan in 0..b {
                 let plan_values = &values[(row + plan) * max_h..(row + plan) * max_h + h];
                 let penalty = job_similarity
                     .as_ref()
                     .map_or(0.0, |s| self.similarity_weight * (s[plan] - 1.0) / 2.0)
-                    - distance
+                    - job_distance
                         .as_ref()
-                        .map_or(0.0, |d| self.action_prior_weight * d[row + plan]);
+                        .map_or(0.0, |d| self.action_prior_weight * d[plan]);
                 scores.push(weights::weighted_value(plan_values, &w) + penalty);
                 if let Some(steps) = steps.as_mut() {
                     steps.extend_from_slice(plan_values);
@@ -330,6 +331,7 @@ impl Scorer {
                 work: None,
                 frames: None,
                 similarity: job_similarity,
+                action_distance: job_distance,
             });
         }
         Ok(outputs)

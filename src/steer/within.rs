@@ -31,13 +31,15 @@ impl Scorer {
         let mut step_values = with_step_values.then(|| vec![f32::NAN; b * h]);
         // Each plan's action prior (`weight * distance`), 0 when the prior is off.
         let mut prior = vec![0f64; b];
+        let mut distance = None;
         let prefix_weight = |steps: usize| w[..steps].iter().map(|&x| f64::from(x)).sum::<f64>();
         inference(|| -> Result<()> {
             let prepared = self.prepare(std::slice::from_ref(job))?;
             if let Some(d) = self.action_distances(std::slice::from_ref(job), &prepared.actions)? {
-                for (p, d) in prior.iter_mut().zip(d) {
+                for (p, &d) in prior.iter_mut().zip(&d) {
                     *p = f64::from(self.action_prior_weight * d);
                 }
+                distance = Some(d);
             }
             let mut frontier = prepared.start;
             // `alive[r]`: the plan whose state is row r of the frontier.
@@ -116,6 +118,7 @@ impl Scorer {
             }),
             frames: None,
             similarity: None,
+            action_distance: distance,
         })
     }
 }

@@ -391,3 +391,42 @@ def test_the_decision_log_keeps_what_the_client_was_told_and_the_outcome_it_repo
     out = tmp_path / "value"
     lps("train-value", "--model", str(bundle), "--decisions", str(log), "--out", str(out), "--steps", "2", "--batch", "2", "--horizon", "8")
     assert (out / "config.json").exists()
+
+
+def read_safetensors(path):
+    """The tensors of a safetensors file (8-byte little-endian header length, JSON header, raw
+    little-endian data), F32 only: what the test needs of the shipped data bank."""
+    import json
+    import struct
+
+    raw = pathlib.Path(path).read_bytes()
+    (length,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8 : 8 + length])
+    data = raw[8 + length :]
+    tensors = {}
+    for name, entry in header.items():
+        if name == "__metadata__":
+            continue
+        assert entry["dtype"] == "F32", entry
+        begin, end = entry["data_offsets"]
+        tensors[name] = np.frombuffer(data[begin:end], dtype="<f4").reshape(entry["shape"])
+    return tensors
+
+
+def test_the_action_prior_reports_the_chosen_plans_distance_to_the_recorded_chunks(tmp_path):
+    """The shipped default bundle serves with its action prior: a plan that repeats one of its
+    bank's recorded chunks is at distance 0, a random plan far from every chunk; the answer
+    reports the chosen plan's distance, computed here from the bank itself."""
+    default = ROOT / "bundles" / "lift-panda-small"
+    bank = read_safetensors(default / "data_bank.safetensors")["actions"]
+    with start_server(default, tmp_path) as address, Client(address) as client:
+        info = client.model_info()
+        recorded = bank[:5] * info.normalization_scale + info.normalization_shift
+        candidates = np.concatenate([plans(11, b=1), recorded]).astype(np.float32)
+        steered = client.steer(images(3, size=64), candidates)
+    normalized = (candidates - info.normalization_shift) / info.normalization_scale
+    nearest = ((normalized[:, None] - bank[None]) ** 2).mean(axis=(2, 3)).min(axis=1)
+    assert nearest[0] > 0.05 and np.all(nearest[1:] < 1e-10), nearest
+    distance = steered.confidence.action_distance
+    assert distance is not None, "the default bundle serves with its action prior"
+    assert abs(distance - nearest[steered.best_index]) < 1e-4 * max(1.0, nearest[steered.best_index]), (distance, nearest, steered.best_index)

@@ -98,6 +98,7 @@ impl Backend for Fake {
                     work: None,
                     frames: None,
                     similarity: None,
+                    action_distance: None,
                 }
             })
             .collect())

@@ -111,17 +111,22 @@ class Confidence:
     apart, or every plan's similarity to the data below ``--fallback-similarity-below``).
     ``data_similarity``: with a bundle data bank (``lps data-bank``) and an exact answer, the
     chosen plan's imagined end state's largest cosine with the data's imagined states, in
-    [-1, 1]; None otherwise."""
+    [-1, 1]; None otherwise. ``action_distance``: with the action prior on (``lps serve
+    --action-prior-weight``, or the bundle's recorded weight), the chosen plan's mean squared
+    difference per normalized action value from the nearest recorded action chunk (0: it repeats
+    one); None otherwise."""
 
     margin: float
     relative_margin: float
     fallback: bool
     data_similarity: Optional[float] = None
+    action_distance: Optional[float] = None
 
     @staticmethod
     def of(message: pb.Confidence) -> "Confidence":
         similarity = message.data_similarity if message.HasField("data_similarity") else None
-        return Confidence(message.margin, message.relative_margin, message.fallback, similarity)
+        distance = message.action_distance if message.HasField("action_distance") else None
+        return Confidence(message.margin, message.relative_margin, message.fallback, similarity, distance)
 
 
 @dataclass(frozen=True)

@@ -24,15 +24,15 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x10lps/v1/lps.proto\x12\x06lps.v1\"C\n\x06Tensor\x12\r\n\x05shape\x18\x01 \x03(\x03\x12\x1c\n\x05\x64type\x18\x02 \x01(\x0e\x32\r.lps.v1.DType\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\"9\n\x08RawImage\x12\x0e\n\x06height\x18\x01 \x01(\r\x12\r\n\x05width\x18\x02 \x01(\r\x12\x0e\n\x06pixels\x18\x03 \x01(\x0c\"Z\n\x0b\x43\x61meraImage\x12\x0e\n\x06\x63\x61mera\x18\x01 \x01(\t\x12\x11\n\x07\x65ncoded\x18\x02 \x01(\x0cH\x00\x12\x1f\n\x03raw\x18\x03 \x01(\x0b\x32\x10.lps.v1.RawImageH\x00\x42\x07\n\x05image\"i\n\x0bObservation\x12#\n\x06images\x18\x01 \x03(\x0b\x32\x13.lps.v1.CameraImage\x12$\n\x07history\x18\x02 \x03(\x0b\x32\x13.lps.v1.HistoryStep\x12\x0f\n\x07proprio\x18\x03 \x03(\x02\"S\n\x0bHistoryStep\x12#\n\x06images\x18\x01 \x03(\x0b\x32\x13.lps.v1.CameraImage\x12\x0e\n\x06\x61\x63tion\x18\x02 \x03(\x02\x12\x0f\n\x07proprio\x18\x03 \x03(\x02\"z\n\x06Timing\x12\x15\n\rqueue_seconds\x18\x01 \x01(\x01\x12\x15\n\rmodel_seconds\x18\x02 \x01(\x01\x12\x15\n\rtotal_seconds\x18\x03 \x01(\x01\x12\x13\n\x0b\x62\x61tch_plans\x18\x04 \x01(\r\x12\x16\n\x0e\x62\x61tch_requests\x18\x05 \x01(\r\"y\n\nConfidence\x12\x0e\n\x06margin\x18\x01 \x01(\x02\x12\x17\n\x0frelative_margin\x18\x02 \x01(\x02\x12\x10\n\x08\x66\x61llback\x18\x03 \x01(\x08\x12\x1c\n\x0f\x64\x61ta_similarity\x18\x04 \x01(\x02H\x00\x88\x01\x01\x42\x12\n\x10_data_similarity\"F\n\x04Work\x12\x10\n\x08\x66raction\x18\x01 \x01(\x02\x12\x16\n\x0esteps_imagined\x18\x02 \x03(\r\x12\x14\n\x0cpredicted_ms\x18\x03 \x01(\x02\"\xa5\x01\n\x0cScoreRequest\x12(\n\x0bobservation\x18\x01 \x01(\x0b\x32\x13.lps.v1.Observation\x12\x1d\n\x05plans\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\x12\x1a\n\x12return_step_values\x18\x03 \x01(\x08\x12\x15\n\rwork_fraction\x18\x04 \x01(\x02\x12\x19\n\x11\x63ompute_budget_ms\x18\x05 \x01(\x02\"\xd1\x01\n\rScoreResponse\x12\x0e\n\x06scores\x18\x01 \x03(\x02\x12#\n\x0bstep_values\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\x12\x12\n\nbest_index\x18\x03 \x01(\r\x12\x1e\n\x06timing\x18\x04 \x01(\x0b\x32\x0e.lps.v1.Timing\x12&\n\nconfidence\x18\x05 \x01(\x0b\x32\x12.lps.v1.Confidence\x12\x1a\n\x04work\x18\x06 \x01(\x0b\x32\x0c.lps.v1.Work\x12\x13\n\x0b\x64\x65\x63ision_id\x18\x07 \x01(\x04\"\x89\x01\n\x0cSteerRequest\x12(\n\x0bobservation\x18\x01 \x01(\x0b\x32\x13.lps.v1.Observation\x12\x1d\n\x05plans\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\x12\x15\n\rwork_fraction\x18\x03 \x01(\x02\x12\x19\n\x11\x63ompute_budget_ms\x18\x04 \x01(\x02\"\xe3\x01\n\rSteerResponse\x12\x12\n\nbest_index\x18\x01 \x01(\r\x12!\n\tbest_plan\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\x12\x12\n\nbest_score\x18\x03 \x01(\x02\x12\x0e\n\x06scores\x18\x04 \x03(\x02\x12\x1e\n\x06timing\x18\x05 \x01(\x0b\x32\x0e.lps.v1.Timing\x12&\n\nconfidence\x18\x06 \x01(\x0b\x32\x12.lps.v1.Confidence\x12\x1a\n\x04work\x18\x07 \x01(\x0b\x32\x0c.lps.v1.Work\x12\x13\n\x0b\x64\x65\x63ision_id\x18\x08 \x01(\x04\"Y\n\x0eImagineRequest\x12(\n\x0bobservation\x18\x01 \x01(\x0b\x32\x13.lps.v1.Observation\x12\x1d\n\x05plans\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\"H\n\rImaginedFrame\x12\x0c\n\x04plan\x18\x01 \x01(\r\x12\x0c\n\x04step\x18\x02 \x01(\r\x12\x0e\n\x06\x63\x61mera\x18\x03 \x01(\t\x12\x0b\n\x03png\x18\x04 \x01(\x0c\"\x8d\x01\n\x0fImagineResponse\x12%\n\x06\x66rames\x18\x01 \x03(\x0b\x32\x15.lps.v1.ImaginedFrame\x12#\n\x0bstep_values\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\x12\x0e\n\x06scores\x18\x03 \x03(\x02\x12\x1e\n\x06timing\x18\x04 \x01(\x0b\x32\x0e.lps.v1.Timing\"\x15\n\x13GetModelInfoRequest\"=\n\rNormalization\x12\x0e\n\x06method\x18\x01 \x01(\t\x12\r\n\x05shift\x18\x02 \x03(\x02\x12\r\n\x05scale\x18\x03 \x03(\x02\"\xb1\x04\n\tModelInfo\x12\x12\n\naction_dim\x18\x01 \x01(\r\x12\x0f\n\x07horizon\x18\x02 \x01(\r\x12\x13\n\x0bmax_horizon\x18\x03 \x01(\r\x12\x0f\n\x07\x63\x61meras\x18\x04 \x03(\t\x12\x12\n\nimage_size\x18\x05 \x01(\r\x12\x1d\n\x15max_plans_per_request\x18\x06 \x01(\r\x12,\n\rnormalization\x18\x07 \x01(\x0b\x32\x15.lps.v1.Normalization\x12\x0e\n\x06preset\x18\x08 \x01(\t\x12\x17\n\x0fparameter_count\x18\t \x01(\x04\x12\x1d\n\x15\x62undle_format_version\x18\n \x01(\r\x12\x0f\n\x07trained\x18\x0b \x01(\x08\x12\x10\n\x08training\x18\x0c \x01(\t\x12\x15\n\rplan_discount\x18\r \x01(\x01\x12\x11\n\tprecision\x18\x0e \x01(\t\x12\x0e\n\x06\x64\x65vice\x18\x0f \x01(\t\x12\x19\n\x11max_message_bytes\x18\x10 \x01(\x04\x12\x0f\n\x07\x63ontext\x18\x11 \x01(\r\x12\x1a\n\x12max_request_pixels\x18\x12 \x01(\x04\x12\x1b\n\x13memory_budget_bytes\x18\x13 \x01(\x04\x12#\n\x07proprio\x18\x14 \x03(\x0b\x32\x12.lps.v1.ProprioKey\x12\x34\n\x15proprio_normalization\x18\x15 \x01(\x0b\x32\x15.lps.v1.Normalization\x12\x13\n\x0bimagination\x18\x16 \x01(\t\"&\n\nProprioKey\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\x0b\n\x03\x64im\x18\x02 \x01(\r\"d\n\rOutcomeReport\x12\x13\n\x0b\x64\x65\x63ision_id\x18\x01 \x01(\x04\x12\x0e\n\x06reward\x18\x02 \x01(\x02\x12\x1b\n\x0e\x65xecuted_index\x18\x03 \x01(\rH\x00\x88\x01\x01\x42\x11\n\x0f_executed_index\"\x0c\n\nOutcomeAck\"]\n\rSampleRequest\x12(\n\x0bobservation\x18\x01 \x01(\x0b\x32\x13.lps.v1.Observation\x12\x11\n\tnum_plans\x18\x02 \x01(\r\x12\x0f\n\x07horizon\x18\x03 \x01(\r\"/\n\x0eSampleResponse\x12\x1d\n\x05plans\x18\x01 \x01(\x0b\x32\x0e.lps.v1.Tensor*1\n\x05\x44Type\x12\x15\n\x11\x44TYPE_UNSPECIFIED\x10\x00\x12\x11\n\rDTYPE_FLOAT32\x10\x01\x32\xae\x02\n\x08Steering\x12\x34\n\x05Score\x12\x14.lps.v1.ScoreRequest\x1a\x15.lps.v1.ScoreResponse\x12\x34\n\x05Steer\x12\x14.lps.v1.SteerRequest\x1a\x15.lps.v1.SteerResponse\x12>\n\x0cGetModelInfo\x12\x1b.lps.v1.GetModelInfoRequest\x1a\x11.lps.v1.ModelInfo\x12:\n\x07Imagine\x12\x16.lps.v1.ImagineRequest\x1a\x17.lps.v1.ImagineResponse\x12:\n\rReportOutcome\x12\x15.lps.v1.OutcomeReport\x1a\x12.lps.v1.OutcomeAck2H\n\rPolicySampler\x12\x37\n\x06Sample\x12\x15.lps.v1.SampleRequest\x1a\x16.lps.v1.SampleResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x10lps/v1/lps.proto\x12\x06lps.v1\"C\n\x06Tensor\x12\r\n\x05shape\x18\x01 \x03(\x03\x12\x1c\n\x05\x64type\x18\x02 \x01(\x0e\x32\r.lps.v1.DType\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\"9\n\x08RawImage\x12\x0e\n\x06height\x18\x01 \x01(\r\x12\r\n\x05width\x18\x02 \x01(\r\x12\x0e\n\x06pixels\x18\x03 \x01(\x0c\"Z\n\x0b\x43\x61meraImage\x12\x0e\n\x06\x63\x61mera\x18\x01 \x01(\t\x12\x11\n\x07\x65ncoded\x18\x02 \x01(\x0cH\x00\x12\x1f\n\x03raw\x18\x03 \x01(\x0b\x32\x10.lps.v1.RawImageH\x00\x42\x07\n\x05image\"i\n\x0bObservation\x12#\n\x06images\x18\x01 \x03(\x0b\x32\x13.lps.v1.CameraImage\x12$\n\x07history\x18\x02 \x03(\x0b\x32\x13.lps.v1.HistoryStep\x12\x0f\n\x07proprio\x18\x03 \x03(\x02\"S\n\x0bHistoryStep\x12#\n\x06images\x18\x01 \x03(\x0b\x32\x13.lps.v1.CameraImage\x12\x0e\n\x06\x61\x63tion\x18\x02 \x03(\x02\x12\x0f\n\x07proprio\x18\x03 \x03(\x02\"z\n\x06Timing\x12\x15\n\rqueue_seconds\x18\x01 \x01(\x01\x12\x15\n\rmodel_seconds\x18\x02 \x01(\x01\x12\x15\n\rtotal_seconds\x18\x03 \x01(\x01\x12\x13\n\x0b\x62\x61tch_plans\x18\x04 \x01(\r\x12\x16\n\x0e\x62\x61tch_requests\x18\x05 \x01(\r\"\xab\x01\n\nConfidence\x12\x0e\n\x06margin\x18\x01 \x01(\x02\x12\x17\n\x0frelative_margin\x18\x02 \x01(\x02\x12\x10\n\x08\x66\x61llback\x18\x03 \x01(\x08\x12\x1c\n\x0f\x64\x61ta_similarity\x18\x04 \x01(\x02H\x00\x88\x01\x01\x12\x1c\n\x0f\x61\x63tion_distance\x18\x05 \x01(\x02H\x01\x88\x01\x01\x42\x12\n\x10_data_similarityB\x12\n\x10_action_distance\"F\n\x04Work\x12\x10\n\x08\x66raction\x18\x01 \x01(\x02\x12\x16\n\x0esteps_imagined\x18\x02 \x03(\r\x12\x14\n\x0cpredicted_ms\x18\x03 \x01(\x02\"\xa5\x01\n\x0cScoreRequest\x12(\n\x0bobservation\x18\x01 \x01(\x0b\x32\x13.lps.v1.Observation\x12\x1d\n\x05plans\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\x12\x1a\n\x12return_step_values\x18\x03 \x01(\x08\x12\x15\n\rwork_fraction\x18\x04 \x01(\x02\x12\x19\n\x11\x63ompute_budget_ms\x18\x05 \x01(\x02\"\xd1\x01\n\rScoreResponse\x12\x0e\n\x06scores\x18\x01 \x03(\x02\x12#\n\x0bstep_values\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\x12\x12\n\nbest_index\x18\x03 \x01(\r\x12\x1e\n\x06timing\x18\x04 \x01(\x0b\x32\x0e.lps.v1.Timing\x12&\n\nconfidence\x18\x05 \x01(\x0b\x32\x12.lps.v1.Confidence\x12\x1a\n\x04work\x18\x06 \x01(\x0b\x32\x0c.lps.v1.Work\x12\x13\n\x0b\x64\x65\x63ision_id\x18\x07 \x01(\x04\"\x89\x01\n\x0cSteerRequest\x12(\n\x0bobservation\x18\x01 \x01(\x0b\x32\x13.lps.v1.Observation\x12\x1d\n\x05plans\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\x12\x15\n\rwork_fraction\x18\x03 \x01(\x02\x12\x19\n\x11\x63ompute_budget_ms\x18\x04 \x01(\x02\"\xe3\x01\n\rSteerResponse\x12\x12\n\nbest_index\x18\x01 \x01(\r\x12!\n\tbest_plan\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\x12\x12\n\nbest_score\x18\x03 \x01(\x02\x12\x0e\n\x06scores\x18\x04 \x03(\x02\x12\x1e\n\x06timing\x18\x05 \x01(\x0b\x32\x0e.lps.v1.Timing\x12&\n\nconfidence\x18\x06 \x01(\x0b\x32\x12.lps.v1.Confidence\x12\x1a\n\x04work\x18\x07 \x01(\x0b\x32\x0c.lps.v1.Work\x12\x13\n\x0b\x64\x65\x63ision_id\x18\x08 \x01(\x04\"Y\n\x0eImagineRequest\x12(\n\x0bobservation\x18\x01 \x01(\x0b\x32\x13.lps.v1.Observation\x12\x1d\n\x05plans\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\"H\n\rImaginedFrame\x12\x0c\n\x04plan\x18\x01 \x01(\r\x12\x0c\n\x04step\x18\x02 \x01(\r\x12\x0e\n\x06\x63\x61mera\x18\x03 \x01(\t\x12\x0b\n\x03png\x18\x04 \x01(\x0c\"\x8d\x01\n\x0fImagineResponse\x12%\n\x06\x66rames\x18\x01 \x03(\x0b\x32\x15.lps.v1.ImaginedFrame\x12#\n\x0bstep_values\x18\x02 \x01(\x0b\x32\x0e.lps.v1.Tensor\x12\x0e\n\x06scores\x18\x03 \x03(\x02\x12\x1e\n\x06timing\x18\x04 \x01(\x0b\x32\x0e.lps.v1.Timing\"\x15\n\x13GetModelInfoRequest\"=\n\rNormalization\x12\x0e\n\x06method\x18\x01 \x01(\t\x12\r\n\x05shift\x18\x02 \x03(\x02\x12\r\n\x05scale\x18\x03 \x03(\x02\"\xb1\x04\n\tModelInfo\x12\x12\n\naction_dim\x18\x01 \x01(\r\x12\x0f\n\x07horizon\x18\x02 \x01(\r\x12\x13\n\x0bmax_horizon\x18\x03 \x01(\r\x12\x0f\n\x07\x63\x61meras\x18\x04 \x03(\t\x12\x12\n\nimage_size\x18\x05 \x01(\r\x12\x1d\n\x15max_plans_per_request\x18\x06 \x01(\r\x12,\n\rnormalization\x18\x07 \x01(\x0b\x32\x15.lps.v1.Normalization\x12\x0e\n\x06preset\x18\x08 \x01(\t\x12\x17\n\x0fparameter_count\x18\t \x01(\x04\x12\x1d\n\x15\x62undle_format_version\x18\n \x01(\r\x12\x0f\n\x07trained\x18\x0b \x01(\x08\x12\x10\n\x08training\x18\x0c \x01(\t\x12\x15\n\rplan_discount\x18\r \x01(\x01\x12\x11\n\tprecision\x18\x0e \x01(\t\x12\x0e\n\x06\x64\x65vice\x18\x0f \x01(\t\x12\x19\n\x11max_message_bytes\x18\x10 \x01(\x04\x12\x0f\n\x07\x63ontext\x18\x11 \x01(\r\x12\x1a\n\x12max_request_pixels\x18\x12 \x01(\x04\x12\x1b\n\x13memory_budget_bytes\x18\x13 \x01(\x04\x12#\n\x07proprio\x18\x14 \x03(\x0b\x32\x12.lps.v1.ProprioKey\x12\x34\n\x15proprio_normalization\x18\x15 \x01(\x0b\x32\x15.lps.v1.Normalization\x12\x13\n\x0bimagination\x18\x16 \x01(\t\"&\n\nProprioKey\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\x0b\n\x03\x64im\x18\x02 \x01(\r\"d\n\rOutcomeReport\x12\x13\n\x0b\x64\x65\x63ision_id\x18\x01 \x01(\x04\x12\x0e\n\x06reward\x18\x02 \x01(\x02\x12\x1b\n\x0e\x65xecuted_index\x18\x03 \x01(\rH\x00\x88\x01\x01\x42\x11\n\x0f_executed_index\"\x0c\n\nOutcomeAck\"]\n\rSampleRequest\x12(\n\x0bobservation\x18\x01 \x01(\x0b\x32\x13.lps.v1.Observation\x12\x11\n\tnum_plans\x18\x02 \x01(\r\x12\x0f\n\x07horizon\x18\x03 \x01(\r\"/\n\x0eSampleResponse\x12\x1d\n\x05plans\x18\x01 \x01(\x0b\x32\x0e.lps.v1.Tensor*1\n\x05\x44Type\x12\x15\n\x11\x44TYPE_UNSPECIFIED\x10\x00\x12\x11\n\rDTYPE_FLOAT32\x10\x01\x32\xae\x02\n\x08Steering\x12\x34\n\x05Score\x12\x14.lps.v1.ScoreRequest\x1a\x15.lps.v1.ScoreResponse\x12\x34\n\x05Steer\x12\x14.lps.v1.SteerRequest\x1a\x15.lps.v1.SteerResponse\x12>\n\x0cGetModelInfo\x12\x1b.lps.v1.GetModelInfoRequest\x1a\x11.lps.v1.ModelInfo\x12:\n\x07Imagine\x12\x16.lps.v1.ImagineRequest\x1a\x17.lps.v1.ImagineResponse\x12:\n\rReportOutcome\x12\x15.lps.v1.OutcomeReport\x1a\x12.lps.v1.OutcomeAck2H\n\rPolicySampler\x12\x37\n\x06Sample\x12\x15.lps.v1.SampleRequest\x1a\x16.lps.v1.SampleResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'lps.v1.lps_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_DTYPE']._serialized_start=2768
-  _globals['_DTYPE']._serialized_end=2817
+  _globals['_DTYPE']._serialized_start=2819
+  _globals['_DTYPE']._serialized_end=2868
   _globals['_TENSOR']._serialized_start=28
   _globals['_TENSOR']._serialized_end=95
   _globals['_RAWIMAGE']._serialized_start=97
@@ -45,42 +45,42 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_HISTORYSTEP']._serialized_end=438
   _globals['_TIMING']._serialized_start=440
   _globals['_TIMING']._serialized_end=562
-  _globals['_CONFIDENCE']._serialized_start=564
-  _globals['_CONFIDENCE']._serialized_end=685
-  _globals['_WORK']._serialized_start=687
-  _globals['_WORK']._serialized_end=757
-  _globals['_SCOREREQUEST']._serialized_start=760
-  _globals['_SCOREREQUEST']._serialized_end=925
-  _globals['_SCORERESPONSE']._serialized_start=928
-  _globals['_SCORERESPONSE']._serialized_end=1137
-  _globals['_STEERREQUEST']._serialized_start=1140
-  _globals['_STEERREQUEST']._serialized_end=1277
-  _globals['_STEERRESPONSE']._serialized_start=1280
-  _globals['_STEERRESPONSE']._serialized_end=1507
-  _globals['_IMAGINEREQUEST']._serialized_start=1509
-  _globals['_IMAGINEREQUEST']._serialized_end=1598
-  _globals['_IMAGINEDFRAME']._serialized_start=1600
-  _globals['_IMAGINEDFRAME']._serialized_end=1672
-  _globals['_IMAGINERESPONSE']._serialized_start=1675
-  _globals['_IMAGINERESPONSE']._serialized_end=1816
-  _globals['_GETMODELINFOREQUEST']._serialized_start=1818
-  _globals['_GETMODELINFOREQUEST']._serialized_end=1839
-  _globals['_NORMALIZATION']._serialized_start=1841
-  _globals['_NORMALIZATION']._serialized_end=1902
-  _globals['_MODELINFO']._serialized_start=1905
-  _globals['_MODELINFO']._serialized_end=2466
-  _globals['_PROPRIOKEY']._serialized_start=2468
-  _globals['_PROPRIOKEY']._serialized_end=2506
-  _globals['_OUTCOMEREPORT']._serialized_start=2508
-  _globals['_OUTCOMEREPORT']._serialized_end=2608
-  _globals['_OUTCOMEACK']._serialized_start=2610
-  _globals['_OUTCOMEACK']._serialized_end=2622
-  _globals['_SAMPLEREQUEST']._serialized_start=2624
-  _globals['_SAMPLEREQUEST']._serialized_end=2717
-  _globals['_SAMPLERESPONSE']._serialized_start=2719
-  _globals['_SAMPLERESPONSE']._serialized_end=2766
-  _globals['_STEERING']._serialized_start=2820
-  _globals['_STEERING']._serialized_end=3122
-  _globals['_POLICYSAMPLER']._serialized_start=3124
-  _globals['_POLICYSAMPLER']._serialized_end=3196
+  _globals['_CONFIDENCE']._serialized_start=565
+  _globals['_CONFIDENCE']._serialized_end=736
+  _globals['_WORK']._serialized_start=738
+  _globals['_WORK']._serialized_end=808
+  _globals['_SCOREREQUEST']._serialized_start=811
+  _globals['_SCOREREQUEST']._serialized_end=976
+  _globals['_SCORERESPONSE']._serialized_start=979
+  _globals['_SCORERESPONSE']._serialized_end=1188
+  _globals['_STEERREQUEST']._serialized_start=1191
+  _globals['_STEERREQUEST']._serialized_end=1328
+  _globals['_STEERRESPONSE']._serialized_start=1331
+  _globals['_STEERRESPONSE']._serialized_end=1558
+  _globals['_IMAGINEREQUEST']._serialized_start=1560
+  _globals['_IMAGINEREQUEST']._serialized_end=1649
+  _globals['_IMAGINEDFRAME']._serialized_start=1651
+  _globals['_IMAGINEDFRAME']._serialized_end=1723
+  _globals['_IMAGINERESPONSE']._serialized_start=1726
+  _globals['_IMAGINERESPONSE']._serialized_end=1867
+  _globals['_GETMODELINFOREQUEST']._serialized_start=1869
+  _globals['_GETMODELINFOREQUEST']._serialized_end=1890
+  _globals['_NORMALIZATION']._serialized_start=1892
+  _globals['_NORMALIZATION']._serialized_end=1953
+  _globals['_MODELINFO']._serialized_start=1956
+  _globals['_MODELINFO']._serialized_end=2517
+  _globals['_PROPRIOKEY']._serialized_start=2519
+  _globals['_PROPRIOKEY']._serialized_end=2557
+  _globals['_OUTCOMEREPORT']._serialized_start=2559
+  _globals['_OUTCOMEREPORT']._serialized_end=2659
+  _globals['_OUTCOMEACK']._serialized_start=2661
+  _globals['_OUTCOMEACK']._serialized_end=2673
+  _globals['_SAMPLEREQUEST']._serialized_start=2675
+  _globals['_SAMPLEREQUEST']._serialized_end=2768
+  _globals['_SAMPLERESPONSE']._serialized_start=2770
+  _globals['_SAMPLERESPONSE']._serialized_end=2817
+  _globals['_STEERING']._serialized_start=2871
+  _globals['_STEERING']._serialized_end=3173
+  _globals['_POLICYSAMPLER']._serialized_start=3175
+  _globals['_POLICYSAMPLER']._serialized_end=3247
 # @@protoc_insertion_point(module_scope)
