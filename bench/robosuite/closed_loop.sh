@@ -6,11 +6,13 @@
 # half each), the initial object positions logged and checked by the report.
 #   bash bench/robosuite/closed_loop.sh [--out DIR] [--bundle DIR] [--name NAME] [--flags "SERVE FLAGS"]
 #                                       [--episodes N] [--plans B] [--results FILE] [--fallback]
-#                                       [--seeds "S1 S2"]
+#                                       [--seeds "S1 S2"] [--task TASK --dp N]
 # --fallback: the steered arm runs the DP's first sample where the answer says `fallback`
 # (serve with --flags "--fallback-below T"). --seeds: the two environment seeds (default 8000
-# 8100; replicate.sh's fresh ones are 8200 8300).
-# Needs steering.sh's DP (DIR/Lift/dp3.pt). Stated before the run (power.py): a +10-point effect
+# 8100; replicate.sh's fresh ones are 8200 8300). --task / --dp: another task's N-demo state DP
+# (default Lift and 3; episodes of 200 steps on Lift, 400 elsewhere), for its bundle made by
+# task_bundle.sh.
+# Needs steering.sh's DP (DIR/TASK/dpN.pt). Stated before the run (power.py): a +10-point effect
 # needs 100-200 pairs and a +6-point one 190-260 for 80% power at one-sided alpha 0.05; the test
 # is the one-sided exact McNemar (H1: the steered arm succeeds more often), alpha 0.05.
 # Results: FILE (evaluate.py's lines + the paired summary) and its .md.
@@ -26,19 +28,24 @@ plans=64
 results=""
 fallback=""
 seeds="8000 8100"
+task=Lift
+dp=3
 source bench/robosuite/args.sh
-bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds -- "$@"
+bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds task dp -- "$@"
 results="${results:-$out/closed-loop.jsonl}"
 source bench/robosuite/common.sh
-L="$out/Lift"
-[ -f "$L/dp3.pt" ] || { echo "missing $L/dp3.pt: run bench/robosuite/steering.sh first" >&2; exit 1; }
+L="$out/$task"
+[ -f "$L/dp$dp.pt" ] || { echo "missing $L/dp$dp.pt: run bench/robosuite/steering.sh first" >&2; exit 1; }
+horizon=$([ "$task" = Lift ] && echo 200 || echo 400)
+# Lift's files keep their names of the first runs; another task's name it.
+tag=$([ "$task" = Lift ] && echo "" || echo "$task-")
 read -r -a seed_list <<< "$seeds"
 [ "${#seed_list[@]}" -eq 2 ] || { echo "--seeds needs two environment seeds, got '$seeds'" >&2; exit 2; }
 half=$(( (episodes + 1) / 2 ))
 mkdir -p "$out/closed-loop"
 # arm NAME SEED [BUNDLE]: one evaluate.py run, its JSON line kept in its own file (reused).
 arm() {
-  local line="$out/closed-loop/$1-$2.json" args=(--task Lift --policy "$L/dp3.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute 8 --horizon 200 --variant "$1" ${fallback:+"$fallback"})
+  local line="$out/closed-loop/$tag$1-$2.json" args=(--task "$task" --policy "$L/dp$dp.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute 8 --horizon "$horizon" --variant "$1" ${fallback:+"$fallback"})
   [ -s "$line" ] && return 0
   if [ -z "${3:-}" ]; then
     "$py" "$here/evaluate.py" "${args[@]}" > "$line.part" 2> "$line.log"
@@ -57,7 +64,7 @@ done
 join
 : > "$results"
 for seed in "${seed_list[@]}"; do
-  for f in "$out/closed-loop/DP-$seed.json" "$out/closed-loop/$name-$seed.json"; do tail -n 1 "$f" >> "$results"; done
+  for f in "$out/closed-loop/${tag}DP-$seed.json" "$out/closed-loop/$tag$name-$seed.json"; do tail -n 1 "$f" >> "$results"; done
 done
 "$py" "$here/closed_loop.py" report "$results" > "${results%.jsonl}.md"
 cat "${results%.jsonl}.md"
