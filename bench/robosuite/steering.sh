@@ -3,9 +3,13 @@
 #   bench/robosuite/steering.sh --scale smoke|cpu [--out DIR] [--tasks "Lift PickPlaceCan"]
 #                               [--bundles "NAME=DIR[@HISTORY] ..."] [--skip-headroom]
 #                               [--stop-after headroom] [--head-plans "32 64"]
+#                               [--dp-sets "3 10 50"] [--head-lookahead STEPS]
 # (--stop-after headroom ends each task after stage 2: a new task's headroom before any world
 # model exists for it; --head-plans overrides the scale's B values for the oracle, the first of
-# them for every DP, all of them for the DP with the least data.)
+# them for every DP, all of them for the DP with the least data; --dp-sets overrides which
+# demo counts get a DP (the first of them also labels the ranking states); --head-lookahead
+# lets the DP carry each simulated branch on for that many steps before the oracle judges it,
+# its results kept in headroom-dpN-lookaheadSTEPS.jsonl beside the greedy oracle's.)
 # (NAME=DIR@0 scores DIR without history even if it was trained with a context.)
 # 1. Panda demos from the scripted expert (expert.py) and state Diffusion Policies trained on
 #    the first 3, 10 and 50 of them (dp.py; `smoke`: one tiny DP);
@@ -37,8 +41,10 @@ bundles="lift-panda-tiny=$root/bundles/lift-panda-tiny"
 headroom=1
 stop_after=""
 head_plans_flag=""
+dp_sets_flag=""
+head_lookahead=0
 source bench/robosuite/args.sh
-bench_args scale out tasks bundles skip-headroom:headroom=0 stop-after head-plans=head_plans_flag -- "$@"
+bench_args scale out tasks bundles skip-headroom:headroom=0 stop-after head-plans=head_plans_flag dp-sets=dp_sets_flag head-lookahead -- "$@"
 case "$stop_after" in ""|headroom) ;; *) echo "--stop-after takes only headroom" >&2; exit 2 ;; esac
 out="${out:-$root/target/steering-$scale}"
 case "$scale" in
@@ -51,6 +57,10 @@ case "$scale" in
   *) echo "--scale must be smoke or cpu" >&2; exit 2 ;;
 esac
 [ -z "$head_plans_flag" ] || head_plans="$head_plans_flag"
+[ -z "$dp_sets_flag" ] || dp_sets="$dp_sets_flag"
+case "$head_lookahead" in ''|*[!0-9]*) echo "--head-lookahead takes a whole number of steps" >&2; exit 2 ;; esac
+# A lookahead oracle's results are kept apart from the greedy oracle's.
+head_suffix=$([ "$head_lookahead" = 0 ] && echo "" || echo "-lookahead$head_lookahead")
 source bench/robosuite/common.sh
 # make_labels PREFIX "SEEDS" ARGS...: `ranking.py label ARGS` for each seed whose
 # $d/PREFIX-SEED.hdf5 is missing (the task's label DP, states from replanning step $first on,
@@ -89,10 +99,11 @@ for task in $tasks; do
     first_dp=$(echo $dp_sets | awk '{print $1}')
     for n in $dp_sets; do
       plans_here=$([ "$n" = "$first_dp" ] && echo "$head_plans" || echo "$head_plans" | awk '{print $1}')
-      [ -s "$d/headroom-dp$n.jsonl" ] || spawn "$py" "$here/headroom.py" --task "$task" --policy "$d/dp$n.pt" --name "state DP, $n demos" --episodes "$head_episodes" --seed 5000 --plans $plans_here --horizon "$horizon" --out "$d/headroom-dp$n.jsonl"
+      [ -s "$d/headroom-dp$n$head_suffix.jsonl" ] || spawn "$py" "$here/headroom.py" --task "$task" --policy "$d/dp$n.pt" --name "state DP, $n demos" --episodes "$head_episodes" --seed 5000 --plans $plans_here --horizon "$horizon" \
+          --lookahead "$head_lookahead" --out "$d/headroom-dp$n$head_suffix.jsonl"
     done
     join
-    for n in $dp_sets; do cat "$d/headroom-dp$n.jsonl" >> "$out/results.jsonl"; done
+    for n in $dp_sets; do cat "$d/headroom-dp$n$head_suffix.jsonl" >> "$out/results.jsonl"; done
   fi
   [ "$stop_after" != headroom ] || continue
   # Labels come from the DP with the least training data (the most to gain), on held-out seeds.
