@@ -64,6 +64,7 @@ def main() -> None:
     parser.add_argument("--policy", required=True)
     parser.add_argument("--name", default="", help="how the policy is called in the results (default: its path)")
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--first-episode", type=int, default=0, help="skip this many of the seed's initial states first (a run split in parts; the logged object poses show the parts line up)")
     parser.add_argument("--seed", type=int, default=5000, help="environment seed: keep the seeds used to choose configurations apart from the reported ones")
     parser.add_argument("--plans", type=int, nargs="+", default=[32, 64], help="B values for the oracle")
     parser.add_argument("--execute", type=int, default=8)
@@ -81,7 +82,9 @@ def main() -> None:
     outcomes = {b: [] for b in arms}
     poses = []
     started = time.time()
-    for e in range(args.episodes):
+    for _ in range(args.first_episode):
+        env.reset()
+    for e in range(args.first_episode, args.first_episode + args.episodes):
         env.reset()
         initial = sim.save(env)
         poses.append(sim.object_pose(env, args.task))
@@ -92,7 +95,7 @@ def main() -> None:
             print(f"headroom {args.task} episode {e} {'DP' if b == 0 else f'oracle B={b}'}: {'success' if success else 'failure'} after {steps} steps ({time.time() - started:.0f} s)", file=sys.stderr)
     line = {
         "kind": "headroom", "task": args.task, "robot": args.robot, "policy": args.name or args.policy, "obs": policy.obs_mode,
-        "episodes": args.episodes, "seed": args.seed, "execute": args.execute, "horizon": horizon, "lookahead": args.lookahead,
+        "episodes": args.episodes, "first_episode": args.first_episode, "seed": args.seed, "execute": args.execute, "horizon": horizon, "lookahead": args.lookahead,
         "dp_success": float(np.mean(outcomes[0])), "dp_outcomes": outcomes[0],
         "oracle": {str(b): {"success": float(np.mean(outcomes[b])), "outcomes": outcomes[b]} for b in args.plans},
         "object_poses": poses, "wall_s": round(time.time() - started, 1),

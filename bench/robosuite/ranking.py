@@ -386,6 +386,29 @@ def paired(args) -> None:
     emit(line, args.out)
 
 
+def headroom_pairs(headroom: list[dict]) -> dict:
+    """Headroom runs pooled per (task, policy, lookahead, B), paired on the same initial states
+    (runs of one configuration over different episodes add up; a greedy and a lookahead oracle
+    never mix): success rates in points, the oracle's wins and losses against the DP and the
+    exact one-sided McNemar p that the oracle is no better."""
+    from math import comb
+
+    pooled: dict = {}
+    for r in headroom:
+        for b, v in r["oracle"].items():
+            key = (r["task"], r["policy"], r.get("lookahead", 0), b)
+            dp_o, or_o = pooled.get(key, ([], []))
+            pooled[key] = (dp_o + r["dp_outcomes"], or_o + v["outcomes"])
+    out = {}
+    for key, (dp_o, or_o) in pooled.items():
+        won = sum(1 for d, o in zip(dp_o, or_o) if o and not d)
+        lost = sum(1 for d, o in zip(dp_o, or_o) if d and not o)
+        n = won + lost
+        p = sum(comb(n, i) for i in range(won, n + 1)) / 2**n if n else 1.0
+        out[key] = {"pairs": len(dp_o), "dp": 100 * sum(dp_o) / len(dp_o), "oracle": 100 * sum(or_o) / len(or_o), "won": won, "lost": lost, "p": p}
+    return out
+
+
 def report(args) -> None:
     rows = [json.loads(l) for l in open(args.results) if l.strip()]
     ranking = [r for r in rows if r.get("kind") == "ranking"]
@@ -396,24 +419,13 @@ def report(args) -> None:
         print("| task | policy | episodes (seed) | DP success | oracle success by B | lookahead |\n|---|---|---|---|---|---|")
         for r in headroom:
             oracle = ", ".join(f"B={b}: {100 * v['success']:.0f}%" for b, v in r["oracle"].items())
-            print(f"| {r['task']} | {r['policy']} | {r['episodes']} ({r['seed']}) | {100 * r['dp_success']:.0f}% | {oracle} | {r['lookahead']} |")
+            first = r.get("first_episode", 0)
+            episodes = f"{r['episodes']} ({r['seed']}{f', from episode {first}' if first else ''})"
+            print(f"| {r['task']} | {r['policy']} | {episodes} | {100 * r['dp_success']:.0f}% | {oracle} | {r['lookahead']} |")
         print()
-        # Pooled over seeds, paired on the same initial states: oracle wins / losses against the
-        # DP and the exact one-sided McNemar p that the oracle is no better.
-        from math import comb
-        pooled = {}
-        for r in headroom:
-            for b, v in r["oracle"].items():
-                key = (r["task"], r["policy"], b)
-                dp_o, or_o = pooled.get(key, ([], []))
-                pooled[key] = (dp_o + r["dp_outcomes"], or_o + v["outcomes"])
-        print("| task | policy | B | pairs | DP | oracle | oracle won / lost | one-sided McNemar p |\n|---|---|---|---|---|---|---|---|")
-        for (task, policy, b), (dp_o, or_o) in pooled.items():
-            won = sum(1 for d, o in zip(dp_o, or_o) if o and not d)
-            lost = sum(1 for d, o in zip(dp_o, or_o) if d and not o)
-            n = won + lost
-            p = sum(comb(n, i) for i in range(won, n + 1)) / 2**n if n else 1.0
-            print(f"| {task} | {policy} | {b} | {len(dp_o)} | {100 * sum(dp_o) / len(dp_o):.0f}% | {100 * sum(or_o) / len(or_o):.0f}% | {won} / {lost} | {p:.3f} |")
+        print("| task | policy | lookahead | B | pairs | DP | oracle | oracle won / lost | one-sided McNemar p |\n|---|---|---|---|---|---|---|---|---|")
+        for (task, policy, lookahead, b), v in headroom_pairs(headroom).items():
+            print(f"| {task} | {policy} | {lookahead} | {b} | {v['pairs']} | {v['dp']:.0f}% | {v['oracle']:.0f}% | {v['won']} / {v['lost']} | {v['p']:.3f} |")
         print()
     noise_rows = [r for r in rows if r.get("kind") == "label_noise"]
     if noise_rows:

@@ -144,3 +144,23 @@ def test_paired_comparison_finds_the_better_ranker_state_by_state(tmp_path, caps
     same = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert same["spearman_chunk_b_minus_a"] == 0.0
     assert same["spearman_chunk_p_two_sided"] == pytest.approx(1.0)
+
+
+def test_headroom_pools_runs_of_one_configuration_and_keeps_lookaheads_apart():
+    def run(lookahead, dp, oracle, first=0):
+        return {"kind": "headroom", "task": "PickPlaceCan", "policy": "state DP, 5 demos", "lookahead": lookahead, "first_episode": first,
+                "dp_outcomes": dp, "oracle": {"32": {"outcomes": oracle}}}
+
+    pooled = ranking.headroom_pairs([
+        run(0, [1, 1, 0], [0, 0, 0]),
+        run(16, [1, 1, 0], [1, 1, 1]),
+        run(16, [0, 1], [1, 1], first=3),
+    ])
+    greedy = pooled[("PickPlaceCan", "state DP, 5 demos", 0, "32")]
+    assert (greedy["pairs"], greedy["won"], greedy["lost"]) == (3, 0, 2)
+    assert greedy["p"] == 1.0
+    ahead = pooled[("PickPlaceCan", "state DP, 5 demos", 16, "32")]
+    assert (ahead["pairs"], ahead["won"], ahead["lost"]) == (5, 2, 0)
+    assert ahead["dp"] == pytest.approx(60.0) and ahead["oracle"] == pytest.approx(100.0)
+    # two wins and no loss: the exact one-sided p is 1/4
+    assert ahead["p"] == pytest.approx(0.25)
