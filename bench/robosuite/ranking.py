@@ -391,7 +391,7 @@ def headroom_pairs(headroom: list[dict]) -> dict:
     (runs of one configuration over different episodes add up; a greedy and a lookahead oracle
     never mix): success rates in points, the oracle's wins and losses against the DP and the
     exact one-sided McNemar p that the oracle is no better."""
-    from math import comb
+    from closed_loop import one_sided_mcnemar
 
     pooled: dict = {}
     for r in headroom:
@@ -403,9 +403,8 @@ def headroom_pairs(headroom: list[dict]) -> dict:
     for key, (dp_o, or_o) in pooled.items():
         won = sum(1 for d, o in zip(dp_o, or_o) if o and not d)
         lost = sum(1 for d, o in zip(dp_o, or_o) if d and not o)
-        n = won + lost
-        p = sum(comb(n, i) for i in range(won, n + 1)) / 2**n if n else 1.0
-        out[key] = {"pairs": len(dp_o), "dp": 100 * sum(dp_o) / len(dp_o), "oracle": 100 * sum(or_o) / len(or_o), "won": won, "lost": lost, "p": p}
+        out[key] = {"pairs": len(dp_o), "dp": 100 * sum(dp_o) / len(dp_o), "oracle": 100 * sum(or_o) / len(or_o), "won": won, "lost": lost,
+                    "p": one_sided_mcnemar(won, lost)}
     return out
 
 
