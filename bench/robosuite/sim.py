@@ -65,8 +65,14 @@ def images(obs: dict) -> dict[str, np.ndarray]:
 
 # Branching: save a running episode, try something from it, come back. MuJoCo's flattened
 # state holds time, qpos, qvel, actuator activations and mocap poses; robosuite keeps a little
-# state of its own outside MuJoCo (the episode's step counter and each gripper's smoothed
-# command), which is saved beside it. The BASIC composite controller computes each OSC goal from
+# state of its own outside MuJoCo, which is saved beside it: the episode's step counter, each
+# gripper's smoothed command, and each observable's sampling clock (how long since it last
+# sampled, and whether it has sampled in this period). Without the clocks a branch's
+# observations are sampled at a phase left behind by whatever ran before the restore, so the
+# same actions from the same saved state read different observations and a policy acting on
+# them drifts apart (2.5 mm of end effector within 48 steps on PickPlaceCan, measured
+# 2026-12-18; `replay_check.py` guards it). MuJoCo's solver warm start is saved too, so a
+# replay is exact to the last bit. The BASIC composite controller computes each OSC goal from
 # the current pose and the action's delta, so it carries nothing else between steps.
 
 
@@ -78,17 +84,26 @@ def _grippers(env) -> list:
 def save(env) -> dict:
     """Everything needed to return `env` to this moment with `restore`."""
     grippers = [np.array(g.current_action, copy=True) for g in _grippers(env)]
-    return {"mujoco": env.sim.get_state().flatten(), "timestep": env.timestep, "done": env.done, "grippers": grippers}
+    clocks = {name: (o._time_since_last_sample, o._sampled, o._current_delay) for name, o in env._observables.items()}
+    return {"mujoco": env.sim.get_state().flatten(), "warmstart": np.array(env.sim.data.qacc_warmstart, copy=True),
+            "timestep": env.timestep, "done": env.done, "grippers": grippers, "clocks": clocks}
 
 
 def restore(env, saved: dict) -> dict:
     """Puts `env` back where `save` found it; returns the observation there."""
     env.sim.set_state_from_flattened(saved["mujoco"])
     env.sim.forward()
+    env.sim.data.qacc_warmstart[:] = saved["warmstart"]
     env.timestep, env.done = saved["timestep"], saved["done"]
     for gripper, action in zip(_grippers(env), saved["grippers"]):
         gripper.current_action = np.array(action, copy=True)
-    return env._get_observations(force_update=True)
+    observation = env._get_observations(force_update=True)
+    # The forced update above sampled every observable now; the clocks then go back to where
+    # they stood, so the next steps sample at the saved phase.
+    for name, (since, sampled, delay) in saved["clocks"].items():
+        clock = env._observables[name]
+        clock._time_since_last_sample, clock._sampled, clock._current_delay = since, sampled, delay
+    return observation
 
 
 def cameras(env, on: bool) -> None:

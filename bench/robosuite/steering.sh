@@ -13,8 +13,9 @@
 # (NAME=DIR@0 scores DIR without history even if it was trained with a context.)
 # 1. Panda demos from the scripted expert (expert.py) and state Diffusion Policies trained on
 #    the first 3, 10 and 50 of them (dp.py; `smoke`: one tiny DP);
-# 2. headroom (headroom.py): each DP alone against the oracle that simulates each of B = 32 (and
-#    64 for the 3-demo DP) samples, on the tuning seeds (5000+);
+# 2. that a simulator branch replays exactly (replay_check.py), then headroom (headroom.py):
+#    each DP alone against the oracle that simulates each of B = 32 (and 64 for the 3-demo DP)
+#    samples, on the tuning seeds (5000+);
 # 3. true-outcome labels (ranking.py label) on held-out episodes: seed 7000's states are the
 #    ones modelling choices are tuned on, 7100's and 7200's are only reported; the 3-demo DP's
 #    candidates (16 at `cpu`) at each visited state, each branched and carried on by the DP to
@@ -92,6 +93,8 @@ for task in $tasks; do
     [ -f "$d/dp$n.pt" ] || spawn "$py" "$here/dp.py" train --data "$d/panda.hdf5" --out "$d/dp$n.pt" --obs state --demos "$n" --steps "$dp_steps" --batch 128 --lr 3e-4
   done
   join
+  # Every oracle and label below trusts that a branch replays exactly; checked first (seconds).
+  "$py" "$here/replay_check.py" --task "$task"
   if [ "$headroom" = 1 ]; then
     echo "== $task: headroom on the tuning seeds ($(date +%T))"
     # B = 64 only for the DP with the least data (the others run B = 32); a finished run is kept
