@@ -1,8 +1,9 @@
 """Does a branch replay exactly? Every oracle and label in this benchmark branches the simulator
 (`sim.save` / `sim.restore`) and trusts that the same actions from the same saved state give the
-same future whatever ran before the restore. This checks it on the real simulator: from a saved
-mid-episode state, one action sequence is run, then unrelated branches of other lengths, then
-the first sequence again; the observations the two runs read must agree to the last bit.
+same future whatever ran before the restore. This checks it on the real simulator: a restore
+returns the observation the episode returned at the save; and from a saved mid-episode state,
+one action sequence is run, then unrelated branches of other lengths, then the first sequence
+again; the observations the two runs read must agree to the last bit.
 
 It failed before `sim.restore` put back the observables' sampling clocks (2026-12-18): the
 replayed observations differed by up to millimetres, so a policy acting on them drifted apart.
@@ -53,9 +54,18 @@ def main() -> None:
     size = env.action_dim
     # Into a running episode first: the gripper moving, the clocks away from their reset phase.
     for action in rng.uniform(-0.5, 0.5, (23, size)):
-        env.step(action)
+        seen, _, _, _ = env.step(action)
     saved = sim.save(env)
     keys = KEYS + (object_key(args.task),)
+    # A restore returns the observation the episode returned at that moment.
+    sim.restore(env, sim.save(env))
+    env.step(rng.uniform(-1, 1, size))
+    back = sim.restore(env, saved)
+    for k in keys:
+        if not np.array_equal(back[k], seen[k]):
+            print(f"replay_check {args.task}: the restored observation's {k} differs from the one read at the save by "
+                  f"{np.abs(back[k] - seen[k]).max():.3g}", file=sys.stderr)
+            sys.exit(1)
     replayed = rng.uniform(-0.5, 0.5, (args.steps, size))
     first = run(env, saved, replayed, keys)
     # Unrelated branches of odd lengths from the same state and from a fresh episode's start.

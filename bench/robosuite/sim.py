@@ -67,7 +67,7 @@ def images(obs: dict) -> dict[str, np.ndarray]:
 # state holds time, qpos, qvel, actuator activations and mocap poses; robosuite keeps a little
 # state of its own outside MuJoCo, which is saved beside it: the episode's step counter, each
 # gripper's smoothed command, and each observable's sampling clock (how long since it last
-# sampled, and whether it has sampled in this period). Without the clocks a branch's
+# sampled, whether it has sampled in this period, and the value it holds). Without the clocks a branch's
 # observations are sampled at a phase left behind by whatever ran before the restore, so the
 # same actions from the same saved state read different observations and a policy acting on
 # them drifts apart (2.5 mm of end effector within 48 steps on PickPlaceCan, measured
@@ -81,29 +81,34 @@ def _grippers(env) -> list:
     return [g for robot in env.robots for g in robot.gripper.values() if g is not None]
 
 
+def _copied(value):
+    """An observable's value, copied if it is an array (numbers are immutable)."""
+    return np.array(value, copy=True) if isinstance(value, np.ndarray) else value
+
+
 def save(env) -> dict:
     """Everything needed to return `env` to this moment with `restore`."""
     grippers = [np.array(g.current_action, copy=True) for g in _grippers(env)]
-    clocks = {name: (o._time_since_last_sample, o._sampled, o._current_delay) for name, o in env._observables.items()}
+    clocks = {name: (o._time_since_last_sample, o._sampled, o._current_delay, _copied(o._current_observed_value))
+              for name, o in env._observables.items()}
     return {"mujoco": env.sim.get_state().flatten(), "warmstart": np.array(env.sim.data.qacc_warmstart, copy=True),
             "timestep": env.timestep, "done": env.done, "grippers": grippers, "clocks": clocks}
 
 
 def restore(env, saved: dict) -> dict:
-    """Puts `env` back where `save` found it; returns the observation there."""
+    """Puts `env` back where `save` found it; returns the observation it returned there (each
+    observable's value as last sampled, as robosuite keeps it, not a fresh reading)."""
     env.sim.set_state_from_flattened(saved["mujoco"])
     env.sim.forward()
     env.sim.data.qacc_warmstart[:] = saved["warmstart"]
     env.timestep, env.done = saved["timestep"], saved["done"]
     for gripper, action in zip(_grippers(env), saved["grippers"]):
         gripper.current_action = np.array(action, copy=True)
-    observation = env._get_observations(force_update=True)
-    # The forced update above sampled every observable now; the clocks then go back to where
-    # they stood, so the next steps sample at the saved phase.
-    for name, (since, sampled, delay) in saved["clocks"].items():
+    for name, (since, sampled, delay, value) in saved["clocks"].items():
         clock = env._observables[name]
         clock._time_since_last_sample, clock._sampled, clock._current_delay = since, sampled, delay
-    return observation
+        clock._current_observed_value = _copied(value)
+    return env._get_observations()
 
 
 def cameras(env, on: bool) -> None:
