@@ -67,13 +67,13 @@ def images(obs: dict) -> dict[str, np.ndarray]:
 # state holds time, qpos, qvel, actuator activations and mocap poses; robosuite keeps a little
 # state of its own outside MuJoCo, which is saved beside it: the episode's step counter, each
 # gripper's smoothed command, and each observable's sampling clock (how long since it last
-# sampled, whether it has sampled in this period, and the value it holds). Without the clocks a branch's
-# observations are sampled at a phase left behind by whatever ran before the restore, so the
-# same actions from the same saved state read different observations and a policy acting on
-# them drifts apart (2.5 mm of end effector within 48 steps on PickPlaceCan, measured
-# 2026-12-18; `replay_check.py` guards it). MuJoCo's solver warm start is saved too, so a
-# replay is exact to the last bit. The BASIC composite controller computes each OSC goal from
-# the current pose and the action's delta, so it carries nothing else between steps.
+# sampled, whether it has sampled in this period, and the value it holds). Without the clocks
+# a branch's observations are sampled at a phase left behind by whatever ran before the
+# restore, so the same actions from the same saved state read different observations and a
+# policy acting on them drifts apart (BENCHMARKS.md, 2026-12-18; `replay_check.py` guards it).
+# MuJoCo's solver warm start is saved too, so a replay is exact to the last bit. The BASIC
+# composite controller computes each OSC goal from the current pose and the action's delta, so
+# it carries nothing else between steps.
 
 
 def _grippers(env) -> list:
