@@ -36,7 +36,7 @@ class Waypoints:
         self.noise = rng.uniform(0.0, 0.08)
         self.offset = rng.normal(0.0, 0.004, size=3)
         self.phase, self.t_phase, self.pause = 0, 0, 0
-        self.object_key = "cube_pos" if task == "Lift" else "Can_pos"
+        self.object_key = sim.object_key(task)
         self.start_z = float(obs[self.object_key][2])
         self.play_target = None
 

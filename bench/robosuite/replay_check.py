@@ -24,10 +24,6 @@ import sim
 KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 
 
-def object_key(task: str) -> str:
-    return "cube_pos" if task == "Lift" else "Can_pos"
-
-
 def run(env, saved: dict, actions: np.ndarray, keys: tuple[str, ...]) -> np.ndarray:
     """The observations read after each of `actions`, run from `saved`: `[steps, sum of key sizes]`."""
     sim.restore(env, saved)
@@ -56,7 +52,7 @@ def main() -> None:
     for action in rng.uniform(-0.5, 0.5, (23, size)):
         seen, _, _, _ = env.step(action)
     saved = sim.save(env)
-    keys = KEYS + (object_key(args.task),)
+    keys = KEYS + (sim.object_key(args.task),)
     # A restore returns the observation the episode returned at that moment.
     sim.restore(env, sim.save(env))
     env.step(rng.uniform(-1, 1, size))
@@ -68,7 +64,7 @@ def main() -> None:
             sys.exit(1)
     replayed = rng.uniform(-0.5, 0.5, (args.steps, size))
     first = run(env, saved, replayed, keys)
-    # Unrelated branches of odd lengths from the same state and from a fresh episode's start.
+    # Unrelated branches of odd lengths from the same state.
     run(env, saved, rng.uniform(-1, 1, (37, size)), keys)
     run(env, saved, rng.uniform(-1, 1, (101, size)), keys)
     again = run(env, saved, replayed, keys)

@@ -129,6 +129,11 @@ def shaped_reward(env) -> float:
         env.reward_shaping = shaping
 
 
+def object_key(task: str) -> str:
+    """The observation key of the task object's position."""
+    return "cube_pos" if task == "Lift" else "Can_pos"
+
+
 def object_pose(env, task: str) -> list[float]:
     """The task object's position (logged with every episode to prove that arms were paired)."""
     body = env.cube_body_id if task == "Lift" else env.obj_body_id[env.objects[env.object_id].name]
