@@ -107,6 +107,8 @@ def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool
         while kept < episodes and tried < 3 * episodes + 5:
             tried += 1
             obs = env.reset()
+            # Where the object started: what a base policy trained on these demos has seen.
+            object_pose = sim.object_pose(env, task)
             if actor is None:
                 bin_xy = env.target_bin_placements[env.object_to_id["can"]] if task == "PickPlaceCan" else None
                 expert = Waypoints(rng, task, obs, play, bin_xy)
@@ -137,6 +139,7 @@ def record(task: str, robot: str, episodes: int, seed: int, out: str, play: bool
             demo.create_dataset("actions", data=np.stack(actions))
             demo.create_dataset("rewards", data=np.asarray(rewards))
             demo.attrs["reward"] = reward
+            demo.attrs["object_pose"] = object_pose
             dones = np.zeros(len(actions), dtype=np.int64)
             dones[-1] = 1
             demo.create_dataset("dones", data=dones)

@@ -1,0 +1,104 @@
+"""Where a base policy's reach ends: headroom results split by how far each episode's object
+starts from the nearest object placement of the demos the policy was trained on.
+
+A state DP trained on a few demos succeeds where the object starts near one of its training
+placements and fails far from all of them; an oracle among its own samples can only help where
+some sample still reaches. This reads `headroom.py` result lines (their logged initial object
+poses and per-episode outcomes) and the demos file (each demo's `object_pose` attribute, written
+by `expert.py`), and prints, per configuration and distance band, the pairs, the DP's success,
+the oracle's and the oracle's won / lost pairs. `--out FILE` appends one JSON line.
+
+  python reach.py --headroom headroom.jsonl --demos panda.hdf5 --count 5 --bands 0.07 0.12
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import h5py
+import numpy as np
+
+
+def training_placements(path: str, count: int) -> np.ndarray:
+    """The x, y object placements of the first `count` demos of `path` (demo-number order, the
+    demos `dp.py train --demos count` trains on), `[count, 2]`."""
+    with h5py.File(path, "r") as f:
+        names = sorted(f["data"].keys(), key=lambda name: int(name.split("_")[1]))
+        if len(names) < count:
+            sys.exit(f"{path} holds {len(names)} demos, fewer than --count {count}")
+        poses = []
+        for name in names[:count]:
+            pose = f["data"][name].attrs.get("object_pose")
+            if pose is None:
+                sys.exit(f"{path}: {name} has no object_pose attribute (made by an expert.py older than the attribute: record the demos again)")
+            poses.append(np.asarray(pose, dtype=np.float64)[:2])
+    return np.stack(poses)
+
+
+def band_name(edges: list[float], i: int) -> str:
+    """`< a`, `a-b` or `>= b`, in centimetres."""
+    if i == 0:
+        return f"< {edges[0] * 100:.0f} cm"
+    if i == len(edges):
+        return f">= {edges[-1] * 100:.0f} cm"
+    return f"{edges[i - 1] * 100:.0f}-{edges[i] * 100:.0f} cm"
+
+
+def split(rows: list[dict], placements: np.ndarray, edges: list[float]) -> list[dict]:
+    """Per (policy, lookahead, B) and distance band: pairs, DP and oracle success, won / lost."""
+    groups: dict[tuple, list[tuple[float, int, int]]] = {}
+    for row in rows:
+        for b, arm in row["oracle"].items():
+            key = (row["task"], row["policy"], row["lookahead"], int(b))
+            for pose, dp_ok, oracle_ok in zip(row["object_poses"], row["dp_outcomes"], arm["outcomes"]):
+                distance = float(np.min(np.linalg.norm(placements - np.asarray(pose[:2]), axis=1)))
+                groups.setdefault(key, []).append((distance, int(dp_ok), int(oracle_ok)))
+    table = []
+    for (task, policy, lookahead, b), pairs in sorted(groups.items()):
+        bands = np.searchsorted(np.asarray(edges), [d for d, _, _ in pairs], side="right")
+        for i in range(len(edges) + 1):
+            inside = [p for p, band in zip(pairs, bands) if band == i]
+            if not inside:
+                continue
+            dp_ok = np.array([p[1] for p in inside])
+            oracle_ok = np.array([p[2] for p in inside])
+            table.append({
+                "task": task, "policy": policy, "lookahead": lookahead, "plans": b, "band": band_name(edges, i), "pairs": len(inside),
+                "dp_success": float(dp_ok.mean()), "oracle_success": float(oracle_ok.mean()),
+                "won": int(((oracle_ok == 1) & (dp_ok == 0)).sum()), "lost": int(((oracle_ok == 0) & (dp_ok == 1)).sum()),
+            })
+    return table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--headroom", required=True, nargs="+", help="headroom.py result files (JSON lines)")
+    parser.add_argument("--demos", required=True, help="the demos file the policy was trained on")
+    parser.add_argument("--count", type=int, required=True, help="how many of its first demos the policy saw (dp.py --demos)")
+    parser.add_argument("--bands", type=float, nargs="+", default=[0.07, 0.12], help="band edges in metres, increasing")
+    parser.add_argument("--out", help="append the JSON line here")
+    args = parser.parse_args()
+    if any(b <= a for a, b in zip(args.bands, args.bands[1:])) or args.bands[0] <= 0:
+        sys.exit(f"--bands must be positive and increasing, got {args.bands}")
+    rows = []
+    for path in args.headroom:
+        with open(path) as f:
+            rows += [json.loads(line) for line in f if line.strip()]
+    rows = [r for r in rows if r.get("kind") == "headroom"]
+    if not rows:
+        sys.exit(f"no headroom lines in {args.headroom}")
+    table = split(rows, training_placements(args.demos, args.count), args.bands)
+    print("| task | policy | lookahead | B | distance to the nearest training placement | pairs | DP | oracle | oracle won / lost |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in table:
+        print(f"| {r['task']} | {r['policy']} | {r['lookahead']} | {r['plans']} | {r['band']} | {r['pairs']} | {r['dp_success']:.0%} | {r['oracle_success']:.0%} | {r['won']} / {r['lost']} |")
+    if args.out:
+        line = {"kind": "reach", "headroom": args.headroom, "demos": args.demos, "count": args.count, "bands": args.bands, "table": table}
+        with open(args.out, "a") as f:
+            f.write(json.dumps(line) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,64 @@
+"""The reach split (bench/robosuite/reach.py) on placements with known distances."""
+
+import pathlib
+import sys
+
+import h5py
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "bench" / "robosuite"))
+import reach  # noqa: E402
+
+
+def demos(path, poses):
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        # Written out of order: the split must read demo numbers, not the file's order.
+        for i in reversed(range(len(poses))):
+            demo = data.create_group(f"demo_{i}")
+            if poses[i] is not None:
+                demo.attrs["object_pose"] = poses[i]
+    return str(path)
+
+
+def row(poses, dp, oracle, lookahead=48):
+    return {"kind": "headroom", "task": "PickPlaceCan", "policy": "dp", "lookahead": lookahead, "object_poses": poses,
+            "dp_outcomes": dp, "oracle": {"16": {"outcomes": oracle}}}
+
+
+def test_only_the_first_count_demos_are_training_placements(tmp_path):
+    # demo_2 sits exactly on the far test pose: counted, it would move that episode to the first band.
+    path = demos(tmp_path / "d.hdf5", [[0.0, 0.0, 0.8], [1.0, 0.0, 0.8], [0.5, 0.5, 0.8]])
+    placements = reach.training_placements(path, 2)
+    assert placements.tolist() == [[0.0, 0.0], [1.0, 0.0]]
+
+
+def test_episodes_fall_in_the_band_of_their_nearest_placement(tmp_path):
+    path = demos(tmp_path / "d.hdf5", [[0.0, 0.0, 0.8], [1.0, 0.0, 0.8], [0.5, 0.5, 0.8]])
+    poses = [[0.05, 0.0, 0.8], [1.0, 0.1, 0.8], [0.9, 0.0, 0.8], [0.5, 0.5, 0.8], [0.0, -0.03, 0.8]]
+    rows = [row(poses[:3], [1, 0, 0], [1, 1, 0]), row(poses[3:], [1, 1], [0, 1])]
+    table = reach.split(rows, reach.training_placements(path, 2), [0.07, 0.12])
+    by_band = {r["band"]: r for r in table}
+    assert set(by_band) == {"< 7 cm", "7-12 cm", ">= 12 cm"}
+    near, mid, far = by_band["< 7 cm"], by_band["7-12 cm"], by_band[">= 12 cm"]
+    # near: (0.05, 0) dp 1 oracle 1 and (0, -0.03) dp 1 oracle 1
+    assert (near["pairs"], near["dp_success"], near["oracle_success"], near["won"], near["lost"]) == (2, 1.0, 1.0, 0, 0)
+    # mid: (1, 0.1) and (0.9, 0) are 0.1 from (1, 0): dp 0, 0; oracle 1, 0
+    assert (mid["pairs"], mid["dp_success"], mid["oracle_success"], mid["won"], mid["lost"]) == (2, 0.0, 0.5, 1, 0)
+    # far: (0.5, 0.5) is 0.71 from both: dp 1, oracle 0
+    assert (far["pairs"], far["won"], far["lost"]) == (1, 0, 1)
+
+
+def test_configurations_are_kept_apart(tmp_path):
+    path = demos(tmp_path / "d.hdf5", [[0.0, 0.0, 0.8]])
+    rows = [row([[0.0, 0.0, 0.8]], [0], [1], lookahead=0), row([[0.0, 0.0, 0.8]], [0], [0], lookahead=48)]
+    table = reach.split(rows, reach.training_placements(path, 1), [0.07])
+    assert [(r["lookahead"], r["won"]) for r in table] == [(0, 1), (48, 0)]
+
+
+def test_demos_without_poses_or_too_few_are_refused_by_name(tmp_path):
+    path = demos(tmp_path / "d.hdf5", [[0.0, 0.0, 0.8], None])
+    with pytest.raises(SystemExit, match="demo_1 has no object_pose"):
+        reach.training_placements(path, 2)
+    with pytest.raises(SystemExit, match="fewer than --count 3"):
+        reach.training_placements(path, 3)
