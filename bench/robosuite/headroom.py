@@ -7,7 +7,9 @@ simulator (cameras off unless the DP needs images) and runs the best.
 "Best" is judged on what a simulator can tell at once: success first, then robosuite's shaped
 task reward after the chunk's executed actions plus `--lookahead` more steps of the DP carrying
 on (0 = the chunk alone: a greedy oracle, a lower bound on what a chooser with perfect foresight
-gets). Prints one JSON line per (task, policy); `--out FILE` appends it there too.
+gets). Prints one JSON line per (task, policy); `--out FILE` appends it there too. `--progress
+FILE` records every finished episode, so a run stopped midway (a session's end) goes on from
+there when started again with the same arguments.
 
   python headroom.py --task Lift --policy dp.pt --episodes 20 --seed 5000 --plans 32 64
 """
@@ -24,6 +26,7 @@ import torch
 
 import branch
 import dp
+import progress
 import sim
 
 
@@ -71,6 +74,7 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=0, help="episode length (0: 200 for Lift, 400 for PickPlaceCan)")
     parser.add_argument("--lookahead", type=int, default=0)
     parser.add_argument("--out", help="append the JSON line to this file")
+    parser.add_argument("--progress", help="append each finished episode here and skip the episodes this configuration already recorded there (a run that stops goes on where it stopped)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     horizon = args.horizon or (200 if args.task == "Lift" else 400)
@@ -84,15 +88,26 @@ def main() -> None:
     started = time.time()
     for _ in range(args.first_episode):
         env.reset()
+    config = {"task": args.task, "robot": args.robot, "policy": args.name or args.policy, "policy_file": args.policy, "seed": args.seed, "execute": args.execute,
+              "horizon": horizon, "lookahead": args.lookahead, "plans": list(args.plans)}
+    done = progress.recorded(args.progress, config)
     for e in range(args.first_episode, args.first_episode + args.episodes):
         env.reset()
+        pose = sim.object_pose(env, args.task)
+        poses.append(pose)
+        if e in done:
+            progress.check_pose(args.progress, e, done[e], pose)
+            for b in arms:
+                outcomes[b].append(int(done[e]["outcomes"][str(b)]))
+            print(f"headroom {args.task} episode {e}: recorded in {args.progress}", file=sys.stderr)
+            continue
         initial = sim.save(env)
-        poses.append(sim.object_pose(env, args.task))
         for b in arms:
             generator = torch.Generator().manual_seed(args.seed * 1000 + e)
             success, steps = episode(env, policy, initial, b, args.execute, horizon, args.lookahead, generator)
             outcomes[b].append(int(success))
             print(f"headroom {args.task} episode {e} {'DP' if b == 0 else f'oracle B={b}'}: {'success' if success else 'failure'} after {steps} steps ({time.time() - started:.0f} s)", file=sys.stderr)
+        progress.append(args.progress, config, e, pose, {str(b): outcomes[b][-1] for b in arms})
     line = {
         "kind": "headroom", "task": args.task, "robot": args.robot, "policy": args.name or args.policy, "obs": policy.obs_mode,
         "episodes": args.episodes, "first_episode": args.first_episode, "seed": args.seed, "execute": args.execute, "horizon": horizon, "lookahead": args.lookahead,
