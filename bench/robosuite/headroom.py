@@ -88,7 +88,7 @@ def main() -> None:
     started = time.time()
     for _ in range(args.first_episode):
         env.reset()
-    config = {"task": args.task, "robot": args.robot, "policy": args.name or args.policy, "policy_file": args.policy, "seed": args.seed, "execute": args.execute,
+    config = {"task": args.task, "robot": args.robot, "policy": args.name or args.policy, "policy_sha256": progress.sha256(args.policy), "seed": args.seed, "execute": args.execute,
               "horizon": horizon, "lookahead": args.lookahead, "plans": list(args.plans)}
     done = progress.recorded(args.progress, config)
     for e in range(args.first_episode, args.first_episode + args.episodes):

@@ -9,8 +9,19 @@ them with the new ones. Lines of other configurations in the same file are left 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+
+
+def sha256(path: str) -> str:
+    """The hex SHA-256 of a file: a run's configuration names its policy by content, so a policy
+    trained again differently never resumes another one's episodes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def recorded(path: str | None, config: dict) -> dict[int, dict]:

@@ -42,3 +42,11 @@ def test_a_malformed_line_is_named(tmp_path):
     path.write_text('{"kind": "progress"}\n{not json\n')
     with pytest.raises(SystemExit, match="progress.jsonl:2: not a JSON line"):
         progress.recorded(str(path), CONFIG)
+
+
+def test_a_policy_is_named_by_its_content(tmp_path):
+    a, b, c = tmp_path / "a.pt", tmp_path / "b.pt", tmp_path / "c.pt"
+    a.write_bytes(b"weights one")
+    b.write_bytes(b"weights one")
+    c.write_bytes(b"weights two")
+    assert progress.sha256(str(a)) == progress.sha256(str(b)) != progress.sha256(str(c))
