@@ -72,12 +72,27 @@ def split(rows: list[dict], placements: np.ndarray, edges: list[float]) -> list[
     return table
 
 
+def shares(rows: list[dict], placements: np.ndarray, counts: list[int], edges: list[float]) -> list[dict]:
+    """For a DP trained on each of the first `counts` demos: the share of the rows' distinct
+    initial placements in each distance band (what an oracle could gain on, before running it)."""
+    starts = sorted({tuple(p[:2]) for row in rows for p in row["object_poses"]})
+    table = []
+    for count in counts:
+        if not 0 < count <= len(placements):
+            sys.exit(f"--shares {count}: {len(placements)} training placements read")
+        nearest = [float(np.min(np.linalg.norm(placements[:count] - np.asarray(s), axis=1))) for s in starts]
+        bands = np.searchsorted(np.asarray(edges), nearest, side="right")
+        table.append({"count": count, "placements": len(starts), "shares": {band_name(edges, i): float(np.mean(bands == i)) for i in range(len(edges) + 1)}})
+    return table
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--headroom", required=True, nargs="+", help="headroom.py result files (JSON lines)")
     parser.add_argument("--demos", required=True, help="the demos file the policy was trained on")
     parser.add_argument("--count", type=int, required=True, help="how many of its first demos the policy saw (dp.py --demos)")
     parser.add_argument("--bands", type=float, nargs="+", default=[0.07, 0.12], help="band edges in metres, increasing")
+    parser.add_argument("--shares", type=int, nargs="+", default=[], help="also print, for DPs trained on each of these many first demos, the share of the runs' placements per band")
     parser.add_argument("--out", help="append the JSON line here")
     args = parser.parse_args()
     if any(b <= a for a, b in zip(args.bands, args.bands[1:])) or args.bands[0] <= 0:
@@ -89,13 +104,21 @@ def main() -> None:
     rows = [r for r in rows if r.get("kind") == "headroom"]
     if not rows:
         sys.exit(f"no headroom lines in {args.headroom}")
-    table = split(rows, training_placements(args.demos, args.count), args.bands)
+    placements = training_placements(args.demos, args.count)
+    table = split(rows, placements, args.bands)
     print("| task | policy | lookahead | B | distance to the nearest training placement | pairs | DP | oracle | oracle won / lost |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in table:
         print(f"| {r['task']} | {r['policy']} | {r['lookahead']} | {r['plans']} | {r['band']} | {r['pairs']} | {r['dp_success']:.0%} | {r['oracle_success']:.0%} | {r['won']} / {r['lost']} |")
+    spread = shares(rows, training_placements(args.demos, max(args.shares)), args.shares, args.bands) if args.shares else []
+    if spread:
+        names = list(spread[0]["shares"])
+        print("\n| training demos | placements | " + " | ".join(f"share {n}" for n in names) + " |")
+        print("|---|---|" + "---|" * len(names))
+        for r in spread:
+            print(f"| {r['count']} | {r['placements']} | " + " | ".join(f"{r['shares'][n]:.0%}" for n in names) + " |")
     if args.out:
-        line = {"kind": "reach", "headroom": args.headroom, "demos": args.demos, "count": args.count, "bands": args.bands, "table": table}
+        line = {"kind": "reach", "headroom": args.headroom, "demos": args.demos, "count": args.count, "bands": args.bands, "table": table, "shares": spread}
         with open(args.out, "a") as f:
             f.write(json.dumps(line) + "\n")
 

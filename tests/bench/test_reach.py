@@ -62,3 +62,12 @@ def test_demos_without_poses_or_too_few_are_refused_by_name(tmp_path):
         reach.training_placements(path, 2)
     with pytest.raises(SystemExit, match="fewer than --count 3"):
         reach.training_placements(path, 3)
+
+
+def test_shares_count_each_placement_once_against_the_first_demos(tmp_path):
+    path = demos(tmp_path / "d.hdf5", [[0.0, 0.0, 0.8], [1.0, 0.0, 0.8]])
+    # (0.9, 0) twice (two runs of one seed): counted once; it is 0.9 from demo 0, 0.1 from demo 1.
+    rows = [row([[0.05, 0.0, 0.8], [0.9, 0.0, 0.8]], [1, 0], [1, 0]), row([[0.9, 0.0, 0.8]], [0], [1])]
+    one, two = reach.shares(rows, reach.training_placements(path, 2), [1, 2], [0.07, 0.12])
+    assert one == {"count": 1, "placements": 2, "shares": {"< 7 cm": 0.5, "7-12 cm": 0.0, ">= 12 cm": 0.5}}
+    assert two["shares"] == {"< 7 cm": 0.5, "7-12 cm": 0.5, ">= 12 cm": 0.0}
