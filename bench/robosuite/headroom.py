@@ -88,8 +88,9 @@ def main() -> None:
     started = time.time()
     for _ in range(args.first_episode):
         env.reset()
+    # What a resumed run must match; hashing the policy only when there is a file to resume from.
     config = {"task": args.task, "robot": args.robot, "policy": args.name or args.policy, "policy_sha256": progress.sha256(args.policy), "seed": args.seed, "execute": args.execute,
-              "horizon": horizon, "lookahead": args.lookahead, "plans": list(args.plans)}
+              "horizon": horizon, "lookahead": args.lookahead, "plans": list(args.plans)} if args.progress else {}
     done = progress.recorded(args.progress, config)
     for e in range(args.first_episode, args.first_episode + args.episodes):
         env.reset()

@@ -46,18 +46,23 @@ def band_name(edges: list[float], i: int) -> str:
     return f"{edges[i - 1] * 100:.0f}-{edges[i] * 100:.0f} cm"
 
 
+def bands_of(placements: np.ndarray, starts: list, edges: list[float]) -> np.ndarray:
+    """The band index (0 = nearest) of each start's x, y distance to the nearest placement."""
+    nearest = [float(np.min(np.linalg.norm(placements - np.asarray(start[:2]), axis=1))) for start in starts]
+    return np.searchsorted(np.asarray(edges), nearest, side="right")
+
+
 def split(rows: list[dict], placements: np.ndarray, edges: list[float]) -> list[dict]:
     """Per (policy, lookahead, B) and distance band: pairs, DP and oracle success, won / lost."""
-    groups: dict[tuple, list[tuple[float, int, int]]] = {}
+    groups: dict[tuple, list[tuple[list[float], int, int]]] = {}
     for row in rows:
         for b, arm in row["oracle"].items():
             key = (row["task"], row["policy"], row["lookahead"], int(b))
             for pose, dp_ok, oracle_ok in zip(row["object_poses"], row["dp_outcomes"], arm["outcomes"]):
-                distance = float(np.min(np.linalg.norm(placements - np.asarray(pose[:2]), axis=1)))
-                groups.setdefault(key, []).append((distance, int(dp_ok), int(oracle_ok)))
+                groups.setdefault(key, []).append((pose, int(dp_ok), int(oracle_ok)))
     table = []
     for (task, policy, lookahead, b), pairs in sorted(groups.items()):
-        bands = np.searchsorted(np.asarray(edges), [d for d, _, _ in pairs], side="right")
+        bands = bands_of(placements, [pose for pose, _, _ in pairs], edges)
         for i in range(len(edges) + 1):
             inside = [p for p, band in zip(pairs, bands) if band == i]
             if not inside:
@@ -80,8 +85,7 @@ def shares(rows: list[dict], placements: np.ndarray, counts: list[int], edges: l
     for count in counts:
         if not 0 < count <= len(placements):
             sys.exit(f"--shares {count}: {len(placements)} training placements read")
-        nearest = [float(np.min(np.linalg.norm(placements[:count] - np.asarray(s), axis=1))) for s in starts]
-        bands = np.searchsorted(np.asarray(edges), nearest, side="right")
+        bands = bands_of(placements[:count], starts, edges)
         table.append({"count": count, "placements": len(starts), "shares": {band_name(edges, i): float(np.mean(bands == i)) for i in range(len(edges) + 1)}})
     return table
 
@@ -104,13 +108,14 @@ def main() -> None:
     rows = [r for r in rows if r.get("kind") == "headroom"]
     if not rows:
         sys.exit(f"no headroom lines in {args.headroom}")
-    placements = training_placements(args.demos, args.count)
-    table = split(rows, placements, args.bands)
+    # One read of the demos: the policy's own placements, and those the shares ask for.
+    placements = training_placements(args.demos, max([args.count] + args.shares))
+    table = split(rows, placements[: args.count], args.bands)
     print("| task | policy | lookahead | B | distance to the nearest training placement | pairs | DP | oracle | oracle won / lost |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in table:
         print(f"| {r['task']} | {r['policy']} | {r['lookahead']} | {r['plans']} | {r['band']} | {r['pairs']} | {r['dp_success']:.0%} | {r['oracle_success']:.0%} | {r['won']} / {r['lost']} |")
-    spread = shares(rows, training_placements(args.demos, max(args.shares)), args.shares, args.bands) if args.shares else []
+    spread = shares(rows, placements, args.shares, args.bands)
     if spread:
         names = list(spread[0]["shares"])
         print("\n| training demos | placements | " + " | ".join(f"share {n}" for n in names) + " |")
