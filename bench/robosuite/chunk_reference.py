@@ -9,7 +9,8 @@ what any chunk-end valuation of positions reaches on the ranking metric:
 - `chunk-end shaped reward`: the task's dense reward where the chunk ends (what the headroom
   oracle picks by, and what the value heads are trained towards);
 - `chunk-end probe`: a logistic regression from the chunk-end positions (object minus gripper,
-  its length, the finger joints, the object's height) to success, fit on the `--fit` label files
+  its length, the finger joints, the object's height) to success (the success rate over the
+  continuations, where the labels carried each candidate on more than once), fit on the `--fit` label files
   (tuning seeds) on differences between one state's candidates and read on `--labels`
   (reported seeds): the best a learned value of the imagined positions could do, to first order.
 
@@ -70,11 +71,14 @@ def fit_logistic(x: np.ndarray, y: np.ndarray, penalty: float = 1.0, iterations:
 
 def probe_scores(fit_states: list[dict], states: list[dict]) -> None:
     """Sets `probe` on every state of `states`: the logistic probe fit on `fit_states`' mixed states."""
-    mixed = [s for s in fit_states if 0 < s["success"].sum() < len(s["success"])]
+    # Labels carried on R times (`--continuations`) give each candidate's success rate: the
+    # probe learns from it rather than from one run.
+    rate = lambda s: s["success"] if s.get("success_runs") is None else s["success_runs"].mean(1)  # noqa: E731
+    mixed = [s for s in fit_states if np.ptp(rate(s)) > 0]
     if not mixed:
         raise ValueError("the --fit labels hold no state with mixed outcomes")
     x = np.concatenate([chunk_features(s) for s in mixed])
-    y = np.concatenate([s["success"] for s in mixed])
+    y = np.concatenate([rate(s) for s in mixed])
     mean, scale, w = fit_logistic(x, y)
     for s in states:
         s["probe"] = np.c_[(chunk_features(s) - mean) / scale, np.ones(len(s["success"]))] @ w

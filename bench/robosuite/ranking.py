@@ -284,6 +284,7 @@ def read_states(path: str) -> tuple[dict, list[dict]]:
                 "success": np.asarray(g["success"]).astype(np.float64), "shaped": np.asarray(g["shaped"]).astype(np.float64),
                 "chunk_shaped": np.asarray(g["chunk_shaped"]).astype(np.float64) if "chunk_shaped" in g else None,
                 "chunk_end": {k: np.asarray(v, np.float64) for k, v in g["chunk_end"].items()} if "chunk_end" in g else {},
+                "success_runs": np.asarray(g["success_runs"]).astype(np.float64) if "success_runs" in g else None,
             })
     return meta, states
 

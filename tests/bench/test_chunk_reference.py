@@ -14,9 +14,9 @@ sys.path.insert(0, str(HERE))
 import chunk_reference  # noqa: E402
 
 
-def write_labels(path, states, task="Lift", chunk_end=True):
+def write_labels(path, states, task="Lift", chunk_end=True, runs=None):
     """A label file; `states`: per state (distance of each candidate's gripper from the cube where
-    its chunk ends, chunk-end shaped reward, success)."""
+    its chunk ends, chunk-end shaped reward, success); `runs`: per state `[C, R]` success_runs."""
     with h5py.File(path, "w") as f:
         f.attrs.update({"task": task, "robot": "Panda", "seed": 1, "candidates": len(states[0][0])})
         for k, (distance, reward, success) in enumerate(states):
@@ -27,6 +27,8 @@ def write_labels(path, states, task="Lift", chunk_end=True):
             g.create_dataset("success", data=np.asarray(success, np.int8))
             g.create_dataset("shaped", data=np.zeros(c, np.float32))
             g.create_dataset("chunk_shaped", data=np.asarray(reward, np.float32))
+            if runs is not None:
+                g.create_dataset("success_runs", data=np.asarray(runs[k], np.int8))
             if chunk_end:
                 eef = np.zeros((c, 3), np.float32)
                 cube = np.c_[np.asarray(distance), np.zeros(c), np.full(c, 0.82)].astype(np.float32)
@@ -76,6 +78,18 @@ def test_the_probe_learns_the_fit_seeds_direction_not_the_reward(tmp_path):
     refs = chunk_reference.references(loaded, chunk_reference.load([fit])[1])
     assert tasks == {"Lift"}
     assert refs["chunk-end shaped reward"]["auc"] == pytest.approx(0.0)
+    assert refs["chunk-end probe"]["auc"] == pytest.approx(1.0)
+
+
+def test_the_probe_learns_from_the_success_rate_over_continuations(tmp_path):
+    # The fit file's first run says near chunk ends succeed; its four runs say far ones do 3
+    # times in 4. The probe must follow the rate, which the scored file's labels agree with.
+    rng = np.random.default_rng(4)
+    near = states(rng, 10)
+    runs = [np.stack([s, 1 - s, 1 - s, 1 - s], axis=1) for _, _, s in near]
+    fit = write_labels(tmp_path / "fit.hdf5", near, runs=runs)
+    _, loaded = chunk_reference.load([write_labels(tmp_path / "labels.hdf5", states(rng, 8, near_succeeds=False))])
+    refs = chunk_reference.references(loaded, chunk_reference.load([fit])[1])
     assert refs["chunk-end probe"]["auc"] == pytest.approx(1.0)
 
 
