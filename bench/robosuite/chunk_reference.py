@@ -100,9 +100,7 @@ def references(states: list[dict], fit_states: list[dict]) -> dict:
     lacking = [s["name"] for s in states if s["chunk_shaped"] is None or not s["chunk_end"]]
     if lacking:
         raise ValueError(f"{len(lacking)} states store no chunk-end labels (first: {lacking[0]}); relabel with this ranking.py")
-    for s in states:
-        s["chunk"] = s["chunk_shaped"]
-    out = {"chunk-end shaped reward": ranking.metrics(states, "chunk")}
+    out = {"chunk-end shaped reward": ranking.metrics(states, "chunk_shaped")}
     if fit_states:
         probe_scores(fit_states, states)
         out["chunk-end probe"] = ranking.metrics(states, "probe")
@@ -114,15 +112,13 @@ def report(path: str) -> None:
     rows = [r for r in rows if r.get("kind") == "chunk_reference"]
     if not rows:
         raise SystemExit(f"{path} holds no chunk_reference lines")
-    fmt = lambda v, ci: "-" if v is None else f"{v:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"  # noqa: E731
-    pts = lambda v, ci: "-" if v is None else f"{v:+.1f} [{ci[0]:+.1f}, {ci[1]:+.1f}]"  # noqa: E731
     print("| task | labels | probe fit on | reference score | states (mixed) | AUC vs success | top-1 minus mean, points |\n|---|---|---|---|---|---|---|")
     for r in rows:
         files = ", ".join(pathlib.Path(p).name for p in r["labels"])
         fit = ", ".join(pathlib.Path(p).name for p in r["fit"]) or "-"
         for name, m in r["references"].items():
             print(f"| {r['task']} | {files} | {fit if name == 'chunk-end probe' else '-'} | {name} | {m['states']} ({m['mixed_states']}) | "
-                  f"{fmt(m['auc'], m['auc_ci95'])} | {pts(m['top1_minus_mean_points'], m['top1_minus_mean_ci95'])} |")
+                  f"{ranking.interval(m['auc'], m['auc_ci95'])} | {ranking.points_interval(m['top1_minus_mean_points'], m['top1_minus_mean_ci95'])} |")
 
 
 def main() -> None:

@@ -409,12 +409,20 @@ def headroom_pairs(headroom: list[dict]) -> dict:
     return out
 
 
+def interval(value: float | None, ci: list) -> str:
+    """A figure with its 95% interval, three decimals ("-" when there is none)."""
+    return "-" if value is None else f"{value:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
+
+
+def points_interval(value: float | None, ci: list) -> str:
+    """A signed difference in points with its 95% interval ("-" when there is none)."""
+    return "-" if value is None else f"{value:+.1f} [{ci[0]:+.1f}, {ci[1]:+.1f}]"
+
+
 def report(args) -> None:
     rows = [json.loads(l) for l in open(args.results) if l.strip()]
     ranking = [r for r in rows if r.get("kind") == "ranking"]
     headroom = [r for r in rows if r.get("kind") == "headroom"]
-    fmt = lambda v, ci: "-" if v is None else f"{v:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"  # noqa: E731
-    pts = lambda v, ci: "-" if v is None else f"{v:+.1f} [{ci[0]:+.1f}, {ci[1]:+.1f}]"  # noqa: E731
     if headroom:
         print("| task | policy | episodes (seed) | DP success | oracle success by B | lookahead |\n|---|---|---|---|---|---|")
         for r in headroom:
@@ -435,7 +443,7 @@ def report(args) -> None:
         for r in noise_rows:
             files = ", ".join(pathlib.Path(p).name for p in r["labels"])
             print(f"| {files} | {r['states']} ({r['mixed_states']}) | {r['candidates']} x {r['continuations']} | {100 * r['success_rate']:.0f}% | "
-                  f"{fmt(r['icc'], r['icc_ci95'])} | {fmt(r['ceiling_auc'], r['ceiling_auc_ci95'])} |")
+                  f"{interval(r['icc'], r['icc_ci95'])} | {interval(r['ceiling_auc'], r['ceiling_auc_ci95'])} |")
         print()
     gates = [r for r in rows if r.get("kind") == "gates"]
     if gates:
@@ -456,7 +464,7 @@ def report(args) -> None:
         for r in chunked:
             name = r["bundle"] + (f" (+{r['history_steps']} history steps)" if r.get("history_steps") else "")
             print(f"| {r['task']} | {name} | {', '.join(str(x) for x in r['label_seeds'])} | {r['chunk_states']} | "
-                  f"{fmt(r['spearman_chunk'], r['spearman_chunk_ci95'])} | {fmt(r['chunk_top1_minus_mean'], r['chunk_top1_minus_mean_ci95'])} |")
+                  f"{interval(r['spearman_chunk'], r['spearman_chunk_ci95'])} | {interval(r['chunk_top1_minus_mean'], r['chunk_top1_minus_mean_ci95'])} |")
         print()
     resolved = [r for r in rows if r.get("kind") == "resolution"]
     if resolved:
@@ -478,16 +486,16 @@ def report(args) -> None:
         print("| bundle | stochastic state | evaluated on | eval states | ranker | Spearman with chunk-end shaped reward | chunk reward of top-1 minus mean |\n|---|---|---|---|---|---|---|")
         for r in resolved:
             for ranker, m in (("the bundle's plan score", r["ranking"]["bundle_score"]), ("linear probe of the imagined state (fit on the other seed)", r["ranking"]["reward_probe"])):
-                print(f"| {probed(r)} | {m['chunk_states']} | {ranker} | {fmt(m['spearman_chunk'], m['spearman_chunk_ci95'])} | "
-                      f"{fmt(m['chunk_top1_minus_mean'], m['chunk_top1_minus_mean_ci95'])} |")
+                print(f"| {probed(r)} | {m['chunk_states']} | {ranker} | {interval(m['spearman_chunk'], m['spearman_chunk_ci95'])} | "
+                      f"{interval(m['chunk_top1_minus_mean'], m['chunk_top1_minus_mean_ci95'])} |")
         print()
     pairs = [r for r in rows if r.get("kind") == "paired"]
     if pairs:
         print("| B against A | labels | states | Spearman B - A (p) | top-1 chunk reward B - A (p) |\n|---|---|---|---|---|")
         for r in pairs:
             files = ", ".join(pathlib.Path(p).name for p in r["labels"])
-            print(f"| {r['b']} against {r['a']} | {files} | {r['states']} | {fmt(r['spearman_chunk_b_minus_a'], r['spearman_chunk_b_minus_a_ci95'])} "
-                  f"({r['spearman_chunk_p_two_sided']:.3f}) | {fmt(r['chunk_top1_minus_mean_b_minus_a'], r['chunk_top1_minus_mean_b_minus_a_ci95'])} "
+            print(f"| {r['b']} against {r['a']} | {files} | {r['states']} | {interval(r['spearman_chunk_b_minus_a'], r['spearman_chunk_b_minus_a_ci95'])} "
+                  f"({r['spearman_chunk_p_two_sided']:.3f}) | {interval(r['chunk_top1_minus_mean_b_minus_a'], r['chunk_top1_minus_mean_b_minus_a_ci95'])} "
                   f"({r['chunk_top1_minus_mean_p_two_sided']:.3f}) |")
         print()
     if ranking:
@@ -497,8 +505,8 @@ def report(args) -> None:
             ref = r["reference_shaped_return"]
             reference = "-" if ref["auc"] is None else "{:.3f}, {:+.1f}".format(ref["auc"], ref["top1_minus_mean_points"])
             name = r["bundle"] + (f" (+{r['history_steps']} history steps)" if r.get("history_steps") else "")
-            print(f"| {r['task']} | {name} | {', '.join(str(x) for x in r['label_seeds'])} | {r['states']} ({r['mixed_states']}) | {fmt(r['auc'], r['auc_ci95'])} | "
-                  f"{pts(r['top1_minus_mean_points'], r['top1_minus_mean_ci95'])} | {fmt(r['spearman_shaped'], r['spearman_shaped_ci95'])} | {reference} |")
+            print(f"| {r['task']} | {name} | {', '.join(str(x) for x in r['label_seeds'])} | {r['states']} ({r['mixed_states']}) | {interval(r['auc'], r['auc_ci95'])} | "
+                  f"{points_interval(r['top1_minus_mean_points'], r['top1_minus_mean_ci95'])} | {interval(r['spearman_shaped'], r['spearman_shaped_ci95'])} | {reference} |")
 
 
 def noise_figures(runs: list[np.ndarray], seed: int = 0) -> dict:
