@@ -41,58 +41,8 @@ if [ ! -f "$bundle/data_bank.safetensors" ]; then
 fi
 weights=(0 1 4 16 64)
 : > "$results"
-# demo_rank W DATA TAG: the main job's check, kept per request.
-demo_rank() {
-  served_demo_rank "$P8/demo-rank-w$1-$3.json" "w$1" "$2" "$results" "$bundle" --similarity-weight "$1"
-}
-# rank W SEED: the chunk-end labels through a real server.
-rank() {
-  served_ranking "$bundle" --similarity-weight "$1" -- --labels "$L/chunk-pos-$2.hdf5" --bundle "w$1" --history 0 \
-    --out "$results" --scores-out "$P8/scores-w$1-$2.json" > /dev/null
-}
-echo "== tuning: held-out demos of the same expert, seed 7000 ($(date +%T))"
-for w in "${weights[@]}"; do
-  demo_rank "$w" "$L/heldout.hdf5" tune
-  rank "$w" 7000
-done
-for w in "${weights[@]:1}"; do
-  "$py" "$here/demo_rank.py" paired --a "$P8/demo-rank-w0-tune.json" --b "$P8/demo-rank-w$w-tune.json" --out "$results" > /dev/null
-  "$py" "$here/ranking.py" paired --a "$P8/scores-w0-7000.json" --b "$P8/scores-w$w-7000.json" --out "$results" > /dev/null
-done
-echo "== the decision ($(date +%T))"
-candidate=$("$py" - "$results" <<'PY'
-import json, sys
-rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-tune_rank = {r["bundle"]: r["mean_rank_share"] for r in rows if r["kind"] == "demo_rank"}
-spear = {r["bundle"]: r["spearman_chunk"] for r in rows if r["kind"] == "ranking"}
-eligible = [a for a in tune_rank if a != "w0" and spear[a] >= spear["w0"] - 0.03]
-best = min(eligible, key=lambda a: tune_rank[a]) if eligible else None
-adopt = False
-if best:
-    rank_pair = next(r for r in rows if r["kind"] == "demo_rank_paired" and r["b"].endswith(f"demo-rank-{best}-tune.json"))
-    spear_pair = next(r for r in rows if r["kind"] == "paired" and r["b"] == best and r["labels"][0].endswith("chunk-pos-7000.hdf5"))
-    worse = spear_pair["spearman_chunk_b_minus_a"] < 0 and spear_pair["spearman_chunk_p_two_sided"] < 0.05
-    adopt = rank_pair["b_minus_a"] < 0 and rank_pair["p_two_sided"] < 0.05 and not worse
-decision = {"kind": "decision", "rule": "lowest tuning demo rank among W > 0 within 0.03 of W = 0's tuning Spearman; adopted if paired rank gain p < 0.05 and Spearman not significantly lower",
-            "eligible": eligible, "candidate": best, "adopted": adopt, "tuning_mean_rank": tune_rank, "tuning_spearman": spear}
-with open(sys.argv[1], "a") as f:
-    f.write(json.dumps(decision) + "\n")
-print(json.dumps(decision), file=sys.stderr)
-print(best or "")
-PY
-)
-echo "== reported: lift_panda_5 (another expert), seed 7100 ($(date +%T))"
-shared="$root/../shared/data/robosuite/lift_panda_5.hdf5"
-report=(0)
-[ -n "$candidate" ] && report+=("${candidate#w}")
-for w in "${report[@]}"; do
-  demo_rank "$w" "$shared" report
-  rank "$w" 7100
-done
-if [ -n "$candidate" ]; then
-  "$py" "$here/demo_rank.py" paired --a "$P8/demo-rank-w0-report.json" --b "$P8/demo-rank-$candidate-report.json" --out "$results" > /dev/null
-  "$py" "$here/ranking.py" paired --a "$P8/scores-w0-7100.json" --b "$P8/scores-$candidate-7100.json" --out "$results" > /dev/null
-fi
+source bench/robosuite/weight_sweep.sh
+weight_sweep --similarity-weight "$P8" "$bundle" "${weights[@]}"
 # Knowing when not to steer (issue 23): the W = 0 rankings carry the chosen plan's data
 # similarity per state; fall back to the DP's first sample below a threshold (chosen on 7000,
 # read on 7100 at the same threshold).
