@@ -33,21 +33,11 @@ source bench/robosuite/args.sh
 bench_args out results -- "$@"
 results="${results:-$out/action-prior.jsonl}"
 source bench/robosuite/common.sh
-L="$out/Lift"
 P="$out/p11"
-for f in "$L/panda.hdf5" "$L/heldout.hdf5" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5"; do
-  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/shift_weight.sh first" >&2; exit 1; }
-done
-mkdir -p "$P"
-bundle="$P/lift-panda-small+actions"
-if [ ! -f "$bundle/data_bank.safetensors" ]; then
-  rm -rf "$bundle" && mkdir -p "$bundle"
-  cp bundles/lift-panda-small/config.json bundles/lift-panda-small/model.safetensors "$bundle/"
-  "$lps" data-bank --model "$bundle" --data "$L/panda.hdf5" --entries 1024 --horizon 16 --seed 0
-fi
+source bench/robosuite/weight_sweep.sh
+banked_default "$P" lift-panda-small+actions
 weights=(0 1 2 4 8 16)
 : > "$results"
-source bench/robosuite/weight_sweep.sh
 weight_sweep --action-prior-weight "$P" "$bundle" "${weights[@]}"
 if [ -n "$candidate" ]; then
   echo "== reported: lift_panda_5's plans in the simulator ($(date +%T))"

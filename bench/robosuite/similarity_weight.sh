@@ -27,21 +27,11 @@ source bench/robosuite/args.sh
 bench_args out results -- "$@"
 results="${results:-$out/similarity-weight.jsonl}"
 source bench/robosuite/common.sh
-L="$out/Lift"
 P8="$out/p8"
-for f in "$L/panda.hdf5" "$L/heldout.hdf5" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5"; do
-  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/shift_weight.sh first" >&2; exit 1; }
-done
-mkdir -p "$P8"
-bundle="$P8/lift-panda-small+bank"
-if [ ! -f "$bundle/data_bank.safetensors" ]; then
-  rm -rf "$bundle" && mkdir -p "$bundle"
-  cp bundles/lift-panda-small/config.json bundles/lift-panda-small/model.safetensors "$bundle/"
-  "$lps" data-bank --model "$bundle" --data "$L/panda.hdf5" --entries 1024 --horizon 16 --seed 0
-fi
+source bench/robosuite/weight_sweep.sh
+banked_default "$P8" lift-panda-small+bank
 weights=(0 1 4 16 64)
 : > "$results"
-source bench/robosuite/weight_sweep.sh
 weight_sweep --similarity-weight "$P8" "$bundle" "${weights[@]}"
 # Knowing when not to steer (issue 23): the W = 0 rankings carry the chosen plan's data
 # similarity per state; fall back to the DP's first sample below a threshold (chosen on 7000,

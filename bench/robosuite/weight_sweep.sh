@@ -1,6 +1,23 @@
 # Sourced by action_prior.sh and similarity_weight.sh (after common.sh): one serve-time weight
 # swept on the default bundle, tuned on the held-out demos and seed 7000, reported on the shared
-# lift_panda_5 demos and seed 7100. Defines weight_sweep.
+# lift_panda_5 demos and seed 7100. Defines banked_default and weight_sweep.
+# banked_default DIR NAME: checks shift_weight.sh's Lift data (sets L, $out/Lift) and makes
+# DIR/NAME, the default bundle with a data bank of its 50 training demos (`lps data-bank`: 1024
+# windows, 16 steps, seed 0), once. Sets bundle.
+banked_default() {
+  L="$out/Lift"
+  local f
+  for f in "$L/panda.hdf5" "$L/heldout.hdf5" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5"; do
+    [ -e "$f" ] || { echo "missing $f: run bench/robosuite/shift_weight.sh first" >&2; exit 1; }
+  done
+  mkdir -p "$1"
+  bundle="$1/$2"
+  if [ ! -f "$bundle/data_bank.safetensors" ]; then
+    rm -rf "$bundle" && mkdir -p "$bundle"
+    cp bundles/lift-panda-small/config.json bundles/lift-panda-small/model.safetensors "$bundle/"
+    "$lps" data-bank --model "$bundle" --data "$L/panda.hdf5" --entries 1024 --horizon 16 --seed 0
+  fi
+}
 # weight_sweep FLAG DIR BUNDLE W...: the arms `lps serve FLAG W` of BUNDLE, their files in DIR,
 # their rows in $results; the tuning stage, weight_rule.py's decision, then the reported stage
 # (W = 0 and the candidate). Needs $L (the Lift data), $results, $lps, $py, $here, $root. Sets
