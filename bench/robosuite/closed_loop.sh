@@ -43,9 +43,12 @@ read -r -a seed_list <<< "$seeds"
 [ "${#seed_list[@]}" -eq 2 ] || { echo "--seeds needs two environment seeds, got '$seeds'" >&2; exit 2; }
 half=$(( (episodes + 1) / 2 ))
 mkdir -p "$out/closed-loop"
-# arm NAME SEED [BUNDLE]: one evaluate.py run, its JSON line kept in its own file (reused).
+# arm NAME SEED [BUNDLE]: one evaluate.py run, its JSON line kept in its own file (reused), its
+# finished episodes in a progress file beside it (a killed arm goes on from there).
 arm() {
-  local line="$out/closed-loop/$tag$1-$2.json" args=(--task "$task" --policy "$L/dp$dp.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute 8 --horizon "$horizon" --variant "$1" ${fallback:+"$fallback"})
+  local line="$out/closed-loop/$tag$1-$2.json"
+  local args=(--task "$task" --policy "$L/dp$dp.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute 8 --horizon "$horizon"
+    --variant "$1" --progress "$out/closed-loop/$tag$1-$2.progress.jsonl" ${fallback:+"$fallback"})
   [ -s "$line" ] && return 0
   if [ -z "${3:-}" ]; then
     "$py" "$here/evaluate.py" "${args[@]}" > "$line.part" 2> "$line.log"

@@ -8,11 +8,20 @@ initial object position (the same seed gives every variant the same initial stat
 pair up across variants, and the logged positions prove it), steering latency p50/p99 as the
 client saw it, wall time. Bundles whose world model reads proprioception (GetModelInfo.proprio)
 get the robot's state with every request.
+
+`--progress FILE` appends each finished episode there and, run again with the same
+configuration (task, policy by content, variant, seed, B, execute, horizon, fallback, and the
+served bundle's identity), skips the episodes recorded, after checking each one starts from its
+recorded object pose. An uninterrupted run draws the DP's noise from one generator seeded with
+`--seed`, as before; a resumed run reseeds it at its first new episode (seed * 1000 + episode),
+so its DP noise from there on differs from an uninterrupted run's while its initial states and
+pairing do not.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import pathlib
 import sys
@@ -22,6 +31,7 @@ import numpy as np
 import torch
 
 import dp
+import progress
 import sim
 from ranking import proprio, proprio_of
 
@@ -43,6 +53,7 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=200)
     parser.add_argument("--fallback", action="store_true",
                         help="when lps answers `fallback` (lps serve --fallback-below), run the base policy's first sample, as the DP alone would")
+    parser.add_argument("--progress", help="append each finished episode here and skip the episodes this configuration already recorded there (a run that stops goes on where it stopped)")
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -52,13 +63,40 @@ def main() -> None:
     client = Client(args.lps, timeout=30.0) if args.lps else None
     env, _ = sim.make(args.task, args.robot, horizon=args.horizon, seed=args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    keys = [k for k, _ in client.model_info().proprio] if client else []
+    info = client.model_info() if client else None
+    keys = [k for k, _ in info.proprio] if info else []
     latencies, outcomes, poses = [], [], []
     decisions, fallbacks = 0, 0
     started = time.time()
+    config = {}
+    if args.progress:
+        # What a resumed run must match; the steered arm's bundle named by its preset, size and
+        # training record (the server's answer, so a retrained bundle never resumes another's).
+        served = {"preset": info.preset, "parameter_count": info.parameter_count, "precision": info.precision,
+                  "training_sha256": hashlib.sha256(info.training.encode()).hexdigest()} if info else None
+        config = {"task": args.task, "robot": args.robot, "policy_sha256": progress.sha256(args.policy), "variant": args.variant,
+                  "seed": args.seed, "plans": args.plans if client else 1, "execute": args.execute, "horizon": args.horizon,
+                  "fallback": bool(args.fallback), "served": served}
+    finished = progress.recorded(args.progress, config)
+    resumed, reseeded = 0, False
     for episode in range(args.episodes):
         obs = env.reset()
-        poses.append(sim.object_pose(env, args.task))
+        pose = sim.object_pose(env, args.task)
+        poses.append(pose)
+        if episode in finished:
+            entry = finished[episode]
+            progress.check_pose(args.progress, episode, entry, pose)
+            outcomes.append(int(entry["outcomes"]["success"]))
+            latencies += entry["latencies_ms"]
+            decisions += entry["decisions"]
+            fallbacks += entry["fallbacks"]
+            resumed += 1
+            print(f"{args.variant} episode {episode}: recorded in {args.progress}", file=sys.stderr)
+            continue
+        if resumed and not reseeded:
+            generator = torch.Generator().manual_seed(args.seed * 1000 + episode)
+            reseeded = True
+        episode_latencies, episode_decisions, episode_fallbacks = len(latencies), decisions, fallbacks
         success, t = False, 0
         while t < args.horizon and not success:
             images = sim.images(obs)
@@ -83,7 +121,10 @@ def main() -> None:
                     t = args.horizon
                     break
         outcomes.append(int(success))
-        print(f"{args.variant} episode {episode}: {'success' if success else 'failure'} after {t} steps", file=sys.stderr)
+        progress.append(args.progress, config, episode, pose, {"success": int(success)},
+                        {"steps": t, "latencies_ms": latencies[episode_latencies:], "decisions": decisions - episode_decisions,
+                         "fallbacks": fallbacks - episode_fallbacks})
+        print(f"{args.variant} episode {episode}: {'success' if success else 'failure'} after {t} steps ({time.time() - started:.0f} s)", file=sys.stderr)
     if client:
         client.close()
     successes = sum(outcomes)
@@ -92,7 +133,7 @@ def main() -> None:
         "variant": args.variant, "task": args.task, "robot": args.robot, "episodes": args.episodes, "successes": successes,
         "success_rate": successes / max(args.episodes, 1), "outcomes": outcomes, "object_poses": poses, "plans": args.plans, "execute": args.execute, "seed": args.seed,
         "steer_p50_ms": q(50), "steer_p99_ms": q(99), "wall_s": round(time.time() - started, 1),
-        "decisions": decisions, "fallbacks": fallbacks,
+        "decisions": decisions, "fallbacks": fallbacks, "resumed_episodes": resumed,
     }))
 
 

@@ -50,12 +50,13 @@ def check_pose(path: str, episode: int, entry: dict, pose: list[float], toleranc
         raise SystemExit(f"{path}: episode {episode} was recorded from object pose {entry['object_pose']}, the environment now starts it at {pose}: not the same experiment")
 
 
-def append(path: str | None, config: dict, episode: int, pose: list[float], outcomes: dict[str, int]) -> None:
+def append(path: str | None, config: dict, episode: int, pose: list[float], outcomes: dict[str, int], extra: dict | None = None) -> None:
     """Records one finished episode (flushed at once, so a killed run loses at most the episode
-    under way)."""
+    under way); `extra` adds the run's own per-episode fields (steps, latencies)."""
     if not path:
         return
+    entry = {"kind": "progress", "config": config, "episode": episode, "object_pose": pose, "outcomes": outcomes} | (extra or {})
     with open(path, "a") as f:
-        f.write(json.dumps({"kind": "progress", "config": config, "episode": episode, "object_pose": pose, "outcomes": outcomes}) + "\n")
+        f.write(json.dumps(entry) + "\n")
         f.flush()
         os.fsync(f.fileno())

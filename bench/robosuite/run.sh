@@ -104,6 +104,31 @@ for task in $tasks; do
     done
   done
   join
+  if [ "$scale" = smoke ]; then
+    # A closed-loop arm killed part way goes on from its progress file (closed_loop.sh's arms):
+    # one episode recorded, then two asked for; the second run must reuse the first episode and
+    # start both from the object poses of an uninterrupted two-episode run.
+    echo "== $task: a closed-loop arm resumed from its progress file ($(date +%T))"
+    resume=(--task "$task" --robot Panda --policy "$d/dp.pt" --horizon 16 --variant DP --seed 1000)
+    rm -f "$d/resume-progress.jsonl"
+    "$py" "$here/evaluate.py" "${resume[@]}" --episodes 1 --progress "$d/resume-progress.jsonl" 2> /dev/null > "$d/resume-first.json"
+    "$py" "$here/evaluate.py" "${resume[@]}" --episodes 2 --progress "$d/resume-progress.jsonl" 2> /dev/null > "$d/resume-rest.json"
+    "$py" "$here/evaluate.py" "${resume[@]}" --episodes 2 2> /dev/null > "$d/resume-whole.json"
+    "$py" - "$d" <<'PY'
+import json, sys
+first, rest, whole = (json.load(open(f"{sys.argv[1]}/resume-{n}.json")) for n in ("first", "rest", "whole"))
+lines = [l for l in open(f"{sys.argv[1]}/resume-progress.jsonl") if l.strip()]
+problems = [m for ok, m in [
+    (rest["resumed_episodes"] == 1, f"the second run resumed {rest['resumed_episodes']} episodes, not 1"),
+    (rest["outcomes"][0] == first["outcomes"][0], "the resumed episode's outcome is not the recorded one"),
+    (rest["object_poses"] == whole["object_poses"], f"resumed poses {rest['object_poses']} differ from an uninterrupted run's {whole['object_poses']}"),
+    (len(lines) == 2, f"the progress file holds {len(lines)} episodes, not 2"),
+] if not ok]
+if problems:
+    sys.exit("resume check: " + "; ".join(problems))
+print("resume check: ok (1 episode reused, poses as an uninterrupted run's)")
+PY
+  fi
 done
 
 wall=$(( $(date +%s) - started ))

@@ -50,3 +50,12 @@ def test_a_policy_is_named_by_its_content(tmp_path):
     b.write_bytes(b"weights one")
     c.write_bytes(b"weights two")
     assert progress.sha256(str(a)) == progress.sha256(str(b)) != progress.sha256(str(c))
+
+
+def test_a_run_keeps_its_own_fields_per_episode(tmp_path):
+    path = str(tmp_path / "progress.jsonl")
+    progress.append(path, CONFIG, 0, [0.1, -0.2, 0.86], {"success": 1}, {"steps": 212, "latencies_ms": [41.5, 40.2]})
+    entry = progress.recorded(path, CONFIG)[0]
+    assert entry["outcomes"] == {"success": 1}
+    assert entry["steps"] == 212 and entry["latencies_ms"] == [41.5, 40.2]
+    assert entry["object_pose"] == [0.1, -0.2, 0.86] and entry["config"] == CONFIG
