@@ -6,12 +6,14 @@
 # half each), the initial object positions logged and checked by the report.
 #   bash bench/robosuite/closed_loop.sh [--out DIR] [--bundle DIR] [--name NAME] [--flags "SERVE FLAGS"]
 #                                       [--episodes N] [--plans B] [--results FILE] [--fallback]
-#                                       [--seeds "S1 S2"] [--task TASK --dp N]
+#                                       [--seeds "S1 S2"] [--task TASK --dp N] [--progress-dir DIR]
 # --fallback: the steered arm runs the DP's first sample where the answer says `fallback`
 # (serve with --flags "--fallback-below T"). --seeds: the two environment seeds (default 8000
 # 8100; replicate.sh's fresh ones are 8200 8300). --task / --dp: another task's N-demo state DP
 # (default Lift and 3; episodes of 200 steps on Lift, 400 elsewhere), for its bundle made by
-# task_bundle.sh.
+# task_bundle.sh. --progress-dir: where each arm's per-episode progress file goes (default
+# OUT/closed-loop; bench/robosuite/results keeps a run that must outlive a session resumable
+# from a commit).
 # Needs steering.sh's DP (DIR/TASK/dpN.pt). Stated before the run (power.py): a +10-point effect
 # needs 100-200 pairs and a +6-point one 190-260 for 80% power at one-sided alpha 0.05; the test
 # is the one-sided exact McNemar (H1: the steered arm succeeds more often), alpha 0.05.
@@ -30,8 +32,9 @@ fallback=""
 seeds="8000 8100"
 task=Lift
 dp=3
+progress_dir=""
 source bench/robosuite/args.sh
-bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds task dp -- "$@"
+bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds task dp progress-dir -- "$@"
 results="${results:-$out/closed-loop.jsonl}"
 source bench/robosuite/common.sh
 L="$out/$task"
@@ -42,13 +45,14 @@ tag=$([ "$task" = Lift ] && echo "" || echo "$task-")
 read -r -a seed_list <<< "$seeds"
 [ "${#seed_list[@]}" -eq 2 ] || { echo "--seeds needs two environment seeds, got '$seeds'" >&2; exit 2; }
 half=$(( (episodes + 1) / 2 ))
-mkdir -p "$out/closed-loop"
+progress_dir="${progress_dir:-$out/closed-loop}"
+mkdir -p "$out/closed-loop" "$progress_dir"
 # arm NAME SEED [BUNDLE]: one evaluate.py run, its JSON line kept in its own file (reused), its
 # finished episodes in a progress file beside it (a killed arm goes on from there).
 arm() {
   local line="$out/closed-loop/$tag$1-$2.json"
   local args=(--task "$task" --policy "$L/dp$dp.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute 8 --horizon "$horizon"
-    --variant "$1" --progress "$out/closed-loop/$tag$1-$2.progress.jsonl" ${fallback:+"$fallback"})
+    --variant "$1" --progress "$progress_dir/closed-loop-$tag$1-$2.progress.jsonl" ${fallback:+"$fallback"})
   [ -s "$line" ] && return 0
   if [ -z "${3:-}" ]; then
     "$py" "$here/evaluate.py" "${args[@]}" > "$line.part" 2> "$line.log"
