@@ -328,6 +328,24 @@ fn the_closed_loop_bundle_records_its_imagination_and_loads() {
     );
 }
 
+/// The PickPlaceCan bundle (bundles/pickplacecan-panda-small-ol, made by
+/// bench/robosuite/task_bundle.sh for the Can closed loop) loads strictly, reads the robot's
+/// state, records its soft imagination, and was trained on Can data.
+#[test]
+fn the_can_bundle_records_its_task_data_and_loads() {
+    let stdout = inspect_shipped("pickplacecan-panda-small-ol");
+    for needle in [
+        "preset          small",
+        "imagination     probs",
+        "proprio         robot0_eef_pos:3, robot0_eef_quat:4, robot0_gripper_qpos:2",
+        "PickPlaceCan-ol/panda+ro6100.hdf5",
+        "\"imagined_weight\":1.0",
+        "\"phase\":\"value\"",
+    ] {
+        assert!(stdout.contains(needle), "no {needle} in {stdout}");
+    }
+}
+
 #[test]
 fn schedule_prints_the_servers_own_halving_rule() {
     let schedule = |plans: usize, horizon: usize, fraction: &str| {
