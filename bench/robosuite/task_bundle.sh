@@ -98,7 +98,9 @@ echo "== gates, resolution and ranking ($(date +%T))"
 gates=$("$lps" gates --model "$head" --data "$T/heldout.hdf5" --probe-data "$T/panda.hdf5" --windows 128 --json)
 echo "{\"kind\": \"gates\", \"task\": \"$task\", \"bundle\": \"$task-ol (v-ol-probs)\", \"gates\": $gates}" >> "$results"
 for stoch in mode probs; do
-  "$py" "$here/resolution.py" --bundle "$B/wm-ol" --name "wm-ol ($task)" --stoch "$stoch" \
+  # The value head's bundle (the same world model as wm-ol), so that its plan-score row is the
+  # served score's, not an untrained head's constant.
+  "$py" "$here/resolution.py" --bundle "$head" --name "wm-ol + v-ol-probs ($task)" --stoch "$stoch" \
     --fit "$B/chunk-pos-7000.hdf5" --eval "$B/chunk-pos-7100.hdf5" --out "$results"
 done
 for seed in 7000 7100; do
