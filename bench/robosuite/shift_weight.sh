@@ -91,20 +91,15 @@ for arm in "${arms[@]}"; do
   "$py" "$here/ranking.py" paired --a "$P7/scores-v-ro3k-ab95-7000.json" --b "$P7/scores-$arm-7000.json" --out "$results" > /dev/null
 done
 echo "== the decision ($(date +%T))"
-candidates=$("$py" - "$results" "$P7" <<'PY'
+candidates=$("$py" - "$results" "$here" <<'PY'
 import json, sys
+sys.path.insert(0, sys.argv[2])
+import weight_rule
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-p7 = sys.argv[2]
-tune_rank = {r["bundle"]: r["mean_rank_share"] for r in rows if r["kind"] == "demo_rank"}
-spear = {r["bundle"]: r["spearman_chunk"] for r in rows if r["kind"] == "ranking"}
-eligible = [a for a in tune_rank if a not in ("w1-dp", "v-ro3k-ab95") and spear[a] >= spear["w1-dp"] - 0.03]
-best = min(eligible, key=lambda a: tune_rank[a]) if eligible else None
-replace = False
-if best:
-    rank_pair = next(r for r in rows if r["kind"] == "demo_rank_paired" and r["b"].endswith(f"demo-rank-{best}-tune.json"))
-    spear_pair = next(r for r in rows if r["kind"] == "paired" and r["b"] == best and r["labels"][0].endswith("chunk-pos-7000.hdf5"))
-    worse = spear_pair["spearman_chunk_b_minus_a"] < 0 and spear_pair["spearman_chunk_p_two_sided"] < 0.05
-    replace = rank_pair["b_minus_a"] < 0 and rank_pair["p_two_sided"] < 0.05 and not worse
+# The sweep's rule, w1-dp (the weight alone) setting the Spearman margin, the default not a candidate.
+chosen = weight_rule.decide(rows, baseline="w1-dp", exclude=("v-ro3k-ab95",))
+eligible, best, replace = chosen["eligible"], chosen["candidate"], chosen["adopted"]
+tune_rank, spear = chosen["tuning_mean_rank"], chosen["tuning_spearman"]
 by_spearman = max((a for a in spear if a != "v-ro3k-ab95"), key=lambda a: spear[a])
 s_pair = next(r for r in rows if r["kind"] == "paired" and r["b"] == by_spearman and r["labels"][0].endswith("chunk-pos-7000.hdf5"))
 r_pair = next(r for r in rows if r["kind"] == "demo_rank_paired" and r["b"].endswith(f"demo-rank-{by_spearman}-tune.json"))

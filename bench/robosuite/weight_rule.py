@@ -1,4 +1,4 @@
-"""The decision rule of a serve-time weight sweep (action_prior.sh, similarity_weight.sh).
+"""The decision rule of a weight sweep (action_prior.sh, similarity_weight.sh, shift_weight.sh).
 
 Fixed before those runs (issue 18, eighth pass): among the arms W > 0, the candidate is the one
 with the lowest mean rank of the demonstrated chunk on the tuning requests, among those whose
@@ -23,9 +23,11 @@ SPEARMAN_MARGIN = 0.03
 ALPHA = 0.05
 
 
-def decide(rows: list[dict], baseline: str = "w0", tuning_labels: str = "chunk-pos-7000.hdf5") -> dict:
+def decide(rows: list[dict], baseline: str = "w0", tuning_labels: str = "chunk-pos-7000.hdf5", exclude: tuple = ()) -> dict:
     """The decision over a sweep's result rows: `demo_rank` and `ranking` rows per arm, and the
-    `demo_rank_paired` / `paired` rows of each arm against `baseline` on the tuning data."""
+    `demo_rank_paired` / `paired` rows of each arm against the sweep's control on the tuning
+    data. `baseline` is the arm whose Spearman sets the margin (never a candidate itself);
+    `exclude` names further arms that are not candidates (shift_weight.sh's shipped default)."""
     tune_rank = {r["bundle"]: r["mean_rank_share"] for r in rows if r["kind"] == "demo_rank"}
     spear = {r["bundle"]: r["spearman_chunk"] for r in rows if r["kind"] == "ranking"}
     if baseline not in tune_rank or baseline not in spear:
@@ -33,7 +35,7 @@ def decide(rows: list[dict], baseline: str = "w0", tuning_labels: str = "chunk-p
     missing = sorted(a for a in tune_rank if a not in spear)
     if missing:
         raise ValueError(f"arms with a demo rank but no ranking row: {missing}")
-    eligible = [a for a in tune_rank if a != baseline and spear[a] >= spear[baseline] - SPEARMAN_MARGIN]
+    eligible = [a for a in tune_rank if a != baseline and a not in exclude and spear[a] >= spear[baseline] - SPEARMAN_MARGIN]
     best = min(eligible, key=lambda a: tune_rank[a]) if eligible else None
     adopt = False
     if best:
@@ -44,7 +46,7 @@ def decide(rows: list[dict], baseline: str = "w0", tuning_labels: str = "chunk-p
             (r for r in rows if r["kind"] == "paired" and r["b"] == best and r["labels"][0].endswith(tuning_labels)), None
         )
         if rank_pair is None or spear_pair is None:
-            raise ValueError(f"the results hold no paired rows of the candidate {best!r} against {baseline!r}")
+            raise ValueError(f"the results hold no paired tuning rows of the candidate {best!r}")
         worse = spear_pair["spearman_chunk_b_minus_a"] < 0 and spear_pair["spearman_chunk_p_two_sided"] < ALPHA
         adopt = rank_pair["b_minus_a"] < 0 and rank_pair["p_two_sided"] < ALPHA and not worse
     return {

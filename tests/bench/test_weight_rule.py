@@ -58,7 +58,7 @@ def test_no_arm_keeps_the_spearman():
 def test_refuses_results_without_the_baseline_or_the_pairs():
     with pytest.raises(ValueError, match="baseline arm 'w0'"):
         weight_rule.decide(sweep({"w4": (0.1, 0.2)}))
-    with pytest.raises(ValueError, match="no paired rows of the candidate 'w4'"):
+    with pytest.raises(ValueError, match="no paired tuning rows of the candidate 'w4'"):
         weight_rule.decide(sweep({"w0": (0.5, 0.2), "w4": (0.3, 0.2)}))
 
 
@@ -67,6 +67,28 @@ def test_reproduces_the_committed_decisions(name):
     rows = [json.loads(line) for line in open(HERE / "results" / name) if line.strip()]
     at = next(i for i, r in enumerate(rows) if r["kind"] == "decision")
     assert weight_rule.decide(rows[:at]) == rows[at]
+
+
+def test_an_excluded_arm_is_never_the_candidate():
+    # The shipped default ranks the demonstration best, but it is what the sweep would replace.
+    rows = sweep({"w1": (0.5, 0.2), "default": (0.05, 0.3), "w4": (0.3, 0.2)},
+                 paired={"w4": (-0.2, 0.01), "default": (-0.4, 0.01)}, spear_paired={"w4": (0.0, 0.9), "default": (0.1, 0.2)})
+    decision = weight_rule.decide(rows, baseline="w1", exclude=("default",))
+    assert decision["eligible"] == ["w4"] and decision["candidate"] == "w4"
+    assert weight_rule.decide(rows, baseline="w1")["candidate"] == "default"
+
+
+def test_reproduces_the_committed_shift_weight_decision():
+    # shift_weight.sh: w1-dp sets the margin, the shipped default v-ro3k-ab95 is no candidate.
+    rows = [json.loads(line) for line in open(HERE / "results" / "shift-weight-2026-12-17.jsonl") if line.strip()]
+    recorded = next(r for r in rows if r["kind"] == "decision" and "eligible" in r)
+    at = next(i for i, r in enumerate(rows) if r["kind"] == "decision")
+    decision = weight_rule.decide(rows[:at], baseline="w1-dp", exclude=("v-ro3k-ab95",))
+    assert decision["eligible"] == recorded["eligible"]
+    assert decision["candidate"] == recorded["candidate"]
+    assert decision["adopted"] == recorded["replaces_default"]
+    assert decision["tuning_mean_rank"] == recorded["tuning_mean_rank"]
+    assert decision["tuning_spearman"] == recorded["tuning_spearman"]
 
 
 def test_the_command_appends_the_decision_and_prints_the_candidate(tmp_path):
