@@ -205,6 +205,13 @@ fn write_weights(path: &Path, vs: &nn::VarStore) -> Result<()> {
 /// Fills every variable of `vs` from the safetensors file at `path`, after checking that the
 /// file holds exactly those tensors with the same shapes, as finite fp32.
 pub fn load_weights(path: &Path, vs: &nn::VarStore) -> Result<()> {
+    load_weights_growing(path, vs, &[])
+}
+
+/// [`load_weights`], except that variables under a `fresh` prefix (e.g. `decoder.targets.`,
+/// a part the file's model did not have) may be absent from the file: those keep the values
+/// `vs` was built with. Every tensor the file has must still match.
+pub fn load_weights_growing(path: &Path, vs: &nn::VarStore, fresh: &[&str]) -> Result<()> {
     let weights_error = |reason: String| Error::Weights {
         path: path.to_path_buf(),
         reason,
@@ -232,9 +239,11 @@ pub fn load_weights(path: &Path, vs: &nn::VarStore) -> Result<()> {
         let Some(target) = expected.remove(&name) else {
             continue;
         };
-        let view = file
-            .tensor(&name)
-            .map_err(|_| weights_error(format!("tensor {name:?} is missing")))?;
+        let view = match file.tensor(&name) {
+            Ok(view) => view,
+            Err(_) if fresh.iter().any(|prefix| name.starts_with(prefix)) => continue,
+            Err(_) => return Err(weights_error(format!("tensor {name:?} is missing"))),
+        };
         let want: Vec<usize> = target.size().iter().map(|&d| d as usize).collect();
         if view.shape() != want.as_slice() {
             return Err(weights_error(format!(

@@ -121,7 +121,10 @@ fn pretraining_on_flow_then_finetuning_on_actions_learns_the_dynamics() {
     let from = train(&options(
         Phase::Finetune,
         vec![spec(&data.target)],
-        Start::From(pretrained.clone()),
+        Start::From {
+            dir: pretrained.clone(),
+            targets: None,
+        },
         &finetuned,
         300,
         &cache,
@@ -423,6 +426,7 @@ fn load_error(path: &Path, with_actions: bool) -> String {
         with_flow: !with_actions,
         flow_cache: path.with_extension("flowcache"),
         proprio: Vec::new(),
+        targets: Vec::new(),
     };
     match lps::data::source::load(&spec(path), &options) {
         Ok(_) => panic!("{} should be refused", path.display()),
@@ -601,6 +605,7 @@ fn frame_folders_and_weighted_sources_pretrain_together() {
                     with_flow: true,
                     flow_cache: dir.path().join("flow"),
                     proprio: Vec::new(),
+                    targets: Vec::new(),
                 },
             )
             .expect("load")
@@ -642,6 +647,7 @@ fn the_shared_robosuite_datasets_read_flow_and_train() {
         with_flow: true,
         flow_cache: dir.path().join("flow"),
         proprio: Vec::new(),
+        targets: Vec::new(),
     };
     let (source, computed) =
         lps::data::source::load(&spec(&panda), &options).expect("read the real robomimic layout");
@@ -688,7 +694,10 @@ fn the_shared_robosuite_datasets_read_flow_and_train() {
     let mut o = options_for(
         Phase::Finetune,
         vec![spec(&panda)],
-        Start::From(out),
+        Start::From {
+            dir: out,
+            targets: None,
+        },
         &dir.path().join("fine"),
         10,
         &dir.path().join("flow"),
@@ -872,6 +881,125 @@ fn finetuning_with_proprioception_learns_to_reconstruct_it() {
     assert!(!run.status.success());
     assert!(
         stderr.contains("embodiment_0.hdf5") && stderr.contains("obs/pos"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_bundle_grows_a_targets_decoder_that_learns_what_it_never_reads() {
+    let _serial = common::training_lock();
+    let data = data();
+    let target = data.target.display().to_string();
+    let cache = data.dir.path().join("flow").display().to_string();
+    let path = |name: &str| data.dir.path().join(name).display().to_string();
+    let run = |extra: &[&str], out: &str, steps: &str| {
+        let mut args = extra.to_vec();
+        args.extend([
+            "--data",
+            &target,
+            "--out",
+            out,
+            "--steps",
+            steps,
+            "--batch",
+            "8",
+            "--seq-len",
+            "8",
+            "--lr",
+            "1e-3",
+            "--log-every",
+            "20",
+            "--flow-cache",
+            &cache,
+        ]);
+        lps_output(&args)
+    };
+    let (base, grown) = (path("base"), path("grown"));
+    let made = run(&tiny_finetune(), &base, "10");
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+
+    // The blob's position, which the model reads only through its pixels, as a target.
+    let grow = [
+        "finetune",
+        "--from",
+        &base,
+        "--target",
+        "pos:2",
+        "--target-weight",
+        "10",
+    ];
+    let made = run(&grow, &grown, "200");
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let config: BundleConfig = serde_json::from_slice(
+        &std::fs::read(Path::new(&grown).join("config.json")).expect("config.json"),
+    )
+    .expect("config");
+    let targets = config.targets.expect("the bundle records its targets");
+    assert_eq!(
+        (targets.keys, targets.dims, targets.normalization.method),
+        (vec!["pos".to_string()], vec![2], "meanstd".to_string())
+    );
+    assert_eq!(config.proprio, None, "a target is not an input");
+    let tensors =
+        lps::bundle::read_tensors(&Path::new(&grown).join("model.safetensors")).expect("weights");
+    assert!(tensors.keys().any(|k| k.starts_with("decoder.targets.")));
+    let losses: Vec<f64> = std::fs::read_to_string(Path::new(&grown).join("losses.jsonl"))
+        .expect("losses")
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["targets"].as_f64())
+        .collect();
+    let (first, last) = (losses[0], losses[losses.len() - 1]);
+    assert!(last < first / 3.0, "targets loss {first} -> {last}");
+    let inspect = lps_output(&["inspect", &grown]);
+    let shown = String::from_utf8_lossy(&inspect.stdout);
+    assert!(
+        shown.contains("targets         pos:2 (training only)"),
+        "{shown}"
+    );
+
+    // A bundle that reconstructs other targets is refused, naming both layouts.
+    let refused = run(
+        &["finetune", "--from", &grown, "--target", "pos:1"],
+        &path("other"),
+        "1",
+    );
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        stderr.contains("pos:2") && stderr.contains("pos:1"),
+        "{stderr}"
+    );
+
+    // Data without the key: refused, naming the file and the key.
+    let lacking = data.dir.path().join("embodiment_0.hdf5");
+    let lacking_out = path("lacking");
+    let mut args = tiny_finetune();
+    args.extend([
+        "--target",
+        "pos:2",
+        "--data",
+        lacking.to_str().expect("utf-8 path"),
+        "--out",
+        &lacking_out,
+        "--steps",
+        "1",
+    ]);
+    let made = lps_output(&args);
+    let stderr = String::from_utf8_lossy(&made.stderr);
+    assert!(!made.status.success());
+    assert!(
+        stderr.contains("embodiment_0.hdf5")
+            && stderr.contains("obs/pos")
+            && stderr.contains("targets"),
         "{stderr}"
     );
 }

@@ -467,6 +467,7 @@ fn samples_that_disagree_with_the_dataset_are_refused_by_name() {
         with_flow: false,
         flow_cache: PathBuf::new(),
         proprio: Vec::new(),
+        targets: Vec::new(),
     };
     let (source, _) = lps::data::source::load(
         &SourceSpec {

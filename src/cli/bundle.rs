@@ -91,6 +91,9 @@ pub fn inspect(dir: PathBuf) -> Result<()> {
     if let Some(proprio) = &c.proprio {
         println!("proprio         {}", proprio.layout());
     }
+    if let Some(targets) = &c.targets {
+        println!("targets         {} (training only)", targets.layout());
+    }
     println!(
         "imagination     {}",
         c.imagination.map_or("mode (unrecorded)", |i| i.name())

@@ -60,6 +60,11 @@ pub struct LoopArgs {
     /// values) beside the images' (summed over pixels); bundles with --proprio only.
     #[arg(long, default_value_t = 1.0)]
     pub proprio_weight: f64,
+    /// Weight of the reconstruction targets' squared error (summed over their normalized
+    /// values), in the reconstruction and the imagination objective; bundles with --target
+    /// only.
+    #[arg(long, default_value_t = 1.0)]
+    pub target_weight: f64,
     /// Weight of the imagination objective: from every frame's one-frame start state the prior
     /// runs open loop under the recorded actions and must predict the later frames'
     /// proprioception and rewards (0: off, DreamerV3's objective alone).
@@ -70,7 +75,8 @@ pub struct LoopArgs {
     pub imagined_horizon: usize,
 }
 
-/// One `--proprio KEY:DIM`: a low-dimensional observation key and its width.
+/// One `--proprio KEY:DIM` or `--target KEY:DIM`: a low-dimensional observation key and its
+/// width.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ProprioKey {
     pub key: String,
@@ -81,16 +87,16 @@ impl std::str::FromStr for ProprioKey {
     type Err = String;
 
     fn from_str(text: &str) -> Result<Self, String> {
-        let (key, dim) = text.rsplit_once(':').ok_or_else(|| {
-            format!("--proprio {text:?}: expected KEY:DIM, e.g. robot0_eef_pos:3")
-        })?;
+        let (key, dim) = text
+            .rsplit_once(':')
+            .ok_or_else(|| format!("{text:?}: expected KEY:DIM, e.g. robot0_eef_pos:3"))?;
         let dim = dim
             .parse::<usize>()
             .ok()
             .filter(|d| *d > 0)
-            .ok_or_else(|| format!("--proprio {text:?}: DIM must be a positive integer"))?;
+            .ok_or_else(|| format!("{text:?}: DIM must be a positive integer"))?;
         if key.is_empty() {
-            return Err(format!("--proprio {text:?}: KEY is empty"));
+            return Err(format!("{text:?}: KEY is empty"));
         }
         Ok(Self {
             key: key.to_string(),
@@ -191,6 +197,12 @@ pub struct FinetuneArgs {
     /// Proprioception `KEY:DIM` (for --from-scratch; a --from bundle keeps its own).
     #[arg(long = "proprio")]
     pub proprio: Vec<ProprioKey>,
+    /// Reconstruction targets `KEY:DIM` (robomimic `obs/<KEY>`, e.g. `object:14`): values the
+    /// world model learns to decode from its state but never reads, so that its latent carries
+    /// them (training only; serving never asks for them); repeat in order. With --from, a
+    /// bundle without targets grows a fresh targets decoder; one with targets keeps its own.
+    #[arg(long = "target")]
+    pub targets: Vec<ProprioKey>,
     #[command(flatten)]
     pub run: LoopArgs,
 }
@@ -247,6 +259,7 @@ pub fn train_options(
         profile: run.profile,
         weights: lps::train::imagined::LossWeights {
             proprio: run.proprio_weight,
+            targets: run.target_weight,
             imagined: run.imagined_weight,
             imagined_horizon: run.imagined_horizon.max(1),
         },
@@ -309,8 +322,12 @@ pub fn finetune(args: FinetuneArgs) -> Result<()> {
             "--proprio sets a fresh model's inputs (--from-scratch); the --from bundle keeps its own"
         );
     }
+    let targets = proprio_of(&args.targets);
     let start = match (&args.from, args.from_scratch) {
-        (Some(dir), _) => lps::train::run::Start::From(dir.clone()),
+        (Some(dir), _) => lps::train::run::Start::From {
+            dir: dir.clone(),
+            targets,
+        },
         (None, _) => {
             if args.cameras.is_empty() {
                 anyhow::bail!("--from-scratch needs --camera (and --preset, --action-dim)");
@@ -322,7 +339,11 @@ pub fn finetune(args: FinetuneArgs) -> Result<()> {
                 action_dim: args.action_dim,
                 proprio: args.proprio.clone(),
             };
-            lps::train::run::Start::Fresh(Box::new(model.config(args.run.seed)))
+            let config = BundleConfig {
+                targets,
+                ..model.config(args.run.seed)
+            };
+            lps::train::run::Start::Fresh(Box::new(config))
         }
     };
     let options = train_options(
@@ -347,6 +368,7 @@ pub fn flow(args: FlowArgs) -> Result<()> {
         with_flow: true,
         flow_cache: cache.clone(),
         proprio: Vec::new(),
+        targets: Vec::new(),
     };
     for spec in &args.data {
         let started = std::time::Instant::now();

@@ -87,6 +87,7 @@ impl DemoObservations {
                 .iter()
                 .map(|p| (p.key.clone(), p.dim as usize))
                 .collect(),
+            targets: Vec::new(),
         };
         let episodes = robomimic::read(path, &options)?;
         let action_dim = info.action_dim as usize;

@@ -252,6 +252,12 @@ pub struct BundleConfig {
     /// written before this field) = cameras alone.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub proprio: Option<Proprio>,
+    /// Low-dimensional keys the world model learns to reconstruct from its state but never
+    /// reads: training targets only (e.g. robosuite's `object` pose), so that the latent carries
+    /// what the cameras show in a few pixels. Serving never asks for them. Absent (every bundle
+    /// written before this field) = none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub targets: Option<Proprio>,
     /// How the value head imagined in training (`lps train-value --imagine`); scoring imagines
     /// the same way unless told otherwise (`lps serve --imagine`). Absent (bundles written
     /// before this field, and world models without a trained value) = the mode.
@@ -315,6 +321,7 @@ impl BundleConfig {
             training: Training::Untrained { seed },
             context: 1,
             proprio: None,
+            targets: None,
             imagination: None,
             action_prior_weight: None,
         }
@@ -323,6 +330,12 @@ impl BundleConfig {
     /// Values of one step's proprioception (0 for a bundle of cameras alone).
     pub fn proprio_dim(&self) -> usize {
         self.proprio.as_ref().map_or(0, Proprio::dim)
+    }
+
+    /// Values of one step's training-only reconstruction targets (0 without
+    /// [`Self::targets`]).
+    pub fn targets_dim(&self) -> usize {
+        self.targets.as_ref().map_or(0, Proprio::dim)
     }
 
     /// Whether the weights came out of a training run.
@@ -372,6 +385,18 @@ impl BundleConfig {
         }
         if let Some(proprio) = &self.proprio {
             proprio.validate()?;
+        }
+        if let Some(targets) = &self.targets {
+            targets.validate_as("targets")?;
+            if let Some(key) = targets
+                .keys
+                .iter()
+                .find(|k| self.proprio.as_ref().is_some_and(|p| p.keys.contains(k)))
+            {
+                return Err(format!(
+                    "targets: key {key:?} is also proprio (a target is what the model does not read)"
+                ));
+            }
         }
         if let Some(w) = self.action_prior_weight
             && !(w.is_finite() && w >= 0.0)

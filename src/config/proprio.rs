@@ -71,26 +71,32 @@ impl Proprio {
     }
 
     pub(super) fn validate(&self) -> Result<(), String> {
+        self.validate_as("proprio")
+    }
+
+    /// [`Self::validate`] with errors named `what` (`proprio`, or `targets` for the
+    /// training-only reconstruction targets of [`super::BundleConfig::targets`]).
+    pub(super) fn validate_as(&self, what: &str) -> Result<(), String> {
         if self.keys.is_empty() || self.keys.len() != self.dims.len() {
             return Err(format!(
-                "proprio: {} keys and {} dims (one dim per key, at least one key)",
+                "{what}: {} keys and {} dims (one dim per key, at least one key)",
                 self.keys.len(),
                 self.dims.len()
             ));
         }
         for (i, key) in self.keys.iter().enumerate() {
             if key.is_empty() || self.keys[..i].contains(key) {
-                return Err(format!("proprio: key {key:?} is empty or repeated"));
+                return Err(format!("{what}: key {key:?} is empty or repeated"));
             }
         }
         if self.dims.contains(&0) || self.dim() > MAX_PROPRIO {
             return Err(format!(
-                "proprio: dims {:?} must be positive and sum to at most {MAX_PROPRIO}",
+                "{what}: dims {:?} must be positive and sum to at most {MAX_PROPRIO}",
                 self.dims
             ));
         }
         self.normalization
             .validate(self.dim())
-            .map_err(|e| format!("proprio: {e}"))
+            .map_err(|e| format!("{what}: {e}"))
     }
 }

@@ -83,6 +83,40 @@ fn proprioception_is_optional_and_checked() {
 }
 
 #[test]
+fn reconstruction_targets_are_optional_named_and_apart_from_proprio() {
+    let mut config = BundleConfig::untrained(
+        Preset::Tiny,
+        Preset::Tiny.config(),
+        vec!["agentview_image".into()],
+        7,
+        1,
+    );
+    let json = serde_json::to_value(&config).expect("json");
+    assert!(json.get("targets").is_none(), "no key written when absent");
+    let read: BundleConfig = serde_json::from_value(json).expect("old config");
+    assert_eq!(read.targets, None);
+    assert_eq!(read.targets_dim(), 0);
+
+    config.proprio = Some(Proprio::new(vec!["robot0_eef_pos".into()], vec![3]));
+    config.targets = Some(Proprio::new(vec!["object".into()], vec![14]));
+    config.validate().expect("valid targets");
+    assert_eq!(config.targets_dim(), 14);
+    assert_eq!(config.proprio_dim(), 3, "targets are not inputs");
+    let text = serde_json::to_string(&config).expect("json");
+    let back: BundleConfig = serde_json::from_str(&text).expect("round trip");
+    assert_eq!(back.targets, config.targets);
+
+    let mut bad = config.clone();
+    bad.targets.as_mut().expect("set").dims = vec![0];
+    let error = bad.validate().expect_err("zero dim");
+    assert!(error.starts_with("targets:"), "{error}");
+    let mut bad = config.clone();
+    bad.targets = Some(Proprio::new(vec!["robot0_eef_pos".into()], vec![3]));
+    let error = bad.validate().expect_err("overlap");
+    assert!(error.contains("also proprio"), "{error}");
+}
+
+#[test]
 fn proprioception_statistics_are_mean_and_floored_spread() {
     // Two rows of (x, constant): mean (2, 5), spread (1, floored to 0.5).
     let n = Proprio::mean_std(2, &[1.0, 5.0, 3.0, 5.0], 0.5);

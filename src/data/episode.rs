@@ -15,6 +15,9 @@ pub struct Episode {
     /// The robot's proprioception `[T, P]` float32 in raw units (the bundle's keys
     /// concatenated), when it was asked for.
     pub proprio: Option<Tensor>,
+    /// The bundle's training-only reconstruction targets `[T, G]` float32 in raw units (e.g.
+    /// the object's pose), when they were asked for.
+    pub targets: Option<Tensor>,
     /// Rewards `[T]` float32, when the source has them.
     pub rewards: Option<Tensor>,
     /// Episode-end flags `[T]` float32 (1 at the last step), when the source has them.

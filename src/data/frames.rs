@@ -129,6 +129,7 @@ pub fn read(root: &Path, cameras: &[String], image_size: i64) -> Result<Vec<Epis
             frames: Tensor::stack(&per_camera, 1),
             actions: None,
             proprio: None,
+            targets: None,
             rewards: None,
             dones: None,
             flow: None,

@@ -22,6 +22,9 @@ pub struct ReadOptions {
     /// Low-dimensional keys under `obs/` with their widths, concatenated into
     /// [`Episode::proprio`] (empty: none).
     pub proprio: Vec<(String, usize)>,
+    /// Low-dimensional keys under `obs/` concatenated into [`Episode::targets`], the
+    /// training-only reconstruction targets (empty: none).
+    pub targets: Vec<(String, usize)>,
 }
 
 fn numbered(name: &str) -> Option<u64> {
@@ -87,6 +90,9 @@ impl Reader<'_> {
         expect: &str,
         check: impl Fn(&[usize]) -> bool,
     ) -> Result<(Vec<f32>, Vec<usize>), DataError> {
+        if !self.group.link_exists(key) {
+            return Err(self.err(key, format!("missing key (expected {expect})")));
+        }
         let ds = self.dataset(key)?;
         let shape = ds.shape();
         if !check(&shape) {
@@ -237,20 +243,8 @@ fn read_episode(
     } else {
         None
     };
-    let proprio = if options.proprio.is_empty() {
-        None
-    } else {
-        let mut parts = Vec::with_capacity(options.proprio.len());
-        for (key, dim) in &options.proprio {
-            let (values, _) = reader.floats(
-                &format!("obs/{key}"),
-                &format!("[{t}, {dim}] floats (the bundle's proprio)"),
-                |s| s == [t, *dim],
-            )?;
-            parts.push(Tensor::from_slice(&values).reshape([t as i64, *dim as i64]));
-        }
-        Some(Tensor::cat(&parts, 1))
-    };
+    let proprio = low_dim(reader, t, &options.proprio, "the bundle's proprio")?;
+    let targets = low_dim(reader, t, &options.targets, "the bundle's targets")?;
     let (mut actions, mut rewards, mut dones) = (None, None, None);
     if options.with_actions {
         let (a, shape) = reader.floats("actions", &format!("[{t}, A] float actions"), |s| {
@@ -266,9 +260,33 @@ fn read_episode(
         name: format!("{}:{demo}", reader.file),
         frames,
         proprio,
+        targets,
         actions,
         rewards,
         dones,
         flow: flow.map(|f| f.to_kind(Kind::Float)),
     })
+}
+
+/// The `[T, sum of dims]` concatenation of `keys` (`obs/<key>`, `[T, dim]` each), or `None`
+/// when no key is asked for; `role` names them in errors.
+fn low_dim(
+    reader: &Reader,
+    t: usize,
+    keys: &[(String, usize)],
+    role: &str,
+) -> Result<Option<Tensor>, DataError> {
+    if keys.is_empty() {
+        return Ok(None);
+    }
+    let mut parts = Vec::with_capacity(keys.len());
+    for (key, dim) in keys {
+        let (values, _) = reader.floats(
+            &format!("obs/{key}"),
+            &format!("[{t}, {dim}] floats ({role})"),
+            |s| s == [t, *dim],
+        )?;
+        parts.push(Tensor::from_slice(&values).reshape([t as i64, *dim as i64]));
+    }
+    Ok(Some(Tensor::cat(&parts, 1)))
 }

@@ -47,6 +47,8 @@ pub struct Batch {
     pub actions: Option<Tensor>,
     /// `[B, L, P]` raw proprioception, when every window's episode has it.
     pub proprio: Option<Tensor>,
+    /// `[B, L, G]` raw reconstruction targets, when every window's episode has them.
+    pub targets: Option<Tensor>,
     /// `[B, L - 1, 2 * cameras, S, S]` flow between consecutive frames (pretraining).
     pub flow: Option<Tensor>,
     /// `[B, L]` rewards, 0 where the source has none.
@@ -136,7 +138,7 @@ impl<'a> Sampler<'a> {
         let mut images: Vec<Vec<Tensor>> = Vec::new();
         let (mut actions, mut flows, mut rewards, mut continues, mut labelled) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut proprio = Vec::new();
+        let (mut proprio, mut targets) = (Vec::new(), Vec::new());
         for index in 0..batch {
             let (s, e, start) = self.window(step, index);
             let episode = &self.sources[s].episodes[e];
@@ -153,6 +155,9 @@ impl<'a> Sampler<'a> {
             }
             if let Some(p) = &episode.proprio {
                 proprio.push(p.narrow(0, start as i64, l));
+            }
+            if let Some(g) = &episode.targets {
+                targets.push(g.narrow(0, start as i64, l));
             }
             if let Some(f) = &episode.flow {
                 flows.push(f.narrow(0, start as i64, l - 1));
@@ -178,6 +183,7 @@ impl<'a> Sampler<'a> {
                 .collect(),
             actions: (actions.len() == batch).then(|| stack(&actions)),
             proprio: (proprio.len() == batch).then(|| stack(&proprio)),
+            targets: (targets.len() == batch).then(|| stack(&targets)),
             flow: (flows.len() == batch).then(|| stack(&flows)),
             rewards: stack(&rewards),
             continues: stack(&continues),

@@ -68,6 +68,9 @@ pub struct LoadOptions {
     pub flow_cache: PathBuf,
     /// Proprioception keys and widths to read (robomimic files only; empty: none).
     pub proprio: Vec<(String, usize)>,
+    /// Training-only reconstruction target keys and widths (robomimic files only; empty:
+    /// none).
+    pub targets: Vec<(String, usize)>,
 }
 
 impl LoadOptions {
@@ -81,6 +84,7 @@ impl LoadOptions {
             with_flow: false,
             flow_cache: PathBuf::new(),
             proprio: proprio_keys(config),
+            targets: Vec::new(),
         }
     }
 }
@@ -88,7 +92,17 @@ impl LoadOptions {
 /// The default flow cache folder (`$LPS_DEPS` or `~/.cache/lps`, then `flow/`).
 /// The proprioception keys and widths of `config` (empty for a bundle of cameras alone).
 pub fn proprio_keys(config: &crate::config::BundleConfig) -> Vec<(String, usize)> {
-    config.proprio.as_ref().map_or_else(Vec::new, |p| {
+    key_widths(config.proprio.as_ref())
+}
+
+/// The training-only reconstruction target keys and widths of `config` (empty without
+/// targets).
+pub fn target_keys(config: &crate::config::BundleConfig) -> Vec<(String, usize)> {
+    key_widths(config.targets.as_ref())
+}
+
+fn key_widths(values: Option<&crate::config::Proprio>) -> Vec<(String, usize)> {
+    values.map_or_else(Vec::new, |p| {
         p.keys.iter().cloned().zip(p.dims.iter().copied()).collect()
     })
 }
@@ -129,7 +143,7 @@ fn cache_path(spec_path: &Path, options: &LoadOptions) -> Result<PathBuf, DataEr
 pub fn load(spec: &SourceSpec, options: &LoadOptions) -> Result<(Source, usize), DataError> {
     let path = &spec.path;
     let mut episodes = if path.is_dir() {
-        if options.with_actions || !options.proprio.is_empty() {
+        if options.with_actions || !options.proprio.is_empty() || !options.targets.is_empty() {
             return Err(DataError::new(
                 path.display().to_string(),
                 ".",
@@ -145,6 +159,7 @@ pub fn load(spec: &SourceSpec, options: &LoadOptions) -> Result<(Source, usize),
                 image_size: options.image_size,
                 with_actions: options.with_actions,
                 proprio: options.proprio.clone(),
+                targets: options.targets.clone(),
             },
         )?
     };

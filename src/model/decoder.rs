@@ -103,8 +103,9 @@ impl ImageDecoder {
     }
 }
 
-/// Model state -> the robot's normalized proprioception (training only; MSE against the
-/// recorded values): the reconstruction that makes the latent carry where the arm is.
+/// Model state -> normalized low-dimensional values (training only; MSE against the recorded
+/// values): the robot's proprioception, which makes the latent carry where the arm is, or a
+/// bundle's reconstruction targets (the object's pose), which make it carry the object.
 #[derive(Debug)]
 pub struct ProprioDecoder {
     mlp: super::layers::Mlp,

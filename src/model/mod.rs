@@ -58,6 +58,9 @@ pub struct WorldModel {
     /// State -> proprioception (training only; bundles with proprioception), under
     /// `decoder.proprio`.
     pub proprio_decoder: Option<ProprioDecoder>,
+    /// State -> the training-only reconstruction targets (bundles with
+    /// [`BundleConfig::targets`]), under `decoder.targets`.
+    pub target_decoder: Option<ProprioDecoder>,
     /// State -> reward distribution.
     pub reward: TwoHotHead,
     /// State -> continue logit.
@@ -78,12 +81,16 @@ impl WorldModel {
         let action_dim = config.action_dim as i64;
         let feat = cfg.feat_size();
         let proprio_dim = config.proprio_dim();
+        let targets_dim = config.targets_dim();
         let encoder = ImageEncoder::new(&(root / "encoder"), cameras, proprio_dim, cfg);
         let rssm = Rssm::new(&(root / "rssm"), action_dim, encoder.embed_size, cfg);
         let mut model = Self {
             decoder: ImageDecoder::new(&(root / "decoder"), cameras, feat, cfg),
             proprio_decoder: (proprio_dim > 0).then(|| {
                 ProprioDecoder::new(&(root / "decoder" / "proprio"), feat, proprio_dim, cfg)
+            }),
+            target_decoder: (targets_dim > 0).then(|| {
+                ProprioDecoder::new(&(root / "decoder" / "targets"), feat, targets_dim, cfg)
             }),
             reward: TwoHotHead::new(&(root / "reward"), feat, cfg),
             cont: ContinueHead::new(&(root / "cont"), feat, cfg),

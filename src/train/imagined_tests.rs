@@ -38,6 +38,7 @@ fn batch(b: i64, seed: i64) -> Batch {
         images: vec![Tensor::zeros([b, L, 3, 16, 16], opts)],
         actions: Some(actions),
         proprio: Some(proprio),
+        targets: None,
         flow: None,
         rewards: Tensor::zeros([b, L], opts),
         continues: Tensor::ones([b, L], opts),
@@ -50,9 +51,17 @@ fn open_loop_error(model: &WorldModel, config: &BundleConfig, batch: &Batch) -> 
         let inputs = transition_inputs(model, batch, Transition::Actions, &config.normalization);
         let proprio = crate::train::loss::normalized_proprio(batch, config.proprio.as_ref());
         let embed = crate::train::loss::embed(model, batch, config.proprio.as_ref());
-        imagined_loss(model, batch, &embed, &inputs, proprio.as_ref(), HORIZON)
-            .proprio
-            .double_value(&[])
+        imagined_loss(
+            model,
+            batch,
+            &embed,
+            &inputs,
+            proprio.as_ref(),
+            None,
+            HORIZON,
+        )
+        .proprio
+        .double_value(&[])
     })
 }
 
@@ -86,6 +95,7 @@ fn the_objective_teaches_the_prior_to_move_with_the_actions() {
     let config = config();
     let off = LossWeights {
         proprio: 10.0,
+        targets: 0.0,
         imagined: 0.0,
         imagined_horizon: HORIZON,
     };
@@ -113,5 +123,85 @@ fn the_objective_teaches_the_prior_to_move_with_the_actions() {
     assert!(
         shuffled_error > 1.8 * taught_error,
         "shuffled actions {shuffled_error}, recorded {taught_error}"
+    );
+}
+
+/// [`config`] with a reconstruction target `object` the model never reads: on [`batch`] it is
+/// the position mirrored, `-pos`.
+fn config_with_target() -> BundleConfig {
+    let mut config = config();
+    config.targets = Some(Proprio::new(vec!["object".into()], vec![2]));
+    config
+}
+
+fn batch_with_target(b: i64, seed: i64) -> Batch {
+    let mut batch = batch(b, seed);
+    batch.targets = batch.proprio.as_ref().map(|p| -p);
+    batch
+}
+
+#[test]
+fn reconstruction_targets_are_learned_in_imagination_but_never_read() {
+    let config = config_with_target();
+    // The encoder reads the cameras and the proprioception only.
+    let parameters = |config: &BundleConfig| {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _ = WorldModel::new(&vs.root(), config, Init::Dreamer);
+        crate::model::parameter_counts(&vs).0
+    };
+    let (with, without) = (parameters(&config), parameters(&self::config()));
+    assert_eq!(with["encoder"], without["encoder"]);
+    assert!(with["decoder"] > without["decoder"], "a targets decoder");
+
+    let train_on = |weights: LossWeights| {
+        tch::manual_seed(11);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let model = WorldModel::new(&vs.root(), &config, Init::Dreamer);
+        let params: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
+        let mut adam = Adam::new(3e-3, 1000.0);
+        for step in 0..150 {
+            let batch = batch_with_target(16, 100 + step);
+            let losses = world_model_loss(&model, &batch, Transition::Actions, &config, &weights);
+            losses.total.backward();
+            adam.step(&params);
+        }
+        model
+    };
+    let off = LossWeights {
+        proprio: 10.0,
+        targets: 0.0,
+        imagined: 1.0,
+        imagined_horizon: HORIZON,
+    };
+    let on = LossWeights {
+        targets: 10.0,
+        ..off
+    };
+    let held_out = batch_with_target(64, 7);
+    let imagined_targets = |model: &WorldModel| {
+        tch::no_grad(|| {
+            let inputs =
+                transition_inputs(model, &held_out, Transition::Actions, &config.normalization);
+            let embed = crate::train::loss::embed(model, &held_out, config.proprio.as_ref());
+            imagined_loss(
+                model,
+                &held_out,
+                &embed,
+                &inputs,
+                None,
+                held_out.targets.as_ref(),
+                HORIZON,
+            )
+            .targets
+            .double_value(&[])
+        })
+    };
+    let (untaught, taught) = (
+        imagined_targets(&train_on(off)),
+        imagined_targets(&train_on(on)),
+    );
+    assert!(
+        taught < 0.5 * untaught,
+        "open-loop target error {taught} with the target loss, {untaught} without"
     );
 }

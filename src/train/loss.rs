@@ -3,12 +3,12 @@
 //! KL balancing with free bits: `0.5 max(1, KL(sg(post) || prior)) + 0.1 max(1, KL(post ||
 //! sg(prior)))`; optionally the imagination objective of [`super::imagined`].
 
-use super::imagined::{LossWeights, imagined_loss};
+use super::imagined::{LossWeights, imagined_loss, squared_error};
 use super::profile::Phases;
 use crate::config::{BundleConfig, Normalization, Proprio};
 use crate::data::sampler::Batch;
 use crate::model::dist::categorical_kl;
-use crate::model::{Draw, State, WorldModel};
+use crate::model::{Draw, ProprioDecoder, State, WorldModel};
 use tch::{Kind, Tensor};
 
 /// What drives the transitions.
@@ -88,6 +88,15 @@ pub fn normalized_proprio(batch: &Batch, proprio: Option<&Proprio>) -> Option<Te
     ))
 }
 
+/// The batch's reconstruction targets `[B, L, G]` in model units, when the bundle has them
+/// and the batch carries them.
+pub fn normalized_targets(batch: &Batch, targets: Option<&Proprio>) -> Option<Tensor> {
+    Some(normalize_values(
+        &targets?.normalization,
+        batch.targets.as_ref()?,
+    ))
+}
+
 /// Runs the posterior over `steps` frames: `(posteriors, priors)` per step.
 pub fn observe(
     model: &WorldModel,
@@ -142,9 +151,11 @@ pub fn world_model_loss(
 /// action normalization), `encoder`, `observe` (the posterior scan), `decoder` (with the
 /// reconstruction loss) and `heads_kl` (reward, continue, KL). Where the bundle and the batch
 /// have proprioception, its reconstruction (squared error summed over the normalized values)
-/// is added to the image reconstruction with weight `weights.proprio`. With
-/// `weights.imagined > 0` the imagination objective (its proprioception part weighted by
-/// `weights.proprio` too) is added with that weight, charged to `imagined`.
+/// is added to the image reconstruction with weight `weights.proprio`, and so is that of the
+/// bundle's reconstruction targets with weight `weights.targets`. With `weights.imagined > 0`
+/// the imagination objective (its proprioception and target parts weighted by
+/// `weights.proprio` and `weights.targets` too) is added with that weight, charged to
+/// `imagined`.
 pub fn world_model_loss_profiled(
     model: &WorldModel,
     batch: &Batch,
@@ -157,6 +168,7 @@ pub fn world_model_loss_profiled(
     let inputs = transition_inputs(model, batch, transition, &config.normalization);
     phases.mark("transition");
     let proprio = normalized_proprio(batch, config.proprio.as_ref());
+    let targets = normalized_targets(batch, config.targets.as_ref());
     let embedded = embed(model, batch, config.proprio.as_ref());
     phases.mark("encoder");
     let (posts, priors) = observe(model, &embedded, &inputs, l, Draw::Sample);
@@ -177,13 +189,14 @@ pub fn world_model_loss_profiled(
         .fold(Tensor::zeros([], (Kind::Float, feat.device())), |acc, x| {
             acc + x
         });
-    let proprio_rec = match (&model.proprio_decoder, &proprio) {
-        (Some(decoder), Some(target)) => (decoder.forward(&flat) - target.flatten(0, 1))
-            .square()
-            .sum_dim_intlist([1].as_slice(), false, Kind::Float)
-            .mean(Kind::Float),
-        _ => Tensor::zeros([], (Kind::Float, feat.device())),
-    };
+    let low_dim =
+        |decoder: &Option<ProprioDecoder>, target: &Option<Tensor>| match (decoder, target) {
+            (Some(decoder), Some(target)) => squared_error(decoder, &flat, &target.flatten(0, 1)),
+            _ => Tensor::zeros([], (Kind::Float, feat.device())),
+        };
+    let proprio_rec = low_dim(&model.proprio_decoder, &proprio);
+    let targets_rec = low_dim(&model.target_decoder, &targets);
+    let has_targets = model.target_decoder.is_some() && targets.is_some();
     phases.mark("decoder");
 
     let mask = batch.labelled.flatten(0, 1);
@@ -224,8 +237,13 @@ pub fn world_model_loss_profiled(
     let rep_kl = categorical_kl(&post, &prior.detach())
         .clamp_min(1.0)
         .mean(Kind::Float);
-    let mut total =
-        &rec + &proprio_rec * weights.proprio + &reward + &cont + &dyn_kl * 0.5 + &rep_kl * 0.1;
+    let mut total = &rec
+        + &proprio_rec * weights.proprio
+        + &targets_rec * weights.targets
+        + &reward
+        + &cont
+        + &dyn_kl * 0.5
+        + &rep_kl * 0.1;
     phases.mark("heads_kl");
     let value = |t: &Tensor| t.double_value(&[]);
     let mut imagined_parts = Vec::new();
@@ -236,13 +254,20 @@ pub fn world_model_loss_profiled(
             &embedded,
             &inputs,
             proprio.as_ref(),
+            targets.as_ref(),
             weights.imagined_horizon,
         );
-        total += (&imagined.proprio * weights.proprio + &imagined.reward) * weights.imagined;
+        total += (&imagined.proprio * weights.proprio
+            + &imagined.targets * weights.targets
+            + &imagined.reward)
+            * weights.imagined;
         imagined_parts = vec![
             ("imagined_proprio", value(&imagined.proprio)),
             ("imagined_reward", value(&imagined.reward)),
         ];
+        if has_targets {
+            imagined_parts.push(("imagined_targets", value(&imagined.targets)));
+        }
         phases.mark("imagined");
     }
     Losses {
@@ -256,6 +281,7 @@ pub fn world_model_loss_profiled(
             ("kl_rep", value(&rep_kl)),
         ]
         .into_iter()
+        .chain(has_targets.then(|| ("targets", value(&targets_rec))))
         .chain(imagined_parts)
         .collect(),
         total,

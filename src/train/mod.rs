@@ -15,4 +15,5 @@ pub mod plot;
 pub mod preview;
 pub mod profile;
 pub mod run;
+mod start;
 pub mod value;

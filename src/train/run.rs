@@ -24,11 +24,15 @@ use super::loss::{Transition, world_model_loss_profiled};
 use super::openloop::{OpenLoop, open_loop, save_picture};
 use super::optim::Adam;
 use super::profile::Phases;
+use super::start::{
+    TARGETS_DECODER, action_statistics, grow_targets, load_sources, low_dim_statistics,
+    proprio_statistics,
+};
 use crate::api::Precision;
 use crate::bundle::{self, Bundle};
-use crate::config::{ActionNormalization, BundleConfig, Normalization, Training};
+use crate::config::{BundleConfig, Training};
 use crate::data::sampler::Sampler;
-use crate::data::source::{self, LoadOptions, Source, SourceSpec};
+use crate::data::source::SourceSpec;
 use crate::model::{Init, WorldModel, mixed};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -52,8 +56,15 @@ pub enum Phase {
 pub enum Start {
     /// Fresh weights with this config (pretraining, or `finetune --from-scratch`).
     Fresh(Box<BundleConfig>),
-    /// A bundle's weights (`finetune --from DIR`).
-    From(PathBuf),
+    /// A bundle's weights (`finetune --from DIR`), with the reconstruction targets to grow a
+    /// fresh decoder for when the bundle has none (`--target`; a bundle with targets must
+    /// name the same).
+    From {
+        /// The bundle.
+        dir: PathBuf,
+        /// `finetune --target`.
+        targets: Option<crate::config::Proprio>,
+    },
 }
 
 /// Everything a run needs.
@@ -123,83 +134,6 @@ pub struct TrainReport {
     pub profile: Option<serde_json::Value>,
 }
 
-fn load_sources(options: &TrainOptions, config: &BundleConfig) -> crate::Result<Vec<Source>> {
-    let load = LoadOptions {
-        cameras: config.cameras.clone(),
-        image_size: config.model.image_size,
-        with_actions: options.phase == Phase::Finetune,
-        with_flow: options.phase == Phase::Pretrain,
-        flow_cache: options.flow_cache.clone(),
-        // Pretraining video has no proprioception: its encoder reads zeros (the mean).
-        proprio: if options.phase == Phase::Finetune {
-            source::proprio_keys(config)
-        } else {
-            Vec::new()
-        },
-    };
-    let mut sources = Vec::new();
-    for spec in &options.sources {
-        let (source, computed) = source::load(spec, &load)?;
-        if computed > 0 {
-            eprintln!(
-                "computed optical flow for {computed} episodes of {} (cached in {})",
-                spec.path.display(),
-                options.flow_cache.display()
-            );
-        }
-        if options.phase == Phase::Finetune {
-            for episode in &source.episodes {
-                let dim = episode
-                    .actions
-                    .as_ref()
-                    .map(|a| a.size()[1] as usize)
-                    .unwrap_or(0);
-                if dim != config.action_dim {
-                    return Err(crate::Error::data(
-                        &episode.name,
-                        "actions",
-                        format!(
-                            "{dim} dims, the model's action dim is {}",
-                            config.action_dim
-                        ),
-                    ));
-                }
-            }
-        }
-        sources.push(source);
-    }
-    Ok(sources)
-}
-
-/// Min/max normalization statistics of every action in the finetuning data.
-fn action_statistics(sources: &[Source], dim: usize) -> ActionNormalization {
-    let mut low = vec![f32::INFINITY; dim];
-    let mut high = vec![f32::NEG_INFINITY; dim];
-    for episode in sources.iter().flat_map(|s| &s.episodes) {
-        if let Some(actions) = &episode.actions {
-            let lo: Vec<f32> = actions.amin(0, false).try_into().unwrap_or_default();
-            let hi: Vec<f32> = actions.amax(0, false).try_into().unwrap_or_default();
-            for d in 0..dim.min(lo.len()) {
-                low[d] = low[d].min(lo[d]);
-                high[d] = high[d].max(hi[d]);
-            }
-        }
-    }
-    ActionNormalization::min_max(&low, &high)
-}
-
-/// Mean/std statistics of every proprioception step in the finetuning data (a floor of 1e-3
-/// raw units on the spread: a quaternion component or a gripper at rest barely moves).
-fn proprio_statistics(sources: &[Source], dim: usize) -> Normalization {
-    let mut values = Vec::new();
-    for episode in sources.iter().flat_map(|s| &s.episodes) {
-        if let Some(p) = &episode.proprio {
-            values.extend(Vec::<f32>::try_from(p.contiguous().view([-1])).unwrap_or_default());
-        }
-    }
-    crate::config::Proprio::mean_std(dim, &values, 1e-3)
-}
-
 /// Runs (or resumes) a training run.
 pub fn train(options: &TrainOptions) -> crate::Result<TrainReport> {
     crate::heap::keep_every_freed_block();
@@ -214,12 +148,18 @@ pub fn train(options: &TrainOptions) -> crate::Result<TrainReport> {
     let (mut config, initial_weights) = match (&resume_state, &options.start) {
         (Some(_), _) => (bundle::read_config(&ckpt)?, None),
         (None, Start::Fresh(config)) => ((**config).clone(), None),
-        (None, Start::From(dir)) => (
-            bundle::read_config(dir)?,
-            Some(dir.join(bundle::WEIGHTS_FILE)),
-        ),
+        (None, Start::From { dir, targets }) => {
+            let mut config = bundle::read_config(dir)?;
+            grow_targets(&mut config, targets.as_ref(), dir)?;
+            (config, Some(dir.join(bundle::WEIGHTS_FILE)))
+        }
     };
-    let sources = load_sources(options, &config)?;
+    let sources = load_sources(
+        &options.sources,
+        options.phase == Phase::Finetune,
+        &options.flow_cache,
+        &config,
+    )?;
     if resume_state.is_none() {
         if options.phase == Phase::Finetune {
             config.normalization = action_statistics(&sources, config.action_dim);
@@ -229,6 +169,12 @@ pub fn train(options: &TrainOptions) -> crate::Result<TrainReport> {
                 && proprio.normalization.method == "identity"
             {
                 proprio.normalization = proprio_statistics(&sources, proprio.dim());
+            }
+            if let Some(targets) = config.targets.as_mut()
+                && targets.normalization.method == "identity"
+            {
+                targets.normalization =
+                    low_dim_statistics(&sources, targets.dim(), |e| e.targets.as_ref());
             }
         }
         io(&ckpt, std::fs::create_dir_all(&ckpt))?;
@@ -248,7 +194,7 @@ pub fn train(options: &TrainOptions) -> crate::Result<TrainReport> {
         }
         None => {
             if let Some(weights) = &initial_weights {
-                bundle::load_weights(weights, &vs)?;
+                bundle::load_weights_growing(weights, &vs, &[TARGETS_DECODER])?;
             }
             crate::model::sync_value_target(&vs);
             0
@@ -421,10 +367,11 @@ pub fn train(options: &TrainOptions) -> crate::Result<TrainReport> {
     let phase = serde_json::json!({
         "phase": match options.phase { Phase::Pretrain => "pretrain", Phase::Finetune => "finetune" },
         "data": options.sources.iter().map(|s| format!("{}:{}", s.path.display(), s.weight)).collect::<Vec<_>>(),
-        "from": match &options.start { Start::From(dir) => dir.display().to_string(), Start::Fresh(_) => "scratch".to_string() },
+        "from": match &options.start { Start::From { dir, .. } => dir.display().to_string(), Start::Fresh(_) => "scratch".to_string() },
         "steps": report.step, "batch": options.batch, "seq_len": options.seq_len, "lr": options.lr, "seed": options.seed,
         "precision": options.precision.name(),
         "proprio_weight": options.weights.proprio,
+        "target_weight": options.weights.targets,
         "imagined_weight": options.weights.imagined,
         "imagined_horizon": options.weights.imagined_horizon,
         "final_losses": report.last_losses,

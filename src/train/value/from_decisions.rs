@@ -174,6 +174,7 @@ fn as_window(
             frames,
             actions: Some(actions.to_kind(Kind::Float)),
             proprio,
+            targets: None,
             rewards: Some(Tensor::from_slice(&rewards)),
             dones: Some(Tensor::from_slice(&dones)),
             flow: None,
