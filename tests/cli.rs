@@ -208,24 +208,30 @@ fn inspect_shipped(name: &str) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// [`inspect_shipped`] of `name`, asserting that it shows every one of `needles`; its stdout.
+fn assert_shipped_bundle_shows(name: &str, needles: &[&str]) -> String {
+    let stdout = inspect_shipped(name);
+    for needle in needles {
+        assert!(stdout.contains(needle), "no {needle} in {name}: {stdout}");
+    }
+    stdout
+}
+
 /// The earlier default bundle (bundles/lift-panda-tiny) is a real, trained bundle: it loads
 /// strictly, and its training record holds the pretrain, finetune and value phases.
 #[test]
 fn the_shipped_tiny_bundle_is_trained_and_loads() {
-    let stdout = inspect_shipped("lift-panda-tiny");
-    assert!(!stdout.contains("UNTRAINED"), "{stdout}");
-    for phase in [
-        "\"phase\":\"pretrain\"",
-        "\"phase\":\"finetune\"",
-        "\"phase\":\"value\"",
-    ] {
-        assert!(stdout.contains(phase), "no {phase} in {stdout}");
-    }
-    assert!(
-        stdout.contains("agentview_image, robot0_eye_in_hand_image")
-            && stdout.contains("action dim      7"),
-        "{stdout}"
+    let stdout = assert_shipped_bundle_shows(
+        "lift-panda-tiny",
+        &[
+            "\"phase\":\"pretrain\"",
+            "\"phase\":\"finetune\"",
+            "\"phase\":\"value\"",
+            "agentview_image, robot0_eye_in_hand_image",
+            "action dim      7",
+        ],
     );
+    assert!(!stdout.contains("UNTRAINED"), "{stdout}");
 }
 
 /// `lps gates` on real held-out demos (the shared Panda Lift file) prints every gate as finite
@@ -286,25 +292,20 @@ fn gates_measure_the_shipped_bundle_on_real_demos() {
 /// (issue 18, BENCHMARKS.md "an action prior").
 #[test]
 fn the_main_jobs_small_bundle_is_trained_and_loads() {
-    let stdout = inspect_shipped("lift-panda-small");
-    assert!(
-        stdout.contains("preset          small") && !stdout.contains("UNTRAINED"),
-        "{stdout}"
+    let stdout = assert_shipped_bundle_shows(
+        "lift-panda-small",
+        &[
+            "preset          small",
+            "data bank       data_bank.safetensors",
+            "action prior    weight 16 ",
+            "\"phase\":\"finetune\"",
+            "\"from\":\"scratch\"",
+            "\"phase\":\"value\"",
+            "\"robust\":true",
+            "\"context\":1",
+        ],
     );
-    assert!(
-        stdout.contains("data bank       data_bank.safetensors")
-            && stdout.contains("action prior    weight 16 "),
-        "{stdout}"
-    );
-    for needle in [
-        "\"phase\":\"finetune\"",
-        "\"from\":\"scratch\"",
-        "\"phase\":\"value\"",
-        "\"robust\":true",
-        "\"context\":1",
-    ] {
-        assert!(stdout.contains(needle), "no {needle} in {stdout}");
-    }
+    assert!(!stdout.contains("UNTRAINED"), "{stdout}");
 }
 
 /// The closed-loop bundle (bundles/lift-panda-small-ol, issue 18's ninth pass and item 6)
@@ -312,16 +313,16 @@ fn the_main_jobs_small_bundle_is_trained_and_loads() {
 /// was trained with, so `lps serve` imagines that way without being told.
 #[test]
 fn the_closed_loop_bundle_records_its_imagination_and_loads() {
-    let stdout = inspect_shipped("lift-panda-small-ol");
-    for needle in [
-        "preset          small",
-        "imagination     probs",
-        "proprio         robot0_eef_pos:3, robot0_eef_quat:4, robot0_gripper_qpos:2",
-        "\"imagined_weight\":1.0",
-        "\"phase\":\"value\"",
-    ] {
-        assert!(stdout.contains(needle), "no {needle} in {stdout}");
-    }
+    assert_shipped_bundle_shows(
+        "lift-panda-small-ol",
+        &[
+            "preset          small",
+            "imagination     probs",
+            "proprio         robot0_eef_pos:3, robot0_eef_quat:4, robot0_gripper_qpos:2",
+            "\"imagined_weight\":1.0",
+            "\"phase\":\"value\"",
+        ],
+    );
     assert!(
         inspect_shipped("lift-panda-small").contains("imagination     mode (unrecorded)"),
         "the default bundle records no imagination"
@@ -333,17 +334,17 @@ fn the_closed_loop_bundle_records_its_imagination_and_loads() {
 /// state, records its soft imagination, and was trained on Can data.
 #[test]
 fn the_can_bundle_records_its_task_data_and_loads() {
-    let stdout = inspect_shipped("pickplacecan-panda-small-ol");
-    for needle in [
-        "preset          small",
-        "imagination     probs",
-        "proprio         robot0_eef_pos:3, robot0_eef_quat:4, robot0_gripper_qpos:2",
-        "PickPlaceCan-ol/panda+ro6100.hdf5",
-        "\"imagined_weight\":1.0",
-        "\"phase\":\"value\"",
-    ] {
-        assert!(stdout.contains(needle), "no {needle} in {stdout}");
-    }
+    assert_shipped_bundle_shows(
+        "pickplacecan-panda-small-ol",
+        &[
+            "preset          small",
+            "imagination     probs",
+            "proprio         robot0_eef_pos:3, robot0_eef_quat:4, robot0_gripper_qpos:2",
+            "PickPlaceCan-ol/panda+ro6100.hdf5",
+            "\"imagined_weight\":1.0",
+            "\"phase\":\"value\"",
+        ],
+    );
 }
 
 #[test]
