@@ -2,7 +2,7 @@
 # the repository root with $root set: the project's set-up, EGL for offscreen rendering, the
 # release build, the pinned simulator venv, and the lanes that run independent stages side by
 # side. Sets lps, py, here; defines spawn, join, served_ranking, served_demo_rank,
-# served_demo_record, pin_binary and shipped_default.
+# served_demo_record, pin_binary, shipped_default, task_value_head and task_gates.
 eval "$(bash scripts/setup.sh)"
 # Offscreen rendering on the CPU through EGL (Mesa): Debian's libegl1 + libopengl0.
 if ! { ldconfig -p | grep -q 'libEGL.so.1' && ldconfig -p | grep -q 'libOpenGL.so.0'; }; then
@@ -98,4 +98,23 @@ shipped_default() {
   mkdir -p "$dir.part"
   for f in config.json model.safetensors; do git show "$commit:bundles/lift-panda-small/$f" > "$dir.part/$f"; done
   mv "$dir.part" "$dir"
+}
+
+# task_value_head MODEL OUT DATA SAMPLES STEPS: the task bundles' value head (task_bundle.sh,
+# target_bundle.sh; lift-panda-small-ol's recipe): episode-absorbing returns-to-go at gamma 0.95
+# over 16 imagined steps, the shift penalty on the SAMPLES' perturbed plans, imagining with the
+# class probabilities. Skipped when OUT holds a model.
+task_value_head() {
+  local model="$1" head="$2" data="$3" samples="$4" steps="$5"
+  [ -f "$head/model.safetensors" ] && return 0
+  "$lps" train-value --model "$model" --out "$head" --data "$data" --samples "$samples" --horizon 16 \
+    --steps "$steps" --gamma 0.95 --data-returns episode-absorbing --imagine probs --threads 2
+}
+
+# task_gates BUNDLE TASK_DIR NAME TASK RESULTS: the world-model gates of BUNDLE on TASK_DIR's
+# held-out demos (probes fit on its training demos), 128 windows, one JSON line in RESULTS.
+task_gates() {
+  local bundle="$1" dir="$2" name="$3" task="$4" results="$5" gates
+  gates=$("$lps" gates --model "$bundle" --data "$dir/heldout.hdf5" --probe-data "$dir/panda.hdf5" --windows 128 --json)
+  echo "{\"kind\": \"gates\", \"task\": \"$task\", \"bundle\": \"$name\", \"gates\": $gates}" >> "$results"
 }

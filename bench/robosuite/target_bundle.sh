@@ -53,14 +53,11 @@ if [ ! -f "$wm/model.safetensors" ]; then
 fi
 echo "== value head ($(date +%T))"
 head="$W/v-probs"
-[ -f "$head/model.safetensors" ] || "$lps" train-value --model "$wm" --out "$head" --data "$data" \
-  --samples "$B/samples-dp$dp-panda+ro6100.hdf5" --horizon 16 --steps "$value_steps" --gamma 0.95 \
-  --data-returns episode-absorbing --imagine probs --threads 2
+task_value_head "$wm" "$head" "$data" "$B/samples-dp$dp-panda+ro6100.hdf5" "$value_steps"
 name="$task-ol-target-w$target_weight"
 : > "$results"
 echo "== gates, resolution and ranking ($(date +%T))"
-gates=$("$lps" gates --model "$head" --data "$T/heldout.hdf5" --probe-data "$T/panda.hdf5" --windows 128 --json)
-echo "{\"kind\": \"gates\", \"task\": \"$task\", \"bundle\": \"$name\", \"gates\": $gates}" >> "$results"
+task_gates "$head" "$T" "$name" "$task" "$results"
 "$py" "$here/resolution.py" --bundle "$head" --name "$name" --stoch probs \
   --fit "$B/chunk-pos-7000.hdf5" --eval "$B/chunk-pos-7100.hdf5" --out "$results"
 bash "$here/rank_outcomes.sh" --bundle "$head" --name "$name" --labels "$labels" --results "$results" \
