@@ -801,30 +801,9 @@ fn finetuning_with_proprioception_learns_to_reconstruct_it() {
     let out = data.dir.path().join("proprio");
     let target = data.target.display().to_string();
     let cache = data.dir.path().join("flow").display().to_string();
-    let mut args = tiny_finetune();
-    args.extend([
-        "--proprio",
-        "pos:2",
-        "--proprio-weight",
-        "10",
-        "--data",
-        &target,
-        "--out",
-        out.to_str().expect("utf-8 path"),
-        "--steps",
-        "200",
-        "--batch",
-        "8",
-        "--seq-len",
-        "8",
-        "--lr",
-        "1e-3",
-        "--log-every",
-        "20",
-        "--flow-cache",
-        &cache,
-    ]);
-    let run = lps_output(&args);
+    let mut reads = tiny_finetune();
+    reads.extend(["--proprio", "pos:2", "--proprio-weight", "10"]);
+    let run = short_finetune(&reads, &target, &out.display().to_string(), "200", &cache);
     assert!(
         run.status.success(),
         "{}",
@@ -853,30 +832,20 @@ fn finetuning_with_proprioception_learns_to_reconstruct_it() {
             "{shift} {scale}"
         );
     }
-    let losses: Vec<f64> = std::fs::read_to_string(out.join("losses.jsonl"))
-        .expect("losses")
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| v["proprio"].as_f64())
-        .collect();
+    let losses = logged_losses(&out, "proprio");
     let (first, last) = (losses[0], losses[losses.len() - 1]);
     assert!(last < first / 3.0, "proprio loss {first} -> {last}");
 
     // Data without the key: refused, naming the file, the key and the expected shape.
     let lacking = data.dir.path().join("embodiment_0.hdf5");
-    let lacking_out = data.dir.path().join("lacking");
-    let mut args = tiny_finetune();
-    args.extend([
-        "--proprio",
-        "pos:2",
-        "--data",
-        lacking.to_str().expect("utf-8 path"),
-        "--out",
-        lacking_out.to_str().expect("utf-8 path"),
-        "--steps",
+    let lacking_out = data.dir.path().join("lacking").display().to_string();
+    let run = short_finetune(
+        &reads,
+        &lacking.display().to_string(),
+        &lacking_out,
         "1",
-    ]);
-    let run = lps_output(&args);
+        &cache,
+    );
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success());
     assert!(
@@ -892,30 +861,8 @@ fn a_bundle_grows_a_targets_decoder_that_learns_what_it_never_reads() {
     let target = data.target.display().to_string();
     let cache = data.dir.path().join("flow").display().to_string();
     let path = |name: &str| data.dir.path().join(name).display().to_string();
-    let run = |extra: &[&str], out: &str, steps: &str| {
-        let mut args = extra.to_vec();
-        args.extend([
-            "--data",
-            &target,
-            "--out",
-            out,
-            "--steps",
-            steps,
-            "--batch",
-            "8",
-            "--seq-len",
-            "8",
-            "--lr",
-            "1e-3",
-            "--log-every",
-            "20",
-            "--flow-cache",
-            &cache,
-        ]);
-        lps_output(&args)
-    };
     let (base, grown) = (path("base"), path("grown"));
-    let made = run(&tiny_finetune(), &base, "10");
+    let made = short_finetune(&tiny_finetune(), &target, &base, "10", &cache);
     assert!(
         made.status.success(),
         "{}",
@@ -932,7 +879,7 @@ fn a_bundle_grows_a_targets_decoder_that_learns_what_it_never_reads() {
         "--target-weight",
         "10",
     ];
-    let made = run(&grow, &grown, "200");
+    let made = short_finetune(&grow, &target, &grown, "200", &cache);
     assert!(
         made.status.success(),
         "{}",
@@ -951,12 +898,7 @@ fn a_bundle_grows_a_targets_decoder_that_learns_what_it_never_reads() {
     let tensors =
         lps::bundle::read_tensors(&Path::new(&grown).join("model.safetensors")).expect("weights");
     assert!(tensors.keys().any(|k| k.starts_with("decoder.targets.")));
-    let losses: Vec<f64> = std::fs::read_to_string(Path::new(&grown).join("losses.jsonl"))
-        .expect("losses")
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| v["targets"].as_f64())
-        .collect();
+    let losses = logged_losses(Path::new(&grown), "targets");
     let (first, last) = (losses[0], losses[losses.len() - 1]);
     assert!(last < first / 3.0, "targets loss {first} -> {last}");
     let inspect = lps_output(&["inspect", &grown]);
@@ -967,11 +909,8 @@ fn a_bundle_grows_a_targets_decoder_that_learns_what_it_never_reads() {
     );
 
     // A bundle that reconstructs other targets is refused, naming both layouts.
-    let refused = run(
-        &["finetune", "--from", &grown, "--target", "pos:1"],
-        &path("other"),
-        "1",
-    );
+    let other = ["finetune", "--from", &grown, "--target", "pos:1"];
+    let refused = short_finetune(&other, &target, &path("other"), "1", &cache);
     let stderr = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success());
     assert!(
@@ -980,20 +919,15 @@ fn a_bundle_grows_a_targets_decoder_that_learns_what_it_never_reads() {
     );
 
     // Data without the key: refused, naming the file and the key.
-    let lacking = data.dir.path().join("embodiment_0.hdf5");
-    let lacking_out = path("lacking");
-    let mut args = tiny_finetune();
-    args.extend([
-        "--target",
-        "pos:2",
-        "--data",
-        lacking.to_str().expect("utf-8 path"),
-        "--out",
-        &lacking_out,
-        "--steps",
-        "1",
-    ]);
-    let made = lps_output(&args);
+    let lacking = data
+        .dir
+        .path()
+        .join("embodiment_0.hdf5")
+        .display()
+        .to_string();
+    let mut reads = tiny_finetune();
+    reads.extend(["--target", "pos:2"]);
+    let made = short_finetune(&reads, &lacking, &path("lacking"), "1", &cache);
     let stderr = String::from_utf8_lossy(&made.stderr);
     assert!(!made.status.success());
     assert!(
@@ -1002,4 +936,46 @@ fn a_bundle_grows_a_targets_decoder_that_learns_what_it_never_reads() {
             && stderr.contains("targets"),
         "{stderr}"
     );
+}
+
+/// `lps finetune` to the end: EXTRA (the command, its start and what it reads), then DATA, OUT,
+/// STEPS and the settings the reconstruction tests share (batch 8 x 8, lr 1e-3, a log line
+/// every 20 steps, the flow cache CACHE).
+fn short_finetune(
+    extra: &[&str],
+    data: &str,
+    out: &str,
+    steps: &str,
+    cache: &str,
+) -> std::process::Output {
+    let mut args = extra.to_vec();
+    args.extend([
+        "--data",
+        data,
+        "--out",
+        out,
+        "--steps",
+        steps,
+        "--batch",
+        "8",
+        "--seq-len",
+        "8",
+        "--lr",
+        "1e-3",
+        "--log-every",
+        "20",
+        "--flow-cache",
+        cache,
+    ]);
+    lps_output(&args)
+}
+
+/// The values a run in DIR logged under KEY in its losses.jsonl, in step order.
+fn logged_losses(dir: &Path, key: &str) -> Vec<f64> {
+    std::fs::read_to_string(dir.join("losses.jsonl"))
+        .expect("losses")
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v[key].as_f64())
+        .collect()
 }

@@ -65,8 +65,14 @@ fn open_loop_error(model: &WorldModel, config: &BundleConfig, batch: &Batch) -> 
     })
 }
 
-/// Trains a fresh tiny model (same initial weights for every `weights`) for `steps`.
-fn train(config: &BundleConfig, weights: LossWeights, steps: i64) -> WorldModel {
+/// Trains a fresh tiny model (same initial weights for every `weights`) for `steps`, step `i` on
+/// `batches(16, 100 + i)`.
+fn train(
+    config: &BundleConfig,
+    weights: LossWeights,
+    steps: i64,
+    batches: fn(i64, i64) -> Batch,
+) -> WorldModel {
     tch::manual_seed(11);
     let vs = nn::VarStore::new(Device::Cpu);
     let model = WorldModel::new(&vs.root(), config, Init::Dreamer);
@@ -79,7 +85,7 @@ fn train(config: &BundleConfig, weights: LossWeights, steps: i64) -> WorldModel 
     for step in 0..steps {
         let losses = world_model_loss(
             &model,
-            &batch(16, 100 + step),
+            &batches(16, 100 + step),
             Transition::Actions,
             config,
             &weights,
@@ -103,7 +109,10 @@ fn the_objective_teaches_the_prior_to_move_with_the_actions() {
         imagined: 1.0,
         ..off
     };
-    let (plain, taught) = (train(&config, off, 300), train(&config, on, 300));
+    let (plain, taught) = (
+        train(&config, off, 300, batch),
+        train(&config, on, 300, batch),
+    );
     let held_out = batch(64, 7);
     let (plain_error, taught_error) = (
         open_loop_error(&plain, &config, &held_out),
@@ -153,20 +162,6 @@ fn reconstruction_targets_are_learned_in_imagination_but_never_read() {
     assert_eq!(with["encoder"], without["encoder"]);
     assert!(with["decoder"] > without["decoder"], "a targets decoder");
 
-    let train_on = |weights: LossWeights| {
-        tch::manual_seed(11);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let model = WorldModel::new(&vs.root(), &config, Init::Dreamer);
-        let params: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
-        let mut adam = Adam::new(3e-3, 1000.0);
-        for step in 0..150 {
-            let batch = batch_with_target(16, 100 + step);
-            let losses = world_model_loss(&model, &batch, Transition::Actions, &config, &weights);
-            losses.total.backward();
-            adam.step(&params);
-        }
-        model
-    };
     let off = LossWeights {
         proprio: 10.0,
         targets: 0.0,
@@ -197,8 +192,8 @@ fn reconstruction_targets_are_learned_in_imagination_but_never_read() {
         })
     };
     let (untaught, taught) = (
-        imagined_targets(&train_on(off)),
-        imagined_targets(&train_on(on)),
+        imagined_targets(&train(&config, off, 150, batch_with_target)),
+        imagined_targets(&train(&config, on, 150, batch_with_target)),
     );
     assert!(
         taught < 0.5 * untaught,

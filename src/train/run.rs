@@ -26,7 +26,6 @@ use super::optim::Adam;
 use super::profile::Phases;
 use super::start::{
     TARGETS_DECODER, action_statistics, grow_targets, load_sources, low_dim_statistics,
-    proprio_statistics,
 };
 use crate::api::Precision;
 use crate::bundle::{self, Bundle};
@@ -168,7 +167,8 @@ pub fn train(options: &TrainOptions) -> crate::Result<TrainReport> {
             if let Some(proprio) = config.proprio.as_mut()
                 && proprio.normalization.method == "identity"
             {
-                proprio.normalization = proprio_statistics(&sources, proprio.dim());
+                proprio.normalization =
+                    low_dim_statistics(&sources, proprio.dim(), |e| e.proprio.as_ref());
             }
             if let Some(targets) = config.targets.as_mut()
                 && targets.normalization.method == "identity"

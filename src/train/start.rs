@@ -84,14 +84,9 @@ pub(super) fn action_statistics(sources: &[Source], dim: usize) -> ActionNormali
     ActionNormalization::min_max(&low, &high)
 }
 
-/// Mean/std statistics of every proprioception step in the finetuning data (a floor of 1e-3
-/// raw units on the spread: a quaternion component or a gripper at rest barely moves).
-pub(super) fn proprio_statistics(sources: &[Source], dim: usize) -> Normalization {
-    low_dim_statistics(sources, dim, |episode| episode.proprio.as_ref())
-}
-
-/// [`proprio_statistics`] of the values `of` gives per episode (the proprioception, or the
-/// reconstruction targets).
+/// Mean/std statistics of every step's low-dimensional values that `of` gives per episode in
+/// the finetuning data (the proprioception, or the reconstruction targets), with a floor of
+/// 1e-3 raw units on the spread: a quaternion component or a gripper at rest barely moves.
 pub(super) fn low_dim_statistics(
     sources: &[Source],
     dim: usize,
