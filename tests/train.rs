@@ -212,28 +212,44 @@ fn tiny_finetune<'a>() -> Vec<&'a str> {
     ]
 }
 
-fn finetune_args<'a>(data: &'a str, out: &'a str, cache: &'a str, resume: bool) -> Vec<&'a str> {
-    let mut args = tiny_finetune();
+/// The words of a tiny-model finetuning run: EXTRA (the command, its start and what it reads),
+/// then DATA, OUT, STEPS, a BATCH x 8 window at lr 1e-3, a log line every LOG_EVERY steps and
+/// the flow cache CACHE.
+fn finetune_words<'a>(
+    extra: &[&'a str],
+    data: &'a str,
+    out: &'a str,
+    steps: &'a str,
+    batch: &'a str,
+    log_every: &'a str,
+    cache: &'a str,
+) -> Vec<&'a str> {
+    let mut args = extra.to_vec();
     args.extend([
         "--data",
         data,
         "--out",
         out,
         "--steps",
-        "60",
+        steps,
         "--batch",
-        "4",
+        batch,
         "--seq-len",
         "8",
         "--lr",
         "1e-3",
-        "--checkpoint-every",
-        "5",
         "--log-every",
-        "5",
+        log_every,
         "--flow-cache",
         cache,
     ]);
+    args
+}
+
+/// The resume tests' run: 60 steps of batch 4, a checkpoint and a log line every 5.
+fn finetune_args<'a>(data: &'a str, out: &'a str, cache: &'a str, resume: bool) -> Vec<&'a str> {
+    let mut args = finetune_words(&tiny_finetune(), data, out, "60", "4", "5", cache);
+    args.extend(["--checkpoint-every", "5"]);
     if resume {
         args.push("--resume");
     }
@@ -938,9 +954,8 @@ fn a_bundle_grows_a_targets_decoder_that_learns_what_it_never_reads() {
     );
 }
 
-/// `lps finetune` to the end: EXTRA (the command, its start and what it reads), then DATA, OUT,
-/// STEPS and the settings the reconstruction tests share (batch 8 x 8, lr 1e-3, a log line
-/// every 20 steps, the flow cache CACHE).
+/// `lps finetune` to the end, as the reconstruction tests run it: [`finetune_words`] with
+/// batch 8 and a log line every 20 steps.
 fn short_finetune(
     extra: &[&str],
     data: &str,
@@ -948,26 +963,7 @@ fn short_finetune(
     steps: &str,
     cache: &str,
 ) -> std::process::Output {
-    let mut args = extra.to_vec();
-    args.extend([
-        "--data",
-        data,
-        "--out",
-        out,
-        "--steps",
-        steps,
-        "--batch",
-        "8",
-        "--seq-len",
-        "8",
-        "--lr",
-        "1e-3",
-        "--log-every",
-        "20",
-        "--flow-cache",
-        cache,
-    ]);
-    lps_output(&args)
+    lps_output(&finetune_words(extra, data, out, steps, "8", "20", cache))
 }
 
 /// The values a run in DIR logged under KEY in its losses.jsonl, in step order.
