@@ -21,13 +21,13 @@ import h5py
 import numpy as np
 
 
-def training_placements(path: str, count: int) -> np.ndarray:
+def training_placements(path: str, count: int, flag: str = "--count") -> np.ndarray:
     """The x, y object placements of the first `count` demos of `path` (demo-number order, the
-    demos `dp.py train --demos count` trains on), `[count, 2]`."""
+    demos `dp.py train --demos count` trains on), `[count, 2]`; `flag` names `count` in errors."""
     with h5py.File(path, "r") as f:
         names = sorted(f["data"].keys(), key=lambda name: int(name.split("_")[1]))
         if len(names) < count:
-            sys.exit(f"{path} holds {len(names)} demos, fewer than --count {count}")
+            sys.exit(f"{path} holds {len(names)} demos, fewer than {flag} {count}")
         poses = []
         for name in names[:count]:
             pose = f["data"][name].attrs.get("object_pose")
@@ -46,9 +46,14 @@ def band_name(edges: list[float], i: int) -> str:
     return f"{edges[i - 1] * 100:.0f}-{edges[i] * 100:.0f} cm"
 
 
+def nearest_distance(placements: np.ndarray, start) -> float:
+    """The x, y distance from an object start (a pose: x, y first) to the nearest placement."""
+    return float(np.min(np.linalg.norm(placements - np.asarray(start[:2], dtype=np.float64), axis=1)))
+
+
 def bands_of(placements: np.ndarray, starts: list, edges: list[float]) -> np.ndarray:
     """The band index (0 = nearest) of each start's x, y distance to the nearest placement."""
-    nearest = [float(np.min(np.linalg.norm(placements - np.asarray(start[:2]), axis=1))) for start in starts]
+    nearest = [nearest_distance(placements, start) for start in starts]
     return np.searchsorted(np.asarray(edges), nearest, side="right")
 
 

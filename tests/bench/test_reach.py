@@ -4,6 +4,7 @@ import pathlib
 import sys
 
 import h5py
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "bench" / "robosuite"))
@@ -71,3 +72,10 @@ def test_shares_count_each_placement_once_against_the_first_demos(tmp_path):
     one, two = reach.shares(rows, reach.training_placements(path, 2), [1, 2], [0.07, 0.12])
     assert one == {"count": 1, "placements": 2, "shares": {"< 7 cm": 0.5, "7-12 cm": 0.0, ">= 12 cm": 0.5}}
     assert two["shares"] == {"< 7 cm": 0.5, "7-12 cm": 0.5, ">= 12 cm": 0.0}
+
+
+def test_the_nearest_distance_is_to_the_closest_placement_in_x_and_y():
+    placements = np.array([[0.0, 0.0], [1.0, 0.0]])
+    # z and the orientation are not part of the reach.
+    assert reach.nearest_distance(placements, [0.9, 0.0, 0.8, 1.0, 0.0, 0.0, 0.0]) == pytest.approx(0.1)
+    assert reach.nearest_distance(placements, [0.0, -0.03, 5.0]) == pytest.approx(0.03)
