@@ -6,9 +6,6 @@ frames the policy sees there, draws `--candidates` DP samples and simulates each
 copy of the simulator: its chunk's executed actions, then the DP carrying on to the end of the
 episode (or for at most `--max-steps` steps). Each candidate's labels: success, and the shaped return (robosuite's dense task reward,
 averaged over the `--return-steps` steps after the state). Writes one HDF5 file of states.
-`--near-demos FILE --within M` keeps only episodes whose object starts within M metres of one of
-the policy's training placements: a few-demo DP fails beyond its reach whatever it samples, so
-states there never have mixed outcomes (`reach.py`).
 
 `rank`: sends every state's frames and candidates to a real lps server's Score through the
 Python client and compares the scores with the labels. Per state with mixed outcomes: the AUC of
@@ -194,7 +191,6 @@ def label(args) -> None:
 
     torch.set_num_threads(1)
     horizon = args.horizon or (200 if args.task == "Lift" else 400)
-    within = within_reach(args)
     policy = dp.load(args.policy)
     env, _ = sim.make(args.task, args.robot, horizon=horizon, seed=args.seed)
     generator = torch.Generator().manual_seed(args.seed)
@@ -202,16 +198,14 @@ def label(args) -> None:
     with h5py.File(args.out, "w") as f:
         f.attrs.update({"task": args.task, "robot": args.robot, "policy": args.policy, "seed": args.seed, "execute": args.execute,
                         "horizon": horizon, "candidates": args.candidates, "return_steps": args.return_steps,
-                        "max_steps": args.max_steps, "first_replan": args.first_replan, "every": args.every,
-                        "near_demos": args.near_demos or "", "near_count": args.near_count, "within": args.within or 0.0})
+                        "max_steps": args.max_steps, "first_replan": args.first_replan, "every": args.every})
         root = f.create_group("states")
-        resets = 0
         for e in range(args.episodes):
             # The main rollout renders (the frames the policy saw, and the recent ones a
             # history request carries); branches run with the cameras off unless the DP needs them.
             sim.cameras(env, True)
-            obs, pose, skipped = reset_within(env, args.task, within, sim)
-            resets += 1 + skipped
+            obs = env.reset()
+            pose = sim.object_pose(env, args.task)
             replan, t, over = 0, 0, False
             taken = 0
             recent: list[tuple[dict, np.ndarray, dict]] = []
@@ -272,40 +266,7 @@ def label(args) -> None:
                         break
                 replan += 1
     print(json.dumps({"kind": "labels", "task": args.task, "file": args.out, "states": count, "episodes": args.episodes, "seed": args.seed,
-                      "candidates": args.candidates, "resets": resets, "wall_s": round(time.time() - started, 1)}))
-
-
-# Resets tried for one kept episode before `label --within` gives up (the band is empty).
-MAX_RESETS = 200
-
-
-def within_reach(args):
-    """`label --near-demos FILE --within M`: the policy's training placements (the first
-    `--near-count` demos of FILE) and the distance M, or None when every episode is kept."""
-    if args.within is None and args.near_demos is None:
-        return None
-    if args.within is None or args.near_demos is None:
-        sys.exit("--near-demos and --within go together (the demos the policy trained on, and the distance in metres)")
-    if args.within <= 0:
-        sys.exit(f"--within must be a positive distance in metres, got {args.within}")
-    import reach
-
-    return reach.training_placements(args.near_demos, args.near_count, "--near-count"), args.within
-
-
-def reset_within(env, task: str, within, sim):
-    """Resets `env` until its object starts within reach (x, y within M of a training
-    placement; any start when `within` is None). Returns the observation, the object pose and
-    how many starts were skipped; the skipped ones still advance the seeded placement sampler,
-    so a seed gives the same episodes every run."""
-    import reach
-
-    for skipped in range(MAX_RESETS):
-        obs = env.reset()
-        pose = sim.object_pose(env, task)
-        if within is None or reach.nearest_distance(within[0], pose) <= within[1]:
-            return obs, pose, skipped
-    sys.exit(f"no object start within {within[1]} m of the training placements in {MAX_RESETS} resets")
+                      "candidates": args.candidates, "wall_s": round(time.time() - started, 1)}))
 
 
 def read_states(path: str) -> tuple[dict, list[dict]]:
@@ -605,9 +566,6 @@ def main() -> None:
     lab.add_argument("--return-steps", type=int, default=64)
     lab.add_argument("--continuations", type=int, default=1, help="independent DP continuations per candidate (success_runs [C, R]; see `noise`)")
     lab.add_argument("--history", type=int, default=7, help="recent steps (frames and executed actions) stored before each state, for requests that filter over them")
-    lab.add_argument("--near-demos", help="the demos file the policy trained on: keep only episodes whose object starts within --within of one of its first --near-count placements")
-    lab.add_argument("--near-count", type=int, default=3, help="how many demos of --near-demos the policy trained on (dp.py train --demos)")
-    lab.add_argument("--within", type=float, help="metres (x, y) from the nearest training placement (with --near-demos)")
     lab.add_argument("--out", required=True)
     rk = sub.add_parser("rank", help="score the labelled candidates through a real lps server")
     rk.add_argument("--addr", required=True)

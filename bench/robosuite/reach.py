@@ -6,9 +6,13 @@ placements and fails far from all of them; an oracle among its own samples can o
 some sample still reaches. This reads `headroom.py` result lines (their logged initial object
 poses and per-episode outcomes) and the demos file (each demo's `object_pose` attribute, written
 by `expert.py`), and prints, per configuration and distance band, the pairs, the DP's success,
-the oracle's and the oracle's won / lost pairs. `--out FILE` appends one JSON line.
+the oracle's and the oracle's won / lost pairs. `--labels` reads `ranking.py label` files instead
+and prints, per band, the labeled states and how many have mixed outcomes among their candidates
+(the only states the ranking metric's AUC can use), all and at each episode's first labeled
+state. `--out FILE` appends one JSON line.
 
   python reach.py --headroom headroom.jsonl --demos panda.hdf5 --count 5 --bands 0.07 0.12
+  python reach.py --labels labels-7000.hdf5 labels-7100.hdf5 --demos panda.hdf5 --count 3
 """
 
 from __future__ import annotations
@@ -21,13 +25,13 @@ import h5py
 import numpy as np
 
 
-def training_placements(path: str, count: int, flag: str = "--count") -> np.ndarray:
+def training_placements(path: str, count: int) -> np.ndarray:
     """The x, y object placements of the first `count` demos of `path` (demo-number order, the
-    demos `dp.py train --demos count` trains on), `[count, 2]`; `flag` names `count` in errors."""
+    demos `dp.py train --demos count` trains on), `[count, 2]`."""
     with h5py.File(path, "r") as f:
         names = sorted(f["data"].keys(), key=lambda name: int(name.split("_")[1]))
         if len(names) < count:
-            sys.exit(f"{path} holds {len(names)} demos, fewer than {flag} {count}")
+            sys.exit(f"{path} holds {len(names)} demos, fewer than --count {count}")
         poses = []
         for name in names[:count]:
             pose = f["data"][name].attrs.get("object_pose")
@@ -82,6 +86,41 @@ def split(rows: list[dict], placements: np.ndarray, edges: list[float]) -> list[
     return table
 
 
+def label_states(paths: list[str]) -> list[dict]:
+    """Every state of `ranking.py label` files: its episode's object start, its episode (file,
+    number), its step and its candidates' successes."""
+    states = []
+    for path in paths:
+        with h5py.File(path, "r") as f:
+            for name in sorted(f["states"]):
+                g = f["states"][name]
+                states.append({"pose": json.loads(g.attrs["object_pose"]), "episode": (path, int(g.attrs["episode"])),
+                               "t": int(g.attrs["t"]), "success": np.asarray(g["success"][()], dtype=np.int64)})
+    return states
+
+
+def label_split(states: list[dict], placements: np.ndarray, edges: list[float]) -> list[dict]:
+    """Per distance band: episodes, states, states with mixed outcomes (some candidates succeed,
+    some fail), the same at each episode's first labeled state, and the candidates' success."""
+    first = {}
+    for s in states:
+        first[s["episode"]] = min(first.get(s["episode"], s["t"]), s["t"])
+    bands = bands_of(placements, [s["pose"] for s in states], edges)
+    table = []
+    for i in range(len(edges) + 1):
+        inside = [s for s, band in zip(states, bands) if band == i]
+        if not inside:
+            continue
+        mixed = [0 < s["success"].sum() < len(s["success"]) for s in inside]
+        opening = [m for s, m in zip(inside, mixed) if s["t"] == first[s["episode"]]]
+        table.append({
+            "band": band_name(edges, i), "episodes": len({s["episode"] for s in inside}), "states": len(inside), "mixed": int(sum(mixed)),
+            "first_states": len(opening), "first_mixed": int(sum(opening)),
+            "success": float(np.mean(np.concatenate([s["success"] for s in inside]))),
+        })
+    return table
+
+
 def shares(rows: list[dict], placements: np.ndarray, counts: list[int], edges: list[float]) -> list[dict]:
     """For a DP trained on each of the first `counts` demos: the share of the rows' distinct
     initial placements in each distance band (what an oracle could gain on, before running it)."""
@@ -97,7 +136,9 @@ def shares(rows: list[dict], placements: np.ndarray, counts: list[int], edges: l
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--headroom", required=True, nargs="+", help="headroom.py result files (JSON lines)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--headroom", nargs="+", help="headroom.py result files (JSON lines)")
+    source.add_argument("--labels", nargs="+", help="ranking.py label files (HDF5): their states' mixed outcomes by band")
     parser.add_argument("--demos", required=True, help="the demos file the policy was trained on")
     parser.add_argument("--count", type=int, required=True, help="how many of its first demos the policy saw (dp.py --demos)")
     parser.add_argument("--bands", type=float, nargs="+", default=[0.07, 0.12], help="band edges in metres, increasing")
@@ -106,6 +147,9 @@ def main() -> None:
     args = parser.parse_args()
     if any(b <= a for a, b in zip(args.bands, args.bands[1:])) or args.bands[0] <= 0:
         sys.exit(f"--bands must be positive and increasing, got {args.bands}")
+    if args.labels:
+        print_label_split(args)
+        return
     rows = []
     for path in args.headroom:
         with open(path) as f:
@@ -129,6 +173,19 @@ def main() -> None:
             print(f"| {r['count']} | {r['placements']} | " + " | ".join(f"{r['shares'][n]:.0%}" for n in names) + " |")
     if args.out:
         line = {"kind": "reach", "headroom": args.headroom, "demos": args.demos, "count": args.count, "bands": args.bands, "table": table, "shares": spread}
+        with open(args.out, "a") as f:
+            f.write(json.dumps(line) + "\n")
+
+
+def print_label_split(args) -> None:
+    """`--labels`: the mixed states by band, a Markdown table (and `--out`'s JSON line)."""
+    table = label_split(label_states(args.labels), training_placements(args.demos, args.count), args.bands)
+    print("| distance to the nearest training placement | episodes | states | mixed states | first state of an episode: mixed | candidates' success |")
+    print("|---|---|---|---|---|---|")
+    for r in table:
+        print(f"| {r['band']} | {r['episodes']} | {r['states']} | {r['mixed']} ({r['mixed'] / r['states']:.0%}) | {r['first_mixed']} of {r['first_states']} | {r['success']:.0%} |")
+    if args.out:
+        line = {"kind": "reach_labels", "labels": args.labels, "demos": args.demos, "count": args.count, "bands": args.bands, "table": table}
         with open(args.out, "a") as f:
             f.write(json.dumps(line) + "\n")
 

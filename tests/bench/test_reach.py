@@ -1,5 +1,6 @@
 """The reach split (bench/robosuite/reach.py) on placements with known distances."""
 
+import json
 import pathlib
 import sys
 
@@ -79,3 +80,27 @@ def test_the_nearest_distance_is_to_the_closest_placement_in_x_and_y():
     # z and the orientation are not part of the reach.
     assert reach.nearest_distance(placements, [0.9, 0.0, 0.8, 1.0, 0.0, 0.0, 0.0]) == pytest.approx(0.1)
     assert reach.nearest_distance(placements, [0.0, -0.03, 5.0]) == pytest.approx(0.03)
+
+
+def labels(path, states):
+    """A `ranking.py label` file: (episode, t, object start, candidates' successes) per state."""
+    with h5py.File(path, "w") as f:
+        for i, (episode, t, pose, success) in enumerate(states):
+            g = f.create_group(f"states/state_{i:05d}")
+            g.attrs.update({"episode": episode, "t": t, "object_pose": json.dumps(pose)})
+            g.create_dataset("success", data=np.array(success, dtype=np.int8))
+    return str(path)
+
+
+def test_labeled_states_count_as_mixed_in_the_band_of_their_episodes_start(tmp_path):
+    placements = np.array([[0.0, 0.0]])
+    near, far = [0.03, 0.0, 0.8], [0.2, 0.0, 0.8]
+    a = labels(tmp_path / "a.hdf5", [(0, 16, near, [1, 0, 0]), (0, 24, near, [0, 0, 0]), (1, 16, far, [1, 1, 1])])
+    # Another file's episode 0 is another episode; its first labeled state is t = 24.
+    b = labels(tmp_path / "b.hdf5", [(0, 24, far, [0, 1, 0]), (0, 32, far, [1, 0, 0])])
+    table = reach.label_split(reach.label_states([a, b]), placements, [0.07, 0.12])
+    assert [(r["band"], r["episodes"], r["states"], r["mixed"], r["first_states"], r["first_mixed"]) for r in table] == [
+        ("< 7 cm", 1, 2, 1, 1, 1),
+        (">= 12 cm", 2, 3, 2, 2, 1),
+    ]
+    assert table[0]["success"] == pytest.approx(1 / 6)
