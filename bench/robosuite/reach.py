@@ -180,12 +180,16 @@ def main() -> None:
 def print_label_split(args) -> None:
     """`--labels`: the mixed states by band, a Markdown table (and `--out`'s JSON line)."""
     table = label_split(label_states(args.labels), training_placements(args.demos, args.count), args.bands)
-    print("| distance to the nearest training placement | episodes | states | mixed states | first state of an episode: mixed | candidates' success |")
-    print("|---|---|---|---|---|---|")
+    seeds = []
+    for path in args.labels:
+        with h5py.File(path, "r") as f:
+            seeds.append(f"{f.attrs.get('seed', '?')} (t from {int(f.attrs.get('first_replan', 0)) * int(f.attrs.get('execute', 8))})")
+    print("| label seeds | distance to the nearest training placement | episodes | states | mixed states | first state of an episode: mixed | candidates' success |")
+    print("|---|---|---|---|---|---|---|")
     for r in table:
-        print(f"| {r['band']} | {r['episodes']} | {r['states']} | {r['mixed']} ({r['mixed'] / r['states']:.0%}) | {r['first_mixed']} of {r['first_states']} | {r['success']:.0%} |")
+        print(f"| {', '.join(seeds)} | {r['band']} | {r['episodes']} | {r['states']} | {r['mixed']} ({r['mixed'] / r['states']:.0%}) | {r['first_mixed']} of {r['first_states']} | {r['success']:.0%} |")
     if args.out:
-        line = {"kind": "reach_labels", "labels": args.labels, "demos": args.demos, "count": args.count, "bands": args.bands, "table": table}
+        line = {"kind": "reach_labels", "labels": args.labels, "seeds": seeds, "demos": args.demos, "count": args.count, "bands": args.bands, "table": table}
         with open(args.out, "a") as f:
             f.write(json.dumps(line) + "\n")
 
