@@ -91,6 +91,12 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float((ra * rb).sum() / denom) if denom > 0 else 0.0
 
 
+def is_mixed(success: np.ndarray) -> bool:
+    """Whether a state's candidates disagree on success (some succeed, some fail): only such
+    states say anything about how success is ranked."""
+    return bool(0 < success.sum() < len(success))
+
+
 def top_gain(scores: np.ndarray, success: np.ndarray) -> float:
     """Success of the top-scored candidate (ties: their mean) minus the mean success, in points."""
     top = scores == scores.max()
@@ -167,7 +173,7 @@ def similarity_fallback(states: list[dict], key: str) -> dict:
 def metrics(states: list[dict], key: str, seed: int = 0) -> dict:
     """The three figures of `key`'s scores over `states` (each with success, shaped, and key)."""
     rng = np.random.default_rng(seed)
-    mixed = [s for s in states if 0 < s["success"].sum() < len(s["success"])]
+    mixed = [s for s in states if is_mixed(s["success"])]
     varied = [s for s in states if np.ptp(s["shaped"]) > 0]
     aucs = [auc(s[key], s["success"]) for s in mixed]
     gains = [top_gain(s[key], s["success"]) for s in mixed]
@@ -270,13 +276,18 @@ def label(args) -> None:
 
 
 def read_states(path: str) -> tuple[dict, list[dict]]:
+    """A `label` file: its attributes, and every state with its frames, plans, labels and where
+    it was taken (`episode`, step `t` and the episode's `object_pose`, where the file holds them)."""
     with h5py.File(path, "r") as f:
         meta = dict(f.attrs)
         states = []
         for name in sorted(f["states"]):
             g = f["states"][name]
             states.append({
-                "name": name, "images": {k: np.asarray(v) for k, v in g["images"].items()}, "plans": np.asarray(g["plans"]),
+                "name": name, "episode": int(g.attrs["episode"]) if "episode" in g.attrs else None,
+                "t": int(g.attrs["t"]) if "t" in g.attrs else None,
+                "object_pose": json.loads(g.attrs["object_pose"]) if "object_pose" in g.attrs else None,
+                "images": {k: np.asarray(v) for k, v in g["images"].items()}, "plans": np.asarray(g["plans"]),
                 "history_images": {k: np.asarray(v) for k, v in g["history/images"].items()} if "history" in g else {},
                 "history_actions": np.asarray(g["history/actions"]) if "history" in g else np.zeros((0, 0), np.float32),
                 "proprio": {k: np.asarray(v, np.float32) for k, v in g["proprio"].items()} if "proprio" in g else {},
@@ -354,11 +365,24 @@ def rank(args) -> None:
                                                              "scores": {s["key"]: s["score"].tolist() for s in states}}))
 
 
+def sign_flip_p(diff: np.ndarray, rng: np.random.Generator, rounds: int = 20000) -> tuple[float, float]:
+    """Sign-flip permutation p-values of paired differences' mean (the pairing unit is a state):
+    two-sided, and one-sided that the mean is greater than zero."""
+    flips = rng.choice([-1.0, 1.0], size=(rounds, len(diff)))
+    means = (flips * diff).mean(1)
+    two = float(((np.abs(means) >= abs(diff.mean()) - 1e-12).sum() + 1) / (rounds + 1))
+    greater = float(((means >= diff.mean() - 1e-12).sum() + 1) / (rounds + 1))
+    return two, greater
+
+
 def paired(args) -> None:
-    """Two bundles' per-state scores (`rank --scores-out`) on the same label files: per state whose
-    chunk rewards differ, the difference (B - A) in Spearman with the chunk-end reward and in the
-    chunk reward of the top-scored candidate; mean, 95% bootstrap interval over states, and a
-    two-sided sign-flip permutation p-value (states are the pairing unit)."""
+    """Two bundles' per-state scores (`rank --scores-out`) on the same label files, compared state
+    by state (B - A): on states whose chunk rewards differ, the Spearman with the chunk-end reward
+    and the chunk reward of the top-scored candidate; on states with mixed outcomes, the AUC of
+    score against success and the top-scored candidate's success (in points; the mean success is
+    the same for both, so this is the difference in top-1 minus mean). Each with its mean, 95%
+    bootstrap interval over states, and sign-flip permutation p-values, two-sided and one-sided
+    (B better)."""
     a, b = (json.loads(pathlib.Path(p).read_text()) for p in (args.a, args.b))
     if sorted(a["labels"]) != sorted(b["labels"]):
         raise SystemExit(f"{args.a} and {args.b} were ranked on different label files")
@@ -368,22 +392,27 @@ def paired(args) -> None:
             key = f"{pathlib.Path(path).name}:{s['name']}"
             if key not in a["scores"] or key not in b["scores"]:
                 raise SystemExit(f"state {key} is missing from one of the score files")
-            if s["chunk_shaped"] is not None and np.ptp(s["chunk_shaped"]) > 0:
-                s["a"], s["b"] = np.asarray(a["scores"][key]), np.asarray(b["scores"][key])
-                states.append(s)
-    if not states:
-        raise SystemExit("no state with chunk-end rewards that differ")
+            s["a"], s["b"] = np.asarray(a["scores"][key]), np.asarray(b["scores"][key])
+            states.append(s)
+    varied = [s for s in states if s["chunk_shaped"] is not None and np.ptp(s["chunk_shaped"]) > 0]
+    mixed = [s for s in states if is_mixed(s["success"])]
+    if not varied and not mixed:
+        raise SystemExit("no state with chunk-end rewards that differ, and none with mixed outcomes")
     rng = np.random.default_rng(0)
     top = lambda s, k: float(s["chunk_shaped"][s[k] == s[k].max()].mean() - s["chunk_shaped"].mean())  # noqa: E731
-    line = {"kind": "paired", "a": a["bundle"], "b": b["bundle"], "labels": a["labels"], "states": len(states)}
-    for name, diff in (("spearman_chunk", [spearman(s["b"], s["chunk_shaped"]) - spearman(s["a"], s["chunk_shaped"]) for s in states]),
-                       ("chunk_top1_minus_mean", [top(s, "b") - top(s, "a") for s in states])):
+    line = {"kind": "paired", "a": a["bundle"], "b": b["bundle"], "labels": a["labels"], "states": len(varied), "mixed_states": len(mixed)}
+    for name, diff in (("spearman_chunk", [spearman(s["b"], s["chunk_shaped"]) - spearman(s["a"], s["chunk_shaped"]) for s in varied]),
+                       ("chunk_top1_minus_mean", [top(s, "b") - top(s, "a") for s in varied]),
+                       ("auc", [auc(s["b"], s["success"]) - auc(s["a"], s["success"]) for s in mixed]),
+                       ("top1_points", [top_gain(s["b"], s["success"]) - top_gain(s["a"], s["success"]) for s in mixed])):
+        if not diff:
+            continue
         d = np.asarray(diff)
-        flips = rng.choice([-1.0, 1.0], size=(20000, len(d)))
-        p = float(((np.abs((flips * d).mean(1)) >= abs(d.mean()) - 1e-12).sum() + 1) / (len(flips) + 1))
+        two, greater = sign_flip_p(d, rng)
         line[f"{name}_b_minus_a"] = round(float(d.mean()), 4)
         line[f"{name}_b_minus_a_ci95"] = bootstrap(list(d), rng)
-        line[f"{name}_p_two_sided"] = round(p, 4)
+        line[f"{name}_p_two_sided"] = round(two, 4)
+        line[f"{name}_p_b_greater"] = round(greater, 4)
     emit(line, args.out)
 
 
@@ -491,12 +520,15 @@ def report(args) -> None:
         print()
     pairs = [r for r in rows if r.get("kind") == "paired"]
     if pairs:
-        print("| B against A | labels | states | Spearman B - A (p) | top-1 chunk reward B - A (p) |\n|---|---|---|---|---|")
+        print("| B against A | labels | states (chunk rewards differ) | Spearman B - A (p) | top-1 chunk reward B - A (p) "
+              "| mixed states | AUC B - A (p, B better) | top-1 success B - A, points (p, B better) |\n|---|---|---|---|---|---|---|---|")
         for r in pairs:
             files = ", ".join(pathlib.Path(p).name for p in r["labels"])
-            print(f"| {r['b']} against {r['a']} | {files} | {r['states']} | {interval(r['spearman_chunk_b_minus_a'], r['spearman_chunk_b_minus_a_ci95'])} "
-                  f"({r['spearman_chunk_p_two_sided']:.3f}) | {interval(r['chunk_top1_minus_mean_b_minus_a'], r['chunk_top1_minus_mean_b_minus_a_ci95'])} "
-                  f"({r['chunk_top1_minus_mean_p_two_sided']:.3f}) |")
+            cell = lambda name, fmt: ("-" if f"{name}_b_minus_a" not in r else  # noqa: E731
+                                      f"{fmt(r[f'{name}_b_minus_a'], r[f'{name}_b_minus_a_ci95'])} ({r[f'{name}_p_' + side[name]]:.3f})")
+            side = {"spearman_chunk": "two_sided", "chunk_top1_minus_mean": "two_sided", "auc": "b_greater", "top1_points": "b_greater"}
+            print(f"| {r['b']} against {r['a']} | {files} | {r['states']} | {cell('spearman_chunk', interval)} | "
+                  f"{cell('chunk_top1_minus_mean', interval)} | {r.get('mixed_states', '-')} | {cell('auc', interval)} | {cell('top1_points', points_interval)} |")
         print()
     if ranking:
         print("| task | bundle | label seed | states (mixed) | AUC score vs success | top-1 minus mean, points | Spearman with shaped return | shaped return as score: AUC, top-1 gain |")

@@ -24,6 +24,8 @@ import sys
 import h5py
 import numpy as np
 
+from ranking import is_mixed, read_states
+
 
 def training_placements(path: str, count: int) -> np.ndarray:
     """The x, y object placements of the first `count` demos of `path` (demo-number order, the
@@ -86,17 +88,18 @@ def split(rows: list[dict], placements: np.ndarray, edges: list[float]) -> list[
     return table
 
 
-def label_states(paths: list[str]) -> list[dict]:
-    """Every state of `ranking.py label` files: its episode's object start, its episode (file,
-    number), its step and its candidates' successes."""
-    states = []
+def label_states(paths: list[str]) -> tuple[list[dict], list[dict]]:
+    """Every state of `ranking.py label` files (read by `ranking.read_states`), each with its
+    episode as (file, number); and each file's attributes, in the order of `paths`."""
+    metas, states = [], []
     for path in paths:
-        with h5py.File(path, "r") as f:
-            for name in sorted(f["states"]):
-                g = f["states"][name]
-                states.append({"pose": json.loads(g.attrs["object_pose"]), "episode": (path, int(g.attrs["episode"])),
-                               "t": int(g.attrs["t"]), "success": np.asarray(g["success"][()], dtype=np.int64)})
-    return states
+        meta, more = read_states(path)
+        metas.append(meta)
+        for s in more:
+            if s["object_pose"] is None or s["episode"] is None or s["t"] is None:
+                sys.exit(f"{path}: state {s['name']} has no object_pose, episode or t attribute (labeled by a ranking.py older than them)")
+            states.append({"pose": s["object_pose"], "episode": (path, s["episode"]), "t": s["t"], "success": s["success"]})
+    return states, metas
 
 
 def label_split(states: list[dict], placements: np.ndarray, edges: list[float]) -> list[dict]:
@@ -111,7 +114,7 @@ def label_split(states: list[dict], placements: np.ndarray, edges: list[float]) 
         inside = [s for s, band in zip(states, bands) if band == i]
         if not inside:
             continue
-        mixed = [0 < s["success"].sum() < len(s["success"]) for s in inside]
+        mixed = [is_mixed(s["success"]) for s in inside]
         opening = [m for s, m in zip(inside, mixed) if s["t"] == first[s["episode"]]]
         table.append({
             "band": band_name(edges, i), "episodes": len({s["episode"] for s in inside}), "states": len(inside), "mixed": int(sum(mixed)),
@@ -179,11 +182,9 @@ def main() -> None:
 
 def print_label_split(args) -> None:
     """`--labels`: the mixed states by band, a Markdown table (and `--out`'s JSON line)."""
-    table = label_split(label_states(args.labels), training_placements(args.demos, args.count), args.bands)
-    seeds = []
-    for path in args.labels:
-        with h5py.File(path, "r") as f:
-            seeds.append(f"{f.attrs.get('seed', '?')} (t from {int(f.attrs.get('first_replan', 0)) * int(f.attrs.get('execute', 8))})")
+    states, metas = label_states(args.labels)
+    table = label_split(states, training_placements(args.demos, args.count), args.bands)
+    seeds = [f"{m.get('seed', '?')} (t from {int(m.get('first_replan', 0)) * int(m.get('execute', 8))})" for m in metas]
     print("| label seeds | distance to the nearest training placement | episodes | states | mixed states | first state of an episode: mixed | candidates' success |")
     print("|---|---|---|---|---|---|---|")
     for r in table:

@@ -51,7 +51,9 @@ B="$out/$task-ol"
 # M: the models' directory (B itself at the recipe's 64x64), name: theirs in the results.
 M="$B"
 name="$task-ol"
-[ "$image_size" = 64 ] || { M="$B/px$image_size"; name="$task-ol-px$image_size"; }
+# The resolution rows keep the name they had before --image-size (the task alone) at 64 x 64.
+resolution_name="$task"
+[ "$image_size" = 64 ] || { M="$B/px$image_size"; name="$task-ol-px$image_size"; resolution_name="$name"; }
 results="${results:-$out/$name.jsonl}"
 source bench/robosuite/common.sh
 for f in "$T/panda.hdf5" "$T/heldout.hdf5" "$T/dp$dp.pt"; do
@@ -109,7 +111,7 @@ task_gates "$head" "$T" "$name (v-ol-probs)" "$task" "$results"
 for stoch in mode probs; do
   # The value head's bundle (the same world model as wm-ol), so that its plan-score row is the
   # served score's, not an untrained head's constant.
-  "$py" "$here/resolution.py" --bundle "$head" --name "wm-ol + v-ol-probs ($name)" --stoch "$stoch" \
+  "$py" "$here/resolution.py" --bundle "$head" --name "wm-ol + v-ol-probs ($resolution_name)" --stoch "$stoch" \
     --fit "$B/chunk-pos-7000.hdf5" --eval "$B/chunk-pos-7100.hdf5" --out "$results"
 done
 for seed in 7000 7100; do

@@ -104,8 +104,9 @@ def test_fallback_metrics_measure_steering_against_the_base_policys_first_sample
     assert curve[0.5]["fallback_rate"] == 0.5
 
 
-def _labels(path, chunk_rewards):
-    """A label file of states whose candidates' chunk-end rewards are `chunk_rewards[s]`."""
+def _labels(path, chunk_rewards, successes=None):
+    """A label file of states whose candidates' chunk-end rewards are `chunk_rewards[s]` (and
+    successes `successes[s]`, all failures where not given)."""
     import h5py
 
     with h5py.File(path, "w") as f:
@@ -114,7 +115,8 @@ def _labels(path, chunk_rewards):
             g = f.create_group(f"states/state_{k:05d}")
             g.create_dataset("images/cam", data=np.zeros((4, 4, 3), np.uint8))
             g.create_dataset("plans", data=np.zeros((len(rewards), 2, 1), np.float32))
-            g.create_dataset("success", data=np.zeros(len(rewards), np.int8))
+            success = np.zeros(len(rewards)) if successes is None else np.asarray(successes[k])
+            g.create_dataset("success", data=success.astype(np.int8))
             g.create_dataset("shaped", data=np.zeros(len(rewards), np.float32))
             g.create_dataset("chunk_shaped", data=np.asarray(rewards, np.float32))
 
@@ -144,6 +146,35 @@ def test_paired_comparison_finds_the_better_ranker_state_by_state(tmp_path, caps
     same = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert same["spearman_chunk_b_minus_a"] == 0.0
     assert same["spearman_chunk_p_two_sided"] == pytest.approx(1.0)
+
+
+def test_paired_comparison_on_success_counts_only_mixed_states_and_tests_one_side(tmp_path):
+    import argparse
+    import json
+
+    # Ten mixed states (one success among four), and two where every candidate fails.
+    successes = [np.roll([1, 0, 0, 0], k) for k in range(10)] + [np.zeros(4)] * 2
+    labels = tmp_path / "labels.hdf5"
+    _labels(labels, [np.zeros(4)] * 12, successes)
+    key = lambda k: f"labels.hdf5:state_{k:05d}"  # noqa: E731
+    # B puts the success first on every state; A puts it last.
+    scores = {"a": {key(k): (-np.asarray(s, float)).tolist() for k, s in enumerate(successes)},
+              "b": {key(k): np.asarray(s, float).tolist() for k, s in enumerate(successes)}}
+    for name in ("a", "b"):
+        (tmp_path / f"{name}.json").write_text(json.dumps({"bundle": name, "labels": [str(labels)], "scores": scores[name]}))
+    out = tmp_path / "paired.jsonl"
+    ranking.paired(argparse.Namespace(a=str(tmp_path / "a.json"), b=str(tmp_path / "b.json"), out=str(out)))
+    line = json.loads(out.read_text())
+    assert line["mixed_states"] == 10 and line["states"] == 0
+    assert line["auc_b_minus_a"] == pytest.approx(1.0)
+    # B's top pick succeeds (100), A's top picks are the three failures (0): 100 points apart.
+    assert line["top1_points_b_minus_a"] == pytest.approx(100.0)
+    assert line["top1_points_p_b_greater"] < 0.01
+    # Swapped, B is worse: the one-sided p says no.
+    ranking.paired(argparse.Namespace(a=str(tmp_path / "b.json"), b=str(tmp_path / "a.json"), out=str(out)))
+    worse = json.loads(out.read_text().splitlines()[-1])
+    assert worse["top1_points_b_minus_a"] == pytest.approx(-100.0)
+    assert worse["top1_points_p_b_greater"] > 0.99
 
 
 def test_headroom_pools_runs_of_one_configuration_and_keeps_lookaheads_apart():

@@ -82,13 +82,20 @@ def test_the_nearest_distance_is_to_the_closest_placement_in_x_and_y():
     assert reach.nearest_distance(placements, [0.0, -0.03, 5.0]) == pytest.approx(0.03)
 
 
-def labels(path, states):
-    """A `ranking.py label` file: (episode, t, object start, candidates' successes) per state."""
+def labels(path, states, seed=7000, where=True):
+    """A `ranking.py label` file: (episode, t, object start, candidates' successes) per state,
+    with the datasets `ranking.read_states` reads; `where=False` leaves out the state's episode,
+    step and object start (a file from before they were written)."""
     with h5py.File(path, "w") as f:
+        f.attrs.update({"seed": seed, "first_replan": 2, "execute": 8})
         for i, (episode, t, pose, success) in enumerate(states):
             g = f.create_group(f"states/state_{i:05d}")
-            g.attrs.update({"episode": episode, "t": t, "object_pose": json.dumps(pose)})
+            if where:
+                g.attrs.update({"episode": episode, "t": t, "object_pose": json.dumps(pose)})
+            g.create_dataset("images/cam", data=np.zeros((4, 4, 3), np.uint8))
+            g.create_dataset("plans", data=np.zeros((len(success), 2, 1), np.float32))
             g.create_dataset("success", data=np.array(success, dtype=np.int8))
+            g.create_dataset("shaped", data=np.zeros(len(success), np.float32))
     return str(path)
 
 
@@ -97,10 +104,18 @@ def test_labeled_states_count_as_mixed_in_the_band_of_their_episodes_start(tmp_p
     near, far = [0.03, 0.0, 0.8], [0.2, 0.0, 0.8]
     a = labels(tmp_path / "a.hdf5", [(0, 16, near, [1, 0, 0]), (0, 24, near, [0, 0, 0]), (1, 16, far, [1, 1, 1])])
     # Another file's episode 0 is another episode; its first labeled state is t = 24.
-    b = labels(tmp_path / "b.hdf5", [(0, 24, far, [0, 1, 0]), (0, 32, far, [1, 0, 0])])
-    table = reach.label_split(reach.label_states([a, b]), placements, [0.07, 0.12])
+    b = labels(tmp_path / "b.hdf5", [(0, 24, far, [0, 1, 0]), (0, 32, far, [1, 0, 0])], seed=7100)
+    states, metas = reach.label_states([a, b])
+    assert [int(m["seed"]) for m in metas] == [7000, 7100]
+    table = reach.label_split(states, placements, [0.07, 0.12])
     assert [(r["band"], r["episodes"], r["states"], r["mixed"], r["first_states"], r["first_mixed"]) for r in table] == [
         ("< 7 cm", 1, 2, 1, 1, 1),
         (">= 12 cm", 2, 3, 2, 2, 1),
     ]
     assert table[0]["success"] == pytest.approx(1 / 6)
+
+
+def test_label_files_without_where_each_state_was_taken_are_refused_by_name(tmp_path):
+    old = labels(tmp_path / "old.hdf5", [(0, 16, [0.0, 0.0, 0.8], [1, 0])], where=False)
+    with pytest.raises(SystemExit, match="old.hdf5: state state_00000 has no object_pose"):
+        reach.label_states([old])
