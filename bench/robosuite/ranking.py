@@ -15,10 +15,15 @@ of score and shaped return. Means over states with 95% bootstrap intervals (over
 same figures for the shaped return itself used as the score are printed beside them: the best
 a ranker that knew the near future could do. One JSON line; `--out` appends it.
 
+`paired`: two bundles' per-state scores (`rank --scores-out`, pooled over label files) on the
+same states, state by state: B - A in AUC and top-1 success on mixed states, and in Spearman and
+top-1 chunk reward on states whose chunk-end rewards differ, with sign-flip permutation p-values.
+
 `report`: the Markdown table of a results file (what BENCHMARKS.md quotes).
 
   python ranking.py label --task Lift --policy dp.pt --episodes 40 --seed 7000 --out labels.hdf5
   scripts/with-server.sh BUNDLE -- bash -c 'python ranking.py rank --addr ${LPS_CLIENT_ADDR#http://} --labels labels.hdf5 --bundle NAME --out results.jsonl'
+  python ranking.py paired --a A-7400.json A-7500.json --b B-7400.json B-7500.json --out results.jsonl
   python ranking.py report results.jsonl
 """
 
@@ -375,6 +380,16 @@ def sign_flip_p(diff: np.ndarray, rng: np.random.Generator, rounds: int = 20000)
     return two, greater
 
 
+def pooled_scores(paths: list[str]) -> dict:
+    """One bundle's `rank --scores-out` files (one per label file, say), pooled: their label
+    files and per-state scores. The files must all be the same bundle's."""
+    files = [json.loads(pathlib.Path(p).read_text()) for p in paths]
+    if len({f["bundle"] for f in files}) != 1:
+        raise SystemExit(f"{paths} hold the scores of different bundles: {sorted({f['bundle'] for f in files})}")
+    return {"bundle": files[0]["bundle"], "labels": [label for f in files for label in f["labels"]],
+            "scores": {key: v for f in files for key, v in f["scores"].items()}}
+
+
 def paired(args) -> None:
     """Two bundles' per-state scores (`rank --scores-out`) on the same label files, compared state
     by state (B - A): on states whose chunk rewards differ, the Spearman with the chunk-end reward
@@ -383,7 +398,7 @@ def paired(args) -> None:
     the same for both, so this is the difference in top-1 minus mean). Each with its mean, 95%
     bootstrap interval over states, and sign-flip permutation p-values, two-sided and one-sided
     (B better)."""
-    a, b = (json.loads(pathlib.Path(p).read_text()) for p in (args.a, args.b))
+    a, b = (pooled_scores(paths) for paths in (args.a, args.b))
     if sorted(a["labels"]) != sorted(b["labels"]):
         raise SystemExit(f"{args.a} and {args.b} were ranked on different label files")
     states = []
@@ -611,8 +626,8 @@ def main() -> None:
     nz.add_argument("--labels", required=True, nargs="+")
     nz.add_argument("--out")
     pr = sub.add_parser("paired", help="two bundles' per-state scores on the same labels, compared state by state")
-    pr.add_argument("--a", required=True, help="the baseline's `rank --scores-out` file")
-    pr.add_argument("--b", required=True, help="the other bundle's")
+    pr.add_argument("--a", required=True, nargs="+", help="the baseline's `rank --scores-out` files (pooled)")
+    pr.add_argument("--b", required=True, nargs="+", help="the other bundle's, on the same label files")
     pr.add_argument("--out")
     rp = sub.add_parser("report", help="Markdown tables of a results file")
     rp.add_argument("results")

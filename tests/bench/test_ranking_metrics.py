@@ -135,35 +135,37 @@ def test_paired_comparison_finds_the_better_ranker_state_by_state(tmp_path, caps
         (tmp_path / f"{name}.json").write_text(json.dumps({"bundle": name, "labels": [str(labels)],
                                                            "scores": {key(k): (sign * r).tolist() for k, r in enumerate(rewards)}}))
     out = tmp_path / "paired.jsonl"
-    ranking.paired(argparse.Namespace(a=str(tmp_path / "a.json"), b=str(tmp_path / "b.json"), out=str(out)))
+    ranking.paired(argparse.Namespace(a=[str(tmp_path / "a.json")], b=[str(tmp_path / "b.json")], out=str(out)))
     line = json.loads(out.read_text())
     assert line["states"] == 12
     assert line["spearman_chunk_b_minus_a"] == pytest.approx(2.0)
     assert line["chunk_top1_minus_mean_b_minus_a"] == pytest.approx(5.0)
     assert line["spearman_chunk_p_two_sided"] < 0.001
     # The same scores on both sides: no difference, p = 1.
-    ranking.paired(argparse.Namespace(a=str(tmp_path / "b.json"), b=str(tmp_path / "b.json"), out=None))
+    ranking.paired(argparse.Namespace(a=[str(tmp_path / "b.json")], b=[str(tmp_path / "b.json")], out=None))
     same = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert same["spearman_chunk_b_minus_a"] == 0.0
     assert same["spearman_chunk_p_two_sided"] == pytest.approx(1.0)
 
 
-def test_paired_comparison_on_success_counts_only_mixed_states_and_tests_one_side(tmp_path):
+def test_paired_comparison_on_success_pools_label_files_counts_mixed_states_and_tests_one_side(tmp_path):
     import argparse
     import json
 
-    # Ten mixed states (one success among four), and two where every candidate fails.
+    # Two label files: ten mixed states (one success among four), two where every candidate fails.
     successes = [np.roll([1, 0, 0, 0], k) for k in range(10)] + [np.zeros(4)] * 2
-    labels = tmp_path / "labels.hdf5"
-    _labels(labels, [np.zeros(4)] * 12, successes)
-    key = lambda k: f"labels.hdf5:state_{k:05d}"  # noqa: E731
-    # B puts the success first on every state; A puts it last.
-    scores = {"a": {key(k): (-np.asarray(s, float)).tolist() for k, s in enumerate(successes)},
-              "b": {key(k): np.asarray(s, float).tolist() for k, s in enumerate(successes)}}
-    for name in ("a", "b"):
-        (tmp_path / f"{name}.json").write_text(json.dumps({"bundle": name, "labels": [str(labels)], "scores": scores[name]}))
+    files = {"one": successes[:6], "two": successes[6:]}
+    paths = {}
+    for part, part_successes in files.items():
+        _labels(tmp_path / f"{part}.hdf5", [np.zeros(4)] * len(part_successes), part_successes)
+        for name, sign in (("a", -1.0), ("b", 1.0)):
+            # B puts the success first on every state; A puts it last.
+            scores = {f"{part}.hdf5:state_{k:05d}": (sign * np.asarray(v, float)).tolist() for k, v in enumerate(part_successes)}
+            paths[name, part] = tmp_path / f"{name}-{part}.json"
+            paths[name, part].write_text(json.dumps({"bundle": name, "labels": [str(tmp_path / f"{part}.hdf5")], "scores": scores}))
+    a, b = [str(paths["a", part]) for part in files], [str(paths["b", part]) for part in files]
     out = tmp_path / "paired.jsonl"
-    ranking.paired(argparse.Namespace(a=str(tmp_path / "a.json"), b=str(tmp_path / "b.json"), out=str(out)))
+    ranking.paired(argparse.Namespace(a=a, b=b, out=str(out)))
     line = json.loads(out.read_text())
     assert line["mixed_states"] == 10 and line["states"] == 0
     assert line["auc_b_minus_a"] == pytest.approx(1.0)
@@ -171,10 +173,16 @@ def test_paired_comparison_on_success_counts_only_mixed_states_and_tests_one_sid
     assert line["top1_points_b_minus_a"] == pytest.approx(100.0)
     assert line["top1_points_p_b_greater"] < 0.01
     # Swapped, B is worse: the one-sided p says no.
-    ranking.paired(argparse.Namespace(a=str(tmp_path / "b.json"), b=str(tmp_path / "a.json"), out=str(out)))
+    ranking.paired(argparse.Namespace(a=b, b=a, out=str(out)))
     worse = json.loads(out.read_text().splitlines()[-1])
     assert worse["top1_points_b_minus_a"] == pytest.approx(-100.0)
     assert worse["top1_points_p_b_greater"] > 0.99
+    # One side's files must be one bundle's.
+    with pytest.raises(SystemExit, match="different bundles"):
+        ranking.paired(argparse.Namespace(a=[a[0], b[1]], b=b, out=None))
+    # Both sides must cover the same label files.
+    with pytest.raises(SystemExit, match="different label files"):
+        ranking.paired(argparse.Namespace(a=a[:1], b=b, out=None))
 
 
 def test_headroom_pools_runs_of_one_configuration_and_keeps_lookaheads_apart():
