@@ -100,15 +100,16 @@ shipped_default() {
   mv "$dir.part" "$dir"
 }
 
-# task_value_head MODEL OUT DATA SAMPLES STEPS: the task bundles' value head (task_bundle.sh,
-# target_bundle.sh; lift-panda-small-ol's recipe): episode-absorbing returns-to-go at gamma 0.95
-# over 16 imagined steps, the shift penalty on the SAMPLES' perturbed plans, imagining with the
-# class probabilities. Skipped when OUT holds a model.
+# task_value_head MODEL OUT DATA SAMPLES STEPS [GAMMA]: the task bundles' value head
+# (task_bundle.sh, target_bundle.sh, value_gamma.sh; lift-panda-small-ol's recipe):
+# episode-absorbing returns-to-go at GAMMA (default 0.95) over 16 imagined steps, the shift
+# penalty on the SAMPLES' perturbed plans, imagining with the class probabilities. Skipped when
+# OUT holds a model.
 task_value_head() {
-  local model="$1" head="$2" data="$3" samples="$4" steps="$5"
+  local model="$1" head="$2" data="$3" samples="$4" steps="$5" gamma="${6:-0.95}"
   [ -f "$head/model.safetensors" ] && return 0
   "$lps" train-value --model "$model" --out "$head" --data "$data" --samples "$samples" --horizon 16 \
-    --steps "$steps" --gamma 0.95 --data-returns episode-absorbing --imagine probs --threads 2
+    --steps "$steps" --gamma "$gamma" --data-returns episode-absorbing --imagine probs --threads "${VALUE_THREADS:-2}"
 }
 
 # task_gates BUNDLE TASK_DIR NAME TASK RESULTS: the world-model gates of BUNDLE on TASK_DIR's

@@ -533,6 +533,9 @@ def report(args) -> None:
                 print(f"| {probed(r)} | {m['chunk_states']} | {ranker} | {interval(m['spearman_chunk'], m['spearman_chunk_ci95'])} | "
                       f"{interval(m['chunk_top1_minus_mean'], m['chunk_top1_minus_mean_ci95'])} |")
         print()
+    for r in (r for r in rows if r.get("kind") == "choice"):
+        means = ", ".join(f"{b} {v:.3f}" for b, v in r["mean_auc"].items())
+        print(f"Chosen by {r['by']} ({', '.join(map(str, r['seeds']))}): **{r['chosen']}** (of {means}).\n")
     pairs = [r for r in rows if r.get("kind") == "paired"]
     if pairs:
         print("| B against A | labels | states (chunk rewards differ) | Spearman B - A (p) | top-1 chunk reward B - A (p) "
