@@ -10,6 +10,7 @@
 # With --report, the chosen head and v-ol-probs are ranked on those files too and compared state
 # by state (ranking.py paired, pooled over the files); nothing is chosen there.
 # Results: FILE (default DIR/TASK-value-gamma.jsonl) and its .md, per-state scores beside it.
+# A rerun ranks only what has no scores yet, so the --report files can come later.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 root=$(pwd)
@@ -40,9 +41,14 @@ for gamma in $gammas; do
   names+=("$task-ol-g$gamma")
   dirs+=("$B/v-ol-probs-g$gamma")
 done
-# rank NAME DIR FILES: one head on label files, each file its own rows and scores.
+# rank NAME DIR FILES: one head on label files, each file its own rows and scores; a file it
+# was ranked on before (its scores exist) is not ranked again, so a rerun with --report only adds.
 rank() {
-  bash "$here/rank_outcomes.sh" --bundle "$2" --name "$1" --labels "$3" --results "$results" --flags "--imagine probs" > /dev/null
+  local f
+  for f in $3; do
+    [ -f "$(dirname "$results")/scores-$1-$(basename "$f" .hdf5).json" ] && continue
+    bash "$here/rank_outcomes.sh" --bundle "$2" --name "$1" --labels "$f" --results "$results" --flags "--imagine probs" > /dev/null
+  done
 }
 for i in "${!names[@]}"; do
   rank "${names[$i]}" "${dirs[$i]}" "$tuning"
