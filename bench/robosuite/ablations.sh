@@ -23,10 +23,8 @@ bench_args out results -- "$@"
 results="${results:-$out/closed-loop-ablations.jsonl}"
 source bench/robosuite/common.sh
 P6="$out/p6" P9="$out/p9"
-for f in "$P9/wm-ol/model.safetensors" "$P6/panda+ro6100.hdf5" "$P6/samples-dp3-panda+ro6100.hdf5" \
-  "$out/closed-loop/DP-8000.json" "$out/closed-loop/DP-8100.json" "$out/closed-loop/LPS-DP-8000.json" "$out/closed-loop/LPS-DP-8100.json"; do
-  [ -e "$f" ] || { echo "missing $f: run imagined.sh and closed_loop.sh --bundle bundles/lift-panda-small-ol first" >&2; exit 1; }
-done
+require_files "run imagined.sh and closed_loop.sh --bundle bundles/lift-panda-small-ol first" "$P9/wm-ol/model.safetensors" "$P6/panda+ro6100.hdf5" "$P6/samples-dp3-panda+ro6100.hdf5" \
+  "$out/closed-loop/DP-8000.json" "$out/closed-loop/DP-8100.json" "$out/closed-loop/LPS-DP-8000.json" "$out/closed-loop/LPS-DP-8100.json"
 # The whole run uses one copy of the binary (the arms start servers over an hour).
 pin_binary "$out/ablations"
 echo "== value heads ($(date +%T))"

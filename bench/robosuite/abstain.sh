@@ -24,9 +24,7 @@ source bench/robosuite/args.sh
 bench_args out results -- "$@"
 results="${results:-$out/closed-loop-abstain.jsonl}"
 source bench/robosuite/common.sh
-for f in "$out"/closed-loop/{DP,LPS-DP}-{8000,8100}.json bench/robosuite/results/imagined-2026-12-18.jsonl; do
-  [ -e "$f" ] || { echo "missing $f: run closed_loop.sh --bundle bundles/lift-panda-small-ol --name LPS-DP and imagined.sh first" >&2; exit 1; }
-done
+require_files "run closed_loop.sh --bundle bundles/lift-panda-small-ol --name LPS-DP and imagined.sh first" "$out"/closed-loop/{DP,LPS-DP}-{8000,8100}.json bench/robosuite/results/imagined-2026-12-18.jsonl
 threshold=$("$py" - <<'PY'
 import json
 rows = [json.loads(l) for l in open("bench/robosuite/results/imagined-2026-12-18.jsonl") if l.strip()]

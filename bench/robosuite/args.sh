@@ -1,4 +1,5 @@
-# Sourced by the bench/robosuite scripts before anything else: their `--flag VALUE` parsing.
+# Sourced by the bench/robosuite scripts before anything else: their `--flag VALUE` parsing
+# (bench_args) and the check that their inputs exist (require_files).
 #   bench_args SPEC... -- "$@"
 # Each SPEC names one flag: `name` (--name VALUE sets $name; dashes in the flag are underscores
 # in the variable), `flag=var` (--flag VALUE sets $var) or `flag:var=value` (the switch --flag
@@ -27,5 +28,16 @@ bench_args() {
       for spec in "${specs[@]}"; do spec="${spec%%=*}"; takes+=("--${spec%%:*}"); done
       echo "unknown argument $1 (this script takes ${takes[*]})" >&2; exit 2
     fi
+  done
+}
+
+# require_files HINT FILE...: exits 1 naming the first FILE that does not exist, with HINT (what
+# makes it; empty: nothing more said). Before common.sh, so a missing input is said before any
+# install or build.
+require_files() {
+  local hint="$1" f
+  shift
+  for f in "$@"; do
+    [ -e "$f" ] || { echo "missing $f${hint:+: $hint}" >&2; exit 1; }
   done
 }

@@ -35,10 +35,8 @@ source bench/robosuite/common.sh
 L="$out/Lift"
 P6="$out/p6"
 P9="$out/p9"
-for f in "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5" "$L/heldout.hdf5" "$P6/panda+ro6100.hdf5" \
-  "$P6/samples-dp3-panda+ro6100.hdf5" "$P6/wm-p100-ro/model.safetensors"; do
-  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/resolution.sh, proprio_ro.sh and shift_weight.sh first" >&2; exit 1; }
-done
+require_files "run bench/robosuite/resolution.sh, proprio_ro.sh and shift_weight.sh first" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5" "$L/heldout.hdf5" "$P6/panda+ro6100.hdf5" \
+  "$P6/samples-dp3-panda+ro6100.hdf5" "$P6/wm-p100-ro/model.safetensors"
 mkdir -p "$P9"
 data="$P6/panda+ro6100.hdf5"
 # The reference: the default bundle as shipped before this pass, kept apart from

@@ -18,9 +18,7 @@ bench_args out threads -- "$@"
 source bench/robosuite/common.sh
 L="$out/Lift"
 results="$out/longer-wm.jsonl"
-for f in "$out/wm-ro/model.safetensors" "$out/v-ro-ab95/model.safetensors" "$L/panda+rollouts.hdf5" "$L/samples-dp3-panda+rollouts.hdf5" "$L/chunk-7000.hdf5" "$L/chunk-7100.hdf5"; do
-  [ -e "$f" ] || { echo "missing $f: run value_variants.sh first" >&2; exit 1; }
-done
+require_files "run value_variants.sh first" "$out/wm-ro/model.safetensors" "$out/v-ro-ab95/model.safetensors" "$L/panda+rollouts.hdf5" "$L/samples-dp3-panda+rollouts.hdf5" "$L/chunk-7000.hdf5" "$L/chunk-7100.hdf5"
 [ -f "$out/wm-ro3k/model.safetensors" ] || "$lps" finetune --from "$out/wm-ro" --data "$L/panda+rollouts.hdf5" --out "$out/wm-ro3k" \
   --steps 2400 --batch 16 --seq-len 32 --lr 3e-4 --checkpoint-every 200 --log-every 25 --threads "$threads" --precision bf16 --resume
 [ -f "$out/v-ro3k-ab95/model.safetensors" ] || "$lps" train-value --model "$out/wm-ro3k" --data "$L/panda+rollouts.hdf5" \

@@ -44,10 +44,8 @@ source bench/robosuite/common.sh
 L="$out/Lift"
 P6="$out/p6"
 P="$out/p10"
-for f in "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5" "$P6/panda+ro6100.hdf5" \
-  "$P6/samples-dp3-panda+ro6100.hdf5" "$P6/v-ro-probs/model.safetensors"; do
-  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/resolution.sh and proprio_ro.sh first" >&2; exit 1; }
-done
+require_files "run bench/robosuite/resolution.sh and proprio_ro.sh first" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5" "$P6/panda+ro6100.hdf5" \
+  "$P6/samples-dp3-panda+ro6100.hdf5" "$P6/v-ro-probs/model.safetensors"
 mkdir -p "$P"
 cams=(--camera agentview_image --camera robot0_eye_in_hand_image)
 proprio=(--proprio robot0_eef_pos:3 --proprio robot0_eef_quat:4 --proprio robot0_gripper_qpos:2)

@@ -35,9 +35,7 @@ results="${results:-$out/proprio.jsonl}"
 source bench/robosuite/common.sh
 L="$out/Lift"
 P="$out/p5"
-for f in "$L/panda.hdf5" "$L/dp3.pt" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5"; do
-  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/resolution.sh first" >&2; exit 1; }
-done
+require_files "run bench/robosuite/resolution.sh first" "$L/panda.hdf5" "$L/dp3.pt" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5"
 mkdir -p "$P"
 proprio=(--proprio robot0_eef_pos:3 --proprio robot0_eef_quat:4 --proprio robot0_gripper_qpos:2)
 echo "== world models with proprioception ($(date +%T))"

@@ -39,9 +39,7 @@ source bench/robosuite/common.sh
 L="$out/Lift"
 P="$out/p5"
 P6="$out/p6"
-for f in "$L/panda.hdf5" "$L/dp3.pt" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5" ; do
-  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/resolution.sh and proprio.sh first" >&2; exit 1; }
-done
+require_files "run bench/robosuite/resolution.sh and proprio.sh first" "$L/panda.hdf5" "$L/dp3.pt" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5" 
 mkdir -p "$P6"
 proprio=(--proprio robot0_eef_pos:3 --proprio robot0_eef_quat:4 --proprio robot0_gripper_qpos:2)
 echo "== data: demos + the DP's rollouts ($(date +%T))"

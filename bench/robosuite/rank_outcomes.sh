@@ -23,9 +23,7 @@ bench_args bundle name labels results flags history -- "$@"
 [ -n "$bundle" ] && [ -n "$name" ] && [ -n "$labels" ] && [ -n "$results" ] \
   || { echo "--bundle, --name, --labels and --results are needed" >&2; exit 2; }
 read -r -a files <<< "$labels"
-for f in "${files[@]}" "$bundle/config.json"; do
-  [ -e "$f" ] || { echo "missing $f" >&2; exit 1; }
-done
+require_files "" "${files[@]}" "$bundle/config.json"
 source bench/robosuite/common.sh
 mkdir -p "$(dirname "$results")"
 for f in "${files[@]}"; do

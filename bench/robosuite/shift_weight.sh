@@ -48,9 +48,7 @@ P6="$out/p6"
 P7="$out/p7"
 data="$P6/panda+ro6100.hdf5"
 dp_samples="$P6/samples-dp3-panda+ro6100.hdf5"
-for f in "$L/panda.hdf5" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5" "$data" "$dp_samples"; do
-  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/resolution.sh and proprio_ro.sh first" >&2; exit 1; }
-done
+require_files "run bench/robosuite/resolution.sh and proprio_ro.sh first" "$L/panda.hdf5" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5" "$data" "$dp_samples"
 mkdir -p "$P7"
 # The reference: the default bundle as shipped before this pass (commit 935be26), kept apart
 # from bundles/lift-panda-small, which this pass may replace.

@@ -33,10 +33,8 @@ B="$out/$task-ol"
 W="$B/target-w$target_weight"
 results="${results:-$W/results.jsonl}"
 labels="${labels:-$T/labels-dp$dp-7000.hdf5 $T/labels-dp$dp-7100.hdf5}"
-for f in "$B/v-ol-probs/model.safetensors" "$B/panda+ro6100.hdf5" "$B/samples-dp$dp-panda+ro6100.hdf5" \
-  "$B/chunk-pos-7000.hdf5" "$B/chunk-pos-7100.hdf5" "$T/heldout.hdf5" "$T/panda.hdf5"; do
-  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/task_bundle.sh --task $task --dp $dp first" >&2; exit 1; }
-done
+require_files "run bench/robosuite/task_bundle.sh --task $task --dp $dp first" "$B/v-ol-probs/model.safetensors" "$B/panda+ro6100.hdf5" "$B/samples-dp$dp-panda+ro6100.hdf5" \
+  "$B/chunk-pos-7000.hdf5" "$B/chunk-pos-7100.hdf5" "$T/heldout.hdf5" "$T/panda.hdf5"
 source bench/robosuite/common.sh
 mkdir -p "$W"
 data="$B/panda+ro6100.hdf5"

@@ -56,9 +56,7 @@ resolution_name="$task"
 [ "$image_size" = 64 ] || { M="$B/px$image_size"; name="$task-ol-px$image_size"; resolution_name="$name"; }
 results="${results:-$out/$name.jsonl}"
 source bench/robosuite/common.sh
-for f in "$T/panda.hdf5" "$T/heldout.hdf5" "$T/dp$dp.pt"; do
-  [ -e "$f" ] || { echo "missing $f: run bench/robosuite/steering.sh --scale cpu --tasks $task --stop-after headroom first" >&2; exit 1; }
-done
+require_files "run bench/robosuite/steering.sh --scale cpu --tasks $task --stop-after headroom first" "$T/panda.hdf5" "$T/heldout.hdf5" "$T/dp$dp.pt"
 mkdir -p "$B" "$M"
 horizon=$([ "$task" = Lift ] && echo 200 || echo 400)
 policy="$T/dp$dp.pt"

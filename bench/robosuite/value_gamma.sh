@@ -29,9 +29,7 @@ source bench/robosuite/common.sh
 B="$out/$task-ol"
 data="$B/panda+ro6100.hdf5"
 samples="$B/samples-dp$dp-panda+ro6100.hdf5"
-for f in "$B/wm-ol/model.safetensors" "$B/v-ol-probs/model.safetensors" "$data" "$samples"; do
-  [ -e "$f" ] || { echo "missing $f: run task_bundle.sh --task $task --dp $dp --out $out first" >&2; exit 1; }
-done
+require_files "run task_bundle.sh --task $task --dp $dp --out $out first" "$B/wm-ol/model.safetensors" "$B/v-ol-probs/model.safetensors" "$data" "$samples"
 mkdir -p "$(dirname "$results")"
 names=("$task-ol")
 dirs=("$B/v-ol-probs")

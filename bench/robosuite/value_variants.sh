@@ -26,9 +26,7 @@ bench_args out results -- "$@"
 results="${results:-$out/value-variants.jsonl}"
 source bench/robosuite/common.sh
 L="$out/Lift"
-for f in "$L/panda.hdf5" "$L/dp3.pt" "$L/labels-7000.hdf5" "$out/wm/model.safetensors"; do
-  [ -e "$f" ] || { echo "missing $f: run steering.sh --scale cpu and train_small.sh first" >&2; exit 1; }
-done
+require_files "run steering.sh --scale cpu and train_small.sh first" "$L/panda.hdf5" "$L/dp3.pt" "$L/labels-7000.hdf5" "$out/wm/model.safetensors"
 for s in 6000 6100; do
   [ -f "$L/rollouts-dp3-$s.hdf5" ] || spawn "$py" "$here/rollouts.py" --policy "$L/dp3.pt" --episodes 40 --seed "$s" --out "$L/rollouts-dp3-$s.hdf5"
 done

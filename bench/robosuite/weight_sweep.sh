@@ -6,10 +6,7 @@
 # windows, 16 steps, seed 0), once. Sets bundle.
 banked_default() {
   L="$out/Lift"
-  local f
-  for f in "$L/panda.hdf5" "$L/heldout.hdf5" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5"; do
-    [ -e "$f" ] || { echo "missing $f: run bench/robosuite/shift_weight.sh first" >&2; exit 1; }
-  done
+  require_files "run bench/robosuite/shift_weight.sh first" "$L/panda.hdf5" "$L/heldout.hdf5" "$L/chunk-pos-7000.hdf5" "$L/chunk-pos-7100.hdf5"
   mkdir -p "$1"
   bundle="$1/$2"
   if [ ! -f "$bundle/data_bank.safetensors" ]; then
