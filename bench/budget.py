@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT / "bench" / "robosuite"))
 
 def label_requests(path: str, limit: int):
     """(images, plans, proprio values by key) of the states of a ranking.py label file."""
-    from ranking import read_states
+    from label_file import read_states
 
     _, states = read_states(path)
     for s in states[:limit]:

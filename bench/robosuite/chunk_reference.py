@@ -31,7 +31,9 @@ import sys
 
 import numpy as np
 
-import ranking
+import label_file
+import ranking_report
+import ranking_stats
 
 # The object's position key per task (`chunk_end/KEY`).
 OBJECT_KEYS = ("cube_pos", "Can_pos")
@@ -88,22 +90,22 @@ def load(paths: list[str]) -> tuple[set[str], list[dict]]:
     """The tasks named by `paths` and their states, pooled."""
     tasks, states = set(), []
     for path in paths:
-        meta, more = ranking.read_states(path)
+        meta, more = label_file.read_states(path)
         tasks.add(str(meta.get("task")))
         states += more
     return tasks, states
 
 
 def references(states: list[dict], fit_states: list[dict]) -> dict:
-    """The ranking figures (`ranking.metrics`) of the chunk-end references on `states`; the probe
+    """The ranking figures (`ranking_stats.metrics`) of the chunk-end references on `states`; the probe
     only when `fit_states` is not empty."""
     lacking = [s["name"] for s in states if s["chunk_shaped"] is None or not s["chunk_end"]]
     if lacking:
         raise ValueError(f"{len(lacking)} states store no chunk-end labels (first: {lacking[0]}); relabel with this ranking.py")
-    out = {"chunk-end shaped reward": ranking.metrics(states, "chunk_shaped")}
+    out = {"chunk-end shaped reward": ranking_stats.metrics(states, "chunk_shaped")}
     if fit_states:
         probe_scores(fit_states, states)
-        out["chunk-end probe"] = ranking.metrics(states, "probe")
+        out["chunk-end probe"] = ranking_stats.metrics(states, "probe")
     return out
 
 
@@ -118,7 +120,7 @@ def report(path: str) -> None:
         fit = ", ".join(pathlib.Path(p).name for p in r["fit"]) or "-"
         for name, m in r["references"].items():
             print(f"| {r['task']} | {files} | {fit if name == 'chunk-end probe' else '-'} | {name} | {m['states']} ({m['mixed_states']}) | "
-                  f"{ranking.interval(m['auc'], m['auc_ci95'])} | {ranking.points_interval(m['top1_minus_mean_points'], m['top1_minus_mean_ci95'])} |")
+                  f"{ranking_report.interval(m['auc'], m['auc_ci95'])} | {ranking_report.points_interval(m['top1_minus_mean_points'], m['top1_minus_mean_ci95'])} |")
 
 
 def main() -> None:
@@ -143,7 +145,7 @@ def main() -> None:
         refs = references(states, fit_states)
     except ValueError as e:
         raise SystemExit(f"{args.labels + args.fit}: {e}") from None
-    ranking.emit({"kind": "chunk_reference", "task": tasks.pop(), "labels": args.labels, "fit": args.fit, "references": refs}, args.out)
+    ranking_report.emit({"kind": "chunk_reference", "task": tasks.pop(), "labels": args.labels, "fit": args.fit, "references": refs}, args.out)
 
 
 if __name__ == "__main__":

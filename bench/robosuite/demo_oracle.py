@@ -34,7 +34,7 @@ import h5py
 import numpy as np
 
 import sim
-from ranking import average_ranks, bootstrap, spearman
+from ranking_stats import average_ranks, bootstrap, spearman
 
 CHECK_KEYS = ("cube_pos", "robot0_eef_pos")
 

@@ -26,7 +26,8 @@ import torch.nn.functional as F
 
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1] / "bench" / "pytorch"))
-import ranking  # noqa: E402
+import label_file  # noqa: E402
+import ranking_stats  # noqa: E402
 import side_by_side  # noqa: E402
 
 
@@ -69,7 +70,7 @@ def main() -> None:
     net = side_by_side.Network(pathlib.Path(args.bundle))
     states = []
     for path in args.labels:
-        states += ranking.read_states(path)[1]
+        states += label_file.read_states(path)[1]
     with torch.inference_mode():
         for s in states:
             feat = imagined(net, s)
@@ -81,7 +82,7 @@ def main() -> None:
             s["reward"] = two_hot_mean(net, "reward", feat).sum(-1).numpy().astype(np.float64)
     out = {"bundle": args.bundle, "labels": args.labels}
     for key in ("value", "value_last", "reward"):
-        m = ranking.metrics(states, key)
+        m = ranking_stats.metrics(states, key)
         out[key] = {k: m[k] for k in ("mixed_states", "auc", "auc_ci95", "top1_minus_mean_points", "spearman_shaped")}
     print(json.dumps(out))
 

@@ -33,7 +33,7 @@ import torch
 import dp
 import progress
 import sim
-from ranking import proprio, proprio_of
+from label_file import proprio, proprio_of
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "clients" / "python" / "src"))

@@ -24,7 +24,8 @@ import sys
 import h5py
 import numpy as np
 
-from ranking import is_mixed, read_states
+from label_file import read_states
+from ranking_stats import is_mixed
 
 
 def training_placements(path: str, count: int) -> np.ndarray:
@@ -89,7 +90,7 @@ def split(rows: list[dict], placements: np.ndarray, edges: list[float]) -> list[
 
 
 def label_states(paths: list[str]) -> tuple[list[dict], list[dict]]:
-    """Every state of `ranking.py label` files (read by `ranking.read_states`), each with its
+    """Every state of `ranking.py label` files (read by `label_file.read_states`), each with its
     episode as (file, number); and each file's attributes, in the order of `paths`."""
     metas, states = [], []
     for path in paths:

@@ -28,7 +28,6 @@ the chunk-end shaped reward. One JSON line (`--out` appends it).
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 
@@ -39,7 +38,9 @@ import torch
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1] / "bench" / "pytorch"))
 import diagnose_ranking  # noqa: E402
-import ranking  # noqa: E402
+import label_file  # noqa: E402
+import ranking_report  # noqa: E402
+import ranking_stats  # noqa: E402
 import side_by_side  # noqa: E402
 
 OBJECT_KEYS = ("cube_pos", "Can_pos")
@@ -140,7 +141,7 @@ def probe(fit: list[dict], held: list[dict], feature: str, target: str, within: 
 
 
 def ranking_by(states: list[dict], key: str) -> dict:
-    m = ranking.chunk_metrics(states, key)
+    m = ranking_stats.chunk_metrics(states, key)
     return {k: m[k] for k in ("chunk_states", "spearman_chunk", "spearman_chunk_ci95", "chunk_top1_minus_mean", "chunk_top1_minus_mean_ci95")}
 
 
@@ -149,7 +150,7 @@ def read(paths: list[str]) -> tuple[list[dict], int]:
     for path in paths:
         with h5py.File(path, "r") as f:
             executes.add(int(f.attrs["execute"]))
-        more = ranking.read_states(path)[1]
+        more = label_file.read_states(path)[1]
         missing = [s["name"] for s in more if "robot0_eef_pos" not in s["chunk_end"] or s["chunk_shaped"] is None]
         if missing:
             raise SystemExit(f"{path}: states {missing[:3]} store no chunk-end positions (label them again with this ranking.py)")
@@ -188,7 +189,7 @@ def main() -> None:
             for s in held:
                 s["probe"] = ridge_predict(model, s["feat"] - s["feat"].mean(0))[:, 0]
     line["ranking"] = {"bundle_score": ranking_by(held, "score"), "reward_probe": ranking_by(held, "probe")}
-    ranking.emit(line, args.out)
+    ranking_report.emit(line, args.out)
 
 
 if __name__ == "__main__":

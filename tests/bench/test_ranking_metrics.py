@@ -8,35 +8,37 @@ import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "bench" / "robosuite"))
 import ranking  # noqa: E402
+import ranking_report  # noqa: E402
+import ranking_stats  # noqa: E402
 
 
 def test_auc_is_one_when_every_success_outscores_every_failure():
     scores = np.array([0.9, 0.1, 0.8, 0.2])
     success = np.array([1, 0, 1, 0])
-    assert ranking.auc(scores, success) == 1.0
-    assert ranking.auc(-scores, success) == 0.0
+    assert ranking_stats.auc(scores, success) == 1.0
+    assert ranking_stats.auc(-scores, success) == 0.0
 
 
 def test_auc_counts_ties_half():
-    assert ranking.auc(np.array([0.5, 0.5]), np.array([1, 0])) == 0.5
+    assert ranking_stats.auc(np.array([0.5, 0.5]), np.array([1, 0])) == 0.5
     # one success above one failure and tied with the other: (1 + 0.5) / 2
-    assert ranking.auc(np.array([0.5, 0.1, 0.5]), np.array([1, 0, 0])) == 0.75
+    assert ranking_stats.auc(np.array([0.5, 0.1, 0.5]), np.array([1, 0, 0])) == 0.75
 
 
 def test_top_gain_is_the_chosen_success_minus_the_mean_in_points():
     success = np.array([0, 0, 1, 0])
-    assert ranking.top_gain(np.array([0.1, 0.2, 0.9, 0.3]), success) == pytest.approx(75.0)
-    assert ranking.top_gain(np.array([0.9, 0.2, 0.1, 0.3]), success) == pytest.approx(-25.0)
+    assert ranking_stats.top_gain(np.array([0.1, 0.2, 0.9, 0.3]), success) == pytest.approx(75.0)
+    assert ranking_stats.top_gain(np.array([0.9, 0.2, 0.1, 0.3]), success) == pytest.approx(-25.0)
     # a tie at the top takes the mean of the tied candidates
-    assert ranking.top_gain(np.array([0.9, 0.2, 0.9, 0.3]), success) == pytest.approx(25.0)
+    assert ranking_stats.top_gain(np.array([0.9, 0.2, 0.9, 0.3]), success) == pytest.approx(25.0)
 
 
 def test_spearman_uses_average_ranks():
     a = np.array([1.0, 2.0, 3.0, 4.0])
-    assert ranking.spearman(a, a * 10) == pytest.approx(1.0)
-    assert ranking.spearman(a, -a) == pytest.approx(-1.0)
-    assert ranking.average_ranks(np.array([3.0, 1.0, 3.0])).tolist() == [1.5, 0.0, 1.5]
-    assert ranking.spearman(a, np.ones(4)) == 0.0
+    assert ranking_stats.spearman(a, a * 10) == pytest.approx(1.0)
+    assert ranking_stats.spearman(a, -a) == pytest.approx(-1.0)
+    assert ranking_stats.average_ranks(np.array([3.0, 1.0, 3.0])).tolist() == [1.5, 0.0, 1.5]
+    assert ranking_stats.spearman(a, np.ones(4)) == 0.0
 
 
 def test_metrics_keep_only_mixed_states_for_auc_and_gain():
@@ -44,7 +46,7 @@ def test_metrics_keep_only_mixed_states_for_auc_and_gain():
         {"success": np.array([1.0, 0.0]), "shaped": np.array([1.0, 0.0]), "score": np.array([2.0, 1.0])},
         {"success": np.array([1.0, 1.0]), "shaped": np.array([0.5, 0.5]), "score": np.array([2.0, 1.0])},
     ]
-    m = ranking.metrics(states, "score")
+    m = ranking_stats.metrics(states, "score")
     assert (m["states"], m["mixed_states"], m["varied_states"]) == (2, 1, 1)
     assert m["auc"] == 1.0
     assert m["top1_minus_mean_points"] == pytest.approx(50.0)
@@ -55,7 +57,7 @@ def test_metrics_keep_only_mixed_states_for_auc_and_gain():
 def test_label_noise_is_none_when_the_candidate_decides_the_outcome():
     # Candidates 0 and 2 always succeed, 1 and 3 never: every run agrees.
     decided = np.array([[1, 1, 1, 1], [0, 0, 0, 0], [1, 1, 1, 1], [0, 0, 0, 0]], dtype=float)
-    figures = ranking.noise_figures([decided, decided[::-1]])
+    figures = ranking_stats.noise_figures([decided, decided[::-1]])
     assert figures["icc"] == pytest.approx(1.0)
     assert figures["ceiling_auc"] == pytest.approx(1.0)
     assert figures["mixed_states"] == 2
@@ -65,10 +67,10 @@ def test_label_noise_ceiling_is_chance_when_outcomes_ignore_the_candidate():
     # Each run a coin flip for every candidate alike: the other runs say nothing about this one.
     rng = np.random.default_rng(3)
     runs = [np.tile(rng.integers(0, 2, size=(1, 6)), (8, 1)).astype(float) for _ in range(200)]
-    figures = ranking.noise_figures(runs)
+    figures = ranking_stats.noise_figures(runs)
     assert figures["ceiling_auc"] is None, "no run is mixed across candidates"
     noisy = [rng.integers(0, 2, size=(8, 6)).astype(float) for _ in range(300)]
-    figures = ranking.noise_figures(noisy)
+    figures = ranking_stats.noise_figures(noisy)
     assert abs(figures["ceiling_auc"] - 0.5) < 0.03
     assert abs(figures["icc"]) < 0.05
 
@@ -76,13 +78,13 @@ def test_label_noise_ceiling_is_chance_when_outcomes_ignore_the_candidate():
 def test_chunk_metrics_reward_the_ranker_that_orders_chunk_rewards():
     chunk = np.array([0.1, 0.5, 0.3, 0.9])
     states = [{"chunk_shaped": chunk, "good": chunk * 2, "bad": -chunk}, {"chunk_shaped": np.ones(4), "good": chunk, "bad": chunk}]
-    good = ranking.chunk_metrics(states, "good")
-    bad = ranking.chunk_metrics(states, "bad")
+    good = ranking_stats.chunk_metrics(states, "good")
+    bad = ranking_stats.chunk_metrics(states, "bad")
     assert good["chunk_states"] == 1, "a state whose chunks all end alike says nothing"
     assert good["spearman_chunk"] == pytest.approx(1.0) and bad["spearman_chunk"] == pytest.approx(-1.0)
     assert good["chunk_top1_minus_mean"] == pytest.approx(0.9 - chunk.mean())
     assert bad["chunk_top1_minus_mean"] == pytest.approx(0.1 - chunk.mean())
-    assert ranking.chunk_metrics([{"chunk_shaped": None, "good": chunk}], "good")["spearman_chunk"] is None
+    assert ranking_stats.chunk_metrics([{"chunk_shaped": None, "good": chunk}], "good")["spearman_chunk"] is None
 
 
 def test_fallback_metrics_measure_steering_against_the_base_policys_first_sample():
@@ -92,7 +94,7 @@ def test_fallback_metrics_measure_steering_against_the_base_policys_first_sample
         {"score": np.array([0.0, 0.1, 0.9]), "chunk_shaped": np.array([0.0, 0.2, 1.0]), "m": 0.8},
         {"score": np.array([0.4, 0.5, 0.45]), "chunk_shaped": np.array([0.5, 0.0, 0.5]), "m": 0.05},
     ]
-    out = ranking.fallback_metrics(states, "score", "m")
+    out = ranking_stats.fallback_metrics(states, "score", "m")
     assert out["steer_gain_vs_base"] == pytest.approx((1.0 - 0.5) / 2)
     assert out["steer_hurts_share"] == 0.5
     assert out["margin_spearman_with_gain"] == pytest.approx(1.0)
@@ -190,7 +192,7 @@ def test_headroom_pools_runs_of_one_configuration_and_keeps_lookaheads_apart():
         return {"kind": "headroom", "task": "PickPlaceCan", "policy": "state DP, 5 demos", "lookahead": lookahead, "first_episode": first,
                 "dp_outcomes": dp, "oracle": {"32": {"outcomes": oracle}}}
 
-    pooled = ranking.headroom_pairs([
+    pooled = ranking_report.headroom_pairs([
         run(0, [1, 1, 0], [0, 0, 0]),
         run(16, [1, 1, 0], [1, 1, 1]),
         run(16, [0, 1], [1, 1], first=3),
@@ -203,3 +205,15 @@ def test_headroom_pools_runs_of_one_configuration_and_keeps_lookaheads_apart():
     assert ahead["dp"] == pytest.approx(60.0) and ahead["oracle"] == pytest.approx(100.0)
     # two wins and no loss: the exact one-sided p is 1/4
     assert ahead["p"] == pytest.approx(0.25)
+
+
+def test_the_command_line_runs_a_subcommand(tmp_path):
+    import json
+    import subprocess
+
+    results = tmp_path / "results.jsonl"
+    results.write_text(json.dumps({"kind": "choice", "by": "mean AUC over tuning seeds", "seeds": [7000], "mean_auc": {"a": 0.6}, "chosen": "a"}) + "\n")
+    script = pathlib.Path(__file__).resolve().parents[2] / "bench" / "robosuite" / "ranking.py"
+    done = subprocess.run([sys.executable, str(script), "report", str(results)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "Chosen by mean AUC over tuning seeds (7000): **a** (of a 0.600)." in done.stdout

@@ -84,7 +84,7 @@ def test_the_nearest_distance_is_to_the_closest_placement_in_x_and_y():
 
 def labels(path, states, seed=7000, where=True):
     """A `ranking.py label` file: (episode, t, object start, candidates' successes) per state,
-    with the datasets `ranking.read_states` reads; `where=False` leaves out the state's episode,
+    with the datasets `label_file.read_states` reads; `where=False` leaves out the state's episode,
     step and object start (a file from before they were written)."""
     with h5py.File(path, "w") as f:
         f.attrs.update({"seed": seed, "first_replan": 2, "execute": 8})
