@@ -4,9 +4,11 @@ For a one-sided exact McNemar test at level alpha: among n paired episodes, each
 by the steered arm with probability p_win, lost with p_loss, tied otherwise; the test conditions
 on the D discordant pairs and rejects when the wins W satisfy P(Binomial(D, 1/2) >= W) <= alpha.
 Power is computed exactly by summing over D and W. Prints the smallest n (in steps of 10)
-reaching the target power for each assumed (p_win, p_loss).
+reaching the target power for each assumed (p_win, p_loss); with `--pairs N... --win P --loss Q`,
+the power at those n for that one effect instead (a test's power, said before it runs).
 
   python power.py --alpha 0.05 --power 0.8
+  python power.py --pairs 14 20 29 40 50 --win 0.25 --loss 0.05
 """
 
 from __future__ import annotations
@@ -38,7 +40,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--alpha", type=float, default=0.05)
     parser.add_argument("--power", type=float, default=0.8)
+    parser.add_argument("--pairs", type=int, nargs="+", help="print the power at these numbers of pairs (with --win and --loss)")
+    parser.add_argument("--win", type=float, help="P(the steered arm wins a pair), with --pairs")
+    parser.add_argument("--loss", type=float, help="P(it loses a pair), with --pairs")
     args = parser.parse_args()
+    if args.pairs:
+        if args.win is None or args.loss is None or not 0 < args.win + args.loss <= 1:
+            parser.error("--pairs needs --win and --loss, with 0 < win + loss <= 1")
+        print(f"| pairs | power at P(win) {args.win}, P(loss) {args.loss}, one-sided alpha {args.alpha} |\n|---|---|")
+        for n in args.pairs:
+            print(f"| {n} | {power(n, args.win, args.loss, args.alpha):.0%} |")
+        return
     print(f"| effect (points) | P(win) | P(loss) | pairs for {args.power:.0%} power at one-sided alpha {args.alpha} |\n|---|---|---|---|")
     for p_win, p_loss in [(0.15, 0.05), (0.125, 0.025), (0.20, 0.10), (0.10, 0.04), (0.08, 0.02)]:
         n = next((n for n in range(10, 1001, 10) if power(n, p_win, p_loss, args.alpha) >= args.power), None)
