@@ -1,7 +1,7 @@
 # Sourced by the simulator scripts of bench/robosuite (run.sh, steering.sh, train_small.sh) from
 # the repository root with $root set: the project's set-up, EGL for offscreen rendering, the
 # release build, the pinned simulator venv, and the lanes that run independent stages side by
-# side. Sets lps, py, here; defines spawn, join, served_ranking, served_demo_rank,
+# side. Sets lps, py, here; defines spawn, join, served_ranking, outcome_scores, served_demo_rank,
 # served_demo_record, pin_binary, shipped_default, task_value_head and task_gates.
 eval "$(bash scripts/setup.sh)"
 # Offscreen rendering on the CPU through EGL (Mesa): Debian's libegl1 + libopengl0.
@@ -58,6 +58,12 @@ served_ranking() {
   shift
   LPS="$lps" bash scripts/with-server.sh "$bundle" "${flags[@]}" -- bash -c '"$0" "$1" rank --addr "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \
     "$py" "$here/ranking.py" "$@"
+}
+
+# outcome_scores RESULTS NAME LABELS: where rank_outcomes.sh keeps bundle NAME's per-state scores
+# on one label file (`ranking.py rank --scores-out`), beside RESULTS.
+outcome_scores() {
+  echo "$(dirname "$1")/scores-$2-$(basename "$3" .hdf5).json"
 }
 
 # served_demo_rank JSON NAME DATA RESULTS BUNDLE [SERVE FLAGS...]: the main job's check (`lps

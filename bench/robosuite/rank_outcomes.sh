@@ -30,7 +30,7 @@ for f in "${files[@]}"; do
   echo "== $name on $f ($(date +%T))"
   # shellcheck disable=SC2086 # the flags are words
   served_ranking "$bundle" $flags -- --labels "$f" --bundle "$name" --history "$history" --out "$results" \
-    --scores-out "$(dirname "$results")/scores-$name-$(basename "$f" .hdf5).json" > /dev/null
+    --scores-out "$(outcome_scores "$results" "$name" "$f")" > /dev/null
 done
 "$py" "$here/ranking.py" report "$results" > "${results%.jsonl}.md"
 cat "${results%.jsonl}.md"

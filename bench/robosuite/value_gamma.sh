@@ -44,7 +44,7 @@ done
 rank() {
   local f
   for f in $3; do
-    [ -f "$(dirname "$results")/scores-$1-$(basename "$f" .hdf5).json" ] && continue
+    [ -f "$(outcome_scores "$results" "$1" "$f")" ] && continue
     bash "$here/rank_outcomes.sh" --bundle "$2" --name "$1" --labels "$f" --results "$results" --flags "--imagine probs" > /dev/null
   done
 }
@@ -63,7 +63,7 @@ if [ -n "$report" ]; then
     rank "${names[$i]}" "${dirs[$i]}" "$report"
   done
   if [ "$chosen" != "$task-ol" ]; then
-    scores() { local f; for f in "${report_files[@]}"; do echo "$(dirname "$results")/scores-$1-$(basename "$f" .hdf5).json"; done; }
+    scores() { local f; for f in "${report_files[@]}"; do outcome_scores "$results" "$1" "$f"; done; }
     # shellcheck disable=SC2046 # one path per line, no spaces
     "$py" "$here/ranking.py" paired --a $(scores "$task-ol") --b $(scores "$chosen") --out "$results" > /dev/null
   fi
