@@ -4,7 +4,7 @@ Reads `ranking.py rank` lines of a results file and, for each candidate bundle, 
 per-seed AUC (score against success, over mixed states) over the tuning label seeds; the
 candidate with the highest mean is chosen (ties: the one named first, so list the baseline
 first). Every candidate must have a row on every tuning seed. Prints the chosen bundle's name and
-appends one `choice` JSON line to `--out`, so that what was chosen, and on what, is in the
+appends one `choice` JSON line to `--out` (once: a rerun that chooses the same adds none), so that what was chosen, and on what, is in the
 results beside the rows it was chosen from.
 
   python choose.py --results tuning.jsonl --bundles base g0.99 g0.997 --seeds 7000 7100 7300 --out tuning.jsonl
@@ -42,6 +42,20 @@ def choose(means: dict[str, float]) -> str:
     return next(b for b, v in means.items() if v == best)
 
 
+def record(out: str, line: dict) -> None:
+    """Appends the choice `line` to `out`, unless the same choice is already there (a rerun over
+    the same rows chooses the same again)."""
+    text = json.dumps(line)
+    try:
+        with open(out) as f:
+            if any(existing.strip() == text for existing in f):
+                return
+    except FileNotFoundError:
+        pass
+    with open(out, "a") as f:
+        f.write(text + "\n")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", required=True, help="a results file holding the candidates' rank rows")
@@ -54,9 +68,8 @@ def main() -> None:
     means = mean_aucs(rows, args.bundles, args.seeds)
     chosen = choose(means)
     if args.out:
-        with open(args.out, "a") as f:
-            f.write(json.dumps({"kind": "choice", "by": "mean AUC over tuning seeds", "seeds": args.seeds,
-                                "mean_auc": {b: round(v, 4) for b, v in means.items()}, "chosen": chosen}) + "\n")
+        record(args.out, {"kind": "choice", "by": "mean AUC over tuning seeds", "seeds": args.seeds,
+                          "mean_auc": {b: round(v, 4) for b, v in means.items()}, "chosen": chosen})
     print(chosen)
 
 

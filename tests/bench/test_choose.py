@@ -32,3 +32,14 @@ def test_a_candidate_missing_a_seed_or_its_auc_is_refused_by_name():
         choose.mean_aucs([row("late", 1, 0.7)], ["late"], [1, 2])
     with pytest.raises(SystemExit, match="flat has no AUC"):
         choose.mean_aucs([row("flat", 1, None)], ["flat"], [1])
+
+
+def test_a_choice_is_recorded_once_however_often_it_is_made_again(tmp_path):
+    out = tmp_path / "results.jsonl"
+    first = {"kind": "choice", "seeds": [1], "mean_auc": {"a": 0.6, "b": 0.5}, "chosen": "a"}
+    choose.record(str(out), first)
+    choose.record(str(out), first)
+    # A different choice (new rows moved the means) is recorded beside it.
+    choose.record(str(out), {**first, "mean_auc": {"a": 0.6, "b": 0.7}, "chosen": "b"})
+    assert [line.count('"chosen"') for line in out.read_text().splitlines()] == [1, 1]
+    assert '"chosen": "b"' in out.read_text().splitlines()[1]
