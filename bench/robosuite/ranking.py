@@ -163,16 +163,21 @@ def paired(args) -> None:
 
 def noise(args) -> None:
     """`noise_figures` of label files written with `--continuations R`; one JSON line."""
-    runs = []
+    runs, steps = [], []
     for path in args.labels:
         with h5py.File(path, "r") as f:
             for g in f["states"].values():
                 if "success_runs" not in g:
                     raise SystemExit(f"{path}: no success_runs (label it with --continuations R > 1)")
                 runs.append(np.asarray(g["success_runs"]).astype(np.float64))
+                steps.append(int(g.attrs["t"]) if "t" in g.attrs else None)
     if not runs:
         raise SystemExit("no labelled states in " + ", ".join(args.labels))
     line = {"kind": "label_noise", "labels": args.labels, **noise_figures(runs)}
+    known = sorted({t for t in steps if t is not None})
+    if len(known) > 1:
+        # where in the episode the candidate decides: the same figures per step the states were taken at
+        line["by_step"] = {str(t): noise_figures([x for x, at in zip(runs, steps) if at == t]) for t in known}
     emit(line, args.out)
 
 

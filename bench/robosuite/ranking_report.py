@@ -73,8 +73,10 @@ def report(args) -> None:
         print("| labels | states (mixed) | candidates x continuations | success | ICC of outcomes within a candidate | ceiling AUC against one run |\n|---|---|---|---|---|---|")
         for r in noise_rows:
             files = ", ".join(pathlib.Path(p).name for p in r["labels"])
-            print(f"| {files} | {r['states']} ({r['mixed_states']}) | {r['candidates']} x {r['continuations']} | {100 * r['success_rate']:.0f}% | "
-                  f"{interval(r['icc'], r['icc_ci95'])} | {interval(r['ceiling_auc'], r['ceiling_auc_ci95'])} |")
+            parts = [("", r)] + [(f", step {t}", v) for t, v in r.get("by_step", {}).items()]
+            for at, v in parts:
+                print(f"| {files}{at} | {v['states']} ({v['mixed_states']}) | {v['candidates']} x {v['continuations']} | {100 * v['success_rate']:.0f}% | "
+                      f"{interval(v['icc'], v['icc_ci95'])} | {interval(v['ceiling_auc'], v['ceiling_auc_ci95'])} |")
         print()
     gates = [r for r in rows if r.get("kind") == "gates"]
     if gates:

@@ -217,3 +217,34 @@ def test_the_command_line_runs_a_subcommand(tmp_path):
     done = subprocess.run([sys.executable, str(script), "report", str(results)], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert "Chosen by mean AUC over tuning seeds (7000): **a** (of a 0.600)." in done.stdout
+
+
+def test_label_noise_is_broken_down_by_the_step_states_were_taken_at(tmp_path):
+    import argparse
+    import json
+
+    import h5py
+
+    # Step 16: the candidate decides (half always succeed); step 24: every run a coin flip.
+    rng = np.random.default_rng(5)
+    decided = np.repeat(np.array([[1], [0], [1], [0]], float), 3, axis=1)
+    path = tmp_path / "noise.hdf5"
+    with h5py.File(path, "w") as f:
+        for k in range(40):
+            g = f.create_group(f"states/state_{k:05d}")
+            g.attrs["t"] = 16 if k % 2 == 0 else 24
+            g.create_dataset("success_runs", data=(decided if k % 2 == 0 else rng.integers(0, 2, size=(4, 3))).astype(np.int8))
+    out = tmp_path / "noise.jsonl"
+    ranking.noise(argparse.Namespace(labels=[str(path)], out=str(out)))
+    line = json.loads(out.read_text())
+    assert line["states"] == 40
+    early, late = line["by_step"]["16"], line["by_step"]["24"]
+    assert early["states"] == late["states"] == 20
+    assert early["icc"] == pytest.approx(1.0) and early["ceiling_auc"] == pytest.approx(1.0)
+    assert late["icc"] < 0.5 and late["ceiling_auc"] < 0.8
+    # One step only: no breakdown.
+    with h5py.File(path, "a") as f:
+        for g in f["states"].values():
+            g.attrs["t"] = 16
+    ranking.noise(argparse.Namespace(labels=[str(path)], out=str(out)))
+    assert "by_step" not in json.loads(out.read_text().splitlines()[-1])
