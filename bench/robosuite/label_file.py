@@ -2,7 +2,8 @@
 ranks or counts states reads them through `read_states`.
 
 One HDF5 file per environment seed. Its attributes: task, robot, policy, seed, execute, horizon,
-candidates, return_steps, max_steps, first_replan, every. `states/state_NNNNN` per DP-visited
+candidates, return_steps, max_steps, first_replan, every, skipped_episodes (and placements,
+placement_count, within where `--placements` chose the episodes). `states/state_NNNNN` per DP-visited
 state: attributes `episode`, `t`, `object_pose` (the episode's initial object pose, JSON);
 `images/CAMERA` (the frames the policy saw), `plans` `[C, H, A]`, `success` `[C]`, `shaped` `[C]`
 (the shaped return over `return_steps`), `chunk_shaped` `[C]` and `chunk_end/KEY` `[C, D]`
@@ -19,6 +20,8 @@ import time
 
 import h5py
 import numpy as np
+
+from placements import nearest_distance, training_placements
 
 
 # Observation entries stored per candidate where its chunk ends (`chunk_end/KEY`, `[C, D]`).
@@ -52,18 +55,31 @@ def label(args) -> None:
     policy = dp.load(args.policy)
     env, _ = sim.make(args.task, args.robot, horizon=horizon, seed=args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    started, count = time.time(), 0
+    near = training_placements(args.placements, args.placement_count) if args.placements else None
+    started, count, labeled, skipped = time.time(), 0, 0, 0
     with h5py.File(args.out, "w") as f:
         f.attrs.update({"task": args.task, "robot": args.robot, "policy": args.policy, "seed": args.seed, "execute": args.execute,
                         "horizon": horizon, "candidates": args.candidates, "return_steps": args.return_steps,
                         "max_steps": args.max_steps, "first_replan": args.first_replan, "every": args.every})
+        if near is not None:
+            f.attrs.update({"placements": args.placements, "placement_count": args.placement_count, "within": args.within})
         root = f.create_group("states")
-        for e in range(args.episodes):
+        e = -1
+        while labeled < args.episodes:
+            e += 1
             # The main rollout renders (the frames the policy saw, and the recent ones a
             # history request carries); branches run with the cameras off unless the DP needs them.
             sim.cameras(env, True)
             obs = env.reset()
             pose = sim.object_pose(env, args.task)
+            if near is not None and nearest_distance(near, pose) > args.within:
+                # --placements: an object too far from every training placement, where this DP
+                # fails whatever the chunk (no candidate to rank); the next reset instead.
+                skipped += 1
+                if skipped > 20 * args.episodes:
+                    sys.exit(f"{skipped} episodes of seed {args.seed} started beyond {args.within} m of {args.placements}'s first {args.placement_count} placements; is --within too small?")
+                continue
+            labeled += 1
             replan, t, over = 0, 0, False
             taken = 0
             recent: list[tuple[dict, np.ndarray, dict]] = []
@@ -123,8 +139,9 @@ def label(args) -> None:
                     if over:
                         break
                 replan += 1
+        f.attrs["skipped_episodes"] = skipped
     print(json.dumps({"kind": "labels", "task": args.task, "file": args.out, "states": count, "episodes": args.episodes, "seed": args.seed,
-                      "candidates": args.candidates, "wall_s": round(time.time() - started, 1)}))
+                      "skipped_episodes": skipped, "candidates": args.candidates, "wall_s": round(time.time() - started, 1)}))
 
 
 def read_states(path: str) -> tuple[dict, list[dict]]:

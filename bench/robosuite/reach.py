@@ -21,27 +21,11 @@ import argparse
 import json
 import sys
 
-import h5py
 import numpy as np
 
 from label_file import read_states
+from placements import nearest_distance, training_placements
 from ranking_stats import is_mixed
-
-
-def training_placements(path: str, count: int) -> np.ndarray:
-    """The x, y object placements of the first `count` demos of `path` (demo-number order, the
-    demos `dp.py train --demos count` trains on), `[count, 2]`."""
-    with h5py.File(path, "r") as f:
-        names = sorted(f["data"].keys(), key=lambda name: int(name.split("_")[1]))
-        if len(names) < count:
-            sys.exit(f"{path} holds {len(names)} demos, fewer than --count {count}")
-        poses = []
-        for name in names[:count]:
-            pose = f["data"][name].attrs.get("object_pose")
-            if pose is None:
-                sys.exit(f"{path}: {name} has no object_pose attribute (made by an expert.py older than the attribute: record the demos again)")
-            poses.append(np.asarray(pose, dtype=np.float64)[:2])
-    return np.stack(poses)
 
 
 def band_name(edges: list[float], i: int) -> str:
@@ -51,11 +35,6 @@ def band_name(edges: list[float], i: int) -> str:
     if i == len(edges):
         return f">= {edges[-1] * 100:.0f} cm"
     return f"{edges[i - 1] * 100:.0f}-{edges[i] * 100:.0f} cm"
-
-
-def nearest_distance(placements: np.ndarray, start) -> float:
-    """The x, y distance from an object start (a pose: x, y first) to the nearest placement."""
-    return float(np.min(np.linalg.norm(placements - np.asarray(start[:2], dtype=np.float64), axis=1)))
 
 
 def bands_of(placements: np.ndarray, starts: list, edges: list[float]) -> np.ndarray:

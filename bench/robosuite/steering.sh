@@ -118,8 +118,12 @@ for task in $tasks; do
   # several times from its chunk's end, to measure how much of one run's outcome the candidate
   # decides (ICC) and the AUC ceiling of any ranker against single-run labels.
   echo "== $task: label noise ($(date +%T))"
+  # `smoke` labels them only where the object starts near a training placement (--placements),
+  # so that path runs in the real simulator too.
+  near=()
+  [ "$scale" != smoke ] || near=(--placements "$d/panda.hdf5" --placement-count "$label_dp" --within 0.05)
   make_labels noise "$noise_seeds" --episodes "$noise_episodes" --candidates "$noise_candidates" --states-per-episode "$noise_states" --max-steps "$max_steps" \
-      --continuations "$noise_runs" --history 0
+      --continuations "$noise_runs" --history 0 "${near[@]}"
   "$py" "$here/ranking.py" noise --labels "${made[@]}" --out "$out/results.jsonl"
   # Chunk labels: the shaped reward where each candidate's chunk ends (deterministic, what the
   # headroom oracle maximizes); one step of carrying on only, so they are quick.
