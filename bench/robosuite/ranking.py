@@ -40,7 +40,7 @@ import numpy as np
 
 from label_file import label, proprio_of, read_states
 from ranking_report import emit, report
-from ranking_stats import auc, bootstrap, chunk_metrics, fallback_metrics, is_mixed, metrics, noise_figures, sign_flip_p, similarity_fallback, spearman, top_gain
+from ranking_stats import auc, bootstrap, chunk_metrics, fallback_metrics, is_mixed, metrics, noise_figures, sign_flip_p, similarity_fallback, spearman, step_metrics, top_gain
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -102,6 +102,9 @@ def rank(args) -> None:
             **chunk_metrics(states, "score"), **fallback_metrics(states, "score", "relative_margin"), **similarity_fallback(states, "score"),
             "reference_shaped_return": {k: v for k, v in metrics(states, "shaped").items() if k in ("auc", "top1_minus_mean_points")},
             "wall_s": round(time.time() - started, 1)}
+    by_step = step_metrics(states, "score")
+    if by_step:
+        line["by_step"] = by_step
     emit(line, args.out)
     if args.scores_out:
         # Per-state scores, so that two bundles ranked on the same states can be compared

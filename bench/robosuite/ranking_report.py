@@ -146,3 +146,11 @@ def report(args) -> None:
             name = r["bundle"] + (f" (+{r['history_steps']} history steps)" if r.get("history_steps") else "")
             print(f"| {r['task']} | {name} | {', '.join(str(x) for x in r['label_seeds'])} | {r['states']} ({r['mixed_states']}) | {interval(r['auc'], r['auc_ci95'])} | "
                   f"{points_interval(r['top1_minus_mean_points'], r['top1_minus_mean_ci95'])} | {interval(r['spearman_shaped'], r['spearman_shaped_ci95'])} | {reference} |")
+        stepped = [r for r in ranking if r.get("by_step")]
+        if stepped:
+            print()
+            print("| task | bundle | label seed | step t | states (mixed) | AUC score vs success | top-1 minus mean, points |\n|---|---|---|---|---|---|---|")
+            for r in stepped:
+                for t, v in r["by_step"].items():
+                    print(f"| {r['task']} | {r['bundle']} | {', '.join(str(x) for x in r['label_seeds'])} | {t} | {v['states']} ({v['mixed_states']}) | "
+                          f"{interval(v['auc'], v['auc_ci95'])} | {points_interval(v['top1_minus_mean_points'], v['top1_minus_mean_ci95'])} |")

@@ -141,6 +141,16 @@ def metrics(states: list[dict], key: str, seed: int = 0) -> dict:
     }
 
 
+def step_metrics(states: list[dict], key: str) -> dict:
+    """Where in the episode `key`'s ranking holds: the success figures of `metrics` per step `t`
+    the states were taken at (`{}` when they were all taken at one step)."""
+    steps = sorted({s["t"] for s in states if s.get("t") is not None})
+    if len(steps) < 2:
+        return {}
+    keep = ("states", "mixed_states", "auc", "auc_ci95", "top1_minus_mean_points", "top1_minus_mean_ci95")
+    return {str(t): {k: v for k, v in metrics([s for s in states if s.get("t") == t], key).items() if k in keep} for t in steps}
+
+
 def sign_flip_p(diff: np.ndarray, rng: np.random.Generator, rounds: int = 20000) -> tuple[float, float]:
     """Sign-flip permutation p-values of paired differences' mean (the pairing unit is a state):
     two-sided, and one-sided that the mean is greater than zero."""

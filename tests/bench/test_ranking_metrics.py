@@ -248,3 +248,14 @@ def test_label_noise_is_broken_down_by_the_step_states_were_taken_at(tmp_path):
             g.attrs["t"] = 16
     ranking.noise(argparse.Namespace(labels=[str(path)], out=str(out)))
     assert "by_step" not in json.loads(out.read_text().splitlines()[-1])
+
+
+def test_step_metrics_split_the_ranking_by_the_step_states_were_taken_at():
+    # At t = 24 the score puts the success first, at t = 32 last.
+    good = {"t": 24, "success": np.array([1.0, 0.0, 0.0]), "shaped": np.zeros(3), "score": np.array([3.0, 2.0, 1.0])}
+    bad = {"t": 32, "success": np.array([1.0, 0.0, 0.0]), "shaped": np.zeros(3), "score": np.array([1.0, 2.0, 3.0])}
+    by_step = ranking_stats.step_metrics([good, bad, dict(good)], "score")
+    assert set(by_step) == {"24", "32"}
+    assert by_step["24"]["states"] == 2 and by_step["24"]["auc"] == 1.0
+    assert by_step["32"]["auc"] == 0.0 and by_step["32"]["top1_minus_mean_points"] == pytest.approx(-100 / 3, abs=1e-3)
+    assert ranking_stats.step_metrics([good, dict(good)], "score") == {}, "one step: nothing to split"
