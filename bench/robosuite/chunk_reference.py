@@ -25,9 +25,7 @@ the outcome is decided after the chunk, by the base policy's continuation.
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
-import sys
 
 import numpy as np
 
@@ -110,10 +108,7 @@ def references(states: list[dict], fit_states: list[dict]) -> dict:
 
 
 def report(path: str) -> None:
-    rows = [json.loads(line) for line in open(path) if line.strip()]
-    rows = [r for r in rows if r.get("kind") == "chunk_reference"]
-    if not rows:
-        raise SystemExit(f"{path} holds no chunk_reference lines")
+    rows = ranking_report.rows_of_kind(path, "chunk_reference")
     print("| task | labels | probe fit on | reference score | states (mixed) | AUC vs success | top-1 minus mean, points |\n|---|---|---|---|---|---|---|")
     for r in rows:
         files = ", ".join(pathlib.Path(p).name for p in r["labels"])
@@ -124,10 +119,7 @@ def report(path: str) -> None:
 
 
 def main() -> None:
-    if len(sys.argv) > 1 and sys.argv[1] == "report":
-        if len(sys.argv) != 3:
-            raise SystemExit("usage: chunk_reference.py report RESULTS.jsonl")
-        report(sys.argv[2])
+    if ranking_report.report_command("chunk_reference.py", report):
         return
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--labels", required=True, nargs="+", help="label files scored (the reported seeds; states pooled)")

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 
 import numpy as np
 
@@ -93,10 +92,7 @@ def scored_states(label_paths: list[str], score_paths: list[str]) -> tuple[str, 
 
 
 def report(path: str) -> None:
-    rows = [json.loads(line) for line in open(path) if line.strip()]
-    rows = [r for r in rows if r.get("kind") == "picks"]
-    if not rows:
-        raise SystemExit(f"{path} holds no picks lines")
+    rows = ranking_report.rows_of_kind(path, "picks")
     for r in rows:
         files = ", ".join(pathlib.Path(p).name for p in r["labels"])
         print(f"{r['bundle']} on {files} ({r['mixed_states']} mixed states):\n")
@@ -110,10 +106,7 @@ def report(path: str) -> None:
 
 
 def main() -> None:
-    if len(sys.argv) > 1 and sys.argv[1] == "report":
-        if len(sys.argv) != 3:
-            raise SystemExit("usage: picks.py report RESULTS.jsonl")
-        report(sys.argv[2])
+    if ranking_report.report_command("picks.py", report):
         return
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--labels", required=True, nargs="+", help="label files (their states are pooled)")

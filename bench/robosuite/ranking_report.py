@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import sys
 
 
 def emit(line: dict, out: str | None) -> None:
@@ -16,6 +17,26 @@ def emit(line: dict, out: str | None) -> None:
     if out:
         with open(out, "a") as f:
             f.write(text + "\n")
+
+
+def rows_of_kind(path: str, kind: str) -> list[dict]:
+    """The JSON lines of a results file whose `kind` is `kind`; exits naming the file if none is."""
+    rows = [json.loads(line) for line in open(path) if line.strip()]
+    rows = [r for r in rows if r.get("kind") == kind]
+    if not rows:
+        raise SystemExit(f"{path} holds no {kind} lines")
+    return rows
+
+
+def report_command(script: str, report) -> bool:
+    """`SCRIPT report RESULTS.jsonl` on the command line: prints `report(RESULTS.jsonl)` and says
+    so (True); any other command line is the script's own (False)."""
+    if len(sys.argv) < 2 or sys.argv[1] != "report":
+        return False
+    if len(sys.argv) != 3:
+        raise SystemExit(f"usage: {script} report RESULTS.jsonl")
+    report(sys.argv[2])
+    return True
 
 
 def interval(value: float | None, ci: list) -> str:
