@@ -168,9 +168,10 @@ def noise_figures(runs: list[np.ndarray], seed: int = 0) -> dict:
     and the intraclass correlation ICC(1) of outcomes within a candidate (states with mixed
     outcomes): 1 = the candidate decides the outcome, 0 = the DP's noise after it does."""
     rng = np.random.default_rng(seed)
-    c, r = runs[0].shape
     ceiling, iccs = [], []
     for x in runs:
+        # Files labelled with different C or R pool: each state by its own shape.
+        c, r = x.shape
         for held in range(r):
             if 0 < x[:, held].sum() < c:
                 ceiling.append(auc(np.delete(x, held, axis=1).mean(1), x[:, held]))
@@ -179,6 +180,8 @@ def noise_figures(runs: list[np.ndarray], seed: int = 0) -> dict:
             msw = np.mean(np.var(x, axis=1, ddof=1))
             iccs.append(float((msb - msw) / (msb + (r - 1) * msw)))
     mean = lambda v: round(float(np.mean(v)), 4) if v else None  # noqa: E731
-    return {"states": len(runs), "candidates": c, "continuations": r, "mixed_states": len(iccs),
+    span = lambda v: v[0] if len(v) == 1 else f"{v[0]}-{v[-1]}"  # noqa: E731
+    return {"states": len(runs), "candidates": span(sorted({x.shape[0] for x in runs})),
+            "continuations": span(sorted({x.shape[1] for x in runs})), "mixed_states": len(iccs),
             "ceiling_auc": mean(ceiling), "ceiling_auc_ci95": bootstrap(ceiling, rng),
             "icc": mean(iccs), "icc_ci95": bootstrap(iccs, rng), "success_rate": round(float(np.mean([x.mean() for x in runs])), 4)}

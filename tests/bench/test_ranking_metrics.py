@@ -259,3 +259,12 @@ def test_step_metrics_split_the_ranking_by_the_step_states_were_taken_at():
     assert by_step["24"]["states"] == 2 and by_step["24"]["auc"] == 1.0
     assert by_step["32"]["auc"] == 0.0 and by_step["32"]["top1_minus_mean_points"] == pytest.approx(-100 / 3, abs=1e-3)
     assert ranking_stats.step_metrics([good, dict(good)], "score") == {}, "one step: nothing to split"
+
+
+def test_label_noise_pools_states_carried_on_a_different_number_of_times():
+    decided3 = np.repeat(np.array([[1], [0], [1], [0]], float), 3, axis=1)
+    decided4 = np.repeat(np.array([[0], [1], [1], [0]], float), 4, axis=1)
+    figures = ranking_stats.noise_figures([decided3, decided4])
+    assert figures["continuations"] == "3-4" and figures["candidates"] == 4
+    assert figures["mixed_states"] == 2 and figures["icc"] == pytest.approx(1.0)
+    assert figures["ceiling_auc"] == pytest.approx(1.0)
