@@ -167,6 +167,14 @@ def report(args) -> None:
             name = r["bundle"] + (f" (+{r['history_steps']} history steps)" if r.get("history_steps") else "")
             print(f"| {r['task']} | {name} | {', '.join(str(x) for x in r['label_seeds'])} | {r['states']} ({r['mixed_states']}) | {interval(r['auc'], r['auc_ci95'])} | "
                   f"{points_interval(r['top1_minus_mean_points'], r['top1_minus_mean_ci95'])} | {interval(r['spearman_shaped'], r['spearman_shaped_ci95'])} | {reference} |")
+        rated = [r for r in ranking if r.get("rate_states")]
+        if rated:
+            # Against each candidate's success rate over its continuations (noise labels).
+            print()
+            print("| task | bundle | label seed | states (rates differ) | concordance with success rate | top-1 rate minus mean, points |\n|---|---|---|---|---|---|")
+            for r in rated:
+                print(f"| {r['task']} | {r['bundle']} | {', '.join(str(x) for x in r['label_seeds'])} | {r['rate_states']} | "
+                      f"{interval(r['rate_concordance'], r['rate_concordance_ci95'])} | {points_interval(r['rate_top1_minus_mean_points'], r['rate_top1_minus_mean_ci95'])} |")
         stepped = [r for r in ranking if r.get("by_step")]
         if stepped:
             print()

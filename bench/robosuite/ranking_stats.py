@@ -37,6 +37,34 @@ def auc(scores: np.ndarray, success: np.ndarray) -> float:
     return float((greater + 0.5 * ties) / (len(pos) * len(neg)))
 
 
+def concordance(scores: np.ndarray, rates: np.ndarray) -> float:
+    """P(score of the candidate with the higher success rate > the other's), over candidate pairs
+    whose rates differ, ties in score counting half (Harrell's C; the AUC when rates are 0 / 1)."""
+    higher = rates[:, None] > rates[None, :]
+    if not higher.any():
+        raise ValueError("every candidate has the same success rate")
+    greater = (scores[:, None] > scores[None, :]) & higher
+    ties = (scores[:, None] == scores[None, :]) & higher
+    return float((greater.sum() + 0.5 * ties.sum()) / higher.sum())
+
+
+def rate_metrics(states: list[dict], key: str, seed: int = 0) -> dict:
+    """Against each candidate's success rate over its R continuations (labels made with
+    `--continuations R`; less noisy than one run's success): the concordance of `key`'s scores
+    with it on states whose rates differ, and the top-scored candidate's rate minus the mean, in
+    points. Empty when no state carries `success_runs`."""
+    rng = np.random.default_rng(seed)
+    rated = [s for s in states if s.get("success_runs") is not None]
+    varied = [s for s in rated if np.ptp(s["success_runs"].mean(1)) > 0]
+    if not rated:
+        return {}
+    c = [concordance(s[key], s["success_runs"].mean(1)) for s in varied]
+    gains = [top_gain(s[key], s["success_runs"].mean(1)) for s in varied]
+    mean = lambda v: round(float(np.mean(v)), 4) if v else None  # noqa: E731
+    return {"rate_states": len(varied), "rate_concordance": mean(c), "rate_concordance_ci95": bootstrap(c, rng),
+            "rate_top1_minus_mean_points": mean(gains), "rate_top1_minus_mean_ci95": bootstrap(gains, rng)}
+
+
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
     ra, rb = average_ranks(a), average_ranks(b)
     ra, rb = ra - ra.mean(), rb - rb.mean()

@@ -268,3 +268,25 @@ def test_label_noise_pools_states_carried_on_a_different_number_of_times():
     assert figures["continuations"] == "3-4" and figures["candidates"] == 4
     assert figures["mixed_states"] == 2 and figures["icc"] == pytest.approx(1.0)
     assert figures["ceiling_auc"] == pytest.approx(1.0)
+
+
+def test_concordance_with_success_rates_orders_candidates_by_their_rate():
+    rates = np.array([1.0, 2 / 3, 1 / 3, 0.0])
+    assert ranking_stats.concordance(np.array([4.0, 3.0, 2.0, 1.0]), rates) == 1.0
+    assert ranking_stats.concordance(np.array([1.0, 2.0, 3.0, 4.0]), rates) == 0.0
+    # Binary rates: the AUC.
+    success = np.array([1.0, 0.0, 1.0, 0.0])
+    scores = np.array([0.5, 0.1, 0.2, 0.3])
+    assert ranking_stats.concordance(scores, success) == ranking_stats.auc(scores, success)
+    with pytest.raises(ValueError, match="same success rate"):
+        ranking_stats.concordance(scores, np.ones(4))
+
+
+def test_rate_metrics_read_the_success_rate_over_continuations():
+    runs = np.array([[1, 1, 1], [1, 0, 0], [0, 0, 0]], float)
+    good = {"success_runs": runs, "score": np.array([3.0, 2.0, 1.0])}
+    flat = {"success_runs": np.ones((3, 3)), "score": np.array([3.0, 2.0, 1.0])}
+    out = ranking_stats.rate_metrics([good, flat], "score")
+    assert out["rate_states"] == 1 and out["rate_concordance"] == 1.0
+    assert out["rate_top1_minus_mean_points"] == pytest.approx(100 * (1 - 4 / 9), abs=1e-3)
+    assert ranking_stats.rate_metrics([{"success_runs": None, "score": np.zeros(3)}], "score") == {}
