@@ -40,7 +40,7 @@ import numpy as np
 
 from label_file import label, proprio_of, read_states
 from ranking_report import emit, report
-from ranking_stats import auc, bootstrap, chunk_metrics, fallback_metrics, is_mixed, metrics, noise_figures, rate_metrics, sign_flip_p, similarity_fallback, spearman, step_metrics, top_gain
+from ranking_stats import auc, bootstrap, chunk_metrics, fallback_metrics, is_mixed, metrics, noise_figures, rate_metrics, sign_flip_p, similarity_fallback, spearman, split_by_step, step_metrics, top_gain
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -177,10 +177,10 @@ def noise(args) -> None:
     if not runs:
         raise SystemExit("no labelled states in " + ", ".join(args.labels))
     line = {"kind": "label_noise", "labels": args.labels, **noise_figures(runs)}
-    known = sorted({t for t in steps if t is not None})
-    if len(known) > 1:
-        # where in the episode the candidate decides: the same figures per step the states were taken at
-        line["by_step"] = {str(t): noise_figures([x for x, at in zip(runs, steps) if at == t]) for t in known}
+    # where in the episode the candidate decides: the same figures per step the states were taken at
+    by_step = split_by_step(steps, runs, noise_figures)
+    if by_step:
+        line["by_step"] = by_step
     emit(line, args.out)
 
 

@@ -169,14 +169,20 @@ def metrics(states: list[dict], key: str, seed: int = 0) -> dict:
     }
 
 
-def step_metrics(states: list[dict], key: str) -> dict:
-    """Where in the episode `key`'s ranking holds: the success figures of `metrics` per step `t`
-    the states were taken at (`{}` when they were all taken at one step)."""
-    steps = sorted({s["t"] for s in states if s.get("t") is not None})
-    if len(steps) < 2:
+def split_by_step(steps: list, items: list, figures) -> dict:
+    """Where in the episode a figure holds: `figures(the items taken at t)` per step t, keyed
+    `str(t)` (`steps[i]` is item i's step, None where unknown); `{}` when the items were taken at
+    fewer than two known steps."""
+    known = sorted({t for t in steps if t is not None})
+    if len(known) < 2:
         return {}
+    return {str(t): figures([x for x, at in zip(items, steps) if at == t]) for t in known}
+
+
+def step_metrics(states: list[dict], key: str) -> dict:
+    """The success figures of `metrics` per step `t` the states were taken at (`split_by_step`)."""
     keep = ("states", "mixed_states", "auc", "auc_ci95", "top1_minus_mean_points", "top1_minus_mean_ci95")
-    return {str(t): {k: v for k, v in metrics([s for s in states if s.get("t") == t], key).items() if k in keep} for t in steps}
+    return split_by_step([s.get("t") for s in states], states, lambda taken: {k: v for k, v in metrics(taken, key).items() if k in keep})
 
 
 def sign_flip_p(diff: np.ndarray, rng: np.random.Generator, rounds: int = 20000) -> tuple[float, float]:
