@@ -21,13 +21,13 @@ bundle on one seed, not a test.
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 
 import numpy as np
 
 import chunk_reference
 import label_file
+import ranking
 import ranking_report
 import ranking_stats
 
@@ -67,13 +67,8 @@ def describe(states: list[dict], execute: int, seed: int = 0) -> dict:
 
 def scored_states(label_paths: list[str], score_paths: list[str]) -> tuple[str, int, list[dict]]:
     """The labelled states with the bundle's scores set (`score`), its name, and the chunk length."""
-    bundles, scores = set(), {}
-    for path in score_paths:
-        f = json.loads(pathlib.Path(path).read_text())
-        bundles.add(f["bundle"])
-        scores.update(f["scores"])
-    if len(bundles) != 1:
-        raise SystemExit(f"{score_paths} hold the scores of {len(bundles)} bundles; give one bundle's")
+    pooled = ranking.pooled_scores(score_paths)
+    scores = pooled["scores"]
     states, executes = [], set()
     for path in label_paths:
         meta, more = label_file.read_states(path)
@@ -88,7 +83,7 @@ def scored_states(label_paths: list[str], score_paths: list[str]) -> tuple[str, 
         states += more
     if len(executes) != 1:
         raise SystemExit(f"{label_paths} execute chunks of different lengths {sorted(executes)}")
-    return bundles.pop(), executes.pop(), states
+    return pooled["bundle"], executes.pop(), states
 
 
 def report(path: str) -> None:
