@@ -1,19 +1,22 @@
 #!/usr/bin/env bash
 # Issue 18, item 6: the closed loop at the size the issue asks for. The 3-demo state DP on Lift
 # (the configuration with headroom: DP 60% -> oracle 90%, first pass) alone against the same DP
-# steered by a bundle through a real server (B plans per replanning step, 8 actions executed),
-# EPISODES paired episodes per arm on environment seeds apart from every tuning seed (8000, 8100:
-# half each), the initial object positions logged and checked by the report.
+# steered by a bundle through a real server (B plans per replanning step, --execute actions run
+# per plan, 8 unless told), EPISODES paired episodes per arm on environment seeds apart from
+# every tuning seed (8000, 8100: half each), the initial object positions logged and checked by
+# the report.
 #   bash bench/robosuite/closed_loop.sh [--out DIR] [--bundle DIR] [--name NAME] [--flags "SERVE FLAGS"]
 #                                       [--episodes N] [--plans B] [--results FILE] [--fallback]
 #                                       [--seeds "S1 S2"] [--task TASK --dp N] [--progress-dir DIR]
+#                                       [--execute N]
 # --fallback: the steered arm runs the DP's first sample where the answer says `fallback`
 # (serve with --flags "--fallback-below T"). --seeds: the two environment seeds (default 8000
 # 8100; replicate.sh's fresh ones are 8200 8300). --task / --dp: another task's N-demo state DP
 # (default Lift and 3; episodes of 200 steps on Lift, 400 elsewhere), for its bundle made by
 # task_bundle.sh. --progress-dir: where each arm's per-episode progress file goes (default
 # OUT/closed-loop; bench/robosuite/results keeps a run that must outlive a session resumable
-# from a commit).
+# from a commit). --execute: actions run open loop per plan, in both arms (default 8; the DP's
+# plans are 16 long, and 16 makes one chunk decide more of the outcome: BENCHMARKS 2026-12-24).
 # Needs steering.sh's DP (DIR/TASK/dpN.pt). Stated before the run (power.py): a +10-point effect
 # needs 100-200 pairs and a +6-point one 190-260 for 80% power at one-sided alpha 0.05; the test
 # is the one-sided exact McNemar (H1: the steered arm succeeds more often), alpha 0.05.
@@ -33,8 +36,9 @@ seeds="8000 8100"
 task=Lift
 dp=3
 progress_dir=""
+execute=8
 source bench/robosuite/args.sh
-bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds task dp progress-dir -- "$@"
+bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds task dp progress-dir execute -- "$@"
 results="${results:-$out/closed-loop.jsonl}"
 source bench/robosuite/common.sh
 L="$out/$task"
@@ -42,6 +46,8 @@ L="$out/$task"
 horizon=$([ "$task" = Lift ] && echo 200 || echo 400)
 # Lift's files keep their names of the first runs; another task's name it.
 tag=$([ "$task" = Lift ] && echo "" || echo "$task-")
+# An arm with other than 8 executed steps names it, so it never reuses an 8-step arm's line.
+[ "$execute" = 8 ] || tag="${tag}x$execute-"
 read -r -a seed_list <<< "$seeds"
 [ "${#seed_list[@]}" -eq 2 ] || { echo "--seeds needs two environment seeds, got '$seeds'" >&2; exit 2; }
 half=$(( (episodes + 1) / 2 ))
@@ -51,7 +57,7 @@ mkdir -p "$out/closed-loop" "$progress_dir"
 # finished episodes in a progress file beside it (a killed arm goes on from there).
 arm() {
   local line="$out/closed-loop/$tag$1-$2.json"
-  local args=(--task "$task" --policy "$L/dp$dp.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute 8 --horizon "$horizon"
+  local args=(--task "$task" --policy "$L/dp$dp.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute "$execute" --horizon "$horizon"
     --variant "$1" --progress "$progress_dir/closed-loop-$tag$1-$2.progress.jsonl" ${fallback:+"$fallback"})
   [ -s "$line" ] && return 0
   if [ -z "${3:-}" ]; then
@@ -63,7 +69,7 @@ arm() {
   fi
   mv "$line.part" "$line"
 }
-echo "== $episodes paired episodes per arm, B = $plans, seeds $seeds ($(date +%T))"
+echo "== $episodes paired episodes per arm, B = $plans, $execute executed steps, seeds $seeds ($(date +%T))"
 for seed in "${seed_list[@]}"; do
   spawn arm DP "$seed"
   spawn arm "$name" "$seed" "$bundle"
