@@ -3,9 +3,10 @@
 Reads evaluate.py's JSON lines (one per arm and seed) from RESULTS, pairs the arms' episodes by
 (seed, episode), refuses pairs whose logged initial object positions differ (the pairing would
 be a claim, not a fact), and writes the one-sided exact McNemar p (H1: the steered arm succeeds
-more often; fixed before the run) as a JSON line and a markdown table.
+more often; fixed before the run) as a JSON line and a markdown table; the JSON line also holds
+the two-sided p, which the table shows instead with --two-sided.
 
-  python closed_loop.py report RESULTS [--baseline DP] [--arms A,B] > results.md
+  python closed_loop.py report RESULTS [--baseline DP] [--arms A,B] [--two-sided] > results.md
 
 --arms keeps only those steered variants (an ablation table pairs each arm with the ablation).
 """
@@ -21,6 +22,11 @@ def one_sided_mcnemar(won: int, lost: int) -> float:
     """P(Binomial(won + lost, 1/2) >= won): the chance of this many wins or more if the arms tie."""
     n = won + lost
     return sum(comb(n, i) for i in range(won, n + 1)) / 2**n if n else 1.0
+
+
+def two_sided_mcnemar(won: int, lost: int) -> float:
+    """Twice the smaller binomial tail, at most 1: for a difference whose direction is not fixed before the run."""
+    return min(1.0, 2 * min(one_sided_mcnemar(won, lost), one_sided_mcnemar(lost, won)))
 
 
 def pair(rows: list[dict], baseline: str, arms: set[str] | None = None) -> list[dict]:
@@ -52,7 +58,7 @@ def pair(rows: list[dict], baseline: str, arms: set[str] | None = None) -> list[
             "plans": meta[variant]["plans"], "pairs": len(keys), "seeds": sorted({k[0] for k in keys}),
             "baseline_success": sum(base[k][0] for k in keys) / max(len(keys), 1),
             "variant_success": sum(episodes[k][0] for k in keys) / max(len(keys), 1),
-            "won": won, "lost": lost, "p_one_sided": one_sided_mcnemar(won, lost),
+            "won": won, "lost": lost, "p_one_sided": one_sided_mcnemar(won, lost), "p_two_sided": two_sided_mcnemar(won, lost),
             "steer_p50_ms": [r["steer_p50_ms"] for r in rows if "outcomes" in r and r["variant"] == variant],
         })
     return summaries
@@ -65,6 +71,7 @@ def main() -> None:
     report.add_argument("results")
     report.add_argument("--baseline", default="DP")
     report.add_argument("--arms", help="comma-separated steered variants to pair (default: all)")
+    report.add_argument("--two-sided", action="store_true", help="the table's p is two-sided (a comparison of base-policy settings, no direction fixed)")
     args = parser.parse_args()
     rows = [json.loads(line) for line in open(args.results) if line.strip()]
     arms = set(args.arms.split(",")) if args.arms else None
@@ -75,12 +82,13 @@ def main() -> None:
     with open(args.results, "a") as f:
         for s in summaries:
             f.write(json.dumps(s) + "\n")
-    print(f"| task | arm | B | pairs (seeds) | {args.baseline} success | arm success | won / lost | one-sided exact McNemar p | Steer p50 ms |")
+    sided = "two" if args.two_sided else "one"
+    print(f"| task | arm | B | pairs (seeds) | {args.baseline} success | arm success | won / lost | {sided}-sided exact McNemar p | Steer p50 ms |")
     print("|---|---|---|---|---|---|---|---|---|")
     for s in summaries:
         latency = "/".join(f"{v:.1f}" for v in s["steer_p50_ms"] if v is not None)
         print(f"| {s['task']} | {s['variant']} | {s['plans']} | {s['pairs']} ({', '.join(map(str, s['seeds']))}) | "
-              f"{100 * s['baseline_success']:.1f}% | {100 * s['variant_success']:.1f}% | {s['won']} / {s['lost']} | {s['p_one_sided']:.3f} | {latency} |")
+              f"{100 * s['baseline_success']:.1f}% | {100 * s['variant_success']:.1f}% | {s['won']} / {s['lost']} | {s[f'p_{sided}_sided']:.3f} | {latency} |")
 
 
 if __name__ == "__main__":

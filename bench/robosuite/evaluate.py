@@ -131,7 +131,7 @@ def main() -> None:
     q = lambda p: float(np.percentile(latencies, p)) if latencies else None  # noqa: E731
     print(json.dumps({
         "variant": args.variant, "task": args.task, "robot": args.robot, "episodes": args.episodes, "successes": successes,
-        "success_rate": successes / max(args.episodes, 1), "outcomes": outcomes, "object_poses": poses, "plans": args.plans, "execute": args.execute, "seed": args.seed,
+        "success_rate": successes / max(args.episodes, 1), "outcomes": outcomes, "object_poses": poses, "plans": args.plans if client else 1, "execute": args.execute, "seed": args.seed,
         "steer_p50_ms": q(50), "steer_p99_ms": q(99), "wall_s": round(time.time() - started, 1),
         "decisions": decisions, "fallbacks": fallbacks, "resumed_episodes": resumed,
     }))

@@ -23,6 +23,13 @@ def test_the_one_sided_mcnemar_p_is_the_binomial_tail():
     assert closed_loop.one_sided_mcnemar(0, 0) == 1.0
 
 
+def test_the_two_sided_mcnemar_p_doubles_the_smaller_tail_either_way():
+    assert closed_loop.two_sided_mcnemar(6, 0) == pytest.approx(2 / 64)
+    assert closed_loop.two_sided_mcnemar(0, 6) == pytest.approx(2 / 64)
+    assert closed_loop.two_sided_mcnemar(3, 1) == pytest.approx(10 / 16)
+    assert closed_loop.two_sided_mcnemar(2, 2) == 1.0
+
+
 def test_episodes_pair_by_seed_and_index_and_only_wins_and_losses_count():
     rows = [arm("DP", 1, [1, 0, 0, 1]), arm("DP", 2, [0, 0]),
             arm("LPS", 2, [1, 0]), arm("LPS", 1, [1, 1, 0, 0])]
