@@ -8,7 +8,9 @@
 #   LPS-DP   the DP at 16 steered by BUNDLE (default bundles/lift-panda-small-ol, the closed
 #            loop's) at B = 64, through a real server.
 #   bash bench/robosuite/execute16.sh [--out DIR] [--results FILE] [--episodes N] [--seeds "S1 S2"]
-#                                     [--bundle DIR]
+#                                     [--bundle DIR] [--progress-dir DIR]
+# --progress-dir: where each arm's per-episode progress file goes (default OUT/closed-loop); the
+# same command with bench/robosuite/results there goes on from a committed, unfinished run.
 # Needs steering.sh's DP (DIR/Lift/dp3.pt). Fixed before the run (BENCHMARKS.md, "Lift's 16-step
 # labels on fresh seeds"):
 # - DP at 16 against DP-x8: two-sided exact McNemar (a setting of the base policy, no direction
@@ -24,8 +26,9 @@ results=""
 episodes=200
 seeds="9600 9700"
 bundle="$root/bundles/lift-panda-small-ol"
+progress_dir=""
 source bench/robosuite/args.sh
-bench_args out results episodes seeds bundle -- "$@"
+bench_args out results episodes seeds bundle progress-dir -- "$@"
 results="${results:-$out/execute16.jsonl}"
 require_files "run bench/robosuite/steering.sh first" "$out/Lift/dp3.pt"
 source bench/robosuite/common.sh
@@ -34,13 +37,14 @@ read -r -a seed_list <<< "$seeds"
 half=$(( (episodes + 1) / 2 ))
 # The arms start servers over an hour: one copy of the binary for all of them.
 pin_binary "$out/execute16"
-mkdir -p "$out/closed-loop"
+progress_dir="${progress_dir:-$out/closed-loop}"
+mkdir -p "$out/closed-loop" "$progress_dir"
 # The 8-step DP arm runs here (closed_loop.sh would run a steered arm at 8 beside it).
 dp8() {
   local line="$out/closed-loop/DP-x8-$1.json"
   [ -s "$line" ] && return 0
   "$py" "$here/evaluate.py" --task Lift --policy "$out/Lift/dp3.pt" --episodes "$half" --seed "$1" --plans 64 --execute 8 \
-    --horizon 200 --variant DP-x8 --progress "$out/closed-loop/closed-loop-DP-x8-$1.progress.jsonl" > "$line.part" 2> "$line.log"
+    --horizon 200 --variant DP-x8 --progress "$progress_dir/closed-loop-DP-x8-$1.progress.jsonl" > "$line.part" 2> "$line.log"
   mv "$line.part" "$line"
 }
 echo "== the DP at 8 executed steps, seeds $seeds ($(date +%T))"
@@ -48,7 +52,7 @@ for seed in "${seed_list[@]}"; do spawn dp8 "$seed"; done
 join
 echo "== the closed loop at 16 executed steps ($(date +%T))"
 LPS_BENCH_LANES=2 bash bench/robosuite/closed_loop.sh --out "$out" --bundle "$bundle" --name LPS-DP --seeds "$seeds" \
-  --episodes "$episodes" --execute 16 --results "$out/closed-loop-x16.jsonl" > /dev/null
+  --episodes "$episodes" --execute 16 --progress-dir "$progress_dir" --results "$out/closed-loop-x16.jsonl" > /dev/null
 : > "$results"
 for seed in "${seed_list[@]}"; do
   for f in "$out"/closed-loop/{DP-x8,x16-DP,x16-LPS-DP}-"$seed".json; do tail -n 1 "$f" >> "$results"; done
