@@ -66,5 +66,9 @@ md="${results%.jsonl}.md"
   echo "The closed loop at 16 executed steps, LPS-DP against DP (H1: steered succeeds more often):"
   echo
   "$py" "$here/closed_loop.py" report "$results" --baseline DP --arms LPS-DP
+  echo
+  echo "Descriptive, not fixed before the first run: LPS-DP at 16 against the DP at 8 (the base policy of the closed loops so far):"
+  echo
+  "$py" "$here/closed_loop.py" report "$results" --baseline DP-x8 --arms LPS-DP
 } > "$md"
 cat "$md"
