@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Issue 18: the base policy and the closed loop with the DP's whole 16-step plan executed (Lift).
 # One 8-step chunk decides little of Lift's outcome (label-noise ceiling 0.659); executing all 16
-# steps of every plan raised it to 0.971 (BENCHMARKS 2026-12-24). Arms, EPISODES each, paired on
-# the same initial states (the two seeds, half each; the logged cube positions checked):
+# steps of every plan raised it to 0.971 on 4 mixed states, 0.702 on 27 fresh ones (BENCHMARKS
+# 2026-12-24). Arms, EPISODES each, paired on the same initial states (the two seeds, half each;
+# the logged cube positions checked):
 #   DP-x8    the 3-demo state DP, 8 actions per plan (the closed loop's base policy so far);
 #   DP       the same DP running all 16 actions of each plan;
 #   LPS-DP   the DP at 16 steered by BUNDLE (default bundles/lift-panda-small-ol, the closed
@@ -11,8 +12,8 @@
 #                                     [--bundle DIR] [--progress-dir DIR]
 # --progress-dir: where each arm's per-episode progress file goes (default OUT/closed-loop); the
 # same command with bench/robosuite/results there goes on from a committed, unfinished run.
-# Needs steering.sh's DP (DIR/Lift/dp3.pt). Fixed before the run (BENCHMARKS.md, "Lift's 16-step
-# labels on fresh seeds"):
+# Needs steering.sh's DP (DIR/Lift/dp3.pt; bench/robosuite/policies/lift-dp3.pt is the one of the
+# committed run). Fixed before the run (BENCHMARKS.md, "Lift's 16-step labels on fresh seeds"):
 # - DP at 16 against DP-x8: two-sided exact McNemar (a setting of the base policy, no direction
 #   fixed); 200 pairs resolve about 10 points.
 # - LPS-DP against DP, both at 16: one-sided exact McNemar (H1: steered succeeds more often),
@@ -43,8 +44,8 @@ mkdir -p "$out/closed-loop" "$progress_dir"
 dp8() {
   local line="$out/closed-loop/DP-x8-$1.json"
   [ -s "$line" ] && return 0
-  "$py" "$here/evaluate.py" --task Lift --policy "$out/Lift/dp3.pt" --episodes "$half" --seed "$1" --plans 64 --execute 8 \
-    --horizon 200 --variant DP-x8 --progress "$progress_dir/closed-loop-DP-x8-$1.progress.jsonl" > "$line.part" 2> "$line.log"
+  "$py" "$here/evaluate.py" --task Lift --policy "$out/Lift/dp3.pt" --episodes "$half" --seed "$1" --execute 8 --horizon 200 \
+    --variant DP-x8 --progress "$progress_dir/closed-loop-DP-x8-$1.progress.jsonl" > "$line.part" 2> "$line.log"
   mv "$line.part" "$line"
 }
 echo "== the DP at 8 executed steps, seeds $seeds ($(date +%T))"
