@@ -40,7 +40,7 @@ import numpy as np
 
 from label_file import label, proprio_of, read_states
 from ranking_report import emit, report
-from ranking_stats import auc, bootstrap, chunk_metrics, fallback_metrics, is_mixed, metrics, noise_figures, rate_metrics, reference_metrics, sign_flip_p, similarity_fallback, spearman, split_by_step, step_metrics, top_gain
+from ranking_stats import auc, bootstrap, chunk_metrics, fallback_metrics, is_mixed, metrics, noise_figures, rate_metrics, sign_flip_p, similarity_fallback, spearman, split_by_step, step_metrics, top_gain
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -100,7 +100,7 @@ def rank(args) -> None:
             "label_seeds": [int(m["seed"]) for m in metas], "history_steps": steps, "work_fraction": args.work_fraction,
             **({"work_done": float(np.mean([s["work_done"] for s in states]))} if args.work_fraction > 0 else {}), "max_steps": int(meta.get("max_steps", 0)), "candidates": int(meta["candidates"]), **metrics(states, "score"),
             **chunk_metrics(states, "score"), **rate_metrics(states, "score"), **fallback_metrics(states, "score", "relative_margin"), **similarity_fallback(states, "score"),
-            "reference_shaped_return": reference_metrics(states, "shaped"), "reference_chunk_shaped": reference_metrics(states, "chunk_shaped"),
+            "reference_shaped_return": {k: v for k, v in metrics(states, "shaped").items() if k in ("auc", "top1_minus_mean_points")},
             "wall_s": round(time.time() - started, 1)}
     by_step = step_metrics(states, "score")
     if by_step:

@@ -159,19 +159,14 @@ def report(args) -> None:
                   f"{cell('chunk_top1_minus_mean', interval)} | {r.get('mixed_states', '-')} | {cell('auc', interval)} | {cell('top1_points', points_interval)} |")
         print()
     if ranking:
-        # Simulator truth used as the score, beside each bundle: the shaped return after the state
-        # (DP continuation included) and, where the results line holds it, the reward where the
-        # chunk ends (what a perfect chunk-end value reaches).
-        chunk_column = any("reference_chunk_shaped" in r for r in ranking)
-        print("| task | bundle | label seed | states (mixed) | AUC score vs success | top-1 minus mean, points | Spearman with shaped return | shaped return as score: AUC, top-1 gain |"
-              + (" chunk-end reward as score: AUC, top-1 gain |" if chunk_column else ""))
-        print("|---|---|---|---|---|---|---|---|" + ("---|" if chunk_column else ""))
-        as_score = lambda ref: "-" if not ref or ref["auc"] is None else "{:.3f}, {:+.1f}".format(ref["auc"], ref["top1_minus_mean_points"])  # noqa: E731
+        print("| task | bundle | label seed | states (mixed) | AUC score vs success | top-1 minus mean, points | Spearman with shaped return | shaped return as score: AUC, top-1 gain |")
+        print("|---|---|---|---|---|---|---|---|")
         for r in ranking:
+            ref = r["reference_shaped_return"]
+            reference = "-" if ref["auc"] is None else "{:.3f}, {:+.1f}".format(ref["auc"], ref["top1_minus_mean_points"])
             name = r["bundle"] + (f" (+{r['history_steps']} history steps)" if r.get("history_steps") else "")
             print(f"| {r['task']} | {name} | {', '.join(str(x) for x in r['label_seeds'])} | {r['states']} ({r['mixed_states']}) | {interval(r['auc'], r['auc_ci95'])} | "
-                  f"{points_interval(r['top1_minus_mean_points'], r['top1_minus_mean_ci95'])} | {interval(r['spearman_shaped'], r['spearman_shaped_ci95'])} | "
-                  f"{as_score(r['reference_shaped_return'])} |" + (f" {as_score(r.get('reference_chunk_shaped'))} |" if chunk_column else ""))
+                  f"{points_interval(r['top1_minus_mean_points'], r['top1_minus_mean_ci95'])} | {interval(r['spearman_shaped'], r['spearman_shaped_ci95'])} | {reference} |")
         rated = [r for r in ranking if r.get("rate_states")]
         if rated:
             # Against each candidate's success rate over its continuations (noise labels).

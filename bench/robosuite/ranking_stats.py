@@ -169,16 +169,6 @@ def metrics(states: list[dict], key: str, seed: int = 0) -> dict:
     }
 
 
-def reference_metrics(states: list[dict], key: str) -> dict:
-    """AUC against success and top-1 minus mean of a simulator-truth label used as the score
-    (`shaped`: the return over the steps after the state, DP continuation included;
-    `chunk_shaped`: the reward where each candidate's chunk ends), over the states that hold
-    it: what a ranker that knew that quantity exactly would reach. None where no state holds it."""
-    held = [s for s in states if s.get(key) is not None]
-    figures = metrics(held, key) if held else {"auc": None, "top1_minus_mean_points": None}
-    return {k: figures[k] for k in ("auc", "top1_minus_mean_points")}
-
-
 def split_by_step(steps: list, items: list, figures) -> dict:
     """Where in the episode a figure holds: `figures(the items taken at t)` per step t, keyed
     `str(t)` (`steps[i]` is item i's step, None where unknown); `{}` when the items were taken at

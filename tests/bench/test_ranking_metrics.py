@@ -1,7 +1,5 @@
 """The ranking metric's arithmetic (bench/robosuite/ranking.py) on cases with known answers."""
 
-import argparse
-import json
 import pathlib
 import sys
 
@@ -54,21 +52,6 @@ def test_metrics_keep_only_mixed_states_for_auc_and_gain():
     assert m["top1_minus_mean_points"] == pytest.approx(50.0)
     assert m["top1_minus_mean_all_states_points"] == pytest.approx(25.0)
     assert m["spearman_shaped"] == pytest.approx(1.0)
-
-
-def test_reference_metrics_score_states_by_a_simulator_label_and_skip_states_without_it():
-    # The chunk-end reward orders success perfectly; the later shaped return reverses it.
-    states = [
-        {"success": np.array([1.0, 0.0, 0.0]), "shaped": np.array([0.1, 0.5, 0.9]), "chunk_shaped": np.array([0.9, 0.2, 0.1])},
-        {"success": np.array([0.0, 1.0, 0.0]), "shaped": np.array([0.9, 0.1, 0.5]), "chunk_shaped": np.array([0.3, 0.8, 0.3])},
-        {"success": np.array([0.0, 1.0]), "shaped": np.array([0.5, 0.4]), "chunk_shaped": None},
-    ]
-    chunk = ranking_stats.reference_metrics(states, "chunk_shaped")
-    assert chunk["auc"] == 1.0
-    assert chunk["top1_minus_mean_points"] == pytest.approx(100 * 2 / 3)
-    shaped = ranking_stats.reference_metrics(states, "shaped")
-    assert shaped["auc"] == 0.0
-    assert ranking_stats.reference_metrics(states[2:], "chunk_shaped") == {"auc": None, "top1_minus_mean_points": None}
 
 
 def test_label_noise_is_none_when_the_candidate_decides_the_outcome():
@@ -307,17 +290,3 @@ def test_rate_metrics_read_the_success_rate_over_continuations():
     assert out["rate_states"] == 1 and out["rate_concordance"] == 1.0
     assert out["rate_top1_minus_mean_points"] == pytest.approx(100 * (1 - 4 / 9), abs=1e-3)
     assert ranking_stats.rate_metrics([{"success_runs": None, "score": np.zeros(3)}], "score") == {}
-
-
-def test_the_report_prints_the_chunk_end_reference_where_a_results_line_holds_it(tmp_path, capsys):
-    line = {"kind": "ranking", "task": "Lift", "bundle": "b", "label_seeds": [1], "states": 4, "mixed_states": 2, "auc": 0.6,
-            "auc_ci95": [0.5, 0.7], "top1_minus_mean_points": 5.0, "top1_minus_mean_ci95": [0.0, 10.0], "spearman_shaped": 0.1,
-            "spearman_shaped_ci95": [0.0, 0.2], "reference_shaped_return": {"auc": 0.8, "top1_minus_mean_points": 30.0}}
-    older = dict(line, bundle="old")
-    newer = dict(line, bundle="new", reference_chunk_shaped={"auc": 0.65, "top1_minus_mean_points": 20.0})
-    results = tmp_path / "r.jsonl"
-    results.write_text("\n".join(json.dumps(x) for x in (older, newer)) + "\n")
-    ranking_report.report(argparse.Namespace(results=str(results)))
-    rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| Lift |")]
-    assert rows[0].endswith("| 0.800, +30.0 | - |")
-    assert rows[1].endswith("| 0.800, +30.0 | 0.650, +20.0 |")
