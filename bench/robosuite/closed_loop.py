@@ -7,8 +7,13 @@ more often; fixed before the run) as a JSON line and a markdown table; the JSON 
 the two-sided p, which the table shows instead with --two-sided.
 
   python closed_loop.py report RESULTS [--baseline DP] [--arms A,B] [--two-sided] > results.md
+  python closed_loop.py report A.jsonl B.jsonl --baseline DP --arms LPS-DP --out pooled.jsonl > pooled.md
 
 --arms keeps only those steered variants (an ablation table pairs each arm with the ablation).
+Several RESULTS pool their episodes (runs on other seeds of the same arms); an episode (seed,
+index) that two lines of one variant both hold is refused, so a run counted twice cannot pass.
+--out writes the episode lines it paired and the summaries to a new file (needed with several
+RESULTS); without it the summaries are appended to RESULTS.
 """
 
 from __future__ import annotations
@@ -39,6 +44,8 @@ def pair(rows: list[dict], baseline: str, arms: set[str] | None = None) -> list[
         episodes = by_variant.setdefault(r["variant"], {})
         meta.setdefault(r["variant"], r)
         for i, (outcome, pose) in enumerate(zip(r["outcomes"], r["object_poses"])):
+            if (r["seed"], i) in episodes:
+                raise SystemExit(f"{r['variant']}: episode {i} of seed {r['seed']} is in the results twice")
             episodes[(r["seed"], i)] = (outcome, pose)
     if baseline not in by_variant:
         raise SystemExit(f"no {baseline!r} episodes in the results")
@@ -68,20 +75,32 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     report = sub.add_parser("report")
-    report.add_argument("results")
+    report.add_argument("results", nargs="+", help="evaluate.py results files (several pool their episodes)")
+    report.add_argument("--out", help="write the paired episode lines and the summaries here instead of appending to RESULTS")
     report.add_argument("--baseline", default="DP")
     report.add_argument("--arms", help="comma-separated steered variants to pair (default: all)")
     report.add_argument("--two-sided", action="store_true", help="the table's p is two-sided (a comparison of base-policy settings, no direction fixed)")
     args = parser.parse_args()
-    rows = [json.loads(line) for line in open(args.results) if line.strip()]
+    if len(args.results) > 1 and not args.out:
+        parser.error("several RESULTS need --out (the pooled file)")
+    if args.out and args.out in args.results:
+        parser.error("--out must be a new file, not one of RESULTS")
+    rows = [json.loads(line) for path in args.results for line in open(path) if line.strip()]
     arms = set(args.arms.split(",")) if args.arms else None
     summaries = pair(rows, args.baseline, arms)
     if arms and len(summaries) != len(arms):
         found = {s["variant"] for s in summaries}
         raise SystemExit(f"no episodes of {sorted(arms - found)} in the results")
-    with open(args.results, "a") as f:
-        for s in summaries:
-            f.write(json.dumps(s) + "\n")
+    if args.out:
+        paired = {args.baseline} | {s["variant"] for s in summaries}
+        kept = [r for r in rows if "outcomes" in r and r["variant"] in paired]
+        with open(args.out, "w") as f:
+            for r in kept + summaries:
+                f.write(json.dumps(r) + "\n")
+    else:
+        with open(args.results[0], "a") as f:
+            for s in summaries:
+                f.write(json.dumps(s) + "\n")
     sided = "two" if args.two_sided else "one"
     print(f"| task | arm | B | pairs (seeds) | {args.baseline} success | arm success | won / lost | {sided}-sided exact McNemar p | Steer p50 ms |")
     print("|---|---|---|---|---|---|---|---|---|")

@@ -1,11 +1,14 @@
 """The closed-loop report's pairing and test (bench/robosuite/closed_loop.py) on known cases."""
 
+import json
 import pathlib
+import subprocess
 import sys
 
 import pytest
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "bench" / "robosuite"))
+SCRIPT = pathlib.Path(__file__).resolve().parents[2] / "bench" / "robosuite" / "closed_loop.py"
+sys.path.insert(0, str(SCRIPT.parent))
 import closed_loop  # noqa: E402
 
 
@@ -57,3 +60,39 @@ def test_arms_filter_the_variants_and_summary_lines_are_not_read_as_episodes():
     # (0,1) won at episode 0, (1,0) lost at episode 2
     assert (s["won"], s["lost"]) == (1, 1)
     assert s["steer_p50_ms"] == [9.5]
+
+
+def test_an_episode_counted_twice_is_refused():
+    rows = [arm("DP", 1, [1, 0]), arm("LPS", 1, [1, 1]), arm("LPS", 1, [0, 1])]
+    with pytest.raises(SystemExit, match="episode 0 of seed 1 is in the results twice"):
+        closed_loop.pair(rows, "DP")
+
+
+def write(path, rows):
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_several_results_files_pool_into_the_out_file(tmp_path):
+    first, second, pooled = tmp_path / "a.jsonl", tmp_path / "b.jsonl", tmp_path / "pooled.jsonl"
+    # the first file holds an arm the pooled report leaves out and an old summary line
+    write(first, [arm("DP-x8", 1, [0, 0]), arm("DP", 1, [1, 0]), arm("LPS", 1, [1, 1])])
+    first.write_text(first.read_text() + json.dumps(closed_loop.pair([arm("DP", 1, [1, 0]), arm("LPS", 1, [1, 1])], "DP")[0]) + "\n")
+    write(second, [arm("DP", 2, [0, 0, 1]), arm("LPS", 2, [1, 0, 0])])
+    run = subprocess.run([sys.executable, str(SCRIPT), "report", str(first), str(second), "--arms", "LPS", "--out", str(pooled)],
+                         capture_output=True, text=True, check=True)
+    lines = [json.loads(line) for line in pooled.read_text().splitlines()]
+    assert [(r["variant"], r["seed"]) for r in lines[:-1]] == [("DP", 1), ("LPS", 1), ("DP", 2), ("LPS", 2)]
+    summary = lines[-1]
+    # seed 1: (1,1) tie, (0,1) won; seed 2: (0,1) won, (0,0) tie, (1,0) lost
+    assert (summary["pairs"], summary["seeds"], summary["won"], summary["lost"]) == (5, [1, 2], 2, 1)
+    assert "| 5 (1, 2) |" in run.stdout
+    # the inputs are left as they were
+    assert len(second.read_text().splitlines()) == 2
+
+
+def test_several_results_files_without_out_are_refused(tmp_path):
+    first, second = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    write(first, [arm("DP", 1, [1])])
+    write(second, [arm("DP", 2, [1])])
+    run = subprocess.run([sys.executable, str(SCRIPT), "report", str(first), str(second)], capture_output=True, text=True)
+    assert run.returncode == 2 and "several RESULTS need --out" in run.stderr
