@@ -10,8 +10,9 @@ the two-sided p, which the table shows instead with --two-sided.
   python closed_loop.py report A.jsonl B.jsonl --baseline DP --arms LPS-DP --out pooled.jsonl > pooled.md
 
 --arms keeps only those steered variants (an ablation table pairs each arm with the ablation).
-Several RESULTS pool their episodes (runs on other seeds of the same arms); an episode (seed,
-index) that two lines of one variant both hold is refused, so a run counted twice cannot pass.
+Several RESULTS pool their episodes (runs on other seeds of the same arms). The same line read
+from two files counts once; an episode (seed, index) that two lines of one variant record
+differently (two runs of one arm on one seed) is refused, so one cannot silently replace the other.
 --out writes the episode lines it paired and the summaries to a new file (needed with several
 RESULTS); without it the summaries are appended to RESULTS.
 """
@@ -44,8 +45,8 @@ def pair(rows: list[dict], baseline: str, arms: set[str] | None = None) -> list[
         episodes = by_variant.setdefault(r["variant"], {})
         meta.setdefault(r["variant"], r)
         for i, (outcome, pose) in enumerate(zip(r["outcomes"], r["object_poses"])):
-            if (r["seed"], i) in episodes:
-                raise SystemExit(f"{r['variant']}: episode {i} of seed {r['seed']} is in the results twice")
+            if episodes.get((r["seed"], i), (outcome, pose)) != (outcome, pose):
+                raise SystemExit(f"{r['variant']}: episode {i} of seed {r['seed']} is in the results twice, recorded differently")
             episodes[(r["seed"], i)] = (outcome, pose)
     if baseline not in by_variant:
         raise SystemExit(f"no {baseline!r} episodes in the results")
@@ -93,7 +94,7 @@ def main() -> None:
         raise SystemExit(f"no episodes of {sorted(arms - found)} in the results")
     if args.out:
         paired = {args.baseline} | {s["variant"] for s in summaries}
-        kept = [r for r in rows if "outcomes" in r and r["variant"] in paired]
+        kept = list({json.dumps(r): r for r in rows if "outcomes" in r and r["variant"] in paired}.values())
         with open(args.out, "w") as f:
             for r in kept + summaries:
                 f.write(json.dumps(r) + "\n")

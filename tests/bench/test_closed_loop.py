@@ -62,10 +62,13 @@ def test_arms_filter_the_variants_and_summary_lines_are_not_read_as_episodes():
     assert s["steer_p50_ms"] == [9.5]
 
 
-def test_an_episode_counted_twice_is_refused():
+def test_an_episode_recorded_twice_differently_is_refused_and_the_same_line_twice_counts_once():
     rows = [arm("DP", 1, [1, 0]), arm("LPS", 1, [1, 1]), arm("LPS", 1, [0, 1])]
-    with pytest.raises(SystemExit, match="episode 0 of seed 1 is in the results twice"):
+    with pytest.raises(SystemExit, match="episode 0 of seed 1 is in the results twice, recorded differently"):
         closed_loop.pair(rows, "DP")
+    # the baseline's line read from two files (each run's results holds it) is one set of episodes
+    (s,) = closed_loop.pair([arm("DP", 1, [1, 0]), arm("LPS", 1, [1, 1]), arm("DP", 1, [1, 0])], "DP")
+    assert (s["pairs"], s["won"], s["lost"]) == (2, 1, 0)
 
 
 def write(path, rows):
@@ -86,6 +89,13 @@ def test_several_results_files_pool_into_the_out_file(tmp_path):
     # seed 1: (1,1) tie, (0,1) won; seed 2: (0,1) won, (0,0) tie, (1,0) lost
     assert (summary["pairs"], summary["seeds"], summary["won"], summary["lost"]) == (5, [1, 2], 2, 1)
     assert "| 5 (1, 2) |" in run.stdout
+    # a second run's file holding the same baseline line again adds nothing, and the line is kept once
+    third, again = tmp_path / "c.jsonl", tmp_path / "again.jsonl"
+    write(third, [arm("DP", 2, [0, 0, 1]), arm("LPS-B128", 2, [0, 1, 1])])
+    subprocess.run([sys.executable, str(SCRIPT), "report", str(second), str(third), "--out", str(again)], check=True, capture_output=True)
+    rows = [json.loads(line) for line in again.read_text().splitlines()]
+    assert [(r["variant"], r["seed"]) for r in rows if "outcomes" in r] == [("DP", 2), ("LPS", 2), ("LPS-B128", 2)]
+    assert {r["variant"]: r["pairs"] for r in rows if "pairs" in r} == {"LPS": 3, "LPS-B128": 3}
     # the inputs are left as they were
     assert len(second.read_text().splitlines()) == 2
 
