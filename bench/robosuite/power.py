@@ -14,7 +14,14 @@ the power at those n for that one effect instead (a test's power, said before it
 from __future__ import annotations
 
 import argparse
-from math import comb
+from math import exp, lgamma, log, log1p
+
+
+def binomial_pmf(k: int, n: int, p: float) -> float:
+    """P(Binomial(n, p) = k), in log space so that n in the thousands does not overflow a float."""
+    if p <= 0.0 or p >= 1.0:
+        return float(k == (n if p >= 1.0 else 0))
+    return exp(lgamma(n + 1) - lgamma(k + 1) - lgamma(n - k + 1) + k * log(p) + (n - k) * log1p(-p))
 
 
 def power(n: int, p_win: float, p_loss: float, alpha: float) -> float:
@@ -22,17 +29,17 @@ def power(n: int, p_win: float, p_loss: float, alpha: float) -> float:
     q = p_win / p_disc
     total = 0.0
     for d in range(n + 1):
-        pd = comb(n, d) * p_disc**d * (1 - p_disc) ** (n - d)
+        pd = binomial_pmf(d, n, p_disc)
         if pd < 1e-12:
             continue
         # the smallest W that rejects: P(Bin(d, 1/2) >= W) <= alpha
         tail, critical = 0.0, d + 1
         for w in range(d, -1, -1):
-            tail += comb(d, w) / 2**d
+            tail += binomial_pmf(w, d, 0.5)
             if tail > alpha:
                 break
             critical = w
-        total += pd * sum(comb(d, w) * q**w * (1 - q) ** (d - w) for w in range(critical, d + 1))
+        total += pd * sum(binomial_pmf(w, d, q) for w in range(critical, d + 1))
     return total
 
 

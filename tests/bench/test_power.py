@@ -17,3 +17,10 @@ def test_power_is_exact_where_the_answer_is_known():
     assert power.power(5, 0.5, 0.0, 0.05) == pytest.approx(1 / 32)
     # No effect: the test holds its level.
     assert power.power(50, 0.2, 0.2, 0.05) <= 0.05
+
+
+def test_power_at_thousands_of_pairs_is_finite_and_near_the_normal_approximation():
+    # 2000 pairs at 7.75% won / 5.25% lost: about 260 discordant pairs, W ~ N(155, 7.9), and the
+    # one-sided 5% test rejects above about 143 of them: power near Phi(1.48) = 0.93.
+    assert power.power(2000, 0.0775, 0.0525, 0.05) == pytest.approx(0.93, abs=0.03)
+    assert power.power(1000, 0.0775, 0.0525, 0.05) < power.power(2000, 0.0775, 0.0525, 0.05)
