@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 from math import comb
+from pathlib import Path
 
 
 def one_sided_mcnemar(won: int, lost: int) -> float:
@@ -84,7 +85,7 @@ def main() -> None:
     args = parser.parse_args()
     if len(args.results) > 1 and not args.out:
         parser.error("several RESULTS need --out (the pooled file)")
-    if args.out and args.out in args.results:
+    if args.out and Path(args.out).resolve() in {Path(r).resolve() for r in args.results}:
         parser.error("--out must be a new file, not one of RESULTS")
     rows = [json.loads(line) for path in args.results for line in open(path) if line.strip()]
     arms = set(args.arms.split(",")) if args.arms else None

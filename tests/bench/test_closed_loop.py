@@ -106,3 +106,13 @@ def test_several_results_files_without_out_are_refused(tmp_path):
     write(second, [arm("DP", 2, [1])])
     run = subprocess.run([sys.executable, str(SCRIPT), "report", str(first), str(second)], capture_output=True, text=True)
     assert run.returncode == 2 and "several RESULTS need --out" in run.stderr
+
+
+def test_an_out_file_that_is_one_of_the_results_under_another_spelling_is_refused(tmp_path):
+    first = tmp_path / "a.jsonl"
+    write(first, [arm("DP", 1, [1, 0]), arm("LPS", 1, [1, 1])])
+    before = first.read_text()
+    run = subprocess.run([sys.executable, str(SCRIPT), "report", str(first), "--out", f"{tmp_path}/./a.jsonl"],
+                         capture_output=True, text=True)
+    assert run.returncode == 2 and "--out must be a new file" in run.stderr
+    assert first.read_text() == before
