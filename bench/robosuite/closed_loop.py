@@ -25,6 +25,11 @@ from math import comb
 from pathlib import Path
 
 
+def p_text(p: float) -> str:
+    """A p-value for a table: three decimals, or two significant digits below 0.001 (never 0.000)."""
+    return f"{p:.3f}" if p >= 0.001 else f"{p:.1e}"
+
+
 def one_sided_mcnemar(won: int, lost: int) -> float:
     """P(Binomial(won + lost, 1/2) >= won): the chance of this many wins or more if the arms tie."""
     n = won + lost
@@ -109,7 +114,7 @@ def main() -> None:
     for s in summaries:
         latency = "/".join(f"{v:.1f}" for v in s["steer_p50_ms"] if v is not None)
         print(f"| {s['task']} | {s['variant']} | {s['plans']} | {s['pairs']} ({', '.join(map(str, s['seeds']))}) | "
-              f"{100 * s['baseline_success']:.1f}% | {100 * s['variant_success']:.1f}% | {s['won']} / {s['lost']} | {s[f'p_{sided}_sided']:.3f} | {latency} |")
+              f"{100 * s['baseline_success']:.1f}% | {100 * s['variant_success']:.1f}% | {s['won']} / {s['lost']} | {p_text(s[f'p_{sided}_sided'])} | {latency} |")
 
 
 if __name__ == "__main__":

@@ -26,6 +26,12 @@ def test_the_one_sided_mcnemar_p_is_the_binomial_tail():
     assert closed_loop.one_sided_mcnemar(0, 0) == 1.0
 
 
+def test_a_small_p_keeps_its_digits_in_the_table():
+    assert closed_loop.p_text(0.0499) == "0.050"
+    assert closed_loop.p_text(closed_loop.one_sided_mcnemar(39, 12)) == "9.9e-05"
+    assert closed_loop.p_text(1.0) == "1.000"
+
+
 def test_the_two_sided_mcnemar_p_doubles_the_smaller_tail_either_way():
     assert closed_loop.two_sided_mcnemar(6, 0) == pytest.approx(2 / 64)
     assert closed_loop.two_sided_mcnemar(0, 6) == pytest.approx(2 / 64)
