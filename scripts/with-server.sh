@@ -2,7 +2,9 @@
 # Runs a command against a temporary `lps serve`.
 #   scripts/with-server.sh BUNDLE [serve flags...] -- COMMAND [ARGS...]
 # The server binds free loopback ports; COMMAND sees LPS_CLIENT_ADDR (the gRPC URL, which
-# `lps client` reads), LPS_METRICS_URL and LPS_SERVER_PID. The server is stopped with SIGTERM afterwards and
+# `lps client` reads), LPS_METRICS_URL and LPS_SERVER_PID, and LPS_CLIENT_ADDRS: the gRPC URLs of
+# every server of nested calls, outermost first, space-separated (an ensemble:
+# `with-server.sh A -- scripts/with-server.sh B -- CMD`). The server is stopped with SIGTERM afterwards and
 # its log printed to stderr when LPS_SHOW_SERVER_LOG=1. Exits with COMMAND's status, or the
 # server's if COMMAND succeeded and the server did not exit 0.
 set -euo pipefail
@@ -21,6 +23,7 @@ for _ in $(seq 1 1200); do
   sleep 0.05
 done
 export LPS_CLIENT_ADDR="http://$(sed -E 's/.*"grpc":"([^"]+)".*/\1/' "$work/ready.json")"
+export LPS_CLIENT_ADDRS="${LPS_CLIENT_ADDRS:+$LPS_CLIENT_ADDRS }$LPS_CLIENT_ADDR"
 export LPS_METRICS_URL="http://$(sed -E 's/.*"metrics":"([^"]+)".*/\1/' "$work/ready.json")/metrics"
 export LPS_SERVER_PID="$pid"
 echo "lps serve (pid $pid) on $LPS_CLIENT_ADDR, metrics at $LPS_METRICS_URL" >&2

@@ -8,7 +8,7 @@
 #   bash bench/robosuite/closed_loop.sh [--out DIR] [--bundle DIR] [--name NAME] [--flags "SERVE FLAGS"]
 #                                       [--episodes N] [--plans B] [--results FILE] [--fallback]
 #                                       [--seeds "S1 S2"] [--task TASK --dp N] [--progress-dir DIR]
-#                                       [--execute N]
+#                                       [--execute N] [--ensemble BUNDLE2]
 # --fallback: the steered arm runs the DP's first sample where the answer says `fallback`
 # (serve with --flags "--fallback-below T"). --seeds: the two environment seeds (default 8000
 # 8100; replicate.sh's fresh ones are 8200 8300). --task / --dp: another task's N-demo state DP
@@ -17,6 +17,8 @@
 # OUT/closed-loop; bench/robosuite/results keeps a run that must outlive a session resumable
 # from a commit). --execute: actions run open loop per plan, in both arms (default 8; the DP's
 # plans are 16 long, and 16 makes one chunk decide more of the outcome: BENCHMARKS 2026-12-24).
+# --ensemble: the steered arm asks a second server too, serving BUNDLE2 (without --flags), and
+# runs the plan with the best mean standardized score of the two (`lps_client.ensemble`).
 # Needs steering.sh's DP (DIR/TASK/dpN.pt). Stated before the run (power.py): a +10-point effect
 # needs 100-200 pairs and a +6-point one 190-260 for 80% power at one-sided alpha 0.05; the test
 # is the one-sided exact McNemar (H1: the steered arm succeeds more often), alpha 0.05.
@@ -37,8 +39,10 @@ task=Lift
 dp=3
 progress_dir=""
 execute=8
+ensemble=""
 source bench/robosuite/args.sh
-bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds task dp progress-dir execute -- "$@"
+bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds task dp progress-dir execute ensemble -- "$@"
+[ -z "$ensemble" ] || [ -z "$fallback" ] || { echo "--fallback reads one server's confidence; --ensemble has none" >&2; exit 2; }
 results="${results:-$out/closed-loop.jsonl}"
 source bench/robosuite/common.sh
 L="$out/$task"
@@ -62,6 +66,11 @@ arm() {
   [ -s "$line" ] && return 0
   if [ -z "${3:-}" ]; then
     "$py" "$here/evaluate.py" "${args[@]}" > "$line.part" 2> "$line.log"
+  elif [ -n "$ensemble" ]; then
+    # shellcheck disable=SC2086 # the flags are words
+    LPS="$lps" bash scripts/with-server.sh "$3" $flags -- env LPS="$lps" bash scripts/with-server.sh "$ensemble" -- \
+      bash -c 'for a in $LPS_CLIENT_ADDRS; do set -- "$@" --lps "${a#http://}"; done; exec "$0" "$@"' \
+      "$py" "$here/evaluate.py" "${args[@]}" > "$line.part" 2> "$line.log"
   else
     # shellcheck disable=SC2086 # the flags are words
     LPS="$lps" bash scripts/with-server.sh "$3" $flags -- bash -c '"$0" "$1" --lps "${LPS_CLIENT_ADDR#http://}" "${@:2}"' \

@@ -7,7 +7,8 @@ Prints one JSON line: variant, episodes, successes, success rate, each episode's
 initial object position (the same seed gives every variant the same initial states, so outcomes
 pair up across variants, and the logged positions prove it), steering latency p50/p99 as the
 client saw it, wall time. Bundles whose world model reads proprioception (GetModelInfo.proprio)
-get the robot's state with every request.
+get the robot's state with every request. `--lps` given more than once: an ensemble of those
+servers (`lps_client.ensemble`) chooses by the mean of each server's standardized scores.
 
 `--progress FILE` appends each finished episode there and, run again with the same
 configuration (task, policy by content, variant, seed, B, execute, horizon, fallback, and the
@@ -44,7 +45,7 @@ def main() -> None:
     parser.add_argument("--task", choices=sim.TASKS, default="Lift")
     parser.add_argument("--robot", choices=sim.ROBOTS, default="Panda")
     parser.add_argument("--policy", required=True)
-    parser.add_argument("--lps", help="lps server address; none = the DP alone")
+    parser.add_argument("--lps", action="append", default=[], help="lps server address; none = the DP alone; several = an ensemble of them")
     parser.add_argument("--variant", default="DP")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=1000)
@@ -55,16 +56,20 @@ def main() -> None:
                         help="when lps answers `fallback` (lps serve --fallback-below), run the base policy's first sample, as the DP alone would")
     parser.add_argument("--progress", help="append each finished episode here and skip the episodes this configuration already recorded there (a run that stops goes on where it stopped)")
     args = parser.parse_args()
+    if args.fallback and len(args.lps) > 1:
+        parser.error("--fallback reads one server's confidence; an ensemble (several --lps) has none")
     torch.set_num_threads(1)
 
     from lps_client import Client
+    from lps_client.ensemble import Ensemble
 
     policy = dp.load(args.policy)
-    client = Client(args.lps, timeout=30.0) if args.lps else None
+    members = [Client(address, timeout=30.0) for address in args.lps]
+    infos = [m.model_info() for m in members]
+    client = members[0] if len(members) == 1 else Ensemble(members) if members else None
     env, _ = sim.make(args.task, args.robot, horizon=args.horizon, seed=args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    info = client.model_info() if client else None
-    keys = [k for k, _ in info.proprio] if info else []
+    member_keys = [[k for k, _ in info.proprio] for info in infos]
     latencies, outcomes, poses = [], [], []
     decisions, fallbacks = 0, 0
     started = time.time()
@@ -72,8 +77,9 @@ def main() -> None:
     if args.progress:
         # What a resumed run must match; the steered arm's bundle named by its preset, size and
         # training record (the server's answer, so a retrained bundle never resumes another's).
-        served = {"preset": info.preset, "parameter_count": info.parameter_count, "precision": info.precision,
-                  "training_sha256": hashlib.sha256(info.training.encode()).hexdigest()} if info else None
+        identity = lambda info: {"preset": info.preset, "parameter_count": info.parameter_count, "precision": info.precision,  # noqa: E731
+                                 "training_sha256": hashlib.sha256(info.training.encode()).hexdigest()}
+        served = None if not infos else identity(infos[0]) if len(infos) == 1 else [identity(i) for i in infos]
         config = {"task": args.task, "robot": args.robot, "policy_sha256": progress.sha256(args.policy), "variant": args.variant,
                   "seed": args.seed, "plans": args.plans if client else 1, "execute": args.execute, "horizon": args.horizon,
                   "fallback": bool(args.fallback), "served": served}
@@ -103,7 +109,11 @@ def main() -> None:
             plans = policy.sample(images, dp.low_dim(obs, policy.obs_mode), args.plans if client else 1, generator=generator)
             if client:
                 t0 = time.perf_counter()
-                result = client.steer(images, plans, proprio=proprio_of(proprio(obs), keys))
+                state = proprio(obs)
+                if len(members) == 1:
+                    result = client.steer(images, plans, proprio=proprio_of(state, member_keys[0]))
+                else:
+                    result = client.steer(images, plans, proprio=[proprio_of(state, keys) for keys in member_keys])
                 latencies.append((time.perf_counter() - t0) * 1e3)
                 decisions += 1
                 fell_back = args.fallback and result.confidence.fallback

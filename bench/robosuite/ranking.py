@@ -19,11 +19,16 @@ a ranker that knew the near future could do. One JSON line; `--out` appends it.
 same states, state by state: B - A in AUC and top-1 success on mixed states, and in Spearman and
 top-1 chunk reward on states whose chunk-end rewards differ, with sign-flip permutation p-values.
 
+`ensemble`: several bundles' per-state scores on the same label files combined as
+`lps_client.ensemble` combines them when it steers (the mean of each bundle's scores
+standardized over the state's candidates), written as one more scores file for `paired`.
+
 `report`: the Markdown table of a results file (what BENCHMARKS.md quotes).
 
   python ranking.py label --task Lift --policy dp.pt --episodes 40 --seed 7000 --out labels.hdf5
   scripts/with-server.sh BUNDLE -- bash -c 'python ranking.py rank --addr ${LPS_CLIENT_ADDR#http://} --labels labels.hdf5 --bundle NAME --out results.jsonl'
   python ranking.py paired --a A-7400.json A-7500.json --b B-7400.json B-7500.json --out results.jsonl
+  python ranking.py ensemble --members A.json B.json --bundle A+B --out AB.json
   python ranking.py report results.jsonl
 """
 
@@ -121,6 +126,22 @@ def pooled_scores(paths: list[str]) -> dict:
         raise SystemExit(f"{paths} hold the scores of different bundles: {sorted({f['bundle'] for f in files})}")
     return {"bundle": files[0]["bundle"], "labels": [label for f in files for label in f["labels"]],
             "scores": {key: v for f in files for key, v in f["scores"].items()}}
+
+
+def ensemble(args) -> None:
+    """The members' scores (`rank --scores-out`, one file each) combined state by state."""
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "clients" / "python" / "src"))
+    from lps_client.ensemble import combine
+
+    members = [pooled_scores([path]) for path in args.members]
+    if len({tuple(sorted(m["labels"])) for m in members}) != 1:
+        raise SystemExit(f"{args.members} were ranked on different label files")
+    keys = members[0]["scores"].keys()
+    if any(m["scores"].keys() != keys for m in members):
+        raise SystemExit(f"{args.members} scored different states")
+    scores = {k: combine([np.asarray(m["scores"][k]) for m in members]).tolist() for k in keys}
+    pathlib.Path(args.out).write_text(json.dumps({"bundle": args.bundle, "labels": members[0]["labels"], "scores": scores,
+                                                  "members": [m["bundle"] for m in members]}))
 
 
 def paired(args) -> None:
@@ -222,10 +243,14 @@ def main() -> None:
     pr.add_argument("--a", required=True, nargs="+", help="the baseline's `rank --scores-out` files (pooled)")
     pr.add_argument("--b", required=True, nargs="+", help="the other bundle's, on the same label files")
     pr.add_argument("--out")
+    en = sub.add_parser("ensemble", help="several bundles' scores on the same labels, combined as lps_client.ensemble steers")
+    en.add_argument("--members", required=True, nargs="+", help="each member's `rank --scores-out` file")
+    en.add_argument("--bundle", required=True, help="the ensemble's name in the results")
+    en.add_argument("--out", required=True)
     rp = sub.add_parser("report", help="Markdown tables of a results file")
     rp.add_argument("results")
     args = parser.parse_args()
-    {"label": label, "rank": rank, "noise": noise, "paired": paired, "report": report}[args.command](args)
+    {"label": label, "rank": rank, "noise": noise, "paired": paired, "ensemble": ensemble, "report": report}[args.command](args)
 
 
 if __name__ == "__main__":
