@@ -290,3 +290,24 @@ def test_rate_metrics_read_the_success_rate_over_continuations():
     assert out["rate_states"] == 1 and out["rate_concordance"] == 1.0
     assert out["rate_top1_minus_mean_points"] == pytest.approx(100 * (1 - 4 / 9), abs=1e-3)
     assert ranking_stats.rate_metrics([{"success_runs": None, "score": np.zeros(3)}], "score") == {}
+
+
+def test_the_ensemble_subcommand_writes_the_members_mean_standardized_scores(tmp_path):
+    import json
+    from types import SimpleNamespace
+
+    # Plan 3 is both members' second choice; A's scale is 1000 times B's. The ensemble file
+    # must rank plan 3 first, as the standardized mean does and a raw sum would not.
+    a = {"bundle": "a", "labels": ["l.hdf5"], "scores": {"l.hdf5:s0": [1000.0, 0.0, 900.0, 950.0]}}
+    b = {"bundle": "b", "labels": ["l.hdf5"], "scores": {"l.hdf5:s0": [0.0, 1.0, 0.9, 0.95]}}
+    for name, member in (("a", a), ("b", b)):
+        (tmp_path / f"{name}.json").write_text(json.dumps(member))
+    out = tmp_path / "ab.json"
+    ranking.ensemble(SimpleNamespace(members=[str(tmp_path / "a.json"), str(tmp_path / "b.json")], bundle="a+b", out=str(out)))
+    written = json.loads(out.read_text())
+    assert written["bundle"] == "a+b" and written["members"] == ["a", "b"] and written["labels"] == ["l.hdf5"]
+    assert int(np.argmax(written["scores"]["l.hdf5:s0"])) == 3
+    b["scores"] = {"l.hdf5:s1": [0.0, 1.0, 0.9, 0.95]}
+    (tmp_path / "b.json").write_text(json.dumps(b))
+    with pytest.raises(SystemExit, match="different states"):
+        ranking.ensemble(SimpleNamespace(members=[str(tmp_path / "a.json"), str(tmp_path / "b.json")], bundle="a+b", out=str(out)))
