@@ -6,8 +6,9 @@ standard deviation) before they are averaged, so a member whose scores spread wi
 value scale, an action prior's weight) counts no more than the others. A member whose scores
 are all equal contributes nothing to the choice. Independently trained world models make
 different errors; averaging them is the usual remedy for a planner that picks the plan its one
-model overrates most (PETS, Chua et al. 2018). Whether it steers better here is measured in
-BENCHMARKS.md ("an ensemble of the two Lift bundles").
+model overrates most (PETS, Chua et al. 2018). On Lift it did not steer better than the
+default bundle alone (58.9% against 59.0% over 800 paired episodes; BENCHMARKS.md, "an ensemble
+of the two Lift bundles").
 
 The members are asked in parallel (one thread each), so the ensemble's latency is its slowest
 member's, not their sum.
