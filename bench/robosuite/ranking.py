@@ -169,7 +169,12 @@ def paired(args) -> None:
         raise SystemExit("no state with chunk-end rewards that differ, and none with mixed outcomes")
     rng = np.random.default_rng(0)
     top = lambda s, k: float(s["chunk_shaped"][s[k] == s[k].max()].mean() - s["chunk_shaped"].mean())  # noqa: E731
-    line = {"kind": "paired", "a": a["bundle"], "b": b["bundle"], "labels": a["labels"], "states": len(varied), "mixed_states": len(mixed)}
+    line = {"kind": "paired", "a": a["bundle"], "b": b["bundle"], "labels": a["labels"], "states": len(varied), "mixed_states": len(mixed),
+            # How alike the two rank each state's candidates (1: the same order), and how often
+            # they put the same candidate first: low agreement with equal quality is what an
+            # ensemble of the two could gain from.
+            "score_spearman_a_b": round(float(np.mean([spearman(s["a"], s["b"]) for s in states])), 4),
+            "same_top1_share": round(float(np.mean([int(np.argmax(s["a"])) == int(np.argmax(s["b"])) for s in states])), 4)}
     for name, diff in (("spearman_chunk", [spearman(s["b"], s["chunk_shaped"]) - spearman(s["a"], s["chunk_shaped"]) for s in varied]),
                        ("chunk_top1_minus_mean", [top(s, "b") - top(s, "a") for s in varied]),
                        ("auc", [auc(s["b"], s["success"]) - auc(s["a"], s["success"]) for s in mixed]),

@@ -143,11 +143,14 @@ def test_paired_comparison_finds_the_better_ranker_state_by_state(tmp_path, caps
     assert line["spearman_chunk_b_minus_a"] == pytest.approx(2.0)
     assert line["chunk_top1_minus_mean_b_minus_a"] == pytest.approx(5.0)
     assert line["spearman_chunk_p_two_sided"] < 0.001
+    # Opposite orders on every state: agreement -1, never the same first candidate.
+    assert line["score_spearman_a_b"] == pytest.approx(-1.0) and line["same_top1_share"] == 0.0
     # The same scores on both sides: no difference, p = 1.
     ranking.paired(argparse.Namespace(a=[str(tmp_path / "b.json")], b=[str(tmp_path / "b.json")], out=None))
     same = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert same["spearman_chunk_b_minus_a"] == 0.0
     assert same["spearman_chunk_p_two_sided"] == pytest.approx(1.0)
+    assert same["score_spearman_a_b"] == pytest.approx(1.0) and same["same_top1_share"] == 1.0
 
 
 def test_paired_comparison_on_success_pools_label_files_counts_mixed_states_and_tests_one_side(tmp_path):
