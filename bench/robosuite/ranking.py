@@ -17,7 +17,9 @@ a ranker that knew the near future could do. One JSON line; `--out` appends it.
 
 `paired`: two bundles' per-state scores (`rank --scores-out`, pooled over label files) on the
 same states, state by state: B - A in AUC and top-1 success on mixed states, and in Spearman and
-top-1 chunk reward on states whose chunk-end rewards differ, with sign-flip permutation p-values.
+top-1 chunk reward on states whose chunk-end rewards differ, with sign-flip permutation p-values;
+and how alike the two rank each state's candidates (mean Spearman of A's and B's scores, share
+of states where both put the same candidate first).
 
 `ensemble`: several bundles' per-state scores on the same label files combined as
 `lps_client.ensemble` combines them when it steers (the mean of each bundle's scores
