@@ -109,11 +109,9 @@ def main() -> None:
             plans = policy.sample(images, dp.low_dim(obs, policy.obs_mode), args.plans if client else 1, generator=generator)
             if client:
                 t0 = time.perf_counter()
-                state = proprio(obs)
-                if len(members) == 1:
-                    result = client.steer(images, plans, proprio=proprio_of(state, member_keys[0]))
-                else:
-                    result = client.steer(images, plans, proprio=[proprio_of(state, keys) for keys in member_keys])
+                # One robot state per member, in each bundle's keys (a lone client takes its own).
+                states = [proprio_of(proprio(obs), keys) for keys in member_keys]
+                result = client.steer(images, plans, proprio=states[0] if len(members) == 1 else states)
                 latencies.append((time.perf_counter() - t0) * 1e3)
                 decisions += 1
                 fell_back = args.fallback and result.confidence.fallback

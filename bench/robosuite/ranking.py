@@ -132,7 +132,7 @@ def pooled_scores(paths: list[str]) -> dict:
 
 def ensemble(args) -> None:
     """The members' scores (`rank --scores-out`, one file each) combined state by state."""
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "clients" / "python" / "src"))
+    sys.path.insert(0, str(ROOT / "clients" / "python" / "src"))
     from lps_client.ensemble import combine
 
     members = [pooled_scores([path]) for path in args.members]

@@ -36,6 +36,15 @@ def standardized(scores: np.ndarray) -> np.ndarray:
     return np.zeros_like(scores) if spread == 0.0 else (scores - scores.mean()) / spread
 
 
+def checked_weights(weights: Optional[Sequence[float]], members: int) -> np.ndarray:
+    """``weights`` as an array, one per member (all 1 when ``None``), or a ``ValueError``
+    saying what is wrong with them."""
+    weights = np.ones(members) if weights is None else np.asarray(weights, dtype=np.float64)
+    if weights.shape != (members,) or not np.all(np.isfinite(weights)) or np.any(weights < 0) or weights.sum() <= 0:
+        raise ValueError(f"weights must be {members} finite numbers >= 0, not all zero; got {weights.tolist()}")
+    return weights
+
+
 def combine(member_scores: Sequence[np.ndarray], weights: Optional[Sequence[float]] = None) -> np.ndarray:
     """The weighted mean of the members' standardized scores (equal weights unless given)."""
     if not member_scores:
@@ -43,9 +52,7 @@ def combine(member_scores: Sequence[np.ndarray], weights: Optional[Sequence[floa
     sizes = {len(s) for s in member_scores}
     if len(sizes) != 1:
         raise ValueError(f"the members scored different numbers of plans: {sorted(sizes)}")
-    weights = np.ones(len(member_scores)) if weights is None else np.asarray(weights, dtype=np.float64)
-    if weights.shape != (len(member_scores),) or not np.all(np.isfinite(weights)) or np.any(weights < 0) or weights.sum() <= 0:
-        raise ValueError(f"weights must be {len(member_scores)} finite numbers >= 0, not all zero; got {weights.tolist()}")
+    weights = checked_weights(weights, len(member_scores))
     stacked = np.stack([standardized(s) for s in member_scores])
     return (weights[:, None] * stacked).sum(axis=0) / weights.sum()
 
@@ -68,8 +75,7 @@ class Ensemble:
         if not clients:
             raise ValueError("an ensemble needs at least one client")
         self.clients = list(clients)
-        self.weights = None if weights is None else list(weights)
-        combine([np.zeros(1)] * len(self.clients), self.weights)  # checks the weights now
+        self.weights = checked_weights(weights, len(self.clients))
         self.pool = ThreadPoolExecutor(max_workers=len(self.clients), thread_name_prefix="lps-ensemble")
 
     def steer(self, images: Mapping[str, Image], plans: np.ndarray, proprio: Optional[Sequence[Optional[np.ndarray]]] = None, timeout: Optional[float] = None) -> EnsembleResult:
