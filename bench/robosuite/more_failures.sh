@@ -1,0 +1,81 @@
+#!/usr/bin/env bash
+# Issue 18: the default bundle's value head retrained on six times as many of the base policy's
+# own episodes. The default's head learned what failure looks like from 40 episodes of the
+# 3-demo DP (seed 6100, beside the 50 scripted demos); this one is shown those 40 and EPISODES x
+# 2 more (seeds 6200 and 6300, failures kept, each plan's 16 actions executed as the closed loop
+# executes them). Everything else is the default's: its world model (unchanged, so its data
+# bank, rebuilt here by the same command, is its own), episode-absorbing returns-to-go, gamma
+# 0.95, 1000 updates of 32 windows, one-frame start state, the DP's 4 samples per step for the
+# shift penalty, --shift-weight 16, served with the action prior at weight 16.
+#   bash bench/robosuite/more_failures.sh [--out DIR] [--episodes 100] [--labels "FILE..."]
+#        [--results FILE]
+# --labels: true-outcome label files (ranking.py label) on which the new head and the default
+# are ranked through a real server, paired (a lead, not the test: the closed loop is).
+# Resumable: every stage keeps its output in DIR and skips what exists.
+# Output: DIR/mf/lift-panda-small-mf, a bundle to serve or copy into bundles/.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+root=$(pwd)
+out=target/steer
+episodes=100
+labels=""
+results=""
+source bench/robosuite/args.sh
+bench_args out episodes labels results -- "$@"
+source bench/robosuite/common.sh
+L="$out/Lift"
+M="$out/mf"
+results="${results:-$M/results.jsonl}"
+policy="$root/bench/robosuite/policies/lift-dp3.pt"
+mkdir -p "$L" "$M"
+echo "== data: the demos, the default's 40 DP episodes and 2 x $episodes more ($(date +%T))"
+[ -f "$L/panda.hdf5" ] || spawn "$py" "$here/expert.py" --task Lift --robot Panda --episodes 50 --seed 13 --horizon 200 --out "$L/panda.hdf5"
+[ -f "$L/rollouts-dp3-6100.hdf5" ] || spawn "$py" "$here/rollouts.py" --policy "$policy" --episodes 40 --seed 6100 --out "$L/rollouts-dp3-6100.hdf5"
+for seed in 6200 6300; do
+  f="$M/rollouts-dp3-x16-$seed.hdf5"
+  [ -f "$f" ] || spawn "$py" "$here/rollouts.py" --policy "$policy" --episodes "$episodes" --seed "$seed" --execute 16 --out "$f"
+done
+join
+echo "== the DP's samples at every recorded state ($(date +%T))"
+sources=("$L/panda.hdf5" "$L/rollouts-dp3-6100.hdf5" "$M/rollouts-dp3-x16-6200.hdf5" "$M/rollouts-dp3-x16-6300.hdf5")
+sample_files=()
+for f in "${sources[@]}"; do
+  s="$M/samples-$(basename "$f")"
+  sample_files+=("$s")
+  [ -f "$s" ] || spawn "$py" "$here/dp.py" samples --policy "$policy" --data "$f" --out "$s" --per-step 4
+done
+join
+data="$M/panda+ro6100+x16.hdf5"
+samples="$M/samples-panda+ro6100+x16.hdf5"
+[ -f "$data" ] || "$py" "$here/merge.py" --out "$data" "${sources[@]}"
+[ -f "$samples" ] || "$py" "$here/merge.py" --samples --out "$samples" "${sample_files[@]}"
+echo "== the value head on the default's world model ($(date +%T))"
+bundle="$M/lift-panda-small-mf"
+if [ ! -f "$bundle/model.safetensors" ]; then
+  "$lps" train-value --model bundles/lift-panda-small --data "$data" --samples "$samples" --horizon 16 --steps 1000 \
+    --gamma 0.95 --data-returns episode-absorbing --shift-weight 16 --threads 2 --out "$bundle.part"
+  "$lps" data-bank --model "$bundle.part" --data "$L/panda.hdf5" --entries 1024 --horizon 16 --seed 0 --action-prior-weight 16
+  rm -rf "$bundle" && mv "$bundle.part" "$bundle"
+fi
+if cmp -s "$bundle/data_bank.safetensors" bundles/lift-panda-small/data_bank.safetensors; then
+  echo "data bank: byte for byte the default's (the demos regenerated exactly)"
+else
+  echo "data bank: differs from the default's" >&2
+fi
+[ -n "$labels" ] || exit 0
+echo "== the lead: both bundles ranked on the labels, paired ($(date +%T))"
+: > "$results"
+for f in $labels; do
+  tag=$(basename "$f" .hdf5)
+  for entry in "lift-panda-small=$root/bundles/lift-panda-small" "lift-panda-small-mf=$bundle"; do
+    name="${entry%%=*}"
+    [ -f "$M/scores-$name-$tag.json" ] || served_ranking "${entry#*=}" -- --labels "$f" --bundle "$name" --history 0 \
+      --out "$M/rank-$name-$tag.jsonl" --scores-out "$M/scores-$name-$tag.json" > /dev/null
+  done
+done
+a=(); b=()
+for f in $labels; do
+  tag=$(basename "$f" .hdf5)
+  a+=("$M/scores-lift-panda-small-$tag.json"); b+=("$M/scores-lift-panda-small-mf-$tag.json")
+done
+"$py" "$here/ranking.py" paired --a "${a[@]}" --b "${b[@]}" --out "$results"
