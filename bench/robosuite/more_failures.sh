@@ -7,8 +7,11 @@
 # bank, rebuilt here by the same command, is its own), episode-absorbing returns-to-go, gamma
 # 0.95, 1000 updates of 32 windows, one-frame start state, the DP's 4 samples per step for the
 # shift penalty, --shift-weight 16, served with the action prior at weight 16.
-#   bash bench/robosuite/more_failures.sh [--out DIR] [--episodes 100] [--labels "FILE..."]
-#        [--results FILE]
+# --wm-steps N (N > 0) also makes lift-panda-small-mfwm: the default's world model finetuned N
+# more steps on the same data (batch 16 x 32, lr 3e-4, bf16, one thread, as its last 2400 steps
+# were), then the same value head on it and its own data bank.
+#   bash bench/robosuite/more_failures.sh [--out DIR] [--episodes 100] [--wm-steps 0]
+#        [--labels "FILE..."] [--results FILE]
 # --labels: true-outcome label files (ranking.py label) on which the new head and the default
 # are ranked through a real server, paired (a lead, not the test: the closed loop is).
 # Resumable: every stage keeps its output in DIR and skips what exists.
@@ -18,10 +21,12 @@ cd "$(dirname "$0")/../.."
 root=$(pwd)
 out=target/steer
 episodes=100
+wm_steps=0
 labels=""
 results=""
 source bench/robosuite/args.sh
-bench_args out episodes labels results -- "$@"
+bench_args out episodes wm-steps labels results -- "$@"
+case "$wm_steps" in ''|*[!0-9]*) echo "--wm-steps takes a whole number of steps" >&2; exit 2 ;; esac
 source bench/robosuite/common.sh
 L="$out/Lift"
 M="$out/mf"
@@ -50,32 +55,48 @@ samples="$M/samples-panda+ro6100+x16.hdf5"
 [ -f "$data" ] || "$py" "$here/merge.py" --out "$data" "${sources[@]}"
 [ -f "$samples" ] || "$py" "$here/merge.py" --samples --out "$samples" "${sample_files[@]}"
 echo "== the value head on the default's world model ($(date +%T))"
+# value_bundle MODEL OUT: the default's value recipe on this data, on MODEL's world model, with
+# a data bank of its demos imagined by that world model; skipped when OUT holds a model.
+value_bundle() {
+  [ -f "$2/model.safetensors" ] && return 0
+  "$lps" train-value --model "$1" --data "$data" --samples "$samples" --horizon 16 --steps 1000 \
+    --gamma 0.95 --data-returns episode-absorbing --shift-weight 16 --threads 2 --out "$2.part"
+  "$lps" data-bank --model "$2.part" --data "$L/panda.hdf5" --entries 1024 --horizon 16 --seed 0 --action-prior-weight 16
+  rm -rf "$2" && mv "$2.part" "$2"
+}
 bundle="$M/lift-panda-small-mf"
-if [ ! -f "$bundle/model.safetensors" ]; then
-  "$lps" train-value --model bundles/lift-panda-small --data "$data" --samples "$samples" --horizon 16 --steps 1000 \
-    --gamma 0.95 --data-returns episode-absorbing --shift-weight 16 --threads 2 --out "$bundle.part"
-  "$lps" data-bank --model "$bundle.part" --data "$L/panda.hdf5" --entries 1024 --horizon 16 --seed 0 --action-prior-weight 16
-  rm -rf "$bundle" && mv "$bundle.part" "$bundle"
-fi
+value_bundle bundles/lift-panda-small "$bundle"
 if cmp -s "$bundle/data_bank.safetensors" bundles/lift-panda-small/data_bank.safetensors; then
   echo "data bank: byte for byte the default's (the demos regenerated exactly)"
 else
   echo "data bank: differs from the default's" >&2
 fi
+arms=("lift-panda-small=$root/bundles/lift-panda-small" "lift-panda-small-mf=$bundle")
+if [ "$wm_steps" -gt 0 ]; then
+  echo "== the world model $wm_steps steps more on this data, and its value head ($(date +%T))"
+  wm="$M/wm-mf$wm_steps"
+  [ -f "$wm/model.safetensors" ] || "$lps" finetune --from bundles/lift-panda-small --data "$data" --out "$wm" \
+    --steps "$wm_steps" --batch 16 --seq-len 32 --lr 3e-4 --checkpoint-every 100 --log-every 25 --threads 1 --precision bf16 --resume
+  value_bundle "$wm" "$M/lift-panda-small-mfwm"
+  arms+=("lift-panda-small-mfwm=$M/lift-panda-small-mfwm")
+fi
 [ -n "$labels" ] || exit 0
-echo "== the lead: both bundles ranked on the labels, paired ($(date +%T))"
+echo "== the lead: the bundles ranked on the labels, each paired with the default ($(date +%T))"
 : > "$results"
 for f in $labels; do
   tag=$(basename "$f" .hdf5)
-  for entry in "lift-panda-small=$root/bundles/lift-panda-small" "lift-panda-small-mf=$bundle"; do
+  for entry in "${arms[@]}"; do
     name="${entry%%=*}"
     [ -f "$M/scores-$name-$tag.json" ] || served_ranking "${entry#*=}" -- --labels "$f" --bundle "$name" --history 0 \
       --out "$M/rank-$name-$tag.jsonl" --scores-out "$M/scores-$name-$tag.json" > /dev/null
   done
 done
-a=(); b=()
-for f in $labels; do
-  tag=$(basename "$f" .hdf5)
-  a+=("$M/scores-lift-panda-small-$tag.json"); b+=("$M/scores-lift-panda-small-mf-$tag.json")
+for entry in "${arms[@]:1}"; do
+  name="${entry%%=*}"
+  a=(); b=()
+  for f in $labels; do
+    tag=$(basename "$f" .hdf5)
+    a+=("$M/scores-lift-panda-small-$tag.json"); b+=("$M/scores-$name-$tag.json")
+  done
+  "$py" "$here/ranking.py" paired --a "${a[@]}" --b "${b[@]}" --out "$results"
 done
-"$py" "$here/ranking.py" paired --a "${a[@]}" --b "${b[@]}" --out "$results"
