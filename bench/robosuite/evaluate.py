@@ -110,7 +110,8 @@ def main() -> None:
             if client:
                 t0 = time.perf_counter()
                 # One robot state per member, in each bundle's keys (a lone client takes its own).
-                states = [proprio_of(proprio(obs), keys) for keys in member_keys]
+                state = proprio(obs)
+                states = [proprio_of(state, keys) for keys in member_keys]
                 result = client.steer(images, plans, proprio=states[0] if len(members) == 1 else states)
                 latencies.append((time.perf_counter() - t0) * 1e3)
                 decisions += 1

@@ -83,20 +83,19 @@ fi
 [ -n "$labels" ] || exit 0
 echo "== the lead: the bundles ranked on the labels, each paired with the default ($(date +%T))"
 : > "$results"
+# scores_of NAME: bundle NAME's per-state score files, one per label file, where
+# rank_outcomes.sh keeps them.
+scores_of() { local f; for f in $labels; do outcome_scores "$results" "$1" "$f"; done; }
 for f in $labels; do
-  tag=$(basename "$f" .hdf5)
   for entry in "${arms[@]}"; do
     name="${entry%%=*}"
-    [ -f "$M/scores-$name-$tag.json" ] || served_ranking "${entry#*=}" -- --labels "$f" --bundle "$name" --history 0 \
-      --out "$M/rank-$name-$tag.jsonl" --scores-out "$M/scores-$name-$tag.json" > /dev/null
+    scores=$(outcome_scores "$results" "$name" "$f")
+    [ -f "$scores" ] || served_ranking "${entry#*=}" -- --labels "$f" --bundle "$name" --history 0 \
+      --out "$M/rank-$name-$(basename "$f" .hdf5).jsonl" --scores-out "$scores" > /dev/null
   done
 done
+mapfile -t a < <(scores_of lift-panda-small)
 for entry in "${arms[@]:1}"; do
-  name="${entry%%=*}"
-  a=(); b=()
-  for f in $labels; do
-    tag=$(basename "$f" .hdf5)
-    a+=("$M/scores-lift-panda-small-$tag.json"); b+=("$M/scores-$name-$tag.json")
-  done
+  mapfile -t b < <(scores_of "${entry%%=*}")
   "$py" "$here/ranking.py" paired --a "${a[@]}" --b "${b[@]}" --out "$results"
 done
