@@ -8,7 +8,7 @@
 #   bash bench/robosuite/closed_loop.sh [--out DIR] [--bundle DIR] [--name NAME] [--flags "SERVE FLAGS"]
 #                                       [--episodes N] [--plans B] [--results FILE] [--fallback]
 #                                       [--seeds "S1 S2"] [--task TASK --dp N] [--progress-dir DIR]
-#                                       [--execute N] [--ensemble BUNDLE2]
+#                                       [--execute N] [--ensemble BUNDLE2] [--select consensus]
 # --fallback: the steered arm runs the DP's first sample where the answer says `fallback`
 # (serve with --flags "--fallback-below T"). --seeds: the two environment seeds (default 8000
 # 8100; replicate.sh's fresh ones are 8200 8300). --task / --dp: another task's N-demo state DP
@@ -19,6 +19,8 @@
 # plans are 16 long, and 16 makes one chunk decide more of the outcome: BENCHMARKS 2026-12-24).
 # --ensemble: the steered arm asks a second server too, serving BUNDLE2 (without --flags), and
 # runs the plan with the best mean standardized score of the two (`lps_client.ensemble`).
+# --select consensus: the second arm runs no server; it samples B plans and runs the one nearest
+# their mean (`consensus.py`), the world-model-free choice steering has to beat.
 # Needs steering.sh's DP (DIR/TASK/dpN.pt). Stated before the run (power.py): a +10-point effect
 # needs 100-200 pairs and a +6-point one 190-260 for 80% power at one-sided alpha 0.05; the test
 # is the one-sided exact McNemar (H1: the steered arm succeeds more often), alpha 0.05.
@@ -40,8 +42,11 @@ dp=3
 progress_dir=""
 execute=8
 ensemble=""
+select=""
 source bench/robosuite/args.sh
-bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds task dp progress-dir execute ensemble -- "$@"
+bench_args out bundle name flags episodes plans results fallback:fallback=--fallback seeds task dp progress-dir execute ensemble select -- "$@"
+case "$select" in ''|consensus) ;; *) echo "--select takes consensus, got '$select'" >&2; exit 2 ;; esac
+[ -z "$select" ] || [ -z "$ensemble$fallback$flags" ] || { echo "--select runs no server: --ensemble, --fallback and --flags do not apply" >&2; exit 2; }
 [ -z "$ensemble" ] || [ -z "$fallback" ] || { echo "--fallback reads one server's confidence; --ensemble has none" >&2; exit 2; }
 results="${results:-$out/closed-loop.jsonl}"
 source bench/robosuite/common.sh
@@ -57,12 +62,13 @@ read -r -a seed_list <<< "$seeds"
 half=$(( (episodes + 1) / 2 ))
 progress_dir="${progress_dir:-$out/closed-loop}"
 mkdir -p "$out/closed-loop" "$progress_dir"
-# arm NAME SEED [BUNDLE]: one evaluate.py run, its JSON line kept in its own file (reused), its
-# finished episodes in a progress file beside it (a killed arm goes on from there).
+# arm NAME SEED [BUNDLE [SELECT]]: one evaluate.py run, its JSON line kept in its own file
+# (reused), its finished episodes in a progress file beside it (a killed arm goes on from there);
+# no BUNDLE: no server, the DP's first sample or, with SELECT, evaluate.py's --select SELECT.
 arm() {
   local line="$out/closed-loop/$tag$1-$2.json"
   local args=(--task "$task" --policy "$L/dp$dp.pt" --episodes "$half" --seed "$2" --plans "$plans" --execute "$execute" --horizon "$horizon"
-    --variant "$1" --progress "$progress_dir/closed-loop-$tag$1-$2.progress.jsonl" ${fallback:+"$fallback"})
+    --variant "$1" --progress "$progress_dir/closed-loop-$tag$1-$2.progress.jsonl" ${fallback:+"$fallback"} ${4:+--select "$4"})
   [ -s "$line" ] && return 0
   if [ -z "${3:-}" ]; then
     "$py" "$here/evaluate.py" "${args[@]}" > "$line.part" 2> "$line.log"
@@ -81,7 +87,7 @@ arm() {
 echo "== $episodes paired episodes per arm, B = $plans, $execute executed steps, seeds $seeds ($(date +%T))"
 for seed in "${seed_list[@]}"; do
   spawn arm DP "$seed"
-  spawn arm "$name" "$seed" "$bundle"
+  if [ -n "$select" ]; then spawn arm "$name" "$seed" "" "$select"; else spawn arm "$name" "$seed" "$bundle"; fi
 done
 join
 : > "$results"

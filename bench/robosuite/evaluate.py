@@ -1,6 +1,8 @@
 """Closed-loop evaluation in robosuite: at every replanning step the Diffusion Policy samples B
 plans for the current observation; with `--lps ADDR` the real lps server's Steer (through the
-Python client) picks one, without it the first sample runs (the DP baseline); the chosen plan's
+Python client) picks one, without it the first sample runs (the DP baseline) or, with `--select
+consensus`, the sample nearest the mean of B samples (`consensus.py`: the world-model-free
+choice steering has to beat); the chosen plan's
 first `--execute` actions run open loop; repeat until success or the horizon.
 
 Prints one JSON line: variant, episodes, successes, success rate, each episode's outcome and
@@ -54,19 +56,27 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=200)
     parser.add_argument("--fallback", action="store_true",
                         help="when lps answers `fallback` (lps serve --fallback-below), run the base policy's first sample, as the DP alone would")
+    parser.add_argument("--select", choices=("first", "consensus"), default="first",
+                        help="without --lps: run the first of one sample (the DP) or the consensus of B samples (consensus.py)")
     parser.add_argument("--progress", help="append each finished episode here and skip the episodes this configuration already recorded there (a run that stops goes on where it stopped)")
     args = parser.parse_args()
     if args.fallback and len(args.lps) > 1:
         parser.error("--fallback reads one server's confidence; an ensemble (several --lps) has none")
+    if args.select != "first" and args.lps:
+        parser.error("--select chooses without a server; with --lps the server chooses")
     torch.set_num_threads(1)
 
     from lps_client import Client
     from lps_client.ensemble import Ensemble
 
+    from consensus import medoid_index
+
     policy = dp.load(args.policy)
     members = [Client(address, timeout=30.0) for address in args.lps]
     infos = [m.model_info() for m in members]
     client = members[0] if len(members) == 1 else Ensemble(members) if members else None
+    # Samples per replanning step: B when something chooses among them, else the DP's one.
+    samples = args.plans if client or args.select != "first" else 1
     env, _ = sim.make(args.task, args.robot, horizon=args.horizon, seed=args.seed)
     generator = torch.Generator().manual_seed(args.seed)
     member_keys = [[k for k, _ in info.proprio] for info in infos]
@@ -81,8 +91,10 @@ def main() -> None:
                                  "training_sha256": hashlib.sha256(info.training.encode()).hexdigest()}
         served = None if not infos else identity(infos[0]) if len(infos) == 1 else [identity(i) for i in infos]
         config = {"task": args.task, "robot": args.robot, "policy_sha256": progress.sha256(args.policy), "variant": args.variant,
-                  "seed": args.seed, "plans": args.plans if client else 1, "execute": args.execute, "horizon": args.horizon,
+                  "seed": args.seed, "plans": samples, "execute": args.execute, "horizon": args.horizon,
                   "fallback": bool(args.fallback), "served": served}
+        if args.select != "first":
+            config["select"] = args.select
     finished = progress.recorded(args.progress, config)
     resumed, reseeded = 0, False
     for episode in range(args.episodes):
@@ -106,7 +118,7 @@ def main() -> None:
         success, t = False, 0
         while t < args.horizon and not success:
             images = sim.images(obs)
-            plans = policy.sample(images, dp.low_dim(obs, policy.obs_mode), args.plans if client else 1, generator=generator)
+            plans = policy.sample(images, dp.low_dim(obs, policy.obs_mode), samples, generator=generator)
             if client:
                 t0 = time.perf_counter()
                 # One robot state per member, in each bundle's keys (a lone client takes its own).
@@ -118,6 +130,8 @@ def main() -> None:
                 fell_back = args.fallback and result.confidence.fallback
                 fallbacks += int(fell_back)
                 plan = plans[0] if fell_back else result.best_plan
+            elif args.select == "consensus":
+                plan = plans[medoid_index(plans, args.execute)]
             else:
                 plan = plans[0]
             for action in plan[: args.execute]:
@@ -140,7 +154,7 @@ def main() -> None:
     q = lambda p: float(np.percentile(latencies, p)) if latencies else None  # noqa: E731
     print(json.dumps({
         "variant": args.variant, "task": args.task, "robot": args.robot, "episodes": args.episodes, "successes": successes,
-        "success_rate": successes / max(args.episodes, 1), "outcomes": outcomes, "object_poses": poses, "plans": args.plans if client else 1, "execute": args.execute, "seed": args.seed,
+        "success_rate": successes / max(args.episodes, 1), "outcomes": outcomes, "object_poses": poses, "plans": samples, "execute": args.execute, "seed": args.seed,
         "steer_p50_ms": q(50), "steer_p99_ms": q(99), "wall_s": round(time.time() - started, 1),
         "decisions": decisions, "fallbacks": fallbacks, "resumed_episodes": resumed,
     }))
