@@ -43,3 +43,33 @@ def test_ties_go_to_the_lower_index():
 def test_bad_input_is_refused_by_name(plans, steps):
     with pytest.raises(ValueError, match="plans must be|steps must be"):
         consensus.medoid_index(plans, steps)
+
+
+def test_scores_of_a_label_file_rank_the_middle_sample_first(tmp_path):
+    import h5py
+    import json
+    import subprocess
+
+    labels = tmp_path / "labels.hdf5"
+    with h5py.File(labels, "w") as f:
+        f.create_dataset("states/state_00000/plans", data=plans_of([[-1.0, 0.0], [0.1, 0.1], [1.0, 0.0]]).astype(np.float32))
+        f.create_dataset("states/state_00001/plans", data=plans_of([[5.0, 5.0], [0.0, 0.0], [0.4, 0.4], [0.2, 0.2]]).astype(np.float32))
+    out = tmp_path / "scores.json"
+    script = pathlib.Path(consensus.__file__)
+    subprocess.run([sys.executable, str(script), "scores", "--labels", str(labels), "--steps", "4", "--out", str(out)], check=True)
+    written = json.loads(out.read_text())
+    assert written["bundle"] == "consensus" and written["labels"] == [str(labels)]
+    assert np.argmax(written["scores"]["labels.hdf5:state_00000"]) == 1
+    assert np.argmax(written["scores"]["labels.hdf5:state_00001"]) == 2
+
+
+def test_scores_refuse_a_file_that_is_not_a_label_file(tmp_path):
+    import h5py
+    import subprocess
+
+    bad = tmp_path / "demos.hdf5"
+    with h5py.File(bad, "w") as f:
+        f.create_dataset("data/demo_0/actions", data=np.zeros((3, 7)))
+    run = subprocess.run([sys.executable, str(pathlib.Path(consensus.__file__)), "scores", "--labels", str(bad), "--out", str(tmp_path / "s.json")],
+                         capture_output=True, text=True)
+    assert run.returncode != 0 and "not a label file" in run.stderr
