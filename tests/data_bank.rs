@@ -207,4 +207,27 @@ async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution
             "{stderr}"
         );
     }
+    // The consensus prior needs no bank, but a weight that is not a finite number >= 0 is
+    // refused at start, named.
+    for weight in ["-1", "NaN"] {
+        let output = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
+            .args([
+                "serve",
+                "--addr",
+                "127.0.0.1:0",
+                "--metrics-addr",
+                "127.0.0.1:0",
+                "--model",
+            ])
+            .arg(&bundle)
+            .arg(format!("--consensus-weight={weight}"))
+            .output()
+            .expect("run lps");
+        assert!(!output.status.success(), "weight {weight}");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(
+            stderr.contains("--consensus-weight") && stderr.contains("finite number >= 0"),
+            "{stderr}"
+        );
+    }
 }

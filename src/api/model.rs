@@ -87,6 +87,9 @@ pub struct LoadOptions {
     /// recorded chunks); `None`: the bundle's record (`action_prior_weight`), else 0. Above 0
     /// needs a data bank with action chunks.
     pub action_prior_weight: Option<f32>,
+    /// The consensus prior's weight (scores lose `weight * distance` to the mean of the
+    /// request's plans); `None`: the bundle's record (`consensus_weight`), else 0.
+    pub consensus_weight: Option<f32>,
 }
 
 /// A model that scores plans: what the serving engine owns on its model thread. The tch

@@ -112,6 +112,12 @@ pub fn inspect(dir: PathBuf) -> Result<()> {
             "weight {w} (served unless --action-prior-weight says otherwise)"
         ))
     );
+    println!(
+        "consensus prior {}",
+        c.consensus_weight.map_or("off".to_string(), |w| format!(
+            "weight {w} (served unless --consensus-weight says otherwise)"
+        ))
+    );
     println!("sizes           {}", serde_json::to_string(&c.model)?);
     println!(
         "normalization   {} (normalized = (raw - shift) / scale)",

@@ -167,6 +167,12 @@ pub struct ServeArgs {
     /// `action_prior_weight`, else 0 (off).
     #[arg(long, env = "LPS_ACTION_PRIOR_WEIGHT")]
     pub action_prior_weight: Option<f32>,
+    /// Subtract `W * distance` from each plan's score, `distance` its mean squared difference
+    /// per normalized action value from the mean of the plans in the same request (the
+    /// consensus prior: plans the policy rarely proposes rank lower; no data bank needed).
+    /// Default: the bundle's recorded `consensus_weight`, else 0 (off).
+    #[arg(long, env = "LPS_CONSENSUS_WEIGHT")]
+    pub consensus_weight: Option<f32>,
     /// With a data bank: mark answers `fallback` when every plan's similarity to the data is
     /// below this (every plan is off-distribution). Default: never.
     #[arg(long, env = "LPS_FALLBACK_SIMILARITY_BELOW")]
@@ -237,6 +243,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
                     )
                 },
                 action_prior_weight: args.action_prior_weight,
+                consensus_weight: args.consensus_weight,
             },
             policy: lps::serve::batch::BatchPolicy {
                 max_batch_plans: args.max_batch_plans.max(1),

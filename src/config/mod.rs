@@ -269,6 +269,11 @@ pub struct BundleConfig {
     /// normalized action value from the data bank's nearest recorded chunk. Absent = 0 (off).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_prior_weight: Option<f32>,
+    /// The consensus prior's weight this bundle is served with (`lps serve --consensus-weight`
+    /// overrides it): scores lose `weight * distance`, `distance` a plan's mean squared
+    /// difference per normalized action value from the mean of its request's plans. Absent = 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub consensus_weight: Option<f32>,
 }
 
 /// How steering's imagination reads the world model's stochastic state.
@@ -324,6 +329,7 @@ impl BundleConfig {
             targets: None,
             imagination: None,
             action_prior_weight: None,
+            consensus_weight: None,
         }
     }
 
@@ -403,6 +409,13 @@ impl BundleConfig {
         {
             return Err(format!(
                 "action_prior_weight must be a finite number >= 0, got {w}"
+            ));
+        }
+        if let Some(w) = self.consensus_weight
+            && !(w.is_finite() && w >= 0.0)
+        {
+            return Err(format!(
+                "consensus_weight must be a finite number >= 0, got {w}"
             ));
         }
         Ok(())

@@ -19,9 +19,9 @@ impl Scorer {
         let model = &self.bundle.model;
         let config = &self.bundle.config;
         let (b, h) = (job.plans().count, job.plans().horizon);
-        let (values, images, distance) = inference(|| -> Result<_> {
+        let (values, images, priors) = inference(|| -> Result<_> {
             let prepared = self.prepare_for(std::slice::from_ref(job), false)?;
-            let distance = self.action_distances(std::slice::from_ref(job), &prepared.actions)?;
+            let priors = self.priors(std::slice::from_ref(job), &prepared.actions)?;
             let Frontier::Ops(state) = prepared.start else {
                 return Err(Error::internal(
                     "scorer",
@@ -30,16 +30,13 @@ impl Scorer {
             };
             let (values, feats, _) = self.roll_ops(state, &prepared.actions);
             let images = model.decoder.forward(&feats.flatten(0, 1));
-            Ok((values, images, distance))
+            Ok((values, images, priors))
         })?;
         let values: Vec<f32> = Vec::try_from(values.to_device(Device::Cpu).flatten(0, -1))?;
         let w = super::weights::plan_weights(h, config.plan_discount);
         let scores: Vec<f32> = (0..b)
             .map(|p| {
-                super::weights::weighted_value(&values[p * h..(p + 1) * h], &w)
-                    - distance
-                        .as_ref()
-                        .map_or(0.0, |d| self.action_prior_weight * d[p])
+                super::weights::weighted_value(&values[p * h..(p + 1) * h], &w) - priors.penalty[p]
             })
             .collect();
         if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
@@ -77,7 +74,7 @@ impl Scorer {
             work: None,
             frames: Some(frames),
             similarity: None,
-            action_distance: distance,
+            action_distance: priors.distance,
         })
     }
 }

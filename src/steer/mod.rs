@@ -18,6 +18,7 @@ pub mod rollout;
 pub mod weights;
 
 pub use crate::api::budget;
+mod consensus;
 mod features;
 mod flops;
 mod frames;
@@ -68,6 +69,9 @@ pub struct Scorer {
     /// Subtracted from each plan's score, times its action distance to the bank's recorded
     /// chunks ([`bank::DataBank::action_distance`]): the action prior (0: off).
     action_prior_weight: f32,
+    /// Subtracted from each plan's score, times its distance to the mean of its request's
+    /// plans ([`consensus::consensus_distance`]): the consensus prior (0: off).
+    consensus_weight: f32,
 }
 
 /// The first step's prior of every request without history: the learned initial state with a
@@ -108,6 +112,7 @@ impl Scorer {
             bank: None,
             similarity_weight: 0.0,
             action_prior_weight: 0.0,
+            consensus_weight: 0.0,
         };
         // Imagine as the value head was trained to (the bundle's record), mode when unrecorded.
         if let Some(imagination) = trained_with.filter(|i| *i != Imagination::Mode) {
@@ -139,6 +144,13 @@ impl Scorer {
     /// ([`bank::DataBank::has_actions`]).
     pub fn set_action_prior_weight(&mut self, weight: f32) {
         self.action_prior_weight = weight;
+    }
+
+    /// Scores lose `weight * distance`, `distance` each plan's mean squared difference per
+    /// normalized action value from the mean of the plans of its own request: plans the policy
+    /// rarely proposes rank lower. Needs no data bank; 0 turns it off.
+    pub fn set_consensus_weight(&mut self, weight: f32) {
+        self.consensus_weight = weight;
     }
 
     /// Whether the data bank keeps action chunks (the action prior can run).
@@ -282,11 +294,11 @@ impl Scorer {
         if jobs.is_empty() {
             return Ok(Vec::new());
         }
-        let (values, end, distance) = inference(|| -> Result<_> {
+        let (values, end, priors) = inference(|| -> Result<_> {
             let prepared = self.prepare(jobs)?;
-            let distance = self.action_distances(jobs, &prepared.actions)?;
+            let priors = self.priors(jobs, &prepared.actions)?;
             let (values, end) = self.roll(prepared.start, &prepared.actions)?;
-            Ok((values, end, distance))
+            Ok((values, end, priors))
         })?;
         let max_h = jobs.iter().map(|j| j.plans().horizon).max().unwrap_or(1);
         // Similarity to the data where every plan ended at its own horizon (no padded steps).
@@ -304,15 +316,13 @@ impl Scorer {
             let mut scores = Vec::with_capacity(b);
             let mut steps = with_step_values.then(|| Vec::with_capacity(b * h));
             let job_similarity = similarity.as_ref().map(|s| s[row..row + b].to_vec());
-            let job_distance = distance.as_ref().map(|d| d[row..row + b].to_vec());
+            let job_distance = priors.distance.as_ref().map(|d| d[row..row + b].to_vec());
             for plan in 0..b {
                 let plan_values = &values[(row + plan) * max_h..(row + plan) * max_h + h];
                 let penalty = job_similarity
                     .as_ref()
                     .map_or(0.0, |s| self.similarity_weight * (s[plan] - 1.0) / 2.0)
-                    - job_distance
-                        .as_ref()
-                        .map_or(0.0, |d| self.action_prior_weight * d[plan]);
+                    - priors.penalty[row + plan];
                 scores.push(weights::weighted_value(plan_values, &w) + penalty);
                 if let Some(steps) = steps.as_mut() {
                     steps.extend_from_slice(plan_values);

@@ -146,10 +146,22 @@ impl Scorer {
             ));
         }
         scorer.set_action_prior_weight(action_prior_weight);
+        let consensus_weight = options
+            .consensus_weight
+            .or(scorer.config().consensus_weight)
+            .unwrap_or(0.0);
+        if !(consensus_weight.is_finite() && consensus_weight >= 0.0) {
+            return Err(Error::usage(
+                "--consensus-weight",
+                format!("must be a finite number >= 0, got {consensus_weight}"),
+            ));
+        }
+        scorer.set_consensus_weight(consensus_weight);
         tracing::info!(
             data_bank = scorer.has_data_bank(),
             similarity_weight = options.similarity_weight,
             action_prior_weight,
+            consensus_weight,
             "similarity to the data"
         );
         tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");

@@ -11,8 +11,9 @@ impl Scorer {
     /// Scores `job` within `budget`: every plan is imagined over the first segment of the
     /// horizon, the better half by its weighted value so far goes on, and so on; the chosen
     /// plan is the best of those that reached the full horizon (their scores are exact). A
-    /// dropped plan's score is its weighted value over the steps it was imagined for. The action
-    /// prior (a constant per plan) is subtracted at every comparison and from every score.
+    /// dropped plan's score is its weighted value over the steps it was imagined for. The priors
+    /// (the action and consensus priors, a constant per plan) are subtracted at every
+    /// comparison and from every score.
     pub(super) fn score_within(
         &self,
         job: &ScoreJob<'_>,
@@ -29,18 +30,17 @@ impl Scorer {
         // Plan-steps the rollouts answered for: the work done, counted rather than planned.
         let mut rolled = 0usize;
         let mut step_values = with_step_values.then(|| vec![f32::NAN; b * h]);
-        // Each plan's action prior (`weight * distance`), 0 when the prior is off.
+        // Each plan's priors (`consensus::Priors::penalty`), 0 when they are off.
         let mut prior = vec![0f64; b];
         let mut distance = None;
         let prefix_weight = |steps: usize| w[..steps].iter().map(|&x| f64::from(x)).sum::<f64>();
         inference(|| -> Result<()> {
             let prepared = self.prepare(std::slice::from_ref(job))?;
-            if let Some(d) = self.action_distances(std::slice::from_ref(job), &prepared.actions)? {
-                for (p, &d) in prior.iter_mut().zip(&d) {
-                    *p = f64::from(self.action_prior_weight * d);
-                }
-                distance = Some(d);
+            let priors = self.priors(std::slice::from_ref(job), &prepared.actions)?;
+            for (p, &penalty) in prior.iter_mut().zip(&priors.penalty) {
+                *p = f64::from(penalty);
             }
+            distance = priors.distance;
             let mut frontier = prepared.start;
             // `alive[r]`: the plan whose state is row r of the frontier.
             let mut alive: Vec<usize> = (0..b).collect();
