@@ -5,7 +5,7 @@
 //! The consensus prior needs no data: a base policy's samples scatter around what it believes,
 //! and a plan far from their mean is one it rarely proposes, where the world model's error is
 //! the likeliest to win the argmax. On Lift the sample nearest the mean, chosen with no model
-//! at all, gained most of what steering gained (BENCHMARKS.md, "does steering beat a
+//! at all, gained about half of what steering gained (BENCHMARKS.md, "does steering beat a
 //! world-model-free pick?").
 
 use tch::{Device, Kind, Tensor};
