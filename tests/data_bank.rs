@@ -168,40 +168,11 @@ async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution
     // No bank: a similarity weight is refused at start, naming the command that makes one.
     let bundle = scratch.path().join("plain");
     common::init_bundle(&bundle, "tiny");
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
-        .args([
-            "serve",
-            "--addr",
-            "127.0.0.1:0",
-            "--metrics-addr",
-            "127.0.0.1:0",
-            "--similarity-weight",
-            "1",
-            "--model",
-        ])
-        .arg(&bundle)
-        .output()
-        .expect("run lps");
-    assert!(!output.status.success());
-    let stderr = String::from_utf8_lossy(&output.stderr);
+    let stderr = refused_serve(&bundle, "--similarity-weight=1");
     assert!(stderr.contains("lps data-bank"), "{stderr}");
     // The action prior without a bank, and a negative weight, are refused at start too.
     for (weight, says) in [("1", "lps data-bank"), ("-1", "finite number >= 0")] {
-        let output = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
-            .args([
-                "serve",
-                "--addr",
-                "127.0.0.1:0",
-                "--metrics-addr",
-                "127.0.0.1:0",
-                "--model",
-            ])
-            .arg(&bundle)
-            .arg(format!("--action-prior-weight={weight}"))
-            .output()
-            .expect("run lps");
-        assert!(!output.status.success(), "weight {weight}");
-        let stderr = String::from_utf8_lossy(&output.stderr);
+        let stderr = refused_serve(&bundle, &format!("--action-prior-weight={weight}"));
         assert!(
             stderr.contains("--action-prior-weight") && stderr.contains(says),
             "{stderr}"
@@ -210,24 +181,29 @@ async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution
     // The consensus prior needs no bank, but a weight that is not a finite number >= 0 is
     // refused at start, named.
     for weight in ["-1", "NaN"] {
-        let output = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
-            .args([
-                "serve",
-                "--addr",
-                "127.0.0.1:0",
-                "--metrics-addr",
-                "127.0.0.1:0",
-                "--model",
-            ])
-            .arg(&bundle)
-            .arg(format!("--consensus-weight={weight}"))
-            .output()
-            .expect("run lps");
-        assert!(!output.status.success(), "weight {weight}");
-        let stderr = String::from_utf8_lossy(&output.stderr);
+        let stderr = refused_serve(&bundle, &format!("--consensus-weight={weight}"));
         assert!(
             stderr.contains("--consensus-weight") && stderr.contains("finite number >= 0"),
             "{stderr}"
         );
     }
+}
+
+/// `lps serve` of `bundle` with `flag`, which must refuse to start: its stderr.
+fn refused_serve(bundle: &Path, flag: &str) -> String {
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_lps"))
+        .args([
+            "serve",
+            "--addr",
+            "127.0.0.1:0",
+            "--metrics-addr",
+            "127.0.0.1:0",
+            "--model",
+        ])
+        .arg(bundle)
+        .arg(flag)
+        .output()
+        .expect("run lps");
+    assert!(!output.status.success(), "{flag} was not refused");
+    String::from_utf8_lossy(&output.stderr).into_owned()
 }

@@ -404,19 +404,15 @@ impl BundleConfig {
                 ));
             }
         }
-        if let Some(w) = self.action_prior_weight
-            && !(w.is_finite() && w >= 0.0)
-        {
-            return Err(format!(
-                "action_prior_weight must be a finite number >= 0, got {w}"
-            ));
-        }
-        if let Some(w) = self.consensus_weight
-            && !(w.is_finite() && w >= 0.0)
-        {
-            return Err(format!(
-                "consensus_weight must be a finite number >= 0, got {w}"
-            ));
+        for (name, weight) in [
+            ("action_prior_weight", self.action_prior_weight),
+            ("consensus_weight", self.consensus_weight),
+        ] {
+            if let Some(w) = weight
+                && !(w.is_finite() && w >= 0.0)
+            {
+                return Err(format!("{name} must be a finite number >= 0, got {w}"));
+            }
         }
         Ok(())
     }

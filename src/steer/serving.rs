@@ -121,16 +121,11 @@ impl Scorer {
             ));
         }
         scorer.set_similarity_weight(options.similarity_weight);
-        let action_prior_weight = options
-            .action_prior_weight
-            .or(scorer.config().action_prior_weight)
-            .unwrap_or(0.0);
-        if !(action_prior_weight.is_finite() && action_prior_weight >= 0.0) {
-            return Err(Error::usage(
-                "--action-prior-weight",
-                format!("must be a finite number >= 0, got {action_prior_weight}"),
-            ));
-        }
+        let action_prior_weight = served_weight(
+            "--action-prior-weight",
+            options.action_prior_weight,
+            scorer.config().action_prior_weight,
+        )?;
         if action_prior_weight != 0.0 && !scorer.has_action_bank() {
             return Err(Error::usage(
                 format!(
@@ -146,16 +141,11 @@ impl Scorer {
             ));
         }
         scorer.set_action_prior_weight(action_prior_weight);
-        let consensus_weight = options
-            .consensus_weight
-            .or(scorer.config().consensus_weight)
-            .unwrap_or(0.0);
-        if !(consensus_weight.is_finite() && consensus_weight >= 0.0) {
-            return Err(Error::usage(
-                "--consensus-weight",
-                format!("must be a finite number >= 0, got {consensus_weight}"),
-            ));
-        }
+        let consensus_weight = served_weight(
+            "--consensus-weight",
+            options.consensus_weight,
+            scorer.config().consensus_weight,
+        )?;
         scorer.set_consensus_weight(consensus_weight);
         tracing::info!(
             data_bank = scorer.has_data_bank(),
@@ -209,4 +199,17 @@ impl crate::api::Backend for Scorer {
 pub fn provoke_libtorch_error() -> Result<()> {
     let _view = Tensor::zeros([2], (Kind::Float, Device::Cpu)).f_view([3])?;
     Ok(())
+}
+
+/// A prior's weight as served: the flag's `given` value, else the bundle's `recorded` one, else
+/// 0 (off); refused, naming `flag`, unless it is a finite number >= 0.
+fn served_weight(flag: &str, given: Option<f32>, recorded: Option<f32>) -> Result<f32> {
+    let weight = given.or(recorded).unwrap_or(0.0);
+    if !(weight.is_finite() && weight >= 0.0) {
+        return Err(Error::usage(
+            flag,
+            format!("must be a finite number >= 0, got {weight}"),
+        ));
+    }
+    Ok(weight)
 }

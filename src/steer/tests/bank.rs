@@ -158,36 +158,19 @@ fn the_action_prior_subtracts_the_weighted_distance_to_the_nearest_recorded_chun
     // The imagined-frames answer carries the same prior.
     let config = scorer.config().clone();
     let job = ScoreJob::check(&observation, &plans, &config).expect("job");
-    let framed = scorer
-        .score_many(&[job.with_frames()], false)
-        .expect("frames")
-        .pop()
-        .expect("one output");
-    assert_close(&framed.scores, &priced.scores);
+    assert_close(&framed(&scorer, job).scores, &priced.scores);
     // A large weight: the plan the data recorded wins although the values rank it last, in
     // exact answers and within a budget (the prior counts at every halving).
     scorer.set_action_prior_weight(1e4);
     let steered = scorer.score(&observation, &plans, false).expect("score");
     assert_eq!(steered.best_index, worst);
-    let budget = crate::api::WorkFraction::new(0.4)
-        .expect("valid")
-        .expect("a budget below 1");
-    let budgeted = scorer
-        .score_many(&[job.within(Some(budget))], false)
-        .expect("budgeted")
-        .pop()
-        .expect("one output");
-    assert!(budgeted.work.is_some());
-    assert_eq!(budgeted.best_index, worst);
+    let within = budgeted(&scorer, job, 0.4);
+    assert!(within.work.is_some());
+    assert_eq!(within.best_index, worst);
     // Without the prior, the same budget keeps the values' choice (so the prior is what moved
     // it).
     scorer.set_action_prior_weight(0.0);
-    let unpriced = scorer
-        .score_many(&[job.within(Some(budget))], false)
-        .expect("budgeted")
-        .pop()
-        .expect("one output");
-    assert_ne!(unpriced.best_index, worst);
+    assert_ne!(budgeted(&scorer, job, 0.4).best_index, worst);
 }
 
 #[test]

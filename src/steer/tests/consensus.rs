@@ -74,12 +74,7 @@ fn the_consensus_prior_subtracts_the_weighted_distance_to_the_mean_of_the_reques
     // The imagined-frames answer carries the same prior.
     let config = scorer.config().clone();
     let job = ScoreJob::check(&observation, &plans, &config).expect("job");
-    let framed = scorer
-        .score_many(&[job.with_frames()], false)
-        .expect("frames")
-        .pop()
-        .expect("one output");
-    assert_close(&framed.scores, &priced.scores);
+    assert_close(&framed(&scorer, job).scores, &priced.scores);
     // A large weight: the typical plan wins, exactly and within a budget.
     scorer.set_consensus_weight(1e4);
     assert_eq!(
@@ -89,15 +84,7 @@ fn the_consensus_prior_subtracts_the_weighted_distance_to_the_mean_of_the_reques
             .best_index,
         typical
     );
-    let budget = crate::api::WorkFraction::new(0.4)
-        .expect("valid")
-        .expect("a budget below 1");
-    let budgeted = scorer
-        .score_many(&[job.within(Some(budget))], false)
-        .expect("budgeted")
-        .pop()
-        .expect("one output");
-    assert_eq!(budgeted.best_index, typical);
+    assert_eq!(budgeted(&scorer, job, 0.4).best_index, typical);
 }
 
 #[test]

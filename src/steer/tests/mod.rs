@@ -68,6 +68,27 @@ pub(super) fn plans(seed: u64, count: usize, horizon: usize) -> Plans {
     }
 }
 
+/// `job` answered with its imagined frames, alone.
+pub(super) fn framed(scorer: &Scorer, job: ScoreJob<'_>) -> ScoreOutput {
+    scorer
+        .score_many(&[job.with_frames()], false)
+        .expect("frames")
+        .pop()
+        .expect("one output")
+}
+
+/// `job` answered within a budget of `fraction` (below 1) of its full work, alone.
+pub(super) fn budgeted(scorer: &Scorer, job: ScoreJob<'_>, fraction: f32) -> ScoreOutput {
+    let budget = crate::api::WorkFraction::new(fraction)
+        .expect("valid")
+        .expect("a budget below 1");
+    scorer
+        .score_many(&[job.within(Some(budget))], false)
+        .expect("budgeted")
+        .pop()
+        .expect("one output")
+}
+
 pub(super) fn assert_close(a: &[f32], b: &[f32]) {
     assert_eq!(a.len(), b.len());
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
