@@ -187,6 +187,12 @@ async fn answers_carry_the_similarity_to_the_data_and_fall_back_off_distribution
             "{stderr}"
         );
     }
+    // An elite of 0 plans is refused at start, named.
+    let stderr = refused_serve(&bundle, "--elite=0");
+    assert!(
+        stderr.contains("--elite") && stderr.contains("at least 1"),
+        "{stderr}"
+    );
 }
 
 /// `lps serve` of `bundle` with `flag`, which must refuse to start: its stderr.

@@ -90,6 +90,9 @@ pub struct LoadOptions {
     /// The consensus prior's weight (scores lose `weight * distance` to the mean of the
     /// request's plans); `None`: the bundle's record (`consensus_weight`), else 0.
     pub consensus_weight: Option<f32>,
+    /// The answer's plan is the most typical of this many best-scoring plans; `None`: the
+    /// bundle's record (`elite`), else 1 (the best-scoring plan). 0 is refused.
+    pub elite: Option<usize>,
 }
 
 /// A model that scores plans: what the serving engine owns on its model thread. The tch

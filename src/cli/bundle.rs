@@ -118,6 +118,13 @@ pub fn inspect(dir: PathBuf) -> Result<()> {
             "weight {w} (served unless --consensus-weight says otherwise)"
         ))
     );
+    println!(
+        "elite pick      {}",
+        c.elite
+            .map_or("off (the best-scoring plan)".to_string(), |k| format!(
+                "the most typical of the {k} best (served unless --elite says otherwise)"
+            ))
+    );
     println!("sizes           {}", serde_json::to_string(&c.model)?);
     println!(
         "normalization   {} (normalized = (raw - shift) / scale)",

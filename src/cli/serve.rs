@@ -173,6 +173,12 @@ pub struct ServeArgs {
     /// Default: the bundle's recorded `consensus_weight`, else 0 (off).
     #[arg(long, env = "LPS_CONSENSUS_WEIGHT")]
     pub consensus_weight: Option<f32>,
+    /// Answer with the most typical of the K best-scoring plans (the one nearest their mean,
+    /// in normalized actions) instead of the best-scoring one: the elite pick, against the
+    /// argmax's winner's curse. Scores are unchanged. Default: the bundle's recorded `elite`,
+    /// else 1 (the best-scoring plan).
+    #[arg(long, env = "LPS_ELITE")]
+    pub elite: Option<usize>,
     /// With a data bank: mark answers `fallback` when every plan's similarity to the data is
     /// below this (every plan is off-distribution). Default: never.
     #[arg(long, env = "LPS_FALLBACK_SIMILARITY_BELOW")]
@@ -244,6 +250,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
                 },
                 action_prior_weight: args.action_prior_weight,
                 consensus_weight: args.consensus_weight,
+                elite: args.elite,
             },
             policy: lps::serve::batch::BatchPolicy {
                 max_batch_plans: args.max_batch_plans.max(1),

@@ -274,6 +274,11 @@ pub struct BundleConfig {
     /// difference per normalized action value from the mean of its request's plans. Absent = 0.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub consensus_weight: Option<f32>,
+    /// The elite this bundle is served with (`lps serve --elite` overrides it): the answer's
+    /// plan is the one nearest the mean of the `elite` best-scoring plans. Absent = 1 (the
+    /// best-scoring plan); 0 is refused.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elite: Option<usize>,
 }
 
 /// How steering's imagination reads the world model's stochastic state.
@@ -330,6 +335,7 @@ impl BundleConfig {
             imagination: None,
             action_prior_weight: None,
             consensus_weight: None,
+            elite: None,
         }
     }
 
@@ -413,6 +419,9 @@ impl BundleConfig {
             {
                 return Err(format!("{name} must be a finite number >= 0, got {w}"));
             }
+        }
+        if self.elite == Some(0) {
+            return Err("elite must be at least 1 (1: the best-scoring plan), got 0".into());
         }
         Ok(())
     }

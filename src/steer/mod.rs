@@ -19,6 +19,7 @@ pub mod weights;
 
 pub use crate::api::budget;
 mod consensus;
+mod elite;
 mod features;
 mod flops;
 mod frames;
@@ -72,6 +73,9 @@ pub struct Scorer {
     /// Subtracted from each plan's score, times its distance to the mean of its request's
     /// plans ([`consensus::consensus_distance`]): the consensus prior (0: off).
     consensus_weight: f32,
+    /// The answer's plan is the most typical of this many best-scoring plans
+    /// ([`elite::elite_choice`]); 1: the best-scoring plan.
+    elite: usize,
 }
 
 /// The first step's prior of every request without history: the learned initial state with a
@@ -113,6 +117,7 @@ impl Scorer {
             similarity_weight: 0.0,
             action_prior_weight: 0.0,
             consensus_weight: 0.0,
+            elite: 1,
         };
         // Imagine as the value head was trained to (the bundle's record), mode when unrecorded.
         if let Some(imagination) = trained_with.filter(|i| *i != Imagination::Mode) {
@@ -151,6 +156,19 @@ impl Scorer {
     /// rarely proposes rank lower. Needs no data bank; 0 turns it off.
     pub fn set_consensus_weight(&mut self, weight: f32) {
         self.consensus_weight = weight;
+    }
+
+    /// The answer's plan becomes the one nearest the mean of the `elite` best-scoring plans
+    /// (normalized actions; [`elite::elite_choice`]) instead of the best-scoring one; scores
+    /// are unchanged. 1 (or 0) is the argmax.
+    pub fn set_elite(&mut self, elite: usize) {
+        self.elite = elite.max(1);
+    }
+
+    /// How many of the best-scoring plans the answer's plan is the most typical of (1: the
+    /// argmax).
+    pub fn elite(&self) -> usize {
+        self.elite
     }
 
     /// Whether the data bank keeps action chunks (the action prior can run).
@@ -263,6 +281,20 @@ impl Scorer {
     /// in job order. The jobs were checked when they were made ([`ScoreJob::check`]), so
     /// nothing is checked again here.
     pub fn score_many(
+        &self,
+        jobs: &[ScoreJob<'_>],
+        with_step_values: bool,
+    ) -> Result<Vec<ScoreOutput>> {
+        let mut outputs = self.score_unchosen(jobs, with_step_values)?;
+        for (job, output) in jobs.iter().zip(&mut outputs) {
+            self.choose_elite(job, output)?;
+        }
+        Ok(outputs)
+    }
+
+    /// [`Self::score_many`] with each answer's plan the best-scoring one (before the elite
+    /// pick).
+    fn score_unchosen(
         &self,
         jobs: &[ScoreJob<'_>],
         with_step_values: bool,

@@ -147,12 +147,21 @@ impl Scorer {
             scorer.config().consensus_weight,
         )?;
         scorer.set_consensus_weight(consensus_weight);
+        let elite = options.elite.or(scorer.config().elite).unwrap_or(1);
+        if elite == 0 {
+            return Err(Error::usage(
+                "--elite",
+                "must be at least 1 (1: the best-scoring plan), got 0",
+            ));
+        }
+        scorer.set_elite(elite);
         tracing::info!(
             data_bank = scorer.has_data_bank(),
             similarity_weight = options.similarity_weight,
             action_prior_weight,
             consensus_weight,
-            "similarity to the data"
+            elite,
+            "similarity to the data; the answer's plan: the most typical of the `elite` best"
         );
         tracing::info!(precision = scorer.summary().precision.name(), reason = %reason, "number format chosen");
         tracing::info!(

@@ -23,7 +23,7 @@ fn distance_to_mean(plans: &Plans) -> Vec<f32> {
 
 /// Random plans with plan `typical` replaced by the mean of the others: the plans' mean is
 /// then that plan, whose distance to it is 0.
-fn plans_around(seed: u64, count: usize, typical: usize) -> Plans {
+pub(super) fn plans_around(seed: u64, count: usize, typical: usize) -> Plans {
     let mut plans = plans(seed, count, 16);
     let values = 16 * 7;
     for k in 0..values {

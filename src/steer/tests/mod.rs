@@ -270,6 +270,7 @@ fn flops_per_step_count_the_prior_and_the_value_head() {
 mod bank;
 mod budget;
 mod consensus;
+mod elite;
 mod history;
 mod imagination;
 mod proprio;
