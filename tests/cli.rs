@@ -298,6 +298,7 @@ fn the_main_jobs_small_bundle_is_trained_and_loads() {
             "preset          small",
             "data bank       data_bank.safetensors",
             "action prior    weight 16 ",
+            "elite pick      off (the best-scoring plan)",
             "\"phase\":\"finetune\"",
             "\"from\":\"scratch\"",
             "\"phase\":\"value\"",

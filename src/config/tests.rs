@@ -128,3 +128,25 @@ fn proprioception_statistics_are_mean_and_floored_spread() {
         n.scale
     );
 }
+
+#[test]
+fn recorded_serving_choices_are_checked_and_named() {
+    let mut cfg =
+        BundleConfig::untrained(Preset::Tiny, Preset::Tiny.config(), vec!["a".into()], 3, 0);
+    cfg.consensus_weight = Some(-1.0);
+    assert!(cfg.validate().unwrap_err().contains("consensus_weight"));
+    cfg.consensus_weight = Some(128.0);
+    cfg.elite = Some(0);
+    assert!(
+        cfg.validate()
+            .unwrap_err()
+            .contains("elite must be at least 1")
+    );
+    cfg.elite = Some(8);
+    cfg.validate().expect("valid");
+    // A config.json written before the field reads as the argmax (no elite).
+    let mut json = serde_json::to_value(&cfg).expect("json");
+    json.as_object_mut().expect("object").remove("elite");
+    let read: BundleConfig = serde_json::from_value(json).expect("old config");
+    assert_eq!(read.elite, None);
+}
