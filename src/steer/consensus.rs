@@ -42,6 +42,41 @@ pub fn consensus_distance(plans: &Tensor) -> Result<Vec<f32>> {
 }
 
 impl Scorer {
+    /// Scores lose `weight * distance`, `distance` each plan's mean squared difference per
+    /// normalized action value from the mean of the plans of its own request: plans the policy
+    /// rarely proposes rank lower. Needs no data bank; 0 turns it off.
+    pub fn set_consensus_weight(&mut self, weight: f32) {
+        self.consensus_weight = weight;
+    }
+
+    /// Each plan's action distance to the data bank (`[total plans]`, each over its own
+    /// horizon, not the padding), when the action prior is on; `None` when it is off.
+    pub(super) fn action_distances(
+        &self,
+        jobs: &[ScoreJob<'_>],
+        actions: &Tensor,
+    ) -> Result<Option<Vec<f32>>> {
+        let Some(bank) = self
+            .bank
+            .as_ref()
+            .filter(|_| self.action_prior_weight != 0.0)
+        else {
+            return Ok(None);
+        };
+        let mut out = Vec::with_capacity(actions.size()[0] as usize);
+        let mut row = 0i64;
+        for job in jobs {
+            let (b, h) = (job.plans().count as i64, job.plans().horizon as i64);
+            let plans = actions.f_narrow(0, row, b)?.f_narrow(1, 0, h)?;
+            match bank.action_distance(&plans)? {
+                Some(d) => out.extend(d),
+                None => return Ok(None),
+            }
+            row += b;
+        }
+        Ok(Some(out))
+    }
+
     /// The priors of every plan of `jobs`, whose normalized actions are `actions` (`[total
     /// plans, max horizon, A]`, each job's rows in order): each job's consensus is over its own
     /// plans and horizon, never across the requests a batch shares.

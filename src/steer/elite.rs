@@ -54,6 +54,19 @@ pub fn elite_choice(
 }
 
 impl Scorer {
+    /// The answer's plan becomes the one nearest the mean of the `elite` best-scoring plans
+    /// (normalized actions; [`elite::elite_choice`]) instead of the best-scoring one; scores
+    /// are unchanged. 1 (or 0) is the argmax.
+    pub fn set_elite(&mut self, elite: usize) {
+        self.elite = elite.max(1);
+    }
+
+    /// How many of the best-scoring plans the answer's plan is the most typical of (1: the
+    /// argmax).
+    pub fn elite(&self) -> usize {
+        self.elite
+    }
+
     /// Moves `output`'s chosen plan to the elite pick of `job`'s plans ([`elite_choice`]) when
     /// the elite is above 1; within a budget only the plans imagined over the whole horizon
     /// may be chosen.

@@ -151,26 +151,6 @@ impl Scorer {
         self.action_prior_weight = weight;
     }
 
-    /// Scores lose `weight * distance`, `distance` each plan's mean squared difference per
-    /// normalized action value from the mean of the plans of its own request: plans the policy
-    /// rarely proposes rank lower. Needs no data bank; 0 turns it off.
-    pub fn set_consensus_weight(&mut self, weight: f32) {
-        self.consensus_weight = weight;
-    }
-
-    /// The answer's plan becomes the one nearest the mean of the `elite` best-scoring plans
-    /// (normalized actions; [`elite::elite_choice`]) instead of the best-scoring one; scores
-    /// are unchanged. 1 (or 0) is the argmax.
-    pub fn set_elite(&mut self, elite: usize) {
-        self.elite = elite.max(1);
-    }
-
-    /// How many of the best-scoring plans the answer's plan is the most typical of (1: the
-    /// argmax).
-    pub fn elite(&self) -> usize {
-        self.elite
-    }
-
     /// Whether the data bank keeps action chunks (the action prior can run).
     pub fn has_action_bank(&self) -> bool {
         self.bank.as_ref().is_some_and(bank::DataBank::has_actions)
@@ -377,34 +357,6 @@ impl Scorer {
             });
         }
         Ok(outputs)
-    }
-
-    /// Each plan's action distance to the data bank (`[total plans]`, each over its own
-    /// horizon, not the padding), when the action prior is on; `None` when it is off.
-    pub(super) fn action_distances(
-        &self,
-        jobs: &[ScoreJob<'_>],
-        actions: &Tensor,
-    ) -> Result<Option<Vec<f32>>> {
-        let Some(bank) = self
-            .bank
-            .as_ref()
-            .filter(|_| self.action_prior_weight != 0.0)
-        else {
-            return Ok(None);
-        };
-        let mut out = Vec::with_capacity(actions.size()[0] as usize);
-        let mut row = 0i64;
-        for job in jobs {
-            let (b, h) = (job.plans().count as i64, job.plans().horizon as i64);
-            let plans = actions.f_narrow(0, row, b)?.f_narrow(1, 0, h)?;
-            match bank.action_distance(&plans)? {
-                Some(d) => out.extend(d),
-                None => return Ok(None),
-            }
-            row += b;
-        }
-        Ok(Some(out))
     }
 
     /// Imagines each plan of `from` under its `actions` (`[N, steps, A]`, normalized): every
