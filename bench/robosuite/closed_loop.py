@@ -92,7 +92,8 @@ def main() -> None:
         parser.error("several RESULTS need --out (the pooled file)")
     if args.out and Path(args.out).resolve() in {Path(r).resolve() for r in args.results}:
         parser.error("--out must be a new file, not one of RESULTS")
-    rows = [json.loads(line) for path in args.results for line in open(path) if line.strip()]
+    # A line found in several files (a pooled file beside its per-seed files) counts once.
+    rows = list({line.strip(): json.loads(line) for path in args.results for line in open(path) if line.strip()}.values())
     arms = set(args.arms.split(",")) if args.arms else None
     summaries = pair(rows, args.baseline, arms)
     if arms and len(summaries) != len(arms):

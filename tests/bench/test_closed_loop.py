@@ -122,3 +122,17 @@ def test_an_out_file_that_is_one_of_the_results_under_another_spelling_is_refuse
                          capture_output=True, text=True)
     assert run.returncode == 2 and "--out must be a new file" in run.stderr
     assert first.read_text() == before
+
+
+def test_a_steered_line_in_several_files_reports_its_latency_once(tmp_path):
+    per_seed, pooled, out = tmp_path / "a.jsonl", tmp_path / "pooled.jsonl", tmp_path / "out.jsonl"
+    slow = dict(arm("LPS", 2, [1, 0]), steer_p50_ms=31.5)
+    write(per_seed, [arm("DP", 1, [0, 0]), arm("LPS", 1, [1, 0])])
+    # a pooled file holds the first file's lines again, beside another seed's
+    write(pooled, [arm("DP", 1, [0, 0]), arm("LPS", 1, [1, 0]), arm("DP", 2, [0, 1]), slow])
+    run = subprocess.run([sys.executable, str(SCRIPT), "report", str(per_seed), str(pooled), "--out", str(out)],
+                         capture_output=True, text=True, check=True)
+    (summary,) = [json.loads(line) for line in out.read_text().splitlines() if "pairs" in json.loads(line)]
+    assert (summary["pairs"], summary["won"], summary["lost"]) == (4, 2, 1)
+    assert summary["steer_p50_ms"] == [9.5, 31.5]
+    assert "| 9.5/31.5 |" in run.stdout
