@@ -3,8 +3,9 @@
 # pair the two share. Reads every `closed-loop-x16-*.jsonl` that closed_loop.sh and its reports
 # wrote into bench/robosuite/results (an episode found in several files counts once: closed_loop.py
 # keys it by environment seed and index, and stops if two files record it differently), pairs
-# each arm's episodes with BASELINE's (the object poses checked), and writes OUT and its .md. Descriptive: the p values are two-sided and no test was fixed for this table; each
-# arm's own test is in its section of BENCHMARKS.md.
+# each arm's episodes with BASELINE's (the object poses checked), and writes OUT and its .md.
+# Descriptive: the p values are two-sided and no test was fixed for this table; each arm's own
+# test is in its section of BENCHMARKS.md.
 #   bash bench/robosuite/every_arm.sh [--baseline NAME] [--out FILE] [--arms A,B,...]
 # Default: the world-model-free consensus (DP-consensus) against every other arm found.
 set -euo pipefail
@@ -18,13 +19,7 @@ results=bench/robosuite/results
 out=$(realpath -m "$out")
 mapfile -t files < <(find "$results" -maxdepth 1 -name 'closed-loop-x16-*.jsonl' ! -name "$(basename "$out")" -printf '%f\n' | sort)
 [ "${#files[@]}" -gt 0 ] || { echo "no closed-loop-x16 results in $results" >&2; exit 1; }
-# Every arm of those files but the baseline, unless --arms names them (the oldest 16-step arm,
-# LPS-DP, was an earlier bundle; it is listed too).
-if [ -z "$arms" ]; then
-  arms=$(cd "$results" && python3 -c '
-import json, sys
-names = sorted({json.loads(l)["variant"] for f in sys.argv[2:] for l in open(f) if l.strip() and "outcomes" in json.loads(l)})
-print(",".join(n for n in names if n != sys.argv[1]))' "$baseline" "${files[@]}")
-fi
-(cd "$results" && python3 ../closed_loop.py report "${files[@]}" --baseline "$baseline" --arms "$arms" --two-sided --out "$out") > "${out%.jsonl}.md"
+# Every arm of those files but the baseline (closed_loop.py's default), unless --arms names them
+# (the oldest 16-step arm, LPS-DP, was an earlier bundle; it is listed too).
+(cd "$results" && python3 ../closed_loop.py report "${files[@]}" --baseline "$baseline" ${arms:+--arms "$arms"} --two-sided --out "$out") > "${out%.jsonl}.md"
 cat "${out%.jsonl}.md"
